@@ -1,0 +1,27 @@
+//! `vcp tasks`: the built-in tasks and their parameters.
+
+use crate::cli::TasksArgs;
+use vcp_shared::env::catalog;
+
+pub fn tasks(args: TasksArgs) -> anyhow::Result<()> {
+    let tasks = catalog();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&tasks)?);
+        return Ok(());
+    }
+    for task in &tasks {
+        println!("{} — {}", task.name, task.summary);
+        println!("  observation: {}", task.observation);
+        println!("  actions:     {}", task.actions);
+        println!("  parameters ([task.{}] in a job file):", task.name);
+        let width = task.params.iter().map(|p| p.name.len()).max().unwrap_or(0);
+        for p in &task.params {
+            println!(
+                "    {:width$}  {:<16} default {:<28} {}",
+                p.name, p.kind, p.default, p.doc
+            );
+        }
+        println!();
+    }
+    Ok(())
+}

@@ -1,0 +1,218 @@
+//! The `q-learning` job: tabular Q-learning on a task with discrete observations, then an
+//! evaluation of the greedy policy against the task's optimum.
+//!
+//! Outputs: `model.json` (Q-table and greedy policy), `q_table.csv`, `policy.txt` (the policy
+//! as arrows over the layout), `learning_curve.csv`, `report.json` and `report.txt`.
+
+use crate::run_dir::RunDir;
+use anyhow::Context;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::time::Instant;
+use vcp_shared::env::{EvalEpisodes, EvaluationReport, GridLayout, TabularPolicy, TaskSpec};
+use vcp_shared::exec::Executor;
+use vcp_shared::job::QLearningJob;
+use vcp_shared::rl::{EpisodeSummary, QTable, SolveOptions, q_learning, value_iteration};
+use vcp_shared::seed::Seed;
+
+/// The learned model, as `model.json` stores it.
+#[derive(Serialize)]
+struct Model<'a> {
+    kind: &'static str,
+    format_version: u32,
+    n_states: usize,
+    n_actions: usize,
+    /// Q(s, a), row-major by state.
+    q: Vec<&'a [f64]>,
+    policy: &'a [Option<usize>],
+}
+
+/// What `report.json` holds.
+#[derive(Serialize)]
+struct Report<'a> {
+    job: &'a str,
+    kind: &'static str,
+    seed: u64,
+    task: &'static str,
+    states: usize,
+    training_episodes: u64,
+    training_steps: u64,
+    training_seconds: f64,
+    evaluation: &'a EvaluationReport,
+    /// The exact optimal policy (value iteration on the task's true MDP), run on the same
+    /// episode seeds: the reference for tasks with noise, where shortest paths are a bound.
+    optimal_policy_evaluation: &'a EvaluationReport,
+    /// evaluation.mean_steps / optimal_policy_evaluation.mean_steps.
+    steps_ratio_to_optimal_policy: Option<f64>,
+    evaluation_seconds: f64,
+}
+
+/// Runs the job; returns the one-paragraph summary printed at the end.
+pub fn run(
+    job: &QLearningJob,
+    executor: &impl Executor,
+    dir: &RunDir,
+    progress: bool,
+) -> anyhow::Result<String> {
+    let root = Seed::job(job.seed);
+    let TaskSpec::Gridworld(grid) = &job.task;
+    let mut env = grid.build().context("cannot build the task")?;
+    let layout: GridLayout = env.layout().clone();
+
+    // ALGORITHM: learn Q online, then evaluate the greedy policy as a batch of tasks.
+    let started = Instant::now();
+    let bar = super::progress_bar(job.q_learning.episodes, progress, "training");
+    let mut recent = std::collections::VecDeque::new();
+    let run = q_learning(
+        &mut env,
+        &job.q_learning,
+        root.child("train"),
+        &mut |e: &EpisodeSummary| {
+            recent.push_back(e.terminated);
+            if recent.len() > 50 {
+                recent.pop_front();
+            }
+            let rate = recent.iter().filter(|&&t| t).count() as f64 / recent.len() as f64;
+            bar.set_message(format!(
+                "ε {:.2}, reached goal in {:.0}% of the last {}",
+                e.epsilon,
+                rate * 100.0,
+                recent.len()
+            ));
+            bar.inc(1);
+        },
+    )?;
+    bar.finish_and_clear();
+    let training_seconds = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    let policy = TabularPolicy {
+        actions: run.q.greedy_policy(),
+    };
+    let tasks = EvalEpisodes::batch(
+        &job.task,
+        &policy,
+        &job.evaluation,
+        root.child("eval"),
+        executor.parallelism() * 4,
+    );
+    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let exact = value_iteration(
+        &env.to_mdp(job.q_learning.discount)?,
+        SolveOptions::default(),
+    )?;
+    let optimal_policy = TabularPolicy {
+        actions: exact.policy,
+    };
+    let tasks = EvalEpisodes::batch(
+        &job.task,
+        &optimal_policy,
+        &job.evaluation,
+        root.child("eval"),
+        executor.parallelism() * 4,
+    );
+    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    let optimal_evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let steps_ratio_to_optimal_policy = match (evaluation.mean_steps, optimal_evaluation.mean_steps)
+    {
+        (Some(mine), Some(best)) if best > 0.0 => Some(mine / best),
+        _ => None,
+    };
+    let evaluation_seconds = started.elapsed().as_secs_f64();
+
+    // PLUMBING: outputs.
+    let training_steps: u64 = run.episodes.iter().map(|e| e.steps as u64).sum();
+    let report = Report {
+        job: &job.name,
+        kind: "q-learning",
+        seed: job.seed,
+        task: job.task.name(),
+        states: layout.n_states(),
+        training_episodes: run.episodes.len() as u64,
+        training_steps,
+        training_seconds,
+        evaluation: &evaluation,
+        optimal_policy_evaluation: &optimal_evaluation,
+        steps_ratio_to_optimal_policy,
+        evaluation_seconds,
+    };
+    let summary = summary_text(job, &report, &evaluation);
+    let model = Model {
+        kind: "q-learning",
+        format_version: 1,
+        n_states: run.q.n_states(),
+        n_actions: run.q.n_actions(),
+        q: (0..run.q.n_states()).map(|s| run.q.row(s)).collect(),
+        policy: &policy.actions,
+    };
+    dir.write("model.json", &serde_json::to_vec_pretty(&model)?)?;
+    dir.write("q_table.csv", q_table_csv(&run.q, &layout).as_bytes())?;
+    dir.write(
+        "policy.txt",
+        layout.render_policy(&policy.actions).as_bytes(),
+    )?;
+    dir.write(
+        "learning_curve.csv",
+        learning_curve_csv(&run.episodes).as_bytes(),
+    )?;
+    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    let text = format!(
+        "{summary}\n\ngreedy policy:\n{}",
+        layout.render_policy(&policy.actions)
+    );
+    dir.write("report.txt", text.as_bytes())?;
+    Ok(summary)
+}
+
+fn summary_text(job: &QLearningJob, report: &Report, evaluation: &EvaluationReport) -> String {
+    let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
+    let ratio = |r: Option<f64>| r.map_or("n/a".to_owned(), |r| format!("{r:.3}"));
+    format!(
+        "job        {} (q-learning, seed {})\n\
+         task       {} with {} states\n\
+         training   {} episodes, {} steps, {:.2} s\n\
+         evaluation {} episodes: success {:.1}%, mean steps {} (shortest path {}, ratio {})\n\
+         optimal    the exact optimal policy on the same episodes: mean steps {} (ratio {})",
+        job.name,
+        job.seed,
+        report.task,
+        report.states,
+        report.training_episodes,
+        report.training_steps,
+        report.training_seconds,
+        evaluation.episodes,
+        evaluation.success_rate * 100.0,
+        fmt(evaluation.mean_steps),
+        fmt(evaluation.mean_optimal_steps),
+        ratio(evaluation.steps_ratio),
+        fmt(report.optimal_policy_evaluation.mean_steps),
+        ratio(report.steps_ratio_to_optimal_policy),
+    )
+}
+
+fn q_table_csv(q: &QTable, layout: &GridLayout) -> String {
+    let mut out = String::from("state,row,column,q_up,q_right,q_down,q_left,greedy\n");
+    for s in 0..q.n_states() {
+        let (row, column) = layout.position(s);
+        let _ = write!(out, "{s},{row},{column}");
+        for v in q.row(s) {
+            let _ = write!(out, ",{v}");
+        }
+        let greedy = q.greedy(s).map_or(String::new(), |a| a.to_string());
+        let _ = writeln!(out, ",{greedy}");
+    }
+    out
+}
+
+fn learning_curve_csv(episodes: &[EpisodeSummary]) -> String {
+    let mut out = String::from("episode,steps,return,terminated,epsilon\n");
+    for e in episodes {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{}",
+            e.episode, e.steps, e.total_reward, e.terminated, e.epsilon
+        );
+    }
+    out
+}

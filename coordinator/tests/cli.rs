@@ -1,0 +1,154 @@
+//! The `vcp` command as a user runs it.
+
+use assert_cmd::Command;
+use predicates::prelude::*;
+use std::path::{Path, PathBuf};
+
+fn vcp() -> Command {
+    Command::cargo_bin("vcp").unwrap()
+}
+
+fn example(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples")
+        .join(name)
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn version_and_help_are_available_on_every_subcommand() {
+    vcp()
+        .arg("--version")
+        .assert()
+        .success()
+        .stdout(predicate::str::contains(env!("CARGO_PKG_VERSION")));
+    for sub in ["run", "tasks"] {
+        vcp().args([sub, "--help"]).assert().success();
+    }
+}
+
+#[test]
+fn tasks_lists_the_gridworld_and_its_parameters() {
+    vcp()
+        .arg("tasks")
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("gridworld").and(predicate::str::contains("slip")));
+    let out = vcp().args(["tasks", "--json"]).assert().success();
+    let parsed: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
+    assert_eq!(parsed[0]["name"], "gridworld");
+}
+
+#[test]
+fn run_learns_the_example_and_writes_its_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(&out)
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("success 100.0%"));
+    for file in [
+        "job.toml",
+        "model.json",
+        "q_table.csv",
+        "policy.txt",
+        "learning_curve.csv",
+        "report.json",
+        "report.txt",
+    ] {
+        assert!(out.join(file).is_file(), "{file} is missing");
+    }
+    let report = read_json(&out.join("report.json"));
+    assert_eq!(report["evaluation"]["success_rate"], 1.0);
+    let ratio = report["steps_ratio_to_optimal_policy"].as_f64().unwrap();
+    assert!(ratio < 1.1, "learned policy is far from optimal: {ratio}");
+    let curve = std::fs::read_to_string(out.join("learning_curve.csv")).unwrap();
+    assert_eq!(
+        curve.lines().count(),
+        2001,
+        "one line per training episode plus a header"
+    );
+}
+
+#[test]
+fn a_job_gives_the_same_model_on_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut models = Vec::new();
+    for threads in ["1", "3"] {
+        let out = dir.path().join(threads);
+        vcp()
+            .args(["run", "--quiet", "--threads", threads, "--out"])
+            .arg(&out)
+            .arg(example("gridworld-q-learning.toml"))
+            .assert()
+            .success();
+        let report = read_json(&out.join("report.json"));
+        models.push((
+            std::fs::read(out.join("model.json")).unwrap(),
+            report["evaluation"].clone(),
+        ));
+    }
+    assert!(
+        models[0] == models[1],
+        "model or evaluation differs between thread counts"
+    );
+}
+
+#[test]
+fn a_misspelt_key_is_refused_with_exit_code_2_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(example("gridworld-q-learning.toml"))
+        .unwrap()
+        .replace("epsilon_final", "epsilon_finale");
+    let job = dir.path().join("typo.toml");
+    std::fs::write(&job, text).unwrap();
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(dir.path().join("out"))
+        .arg(&job)
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("typo.toml")
+                .and(predicate::str::contains("epsilon_finale"))
+                .and(predicate::str::contains("panicked").not()),
+        );
+    assert!(
+        !dir.path().join("out").exists(),
+        "nothing is written for a refused job"
+    );
+}
+
+#[test]
+fn a_missing_job_file_is_exit_code_2() {
+    vcp()
+        .args(["run", "no/such/job.toml"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("no/such/job.toml"));
+}
+
+#[test]
+fn an_earlier_run_is_never_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("model.json"), "precious").unwrap();
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(&out)
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("already holds files"));
+    assert_eq!(
+        std::fs::read_to_string(out.join("model.json")).unwrap(),
+        "precious"
+    );
+}

@@ -1,0 +1,95 @@
+//! Tasks and executors: how the learning loops hand out their heavy steps.
+//!
+//! A [`Task`] is a pure function of its inputs, its parameters and a seed derived from its
+//! identity (see [`crate::seed`]): running it twice, anywhere, gives the same output. The learning
+//! loops never call rayon or the network: they build a batch of tasks, give it to an
+//! [`Executor`], and read the outputs back **in task order**.
+//!
+//! Two executors share this contract: [`LocalExecutor`] (a rayon pool in this process) and the
+//! cluster executor of the coordinator, which sends the [`EncodedTask`] form of each task to
+//! workers. Same loop code, same results, whatever ran the tasks.
+
+mod local;
+mod wire;
+
+pub use local::LocalExecutor;
+pub use wire::{EncodedTask, TASK_FORMAT_VERSION, decode_output, decode_task, encode_output};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::fmt;
+
+/// A unit of heavy work: pure, seeded, serialisable.
+///
+/// Implementations carry everything they read (or the content hashes of it) and the seed they
+/// draw from; `run` must not read clocks, globals or shared random state.
+pub trait Task: Serialize + DeserializeOwned + Send + Sync {
+    /// The stable name of this kind of task on the wire, e.g. `"eval-episodes"`.
+    const KIND: &'static str;
+    /// What the task computes.
+    type Output: Serialize + DeserializeOwned + Send;
+    /// The task's identity within its job, e.g. `eval/episodes-0-49`; used in errors and logs.
+    fn id(&self) -> TaskId;
+    /// Computes the output.
+    fn run(&self) -> Result<Self::Output, TaskError>;
+}
+
+/// Runs batches of tasks and returns their outputs in task order.
+pub trait Executor: Send + Sync {
+    /// Runs every task of `batch`; output `i` belongs to task `i`. If any task fails, the error
+    /// of the first failing task (in batch order) is returned.
+    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError>;
+
+    /// How many tasks this executor runs at once (used to size batches).
+    fn parallelism(&self) -> usize;
+}
+
+/// A task's identity within its job, as a `/`-separated path.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
+pub struct TaskId(pub String);
+
+impl fmt::Display for TaskId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Why one task could not produce its output.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, serde::Deserialize)]
+pub enum TaskError {
+    /// The task's parameters or inputs are unusable (a user or caller error).
+    #[error("invalid task input: {0}")]
+    InvalidInput(String),
+    /// The computation itself failed.
+    #[error("{0}")]
+    Failed(String),
+}
+
+/// Why a batch could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    /// A task of the batch failed.
+    #[error("task {id} ({kind}) failed: {source}")]
+    Task {
+        /// The failing task's identity.
+        id: TaskId,
+        /// Its kind.
+        kind: &'static str,
+        /// What went wrong.
+        source: TaskError,
+    },
+    /// A task or output could not be encoded or decoded.
+    #[error("task {kind}: {message}")]
+    Codec {
+        /// The task kind.
+        kind: String,
+        /// What was wrong with the bytes.
+        message: String,
+    },
+    /// The executor itself could not be set up or reached.
+    #[error("executor unavailable: {0}")]
+    Unavailable(String),
+}
+
+#[cfg(test)]
+mod tests;

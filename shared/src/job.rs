@@ -1,0 +1,171 @@
+//! Job files: TOML parsed into typed structs, with errors that name the file, the key and
+//! what was expected.
+//!
+//! Every job file has a `name`, a `kind` and a `seed`; the rest depends on the kind. Unknown
+//! keys are refused (a misspelt key would otherwise silently fall back to a default).
+
+use crate::env::{EvaluationParams, TaskSpec};
+use crate::rl::QLearningParams;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The kinds of job vcp runs, as written in `kind = "..."`.
+pub const JOB_KINDS: &[&str] = &["q-learning"];
+
+/// A job file that could not be used. Its `Display` names the file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    /// The file could not be read.
+    #[error("cannot read job file {path}: {source}")]
+    Read {
+        /// The job file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key or a value of the wrong type.
+    #[error("job file {path} is invalid: {message}")]
+    Parse {
+        /// The job file.
+        path: PathBuf,
+        /// The parser's account, naming the key and what was expected.
+        message: String,
+    },
+    /// A value is out of range or inconsistent.
+    #[error("job file {path}: `{key}` is invalid: expected {expected}")]
+    Invalid {
+        /// The job file.
+        path: PathBuf,
+        /// The dotted key.
+        key: String,
+        /// What would have been accepted.
+        expected: String,
+    },
+}
+
+/// A tabular Q-learning job: `kind = "q-learning"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QLearningJob {
+    /// Name of the job (used for the output directory).
+    pub name: String,
+    /// Always `"q-learning"`.
+    pub kind: String,
+    /// The job's root seed: every random choice derives from it.
+    pub seed: u64,
+    /// The task to learn.
+    pub task: TaskSpec,
+    /// Learner parameters.
+    #[serde(default)]
+    pub q_learning: QLearningParams,
+    /// Evaluation of the learned policy.
+    #[serde(default)]
+    pub evaluation: EvaluationParams,
+}
+
+/// A parsed and validated job.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Job {
+    /// Tabular Q-learning.
+    QLearning(QLearningJob),
+}
+
+impl Job {
+    /// The job's name.
+    pub fn name(&self) -> &str {
+        match self {
+            Job::QLearning(j) => &j.name,
+        }
+    }
+
+    /// The job's kind.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Job::QLearning(_) => "q-learning",
+        }
+    }
+}
+
+#[derive(Deserialize)]
+struct Header {
+    kind: Option<toml::Value>,
+}
+
+/// Reads, parses and validates a job file; files it names are read relative to its folder.
+pub fn load_job(path: &Path) -> Result<Job, JobError> {
+    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    parse_job(&text, path, base)
+}
+
+/// Parses and validates job text; `path` is only used in messages, `base` to resolve files.
+pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> {
+    let parse_error = |message: String| JobError::Parse {
+        path: path.to_owned(),
+        message,
+    };
+    let invalid = |key: String, expected: String| JobError::Invalid {
+        path: path.to_owned(),
+        key,
+        expected,
+    };
+    let header: Header = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+    let kind = match header.kind {
+        None => return Err(invalid("kind".into(), format!("one of {JOB_KINDS:?}"))),
+        Some(toml::Value::String(kind)) => kind,
+        Some(other) => {
+            return Err(invalid(
+                "kind".into(),
+                format!(
+                    "a string, one of {JOB_KINDS:?}, but found {}",
+                    other.type_str()
+                ),
+            ));
+        }
+    };
+    match kind.as_str() {
+        "q-learning" => {
+            let mut job: QLearningJob =
+                toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+            job.task
+                .resolve_files(base)
+                .map_err(|(key, expected)| invalid(key, expected))?;
+            job.task
+                .validate()
+                .map_err(|(key, expected)| invalid(key, expected))?;
+            job.q_learning
+                .validate()
+                .map_err(|(key, expected)| invalid(format!("q_learning.{key}"), expected))?;
+            job.evaluation
+                .validate()
+                .map_err(|(key, expected)| invalid(format!("evaluation.{key}"), expected))?;
+            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
+            Ok(Job::QLearning(job))
+        }
+        other => Err(invalid(
+            "kind".into(),
+            format!("one of {JOB_KINDS:?}, but found {other:?}"),
+        )),
+    }
+}
+
+/// Job names become directory names: keep them portable.
+fn validate_name(name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= 100
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && !name.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(
+            "1 to 100 characters among letters, digits, '-', '_' and '.', not starting with '.'"
+                .into(),
+        )
+    }
+}

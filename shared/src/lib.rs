@@ -1,0 +1,16 @@
+//! vcp's core library: everything vcp computes, with no networking.
+//!
+//! One home per concept of the thesis "Closed-Loop Learning of Visual Control Policies":
+//! [`rl`] (finite MDPs, value and policy iteration, Q-learning), [`env`] (the Gymnasium-shaped
+//! environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`] (visual features),
+//! [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation) and [`job`] (typed job
+//! files).
+#![deny(missing_docs)]
+
+pub mod env;
+pub mod exec;
+pub mod job;
+pub mod rl;
+pub mod seed;
+pub mod trees;
+pub mod vision;

@@ -1,0 +1,1 @@
+//! Extremely randomized trees (Geurts, Ernst & Wehenkel 2006).

@@ -1,0 +1,1 @@
+//! Visual features: scale space, interest points, local descriptors and presence tests.

@@ -1,0 +1,129 @@
+//! Job files: every mistake a user can make is refused with a message naming the file and key.
+
+use std::path::Path;
+use vcp_shared::job::{Job, JobError, parse_job};
+
+const GOOD: &str = r#"
+name = "maze"
+kind = "q-learning"
+seed = 7
+
+[task.gridworld]
+layout = """
+#####
+#S.G#
+#####
+"""
+
+[q_learning]
+episodes = 50
+discount = 0.9
+
+[evaluation]
+episodes = 10
+"#;
+
+fn parse(text: &str) -> Result<Job, JobError> {
+    parse_job(text, Path::new("jobs/maze.toml"), Path::new("."))
+}
+
+#[test]
+fn a_good_job_parses_with_defaults() {
+    let Job::QLearning(job) = parse(GOOD).unwrap();
+    assert_eq!(job.name, "maze");
+    assert_eq!(job.q_learning.episodes, 50);
+    assert_eq!(
+        job.q_learning.max_steps, 200,
+        "unset keys take their defaults"
+    );
+    assert_eq!(job.evaluation.episodes, 10);
+}
+
+#[test]
+fn a_misspelt_key_is_refused_by_name() {
+    let text = GOOD.replace("discount = 0.9", "discont = 0.9");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("jobs/maze.toml"), "{message}");
+    assert!(message.contains("discont"), "{message}");
+    assert!(
+        message.contains("discount"),
+        "the message lists the expected keys: {message}"
+    );
+}
+
+#[test]
+fn a_wrong_type_is_refused_with_what_was_expected() {
+    let text = GOOD.replace("episodes = 50", "episodes = \"many\"");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("episodes"), "{message}");
+    assert!(message.contains("expected u64"), "{message}");
+}
+
+#[test]
+fn out_of_range_values_name_the_dotted_key() {
+    let text = GOOD.replace("discount = 0.9", "discount = 1.5");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("`q_learning.discount`"), "{message}");
+    assert!(message.contains("[0, 1)"), "{message}");
+    let text = GOOD.replace("[evaluation]\nepisodes = 10", "[evaluation]\nepisodes = 0");
+    assert!(
+        parse(&text)
+            .unwrap_err()
+            .to_string()
+            .contains("`evaluation.episodes`")
+    );
+}
+
+#[test]
+fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
+    let message = parse(&GOOD.replace("q-learning", "q-lerning"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("`kind`") && message.contains("q-learning"),
+        "{message}"
+    );
+    let message = parse(&GOOD.replace("task.gridworld", "task.gridwrld"))
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("gridwrld"), "{message}");
+    let message = parse(&GOOD.replace("#S.G#", "#S.?#"))
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("`task.gridworld.layout`"), "{message}");
+    assert!(message.contains("'?'"), "{message}");
+    let message = parse(&GOOD.replace("kind = \"q-learning\"\n", ""))
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("`kind`"), "{message}");
+}
+
+#[test]
+fn layout_files_are_read_relative_to_the_job_and_missing_ones_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("maze.txt"), "#####\n#S.G#\n#####\n").unwrap();
+    let text = GOOD.replace(
+        "layout = \"\"\"\n#####\n#S.G#\n#####\n\"\"\"",
+        "layout_file = \"maze.txt\"",
+    );
+    let Job::QLearning(job) = parse_job(&text, &dir.path().join("job.toml"), dir.path()).unwrap();
+    let vcp_shared::env::TaskSpec::Gridworld(grid) = job.task;
+    assert!(grid.layout.contains("#S.G#"));
+
+    let missing = text.replace("maze.txt", "nowhere.txt");
+    let message = parse_job(&missing, &dir.path().join("job.toml"), dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("layout_file") && message.contains("nowhere.txt"),
+        "{message}"
+    );
+}
+
+#[test]
+fn a_missing_job_file_is_named() {
+    let message = vcp_shared::job::load_job(Path::new("no/such/job.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("no/such/job.toml"), "{message}");
+}

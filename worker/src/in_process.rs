@@ -1,0 +1,82 @@
+//! An executor that runs tasks the way a remote worker does, on local threads.
+
+use super::Executor;
+use crate::registry::{TaskRegistry, run_assignment};
+use prost::Message;
+use rayon::prelude::*;
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
+use vcp_shared::exec::{EncodedTask, ExecError, Task, TaskError, decode_output};
+
+/// Encodes each task as a [`TaskAssignment`], passes it as bytes through the registry and
+/// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network. A job
+/// run this way proves that each of its tasks survives the wire.
+pub struct InProcessExecutor {
+    registry: TaskRegistry,
+    job_id: String,
+    pool: rayon::ThreadPool,
+}
+
+impl InProcessExecutor {
+    /// `threads` worker threads (0: one per core) running tasks of `job_id`.
+    pub fn new(job_id: impl Into<String>, threads: usize) -> Result<Self, ExecError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("vcp-worker-{i}"))
+            .build()
+            .map_err(|e| ExecError::Unavailable(format!("cannot start {threads} threads: {e}")))?;
+        Ok(InProcessExecutor {
+            registry: TaskRegistry::with_builtin_tasks(),
+            job_id: job_id.into(),
+            pool,
+        })
+    }
+
+    fn run_one<T: Task>(&self, task: &T) -> Result<T::Output, ExecError> {
+        let encoded = EncodedTask::encode(task)?;
+        let assignment = TaskAssignment {
+            protocol_version: PROTOCOL_VERSION,
+            job_id: self.job_id.clone(),
+            task_id: encoded.id.0.clone(),
+            kind: encoded.kind,
+            format_version: encoded.format_version,
+            payload: encoded.payload,
+        };
+        let codec = |message: String| ExecError::Codec {
+            kind: T::KIND.to_owned(),
+            message,
+        };
+        let on_the_wire = assignment.encode_to_vec();
+        let received = TaskAssignment::decode(on_the_wire.as_slice())
+            .map_err(|e| codec(format!("assignment does not decode: {e}")))?;
+        let reply = run_assignment(&self.registry, &received).encode_to_vec();
+        let result = TaskResult::decode(reply.as_slice())
+            .map_err(|e| codec(format!("result does not decode: {e}")))?;
+        match result.outcome {
+            Some(Outcome::Output(bytes)) => decode_output::<T>(&bytes),
+            Some(Outcome::Failure(failure)) => Err(ExecError::Task {
+                id: task.id(),
+                kind: T::KIND,
+                source: if failure.permanent {
+                    TaskError::InvalidInput(failure.message)
+                } else {
+                    TaskError::Failed(failure.message)
+                },
+            }),
+            None => Err(codec("result has no outcome".into())),
+        }
+    }
+}
+
+impl Executor for InProcessExecutor {
+    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
+        let results: Vec<Result<T::Output, ExecError>> = self
+            .pool
+            .install(|| batch.par_iter().map(|task| self.run_one(task)).collect());
+        results.into_iter().collect()
+    }
+
+    fn parallelism(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+}

@@ -1,0 +1,17 @@
+//! vcp's task execution: decodes tasks that arrive as bytes, runs them with `vcp-shared`, and
+//! encodes their results.
+//!
+//! - [`TaskRegistry`]: task kind → decoder and runner, holding every kind `vcp-shared` defines.
+//! - [`run_assignment`]: one [`TaskAssignment`] in, one [`TaskResult`] out; never panics on bad
+//!   bytes, and says whether a failure is worth retrying.
+//! - [`InProcessExecutor`]: an [`Executor`] that sends every task through the wire format and
+//!   the registry on local threads: the code path of a remote worker, without the network.
+
+mod in_process;
+mod registry;
+
+pub use in_process::InProcessExecutor;
+pub use registry::{TaskRegistry, run_assignment};
+pub use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult};
+
+use vcp_shared::exec::Executor;

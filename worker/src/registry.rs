@@ -1,0 +1,114 @@
+//! Task kinds known to this worker, and the execution of one assignment.
+
+use std::collections::BTreeMap;
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult, task_result::Outcome};
+use vcp_shared::exec::{
+    EncodedTask, ExecError, Task, TaskError, TaskId, decode_task, encode_output,
+};
+
+/// Why a task failed on a worker: the message, and whether a retry could help.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Failure {
+    /// What went wrong.
+    pub message: String,
+    /// The input itself is unusable: retrying elsewhere gives the same failure.
+    pub permanent: bool,
+}
+
+type Runner = fn(&EncodedTask) -> Result<Vec<u8>, Failure>;
+
+fn run_typed<T: Task>(encoded: &EncodedTask) -> Result<Vec<u8>, Failure> {
+    let task: T = decode_task(encoded).map_err(|e| Failure {
+        message: e.to_string(),
+        permanent: true,
+    })?;
+    let output = task.run().map_err(|e| Failure {
+        permanent: matches!(e, TaskError::InvalidInput(_)),
+        message: e.to_string(),
+    })?;
+    encode_output::<T>(&output).map_err(|e: ExecError| Failure {
+        message: e.to_string(),
+        permanent: true,
+    })
+}
+
+/// Task kind → runner.
+#[derive(Clone)]
+pub struct TaskRegistry {
+    runners: BTreeMap<&'static str, Runner>,
+}
+
+impl TaskRegistry {
+    /// An empty registry.
+    pub fn empty() -> Self {
+        TaskRegistry {
+            runners: BTreeMap::new(),
+        }
+    }
+
+    /// Every task kind defined by `vcp-shared`.
+    pub fn with_builtin_tasks() -> Self {
+        let mut registry = Self::empty();
+        registry.register::<vcp_shared::env::EvalEpisodes>();
+        registry
+    }
+
+    /// Adds (or replaces) the runner of `T::KIND`.
+    pub fn register<T: Task>(&mut self) {
+        self.runners.insert(T::KIND, run_typed::<T>);
+    }
+
+    /// The kinds this registry runs.
+    pub fn kinds(&self) -> impl Iterator<Item = &'static str> + '_ {
+        self.runners.keys().copied()
+    }
+
+    /// Runs one encoded task.
+    pub fn run(&self, task: &EncodedTask) -> Result<Vec<u8>, Failure> {
+        match self.runners.get(task.kind.as_str()) {
+            Some(runner) => runner(task),
+            None => Err(Failure {
+                message: format!(
+                    "unknown task kind {:?} (this worker runs {:?})",
+                    task.kind,
+                    self.kinds().collect::<Vec<_>>()
+                ),
+                permanent: true,
+            }),
+        }
+    }
+}
+
+/// Runs one assignment and packages its outcome; a wrong protocol version is a failure.
+pub fn run_assignment(registry: &TaskRegistry, assignment: &TaskAssignment) -> TaskResult {
+    let outcome = if assignment.protocol_version != PROTOCOL_VERSION {
+        Outcome::Failure(TaskFailure {
+            message: format!(
+                "protocol version {} is not supported (this worker speaks {PROTOCOL_VERSION})",
+                assignment.protocol_version
+            ),
+            permanent: true,
+        })
+    } else {
+        let encoded = EncodedTask {
+            kind: assignment.kind.clone(),
+            id: TaskId(assignment.task_id.clone()),
+            format_version: assignment.format_version,
+            payload: assignment.payload.clone(),
+        };
+        match registry.run(&encoded) {
+            Ok(output) => Outcome::Output(output),
+            Err(failure) => Outcome::Failure(TaskFailure {
+                message: failure.message,
+                permanent: failure.permanent,
+            }),
+        }
+    };
+    TaskResult {
+        protocol_version: PROTOCOL_VERSION,
+        job_id: assignment.job_id.clone(),
+        task_id: assignment.task_id.clone(),
+        outcome: Some(outcome),
+    }
+}

@@ -1,0 +1,91 @@
+//! The worker's path gives exactly what running the tasks in place gives, and refuses bad input.
+
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::{TaskAssignment, task_result::Outcome};
+use vcp_shared::env::{EvalEpisodes, EvaluationParams, GridworldParams, TabularPolicy, TaskSpec};
+use vcp_shared::exec::{EncodedTask, ExecError, Executor, LocalExecutor};
+use vcp_shared::seed::Seed;
+use vcp_worker::{InProcessExecutor, TaskRegistry, run_assignment};
+
+fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
+    let spec = TaskSpec::Gridworld(GridworldParams {
+        layout: layout.into(),
+        slip: 0.2,
+        ..GridworldParams::default()
+    });
+    let policy = TabularPolicy {
+        actions: vec![Some(1); 3],
+    };
+    let params = EvaluationParams {
+        episodes: 20,
+        max_steps: 30,
+    };
+    EvalEpisodes::batch(&spec, &policy, &params, Seed(5), 3)
+}
+
+#[test]
+fn in_process_workers_match_the_local_executor() {
+    let layout = "#####\n#S.G#\n#####";
+    let local = LocalExecutor::new(1)
+        .unwrap()
+        .run(eval_tasks(layout))
+        .unwrap();
+    let wired = InProcessExecutor::new("job-1", 4)
+        .unwrap()
+        .run(eval_tasks(layout))
+        .unwrap();
+    assert_eq!(local, wired);
+}
+
+#[test]
+fn task_failures_come_back_with_their_message() {
+    let err = InProcessExecutor::new("job-1", 2)
+        .unwrap()
+        .run(eval_tasks("#S#"))
+        .unwrap_err();
+    match err {
+        ExecError::Task { kind, source, .. } => {
+            assert_eq!(kind, "eval-episodes");
+            assert!(source.to_string().contains("goal"), "{source}");
+        }
+        other => panic!("unexpected {other}"),
+    }
+}
+
+#[test]
+fn bad_assignments_are_refused_not_panicked_on() {
+    let registry = TaskRegistry::with_builtin_tasks();
+    let encoded = EncodedTask::encode(&eval_tasks("#S.G#")[0]).unwrap();
+    let good = TaskAssignment {
+        protocol_version: PROTOCOL_VERSION,
+        job_id: "j".into(),
+        task_id: encoded.id.0.clone(),
+        kind: encoded.kind.clone(),
+        format_version: encoded.format_version,
+        payload: encoded.payload.clone(),
+    };
+    assert!(matches!(
+        run_assignment(&registry, &good).outcome,
+        Some(Outcome::Output(_))
+    ));
+    let failure = |assignment: TaskAssignment| match run_assignment(&registry, &assignment).outcome
+    {
+        Some(Outcome::Failure(f)) => f,
+        other => panic!("expected a failure, got {other:?}"),
+    };
+    let wrong_version = failure(TaskAssignment {
+        protocol_version: 99,
+        ..good.clone()
+    });
+    assert!(wrong_version.message.contains("protocol version 99") && wrong_version.permanent);
+    let unknown = failure(TaskAssignment {
+        kind: "mine-bitcoin".into(),
+        ..good.clone()
+    });
+    assert!(unknown.message.contains("mine-bitcoin"));
+    let garbage = failure(TaskAssignment {
+        payload: vec![0xff; 3],
+        ..good
+    });
+    assert!(garbage.message.contains("malformed"), "{}", garbage.message);
+}
