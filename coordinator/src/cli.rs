@@ -20,6 +20,30 @@ pub enum Command {
     Run(RunArgs),
     /// List the built-in tasks and their parameters.
     Tasks(TasksArgs),
+    /// Write sample observations and maps of a job's task, to check what the agent will see.
+    Render(RenderArgs),
+    /// Detect an image's local features: print the keypoint count, draw them with -o.
+    Features(FeaturesArgs),
+    /// Print the action a learned model chooses for an image.
+    Act(ActArgs),
+    /// Re-evaluate a learned model on a job's task.
+    Eval(EvalArgs),
+    /// Run a coordinator: the cluster's jobs, task queue and artefacts.
+    Coordinator(crate::cluster_cli::CoordinatorArgs),
+    /// Run a worker: pull tasks from a coordinator and run them.
+    Worker(crate::cluster_cli::WorkerArgs),
+    /// Submit a job to a coordinator; prints its id.
+    Submit(crate::cluster_cli::SubmitArgs),
+    /// Show jobs on a coordinator (a table, or --json).
+    Status(crate::cluster_cli::StatusArgs),
+    /// Follow a job until it finishes.
+    Watch(crate::cluster_cli::JobArgs),
+    /// Cancel a job: its tasks stop everywhere.
+    Cancel(crate::cluster_cli::JobArgs),
+    /// Download a finished job's files (model, report, plots) to a directory.
+    Result(crate::cluster_cli::ResultArgs),
+    /// List the workers of a coordinator with their load and last heartbeat.
+    Workers(crate::cluster_cli::WorkersArgs),
 }
 
 /// `vcp run`.
@@ -44,4 +68,75 @@ pub struct TasksArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `vcp render`.
+#[derive(Debug, clap::Args)]
+pub struct RenderArgs {
+    /// The job file whose `[task.*]` section is shown (any kind).
+    pub job: PathBuf,
+    /// Output directory (created; must be new or empty).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Random-walk episodes to sample observations from.
+    #[arg(long, default_value_t = 3)]
+    pub episodes: usize,
+    /// Steps per random-walk episode.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Seed of the random walks.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// `vcp act`.
+#[derive(Debug, clap::Args)]
+pub struct ActArgs {
+    /// The model: a run directory or its `model.json`.
+    pub model: PathBuf,
+    /// The image (PNG or JPEG).
+    pub image: PathBuf,
+    /// Also print the visual class and the Q-value of every action.
+    #[arg(long, short)]
+    pub verbose: bool,
+}
+
+/// `vcp eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The model: a run directory or its `model.json`.
+    pub model: PathBuf,
+    /// The job file whose task (and `[evaluation]` section) to evaluate on.
+    pub job: PathBuf,
+    /// Episodes (default: the job's `[evaluation] episodes`).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Seed of the evaluation episodes (default: the job's seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `vcp features`.
+#[derive(Debug, clap::Args)]
+pub struct FeaturesArgs {
+    /// The image (PNG or JPEG).
+    pub image: PathBuf,
+    /// Write the image with its keypoints drawn (circles at their scale, a tick for orientation).
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// Interest point detector: "dog" or "harris".
+    #[arg(long, default_value = "dog")]
+    pub detector: String,
+    /// Local descriptor: "sift" or "jet".
+    #[arg(long, default_value = "sift")]
+    pub descriptor: String,
+    /// Keep at most this many keypoints, the strongest first (0: all).
+    #[arg(long, default_value_t = 300)]
+    pub max_keypoints: usize,
 }

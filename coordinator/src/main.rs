@@ -4,8 +4,11 @@
 //! user's bad input (job files, flags, paths), 1 for anything else.
 
 mod cli;
+mod cluster;
+mod cluster_cli;
 mod commands;
 mod drivers;
+mod job_spec;
 mod run_dir;
 
 use clap::Parser;

@@ -6,11 +6,12 @@
 
 use crate::env::{EvaluationParams, TaskSpec};
 use crate::rl::QLearningParams;
+use crate::rlvc::RlvcParams;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The kinds of job vcp runs, as written in `kind = "..."`.
-pub const JOB_KINDS: &[&str] = &["q-learning"];
+pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc"];
 
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
@@ -63,11 +64,34 @@ pub struct QLearningJob {
     pub evaluation: EvaluationParams,
 }
 
+/// An RLVC job: `kind = "rlvc"`, learning a percept classifier and a policy from images or
+/// binary percepts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlvcJob {
+    /// Name of the job (used for the output directory).
+    pub name: String,
+    /// Always `"rlvc"`.
+    pub kind: String,
+    /// The job's root seed: every random choice derives from it.
+    pub seed: u64,
+    /// The task to learn.
+    pub task: TaskSpec,
+    /// Learner parameters.
+    #[serde(default)]
+    pub rlvc: RlvcParams,
+    /// Evaluation of the learned policy.
+    #[serde(default)]
+    pub evaluation: EvaluationParams,
+}
+
 /// A parsed and validated job.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Job {
     /// Tabular Q-learning.
     QLearning(QLearningJob),
+    /// RLVC.
+    Rlvc(RlvcJob),
 }
 
 impl Job {
@@ -75,6 +99,7 @@ impl Job {
     pub fn name(&self) -> &str {
         match self {
             Job::QLearning(j) => &j.name,
+            Job::Rlvc(j) => &j.name,
         }
     }
 
@@ -82,6 +107,7 @@ impl Job {
     pub fn kind(&self) -> &'static str {
         match self {
             Job::QLearning(_) => "q-learning",
+            Job::Rlvc(_) => "rlvc",
         }
     }
 }
@@ -142,14 +168,92 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
             job.evaluation
                 .validate()
                 .map_err(|(key, expected)| invalid(format!("evaluation.{key}"), expected))?;
+            if !matches!(job.task, TaskSpec::Gridworld(_)) {
+                return Err(invalid(
+                    "task".into(),
+                    format!(
+                        "a task with discrete observations (gridworld) for tabular Q-learning; \
+                         {} perceives images or vectors",
+                        job.task.name()
+                    ),
+                ));
+            }
             validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
             Ok(Job::QLearning(job))
+        }
+        "rlvc" => {
+            let mut job: RlvcJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+            job.task
+                .resolve_files(base)
+                .map_err(|(key, expected)| invalid(key, expected))?;
+            job.task
+                .validate()
+                .map_err(|(key, expected)| invalid(key, expected))?;
+            job.rlvc
+                .validate()
+                .map_err(|(key, expected)| invalid(format!("rlvc.{key}"), expected))?;
+            job.evaluation
+                .validate()
+                .map_err(|(key, expected)| invalid(format!("evaluation.{key}"), expected))?;
+            let perceivable = match &job.task {
+                TaskSpec::BinaryGridworld(_)
+                | TaskSpec::VisualGridworld(_)
+                | TaskSpec::Navigation(_)
+                | TaskSpec::Campus(_) => true,
+                TaskSpec::CarOnTheHill(p) => p.observation == crate::env::CarObservation::Image,
+                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_) => false,
+            };
+            if !perceivable {
+                return Err(invalid(
+                    "task".into(),
+                    format!(
+                        "a task with discrete actions and image or binary percepts for RLVC; {} is not one \
+                         (gridworld: use q-learning; continuous-navigation: use rljc; car-on-the-hill: observation = \"image\")",
+                        job.task.name()
+                    ),
+                ));
+            }
+            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
+            Ok(Job::Rlvc(job))
         }
         other => Err(invalid(
             "kind".into(),
             format!("one of {JOB_KINDS:?}, but found {other:?}"),
         )),
     }
+}
+
+#[derive(Deserialize)]
+struct TaskOnly {
+    task: Option<TaskSpec>,
+}
+
+/// Reads only the `[task.*]` section of a job file (any kind), resolved and validated: what
+/// `vcp render` needs to show a task.
+pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
+    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let invalid = |key: String, expected: String| JobError::Invalid {
+        path: path.to_owned(),
+        key,
+        expected,
+    };
+    let only: TaskOnly = toml::from_str(&text).map_err(|e| JobError::Parse {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
+    let mut task = only.task.ok_or_else(|| {
+        invalid(
+            "task".into(),
+            "a [task.<name>] section (`vcp tasks` lists the names)".into(),
+        )
+    })?;
+    task.resolve_files(base).map_err(|(k, e)| invalid(k, e))?;
+    task.validate().map_err(|(k, e)| invalid(k, e))?;
+    Ok(task)
 }
 
 /// Job names become directory names: keep them portable.

@@ -3,14 +3,18 @@
 //! One home per concept of the thesis "Closed-Loop Learning of Visual Control Policies":
 //! [`rl`] (finite MDPs, value and policy iteration, Q-learning), [`env`] (the Gymnasium-shaped
 //! environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`] (visual features),
-//! [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation) and [`job`] (typed job
+//! [`rlvc`] (Reinforcement Learning of Visual Classes), [`data`] (interaction databases),
+//! [`policy`] (learned policies of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation) and [`job`] (typed job
 //! files).
 #![deny(missing_docs)]
 
+pub mod data;
 pub mod env;
 pub mod exec;
 pub mod job;
+pub mod policy;
 pub mod rl;
+pub mod rlvc;
 pub mod seed;
 pub mod trees;
 pub mod vision;

@@ -29,7 +29,9 @@ fn parse(text: &str) -> Result<Job, JobError> {
 
 #[test]
 fn a_good_job_parses_with_defaults() {
-    let Job::QLearning(job) = parse(GOOD).unwrap();
+    let Job::QLearning(job) = parse(GOOD).unwrap() else {
+        panic!("a q-learning job")
+    };
     assert_eq!(job.name, "maze");
     assert_eq!(job.q_learning.episodes, 50);
     assert_eq!(
@@ -106,8 +108,13 @@ fn layout_files_are_read_relative_to_the_job_and_missing_ones_are_named() {
         "layout = \"\"\"\n#####\n#S.G#\n#####\n\"\"\"",
         "layout_file = \"maze.txt\"",
     );
-    let Job::QLearning(job) = parse_job(&text, &dir.path().join("job.toml"), dir.path()).unwrap();
-    let vcp_shared::env::TaskSpec::Gridworld(grid) = job.task;
+    let Job::QLearning(job) = parse_job(&text, &dir.path().join("job.toml"), dir.path()).unwrap()
+    else {
+        panic!("a q-learning job")
+    };
+    let vcp_shared::env::TaskSpec::Gridworld(grid) = job.task else {
+        panic!("a gridworld")
+    };
     assert!(grid.layout.contains("#S.G#"));
 
     let missing = text.replace("maze.txt", "nowhere.txt");

@@ -41,6 +41,8 @@ impl InProcessExecutor {
             kind: encoded.kind,
             format_version: encoded.format_version,
             payload: encoded.payload,
+            // Results are not looked up by hash in process, so none is computed.
+            task_hash: Vec::new(),
         };
         let codec = |message: String| ExecError::Codec {
             kind: T::KIND.to_owned(),

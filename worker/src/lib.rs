@@ -6,12 +6,16 @@
 //!   bytes, and says whether a failure is worth retrying.
 //! - [`InProcessExecutor`]: an [`Executor`] that sends every task through the wire format and
 //!   the registry on local threads: the code path of a remote worker, without the network.
+//! - [`run_worker`]: the remote worker of `vcp worker`: registers with a coordinator, pulls
+//!   leased tasks, runs them and reports their results.
 
 mod in_process;
 mod registry;
+mod remote;
 
 pub use in_process::InProcessExecutor;
 pub use registry::{TaskRegistry, run_assignment};
+pub use remote::{WorkerError, WorkerOptions, run_worker};
 pub use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult};
 
 use vcp_shared::exec::Executor;

@@ -51,6 +51,11 @@ impl TaskRegistry {
     pub fn with_builtin_tasks() -> Self {
         let mut registry = Self::empty();
         registry.register::<vcp_shared::env::EvalEpisodes>();
+        registry.register::<vcp_shared::rlvc::ScoreCandidates>();
+        registry.register::<vcp_shared::rlvc::ExtractFeatures>();
+        registry.register::<vcp_shared::trees::TreeTask>();
+        registry.register::<vcp_shared::trees::TreeTopTask>();
+        registry.register::<vcp_shared::trees::SubtreeTask>();
         registry
     }
 
@@ -110,5 +115,6 @@ pub fn run_assignment(registry: &TaskRegistry, assignment: &TaskAssignment) -> T
         job_id: assignment.job_id.clone(),
         task_id: assignment.task_id.clone(),
         outcome: Some(outcome),
+        task_hash: assignment.task_hash.clone(),
     }
 }

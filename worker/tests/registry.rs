@@ -20,7 +20,13 @@ fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
         episodes: 20,
         max_steps: 30,
     };
-    EvalEpisodes::batch(&spec, &policy, &params, Seed(5), 3)
+    EvalEpisodes::batch(
+        &spec,
+        &vcp_shared::policy::Policy::Tabular(policy.clone()),
+        &params,
+        Seed(5),
+        3,
+    )
 }
 
 #[test]
@@ -63,7 +69,13 @@ fn bad_assignments_are_refused_not_panicked_on() {
         kind: encoded.kind.clone(),
         format_version: encoded.format_version,
         payload: encoded.payload.clone(),
+        task_hash: vec![7; 32],
     };
+    assert_eq!(
+        run_assignment(&registry, &good).task_hash,
+        vec![7; 32],
+        "a result names the task it answers"
+    );
     assert!(matches!(
         run_assignment(&registry, &good).outcome,
         Some(Outcome::Output(_))
@@ -88,4 +100,18 @@ fn bad_assignments_are_refused_not_panicked_on() {
         ..good
     });
     assert!(garbage.message.contains("malformed"), "{}", garbage.message);
+}
+
+#[test]
+fn the_registry_runs_the_extra_trees_tasks() {
+    let registry = TaskRegistry::with_builtin_tasks();
+    let kinds: Vec<&str> = registry.kinds().collect();
+    for kind in [
+        "eval-episodes",
+        "extra-trees-tree",
+        "extra-trees-top",
+        "extra-trees-subtree",
+    ] {
+        assert!(kinds.contains(&kind), "{kind} is missing from {kinds:?}");
+    }
 }

@@ -1,7 +1,15 @@
 //! One module per subcommand.
 
+mod act;
+mod client;
+mod connect;
+mod coordinator;
+mod eval;
+mod features;
+mod render;
 mod run;
 mod tasks;
+mod worker;
 
 use crate::cli::{Cli, Command};
 
@@ -10,5 +18,17 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => run::run(args),
         Command::Tasks(args) => tasks::tasks(args),
+        Command::Render(args) => render::render(args),
+        Command::Features(args) => features::features(args),
+        Command::Act(args) => act::act(args),
+        Command::Eval(args) => eval::eval(args),
+        Command::Coordinator(args) => coordinator::coordinator(args),
+        Command::Worker(args) => worker::worker(args),
+        Command::Submit(args) => client::submit(args),
+        Command::Status(args) => client::status(args),
+        Command::Watch(args) => client::watch(args),
+        Command::Cancel(args) => client::cancel(args),
+        Command::Result(args) => client::result(args),
+        Command::Workers(args) => client::workers(args),
     }
 }

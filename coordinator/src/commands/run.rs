@@ -3,13 +3,13 @@
 use crate::UsageError;
 use crate::cli::RunArgs;
 use crate::drivers;
+use crate::job_spec::load_job_spec;
 use crate::run_dir::RunDir;
 use anyhow::Context;
-use vcp_shared::job::{Job, load_job};
 use vcp_worker::InProcessExecutor;
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let job = load_job(&args.job)?;
+    let job = load_job_spec(&args.job)?;
     let job_text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("cannot read job file {}", args.job.display()))?;
     let out = match &args.out {
@@ -21,9 +21,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     // In-process workers: every task goes through the same encoding a cluster worker decodes.
     let executor = InProcessExecutor::new(job.name(), args.threads)?;
     let progress = !args.quiet;
-    let summary = match &job {
-        Job::QLearning(q) => drivers::q_learning::run(q, &executor, &run_dir, progress)?,
-    };
+    let summary = drivers::run_job(&job, &executor, &run_dir, progress)?;
     println!("{summary}");
     println!("outputs in {}", run_dir.path().display());
     Ok(())

@@ -10,16 +10,16 @@ pub fn tasks(args: TasksArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     for task in &tasks {
-        println!("{} — {}", task.name, task.summary);
+        println!("{} ({}) — {}", task.name, task.thesis, task.summary);
         println!("  observation: {}", task.observation);
         println!("  actions:     {}", task.actions);
-        println!("  parameters ([task.{}] in a job file):", task.name);
+        println!(
+            "  parameters ([task.{}] in a job file; key, default, meaning):",
+            task.name
+        );
         let width = task.params.iter().map(|p| p.name.len()).max().unwrap_or(0);
         for p in &task.params {
-            println!(
-                "    {:width$}  {:<16} default {:<28} {}",
-                p.name, p.kind, p.default, p.doc
-            );
+            println!("    {:width$}  {:<22} {}", p.name, p.default, p.doc);
         }
         println!();
     }

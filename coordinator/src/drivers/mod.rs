@@ -1,6 +1,28 @@
 //! Job drivers: run one kind of job's learning loop with an executor and write its outputs.
 
+pub mod extra_trees;
 pub mod q_learning;
+pub mod rlvc;
+
+use crate::job_spec::JobSpec;
+use crate::run_dir::RunDir;
+use vcp_shared::exec::Executor;
+use vcp_shared::job::Job;
+
+/// Runs `job`'s driver with `executor`, writing its outputs to `dir`; returns the summary.
+/// `vcp run` and the coordinator both come through here.
+pub fn run_job(
+    job: &JobSpec,
+    executor: &impl Executor,
+    dir: &RunDir,
+    progress: bool,
+) -> anyhow::Result<String> {
+    match job {
+        JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, progress),
+        JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, progress),
+        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir),
+    }
+}
 
 /// A progress bar on stderr when attached to a terminal and not silenced.
 pub fn progress_bar(len: u64, enabled: bool, what: &str) -> indicatif::ProgressBar {

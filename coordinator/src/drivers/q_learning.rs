@@ -1,15 +1,18 @@
 //! The `q-learning` job: tabular Q-learning on a task with discrete observations, then an
 //! evaluation of the greedy policy against the task's optimum.
 //!
-//! Outputs: `model.json` (Q-table and greedy policy), `q_table.csv`, `policy.txt` (the policy
-//! as arrows over the layout), `learning_curve.csv`, `report.json` and `report.txt`.
+//! Outputs: `model.json` (Q-table and greedy policy), `q_table.csv`, `policy.txt` and
+//! `policy.png` (the policy as arrows over the layout), `value.png` (a heat map of max Q),
+//! `learning_curve.csv` and `.png`, `report.json` and `report.txt`.
 
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::{EvalEpisodes, EvaluationReport, GridLayout, TabularPolicy, TaskSpec};
+use vcp_shared::env::{
+    EvalEpisodes, EvaluationReport, GridLayout, TabularPolicy, TaskSpec, render,
+};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::QLearningJob;
 use vcp_shared::rl::{EpisodeSummary, QTable, SolveOptions, q_learning, value_iteration};
@@ -55,7 +58,9 @@ pub fn run(
     progress: bool,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    let TaskSpec::Gridworld(grid) = &job.task;
+    let TaskSpec::Gridworld(grid) = &job.task else {
+        anyhow::bail!("q-learning needs a gridworld task, not {}", job.task.name());
+    };
     let mut env = grid.build().context("cannot build the task")?;
     let layout: GridLayout = env.layout().clone();
 
@@ -91,7 +96,7 @@ pub fn run(
     };
     let tasks = EvalEpisodes::batch(
         &job.task,
-        &policy,
+        &vcp_shared::policy::Policy::Tabular(policy.clone()),
         &job.evaluation,
         root.child("eval"),
         executor.parallelism() * 4,
@@ -107,7 +112,7 @@ pub fn run(
     };
     let tasks = EvalEpisodes::batch(
         &job.task,
-        &optimal_policy,
+        &vcp_shared::policy::Policy::Tabular(optimal_policy.clone()),
         &job.evaluation,
         root.child("eval"),
         executor.parallelism() * 4,
@@ -162,6 +167,7 @@ pub fn run(
         layout.render_policy(&policy.actions)
     );
     dir.write("report.txt", text.as_bytes())?;
+    write_maps(dir, &layout, &run.q, &policy, &run.episodes)?;
     Ok(summary)
 }
 
@@ -215,4 +221,51 @@ fn learning_curve_csv(episodes: &[EpisodeSummary]) -> String {
         );
     }
     out
+}
+
+/// `policy.png` (arrows over the grid), `value.png` (max_a Q as a heat map) and
+/// `learning_curve.png` (return and steps, averaged over windows of episodes).
+fn write_maps(
+    dir: &RunDir,
+    layout: &GridLayout,
+    q: &QTable,
+    policy: &TabularPolicy,
+    episodes: &[EpisodeSummary],
+) -> anyhow::Result<()> {
+    const CELL: u32 = 40;
+    let background = render::grid_background(layout, CELL, None);
+    let policy_map = render::grid_policy_map(layout, &policy.actions, &background, CELL)?;
+    render::save_png(&policy_map, &dir.path().join("policy.png"))?;
+    let values: Vec<f64> = (0..q.n_states()).map(|s| q.max(s)).collect();
+    render::save_png(
+        &render::grid_value_map(layout, &values, CELL),
+        &dir.path().join("value.png"),
+    )?;
+    let window = (episodes.len() / 100).max(1);
+    let averaged = |f: &dyn Fn(&EpisodeSummary) -> f64| -> Vec<(f64, f64)> {
+        episodes
+            .chunks(window)
+            .map(|chunk| {
+                let x = chunk[chunk.len() - 1].episode as f64;
+                (x, chunk.iter().map(f).sum::<f64>() / chunk.len() as f64)
+            })
+            .collect()
+    };
+    let curve = render::learning_curve(
+        "Q-learning",
+        "training episode",
+        &format!("mean over {window} episodes"),
+        &[
+            render::Series {
+                label: "steps per episode".into(),
+                points: averaged(&|e| e.steps as f64),
+            },
+            render::Series {
+                label: "return × 100".into(),
+                points: averaged(&|e| e.total_reward * 100.0),
+            },
+        ],
+    )?;
+    render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
+    Ok(())
 }

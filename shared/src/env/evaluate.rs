@@ -6,6 +6,7 @@
 
 use super::{Action, Evaluable, Observation, TaskSpec};
 use crate::exec::{Task, TaskError, TaskId};
+use crate::policy::Policy;
 use crate::seed::Seed;
 use serde::{Deserialize, Serialize};
 
@@ -85,7 +86,7 @@ pub struct EpisodeOutcome {
 }
 
 /// Runs one episode of `act` on `env`.
-pub fn run_episode<E: Evaluable>(
+pub fn run_episode<E: Evaluable + ?Sized>(
     env: &mut E,
     act: &dyn Fn(&Observation) -> Result<Action, TaskError>,
     episode: u64,
@@ -117,13 +118,13 @@ pub fn run_episode<E: Evaluable>(
     })
 }
 
-/// The task of running evaluation episodes `first..first + count` of a tabular policy.
+/// The task of running evaluation episodes `first..first + count` of a policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalEpisodes {
     /// The task to evaluate on.
     pub task: TaskSpec,
     /// The policy.
-    pub policy: TabularPolicy,
+    pub policy: Policy,
     /// First episode index.
     pub first: u64,
     /// Number of episodes.
@@ -147,17 +148,15 @@ impl Task for EvalEpisodes {
     }
 
     fn run(&self) -> Result<Self::Output, TaskError> {
-        let act = |o: &Observation| self.policy.act(o);
-        match &self.task {
-            TaskSpec::Gridworld(params) => {
-                let mut env = params
-                    .build()
-                    .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
-                (self.first..self.first + self.count)
-                    .map(|i| run_episode(&mut env, &act, i, self.seed.child(i), self.max_steps))
-                    .collect()
-            }
-        }
+        let cache = std::cell::RefCell::new(crate::policy::ActionCache::default());
+        let act = |o: &Observation| cache.borrow_mut().act(&self.policy, o);
+        let mut env = self
+            .task
+            .build()
+            .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
+        (self.first..self.first + self.count)
+            .map(|i| run_episode(env.as_mut(), &act, i, self.seed.child(i), self.max_steps))
+            .collect()
     }
 }
 
@@ -165,7 +164,7 @@ impl EvalEpisodes {
     /// Cuts `params.episodes` episodes into about `parts` tasks.
     pub fn batch(
         task: &TaskSpec,
-        policy: &TabularPolicy,
+        policy: &Policy,
         params: &EvaluationParams,
         seed: Seed,
         parts: usize,

@@ -5,7 +5,7 @@
 //! agent perceives only the index of its cell (`Observation::Discrete`); four moves, a move into
 //! a wall or off the grid leaves the agent in place.
 
-use super::{Action, EnvError, Environment, Evaluable, Observation, Space, Step};
+use super::{Action, EnvError, Environment, Evaluable, Observation, Space, Step, TrueState};
 use crate::rl::{FiniteMdp, Next, RlError};
 use crate::seed::{Rng, Seed};
 use rand::RngExt;
@@ -333,6 +333,8 @@ pub struct GridworldParams {
     pub step_reward: f64,
     /// Probability that a move is replaced by one of the four moves drawn uniformly.
     pub slip: f64,
+    /// Start episodes in any non-goal cell instead of the `S` cells ("exploring starts").
+    pub start_anywhere: bool,
 }
 
 impl Default for GridworldParams {
@@ -343,6 +345,7 @@ impl Default for GridworldParams {
             goal_reward: 1.0,
             step_reward: 0.0,
             slip: 0.0,
+            start_anywhere: false,
         }
     }
 }
@@ -480,8 +483,15 @@ impl Environment for Gridworld {
 
     fn reset(&mut self, seed: Seed) -> Observation {
         self.rng = seed.rng();
-        let starts = self.layout.starts();
-        self.state = starts[self.rng.random_range(0..starts.len())];
+        self.state = if self.params.start_anywhere {
+            let free: Vec<usize> = (0..self.layout.n_states())
+                .filter(|&s| !self.layout.is_goal(s))
+                .collect();
+            free[self.rng.random_range(0..free.len())]
+        } else {
+            let starts = self.layout.starts();
+            starts[self.rng.random_range(0..starts.len())]
+        };
         self.running = true;
         self.reached_goal = false;
         Observation::Discrete(self.state)
@@ -523,11 +533,17 @@ impl Environment for Gridworld {
     }
 }
 
-impl Evaluable for Gridworld {
-    type State = (usize, usize);
+impl Gridworld {
+    /// The current state index (evaluation and wrappers only).
+    pub fn state(&self) -> usize {
+        self.state
+    }
+}
 
-    fn true_state(&self) -> (usize, usize) {
-        self.layout.position(self.state)
+impl Evaluable for Gridworld {
+    fn true_state(&self) -> TrueState {
+        let (row, column) = self.layout.position(self.state);
+        TrueState::Cell { row, column }
     }
 
     fn optimal_steps_to_go(&self) -> Option<f64> {

@@ -9,15 +9,30 @@
 //! means an outside limit cut the episode ([`TimeLimit`]), and the value of the last state is
 //! still that of a non-terminal state. Confusing the two is the classic bug of RL code.
 
+mod binary_gridworld;
+mod campus;
+mod car_on_hill;
 mod evaluate;
 mod gridworld;
+mod navigation;
+mod photo;
+mod preview;
+pub mod render;
 mod spec;
+mod visual_gridworld;
 
+pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
+pub use campus::{Campus, CampusParams, PlaceSpec};
+pub use car_on_hill::{CarObservation, CarOnHill, CarOnHillParams, CarState, hill, hill_slope};
 pub use evaluate::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, TabularPolicy,
 };
 pub use gridworld::{GridLayout, Gridworld, GridworldParams, LayoutError, Move};
+pub use navigation::{Navigation, NavigationActions, NavigationParams, Region};
+pub use photo::{Photo, bundled_photos, crop};
+pub use preview::{Sample, sample_observations, task_pictures};
 pub use spec::{ParamInfo, TaskInfo, TaskSpec, catalog};
+pub use visual_gridworld::{VisualGridworld, VisualGridworldParams, layout_preset};
 
 use crate::seed::Seed;
 use serde::{Deserialize, Serialize};
@@ -140,14 +155,60 @@ pub trait Environment: Send {
     fn step(&mut self, action: &Action) -> Result<Step, EnvError>;
 }
 
+impl<E: Environment + ?Sized> Environment for Box<E> {
+    fn observation_space(&self) -> Space {
+        (**self).observation_space()
+    }
+    fn action_space(&self) -> Space {
+        (**self).action_space()
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        (**self).reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        (**self).step(action)
+    }
+}
+
+/// A task's true state, for evaluation and plots only.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum TrueState {
+    /// A grid cell.
+    Cell {
+        /// Row, from the top.
+        row: usize,
+        /// Column, from the left.
+        column: usize,
+    },
+    /// A point of the unit square (navigation tasks), y downwards.
+    Position {
+        /// Horizontal coordinate in [0, 1].
+        x: f64,
+        /// Vertical coordinate in [0, 1].
+        y: f64,
+    },
+    /// Car-on-the-hill's position and speed.
+    Car {
+        /// Position p.
+        position: f64,
+        /// Speed s.
+        speed: f64,
+    },
+    /// A place and a heading (0 north, 1 east, 2 south, 3 west).
+    Pose {
+        /// Place index.
+        place: usize,
+        /// Heading.
+        heading: usize,
+    },
+}
+
 /// Evaluation-only access to a task's true state and its optimal reference.
 ///
 /// Learners never take this bound; evaluation and plots do.
 pub trait Evaluable: Environment {
-    /// The true state, as the task's own type.
-    type State: Clone + std::fmt::Debug;
     /// The current true state.
-    fn true_state(&self) -> Self::State;
+    fn true_state(&self) -> TrueState;
     /// Steps an optimal policy needs from the current state to succeed, if the task knows.
     fn optimal_steps_to_go(&self) -> Option<f64>;
     /// Whether the episode so far ended in success (e.g. the goal was reached).
@@ -267,3 +328,6 @@ pub fn sample_action(space: &Space, rng: &mut crate::seed::Rng) -> Option<Action
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod task_tests;

@@ -1,6 +1,9 @@
-//! Tasks as job files name them, and the catalogue `vcp tasks` prints.
+//! Tasks as job files name them (`[task.<name>]`), and the catalogue `vcp tasks` prints.
 
-use super::GridworldParams;
+use super::{
+    BinaryGridworldParams, CampusParams, CarOnHillParams, EnvError, Evaluable, GridworldParams,
+    NavigationActions, NavigationParams, VisualGridworldParams,
+};
 use serde::{Deserialize, Serialize};
 
 /// The task of a job: `[task.<name>]` in a job file.
@@ -9,6 +12,18 @@ use serde::{Deserialize, Serialize};
 pub enum TaskSpec {
     /// A plain gridworld from a text layout.
     Gridworld(GridworldParams),
+    /// A gridworld perceived as bits (§4.5).
+    BinaryGridworld(BinaryGridworldParams),
+    /// A gridworld perceived through photographs (§4.6.2).
+    VisualGridworld(VisualGridworldParams),
+    /// Noisy navigation on a photograph with four moves (§4.6.3).
+    Navigation(NavigationParams),
+    /// Places × headings seen through photographs (§5.1.5).
+    Campus(CampusParams),
+    /// Car-on-the-hill, from pixels or from (position, speed) (§5.2.4).
+    CarOnTheHill(CarOnHillParams),
+    /// Navigation with a continuous heading (§7.5).
+    ContinuousNavigation(NavigationParams),
 }
 
 impl TaskSpec {
@@ -16,6 +31,12 @@ impl TaskSpec {
     pub fn name(&self) -> &'static str {
         match self {
             TaskSpec::Gridworld(_) => "gridworld",
+            TaskSpec::BinaryGridworld(_) => "binary-gridworld",
+            TaskSpec::VisualGridworld(_) => "visual-gridworld",
+            TaskSpec::Navigation(_) => "navigation",
+            TaskSpec::Campus(_) => "campus",
+            TaskSpec::CarOnTheHill(_) => "car-on-the-hill",
+            TaskSpec::ContinuousNavigation(_) => "continuous-navigation",
         }
     }
 
@@ -24,6 +45,10 @@ impl TaskSpec {
         let prefix = format!("task.{}", self.name());
         match self {
             TaskSpec::Gridworld(p) => p.resolve_files(base),
+            TaskSpec::VisualGridworld(p) => p.resolve_files(base),
+            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => p.resolve_files(base),
+            TaskSpec::Campus(p) => p.resolve_files(base),
+            TaskSpec::BinaryGridworld(_) | TaskSpec::CarOnTheHill(_) => Ok(()),
         }
         .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))
     }
@@ -33,8 +58,45 @@ impl TaskSpec {
         let prefix = format!("task.{}", self.name());
         match self {
             TaskSpec::Gridworld(p) => p.validate(),
+            TaskSpec::BinaryGridworld(p) => p.validate(),
+            TaskSpec::VisualGridworld(p) => p.validate(),
+            TaskSpec::Navigation(p) => p.validate(NavigationActions::Moves),
+            TaskSpec::ContinuousNavigation(p) => p.validate(NavigationActions::Heading),
+            TaskSpec::Campus(p) => p.validate(),
+            TaskSpec::CarOnTheHill(p) => p.validate(),
         }
         .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))
+    }
+
+    /// The same task with episodes starting anywhere (every non-goal cell, place or point): what
+    /// learners explore from, so that distant states are visited without a long random walk.
+    /// Evaluation keeps the task's own start distribution.
+    pub fn with_exploring_starts(&self) -> TaskSpec {
+        let mut spec = self.clone();
+        match &mut spec {
+            TaskSpec::Gridworld(p) => p.start_anywhere = true,
+            TaskSpec::BinaryGridworld(p) => p.start_anywhere = true,
+            TaskSpec::VisualGridworld(p) => p.start_anywhere = true,
+            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => p.start = None,
+            TaskSpec::Campus(p) => p.start.clear(),
+            TaskSpec::CarOnTheHill(p) => p.start = None,
+        }
+        spec
+    }
+
+    /// Builds the environment, with evaluation access.
+    pub fn build(&self) -> Result<Box<dyn Evaluable>, EnvError> {
+        Ok(match self {
+            TaskSpec::Gridworld(p) => {
+                Box::new(p.build().map_err(|e| EnvError::Config(e.to_string()))?)
+            }
+            TaskSpec::BinaryGridworld(p) => Box::new(p.build()?),
+            TaskSpec::VisualGridworld(p) => Box::new(p.build()?),
+            TaskSpec::Navigation(p) => Box::new(p.build(NavigationActions::Moves)?),
+            TaskSpec::ContinuousNavigation(p) => Box::new(p.build(NavigationActions::Heading)?),
+            TaskSpec::Campus(p) => Box::new(p.build()?),
+            TaskSpec::CarOnTheHill(p) => Box::new(p.build()?),
+        })
     }
 }
 
@@ -43,9 +105,7 @@ impl TaskSpec {
 pub struct ParamInfo {
     /// Key in the job file.
     pub name: &'static str,
-    /// Its TOML type.
-    pub kind: &'static str,
-    /// Default value, as TOML.
+    /// Default value, as TOML (`(unset)` for optional keys).
     pub default: String,
     /// What it means.
     pub doc: &'static str,
@@ -56,6 +116,8 @@ pub struct ParamInfo {
 pub struct TaskInfo {
     /// Name in `[task.<name>]`.
     pub name: &'static str,
+    /// Thesis section.
+    pub thesis: &'static str,
     /// One line.
     pub summary: &'static str,
     /// What the agent perceives.
@@ -66,45 +128,172 @@ pub struct TaskInfo {
     pub params: Vec<ParamInfo>,
 }
 
+/// Pairs each documented key with its default, read from the parameters' own `Default`.
+fn params<T: Serialize + Default>(docs: &[(&'static str, &'static str)]) -> Vec<ParamInfo> {
+    let defaults =
+        toml::Value::try_from(T::default()).unwrap_or(toml::Value::Table(Default::default()));
+    docs.iter()
+        .map(|&(name, doc)| ParamInfo {
+            name,
+            default: match defaults.get(name) {
+                Some(toml::Value::String(s)) if s.contains('\n') => "(multi-line text)".into(),
+                Some(toml::Value::Array(a)) if a.len() > 4 => format!("({} entries)", a.len()),
+                Some(v) => v.to_string(),
+                None => "(unset)".into(),
+            },
+            doc,
+        })
+        .collect()
+}
+
+const PHOTO_DOC: &str = "a bundled photo (coffee, chelsea, astronaut, rocket, camera) or a PNG/JPEG path relative to the job file";
+
 /// Every built-in task with its parameters and defaults.
 pub fn catalog() -> Vec<TaskInfo> {
-    let grid = GridworldParams::default();
-    vec![TaskInfo {
-        name: "gridworld",
-        summary: "a plain gridworld from a text layout, with an exact shortest-path solver",
-        observation: "the index of the agent's cell (discrete)",
-        actions: "4 moves: 0 up, 1 right, 2 down, 3 left (into a wall: stay)",
-        params: vec![
-            ParamInfo {
-                name: "layout",
-                kind: "string",
-                default: "(required, or layout_file)".into(),
-                doc: "rows of '#' wall, '.' free, 'S' start, 'G' goal",
-            },
-            ParamInfo {
-                name: "layout_file",
-                kind: "path",
-                default: "(none)".into(),
-                doc: "file holding the layout, relative to the job file",
-            },
-            ParamInfo {
-                name: "goal_reward",
-                kind: "float",
-                default: grid.goal_reward.to_string(),
-                doc: "reward for entering a goal (ends the episode)",
-            },
-            ParamInfo {
-                name: "step_reward",
-                kind: "float",
-                default: grid.step_reward.to_string(),
-                doc: "reward of every other move",
-            },
-            ParamInfo {
-                name: "slip",
-                kind: "float in [0, 1]",
-                default: grid.slip.to_string(),
-                doc: "probability that a move is replaced by a uniformly drawn one",
-            },
-        ],
-    }]
+    let rewards = [
+        (
+            "goal_reward",
+            "reward for reaching the goal (ends the episode)",
+        ),
+        ("step_reward", "reward of every other step"),
+    ];
+    let navigation = |actions| {
+        let mut docs = vec![
+            ("photo", PHOTO_DOC),
+            ("window", "side of the perceived window, in pixels"),
+            ("step", "move length, as a fraction of the square's side"),
+            (
+                "noise",
+                "deviation of the Gaussian noise added to each coordinate of a move",
+            ),
+            (
+                "goal",
+                "goal region { x0, y0, x1, y1 } in the unit square, y downwards",
+            ),
+            (
+                "start",
+                "fixed start [x, y]; unset: uniform outside the goal",
+            ),
+            ("actions", actions),
+        ];
+        docs.extend(rewards);
+        params::<NavigationParams>(&docs)
+    };
+    let grid_docs = |extra: &[(&'static str, &'static str)]| {
+        let mut docs = extra.to_vec();
+        docs.extend(rewards);
+        docs.push((
+            "slip",
+            "probability that a move is replaced by a uniformly drawn one",
+        ));
+        docs.push((
+            "start_anywhere",
+            "start episodes in any non-goal cell instead of the S cells",
+        ));
+        docs
+    };
+    vec![
+        TaskInfo {
+            name: "gridworld",
+            thesis: "ch. 2",
+            summary: "a plain gridworld from a text layout, with an exact shortest-path solver",
+            observation: "the index of the agent's cell (discrete)",
+            actions: "4 moves: 0 up, 1 right, 2 down, 3 left (into a wall: stay)",
+            params: params::<GridworldParams>(&grid_docs(&[
+                (
+                    "layout",
+                    "rows of '#' wall, '.' free, 'S' start, 'G' goal (required, or layout_file)",
+                ),
+                (
+                    "layout_file",
+                    "file holding the layout, relative to the job file",
+                ),
+            ])),
+        },
+        TaskInfo {
+            name: "binary-gridworld",
+            thesis: "§4.5",
+            summary: "a gridworld perceived as bits: row and column codes plus random distractor bits",
+            observation: "a 0/1 vector: binary row code, binary column code, distractor bits",
+            actions: "4 moves: 0 up, 1 right, 2 down, 3 left",
+            params: params::<BinaryGridworldParams>(&grid_docs(&[
+                ("layout", "rows of '#' wall, '.' free, 'S' start, 'G' goal"),
+                (
+                    "distractor_bits",
+                    "fair random bits appended to every percept",
+                ),
+            ])),
+        },
+        TaskInfo {
+            name: "visual-gridworld",
+            thesis: "§4.6.2",
+            summary: "a gridworld where each cell shows a crop of a real photograph",
+            observation: "an RGB image view×view: the crop assigned to the agent's cell",
+            actions: "4 moves: 0 up, 1 right, 2 down, 3 left",
+            params: params::<VisualGridworldParams>(&grid_docs(&[
+                (
+                    "preset",
+                    "\"small\" (16 cells) or \"large\" (47 cells), unless layout is given",
+                ),
+                ("layout", "a layout text of one's own"),
+                ("photo", PHOTO_DOC),
+                ("view", "side of each cell's view, in pixels"),
+            ])),
+        },
+        TaskInfo {
+            name: "navigation",
+            thesis: "§4.6.3",
+            summary: "noisy continuous navigation on a photograph, perceiving the window around the agent",
+            observation: "an RGB image window×window around the agent's position",
+            actions: "4 moves of length step: 0 up, 1 right, 2 down, 3 left, with Gaussian noise",
+            params: navigation("\"moves\" (the only choice here)"),
+        },
+        TaskInfo {
+            name: "campus",
+            thesis: "§5.1.5",
+            summary: "places × 4 headings, each showing a view cut from a photograph; graph from the job file",
+            observation: "an RGB image view_width×view_height: the view at the agent's place and heading",
+            actions: "3: 0 forward (to the linked place, if any), 1 turn left, 2 turn right",
+            params: params::<CampusParams>(&[
+                (
+                    "places",
+                    "[[task.campus.places]] with name, photo, band = [top, height], north/east/south/west = place",
+                ),
+                (
+                    "start",
+                    "places an episode starts from (any heading); empty: all but the goal",
+                ),
+                ("goal", "the goal place"),
+                ("view_width", "view width in pixels"),
+                ("view_height", "view height in pixels"),
+                rewards[0],
+                rewards[1],
+            ]),
+        },
+        TaskInfo {
+            name: "car-on-the-hill",
+            thesis: "§5.2.4",
+            summary: "Ernst et al.'s car-on-the-hill, rendered as an image or given as (position, speed)",
+            observation: "an RGB image (hill, car, speed gauge) or the vector (p, s)",
+            actions: "2: 0 push left (u = −4), 1 push right (u = +4)",
+            params: params::<CarOnHillParams>(&[
+                ("observation", "\"image\" or \"state\""),
+                ("width", "image width in pixels"),
+                ("height", "image height in pixels"),
+                ("start", "fixed start [p, s]; unset: uniform"),
+                (
+                    "reference_resolution",
+                    "grid cells per axis of the reference optimal policy",
+                ),
+            ]),
+        },
+        TaskInfo {
+            name: "continuous-navigation",
+            thesis: "§7.5",
+            summary: "navigation with a continuous heading (and optionally a step length), for RLJC",
+            observation: "an RGB image window×window around the agent's position",
+            actions: "heading in [0, 2π) (0 east, π/2 south), or [heading, length ≤ step]",
+            params: navigation("\"heading\" or \"heading-and-length\""),
+        },
+    ]
 }

@@ -157,7 +157,13 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
         max_steps: 100,
     };
     let run = |parts, threads| {
-        let tasks = EvalEpisodes::batch(&spec, &policy, &eval, Seed(2), parts);
+        let tasks = EvalEpisodes::batch(
+            &spec,
+            &crate::policy::Policy::Tabular(policy.clone()),
+            &eval,
+            Seed(2),
+            parts,
+        );
         let outcomes: Vec<EpisodeOutcome> = LocalExecutor::new(threads)
             .unwrap()
             .run(tasks)
@@ -182,7 +188,7 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
     };
     let tasks = EvalEpisodes::batch(
         &spec,
-        &stuck,
+        &crate::policy::Policy::Tabular(stuck.clone()),
         &EvaluationParams {
             episodes: 5,
             max_steps: 20,

@@ -1,1 +1,50 @@
-//! Visual features: scale space, interest points, local descriptors and presence tests.
+//! Visual features: scale space, interest points, local descriptors and presence tests
+//! (thesis ch. 3 and Def. 4.3; `shared/reference/algorithms.md` §2).
+//!
+//! What RLVC, V-API and RLJC perceive. An image ([`raster`]) is smoothed into a Gaussian scale
+//! space ([`blur`], [`scale_space`]); interest points are found by the Harris corner detector
+//! ([`harris`]) or by difference-of-Gaussians extrema ([`dog`]) and given dominant orientations
+//! ([`orientation`]); each is described by a 128-d SIFT vector ([`sift`]) or by the five
+//! Gaussian-derivative invariants of its local jet ([`jet`]). [`features`] composes a detector
+//! with a descriptor as a job file configures it, [`cache`] computes each distinct image once,
+//! [`presence`] and [`index`] decide whether a feature is present in an image (RLVC's inner
+//! loop), and [`draw`] shows the keypoints.
+//!
+//! ```no_run
+//! use vcp_shared::vision::{self, FeatureConfig};
+//! # fn main() -> Result<(), vision::VisionError> {
+//! let picture = vision::load(std::path::Path::new("assets/camera.png"))?;
+//! let features = vision::extract(&picture.gray, &FeatureConfig::default());
+//! println!("{} keypoints", features.len());
+//! let mut drawn = picture.rgb.clone();
+//! vision::draw_keypoints(&mut drawn, &features.keypoints);
+//! vision::save_png(&drawn, std::path::Path::new("keypoints.png"))?;
+//! # Ok(()) }
+//! ```
+
+pub mod blur;
+pub mod cache;
+pub mod dog;
+pub mod draw;
+pub mod error;
+pub mod features;
+pub mod harris;
+pub mod index;
+pub mod jet;
+pub mod keypoint;
+pub mod orientation;
+pub mod presence;
+pub mod raster;
+pub mod scale_space;
+pub mod sift;
+
+pub use cache::{ContentHash, FeatureGenerator};
+pub use draw::{draw_keypoints, save_png};
+pub use error::VisionError;
+pub use features::{
+    DescriptorKind, DetectorKind, FeatureConfig, Features, Workspace, extract, extract_with,
+};
+pub use index::PresenceIndex;
+pub use keypoint::Keypoint;
+pub use presence::{Bitset, DescriptorSet};
+pub use raster::{GrayF32, Picture, decode, load};

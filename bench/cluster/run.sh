@@ -1,0 +1,135 @@
+#!/usr/bin/env bash
+# The cluster's cost: the same job run embedded (`vcp run`), then on a local coordinator with 1
+# worker and with 2 workers, same total threads. Prints
+#   - wall: embedded, the `vcp run` process; cluster, the coordinator's clock from the job's
+#     submission to its end (artefacts stored);
+#   - fit: the driver's own timing of the forest fit (`fit_seconds` in report.json), the phase
+#     where every step is a task;
+#   - overhead: the fraction of the cluster's fit time not spent executing tasks, estimated as
+#     1 − fit(embedded) / fit(cluster): what encoding, gRPC, scheduling and durable result
+#     storage add (goal ≤ 5 %);
+#   - CPU: user + system CPU seconds of `vcp run`, or of the coordinator and workers together;
+#     "extra CPU" is the cluster's share beyond what `vcp run` needs for the same job (the least
+#     sensitive figure on a machine shared with other work).
+# Checks the model bytes are identical. Best of REPEAT runs each. Not a test: run it by hand, e.g.
+#   bench/cluster/run.sh                      # builds target/release/vcp if needed
+#   VCP=/path/to/vcp THREADS=2 REPEAT=3 bench/cluster/run.sh
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+threads=${THREADS:-2}
+repeat=${REPEAT:-3}
+vcp=${VCP:-}
+if [ -z "$vcp" ]; then
+  cargo build --release --quiet -p vcp-coordinator
+  vcp=${CARGO_TARGET_DIR:-target}/release/vcp
+fi
+work=$(mktemp -d)
+pids=()
+cleanup() {
+  for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
+  wait 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+# Extra-Trees on Friedman #1: every model byte comes from tasks (one per tree).
+cat > "$work/job.toml" <<EOF
+name = "bench-forest"
+kind = "extra-trees"
+seed = 7
+
+[data.synthetic]
+generator = "friedman1"
+rows = ${ROWS:-4000}
+features = 10
+
+[forest]
+n_trees = ${TREES:-64}
+EOF
+
+now() { date +%s.%N; }
+# CPU seconds (user + system) a process used so far, from /proc.
+cpu_seconds() { awk -v hz="$(getconf CLK_TCK)" '{printf "%.3f", ($14 + $15) / hz}' "/proc/$1/stat"; }
+fit_seconds() { awk -F'[:,]' '/"fit_seconds"/ {gsub(/ /, "", $2); print $2}' "$1/report.json"; }
+
+# Best of $repeat, to keep the VM's noise out.
+best=""
+embedded_runs=()
+embedded_fits=()
+embedded_cpus=()
+for i in $(seq "$repeat"); do
+  start=$(now)
+  TIMEFORMAT='%U %S'
+  { time "$vcp" run --quiet --threads "$threads" --out "$work/embedded-$i" "$work/job.toml" > /dev/null; } 2> "$work/embedded-cpu-$i"
+  embedded_runs+=("$(echo "$(now) - $start" | bc)")   # includes process start (a few ms)
+  embedded_cpus+=("$(awk '{printf "%.3f", $1 + $2}' "$work/embedded-cpu-$i")")
+  embedded_fits+=("$(fit_seconds "$work/embedded-$i")")
+done
+embedded=$(printf '%s\n' "${embedded_runs[@]}" | sort -g | head -n 1)
+embedded_fit=$(printf '%s\n' "${embedded_fits[@]}" | sort -g | head -n 1)
+embedded_cpu=$(printf '%s\n' "${embedded_cpus[@]}" | sort -g | head -n 1)
+
+cluster_run() { # workers, threads per worker, label
+  local workers=$1 per_worker=$2 label=$3 times=() fits=() cpus=()
+  for i in $(seq "$repeat"); do
+    local data="$work/data-$label-$i" address="$work/address-$label-$i"
+    "$vcp" coordinator --listen 127.0.0.1:0 --data-dir "$data" --address-file "$address" \
+      2> "$work/coordinator-$label-$i.log" &
+    local coordinator=$!
+    pids+=("$coordinator")
+    for _ in $(seq 200); do [ -s "$address" ] && break; sleep 0.05; done
+    local url="http://$(cat "$address")" worker_pids=()
+    for w in $(seq "$workers"); do
+      "$vcp" worker --coordinator "$url" --threads "$per_worker" 2> "$work/worker-$label-$i-$w.log" &
+      worker_pids+=("$!")
+      pids+=("$!")
+    done
+    # Wait until every worker registered, so the timing starts with the cluster ready.
+    for _ in $(seq 200); do
+      [ "$("$vcp" workers --json --coordinator "$url" | grep -c worker_id)" -ge "$workers" ] && break
+      sleep 0.05
+    done
+    local job
+    job=$("$vcp" submit --coordinator "$url" "$work/job.toml")
+    "$vcp" watch --coordinator "$url" "$job" > /dev/null 2>&1
+    # The coordinator's own clock: submission stored to job finished (artefacts stored).
+    times+=("$("$vcp" status --json --coordinator "$url" "$job" \
+      | awk -F'[:,]' '/submitted_unix_ms/ {s=$2} /finished_unix_ms/ {f=$2} END {printf "%.3f", (f - s) / 1000}')")
+    "$vcp" result --coordinator "$url" "$job" -o "$work/result-$label-$i" > /dev/null
+    fits+=("$(fit_seconds "$work/result-$label-$i")")
+    local total
+    total=$(cpu_seconds "$coordinator")
+    for pid in "${worker_pids[@]}"; do total=$(echo "$total + $(cpu_seconds "$pid")" | bc); done
+    cpus+=("$total")
+    cmp -s "$work/embedded-1/model.bin" "$work/result-$label-$i/model.bin" \
+      || { echo "model bytes differ for $label" >&2; exit 1; }
+    kill "${worker_pids[@]}" "$coordinator" 2>/dev/null || true
+    wait "${worker_pids[@]}" "$coordinator" 2>/dev/null || true
+  done
+  best=$(printf '%s\n' "${times[@]}" | sort -g | head -n 1)
+  best_fit=$(printf '%s\n' "${fits[@]}" | sort -g | head -n 1)
+  best_cpu=$(printf '%s\n' "${cpus[@]}" | sort -g | head -n 1)
+}
+
+cluster_run 1 "$threads" one
+one=$best
+one_fit=$best_fit
+one_cpu=$best_cpu
+cluster_run 2 $(( threads > 1 ? threads / 2 : 1 )) two
+two=$best
+two_fit=$best_fit
+two_cpu=$best_cpu
+
+trees=${TREES:-64}
+echo "vcp cluster bench: extra-trees, friedman1 ${ROWS:-4000} rows x 10, $trees trees (one task each), $threads threads in total, best of $repeat"
+echo "machine: $(nproc) cores, $(uname -sr)"
+overhead() { echo "100 * (1 - $embedded_fit / $1)" | bc -l; }
+extra() { echo "100 * (1 - $embedded_cpu / $1)" | bc -l; }
+printf '%-26s %7s %7s %9s %9s %10s\n' "run" "wall s" "fit s" "overhead" "CPU s" "extra CPU"
+printf '%-26s %7.3f %7.3f %9s %8.3fs %10s\n' "embedded (vcp run)" "$embedded" "$embedded_fit" "-" "$embedded_cpu" "-"
+printf '%-26s %7.3f %7.3f %8.1f%% %8.3fs %9.1f%%\n' "1 worker x $threads threads" "$one" "$one_fit" "$(overhead "$one_fit")" "$one_cpu" "$(extra "$one_cpu")"
+printf '%-26s %7.3f %7.3f %8.1f%% %8.3fs %9.1f%%\n' "2 workers x $(( threads > 1 ? threads / 2 : 1 )) threads" "$two" "$two_fit" "$(overhead "$two_fit")" "$two_cpu" "$(extra "$two_cpu")"
+echo "overhead  = 1 - fit(embedded) / fit(cluster): the cluster fit's time not spent executing tasks"
+echo "extra CPU = 1 - CPU(vcp run) / CPU(coordinator + workers): the cluster machinery's share of all CPU used"
+echo "model.bin identical in every run"

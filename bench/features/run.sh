@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Side-by-side benchmark of vcp's visual features against OpenCV (issue 4), not a test.
+#
+# Sets up its own Python virtual environment with opencv-python-headless, builds and runs
+# `shared/examples/bench_vision.rs` (which prepares the images, times vcp and writes vcp.json),
+# then times OpenCV on the very same images and prints both with their ratios.
+#
+# Usage: bench/features/run.sh [WORK_DIR]   (default: /tmp/vcp-bench-vision)
+# Environment: VENV (default /tmp/vcp-bench-venv), CARGO_TARGET_DIR as usual, and
+# FEATURES=bench-kornia to add kornia-imgproc's SIFT (issue 4, point 7) to the table.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+work="${1:-/tmp/vcp-bench-vision}"
+venv="${VENV:-/tmp/vcp-bench-venv}"
+
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+fi
+if ! "$venv/bin/python" -c "import cv2" 2>/dev/null; then
+    "$venv/bin/pip" install --quiet opencv-python-headless
+fi
+
+mkdir -p "$work"
+echo "== vcp =="
+(cd "$root" && cargo run --quiet --release -p vcp-shared --features "${FEATURES:-}" --example bench_vision -- --out "$work")
+echo
+echo "== vcp vs OpenCV (same images, same repeatability protocol) =="
+"$venv/bin/python" "$here/opencv_bench.py" "$work"

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# The smallest RLVC interaction budget that gives the optimal policy from every cell for five
+# seeds, on a visual gridworld example (default: the small one).
+#   bench/rlvc/sample_efficiency.sh [examples/visual-gridworld-small.toml] [budgets...]
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+job=${1:-examples/visual-gridworld-small.toml}
+shift || true
+budgets=${*:-"100 200 300 400 500 750 1000 1500 2000 3000"}
+cargo build --release -q
+vcp=target/release/vcp
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+printf '%-8s %-40s %s\n' budget "optimal cells per seed (1..5)" "wall s (mean)"
+for budget in $budgets; do
+  line=""; all=1; total=0
+  for seed in 1 2 3 4 5; do
+    sed -e "s/^seed = .*/seed = $seed/" -e "s/^interactions = .*/interactions = $budget/" "$job" > "$work/job.toml"
+    start=$(date +%s.%N)
+    "$vcp" run "$work/job.toml" -o "$work/run-$budget-$seed" -q > /dev/null
+    end=$(date +%s.%N)
+    total=$(echo "$total + $end - $start" | bc)
+    cells=$(python3 -c "import json,sys; r=json.load(open('$work/run-$budget-$seed/report.json')); c=r['cells_with_optimal_action']; print(f'{c[0]}/{c[1]}')")
+    line="$line $cells"
+    [ "${cells%/*}" = "${cells#*/}" ] || all=0
+  done
+  printf '%-8s %-40s %.2f %s\n' "$budget" "$line" "$(echo "$total / 5" | bc -l)" "$([ $all = 1 ] && echo '← all optimal')"
+done

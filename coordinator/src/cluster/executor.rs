@@ -1,0 +1,171 @@
+//! The cluster executor: the same [`Executor`] contract as `vcp run`'s, with tasks run by
+//! remote workers.
+//!
+//! `run` encodes every task, hashes it, takes the outputs already in the result table (so a
+//! restarted coordinator replaying a job redoes no finished task), queues the rest as leased
+//! tasks and blocks until every result is in. Outputs come back in task order, so the learning
+//! loop cannot tell it from the local executors.
+
+use super::jobs::LiveJob;
+use super::scheduler::{Scheduler, TaskOutcome};
+use super::store::{Store, TaskHash, crash};
+use std::collections::HashMap;
+use std::sync::{Arc, mpsc};
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::TaskAssignment;
+use vcp_shared::exec::{EncodedTask, ExecError, Executor, Task, TaskError, decode_output};
+
+/// The content hash of a task: BLAKE3 over its kind, format version and payload. Equal hashes
+/// mean equal tasks, hence (tasks being pure) equal outputs.
+pub fn task_hash(task: &EncodedTask) -> TaskHash {
+    let mut hasher = blake3::Hasher::new_derive_key("vcp task v1");
+    hasher.update(&(task.kind.len() as u64).to_le_bytes());
+    hasher.update(task.kind.as_bytes());
+    hasher.update(&task.format_version.to_le_bytes());
+    hasher.update(&task.payload);
+    *hasher.finalize().as_bytes()
+}
+
+/// Runs one job's batches on the cluster.
+pub struct ClusterExecutor {
+    job: Arc<LiveJob>,
+    scheduler: Arc<Scheduler>,
+    store: Arc<Store>,
+    parallelism: usize,
+}
+
+impl ClusterExecutor {
+    /// An executor for `job`. `parallelism` is what the loop sizes its batches by: a fixed
+    /// number, never the current worker count, so that a replay after a restart builds exactly
+    /// the same tasks (and finds their results).
+    pub fn new(
+        job: Arc<LiveJob>,
+        scheduler: Arc<Scheduler>,
+        store: Arc<Store>,
+        parallelism: usize,
+    ) -> Self {
+        ClusterExecutor {
+            job,
+            scheduler,
+            store,
+            parallelism: parallelism.max(1),
+        }
+    }
+}
+
+impl Executor for ClusterExecutor {
+    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
+        let cancelled = || ExecError::Unavailable("the job was cancelled".into());
+        if self.job.is_cancelled() {
+            return Err(cancelled());
+        }
+        self.job.add_tasks(batch.len() as u64);
+        // Identical tasks in one batch (e.g. two policies that agree) run once.
+        let mut positions: HashMap<TaskHash, Vec<usize>> = HashMap::new();
+        let mut outputs: Vec<Option<Arc<Vec<u8>>>> = vec![None; batch.len()];
+        let (waiter, results) = mpsc::channel();
+        let mut remaining = 0;
+        // Encode, look up and queue task by task: workers start on the first task while the
+        // coordinator still encodes the others.
+        for (i, task) in batch.iter().enumerate() {
+            let encoded = match EncodedTask::encode(task) {
+                Ok(encoded) => encoded,
+                Err(error) => {
+                    self.scheduler.cancel_job(self.job.id());
+                    return Err(error);
+                }
+            };
+            let hash = task_hash(&encoded);
+            let seen = positions.entry(hash).or_default();
+            seen.push(i);
+            if seen.len() > 1 {
+                continue;
+            }
+            match self.store.result(&hash).unwrap_or_else(|e| crash(e)) {
+                Some(bytes) => {
+                    outputs[i] = Some(Arc::new(bytes));
+                    self.job.add_done(1, true);
+                }
+                None => {
+                    let assignment = TaskAssignment {
+                        protocol_version: PROTOCOL_VERSION,
+                        job_id: self.job.id().to_owned(),
+                        task_id: encoded.id.0,
+                        kind: encoded.kind,
+                        format_version: encoded.format_version,
+                        payload: encoded.payload,
+                        task_hash: hash.to_vec(),
+                    };
+                    self.scheduler
+                        .enqueue(self.job.id(), vec![(hash, assignment)], &waiter);
+                    remaining += 1;
+                }
+            }
+        }
+        drop(waiter);
+        // Copies of a task whose result was stored already.
+        for indices in positions.values().filter(|p| p.len() > 1) {
+            if let Some(bytes) = outputs[indices[0]].clone() {
+                for &p in &indices[1..] {
+                    outputs[p] = Some(Arc::clone(&bytes));
+                }
+                self.job.add_done(indices.len() as u64 - 1, true);
+            }
+        }
+
+        if remaining > 0 {
+            // A cancellation that raced with the enqueue: its scheduler sweep may have run
+            // before our tasks were queued, so sweep again.
+            if self.job.is_cancelled() {
+                self.scheduler.cancel_job(self.job.id());
+                return Err(cancelled());
+            }
+            while remaining > 0 {
+                let Ok((hash, outcome)) = results.recv() else {
+                    return Err(ExecError::Unavailable(
+                        "the scheduler dropped this batch".into(),
+                    ));
+                };
+                let Some(indices) = positions.get(&hash) else {
+                    continue;
+                };
+                match outcome {
+                    TaskOutcome::Done(bytes) => {
+                        for &p in indices {
+                            outputs[p] = Some(Arc::clone(&bytes));
+                        }
+                        self.job.add_done(indices.len() as u64, false);
+                        remaining -= 1;
+                    }
+                    TaskOutcome::Failed { message, permanent } => {
+                        // The batch is lost: stop its other tasks everywhere.
+                        self.scheduler.cancel_job(self.job.id());
+                        let source = if permanent {
+                            TaskError::InvalidInput(message)
+                        } else {
+                            TaskError::Failed(message)
+                        };
+                        return Err(ExecError::Task {
+                            id: batch[indices[0]].id(),
+                            kind: T::KIND,
+                            source,
+                        });
+                    }
+                    TaskOutcome::Cancelled => return Err(cancelled()),
+                }
+            }
+        }
+
+        outputs
+            .into_iter()
+            .map(|bytes| match bytes {
+                Some(bytes) => decode_output::<T>(&bytes),
+                None => Err(ExecError::Unavailable("a task has no result".into())),
+            })
+            .collect()
+    }
+
+    fn parallelism(&self) -> usize {
+        self.parallelism
+    }
+}

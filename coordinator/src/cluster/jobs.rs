@@ -1,0 +1,351 @@
+//! Jobs on the coordinator: submission, one blocking thread per running driver, progress,
+//! cancellation, and resumption after a restart.
+//!
+//! A job's driver is the very code `vcp run` runs, given a [`ClusterExecutor`] and a scratch
+//! run directory; when it returns, every file of that directory becomes an artefact. A
+//! restarted coordinator runs each unfinished job's driver again from the start: the loops
+//! are deterministic, so the replay asks for the same tasks, and their results come from the
+//! result table instead of the workers.
+
+use super::executor::ClusterExecutor;
+use super::scheduler::Scheduler;
+use super::store::{JobRecord, JobState, Store, crash};
+use crate::drivers;
+use crate::job_spec::parse_job_spec;
+use crate::run_dir::RunDir;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use tokio::sync::watch;
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::{self, JobStatus};
+
+/// A job known to this coordinator process, with its live progress.
+pub struct LiveJob {
+    id: String,
+    record: Mutex<JobRecord>,
+    cancelled: AtomicBool,
+    tasks_total: AtomicU64,
+    tasks_done: AtomicU64,
+    tasks_cached: AtomicU64,
+    changed: watch::Sender<()>,
+}
+
+impl LiveJob {
+    fn new(record: JobRecord) -> Arc<Self> {
+        Arc::new(LiveJob {
+            id: record.id.clone(),
+            cancelled: AtomicBool::new(record.state == JobState::Cancelled),
+            record: Mutex::new(record),
+            tasks_total: AtomicU64::new(0),
+            tasks_done: AtomicU64::new(0),
+            tasks_cached: AtomicU64::new(0),
+            changed: watch::channel(()).0,
+        })
+    }
+
+    fn record(&self) -> std::sync::MutexGuard<'_, JobRecord> {
+        self.record.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// `job-N`.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// Whether a user cancelled the job.
+    pub fn is_cancelled(&self) -> bool {
+        self.cancelled.load(Ordering::SeqCst)
+    }
+
+    /// `n` more tasks were handed to the executor.
+    pub fn add_tasks(&self, n: u64) {
+        self.tasks_total.fetch_add(n, Ordering::SeqCst);
+        self.changed.send_replace(());
+    }
+
+    /// `n` tasks got their result (`cached`: from the result table).
+    pub fn add_done(&self, n: u64, cached: bool) {
+        self.tasks_done.fetch_add(n, Ordering::SeqCst);
+        if cached {
+            self.tasks_cached.fetch_add(n, Ordering::SeqCst);
+        }
+        self.changed.send_replace(());
+    }
+
+    /// Subscribes to changes (each change: call [`Jobs::status`] again).
+    pub fn subscribe(&self) -> watch::Receiver<()> {
+        self.changed.subscribe()
+    }
+}
+
+/// What can go wrong with a client's request about jobs.
+#[derive(Debug, thiserror::Error)]
+pub enum JobRequestError {
+    /// The job text is not a valid job.
+    #[error("{0}")]
+    Invalid(String),
+    /// No job has this id.
+    #[error("no job {0:?} on this coordinator")]
+    NotFound(String),
+}
+
+/// Every job of this coordinator.
+pub struct Jobs {
+    store: Arc<Store>,
+    scheduler: Arc<Scheduler>,
+    jobs: Mutex<BTreeMap<String, Arc<LiveJob>>>,
+    scratch: PathBuf,
+    parallelism: usize,
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+impl Jobs {
+    /// Loads every stored job and resumes the unfinished ones. `parallelism` is the fixed batch
+    /// sizing hint handed to every driver.
+    pub fn start(
+        store: Arc<Store>,
+        scheduler: Arc<Scheduler>,
+        data_dir: &Path,
+        parallelism: usize,
+    ) -> Arc<Jobs> {
+        let jobs = Arc::new(Jobs {
+            store: Arc::clone(&store),
+            scheduler,
+            jobs: Mutex::new(BTreeMap::new()),
+            scratch: data_dir.join("scratch"),
+            parallelism,
+        });
+        // Scratch directories of drivers that died with the previous process: runs restart.
+        if jobs.scratch.exists()
+            && let Err(error) = std::fs::remove_dir_all(&jobs.scratch)
+        {
+            crash(super::store::StoreError::io(&jobs.scratch, error));
+        }
+        let records = store.jobs().unwrap_or_else(|e| crash(e));
+        for record in records {
+            let resume = !record.state.is_final();
+            let live = LiveJob::new(record);
+            jobs.lock().insert(live.id.clone(), Arc::clone(&live));
+            if resume {
+                tracing::info!(job = %live.id, "resuming unfinished job");
+                Arc::clone(&jobs).spawn_driver(live);
+            }
+        }
+        jobs
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, Arc<LiveJob>>> {
+        self.jobs.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Validates and stores a job, then starts it.
+    pub fn submit(
+        self: &Arc<Self>,
+        job_text: String,
+        resolved_job: String,
+    ) -> Result<JobStatus, JobRequestError> {
+        // The resolved form names no files; a relative path in it must not reach our disk.
+        let spec = parse_job_spec(
+            &resolved_job,
+            Path::new("submitted job"),
+            Path::new("/nonexistent"),
+        )
+        .map_err(|e| JobRequestError::Invalid(e.to_string()))?;
+        let id = self.store.next_job_id().unwrap_or_else(|e| crash(e));
+        let record = JobRecord {
+            id: id.clone(),
+            name: spec.name().to_owned(),
+            kind: spec.kind().to_owned(),
+            job_text,
+            resolved_job,
+            state: JobState::Queued,
+            message: String::new(),
+            submitted_unix_ms: unix_ms(),
+            finished_unix_ms: 0,
+        };
+        self.store.put_job(&record).unwrap_or_else(|e| crash(e));
+        tracing::info!(job = %id, name = %record.name, kind = %record.kind, "job submitted");
+        let live = LiveJob::new(record);
+        self.lock().insert(id.clone(), Arc::clone(&live));
+        Arc::clone(self).spawn_driver(Arc::clone(&live));
+        Ok(self.status_of(&live))
+    }
+
+    fn spawn_driver(self: Arc<Self>, live: Arc<LiveJob>) {
+        tokio::task::spawn_blocking(move || self.drive(&live));
+    }
+
+    /// Runs the job's driver to the end and records how it ended.
+    fn drive(&self, live: &Arc<LiveJob>) {
+        let (resolved, job_text) = {
+            let record = live.record();
+            (record.resolved_job.clone(), record.job_text.clone())
+        };
+        self.set_state(live, JobState::Running, String::new());
+        let outcome = (|| -> anyhow::Result<String> {
+            let spec = parse_job_spec(
+                &resolved,
+                Path::new("stored job"),
+                Path::new("/nonexistent"),
+            )?;
+            // A fresh scratch directory per attempt: the driver writes its files there.
+            let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
+            let run_dir = RunDir::create(&scratch)?;
+            run_dir.write("job.toml", job_text.as_bytes())?;
+            let executor = ClusterExecutor::new(
+                Arc::clone(live),
+                Arc::clone(&self.scheduler),
+                Arc::clone(&self.store),
+                self.parallelism,
+            );
+            let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
+            self.store_artifacts(&live.id, &scratch);
+            // The files are in the store now; the scratch copy is not needed.
+            if let Err(error) = std::fs::remove_dir_all(&scratch) {
+                tracing::warn!(%error, dir = %scratch.display(), "cannot remove scratch directory");
+            }
+            Ok(summary)
+        })();
+        match outcome {
+            Ok(summary) => {
+                tracing::info!(job = %live.id, "job succeeded");
+                self.set_state(live, JobState::Succeeded, summary);
+            }
+            Err(_) if live.is_cancelled() => {
+                tracing::info!(job = %live.id, "job cancelled");
+            }
+            Err(error) => {
+                tracing::warn!(job = %live.id, error = %format!("{error:#}"), "job failed");
+                self.scheduler.cancel_job(&live.id);
+                self.set_state(live, JobState::Failed, format!("{error:#}"));
+            }
+        }
+    }
+
+    fn store_artifacts(&self, job_id: &str, dir: &Path) {
+        let mut files: Vec<PathBuf> = match std::fs::read_dir(dir) {
+            Ok(entries) => entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_file())
+                .collect(),
+            Err(error) => crash(super::store::StoreError::io(dir, error)),
+        };
+        files.sort();
+        for path in files {
+            let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+                continue;
+            };
+            if name.starts_with('.') {
+                continue;
+            }
+            let bytes = std::fs::read(&path)
+                .unwrap_or_else(|error| crash(super::store::StoreError::io(&path, error)));
+            self.store
+                .put_artifact(job_id, name, &bytes)
+                .unwrap_or_else(|e| crash(e));
+        }
+    }
+
+    fn set_state(&self, live: &LiveJob, state: JobState, message: String) {
+        {
+            let mut record = live.record();
+            // A cancellation is final: a driver ending afterwards does not overwrite it.
+            if record.state.is_final() {
+                return;
+            }
+            record.state = state;
+            record.message = message;
+            if state.is_final() {
+                record.finished_unix_ms = unix_ms();
+            }
+            self.store.put_job(&record).unwrap_or_else(|e| crash(e));
+        }
+        live.changed.send_replace(());
+    }
+
+    /// Stops a job's tasks everywhere and marks it cancelled (a finished job is left alone).
+    pub fn cancel(&self, job_id: &str) -> Result<JobStatus, JobRequestError> {
+        let live = self.get(job_id)?;
+        if !live.record().state.is_final() {
+            live.cancelled.store(true, Ordering::SeqCst);
+            self.set_state(&live, JobState::Cancelled, "cancelled by a user".into());
+            self.scheduler.cancel_job(job_id);
+            tracing::info!(job = %job_id, "job cancelled");
+        }
+        Ok(self.status_of(&live))
+    }
+
+    /// The job with this id.
+    pub fn get(&self, job_id: &str) -> Result<Arc<LiveJob>, JobRequestError> {
+        self.lock()
+            .get(job_id)
+            .cloned()
+            .ok_or_else(|| JobRequestError::NotFound(job_id.to_owned()))
+    }
+
+    /// Every job, oldest first.
+    pub fn all(&self) -> Vec<JobStatus> {
+        let jobs: Vec<Arc<LiveJob>> = self.lock().values().cloned().collect();
+        let mut statuses: Vec<JobStatus> = jobs.iter().map(|j| self.status_of(j)).collect();
+        statuses.sort_by_key(|s| {
+            s.job_id
+                .strip_prefix("job-")
+                .and_then(|n| n.parse::<u64>().ok())
+                .unwrap_or(u64::MAX)
+        });
+        statuses
+    }
+
+    /// A job's status as the client service reports it.
+    pub fn status_of(&self, live: &LiveJob) -> JobStatus {
+        let record = live.record().clone();
+        let artifacts = if record.state == JobState::Succeeded {
+            self.store
+                .artifacts(&record.id)
+                .unwrap_or_else(|e| crash(e))
+                .into_iter()
+                .map(|a| v1::Artifact {
+                    name: a.name,
+                    size: a.size,
+                    blake3: a.blake3,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let state = match record.state {
+            JobState::Queued => v1::JobState::Queued,
+            JobState::Running => v1::JobState::Running,
+            JobState::Succeeded => v1::JobState::Succeeded,
+            JobState::Failed => v1::JobState::Failed,
+            JobState::Cancelled => v1::JobState::Cancelled,
+        };
+        JobStatus {
+            protocol_version: PROTOCOL_VERSION,
+            job_id: record.id,
+            name: record.name,
+            kind: record.kind,
+            state: state as i32,
+            message: record.message,
+            tasks_total: live.tasks_total.load(Ordering::SeqCst),
+            tasks_done: live.tasks_done.load(Ordering::SeqCst),
+            tasks_cached: live.tasks_cached.load(Ordering::SeqCst),
+            submitted_unix_ms: record.submitted_unix_ms,
+            finished_unix_ms: record.finished_unix_ms,
+            artifacts,
+        }
+    }
+
+    /// The store, for artefact downloads.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+}

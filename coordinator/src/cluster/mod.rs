@@ -1,0 +1,14 @@
+//! The coordinator: jobs, leased tasks and artefacts, persisted so that a restart resumes.
+//!
+//! - [`store`]: redb database + content-addressed blobs under `--data-dir`;
+//! - [`scheduler`]: the task queue, leases, retries and who waits for which result;
+//! - [`executor`]: `ClusterExecutor`, the `Executor` the drivers run with on a coordinator;
+//! - [`jobs`]: submission, the driver threads, progress, cancellation, resumption;
+//! - [`service`]: the gRPC handlers; [`server`]: start-up, token check, TLS, health.
+
+pub mod executor;
+pub mod jobs;
+pub mod scheduler;
+pub mod server;
+pub mod service;
+pub mod store;

@@ -1,0 +1,533 @@
+//! Leased tasks: the queue workers pull from, the leases heartbeats renew, retries, and who
+//! waits for which result.
+//!
+//! Invariants (checked by the tests below):
+//! - a task is in `entries` until it is finished, failed for good or dropped; it is in `queue`
+//!   at most once, and only while it holds no lease;
+//! - a leased task is listed in its worker's `leased` set, and only there;
+//! - a task's waiters are told exactly once: done, failed or cancelled.
+//!
+//! The state sits behind one `std::sync::Mutex` held for microseconds (no I/O under it); the
+//! async handlers and the blocking job threads both use it.
+
+use super::store::TaskHash;
+use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::{Arc, Mutex, MutexGuard, mpsc};
+use std::time::{Duration, Instant};
+use tokio::sync::Notify;
+use vcp_proto::v1::TaskAssignment;
+
+/// What a waiting executor is told about one of its tasks.
+#[derive(Debug, Clone)]
+pub enum TaskOutcome {
+    /// The output bytes (already persisted).
+    Done(Arc<Vec<u8>>),
+    /// The task failed for good: a permanent failure, or its retry budget is spent.
+    Failed {
+        /// The worker's message (or why the lease was lost).
+        message: String,
+        /// The input itself is unusable.
+        permanent: bool,
+    },
+    /// Its job was cancelled.
+    Cancelled,
+}
+
+/// The channel an executor waits on: (task hash, outcome).
+pub type Waiter = mpsc::Sender<(TaskHash, TaskOutcome)>;
+
+/// A task is identified by its job and content hash.
+type TaskKey = (String, TaskHash);
+
+struct Entry {
+    assignment: Arc<TaskAssignment>,
+    lease: Option<Lease>,
+    failures: u32,
+    waiters: Vec<Waiter>,
+}
+
+struct Lease {
+    worker_id: String,
+    expires: Instant,
+}
+
+struct WorkerEntry {
+    name: String,
+    threads: u32,
+    last_seen: Instant,
+    leased: HashSet<TaskKey>,
+    completed: u64,
+    revoked: Vec<TaskHash>,
+}
+
+/// A worker as `vcp workers` shows it.
+#[derive(Debug, Clone)]
+pub struct WorkerSnapshot {
+    /// Its id.
+    pub worker_id: String,
+    /// Its name.
+    pub name: String,
+    /// Its capacity.
+    pub threads: u32,
+    /// Tasks it holds now.
+    pub leased: u32,
+    /// Results it returned.
+    pub completed: u64,
+    /// Since its last call.
+    pub last_seen: Duration,
+}
+
+#[derive(Default)]
+struct State {
+    queue: VecDeque<TaskKey>,
+    entries: HashMap<TaskKey, Entry>,
+    workers: HashMap<String, WorkerEntry>,
+    registrations: u64,
+}
+
+/// The worker was not registered (or was forgotten): it must register again.
+#[derive(Debug, PartialEq, Eq)]
+pub struct UnknownWorker;
+
+/// What became of a reported result.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Completion {
+    /// It finished its task; the waiters were told.
+    Accepted,
+    /// Nobody waits for this task (done already, cancelled, or never known).
+    NotWanted,
+}
+
+/// The task queue and its leases.
+pub struct Scheduler {
+    state: Mutex<State>,
+    work_available: Notify,
+    lease_time: Duration,
+    retry_budget: u32,
+}
+
+impl Scheduler {
+    /// Leases last `lease_time` without a heartbeat; a task is tried `retry_budget` times.
+    pub fn new(lease_time: Duration, retry_budget: u32) -> Self {
+        Scheduler {
+            state: Mutex::new(State::default()),
+            work_available: Notify::new(),
+            lease_time,
+            retry_budget: retry_budget.max(1),
+        }
+    }
+
+    /// How long a lease lasts.
+    pub fn lease_time(&self) -> Duration {
+        self.lease_time
+    }
+
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // A panic while holding the lock leaves plain data; keep serving rather than cascade.
+        self.state
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// Registers a worker; returns its new id.
+    pub fn register(&self, name: &str, threads: u32) -> String {
+        let mut state = self.lock();
+        state.registrations += 1;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_nanos();
+        let digest = blake3::hash(format!("{now}/{}/{name}", state.registrations).as_bytes());
+        let worker_id = format!("w-{}", &digest.to_hex()[..12]);
+        state.workers.insert(
+            worker_id.clone(),
+            WorkerEntry {
+                name: name.to_owned(),
+                threads,
+                last_seen: Instant::now(),
+                leased: HashSet::new(),
+                completed: 0,
+                revoked: Vec::new(),
+            },
+        );
+        worker_id
+    }
+
+    /// Queues `tasks` of `job_id` (hash, assignment); `waiter` hears about each one.
+    pub fn enqueue(&self, job_id: &str, tasks: Vec<(TaskHash, TaskAssignment)>, waiter: &Waiter) {
+        let mut state = self.lock();
+        for (hash, assignment) in tasks {
+            let key = (job_id.to_owned(), hash);
+            match state.entries.get_mut(&key) {
+                Some(entry) => entry.waiters.push(waiter.clone()),
+                None => {
+                    state.entries.insert(
+                        key.clone(),
+                        Entry {
+                            assignment: Arc::new(assignment),
+                            lease: None,
+                            failures: 0,
+                            waiters: vec![waiter.clone()],
+                        },
+                    );
+                    state.queue.push_back(key);
+                }
+            }
+        }
+        drop(state);
+        self.work_available.notify_waiters();
+    }
+
+    /// Leases up to `max` queued tasks to `worker_id` at once.
+    fn try_lease(
+        &self,
+        worker_id: &str,
+        max: usize,
+    ) -> Result<Vec<Arc<TaskAssignment>>, UnknownWorker> {
+        let mut state = self.lock();
+        let State {
+            queue,
+            entries,
+            workers,
+            ..
+        } = &mut *state;
+        let worker = workers.get_mut(worker_id).ok_or(UnknownWorker)?;
+        worker.last_seen = Instant::now();
+        let mut leased = Vec::new();
+        while leased.len() < max {
+            let Some(key) = queue.pop_front() else { break };
+            // Dropped (cancelled) or leased entries may linger in the queue: skip them.
+            let Some(entry) = entries.get_mut(&key) else {
+                continue;
+            };
+            if entry.lease.is_some() {
+                continue;
+            }
+            entry.lease = Some(Lease {
+                worker_id: worker_id.to_owned(),
+                expires: Instant::now() + self.lease_time,
+            });
+            leased.push(Arc::clone(&entry.assignment));
+            worker.leased.insert(key);
+        }
+        Ok(leased)
+    }
+
+    /// Long poll: up to `max` tasks as soon as there is one, or none after `wait`.
+    pub async fn pull(
+        &self,
+        worker_id: &str,
+        max: usize,
+        wait: Duration,
+    ) -> Result<Vec<Arc<TaskAssignment>>, UnknownWorker> {
+        let deadline = tokio::time::Instant::now() + wait;
+        loop {
+            // Register interest before looking, so an enqueue in between is not missed.
+            let notified = self.work_available.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let tasks = self.try_lease(worker_id, max)?;
+            if !tasks.is_empty() {
+                return Ok(tasks);
+            }
+            tokio::select! {
+                _ = notified => {}
+                _ = tokio::time::sleep_until(deadline) => return Ok(Vec::new()),
+            }
+        }
+    }
+
+    /// Renews every lease `worker_id` holds; returns the hashes of tasks it holds in vain.
+    pub fn heartbeat(&self, worker_id: &str) -> Result<Vec<TaskHash>, UnknownWorker> {
+        let mut state = self.lock();
+        let State {
+            entries, workers, ..
+        } = &mut *state;
+        let worker = workers.get_mut(worker_id).ok_or(UnknownWorker)?;
+        let now = Instant::now();
+        worker.last_seen = now;
+        for key in &worker.leased {
+            if let Some(lease) = entries.get_mut(key).and_then(|e| e.lease.as_mut()) {
+                lease.expires = now + self.lease_time;
+            }
+        }
+        Ok(std::mem::take(&mut worker.revoked))
+    }
+
+    /// Whether a result for this task is still wanted.
+    pub fn is_wanted(&self, job_id: &str, hash: &TaskHash) -> bool {
+        self.lock()
+            .entries
+            .contains_key(&(job_id.to_owned(), *hash))
+    }
+
+    fn release_lease(state: &mut State, key: &TaskKey, entry: &mut Entry) {
+        if let Some(lease) = entry.lease.take()
+            && let Some(worker) = state.workers.get_mut(&lease.worker_id)
+        {
+            worker.leased.remove(key);
+        }
+    }
+
+    /// A successful, persisted result: tells the waiters and forgets the task.
+    pub fn complete(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        output: Arc<Vec<u8>>,
+    ) -> Completion {
+        let key = (job_id.to_owned(), *hash);
+        let mut state = self.lock();
+        let Some(mut entry) = state.entries.remove(&key) else {
+            return Completion::NotWanted;
+        };
+        Self::release_lease(&mut state, &key, &mut entry);
+        if let Some(worker) = state.workers.get_mut(worker_id) {
+            worker.completed += 1;
+        }
+        for waiter in entry.waiters {
+            // A waiter that is gone (its job ended) needs nothing.
+            let _ = waiter.send((*hash, TaskOutcome::Done(Arc::clone(&output))));
+        }
+        Completion::Accepted
+    }
+
+    /// A failed attempt: retried while the budget lasts (never when `permanent`).
+    pub fn fail(&self, job_id: &str, hash: &TaskHash, message: String, permanent: bool) {
+        let key = (job_id.to_owned(), *hash);
+        let mut state = self.lock();
+        let Some(mut entry) = state.entries.remove(&key) else {
+            return;
+        };
+        Self::release_lease(&mut state, &key, &mut entry);
+        self.count_failure(&mut state, key, entry, message, permanent);
+    }
+
+    fn count_failure(
+        &self,
+        state: &mut State,
+        key: TaskKey,
+        mut entry: Entry,
+        message: String,
+        permanent: bool,
+    ) {
+        entry.failures += 1;
+        if permanent || entry.failures >= self.retry_budget {
+            let message = if permanent {
+                message
+            } else {
+                format!("{message} (failed {} times)", entry.failures)
+            };
+            for waiter in entry.waiters {
+                let _ = waiter.send((
+                    key.1,
+                    TaskOutcome::Failed {
+                        message: message.clone(),
+                        permanent,
+                    },
+                ));
+            }
+            return;
+        }
+        tracing::warn!(task = %entry.assignment.task_id, attempt = entry.failures, %message, "retrying task");
+        // Retried first: the batch waits for it.
+        state.queue.push_front(key.clone());
+        state.entries.insert(key, entry);
+        self.work_available.notify_waiters();
+    }
+
+    /// Sends tasks whose lease expired back to the queue (counting an attempt), and forgets
+    /// workers silent for three lease times. Called every quarter lease, so a task is back in
+    /// the queue within 1.25 lease times of its worker's last heartbeat.
+    pub fn expire_leases(&self) {
+        let now = Instant::now();
+        let mut state = self.lock();
+        let expired: Vec<TaskKey> = state
+            .entries
+            .iter()
+            .filter(|(_, e)| e.lease.as_ref().is_some_and(|l| l.expires <= now))
+            .map(|(k, _)| k.clone())
+            .collect();
+        for key in expired {
+            let Some(mut entry) = state.entries.remove(&key) else {
+                continue;
+            };
+            let worker = entry
+                .lease
+                .as_ref()
+                .map(|l| l.worker_id.clone())
+                .unwrap_or_default();
+            Self::release_lease(&mut state, &key, &mut entry);
+            let message = format!(
+                "task {} lost its lease on worker {worker} (no heartbeat for {:?})",
+                entry.assignment.task_id, self.lease_time
+            );
+            self.count_failure(&mut state, key, entry, message, false);
+        }
+        let forget_after = self.lease_time * 3;
+        state.workers.retain(|id, worker| {
+            let keep = now.duration_since(worker.last_seen) < forget_after;
+            if !keep {
+                tracing::warn!(worker_id = %id, name = %worker.name, "worker silent; forgotten");
+            }
+            keep
+        });
+    }
+
+    /// Drops every task of `job_id` and tells its waiters it was cancelled; workers holding
+    /// them are told at their next heartbeat.
+    pub fn cancel_job(&self, job_id: &str) {
+        let mut state = self.lock();
+        let keys: Vec<TaskKey> = state
+            .entries
+            .keys()
+            .filter(|(job, _)| job == job_id)
+            .cloned()
+            .collect();
+        for key in keys {
+            let Some(mut entry) = state.entries.remove(&key) else {
+                continue;
+            };
+            if let Some(lease) = &entry.lease
+                && let Some(worker) = state.workers.get_mut(&lease.worker_id)
+            {
+                worker.revoked.push(key.1);
+            }
+            Self::release_lease(&mut state, &key, &mut entry);
+            for waiter in entry.waiters {
+                let _ = waiter.send((key.1, TaskOutcome::Cancelled));
+            }
+        }
+        state.queue.retain(|(job, _)| job != job_id);
+    }
+
+    /// The registered workers, by name then id.
+    pub fn workers(&self) -> Vec<WorkerSnapshot> {
+        let state = self.lock();
+        let now = Instant::now();
+        let mut workers: Vec<WorkerSnapshot> = state
+            .workers
+            .iter()
+            .map(|(id, w)| WorkerSnapshot {
+                worker_id: id.clone(),
+                name: w.name.clone(),
+                threads: w.threads,
+                leased: w.leased.len() as u32,
+                completed: w.completed,
+                last_seen: now.duration_since(w.last_seen),
+            })
+            .collect();
+        workers.sort_by(|a, b| (&a.name, &a.worker_id).cmp(&(&b.name, &b.worker_id)));
+        workers
+    }
+
+    /// Tasks queued or leased.
+    #[cfg(test)]
+    pub fn outstanding(&self) -> usize {
+        self.lock().entries.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn task(n: u8) -> (TaskHash, TaskAssignment) {
+        (
+            [n; 32],
+            TaskAssignment {
+                task_id: format!("t{n}"),
+                ..Default::default()
+            },
+        )
+    }
+
+    #[tokio::test]
+    async fn a_task_is_leased_once_completed_once_and_duplicates_are_not_wanted() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1), task(2)], &tx);
+        let w = scheduler.register("a", 2);
+        let got = scheduler.pull(&w, 5, Duration::ZERO).await.unwrap();
+        assert_eq!(got.len(), 2);
+        assert!(
+            scheduler
+                .pull(&w, 5, Duration::ZERO)
+                .await
+                .unwrap()
+                .is_empty()
+        );
+        let out = Arc::new(vec![9]);
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &w, Arc::clone(&out)),
+            Completion::Accepted
+        );
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &w, out),
+            Completion::NotWanted
+        );
+        assert!(matches!(rx.try_recv().unwrap(), (h, TaskOutcome::Done(_)) if h == [1; 32]));
+        assert!(rx.try_recv().is_err());
+        assert_eq!(scheduler.workers()[0].leased, 1);
+        assert_eq!(
+            scheduler.pull("nobody", 1, Duration::ZERO).await,
+            Err(UnknownWorker)
+        );
+    }
+
+    #[tokio::test]
+    async fn an_expired_lease_requeues_until_the_budget_is_spent() {
+        let scheduler = Scheduler::new(Duration::ZERO, 2);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        let w = scheduler.register("a", 1);
+        assert_eq!(
+            scheduler.pull(&w, 1, Duration::ZERO).await.unwrap().len(),
+            1
+        );
+        scheduler.expire_leases();
+        assert!(rx.try_recv().is_err(), "one lost lease is retried");
+        let w = scheduler.register("b", 1);
+        assert_eq!(
+            scheduler.pull(&w, 1, Duration::ZERO).await.unwrap().len(),
+            1
+        );
+        scheduler.expire_leases();
+        match rx.try_recv().unwrap().1 {
+            TaskOutcome::Failed { message, permanent } => {
+                assert!(!permanent);
+                assert!(message.contains("lost its lease"), "{message}");
+            }
+            other => panic!("expected a failure, got {other:?}"),
+        }
+        assert_eq!(scheduler.outstanding(), 0);
+    }
+
+    #[tokio::test]
+    async fn a_permanent_failure_is_not_retried_and_cancel_tells_everyone() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1), task(2)], &tx);
+        let w = scheduler.register("a", 1);
+        scheduler.pull(&w, 1, Duration::ZERO).await.unwrap();
+        scheduler.fail("j", &[1; 32], "bad input".into(), true);
+        assert!(matches!(
+            rx.try_recv().unwrap().1,
+            TaskOutcome::Failed {
+                permanent: true,
+                ..
+            }
+        ));
+        scheduler.cancel_job("j");
+        assert!(matches!(rx.try_recv().unwrap().1, TaskOutcome::Cancelled));
+        assert_eq!(scheduler.outstanding(), 0);
+        assert!(
+            scheduler
+                .pull(&w, 1, Duration::ZERO)
+                .await
+                .unwrap()
+                .is_empty()
+        );
+    }
+}

@@ -1,0 +1,438 @@
+//! The coordinator's gRPC services: thin handlers that validate the request at the edge,
+//! call the scheduler or the job table, and convert back. No logic lives here.
+
+use super::jobs::{JobRequestError, Jobs};
+use super::scheduler::{Completion, Scheduler, UnknownWorker};
+use super::store::{TaskHash, crash};
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status};
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::client_service_server::ClientService;
+use vcp_proto::v1::task_result::Outcome;
+use vcp_proto::v1::worker_service_server::WorkerService;
+use vcp_proto::v1::{
+    ArtifactChunk, GetArtifactRequest, GetJobRequest, HeartbeatReply, HeartbeatRequest, JobState,
+    JobStatus, ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest,
+    PullTasksReply, PullTasksRequest, RegisterWorkerReply, RegisterWorkerRequest,
+    ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
+};
+
+/// Refuses a message of another protocol version.
+fn check_version(version: u32) -> Result<(), Status> {
+    if version == PROTOCOL_VERSION {
+        Ok(())
+    } else {
+        Err(Status::failed_precondition(format!(
+            "protocol version {version} is not supported (this coordinator speaks version {PROTOCOL_VERSION}); \
+             use the same vcp release everywhere"
+        )))
+    }
+}
+
+fn unknown_worker(_: UnknownWorker) -> Status {
+    Status::not_found("unknown worker id (the coordinator restarted or forgot it); register again")
+}
+
+fn job_error(error: JobRequestError) -> Status {
+    match error {
+        JobRequestError::Invalid(message) => Status::invalid_argument(message),
+        JobRequestError::NotFound(_) => Status::not_found(error.to_string()),
+    }
+}
+
+fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
+    if value.is_empty() {
+        Err(Status::invalid_argument(format!("`{field}` is required")))
+    } else {
+        Ok(value)
+    }
+}
+
+fn parse_hash(bytes: &[u8]) -> Result<TaskHash, Status> {
+    TaskHash::try_from(bytes).map_err(|_| {
+        Status::invalid_argument(format!(
+            "`result.task_hash` must be 32 bytes, got {}",
+            bytes.len()
+        ))
+    })
+}
+
+/// The worker service.
+pub struct WorkerApi {
+    /// The task queue.
+    pub scheduler: Arc<Scheduler>,
+    /// The jobs (and their store).
+    pub jobs: Arc<Jobs>,
+    /// Persists results, many per transaction.
+    pub results: ResultWriter,
+}
+
+type PendingResult = (TaskHash, Arc<Vec<u8>>, tokio::sync::oneshot::Sender<()>);
+
+/// Group commit of task results: whatever arrived while the previous transaction committed is
+/// written in the next one, so concurrent reports share one fsync.
+#[derive(Clone)]
+pub struct ResultWriter {
+    queue: tokio::sync::mpsc::UnboundedSender<PendingResult>,
+}
+
+impl ResultWriter {
+    /// Starts the writer task over `jobs`' store.
+    pub fn start(jobs: Arc<Jobs>) -> Self {
+        let (queue, mut pending) = tokio::sync::mpsc::unbounded_channel::<PendingResult>();
+        tokio::spawn(async move {
+            while let Some(first) = pending.recv().await {
+                let mut batch = vec![first];
+                while let Ok(more) = pending.try_recv() {
+                    batch.push(more);
+                }
+                let jobs = Arc::clone(&jobs);
+                let batch = tokio::task::spawn_blocking(move || {
+                    let rows: Vec<(TaskHash, &[u8])> =
+                        batch.iter().map(|(h, o, _)| (*h, o.as_slice())).collect();
+                    jobs.store().put_results(&rows).unwrap_or_else(|e| crash(e));
+                    batch
+                })
+                .await;
+                match batch {
+                    Ok(batch) => {
+                        for (_, _, done) in batch {
+                            let _ = done.send(());
+                        }
+                    }
+                    Err(error) => {
+                        tracing::error!(%error, "result persistence task failed");
+                        std::process::exit(1);
+                    }
+                }
+            }
+        });
+        ResultWriter { queue }
+    }
+
+    /// Returns once `output` is durably stored under `hash`.
+    async fn persist(&self, hash: TaskHash, output: Arc<Vec<u8>>) -> Result<(), Status> {
+        let (done, committed) = tokio::sync::oneshot::channel();
+        self.queue
+            .send((hash, output, done))
+            .map_err(|_| Status::unavailable("the coordinator is stopping"))?;
+        committed
+            .await
+            .map_err(|_| Status::unavailable("the coordinator is stopping"))
+    }
+}
+
+#[tonic::async_trait]
+impl WorkerService for WorkerApi {
+    async fn register_worker(
+        &self,
+        request: Request<RegisterWorkerRequest>,
+    ) -> Result<Response<RegisterWorkerReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        if !(1..=1024).contains(&request.threads) {
+            return Err(Status::invalid_argument(format!(
+                "`threads` must be between 1 and 1024, got {}",
+                request.threads
+            )));
+        }
+        let name: String = request.name.chars().take(100).collect();
+        let worker_id = self.scheduler.register(&name, request.threads);
+        tracing::info!(%worker_id, %name, threads = request.threads, "worker registered");
+        let lease = self.scheduler.lease_time();
+        Ok(Response::new(RegisterWorkerReply {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id,
+            lease_ms: lease.as_millis() as u64,
+            heartbeat_interval_ms: (lease / 3).as_millis().max(1) as u64,
+        }))
+    }
+
+    async fn heartbeat(
+        &self,
+        request: Request<HeartbeatRequest>,
+    ) -> Result<Response<HeartbeatReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let revoked = self
+            .scheduler
+            .heartbeat(required(&request.worker_id, "worker_id")?)
+            .map_err(unknown_worker)?;
+        Ok(Response::new(HeartbeatReply {
+            protocol_version: PROTOCOL_VERSION,
+            revoked_task_hashes: revoked.iter().map(|h| h.to_vec()).collect(),
+        }))
+    }
+
+    async fn pull_tasks(
+        &self,
+        request: Request<PullTasksRequest>,
+    ) -> Result<Response<PullTasksReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        let max = request.max_tasks.clamp(1, 1024) as usize;
+        let wait = Duration::from_millis(request.wait_ms.min(30_000));
+        let tasks = self
+            .scheduler
+            .pull(worker_id, max, wait)
+            .await
+            .map_err(unknown_worker)?;
+        Ok(Response::new(PullTasksReply {
+            protocol_version: PROTOCOL_VERSION,
+            tasks: tasks.iter().map(|t| (**t).clone()).collect(),
+        }))
+    }
+
+    async fn report_result(
+        &self,
+        request: Request<ReportResultRequest>,
+    ) -> Result<Response<ReportResultReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let result = request
+            .result
+            .ok_or_else(|| Status::invalid_argument("`result` is required"))?;
+        check_version(result.protocol_version)?;
+        let hash = parse_hash(&result.task_hash)?;
+        let job_id = required(&result.job_id, "result.job_id")?.to_owned();
+        let outcome = result
+            .outcome
+            .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
+        let accepted = match outcome {
+            Outcome::Output(output) => {
+                if !self.scheduler.is_wanted(&job_id, &hash) {
+                    self.check_duplicate(&hash, &output, &result.task_id).await;
+                    false
+                } else {
+                    // Persist first: a result the waiters saw must survive a crash.
+                    let output = Arc::new(output);
+                    self.results.persist(hash, Arc::clone(&output)).await?;
+                    self.scheduler
+                        .complete(&job_id, &hash, &request.worker_id, output)
+                        == Completion::Accepted
+                }
+            }
+            Outcome::Failure(failure) => {
+                tracing::warn!(task = %result.task_id, worker = %request.worker_id,
+                    message = %failure.message, permanent = failure.permanent, "task failed");
+                let message = format!(
+                    "task {} failed on worker {}: {}",
+                    result.task_id, request.worker_id, failure.message
+                );
+                self.scheduler
+                    .fail(&job_id, &hash, message, failure.permanent);
+                false
+            }
+        };
+        Ok(Response::new(ReportResultReply {
+            protocol_version: PROTOCOL_VERSION,
+            accepted,
+        }))
+    }
+}
+
+impl WorkerApi {
+    /// A second result for a finished task: it must equal the first (tasks are pure), else a
+    /// worker is broken, which is logged loudly; either way it is dropped.
+    async fn check_duplicate(&self, hash: &TaskHash, output: &[u8], task_id: &str) {
+        let jobs = Arc::clone(&self.jobs);
+        let hash = *hash;
+        let stored = tokio::task::spawn_blocking(move || jobs.store().result(&hash)).await;
+        match stored {
+            Ok(Ok(Some(stored))) if stored == output => {
+                tracing::debug!(task = %task_id, "duplicate result, identical; dropped");
+            }
+            Ok(Ok(Some(_))) => {
+                tracing::error!(task = %task_id, "duplicate result DIFFERS from the stored one; dropped (a worker is not deterministic)");
+            }
+            Ok(Ok(None)) => {
+                tracing::debug!(task = %task_id, "result for an unwanted task; dropped")
+            }
+            Ok(Err(error)) => crash(error),
+            Err(error) => tracing::warn!(%error, "duplicate check failed"),
+        }
+    }
+}
+
+/// The client service.
+pub struct ClientApi {
+    /// The jobs.
+    pub jobs: Arc<Jobs>,
+    /// The workers (for ListWorkers).
+    pub scheduler: Arc<Scheduler>,
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+const CHUNK_BYTES: usize = 1024 * 1024;
+
+#[tonic::async_trait]
+impl ClientService for ClientApi {
+    async fn submit_job(
+        &self,
+        request: Request<SubmitJobRequest>,
+    ) -> Result<Response<JobStatus>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        required(&request.resolved_job, "resolved_job")?;
+        let jobs = Arc::clone(&self.jobs);
+        // Parsing and persisting block: keep them off the async threads.
+        let status = tokio::task::spawn_blocking(move || {
+            jobs.submit(request.job_text, request.resolved_job)
+        })
+        .await
+        .map_err(|e| Status::internal(format!("submission task failed: {e}")))?
+        .map_err(job_error)?;
+        Ok(Response::new(status))
+    }
+
+    async fn get_job(
+        &self,
+        request: Request<GetJobRequest>,
+    ) -> Result<Response<JobStatus>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let live = self
+            .jobs
+            .get(required(&request.job_id, "job_id")?)
+            .map_err(job_error)?;
+        Ok(Response::new(self.jobs.status_of(&live)))
+    }
+
+    async fn list_jobs(
+        &self,
+        request: Request<ListJobsRequest>,
+    ) -> Result<Response<ListJobsReply>, Status> {
+        check_version(request.into_inner().protocol_version)?;
+        Ok(Response::new(ListJobsReply {
+            protocol_version: PROTOCOL_VERSION,
+            jobs: self.jobs.all(),
+        }))
+    }
+
+    type WatchJobStream = BoxStream<JobStatus>;
+
+    async fn watch_job(
+        &self,
+        request: Request<GetJobRequest>,
+    ) -> Result<Response<Self::WatchJobStream>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let live = self
+            .jobs
+            .get(required(&request.job_id, "job_id")?)
+            .map_err(job_error)?;
+        let mut changes = live.subscribe();
+        let jobs = Arc::clone(&self.jobs);
+        let (tx, rx) = tokio::sync::mpsc::channel(16);
+        tokio::spawn(async move {
+            loop {
+                changes.mark_unchanged();
+                let status = jobs.status_of(&live);
+                let finished = matches!(
+                    JobState::try_from(status.state),
+                    Ok(JobState::Succeeded | JobState::Failed | JobState::Cancelled)
+                );
+                if tx.send(Ok(status)).await.is_err() || finished {
+                    break; // the client left, or there is nothing more to say
+                }
+                if changes.changed().await.is_err() {
+                    break;
+                }
+                // Progress can change thousands of times a second: at most ten updates a second,
+                // but the final state without delay.
+                let state = JobState::try_from(jobs.status_of(&live).state);
+                if !matches!(
+                    state,
+                    Ok(JobState::Succeeded | JobState::Failed | JobState::Cancelled)
+                ) {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn cancel_job(
+        &self,
+        request: Request<GetJobRequest>,
+    ) -> Result<Response<JobStatus>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let status = self
+            .jobs
+            .cancel(required(&request.job_id, "job_id")?)
+            .map_err(job_error)?;
+        Ok(Response::new(status))
+    }
+
+    type GetArtifactStream = BoxStream<ArtifactChunk>;
+
+    async fn get_artifact(
+        &self,
+        request: Request<GetArtifactRequest>,
+    ) -> Result<Response<Self::GetArtifactStream>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let job_id = required(&request.job_id, "job_id")?.to_owned();
+        let name = required(&request.name, "name")?.to_owned();
+        let jobs = Arc::clone(&self.jobs);
+        let bytes = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, Status> {
+            jobs.get(&job_id).map_err(job_error)?;
+            let artifacts = jobs.store().artifacts(&job_id).unwrap_or_else(|e| crash(e));
+            let record = artifacts
+                .into_iter()
+                .find(|a| a.name == name)
+                .ok_or_else(|| {
+                    Status::not_found(format!("job {job_id} has no artefact {name:?}"))
+                })?;
+            jobs.store()
+                .artifact_bytes(&record)
+                .map_err(|e| Status::data_loss(e.to_string()))
+        })
+        .await
+        .map_err(|e| Status::internal(format!("artefact task failed: {e}")))??;
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        tokio::spawn(async move {
+            for chunk in bytes.chunks(CHUNK_BYTES) {
+                let message = ArtifactChunk {
+                    protocol_version: PROTOCOL_VERSION,
+                    data: chunk.to_vec(),
+                };
+                if tx.send(Ok(message)).await.is_err() {
+                    break; // the client left
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn list_workers(
+        &self,
+        request: Request<ListWorkersRequest>,
+    ) -> Result<Response<ListWorkersReply>, Status> {
+        check_version(request.into_inner().protocol_version)?;
+        let workers = self
+            .scheduler
+            .workers()
+            .into_iter()
+            .map(|w| WorkerStatus {
+                worker_id: w.worker_id,
+                name: w.name,
+                threads: w.threads,
+                leased: w.leased,
+                completed: w.completed,
+                last_seen_ms_ago: w.last_seen.as_millis() as u64,
+            })
+            .collect();
+        Ok(Response::new(ListWorkersReply {
+            protocol_version: PROTOCOL_VERSION,
+            workers,
+        }))
+    }
+}

@@ -1,0 +1,42 @@
+//! `vcp act MODEL IMAGE`: the action a learned model chooses for one image.
+
+use crate::UsageError;
+use crate::cli::ActArgs;
+use vcp_shared::env::Observation;
+use vcp_shared::policy::{Policy, load_model};
+use vcp_shared::rlvc::PerceptFeatures;
+
+pub fn act(args: ActArgs) -> anyhow::Result<()> {
+    let policy = load_model(&args.model).map_err(|e| UsageError(e.to_string()))?;
+    let picture = vcp_shared::vision::load(&args.image).map_err(|e| UsageError(e.to_string()))?;
+    match &policy {
+        Policy::Rlvc(model) => {
+            let percept = PerceptFeatures::of(&Observation::Image(picture.rgb), &model.features)
+                .map_err(anyhow::Error::msg)?;
+            let class = model.classifier.classify(&percept);
+            let action = model.act(&percept);
+            println!("{action}");
+            if args.verbose {
+                println!("visual class {class} of {}", model.classifier.n_classes);
+                println!("{} local features in the image", percept.descriptor_count());
+                if class < model.q.n_states() {
+                    for (a, q) in model.q.row(class).iter().enumerate() {
+                        let mark = if a == action { "  ← chosen" } else { "" };
+                        let shown = if model.q.is_available(class, a) {
+                            format!("{q:.6}")
+                        } else {
+                            "(never tried in this class)".into()
+                        };
+                        println!("Q(class {class}, action {a}) = {shown}{mark}");
+                    }
+                }
+            }
+            Ok(())
+        }
+        Policy::Tabular(_) => Err(UsageError(format!(
+            "{} is a tabular (q-learning) model: it acts on state indices, not images",
+            args.model.display()
+        ))
+        .into()),
+    }
+}

@@ -1,0 +1,347 @@
+//! The cluster client: `vcp submit`, `status`, `watch`, `cancel`, `result`, `workers`.
+
+use super::connect::{connect_options, runtime, status_error};
+use crate::UsageError;
+use crate::cluster_cli::{ConnectArgs, JobArgs, ResultArgs, StatusArgs, SubmitArgs, WorkersArgs};
+use crate::job_spec::load_job_spec;
+use crate::run_dir::RunDir;
+use anyhow::Context;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+use vcp_proto::connect::{BearerToken, ConnectError, connect};
+use vcp_proto::v1::client_service_client::ClientServiceClient;
+use vcp_proto::v1::{
+    GetArtifactRequest, GetJobRequest, JobState, JobStatus, ListJobsRequest, ListWorkersRequest,
+    SubmitJobRequest,
+};
+use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+
+type Client = ClientServiceClient<InterceptedService<Channel, BearerToken>>;
+
+struct Connection {
+    client: Client,
+    url: String,
+}
+
+async fn open(args: &ConnectArgs) -> anyhow::Result<Connection> {
+    let options = connect_options(args)?;
+    let token =
+        BearerToken::new(options.token.as_deref()).map_err(|e| UsageError(e.to_string()))?;
+    let channel = connect(&options).await.map_err(|error| match error {
+        ConnectError::Config(message) => anyhow::Error::new(UsageError(message)),
+        other => anyhow::Error::new(other),
+    })?;
+    let client = ClientServiceClient::with_interceptor(channel, token)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    Ok(Connection {
+        client,
+        url: options.url,
+    })
+}
+
+fn state_name(status: &JobStatus) -> &'static str {
+    match JobState::try_from(status.state) {
+        Ok(JobState::Queued) => "queued",
+        Ok(JobState::Running) => "running",
+        Ok(JobState::Succeeded) => "succeeded",
+        Ok(JobState::Failed) => "failed",
+        Ok(JobState::Cancelled) => "cancelled",
+        _ => "unknown",
+    }
+}
+
+fn job_request(job_id: &str) -> GetJobRequest {
+    GetJobRequest {
+        protocol_version: PROTOCOL_VERSION,
+        job_id: job_id.to_owned(),
+    }
+}
+
+pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
+    // Refused here, with the file's name and the key, before anything is sent.
+    let spec = load_job_spec(&args.job)?;
+    let job_text = std::fs::read_to_string(&args.job)
+        .with_context(|| format!("cannot read job file {}", args.job.display()))?;
+    let resolved_job = spec.to_resolved_toml()?;
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        let status = connection
+            .client
+            .submit_job(SubmitJobRequest {
+                protocol_version: PROTOCOL_VERSION,
+                job_text,
+                resolved_job,
+            })
+            .await
+            .map_err(|s| status_error(s, &connection.url))?
+            .into_inner();
+        println!("{}", status.job_id);
+        if args.watch {
+            follow(&mut connection, &status.job_id).await
+        } else {
+            Ok(())
+        }
+    })
+}
+
+pub fn watch(args: JobArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        follow(&mut connection, &args.job).await
+    })
+}
+
+/// Shows a job's progress until it finishes; an error unless it succeeded.
+async fn follow(connection: &mut Connection, job_id: &str) -> anyhow::Result<()> {
+    let mut stream = connection
+        .client
+        .watch_job(job_request(job_id))
+        .await
+        .map_err(|s| status_error(s, &connection.url))?
+        .into_inner();
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix:>10} [{elapsed_precise}] {bar:30} {pos}/{len} tasks {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(job_id.to_owned());
+    let mut last_state = "";
+    let mut last = None;
+    while let Some(status) = stream
+        .message()
+        .await
+        .map_err(|s| status_error(s, &connection.url))?
+    {
+        bar.set_length(status.tasks_total);
+        bar.set_position(status.tasks_done);
+        bar.set_message(format!(
+            "{} ({} from earlier runs)",
+            state_name(&status),
+            status.tasks_cached
+        ));
+        if state_name(&status) != last_state {
+            last_state = state_name(&status);
+            bar.suspend(|| eprintln!("{job_id}: {last_state}"));
+        }
+        last = Some(status);
+    }
+    bar.finish_and_clear();
+    let Some(status) = last else {
+        anyhow::bail!("the coordinator ended the watch of {job_id} without a status");
+    };
+    match JobState::try_from(status.state) {
+        Ok(JobState::Succeeded) => {
+            println!("{}", status.message);
+            Ok(())
+        }
+        Ok(JobState::Failed) => anyhow::bail!("job {job_id} failed: {}", status.message),
+        Ok(JobState::Cancelled) => anyhow::bail!("job {job_id} was cancelled"),
+        _ => anyhow::bail!(
+            "the watch of {job_id} ended while it is {} (the coordinator stopped?)",
+            state_name(&status)
+        ),
+    }
+}
+
+fn status_json(status: &JobStatus) -> serde_json::Value {
+    serde_json::json!({
+        "job_id": status.job_id,
+        "name": status.name,
+        "kind": status.kind,
+        "state": state_name(status),
+        "message": status.message,
+        "tasks_total": status.tasks_total,
+        "tasks_done": status.tasks_done,
+        "tasks_cached": status.tasks_cached,
+        "submitted_unix_ms": status.submitted_unix_ms,
+        "finished_unix_ms": status.finished_unix_ms,
+        "artifacts": status.artifacts.iter().map(|a| serde_json::json!({
+            "name": a.name, "size": a.size, "blake3": a.blake3,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+pub fn status(args: StatusArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        let url = connection.url.clone();
+        let jobs = match &args.job {
+            Some(job) => vec![
+                connection
+                    .client
+                    .get_job(job_request(job))
+                    .await
+                    .map_err(|s| status_error(s, &url))?
+                    .into_inner(),
+            ],
+            None => {
+                connection
+                    .client
+                    .list_jobs(ListJobsRequest {
+                        protocol_version: PROTOCOL_VERSION,
+                    })
+                    .await
+                    .map_err(|s| status_error(s, &url))?
+                    .into_inner()
+                    .jobs
+            }
+        };
+        if args.json {
+            let value: Vec<_> = jobs.iter().map(status_json).collect();
+            let value = match &args.job {
+                Some(_) => value.into_iter().next().unwrap_or_default(),
+                None => serde_json::Value::Array(value),
+            };
+            println!("{}", serde_json::to_string_pretty(&value)?);
+            return Ok(());
+        }
+        println!(
+            "{:<10} {:<28} {:<12} {:<10} {:>15}  MESSAGE",
+            "JOB", "NAME", "KIND", "STATE", "TASKS (CACHED)"
+        );
+        for job in &jobs {
+            let first_line = job.message.lines().next().unwrap_or_default();
+            println!(
+                "{:<10} {:<28} {:<12} {:<10} {:>15}  {first_line}",
+                job.job_id,
+                job.name,
+                job.kind,
+                state_name(job),
+                format!(
+                    "{}/{} ({})",
+                    job.tasks_done, job.tasks_total, job.tasks_cached
+                ),
+            );
+        }
+        Ok(())
+    })
+}
+
+pub fn cancel(args: JobArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        let status = connection
+            .client
+            .cancel_job(job_request(&args.job))
+            .await
+            .map_err(|s| status_error(s, &connection.url))?
+            .into_inner();
+        println!("{}: {}", status.job_id, state_name(&status));
+        Ok(())
+    })
+}
+
+pub fn result(args: ResultArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        let url = connection.url.clone();
+        let status = connection
+            .client
+            .get_job(job_request(&args.job))
+            .await
+            .map_err(|s| status_error(s, &url))?
+            .into_inner();
+        if JobState::try_from(status.state) != Ok(JobState::Succeeded) {
+            return Err(UsageError(format!(
+                "job {} has no result: it is {}{}",
+                args.job,
+                state_name(&status),
+                if status.message.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", status.message)
+                }
+            ))
+            .into());
+        }
+        let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
+        for artifact in &status.artifacts {
+            let mut stream = connection
+                .client
+                .get_artifact(GetArtifactRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    job_id: args.job.clone(),
+                    name: artifact.name.clone(),
+                })
+                .await
+                .map_err(|s| status_error(s, &url))?
+                .into_inner();
+            let mut bytes = Vec::with_capacity(artifact.size as usize);
+            while let Some(chunk) = stream.message().await.map_err(|s| status_error(s, &url))? {
+                bytes.extend_from_slice(&chunk.data);
+            }
+            if bytes.len() as u64 != artifact.size
+                || blake3::hash(&bytes).to_hex().as_str() != artifact.blake3
+            {
+                anyhow::bail!(
+                    "artefact {} of {} arrived corrupt (size or BLAKE3 differs)",
+                    artifact.name,
+                    args.job
+                );
+            }
+            // Names come from the coordinator: never let one escape the directory.
+            if artifact.name.contains(['/', '\\']) || artifact.name.starts_with('.') {
+                anyhow::bail!(
+                    "the coordinator sent an unsafe artefact name {:?}",
+                    artifact.name
+                );
+            }
+            dir.write(&artifact.name, &bytes)?;
+        }
+        println!(
+            "{} files of {} in {}",
+            status.artifacts.len(),
+            args.job,
+            dir.path().display()
+        );
+        Ok(())
+    })
+}
+
+pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut connection = open(&args.connect).await?;
+        let workers = connection
+            .client
+            .list_workers(ListWorkersRequest {
+                protocol_version: PROTOCOL_VERSION,
+            })
+            .await
+            .map_err(|s| status_error(s, &connection.url))?
+            .into_inner()
+            .workers;
+        if args.json {
+            let value: Vec<_> = workers
+                .iter()
+                .map(|w| {
+                    serde_json::json!({
+                        "worker_id": w.worker_id, "name": w.name, "threads": w.threads,
+                        "leased": w.leased, "completed": w.completed,
+                        "last_seen_ms_ago": w.last_seen_ms_ago,
+                    })
+                })
+                .collect();
+            println!("{}", serde_json::to_string_pretty(&value)?);
+            return Ok(());
+        }
+        println!(
+            "{:<16} {:<24} {:>7} {:>6} {:>9} {:>10}",
+            "WORKER", "NAME", "THREADS", "LEASED", "COMPLETED", "LAST SEEN"
+        );
+        for w in &workers {
+            println!(
+                "{:<16} {:<24} {:>7} {:>6} {:>9} {:>8.1} s",
+                w.worker_id,
+                w.name,
+                w.threads,
+                w.leased,
+                w.completed,
+                w.last_seen_ms_ago as f64 / 1000.0
+            );
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,61 @@
+//! `vcp eval MODEL JOB.toml`: re-evaluate a learned model on a job's task.
+
+use crate::UsageError;
+use crate::cli::EvalArgs;
+use vcp_shared::env::{EvalEpisodes, EvaluationParams, EvaluationReport};
+use vcp_shared::exec::Executor;
+use vcp_shared::policy::load_model;
+use vcp_shared::seed::Seed;
+use vcp_worker::InProcessExecutor;
+
+#[derive(serde::Deserialize)]
+struct EvalSection {
+    seed: Option<u64>,
+    #[serde(default)]
+    evaluation: Option<toml::Value>,
+}
+
+pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    let policy = load_model(&args.model).map_err(|e| UsageError(e.to_string()))?;
+    let task = vcp_shared::job::load_task(&args.job)?;
+    let text = std::fs::read_to_string(&args.job)?;
+    let section: EvalSection = toml::from_str(&text)
+        .map_err(|e| UsageError(format!("job file {} is invalid: {e}", args.job.display())))?;
+    let mut params: EvaluationParams = match section.evaluation {
+        Some(value) => value.try_into().map_err(|e| {
+            UsageError(format!(
+                "job file {}: [evaluation] is invalid: {e}",
+                args.job.display()
+            ))
+        })?,
+        None => EvaluationParams::default(),
+    };
+    if let Some(episodes) = args.episodes {
+        params.episodes = episodes;
+    }
+    params
+        .validate()
+        .map_err(|(key, expected)| UsageError(format!("evaluation.{key}: expected {expected}")))?;
+    let seed = Seed::job(args.seed.or(section.seed).unwrap_or(0)).child("eval");
+    let executor = InProcessExecutor::new("eval", args.threads)?;
+    let tasks = EvalEpisodes::batch(&task, &policy, &params, seed, executor.parallelism() * 4);
+    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    let report = EvaluationReport::from_outcomes(&outcomes);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
+        println!(
+            "{} episodes on {}: success {:.1}%, mean steps {} (optimum {}, ratio {})",
+            report.episodes,
+            task.name(),
+            report.success_rate * 100.0,
+            fmt(report.mean_steps),
+            fmt(report.mean_optimal_steps),
+            report
+                .steps_ratio
+                .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,156 @@
+//! The `extra-trees` job: fit an Extra-Trees forest on a dataset (a CSV file or generated
+//! data) through the executor, one task per tree (or per tree top and subtree), and write it.
+//!
+//! Outputs: `model.bin` (the trees module's model format: versioned, little-endian,
+//! checksummed), `report.json` and `report.txt` (sizes, training score, test score when the
+//! data has a test set).
+
+use crate::job_spec::{ExtraTreesJob, SyntheticSpec};
+use crate::run_dir::RunDir;
+use anyhow::Context;
+use rand::RngExt;
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+use vcp_shared::exec::Executor;
+use vcp_shared::seed::Seed;
+use vcp_shared::trees::{
+    FeatureMatrix, ForestKind, LearningSet, fit_forest, fit_forest_by_subtrees,
+    learning_set_from_csv,
+};
+
+#[derive(Serialize)]
+struct Report<'a> {
+    job: &'a str,
+    kind: &'static str,
+    seed: u64,
+    data: String,
+    rows: usize,
+    features: usize,
+    task: &'static str,
+    trees: usize,
+    nodes: usize,
+    model_bytes: usize,
+    /// R² (regression) or accuracy (classification) on the learning set.
+    training_score: f64,
+    /// The same on the independent test set, when the data has one.
+    test_score: Option<f64>,
+    fit_seconds: f64,
+}
+
+/// Friedman #1 with `rows` rows drawn from `seed`.
+fn friedman1(spec: &SyntheticSpec, rows: usize, seed: Seed) -> anyhow::Result<LearningSet> {
+    let mut rng = seed.rng();
+    let p = spec.features;
+    let mut columns = vec![0f32; rows * p];
+    let mut y = Vec::with_capacity(rows);
+    for row in 0..rows {
+        for feature in 0..p {
+            columns[feature * rows + row] = rng.random::<f32>();
+        }
+        let x = |f: usize| f64::from(columns[f * rows + row]);
+        // Box–Muller: one standard normal from two uniforms in (0, 1].
+        let u1 = 1.0 - rng.random::<f64>();
+        let u2 = rng.random::<f64>();
+        let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        y.push(
+            10.0 * (std::f64::consts::PI * x(0) * x(1)).sin()
+                + 20.0 * (x(2) - 0.5).powi(2)
+                + 10.0 * x(3)
+                + 5.0 * x(4)
+                + spec.noise * normal,
+        );
+    }
+    let features = FeatureMatrix::from_columns(rows, p, columns)?;
+    Ok(LearningSet::regression(features, y)?)
+}
+
+/// Runs the job; returns the summary printed at the end.
+pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyhow::Result<String> {
+    let root = Seed::job(job.seed);
+    // PLUMBING: the learning set (and a test set for generated data).
+    let (learning_set, test_set, data) = match (&job.data.csv_inline, &job.data.synthetic) {
+        (Some(text), _) => {
+            let target = job.data.target.as_deref().unwrap_or_default();
+            let csv = learning_set_from_csv(text, target, job.data.classification)
+                .context("cannot read the CSV data")?;
+            (csv.learning_set, None, format!("CSV, target {target}"))
+        }
+        (None, Some(synthetic)) => {
+            let learning = friedman1(synthetic, synthetic.rows, root.child("data"))?;
+            let test = (synthetic.test_rows > 0)
+                .then(|| friedman1(synthetic, synthetic.test_rows, root.child("test-data")))
+                .transpose()?;
+            (
+                learning,
+                test,
+                format!("friedman1, noise {}", synthetic.noise),
+            )
+        }
+        (None, None) => anyhow::bail!("the job has no data (it was not validated)"),
+    };
+    let learning_set = Arc::new(learning_set);
+
+    // ALGORITHM: the forest, as tree tasks (or tree-top then subtree tasks).
+    let started = Instant::now();
+    let params = job.forest.params();
+    let forest_seed = root.child("forest");
+    let forest = if job.forest.split_depth == 0 {
+        fit_forest(executor, Arc::clone(&learning_set), &params, forest_seed)?
+    } else {
+        fit_forest_by_subtrees(
+            executor,
+            Arc::clone(&learning_set),
+            &params,
+            forest_seed,
+            job.forest.split_depth,
+        )?
+    };
+    let fit_seconds = started.elapsed().as_secs_f64();
+
+    // PLUMBING: outputs.
+    let model = forest.to_bytes();
+    let training_score = forest.score(&learning_set)?;
+    let test_score = test_set.map(|t| forest.score(&t)).transpose()?;
+    let task = match forest.kind() {
+        ForestKind::Regression => "regression (R²)",
+        ForestKind::Classification { .. } => "classification (accuracy)",
+    };
+    let report = Report {
+        job: &job.name,
+        kind: "extra-trees",
+        seed: job.seed,
+        data,
+        rows: learning_set.n_rows(),
+        features: learning_set.n_features(),
+        task,
+        trees: forest.trees().len(),
+        nodes: forest.n_nodes(),
+        model_bytes: model.len(),
+        training_score,
+        test_score,
+        fit_seconds,
+    };
+    let summary = format!(
+        "job        {} (extra-trees, seed {})\n\
+         data       {}: {} rows × {} attributes, {}\n\
+         forest     {} trees, {} nodes, model {} bytes, fitted in {:.2} s\n\
+         score      training {:.4}{}",
+        job.name,
+        job.seed,
+        report.data,
+        report.rows,
+        report.features,
+        task,
+        report.trees,
+        report.nodes,
+        report.model_bytes,
+        fit_seconds,
+        training_score,
+        test_score.map_or(String::new(), |s| format!(", test {s:.4}")),
+    );
+    dir.write("model.bin", &model)?;
+    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    dir.write("report.txt", format!("{summary}\n").as_bytes())?;
+    Ok(summary)
+}

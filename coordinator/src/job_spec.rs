@@ -1,0 +1,374 @@
+//! Every job kind the `vcp` command runs: those of `vcp_shared::job` plus `extra-trees`, whose
+//! job file (a dataset and forest parameters) is defined here next to its driver.
+//!
+//! A job crosses to a coordinator *resolved*: every file it names is read into it, so the
+//! coordinator never opens a path of the client's machine. [`JobSpec::to_resolved_toml`] writes
+//! that form; [`parse_job_spec`] reads both forms and validates every key.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use vcp_shared::job::{Job, JobError};
+use vcp_shared::trees::ExtraTreesParams;
+
+/// A parsed, validated job of any kind.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobSpec {
+    /// A kind defined by `vcp_shared::job` (`q-learning`, ...).
+    Shared(Job),
+    /// `kind = "extra-trees"`: fit a forest on a dataset.
+    ExtraTrees(ExtraTreesJob),
+}
+
+impl JobSpec {
+    /// The job's name.
+    pub fn name(&self) -> &str {
+        match self {
+            JobSpec::Shared(job) => job.name(),
+            JobSpec::ExtraTrees(job) => &job.name,
+        }
+    }
+
+    /// The job's kind, as written in `kind = "..."`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            JobSpec::Shared(job) => job.kind(),
+            JobSpec::ExtraTrees(_) => "extra-trees",
+        }
+    }
+
+    /// The job with every referenced file read into it, as TOML.
+    pub fn to_resolved_toml(&self) -> anyhow::Result<String> {
+        let text = match self {
+            JobSpec::Shared(Job::QLearning(job)) => toml::to_string(job)?,
+            JobSpec::Shared(Job::Rlvc(job)) => toml::to_string(job)?,
+            JobSpec::ExtraTrees(job) => toml::to_string(job)?,
+        };
+        Ok(text)
+    }
+}
+
+/// `kind = "extra-trees"`: fit an Extra-Trees forest on a dataset and write the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraTreesJob {
+    /// Name of the job.
+    pub name: String,
+    /// Always `"extra-trees"`.
+    pub kind: String,
+    /// The job's root seed: the forest and any synthetic data derive from it.
+    pub seed: u64,
+    /// Where the learning set comes from.
+    pub data: DataSpec,
+    /// The forest's parameters.
+    #[serde(default)]
+    pub forest: ForestSpec,
+}
+
+/// `[data]`: a CSV file (or its text) with a target column, or generated data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct DataSpec {
+    /// A CSV file relative to the job file (header row, numeric attribute columns).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub csv: Option<PathBuf>,
+    /// The CSV text itself (what `csv` is read into before the job leaves the client).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub csv_inline: Option<String>,
+    /// The CSV column to predict.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target: Option<String>,
+    /// The target is a class label (classification) rather than a number (regression).
+    #[serde(default)]
+    pub classification: bool,
+    /// Generated data instead of a CSV file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic: Option<SyntheticSpec>,
+}
+
+/// `[data.synthetic]`: Friedman's regression problem #1,
+/// `y = 10 sin(π x₁x₂) + 20 (x₃ − ½)² + 10 x₄ + 5 x₅ + noise·N(0, 1)`, `x ~ U[0, 1]^features`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SyntheticSpec {
+    /// Only `"friedman1"` for now.
+    pub generator: String,
+    /// Learning-set rows.
+    pub rows: usize,
+    /// Attributes (at least 5; those beyond the fifth are pure noise).
+    #[serde(default = "default_features")]
+    pub features: usize,
+    /// Standard deviation of the output noise.
+    #[serde(default = "default_noise")]
+    pub noise: f64,
+    /// Rows of an independent test set (0: none), scored in the report.
+    #[serde(default)]
+    pub test_rows: usize,
+}
+
+fn default_features() -> usize {
+    10
+}
+fn default_noise() -> f64 {
+    1.0
+}
+
+/// `[forest]`: Extra-Trees parameters (defaults: FQI's `M = 50, K = n, n_min = 2`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ForestSpec {
+    /// `M`: the number of trees.
+    pub n_trees: usize,
+    /// `K`: attributes drawn at each node (unset: Geurts's default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub k: Option<usize>,
+    /// `n_min`: nodes with fewer samples become leaves.
+    pub n_min: usize,
+    /// Depth bound (unset: fully grown).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_depth: Option<u32>,
+    /// 0: one task per tree. d > 0: one task per tree top of depth d, then one per subtree
+    /// below it (more, smaller tasks for a cluster). The model is the same either way.
+    pub split_depth: u32,
+}
+
+impl Default for ForestSpec {
+    fn default() -> Self {
+        ForestSpec {
+            n_trees: 50,
+            k: None,
+            n_min: 2,
+            max_depth: None,
+            split_depth: 0,
+        }
+    }
+}
+
+impl ForestSpec {
+    /// The parameters as the trees module takes them.
+    pub fn params(&self) -> ExtraTreesParams {
+        ExtraTreesParams {
+            n_trees: self.n_trees,
+            k: self.k,
+            n_min: self.n_min,
+            max_depth: self.max_depth,
+        }
+    }
+}
+
+/// The largest synthetic learning set (rows × features) a job may ask for.
+const MAX_SYNTHETIC_CELLS: usize = 50_000_000;
+
+impl ExtraTreesJob {
+    fn resolve_and_validate(&mut self, base: &Path) -> Result<(), (String, String)> {
+        let data = &mut self.data;
+        if let Some(file) = data.csv.take() {
+            if data.csv_inline.is_some() {
+                return Err((
+                    "data.csv".into(),
+                    "either `csv` or `csv_inline`, not both".into(),
+                ));
+            }
+            let path = base.join(&file);
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                (
+                    "data.csv".into(),
+                    format!("a readable file, but {}: {e}", path.display()),
+                )
+            })?;
+            data.csv_inline = Some(text);
+        }
+        match (&data.csv_inline, &data.synthetic) {
+            (Some(_), Some(_)) => {
+                return Err((
+                    "data".into(),
+                    "either a CSV (`csv`) or `[data.synthetic]`, not both".into(),
+                ));
+            }
+            (None, None) => {
+                return Err((
+                    "data".into(),
+                    "a CSV file (`csv = \"file.csv\"` with `target`) or `[data.synthetic]`".into(),
+                ));
+            }
+            (Some(text), None) => {
+                let Some(target) = &data.target else {
+                    return Err((
+                        "data.target".into(),
+                        "the name of the CSV column to predict".into(),
+                    ));
+                };
+                vcp_shared::trees::learning_set_from_csv(text, target, data.classification)
+                    .map_err(|e| ("data.csv".into(), format!("a usable CSV file, but {e}")))?;
+            }
+            (None, Some(synthetic)) => {
+                if synthetic.generator != "friedman1" {
+                    return Err((
+                        "data.synthetic.generator".into(),
+                        format!("\"friedman1\", but found {:?}", synthetic.generator),
+                    ));
+                }
+                if synthetic.features < 5 {
+                    return Err((
+                        "data.synthetic.features".into(),
+                        "at least 5 (friedman1 uses five attributes)".into(),
+                    ));
+                }
+                if synthetic.rows < 2 {
+                    return Err(("data.synthetic.rows".into(), "at least 2".into()));
+                }
+                let cells =
+                    (synthetic.rows + synthetic.test_rows).saturating_mul(synthetic.features);
+                if cells > MAX_SYNTHETIC_CELLS {
+                    return Err((
+                        "data.synthetic.rows".into(),
+                        format!(
+                            "(rows + test_rows) × features at most {MAX_SYNTHETIC_CELLS}, but it is {cells}"
+                        ),
+                    ));
+                }
+                if !synthetic.noise.is_finite() || synthetic.noise < 0.0 {
+                    return Err(("data.synthetic.noise".into(), "a finite number ≥ 0".into()));
+                }
+                if data.classification || data.target.is_some() {
+                    return Err((
+                        "data".into(),
+                        "no `target` or `classification` with synthetic data (friedman1 is a regression)"
+                            .into(),
+                    ));
+                }
+            }
+        }
+        let forest = &self.forest;
+        forest
+            .params()
+            .validate()
+            .map_err(|e| ("forest".into(), format!("usable parameters, but {e}")))?;
+        if forest.n_trees > 100_000 {
+            return Err(("forest.n_trees".into(), "at most 100000".into()));
+        }
+        if forest.split_depth > 20 {
+            return Err(("forest.split_depth".into(), "at most 20".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Reads, parses and validates a job file of any kind.
+pub fn load_job_spec(path: &Path) -> Result<JobSpec, JobError> {
+    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    parse_job_spec(&text, path, base)
+}
+
+#[derive(Deserialize)]
+struct KindOnly {
+    kind: Option<toml::Value>,
+}
+
+/// Parses and validates job text of any kind; `path` names it in messages, `base` resolves
+/// the files it refers to.
+pub fn parse_job_spec(text: &str, path: &Path, base: &Path) -> Result<JobSpec, JobError> {
+    let parse_error = |message: String| JobError::Parse {
+        path: path.to_owned(),
+        message,
+    };
+    let header: KindOnly = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+    let is_extra_trees = matches!(&header.kind, Some(toml::Value::String(k)) if k == "extra-trees");
+    if !is_extra_trees {
+        // Every other kind (and every error about `kind`) is vcp_shared's.
+        return vcp_shared::job::parse_job(text, path, base)
+            .map(JobSpec::Shared)
+            .map_err(|error| mention_extra_trees(error, path));
+    }
+    let mut job: ExtraTreesJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+    let invalid = |(key, expected): (String, String)| JobError::Invalid {
+        path: path.to_owned(),
+        key,
+        expected,
+    };
+    job.resolve_and_validate(base).map_err(invalid)?;
+    validate_name(&job.name).map_err(|expected| invalid(("name".into(), expected)))?;
+    Ok(JobSpec::ExtraTrees(job))
+}
+
+/// vcp_shared's list of kinds does not know `extra-trees`: add it to the message.
+fn mention_extra_trees(error: JobError, path: &Path) -> JobError {
+    match error {
+        JobError::Invalid { key, expected, .. } if key == "kind" => JobError::Invalid {
+            path: path.to_owned(),
+            key,
+            expected: format!("{expected} (or \"extra-trees\")"),
+        },
+        other => other,
+    }
+}
+
+fn validate_name(name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= 100
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && !name.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(
+            "1 to 100 characters among letters, digits, '-', '_' and '.', not starting with '.'"
+                .into(),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FOREST: &str = r#"
+name = "forest"
+kind = "extra-trees"
+seed = 3
+
+[data.synthetic]
+generator = "friedman1"
+rows = 50
+
+[forest]
+n_trees = 4
+"#;
+
+    #[test]
+    fn an_extra_trees_job_round_trips_through_its_resolved_form() {
+        let job = parse_job_spec(FOREST, Path::new("f.toml"), Path::new(".")).unwrap();
+        let resolved = job.to_resolved_toml().unwrap();
+        let again = parse_job_spec(&resolved, Path::new("r.toml"), Path::new("/nonexistent"));
+        assert_eq!(again.unwrap(), job);
+    }
+
+    #[test]
+    fn a_q_learning_job_round_trips_through_its_resolved_form() {
+        let example =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
+        let job = load_job_spec(&example).unwrap();
+        let resolved = job.to_resolved_toml().unwrap();
+        let again = parse_job_spec(&resolved, Path::new("r.toml"), Path::new("/nonexistent"));
+        assert_eq!(again.unwrap(), job);
+    }
+
+    #[test]
+    fn a_bad_forest_key_is_named() {
+        let text = FOREST.replace("n_trees = 4", "n_tree = 4");
+        let error = parse_job_spec(&text, Path::new("f.toml"), Path::new("."))
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("n_tree"), "{error}");
+        let text = FOREST.replace("n_trees = 4", "n_min = 1");
+        let error = parse_job_spec(&text, Path::new("f.toml"), Path::new("."))
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("n_min"), "{error}");
+    }
+}

@@ -1,0 +1,136 @@
+//! `vcp render` and `vcp tasks` on every bundled example: what a user checks before learning.
+
+use assert_cmd::Command;
+use predicates::prelude::*;
+use std::path::{Path, PathBuf};
+
+fn examples() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn every_example_renders_its_task() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = examples();
+    assert!(files.len() >= 9, "one example per thesis experiment");
+    for job in files {
+        let name = job.file_stem().unwrap().to_string_lossy().to_string();
+        let out = dir.path().join(&name);
+        Command::cargo_bin("vcp")
+            .unwrap()
+            .args(["render", "--episodes", "1", "--steps", "2", "-o"])
+            .arg(&out)
+            .arg(&job)
+            .assert()
+            .success();
+        let index = std::fs::read_to_string(out.join("observations.tsv")).unwrap();
+        assert_eq!(
+            index.lines().count(),
+            1 + 3,
+            "{name}: a header and three samples"
+        );
+        let pngs = std::fs::read_dir(&out)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "png")
+            })
+            .count();
+        assert!(pngs >= 1, "{name}: no picture written");
+        for entry in std::fs::read_dir(&out).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|x| x == "png") {
+                image::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            }
+        }
+    }
+}
+
+#[test]
+fn render_refuses_a_missing_photo_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("job.toml");
+    std::fs::write(
+        &job,
+        "name = \"x\"\nkind = \"rlvc\"\nseed = 1\n[task.navigation]\nphoto = \"holiday.jpg\"\n",
+    )
+    .unwrap();
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["render", "-o"])
+        .arg(dir.path().join("out"))
+        .arg(&job)
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("task.navigation.photo")
+                .and(predicate::str::contains("holiday.jpg")),
+        );
+}
+
+#[test]
+fn tasks_lists_every_thesis_task() {
+    let out = Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["tasks", "--json"])
+        .assert()
+        .success();
+    let tasks: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
+    let names: Vec<&str> = tasks
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    for expected in [
+        "gridworld",
+        "binary-gridworld",
+        "visual-gridworld",
+        "navigation",
+        "campus",
+        "car-on-the-hill",
+        "continuous-navigation",
+    ] {
+        assert!(
+            names.contains(&expected),
+            "{expected} missing from {names:?}"
+        );
+    }
+}
+
+#[test]
+fn features_counts_and_draws_keypoints_and_names_bad_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let photo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/chelsea.png");
+    let out = dir.path().join("drawn.png");
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["features", "--max-keypoints", "50", "-o"])
+        .arg(&out)
+        .arg(&photo)
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("50 keypoints"));
+    let drawn = image::open(&out).unwrap().to_rgb8();
+    let original = image::open(&photo).unwrap().to_rgb8();
+    assert_eq!(drawn.dimensions(), original.dimensions());
+    assert_ne!(drawn, original, "keypoints must be drawn");
+    std::fs::write(dir.path().join("fake.png"), b"not a png").unwrap();
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .arg("features")
+        .arg(dir.path().join("fake.png"))
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("fake.png"));
+}

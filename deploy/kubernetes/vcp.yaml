@@ -1,0 +1,99 @@
+# vcp on Kubernetes: a coordinator StatefulSet with a persistent volume, workers as a
+# Deployment, both probed on grpc.health.v1 (served without a token).
+#   kubectl create namespace vcp
+#   kubectl -n vcp create secret generic vcp-token --from-literal=token="$(head -c 32 /dev/urandom | base64)"
+#   kubectl -n vcp apply -f deploy/kubernetes/vcp.yaml
+#   kubectl -n vcp scale deployment/vcp-worker --replicas=8
+#   kubectl -n vcp port-forward svc/vcp-coordinator 7878:7878   # then: vcp submit ... from here
+# Kubernetes' native gRPC probes speak plain HTTP/2: with --tls-cert on the coordinator, switch
+# the probes to `tcpSocket` (or run an exec probe with `vcp workers --tls-ca ...`).
+apiVersion: v1
+kind: Service
+metadata:
+  name: vcp-coordinator
+  labels: {app: vcp, role: coordinator}
+spec:
+  selector: {app: vcp, role: coordinator}
+  ports:
+    - name: grpc
+      port: 7878
+      targetPort: grpc
+---
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: vcp-coordinator
+spec:
+  serviceName: vcp-coordinator
+  replicas: 1                      # exactly one: it is the single source of truth
+  selector:
+    matchLabels: {app: vcp, role: coordinator}
+  template:
+    metadata:
+      labels: {app: vcp, role: coordinator}
+    spec:
+      securityContext: {runAsNonRoot: true, runAsUser: 999, fsGroup: 999}
+      containers:
+        - name: coordinator
+          image: vcp:latest          # built from deploy/Dockerfile; push it to your registry
+          args: ["coordinator", "--listen", "0.0.0.0:7878", "--data-dir", "/data",
+                 "--token-file", "/etc/vcp/token"]
+          env:
+            - {name: RUST_LOG, value: info}
+          ports:
+            - {name: grpc, containerPort: 7878}
+          readinessProbe:
+            grpc: {port: 7878}
+            periodSeconds: 5
+          livenessProbe:
+            grpc: {port: 7878}
+            periodSeconds: 10
+            failureThreshold: 6
+          volumeMounts:
+            - {name: data, mountPath: /data}
+            - {name: token, mountPath: /etc/vcp, readOnly: true}
+          resources:
+            requests: {cpu: 500m, memory: 512Mi}
+      volumes:
+        - name: token
+          secret: {secretName: vcp-token}
+  volumeClaimTemplates:
+    - metadata:
+        name: data
+      spec:
+        accessModes: [ReadWriteOnce]
+        resources:
+          requests: {storage: 10Gi}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: vcp-worker
+spec:
+  replicas: 2
+  selector:
+    matchLabels: {app: vcp, role: worker}
+  template:
+    metadata:
+      labels: {app: vcp, role: worker}
+    spec:
+      securityContext: {runAsNonRoot: true, runAsUser: 999}
+      terminationGracePeriodSeconds: 300   # SIGTERM: finish and report the running tasks
+      containers:
+        - name: worker
+          image: vcp:latest
+          args: ["worker", "--coordinator", "http://vcp-coordinator:7878",
+                 "--token-file", "/etc/vcp/token"]
+          env:
+            - {name: RUST_LOG, value: info}
+            # One task per requested core.
+            - name: VCP_THREADS
+              valueFrom:
+                resourceFieldRef: {resource: requests.cpu, divisor: "1"}
+          volumeMounts:
+            - {name: token, mountPath: /etc/vcp, readOnly: true}
+          resources:
+            requests: {cpu: "2", memory: 2Gi}
+      volumes:
+        - name: token
+          secret: {secretName: vcp-token}

@@ -1,0 +1,146 @@
+//! Opening a channel to a coordinator: `http://` or `https://` (TLS, optionally with a client
+//! certificate for mutual TLS), and a bearer token attached to every call.
+
+use std::path::PathBuf;
+use std::time::Duration;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic::{Request, Status};
+
+/// How to reach a coordinator.
+#[derive(Debug, Clone, Default)]
+pub struct ConnectOptions {
+    /// `http://HOST:PORT` or `https://HOST:PORT`.
+    pub url: String,
+    /// The shared bearer token, if the coordinator requires one.
+    pub token: Option<String>,
+    /// PEM file of the CA that signed the coordinator's certificate (https only; without it the
+    /// system's roots are not consulted, so give it for any self-run CA).
+    pub tls_ca: Option<PathBuf>,
+    /// PEM certificate and key of this client, for mutual TLS.
+    pub tls_identity: Option<(PathBuf, PathBuf)>,
+    /// The name the coordinator's certificate is checked against (default: the URL's host).
+    pub tls_domain: Option<String>,
+}
+
+/// Why a channel could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum ConnectError {
+    /// The URL or a TLS setting is unusable (the user's input).
+    #[error("{0}")]
+    Config(String),
+    /// The coordinator did not answer.
+    #[error("cannot reach the coordinator at {url}: {reason}")]
+    Unreachable {
+        /// Where we tried.
+        url: String,
+        /// The transport's account.
+        reason: String,
+    },
+}
+
+/// Adds `authorization: Bearer <token>` to every request (nothing when there is no token).
+#[derive(Clone)]
+pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+impl BearerToken {
+    /// The interceptor for `token`; refuses a token that cannot be a header value.
+    pub fn new(token: Option<&str>) -> Result<Self, ConnectError> {
+        let value = token
+            .map(|t| {
+                format!("Bearer {t}").parse().map_err(|_| {
+                    ConnectError::Config(
+                        "the token must be printable ASCII without line breaks".into(),
+                    )
+                })
+            })
+            .transpose()?;
+        Ok(BearerToken(value))
+    }
+}
+
+impl Interceptor for BearerToken {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(value) = &self.0 {
+            request
+                .metadata_mut()
+                .insert(crate::AUTHORIZATION, value.clone());
+        }
+        Ok(request)
+    }
+}
+
+fn read_file(what: &str, path: &PathBuf) -> Result<Vec<u8>, ConnectError> {
+    std::fs::read(path)
+        .map_err(|e| ConnectError::Config(format!("cannot read {what} {}: {e}", path.display())))
+}
+
+/// The endpoint described by `options`, with TLS configured for `https://`.
+pub fn endpoint(options: &ConnectOptions) -> Result<Endpoint, ConnectError> {
+    let url = options.url.trim();
+    let https = url.starts_with("https://");
+    if !https && !url.starts_with("http://") {
+        return Err(ConnectError::Config(format!(
+            "coordinator URL {url:?} must start with http:// or https://"
+        )));
+    }
+    let mut endpoint = Endpoint::from_shared(url.to_owned())
+        .map_err(|e| ConnectError::Config(format!("coordinator URL {url:?} is invalid: {e}")))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true)
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(20))
+        .keep_alive_while_idle(true);
+    if https {
+        let mut tls = ClientTlsConfig::new();
+        if let Some(ca) = &options.tls_ca {
+            tls = tls.ca_certificate(Certificate::from_pem(read_file("CA certificate", ca)?));
+        } else {
+            tls = tls.with_enabled_roots();
+        }
+        if let Some((cert, key)) = &options.tls_identity {
+            tls = tls.identity(Identity::from_pem(
+                read_file("client certificate", cert)?,
+                read_file("client key", key)?,
+            ));
+        }
+        if let Some(domain) = &options.tls_domain {
+            tls = tls.domain_name(domain.clone());
+        }
+        endpoint = endpoint
+            .tls_config(tls)
+            .map_err(|e| ConnectError::Config(format!("TLS configuration is unusable: {e}")))?;
+    } else if options.tls_ca.is_some() || options.tls_identity.is_some() {
+        return Err(ConnectError::Config(format!(
+            "TLS files were given but the coordinator URL {url:?} is http://; use https://"
+        )));
+    }
+    Ok(endpoint)
+}
+
+/// Connects now (fails fast when the coordinator is not there).
+pub async fn connect(options: &ConnectOptions) -> Result<Channel, ConnectError> {
+    endpoint(options)?
+        .connect()
+        .await
+        .map_err(|e| ConnectError::Unreachable {
+            url: options.url.clone(),
+            reason: error_chain(&e),
+        })
+}
+
+/// An error and its sources on one line (tonic's transport errors hide the cause otherwise).
+pub fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let cause_text = cause.to_string();
+        if !text.contains(&cause_text) {
+            text.push_str(": ");
+            text.push_str(&cause_text);
+        }
+        source = cause.source();
+    }
+    text
+}

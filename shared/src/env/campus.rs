@@ -1,0 +1,428 @@
+//! Navigation between places (thesis §5.1.5, with our own photographs): discrete places, each
+//! seen in four headings, actions forward / turn left / turn right.
+//!
+//! Each place names a photograph and a horizontal band of it; the band is cut into four equal
+//! parts, the views when facing north, east, south and west. Links come from the job file
+//! (`north = "hall"`: moving forward while facing north leads to the hall) and are two-way
+//! unless the other place says otherwise. Reaching the goal place ends the episode.
+
+use super::{
+    Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
+};
+use crate::seed::{Rng, Seed};
+use image::RgbImage;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// Heading names, indexed 0 north, 1 east, 2 south, 3 west.
+pub const HEADINGS: [&str; 4] = ["north", "east", "south", "west"];
+
+/// One place: `[[task.campus.places]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlaceSpec {
+    /// Unique name.
+    pub name: String,
+    /// The photograph its four views are cut from.
+    pub photo: Photo,
+    /// The band of the photo used, as [top, height] fractions of its height.
+    #[serde(default = "full_band")]
+    pub band: [f64; 2],
+    /// The place ahead when facing north.
+    #[serde(default)]
+    pub north: Option<String>,
+    /// The place ahead when facing east.
+    #[serde(default)]
+    pub east: Option<String>,
+    /// The place ahead when facing south.
+    #[serde(default)]
+    pub south: Option<String>,
+    /// The place ahead when facing west.
+    #[serde(default)]
+    pub west: Option<String>,
+}
+
+fn full_band() -> [f64; 2] {
+    [0.0, 1.0]
+}
+
+/// `[task.campus]` in a job file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CampusParams {
+    /// The places and their links.
+    pub places: Vec<PlaceSpec>,
+    /// Places an episode may start from (any heading); empty: every place but the goal.
+    pub start: Vec<String>,
+    /// The goal place.
+    pub goal: String,
+    /// View width in pixels.
+    pub view_width: u32,
+    /// View height in pixels.
+    pub view_height: u32,
+    /// Reward for reaching the goal.
+    pub goal_reward: f64,
+    /// Reward of every other action.
+    pub step_reward: f64,
+}
+
+fn place(name: &str, photo: &str, band: [f64; 2], links: [Option<&str>; 4]) -> PlaceSpec {
+    let link = |i: usize| links[i].map(str::to_owned);
+    PlaceSpec {
+        name: name.into(),
+        photo: Photo::Bundled(photo.into()),
+        band,
+        north: link(0),
+        east: link(1),
+        south: link(2),
+        west: link(3),
+    }
+}
+
+impl Default for CampusParams {
+    fn default() -> Self {
+        // Six places around a court, built from the bundled photographs.
+        CampusParams {
+            places: vec![
+                place(
+                    "gate",
+                    "coffee",
+                    [0.0, 0.5],
+                    [Some("court"), None, None, None],
+                ),
+                place(
+                    "court",
+                    "coffee",
+                    [0.5, 0.5],
+                    [Some("hall"), Some("lab"), None, Some("garden")],
+                ),
+                place(
+                    "hall",
+                    "chelsea",
+                    [0.0, 1.0],
+                    [None, Some("library"), None, None],
+                ),
+                place(
+                    "lab",
+                    "astronaut",
+                    [0.5, 0.5],
+                    [Some("library"), None, None, None],
+                ),
+                place("library", "astronaut", [0.0, 0.5], [None, None, None, None]),
+                place("garden", "rocket", [0.0, 1.0], [None, None, None, None]),
+            ],
+            start: vec!["gate".into()],
+            goal: "library".into(),
+            view_width: 64,
+            view_height: 48,
+            goal_reward: 1.0,
+            step_reward: 0.0,
+        }
+    }
+}
+
+/// The resolved graph: `ahead[place][heading]`.
+type Links = Vec<[Option<usize>; 4]>;
+
+impl CampusParams {
+    /// Reads the photos' files, if they name any.
+    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
+        for p in &mut self.places {
+            p.photo
+                .resolve(base)
+                .map_err(|e| ("places", format!("for place {:?}: {e}", p.name)))?;
+        }
+        Ok(())
+    }
+
+    fn index(&self, name: &str) -> Option<usize> {
+        self.places.iter().position(|p| p.name == name)
+    }
+
+    /// Resolves names into links, adding the reverse of every link not contradicted.
+    fn links(&self) -> Result<Links, (&'static str, String)> {
+        let mut links: Links = vec![[None; 4]; self.places.len()];
+        for (i, p) in self.places.iter().enumerate() {
+            for (h, target) in [&p.north, &p.east, &p.south, &p.west]
+                .into_iter()
+                .enumerate()
+            {
+                let Some(target) = target else { continue };
+                let j = self.index(target).ok_or((
+                    "places",
+                    format!(
+                        "place {:?} links {} to {target:?}, which is not a place",
+                        p.name, HEADINGS[h]
+                    ),
+                ))?;
+                links[i][h] = Some(j);
+            }
+        }
+        let explicit = links.clone();
+        for i in 0..links.len() {
+            for h in 0..4 {
+                let Some(j) = explicit[i][h] else { continue };
+                // A link is two-way unless the other place says where that way leads.
+                let back = (h + 2) % 4;
+                if explicit[j][back].is_none() {
+                    links[j][back] = Some(i);
+                }
+            }
+        }
+        Ok(links)
+    }
+
+    /// Checks the graph, names and sizes; the error names the offending field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.places.len() < 2 {
+            return Err(("places", "at least two places".into()));
+        }
+        for (i, p) in self.places.iter().enumerate() {
+            if self.places[..i].iter().any(|q| q.name == p.name) {
+                return Err((
+                    "places",
+                    format!("unique names, but {:?} appears twice", p.name),
+                ));
+            }
+            let [top, height] = p.band;
+            if !(top >= 0.0 && height > 0.0 && top + height <= 1.0 + 1e-9) {
+                return Err((
+                    "places",
+                    format!("a band [top, height] inside [0, 1] for {:?}", p.name),
+                ));
+            }
+        }
+        let goal = self.index(&self.goal).ok_or((
+            "goal",
+            format!("the name of a place, but {:?} is none", self.goal),
+        ))?;
+        for s in &self.start {
+            if self.index(s).is_none() {
+                return Err(("start", format!("names of places, but {s:?} is none")));
+            }
+        }
+        if self.view_width < 8
+            || self.view_height < 8
+            || self.view_width > 1024
+            || self.view_height > 1024
+        {
+            return Err(("view_width", "view sides between 8 and 1024 pixels".into()));
+        }
+        let links = self.links()?;
+        let distances = distances_to(goal, &links);
+        for &s in &self.starts(goal) {
+            if (0..4).all(|h| distances[s * 4 + h].is_none()) {
+                return Err((
+                    "goal",
+                    format!(
+                        "a place reachable from every start, but not from {:?}",
+                        self.places[s].name
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn starts(&self, goal: usize) -> Vec<usize> {
+        if self.start.is_empty() {
+            (0..self.places.len()).filter(|&i| i != goal).collect()
+        } else {
+            self.start.iter().filter_map(|s| self.index(s)).collect()
+        }
+    }
+
+    /// Builds the environment (decoding and cutting every view).
+    pub fn build(&self) -> Result<Campus, EnvError> {
+        self.validate()
+            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
+        let links = self
+            .links()
+            .map_err(|(k, e)| EnvError::Config(format!("{k}: {e}")))?;
+        let goal = self.index(&self.goal).unwrap_or(0);
+        let mut views = Vec::with_capacity(self.places.len() * 4);
+        for p in &self.places {
+            let photo = p.photo.load()?;
+            let top = (p.band[0] * f64::from(photo.height())).round() as i64;
+            let band_height = ((p.band[1] * f64::from(photo.height())).round() as u32).max(1);
+            let quarter = (photo.width() / 4).max(1);
+            for h in 0..4 {
+                let part = crop(&photo, i64::from(quarter * h), top, quarter, band_height);
+                views.push(image::imageops::resize(
+                    &part,
+                    self.view_width,
+                    self.view_height,
+                    image::imageops::FilterType::Triangle,
+                ));
+            }
+        }
+        Ok(Campus {
+            distances: distances_to(goal, &links),
+            starts: self.starts(goal),
+            links,
+            goal,
+            views,
+            params: self.clone(),
+            rng: Seed(0).rng(),
+            pose: (0, 0),
+            running: false,
+            reached_goal: false,
+        })
+    }
+}
+
+/// The pose reached from (place, heading) by `action` (0 forward, 1 left, 2 right).
+fn next_pose(links: &Links, (place, heading): (usize, usize), action: usize) -> (usize, usize) {
+    match action {
+        0 => (links[place][heading].unwrap_or(place), heading),
+        1 => (place, (heading + 3) % 4),
+        _ => (place, (heading + 1) % 4),
+    }
+}
+
+/// Fewest actions from each pose (`place * 4 + heading`) to any pose at `goal`.
+fn distances_to(goal: usize, links: &Links) -> Vec<Option<u32>> {
+    let n = links.len() * 4;
+    let mut reverse: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for place in 0..links.len() {
+        for heading in 0..4 {
+            for action in 0..3 {
+                let (p, h) = next_pose(links, (place, heading), action);
+                reverse[p * 4 + h].push(place * 4 + heading);
+            }
+        }
+    }
+    let mut distances = vec![None; n];
+    let mut queue = VecDeque::new();
+    for h in 0..4 {
+        distances[goal * 4 + h] = Some(0);
+        queue.push_back(goal * 4 + h);
+    }
+    while let Some(s) = queue.pop_front() {
+        let d = distances[s].unwrap_or(0);
+        for &t in &reverse[s] {
+            if distances[t].is_none() {
+                distances[t] = Some(d + 1);
+                queue.push_back(t);
+            }
+        }
+    }
+    distances
+}
+
+/// The campus environment.
+pub struct Campus {
+    params: CampusParams,
+    links: Links,
+    goal: usize,
+    starts: Vec<usize>,
+    distances: Vec<Option<u32>>,
+    views: Vec<RgbImage>,
+    rng: Rng,
+    pose: (usize, usize),
+    running: bool,
+    reached_goal: bool,
+}
+
+impl Campus {
+    /// The view at (place, heading).
+    pub fn view(&self, place: usize, heading: usize) -> Option<&RgbImage> {
+        self.views.get(place * 4 + heading)
+    }
+
+    /// Place names.
+    pub fn place_names(&self) -> Vec<&str> {
+        self.params.places.iter().map(|p| p.name.as_str()).collect()
+    }
+
+    /// Fewest actions from a pose to the goal.
+    pub fn distance(&self, place: usize, heading: usize) -> Option<u32> {
+        self.distances.get(place * 4 + heading).copied().flatten()
+    }
+
+    /// The actions that start a shortest path from a pose.
+    pub fn optimal_actions(&self, place: usize, heading: usize) -> Vec<usize> {
+        let Some(d) = self.distance(place, heading) else {
+            return Vec::new();
+        };
+        (0..3)
+            .filter(|&a| {
+                let (p, h) = next_pose(&self.links, (place, heading), a);
+                d > 0 && self.distance(p, h) == Some(d - 1)
+            })
+            .collect()
+    }
+
+    fn observe(&self) -> Observation {
+        Observation::Image(self.views[self.pose.0 * 4 + self.pose.1].clone())
+    }
+}
+
+impl Environment for Campus {
+    fn observation_space(&self) -> Space {
+        Space::Image {
+            width: self.params.view_width,
+            height: self.params.view_height,
+        }
+    }
+
+    fn action_space(&self) -> Space {
+        Space::Discrete(3)
+    }
+
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.rng = seed.rng();
+        let place = self.starts[self.rng.random_range(0..self.starts.len())];
+        self.pose = (place, self.rng.random_range(0..4));
+        self.running = true;
+        self.reached_goal = false;
+        self.observe()
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let a = match action {
+            Action::Discrete(a) if *a < 3 => *a,
+            _ => {
+                return Err(EnvError::InvalidAction {
+                    action: action.clone(),
+                    space: self.action_space(),
+                });
+            }
+        };
+        if !self.running {
+            return Err(EnvError::NotRunning);
+        }
+        self.pose = next_pose(&self.links, self.pose, a);
+        let terminated = self.pose.0 == self.goal;
+        if terminated {
+            self.running = false;
+            self.reached_goal = true;
+        }
+        Ok(Step {
+            observation: self.observe(),
+            reward: if terminated {
+                self.params.goal_reward
+            } else {
+                self.params.step_reward
+            },
+            terminated,
+            truncated: false,
+        })
+    }
+}
+
+impl Evaluable for Campus {
+    fn true_state(&self) -> TrueState {
+        TrueState::Pose {
+            place: self.pose.0,
+            heading: self.pose.1,
+        }
+    }
+    fn optimal_steps_to_go(&self) -> Option<f64> {
+        self.distance(self.pose.0, self.pose.1).map(f64::from)
+    }
+    fn succeeded(&self) -> bool {
+        self.reached_goal
+    }
+}

@@ -1,0 +1,395 @@
+//! Car-on-the-hill (Ernst, Geurts & Wehenkel 2005; the thesis's visual version §5.2.4).
+//!
+//! A car of mass 1 on the hill `Hill(p) = p² + p` (p < 0), `p / √(1 + 5p²)` (p ≥ 0) pushes
+//! with force u ∈ {−4, +4} (actions 0 and 1). Speed obeys
+//! `ṡ = (u − g·Hill'(p) − s²·Hill'(p)·Hill''(p)) / (1 + Hill'(p)²)`, g = 9.81, integrated by
+//! Runge–Kutta steps of 1 ms over each
+//! 100 ms decision period. Leaving on the left (p < −1) or going
+//! too fast (|s| > 3) ends the episode with reward −1; reaching p > 1 with |s| ≤ 3 ends it with
+//! reward +1. The agent sees either (p, s) or a rendered image: the hill, the car, and a speed
+//! gauge whose cursor moves with s.
+
+use super::{Action, EnvError, Environment, Evaluable, Observation, Space, Step, TrueState};
+use crate::rl::{FiniteMdp, Next, SolveOptions, value_iteration};
+use crate::seed::{Rng, Seed};
+use image::{Rgb, RgbImage};
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+const GRAVITY: f64 = 9.81;
+const DECISION_PERIOD: f64 = 0.1;
+const INTEGRATION_STEP: f64 = 0.001;
+const FORCES: [f64; 2] = [-4.0, 4.0];
+
+/// The hill's height at p.
+pub fn hill(p: f64) -> f64 {
+    if p < 0.0 {
+        p * p + p
+    } else {
+        p / (1.0 + 5.0 * p * p).sqrt()
+    }
+}
+
+/// Hill'(p) and Hill''(p).
+pub fn hill_slope(p: f64) -> (f64, f64) {
+    if p < 0.0 {
+        (2.0 * p + 1.0, 2.0)
+    } else {
+        let q = 1.0 + 5.0 * p * p;
+        (q.powf(-1.5), -15.0 * p * q.powf(-2.5))
+    }
+}
+
+/// Position and speed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CarState {
+    /// p.
+    pub position: f64,
+    /// s.
+    pub speed: f64,
+}
+
+impl CarState {
+    /// The state one decision period after pushing with `force`.
+    pub fn advance(self, force: f64) -> CarState {
+        let acceleration = |p: f64, s: f64| {
+            let (d1, d2) = hill_slope(p);
+            (force - GRAVITY * d1 - s * s * d1 * d2) / (1.0 + d1 * d1)
+        };
+        let (mut p, mut s) = (self.position, self.speed);
+        let h = INTEGRATION_STEP;
+        let substeps = (DECISION_PERIOD / h).round() as usize;
+        for _ in 0..substeps {
+            // Classical Runge–Kutta: the ODE solution to ~1e-9, unlike Euler's ~1e-2 drift
+            // over a second, so the task is the continuous system and not its discretisation.
+            let (k1p, k1s) = (s, acceleration(p, s));
+            let (k2p, k2s) = (
+                s + h / 2.0 * k1s,
+                acceleration(p + h / 2.0 * k1p, s + h / 2.0 * k1s),
+            );
+            let (k3p, k3s) = (
+                s + h / 2.0 * k2s,
+                acceleration(p + h / 2.0 * k2p, s + h / 2.0 * k2s),
+            );
+            let (k4p, k4s) = (s + h * k3s, acceleration(p + h * k3p, s + h * k3s));
+            p += h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
+            s += h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
+        }
+        CarState {
+            position: p,
+            speed: s,
+        }
+    }
+
+    /// The reward and whether the state is terminal.
+    pub fn outcome(self) -> (f64, bool) {
+        if self.position < -1.0 || self.speed.abs() > 3.0 {
+            (-1.0, true)
+        } else if self.position > 1.0 {
+            (1.0, true)
+        } else {
+            (0.0, false)
+        }
+    }
+}
+
+/// What the agent perceives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CarObservation {
+    /// The rendered image.
+    Image,
+    /// The vector (p, s): the non-visual variant.
+    State,
+}
+
+/// `[task.car-on-the-hill]` in a job file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CarOnHillParams {
+    /// `"image"` (the visual task) or `"state"` (position and speed).
+    pub observation: CarObservation,
+    /// Rendered image width in pixels.
+    pub width: u32,
+    /// Rendered image height in pixels.
+    pub height: u32,
+    /// A fixed start `[p, s]`; unset: uniform over p ∈ [−1, 1), s ∈ [−3, 3].
+    pub start: Option<[f64; 2]>,
+    /// Cells per axis of the discretisation that gives the reference optimal policy.
+    pub reference_resolution: usize,
+}
+
+impl Default for CarOnHillParams {
+    fn default() -> Self {
+        CarOnHillParams {
+            observation: CarObservation::Image,
+            width: 64,
+            height: 48,
+            start: Some([-0.5, 0.0]),
+            reference_resolution: 81,
+        }
+    }
+}
+
+impl CarOnHillParams {
+    /// Checks ranges; the error names the offending field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if !(16..=1024).contains(&self.width) {
+            return Err(("width", "between 16 and 1024 pixels".into()));
+        }
+        if !(16..=1024).contains(&self.height) {
+            return Err(("height", "between 16 and 1024 pixels".into()));
+        }
+        if let Some([p, s]) = self.start {
+            let state = CarState {
+                position: p,
+                speed: s,
+            };
+            if !(p.is_finite() && s.is_finite()) || state.outcome().1 {
+                return Err((
+                    "start",
+                    "a non-terminal [p, s] with p in [−1, 1] and |s| ≤ 3".into(),
+                ));
+            }
+        }
+        if !(11..=401).contains(&self.reference_resolution) {
+            return Err(("reference_resolution", "between 11 and 401".into()));
+        }
+        Ok(())
+    }
+
+    /// Builds the environment and solves its reference discretisation.
+    pub fn build(&self) -> Result<CarOnHill, EnvError> {
+        self.validate()
+            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
+        Ok(CarOnHill {
+            params: self.clone(),
+            reference: Reference::solve(self.reference_resolution)?,
+            rng: Seed(0).rng(),
+            state: CarState {
+                position: -0.5,
+                speed: 0.0,
+            },
+            running: false,
+            reached_goal: false,
+        })
+    }
+}
+
+/// The optimal policy of the task discretised on an n×n grid over p ∈ [−1, 1], s ∈ [−3, 3]
+/// (nearest-neighbour transitions, γ = 0.95), used for reference trajectories.
+struct Reference {
+    n: usize,
+    policy: Vec<usize>,
+}
+
+impl Reference {
+    fn solve(n: usize) -> Result<Self, EnvError> {
+        let point = |i: usize, j: usize| CarState {
+            position: -1.0 + 2.0 * i as f64 / (n - 1) as f64,
+            speed: -3.0 + 6.0 * j as f64 / (n - 1) as f64,
+        };
+        let mut mdp =
+            FiniteMdp::new(n * n, 2, 0.95).map_err(|e| EnvError::Config(e.to_string()))?;
+        for i in 0..n {
+            for j in 0..n {
+                for (a, &force) in FORCES.iter().enumerate() {
+                    let next = point(i, j).advance(force);
+                    let (reward, terminal) = next.outcome();
+                    let outcome = if terminal {
+                        Next::Terminal
+                    } else {
+                        Next::State(Self::index_of(n, next))
+                    };
+                    mdp.set(i * n + j, a, reward, &[(outcome, 1.0)])
+                        .map_err(|e| EnvError::Config(e.to_string()))?;
+                }
+            }
+        }
+        let solution = value_iteration(
+            &mdp,
+            SolveOptions {
+                tolerance: 1e-9,
+                ..SolveOptions::default()
+            },
+        )
+        .map_err(|e| EnvError::Config(e.to_string()))?;
+        Ok(Reference {
+            n,
+            policy: solution.policy.iter().map(|a| a.unwrap_or(1)).collect(),
+        })
+    }
+
+    fn index_of(n: usize, state: CarState) -> usize {
+        let cell = |v: f64, lo: f64, hi: f64| {
+            (((v - lo) / (hi - lo) * (n - 1) as f64).round().max(0.0) as usize).min(n - 1)
+        };
+        cell(state.position, -1.0, 1.0) * n + cell(state.speed, -3.0, 3.0)
+    }
+
+    fn action(&self, state: CarState) -> usize {
+        self.policy[Self::index_of(self.n, state)]
+    }
+
+    /// Steps the reference policy needs from `state` to reach the goal on the true dynamics.
+    fn steps_to_goal(&self, mut state: CarState) -> Option<f64> {
+        for steps in 1..=1000 {
+            state = state.advance(FORCES[self.action(state)]);
+            let (reward, terminal) = state.outcome();
+            if terminal {
+                return (reward > 0.0).then_some(steps as f64);
+            }
+        }
+        None
+    }
+}
+
+/// The car-on-the-hill environment.
+pub struct CarOnHill {
+    params: CarOnHillParams,
+    reference: Reference,
+    rng: Rng,
+    state: CarState,
+    running: bool,
+    reached_goal: bool,
+}
+
+impl CarOnHill {
+    /// The reference policy's action (0: push left, 1: push right) in `state`.
+    pub fn reference_action(&self, state: CarState) -> usize {
+        self.reference.action(state)
+    }
+
+    /// The image of `state`: sky, hill, the car, and a speed gauge along the top.
+    pub fn render(&self, state: CarState) -> RgbImage {
+        let (w, h) = (self.params.width, self.params.height);
+        let gauge = (h / 6).max(4);
+        let mut img = RgbImage::from_pixel(w, h, Rgb([200, 225, 250]));
+        let (lo, hi) = (-0.3, 0.45);
+        let to_row = |height: f64| {
+            let t = (height - lo) / (hi - lo);
+            f64::from(h - 1) - t * f64::from(h - 1 - gauge)
+        };
+        for x in 0..w {
+            let p = -1.0 + 2.0 * f64::from(x) / f64::from(w - 1);
+            let ground = to_row(hill(p));
+            for y in gauge..h {
+                if f64::from(y) >= ground {
+                    img.put_pixel(x, y, Rgb([70, 140, 60]));
+                }
+            }
+        }
+        // The car: a red disc sitting on the hill.
+        let radius = (f64::from(w.min(h)) / 14.0).max(2.0);
+        let cx = (state.position.clamp(-1.0, 1.0) + 1.0) / 2.0 * f64::from(w - 1);
+        let cy = to_row(hill(state.position.clamp(-1.0, 1.0))) - radius;
+        // The gauge: a grey band with a centre tick and a dark cursor at the speed.
+        let cursor = (state.speed.clamp(-3.0, 3.0) + 3.0) / 6.0 * f64::from(w - 1);
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (f64::from(x), f64::from(y));
+                if y < gauge {
+                    let mut colour = Rgb([160, 160, 160]);
+                    if x == w / 2 {
+                        colour = Rgb([255, 255, 255]);
+                    }
+                    if (fx - cursor).abs() <= 1.0 {
+                        colour = Rgb([20, 20, 20]);
+                    }
+                    img.put_pixel(x, y, colour);
+                } else if (fx - cx).hypot(fy - cy) <= radius {
+                    img.put_pixel(x, y, Rgb([210, 30, 30]));
+                }
+            }
+        }
+        img
+    }
+
+    fn observe(&self) -> Observation {
+        match self.params.observation {
+            CarObservation::Image => Observation::Image(self.render(self.state)),
+            CarObservation::State => Observation::Vector(vec![
+                self.state.position.clamp(-2.0, 2.0) as f32,
+                self.state.speed.clamp(-10.0, 10.0) as f32,
+            ]),
+        }
+    }
+}
+
+impl Environment for CarOnHill {
+    fn observation_space(&self) -> Space {
+        match self.params.observation {
+            CarObservation::Image => Space::Image {
+                width: self.params.width,
+                height: self.params.height,
+            },
+            CarObservation::State => Space::Box {
+                low: vec![-2.0, -10.0],
+                high: vec![2.0, 10.0],
+            },
+        }
+    }
+
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.rng = seed.rng();
+        self.state = match self.params.start {
+            Some([p, s]) => CarState {
+                position: p,
+                speed: s,
+            },
+            None => CarState {
+                position: self.rng.random_range(-1.0..1.0),
+                speed: self.rng.random_range(-3.0..=3.0),
+            },
+        };
+        self.running = true;
+        self.reached_goal = false;
+        self.observe()
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let force = match action {
+            Action::Discrete(a) if *a < 2 => FORCES[*a],
+            _ => {
+                return Err(EnvError::InvalidAction {
+                    action: action.clone(),
+                    space: self.action_space(),
+                });
+            }
+        };
+        if !self.running {
+            return Err(EnvError::NotRunning);
+        }
+        self.state = self.state.advance(force);
+        let (reward, terminated) = self.state.outcome();
+        if terminated {
+            self.running = false;
+            self.reached_goal = reward > 0.0;
+        }
+        Ok(Step {
+            observation: self.observe(),
+            reward,
+            terminated,
+            truncated: false,
+        })
+    }
+}
+
+impl Evaluable for CarOnHill {
+    fn true_state(&self) -> TrueState {
+        TrueState::Car {
+            position: self.state.position,
+            speed: self.state.speed,
+        }
+    }
+    fn optimal_steps_to_go(&self) -> Option<f64> {
+        self.reference.steps_to_goal(self.state)
+    }
+    fn succeeded(&self) -> bool {
+        self.reached_goal
+    }
+}

@@ -1,0 +1,458 @@
+//! Visual navigation on a real photograph (thesis §4.6.3) and its continuous-action variant
+//! (§7.5, for RLJC).
+//!
+//! The agent is at a point of the unit square laid over a photograph; it perceives the
+//! `window`×`window` sub-image around its position. With `actions = "moves"` it moves by `step`
+//! in one of four directions; with `"heading"` it moves by `step` along an angle in [0, 2π)
+//! (0 is east, π/2 is south: image coordinates); with `"heading-and-length"` it also chooses a
+//! length in [0, step]. Every move is perturbed by isotropic Gaussian noise of deviation `noise`
+//! and clamped to the square. Entering the goal region ends the episode with the goal reward.
+//!
+//! The reference optimum: for moves, breadth-first search on a grid four times finer than the
+//! step (a fine discretisation, ignoring noise); for headings, the straight-line distance to the
+//! goal region divided by the step.
+
+use super::{
+    Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
+};
+use crate::seed::{Rng, Seed};
+use image::RgbImage;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::f64::consts::TAU;
+
+/// An axis-aligned rectangle of the unit square (y downwards).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    /// Left edge.
+    pub x0: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Right edge.
+    pub x1: f64,
+    /// Bottom edge.
+    pub y1: f64,
+}
+
+impl Region {
+    /// Whether (x, y) lies inside (edges included).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        (self.x0..=self.x1).contains(&x) && (self.y0..=self.y1).contains(&y)
+    }
+
+    /// Euclidean distance from (x, y) to the region (0 inside).
+    pub fn distance(&self, x: f64, y: f64) -> f64 {
+        let dx = (self.x0 - x).max(0.0).max(x - self.x1);
+        let dy = (self.y0 - y).max(0.0).max(y - self.y1);
+        dx.hypot(dy)
+    }
+
+    /// The point of the region nearest to (x, y).
+    pub fn nearest(&self, x: f64, y: f64) -> (f64, f64) {
+        (x.clamp(self.x0, self.x1), y.clamp(self.y0, self.y1))
+    }
+}
+
+/// How the agent acts in a navigation task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NavigationActions {
+    /// Four moves: 0 up, 1 right, 2 down, 3 left.
+    Moves,
+    /// One continuous angle in [0, 2π).
+    Heading,
+    /// An angle in [0, 2π) and a length in [0, step].
+    HeadingAndLength,
+}
+
+/// `[task.navigation]` and `[task.continuous-navigation]` in a job file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavigationParams {
+    /// The photograph laid over the square: a bundled name or a PNG/JPEG path.
+    pub photo: Photo,
+    /// Side of the perceived window, in pixels.
+    pub window: u32,
+    /// Length of a move, as a fraction of the square's side.
+    pub step: f64,
+    /// Standard deviation of the Gaussian noise added to each coordinate of a move.
+    pub noise: f64,
+    /// The goal region.
+    pub goal: Region,
+    /// A fixed start `[x, y]`; unset: uniform over the square outside the goal.
+    pub start: Option<[f64; 2]>,
+    /// Action space; unset: `"moves"` for navigation, `"heading"` for continuous-navigation.
+    pub actions: Option<NavigationActions>,
+    /// Reward for entering the goal region.
+    pub goal_reward: f64,
+    /// Reward of every other move.
+    pub step_reward: f64,
+}
+
+impl Default for NavigationParams {
+    fn default() -> Self {
+        NavigationParams {
+            photo: Photo::Bundled("astronaut".into()),
+            window: 32,
+            step: 0.05,
+            noise: 0.01,
+            goal: Region {
+                x0: 0.85,
+                y0: 0.85,
+                x1: 1.0,
+                y1: 1.0,
+            },
+            start: None,
+            actions: None,
+            goal_reward: 1.0,
+            step_reward: 0.0,
+        }
+    }
+}
+
+impl NavigationParams {
+    /// Reads the photo's file, if it names one.
+    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
+        self.photo.resolve(base).map_err(|e| ("photo", e))
+    }
+
+    /// Checks ranges and the photo's size; `default_actions` is the task's action space.
+    pub fn validate(
+        &self,
+        default_actions: NavigationActions,
+    ) -> Result<(), (&'static str, String)> {
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        if !(self.step > 0.0 && self.step <= 0.5) {
+            return Err(("step", "a move length in (0, 0.5]".into()));
+        }
+        if !(self.noise >= 0.0 && self.noise <= 0.5) {
+            return Err(("noise", "a deviation in [0, 0.5]".into()));
+        }
+        let g = self.goal;
+        if !(unit(g.x0) && unit(g.x1) && unit(g.y0) && unit(g.y1) && g.x0 < g.x1 && g.y0 < g.y1) {
+            return Err(("goal", "x0 < x1 and y0 < y1, all in [0, 1]".into()));
+        }
+        if let Some([x, y]) = self.start
+            && (!(unit(x) && unit(y)) || g.contains(x, y))
+        {
+            return Err(("start", "a point of [0, 1]² outside the goal".into()));
+        }
+        let actions = self.actions.unwrap_or(default_actions);
+        if (default_actions == NavigationActions::Moves) != (actions == NavigationActions::Moves) {
+            return Err((
+                "actions",
+                if default_actions == NavigationActions::Moves {
+                    "\"moves\" (use the continuous-navigation task for headings)".into()
+                } else {
+                    "\"heading\" or \"heading-and-length\" (use the navigation task for moves)"
+                        .into()
+                },
+            ));
+        }
+        if !(self.goal_reward.is_finite() && self.step_reward.is_finite()) {
+            return Err(("goal_reward", "finite rewards".into()));
+        }
+        if !(8..=1024).contains(&self.window) {
+            return Err(("window", "a window side between 8 and 1024 pixels".into()));
+        }
+        let photo = self
+            .photo
+            .load()
+            .map_err(|e| ("photo", format!("a readable image, but {e}")))?;
+        if photo.width() <= self.window || photo.height() <= self.window {
+            return Err((
+                "window",
+                format!(
+                    "a window smaller than the photo, but {} is {}×{} and the window {}",
+                    self.photo.label(),
+                    photo.width(),
+                    photo.height(),
+                    self.window
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Builds the environment with the given default action space.
+    pub fn build(&self, default_actions: NavigationActions) -> Result<Navigation, EnvError> {
+        self.validate(default_actions)
+            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
+        let photo = self.photo.load()?;
+        let actions = self.actions.unwrap_or(default_actions);
+        let fine = FineGrid::solve(self.step, &self.goal);
+        Ok(Navigation {
+            params: self.clone(),
+            actions,
+            photo,
+            fine,
+            rng: Seed(0).rng(),
+            x: 0.0,
+            y: 0.0,
+            running: false,
+            reached_goal: false,
+        })
+    }
+}
+
+/// Breadth-first distances on a grid of spacing step/4 where a move spans 4 cells.
+#[derive(Debug, Clone)]
+struct FineGrid {
+    n: usize,
+    spacing: f64,
+    hop: usize,
+    distances: Vec<Option<u32>>,
+}
+
+impl FineGrid {
+    fn solve(step: f64, goal: &Region) -> Self {
+        let hop = 4;
+        let spacing = step / hop as f64;
+        let n = (1.0 / spacing).ceil() as usize + 1;
+        let mut distances = vec![None; n * n];
+        let mut queue = VecDeque::new();
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = ((j as f64 * spacing).min(1.0), (i as f64 * spacing).min(1.0));
+                if goal.contains(x, y) {
+                    distances[i * n + j] = Some(0);
+                    queue.push_back((i, j));
+                }
+            }
+        }
+        while let Some((i, j)) = queue.pop_front() {
+            let d = distances[i * n + j].unwrap_or(0);
+            // Reverse moves: a cell k hops away in any direction reaches (i, j) in one move
+            // (moves clamp at the border, so border cells also reach from "beyond").
+            let candidates = [
+                (i.saturating_sub(hop), j),
+                ((i + hop).min(n - 1), j),
+                (i, j.saturating_sub(hop)),
+                (i, (j + hop).min(n - 1)),
+            ];
+            for (a, b) in candidates {
+                if distances[a * n + b].is_none() {
+                    distances[a * n + b] = Some(d + 1);
+                    queue.push_back((a, b));
+                }
+            }
+        }
+        FineGrid {
+            n,
+            spacing,
+            hop,
+            distances,
+        }
+    }
+
+    fn cell(&self, x: f64, y: f64) -> (usize, usize) {
+        let index = |v: f64| ((v / self.spacing).round() as usize).min(self.n - 1);
+        (index(y), index(x))
+    }
+
+    fn distance(&self, x: f64, y: f64) -> Option<u32> {
+        let (i, j) = self.cell(x, y);
+        self.distances[i * self.n + j]
+    }
+
+    fn best_move(&self, x: f64, y: f64) -> usize {
+        let (i, j) = self.cell(x, y);
+        let n = self.n;
+        let targets = [
+            (i.saturating_sub(self.hop), j),
+            (i, (j + self.hop).min(n - 1)),
+            ((i + self.hop).min(n - 1), j),
+            (i, j.saturating_sub(self.hop)),
+        ];
+        (0..4)
+            .min_by_key(|&a| {
+                let (r, c) = targets[a];
+                self.distances[r * n + c].unwrap_or(u32::MAX)
+            })
+            .unwrap_or(0)
+    }
+}
+
+/// The navigation environment.
+pub struct Navigation {
+    params: NavigationParams,
+    actions: NavigationActions,
+    photo: RgbImage,
+    fine: FineGrid,
+    rng: Rng,
+    x: f64,
+    y: f64,
+    running: bool,
+    reached_goal: bool,
+}
+
+/// One standard normal draw (Box–Muller).
+fn gaussian(rng: &mut Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+}
+
+impl Navigation {
+    /// The photograph.
+    pub fn photo(&self) -> &RgbImage {
+        &self.photo
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &NavigationParams {
+        &self.params
+    }
+
+    /// The window perceived at (x, y).
+    pub fn view_at(&self, x: f64, y: f64) -> RgbImage {
+        let w = self.params.window;
+        let left = (x * f64::from(self.photo.width() - w)).round() as i64;
+        let top = (y * f64::from(self.photo.height() - w)).round() as i64;
+        crop(&self.photo, left, top, w, w)
+    }
+
+    /// The reference optimal action at (x, y).
+    pub fn optimal_action(&self, x: f64, y: f64) -> Action {
+        match self.actions {
+            NavigationActions::Moves => Action::Discrete(self.fine.best_move(x, y)),
+            NavigationActions::Heading | NavigationActions::HeadingAndLength => {
+                let (gx, gy) = self.params.goal.nearest(x, y);
+                let heading = (gy - y).atan2(gx - x).rem_euclid(TAU) as f32;
+                if self.actions == NavigationActions::Heading {
+                    Action::Continuous(vec![heading])
+                } else {
+                    let length = self.params.goal.distance(x, y).min(self.params.step) as f32;
+                    Action::Continuous(vec![heading, length.max(0.0)])
+                }
+            }
+        }
+    }
+
+    /// Reference optimal steps from (x, y) to the goal.
+    pub fn optimal_steps_from(&self, x: f64, y: f64) -> Option<f64> {
+        match self.actions {
+            NavigationActions::Moves => self.fine.distance(x, y).map(f64::from),
+            _ => Some((self.params.goal.distance(x, y) / self.params.step).ceil()),
+        }
+    }
+
+    fn displacement(&self, action: &Action) -> Option<(f64, f64)> {
+        let step = self.params.step;
+        match (self.actions, action) {
+            (NavigationActions::Moves, Action::Discrete(a)) if *a < 4 => {
+                Some([(0.0, -step), (step, 0.0), (0.0, step), (-step, 0.0)][*a])
+            }
+            (NavigationActions::Heading, Action::Continuous(v)) if v.len() == 1 => {
+                let h = f64::from(v[0]);
+                h.is_finite().then(|| (step * h.cos(), step * h.sin()))
+            }
+            (NavigationActions::HeadingAndLength, Action::Continuous(v)) if v.len() == 2 => {
+                let (h, l) = (f64::from(v[0]), f64::from(v[1]));
+                (h.is_finite() && (0.0..=step * (1.0 + 1e-6)).contains(&l))
+                    .then(|| (l * h.cos(), l * h.sin()))
+            }
+            _ => None,
+        }
+    }
+}
+
+impl Environment for Navigation {
+    fn observation_space(&self) -> Space {
+        Space::Image {
+            width: self.params.window,
+            height: self.params.window,
+        }
+    }
+
+    fn action_space(&self) -> Space {
+        let step = self.params.step as f32;
+        match self.actions {
+            NavigationActions::Moves => Space::Discrete(4),
+            NavigationActions::Heading => Space::Box {
+                low: vec![0.0],
+                high: vec![TAU as f32],
+            },
+            NavigationActions::HeadingAndLength => Space::Box {
+                low: vec![0.0, 0.0],
+                high: vec![TAU as f32, step],
+            },
+        }
+    }
+
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.rng = seed.rng();
+        (self.x, self.y) = match self.params.start {
+            Some([x, y]) => (x, y),
+            None => {
+                let mut point = (0.0, 0.0);
+                // The goal covers less than the whole square (validated), so this ends fast.
+                for _ in 0..10_000 {
+                    point = (self.rng.random::<f64>(), self.rng.random::<f64>());
+                    if !self.params.goal.contains(point.0, point.1) {
+                        break;
+                    }
+                }
+                point
+            }
+        };
+        self.running = true;
+        self.reached_goal = false;
+        Observation::Image(self.view_at(self.x, self.y))
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Some((dx, dy)) = self.displacement(action) else {
+            return Err(EnvError::InvalidAction {
+                action: action.clone(),
+                space: self.action_space(),
+            });
+        };
+        if !self.running {
+            return Err(EnvError::NotRunning);
+        }
+        let sigma = self.params.noise;
+        let (nx, ny) = if sigma > 0.0 {
+            (
+                gaussian(&mut self.rng) * sigma,
+                gaussian(&mut self.rng) * sigma,
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        self.x = (self.x + dx + nx).clamp(0.0, 1.0);
+        self.y = (self.y + dy + ny).clamp(0.0, 1.0);
+        let terminated = self.params.goal.contains(self.x, self.y);
+        if terminated {
+            self.running = false;
+            self.reached_goal = true;
+        }
+        Ok(Step {
+            observation: Observation::Image(self.view_at(self.x, self.y)),
+            reward: if terminated {
+                self.params.goal_reward
+            } else {
+                self.params.step_reward
+            },
+            terminated,
+            truncated: false,
+        })
+    }
+}
+
+impl Evaluable for Navigation {
+    fn true_state(&self) -> TrueState {
+        TrueState::Position {
+            x: self.x,
+            y: self.y,
+        }
+    }
+    fn optimal_steps_to_go(&self) -> Option<f64> {
+        self.optimal_steps_from(self.x, self.y)
+    }
+    fn succeeded(&self) -> bool {
+        self.reached_goal
+    }
+}

@@ -1,0 +1,366 @@
+//! Tests of the thesis's tasks: dynamics, noise statistics, terminal states, solvers and
+//! determinism under a seed.
+
+use super::*;
+use crate::seed::Seed;
+
+fn all_default_tasks() -> Vec<TaskSpec> {
+    vec![
+        TaskSpec::BinaryGridworld(BinaryGridworldParams::default()),
+        TaskSpec::VisualGridworld(VisualGridworldParams::default()),
+        TaskSpec::VisualGridworld(VisualGridworldParams {
+            preset: "large".into(),
+            slip: 0.2,
+            ..VisualGridworldParams::default()
+        }),
+        TaskSpec::Navigation(NavigationParams::default()),
+        TaskSpec::ContinuousNavigation(NavigationParams::default()),
+        TaskSpec::ContinuousNavigation(NavigationParams {
+            actions: Some(NavigationActions::HeadingAndLength),
+            ..NavigationParams::default()
+        }),
+        TaskSpec::Campus(CampusParams::default()),
+        TaskSpec::CarOnTheHill(CarOnHillParams::default()),
+        TaskSpec::CarOnTheHill(CarOnHillParams {
+            observation: CarObservation::State,
+            start: None,
+            ..CarOnHillParams::default()
+        }),
+    ]
+}
+
+#[test]
+fn every_task_is_deterministic_under_a_seed_and_stays_in_its_spaces() {
+    for spec in all_default_tasks() {
+        spec.validate()
+            .unwrap_or_else(|e| panic!("{}: {e:?}", spec.name()));
+        check_environment(|| spec.build().unwrap(), Seed(21), 60)
+            .unwrap_or_else(|e| panic!("{}: {e}", spec.name()));
+    }
+}
+
+#[test]
+fn binary_percepts_encode_row_and_column_then_random_bits() {
+    let mut env = BinaryGridworldParams::default().build().unwrap();
+    assert_eq!(
+        env.informative_bits(),
+        6,
+        "7×7 grid: 3 row bits and 3 column bits"
+    );
+    let Observation::Vector(bits) = env.reset(Seed(0)) else {
+        panic!()
+    };
+    assert_eq!(bits.len(), 10);
+    // The start is at row 1, column 1: 001 001.
+    assert_eq!(&bits[..6], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+    let mut distractors = std::collections::BTreeSet::new();
+    for _ in 0..20 {
+        let step = env.step(&Action::Discrete(0)).unwrap();
+        let Observation::Vector(bits) = step.observation else {
+            panic!()
+        };
+        assert_eq!(
+            &bits[..6],
+            &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+            "blocked upwards: same cell"
+        );
+        distractors.insert(bits[6..].iter().map(|&b| b as u8).collect::<Vec<_>>());
+    }
+    assert!(
+        distractors.len() > 4,
+        "distractor bits must change from step to step"
+    );
+}
+
+#[test]
+fn visual_gridworld_presets_and_views() {
+    let large = GridLayout::parse(layout_preset("large").unwrap()).unwrap();
+    assert_eq!(
+        large.n_states(),
+        47,
+        "the thesis's large topology has 47 empty cells"
+    );
+    let env = VisualGridworldParams::default().build().unwrap();
+    let n = env.layout().n_states();
+    let views: Vec<_> = (0..n).map(|s| env.view_of(s).unwrap().clone()).collect();
+    for a in 0..n {
+        assert_eq!(views[a].dimensions(), (48, 48));
+        for b in a + 1..n {
+            assert_ne!(views[a], views[b], "cells {a} and {b} look the same");
+        }
+    }
+    let mut env = VisualGridworldParams::default().build().unwrap();
+    let Observation::Image(first) = env.reset(Seed(3)) else {
+        panic!()
+    };
+    assert_eq!(&first, &views[env.layout().starts()[0]]);
+    // Too large a view for the photo is refused, naming the key.
+    let err = VisualGridworldParams {
+        view: 500,
+        ..VisualGridworldParams::default()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!(err.0, "view");
+    assert!(
+        err.1.contains("coffee") && err.1.contains("600×400"),
+        "{}",
+        err.1
+    );
+}
+
+#[test]
+fn navigation_moves_by_the_step_with_the_configured_noise() {
+    let params = NavigationParams {
+        start: Some([0.5, 0.5]),
+        noise: 0.02,
+        ..NavigationParams::default()
+    };
+    let mut env = params.build(NavigationActions::Moves).unwrap();
+    let (mut sum, mut sum_sq, mut dy_sq) = (0.0, 0.0, 0.0);
+    let n = 2000;
+    for i in 0..n {
+        env.reset(Seed(i));
+        env.step(&Action::Discrete(1)).unwrap();
+        let TrueState::Position { x, y } = env.true_state() else {
+            panic!()
+        };
+        let dx = x - 0.5;
+        sum += dx;
+        sum_sq += dx * dx;
+        dy_sq += (y - 0.5) * (y - 0.5);
+    }
+    let mean = sum / n as f64;
+    let sd = (sum_sq / n as f64 - mean * mean).sqrt();
+    assert!((mean - 0.05).abs() < 0.002, "mean move {mean}");
+    assert!((sd - 0.02).abs() < 0.002, "deviation along the move {sd}");
+    assert!(
+        ((dy_sq / n as f64).sqrt() - 0.02).abs() < 0.002,
+        "deviation across the move"
+    );
+}
+
+#[test]
+fn navigation_ends_in_the_goal_and_knows_its_optimum() {
+    let params = NavigationParams {
+        start: Some([0.5, 0.9]),
+        noise: 0.0,
+        ..NavigationParams::default()
+    };
+    let mut env = params.build(NavigationActions::Moves).unwrap();
+    env.reset(Seed(0));
+    // x must go from 0.5 to 0.85: 7 moves of 0.05 to the right.
+    assert_eq!(env.optimal_steps_to_go(), Some(7.0));
+    assert_eq!(env.optimal_action(0.5, 0.9), Action::Discrete(1));
+    for k in 1..=7 {
+        let step = env.step(&Action::Discrete(1)).unwrap();
+        assert_eq!(step.terminated, k == 7, "step {k}");
+        if k == 7 {
+            assert_eq!(step.reward, 1.0);
+        }
+    }
+    assert!(env.succeeded());
+
+    let mut continuous = params.build(NavigationActions::Heading).unwrap();
+    continuous.reset(Seed(0));
+    continuous.step(&Action::Continuous(vec![0.0])).unwrap();
+    let TrueState::Position { x, y } = continuous.true_state() else {
+        panic!()
+    };
+    assert!((x - 0.55).abs() < 1e-9 && (y - 0.9).abs() < 1e-9);
+    assert_eq!(continuous.optimal_steps_from(0.5, 0.9), Some(7.0));
+    assert!(
+        continuous.step(&Action::Discrete(1)).is_err(),
+        "a discrete action is refused"
+    );
+}
+
+#[test]
+fn a_window_larger_than_the_photo_is_refused() {
+    let err = NavigationParams {
+        window: 900,
+        ..NavigationParams::default()
+    }
+    .validate(NavigationActions::Moves)
+    .unwrap_err();
+    assert_eq!(err.0, "window");
+    let err = NavigationParams {
+        actions: Some(NavigationActions::Heading),
+        ..NavigationParams::default()
+    }
+    .validate(NavigationActions::Moves)
+    .unwrap_err();
+    assert_eq!(err.0, "actions");
+}
+
+/// Car-on-the-hill integrated independently: classical Runge–Kutta with a 0.1 ms step.
+fn rk4_decision(p: f64, s: f64, u: f64) -> (f64, f64) {
+    let accel = |p: f64, s: f64| {
+        let (d1, d2) = if p < 0.0 {
+            (2.0 * p + 1.0, 2.0)
+        } else {
+            let q = 1.0 + 5.0 * p * p;
+            (1.0 / q.powf(1.5), -15.0 * p / q.powf(2.5))
+        };
+        (u - 9.81 * d1 - s * s * d1 * d2) / (1.0 + d1 * d1)
+    };
+    let (mut p, mut s) = (p, s);
+    let h = 1e-4;
+    for _ in 0..1000 {
+        let (k1p, k1s) = (s, accel(p, s));
+        let (k2p, k2s) = (
+            s + h / 2.0 * k1s,
+            accel(p + h / 2.0 * k1p, s + h / 2.0 * k1s),
+        );
+        let (k3p, k3s) = (
+            s + h / 2.0 * k2s,
+            accel(p + h / 2.0 * k2p, s + h / 2.0 * k2s),
+        );
+        let (k4p, k4s) = (s + h * k3s, accel(p + h * k3p, s + h * k3s));
+        p += h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
+        s += h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
+    }
+    (p, s)
+}
+
+#[test]
+fn car_physics_matches_an_independent_integrator() {
+    let mut env = CarOnHillParams {
+        observation: CarObservation::State,
+        ..CarOnHillParams::default()
+    }
+    .build()
+    .unwrap();
+    env.reset(Seed(0));
+    let (mut p, mut s) = (-0.5, 0.0);
+    // Push right 5 times, then left 5 times.
+    for k in 0..10 {
+        let (action, u) = if k < 5 { (1, 4.0) } else { (0, -4.0) };
+        let step = env.step(&Action::Discrete(action)).unwrap();
+        (p, s) = rk4_decision(p, s, u);
+        let Observation::Vector(v) = step.observation else {
+            panic!()
+        };
+        // Observations are f32: agreement to float precision.
+        assert!(
+            (f64::from(v[0]) - p).abs() < 1e-5,
+            "step {k}: position {} vs {p}",
+            v[0]
+        );
+        assert!(
+            (f64::from(v[1]) - s).abs() < 1e-5,
+            "step {k}: speed {} vs {s}",
+            v[1]
+        );
+        assert!(!step.terminated);
+    }
+}
+
+#[test]
+fn car_terminal_states_and_reference_policy() {
+    let at = |position, speed| CarState { position, speed };
+    assert_eq!(at(-1.05, 0.0).outcome(), (-1.0, true));
+    assert_eq!(at(0.0, 3.2).outcome(), (-1.0, true));
+    assert_eq!(at(1.01, 2.0).outcome(), (1.0, true));
+    assert_eq!(at(0.3, 1.0).outcome(), (0.0, false));
+    assert!((hill(-0.5) + 0.25).abs() < 1e-12 && hill(0.0) == 0.0);
+    let mut env = CarOnHillParams::default().build().unwrap();
+    env.reset(Seed(0));
+    // From the bottom the car cannot climb directly: the optimum first swings back.
+    let steps = env
+        .optimal_steps_to_go()
+        .expect("the reference policy reaches the top");
+    assert!((10.0..60.0).contains(&steps), "{steps}");
+    // Following the reference policy on the real dynamics reaches the goal.
+    let mut n = 0;
+    loop {
+        let TrueState::Car { position, speed } = env.true_state() else {
+            panic!()
+        };
+        let a = env.reference_action(CarState { position, speed });
+        let step = env.step(&Action::Discrete(a)).unwrap();
+        n += 1;
+        if step.terminated {
+            assert_eq!(step.reward, 1.0);
+            break;
+        }
+        assert!(n < 200);
+    }
+    assert_eq!(n as f64, steps);
+}
+
+#[test]
+fn campus_moves_between_places_and_knows_shortest_routes() {
+    let mut env = CampusParams::default().build().unwrap();
+    let names = env.place_names();
+    let gate = names.iter().position(|&n| n == "gate").unwrap();
+    // gate→court (forward), court→hall (forward), turn right, hall→library (forward).
+    assert_eq!(env.distance(gate, 0), Some(4));
+    assert_eq!(env.optimal_actions(gate, 0), vec![0]);
+    // Facing south at the gate: turn twice first.
+    assert_eq!(env.distance(gate, 2), Some(6));
+    env.reset(Seed(5));
+    let TrueState::Pose { place, .. } = env.true_state() else {
+        panic!()
+    };
+    assert_eq!(place, gate, "the default start is the gate");
+    // Turning left from north faces west; every view differs by heading.
+    assert_ne!(env.view(gate, 0), env.view(gate, 1));
+    // An unknown link target is refused, naming the place.
+    let mut params = CampusParams::default();
+    params.places[0].north = Some("nowhere".into());
+    let err = params.validate().unwrap_err();
+    assert!(err.1.contains("nowhere"), "{}", err.1);
+    let mut params = CampusParams::default();
+    params.places[1].north = None;
+    params.places[1].east = None;
+    assert_eq!(
+        params.validate().unwrap_err().0,
+        "goal",
+        "an unreachable goal is refused"
+    );
+}
+
+#[test]
+fn photos_resolve_from_files_and_bad_files_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut good = Photo::Unresolved("coffee".into());
+    good.resolve(dir.path()).unwrap();
+    assert_eq!(good, Photo::Bundled("coffee".into()));
+    std::fs::write(dir.path().join("notes.png"), b"not an image").unwrap();
+    let mut bad = Photo::Unresolved("notes.png".into());
+    let err = bad.resolve(dir.path()).unwrap_err();
+    assert!(
+        err.contains("notes.png") && err.contains("not a readable"),
+        "{err}"
+    );
+    let mut missing = Photo::Unresolved("gone.jpg".into());
+    assert!(
+        missing
+            .resolve(dir.path())
+            .unwrap_err()
+            .contains("gone.jpg")
+    );
+    // A user's photo travels as bytes on the wire and decodes to the same pixels.
+    let img = image::RgbImage::from_fn(80, 60, |x, y| image::Rgb([x as u8, y as u8, 7]));
+    img.save(dir.path().join("mine.png")).unwrap();
+    let mut mine = Photo::Unresolved("mine.png".into());
+    mine.resolve(dir.path()).unwrap();
+    let wire = postcard::to_stdvec(&mine).unwrap();
+    let back: Photo = postcard::from_bytes(&wire).unwrap();
+    assert_eq!(back.load().unwrap(), img);
+}
+
+#[test]
+fn previews_show_each_task() {
+    for spec in all_default_tasks() {
+        let pictures = task_pictures(&spec).unwrap();
+        assert!(!pictures.is_empty(), "{}", spec.name());
+        let samples = sample_observations(&spec, 2, 3, Seed(1)).unwrap();
+        assert!(
+            samples.len() >= 2 && samples[0].step == 0,
+            "{}",
+            spec.name()
+        );
+    }
+}

@@ -1,0 +1,150 @@
+//! Learned policies of every kind, behind one type, so that evaluation, `vcp act` and `vcp eval`
+//! treat all learners alike.
+
+use crate::env::{Action, Observation, TabularPolicy};
+use crate::exec::TaskError;
+use crate::rlvc::{PerceptFeatures, RlvcModel};
+use serde::{Deserialize, Serialize};
+
+/// A policy that maps observations to actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Policy {
+    /// One action per discrete observation (Q-learning).
+    Tabular(TabularPolicy),
+    /// A percept classifier and Q over its classes (RLVC).
+    Rlvc(RlvcModel),
+}
+
+/// Remembers the action of each distinct observation (by content hash): a percept's features
+/// are extracted once, however often an episode revisits it.
+#[derive(Debug, Default)]
+pub struct ActionCache {
+    actions: std::collections::HashMap<[u8; 32], Action>,
+}
+
+impl ActionCache {
+    /// The action of `policy` for `observation`, computed once per distinct observation.
+    pub fn act(&mut self, policy: &Policy, observation: &Observation) -> Result<Action, TaskError> {
+        if let Policy::Tabular(p) = policy {
+            return p.act(observation);
+        }
+        let key = crate::data::observation_hash(observation);
+        if let Some(action) = self.actions.get(&key) {
+            return Ok(action.clone());
+        }
+        let action = policy.act(observation)?;
+        self.actions.insert(key, action.clone());
+        Ok(action)
+    }
+}
+
+impl Policy {
+    /// The action for `observation`.
+    pub fn act(&self, observation: &Observation) -> Result<Action, TaskError> {
+        match self {
+            Policy::Tabular(p) => p.act(observation),
+            Policy::Rlvc(model) => {
+                let percept = PerceptFeatures::of(observation, &model.features)
+                    .map_err(TaskError::InvalidInput)?;
+                Ok(Action::Discrete(model.act(&percept)))
+            }
+        }
+    }
+}
+
+/// Version of the `model.json` format written by this build.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+
+/// Why a model file could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// The file could not be read.
+    #[error("cannot read model {path}: {message}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        message: String,
+    },
+    /// The file is not a model this build understands.
+    #[error("model {path} is invalid: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// What `model.json` holds for an RLVC run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RlvcModelFile {
+    /// Always `"rlvc"`.
+    pub kind: String,
+    /// [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Number of actions of the task.
+    pub n_actions: usize,
+    /// The classifier (selected features with their descriptors, the tree) and Q.
+    pub model: RlvcModel,
+}
+
+#[derive(Deserialize)]
+struct Header {
+    kind: String,
+    format_version: u32,
+}
+
+#[derive(Deserialize)]
+struct TabularFile {
+    policy: Vec<Option<usize>>,
+}
+
+/// Reads a `model.json` (or the `model.json` inside a run directory) of any learner.
+pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
+    let file = if path.is_dir() {
+        path.join("model.json")
+    } else {
+        path.to_owned()
+    };
+    let label = file.display().to_string();
+    let invalid = |message: String| ModelError::Invalid {
+        path: label.clone(),
+        message,
+    };
+    let text = std::fs::read_to_string(&file).map_err(|e| ModelError::Read {
+        path: label.clone(),
+        message: e.to_string(),
+    })?;
+    let header: Header =
+        serde_json::from_str(&text).map_err(|e| invalid(format!("not a vcp model: {e}")))?;
+    if header.format_version > MODEL_FORMAT_VERSION {
+        return Err(invalid(format!(
+            "format version {} is newer than this build reads ({MODEL_FORMAT_VERSION}); upgrade vcp",
+            header.format_version
+        )));
+    }
+    match header.kind.as_str() {
+        "rlvc" => {
+            let saved: RlvcModelFile =
+                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            saved.model.classifier.validate().map_err(invalid)?;
+            if saved.model.q.n_states() != saved.model.classifier.n_classes {
+                return Err(invalid(format!(
+                    "Q has {} classes but the classifier {}",
+                    saved.model.q.n_states(),
+                    saved.model.classifier.n_classes
+                )));
+            }
+            Ok(Policy::Rlvc(saved.model))
+        }
+        "q-learning" => {
+            let saved: TabularFile =
+                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            Ok(Policy::Tabular(TabularPolicy {
+                actions: saved.policy,
+            }))
+        }
+        other => Err(invalid(format!("unknown model kind {other:?}"))),
+    }
+}

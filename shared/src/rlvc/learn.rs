@@ -1,0 +1,517 @@
+//! Algorithm 4.1, the RLVC loop, read top to bottom.
+
+use super::classifier::PerceptClassifier;
+use super::percepts::{Feature, PerceptFeatures};
+use super::select::{CandidateScore, Moments, ScoreCandidates, better, p_value};
+use super::{ExplorationKind, Refresh, RlvcParams};
+use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
+use crate::env::{Environment, Observation, Space};
+use crate::exec::{ExecError, Executor, Task, TaskError, TaskId};
+use crate::rl::{
+    Interaction, QTable, SolveOptions, UnvisitedPairs, bellman_residuals, estimate_mdp,
+    value_iteration,
+};
+use crate::seed::Seed;
+use crate::vision::FeatureConfig;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::time::Instant;
+
+/// A percept in a serialisable form, for feature-extraction tasks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PerceptData {
+    /// A feature vector.
+    Vector(Vec<f32>),
+    /// An RGB image, row-major bytes.
+    Image {
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+        /// `width × height × 3` bytes.
+        rgb: Vec<u8>,
+    },
+}
+
+impl PerceptData {
+    fn of(observation: &Observation) -> Result<Self, String> {
+        match observation {
+            Observation::Vector(v) => Ok(PerceptData::Vector(v.clone())),
+            Observation::Image(img) => Ok(PerceptData::Image {
+                width: img.width(),
+                height: img.height(),
+                rgb: img.as_raw().clone(),
+            }),
+            Observation::Discrete(_) => Err(
+                "RLVC perceives images or feature vectors; this task gives a bare state index"
+                    .into(),
+            ),
+        }
+    }
+
+    fn observation(&self) -> Result<Observation, TaskError> {
+        match self {
+            PerceptData::Vector(v) => Ok(Observation::Vector(v.clone())),
+            PerceptData::Image { width, height, rgb } => {
+                image::RgbImage::from_raw(*width, *height, rgb.clone())
+                    .map(Observation::Image)
+                    .ok_or_else(|| {
+                        TaskError::InvalidInput(format!(
+                            "image {width}×{height} has {} bytes",
+                            rgb.len()
+                        ))
+                    })
+            }
+        }
+    }
+}
+
+/// Extracts the features of a slice of percepts: a task, so extraction spreads over workers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExtractFeatures {
+    /// Index of the first percept, for the identity.
+    pub first: usize,
+    /// The percepts.
+    pub percepts: Vec<PerceptData>,
+    /// The feature generator's configuration.
+    pub config: FeatureConfig,
+}
+
+impl Task for ExtractFeatures {
+    const KIND: &'static str = "rlvc-extract-features";
+    type Output = Vec<PerceptFeatures>;
+
+    fn id(&self) -> TaskId {
+        TaskId(format!(
+            "rlvc/features/percepts-{}-{}",
+            self.first,
+            self.first + self.percepts.len()
+        ))
+    }
+
+    fn run(&self) -> Result<Vec<PerceptFeatures>, TaskError> {
+        self.percepts
+            .iter()
+            .map(|p| {
+                PerceptFeatures::of(&p.observation()?, &self.config)
+                    .map_err(TaskError::InvalidInput)
+            })
+            .collect()
+    }
+}
+
+/// One stage of refinement, as reported to progress observers and in the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageReport {
+    /// Stage index k.
+    pub stage: usize,
+    /// Visual classes before the stage's splits.
+    pub classes: usize,
+    /// Classes found aliased.
+    pub aliased: usize,
+    /// Classes split (significant features found).
+    pub splits: usize,
+    /// Features selected so far (after the stage).
+    pub features: usize,
+    /// Interactions in the database.
+    pub interactions: usize,
+    /// Distinct percepts in the database.
+    pub percepts: usize,
+    /// Candidates scored at this stage.
+    pub candidates: usize,
+    /// Seconds since the start of learning.
+    pub elapsed_seconds: f64,
+}
+
+/// A learned RLVC model: the classifier and Q over its classes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RlvcModel {
+    /// The percept classifier.
+    pub classifier: PerceptClassifier,
+    /// Q(class, action).
+    pub q: QTable,
+    /// How image percepts become features (needed to classify new images).
+    pub features: FeatureConfig,
+}
+
+impl RlvcModel {
+    /// The action for a percept's features (lowest index among ties; 0 for an unknown class).
+    pub fn act(&self, percept: &PerceptFeatures) -> usize {
+        let class = self.classifier.classify(percept);
+        if class < self.q.n_states() {
+            self.q.greedy(class).unwrap_or(0)
+        } else {
+            0
+        }
+    }
+}
+
+/// The result of [`learn`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RlvcRun {
+    /// The final model.
+    pub model: RlvcModel,
+    /// Every stage.
+    pub stages: Vec<StageReport>,
+    /// Interactions collected in total.
+    pub interactions_collected: usize,
+}
+
+/// Errors of the RLVC loop.
+fn failure(message: impl Into<String>) -> ExecError {
+    ExecError::Unavailable(message.into())
+}
+
+/// Features of every percept of `db`, computed once per content hash.
+fn features_of(
+    db: &InteractionDatabase,
+    cache: &mut HashMap<[u8; 32], PerceptFeatures>,
+    config: &FeatureConfig,
+    executor: &impl Executor,
+) -> Result<Vec<PerceptFeatures>, ExecError> {
+    let missing: Vec<usize> = (0..db.percepts.len())
+        .filter(|&i| !cache.contains_key(&db.hashes[i]))
+        .collect();
+    let per_task = missing
+        .len()
+        .div_ceil(executor.parallelism().max(1) * 4)
+        .max(1);
+    let mut tasks = Vec::new();
+    for chunk in missing.chunks(per_task) {
+        let percepts = chunk
+            .iter()
+            .map(|&i| PerceptData::of(&db.percepts[i]))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(failure)?;
+        tasks.push(ExtractFeatures {
+            first: chunk[0],
+            percepts,
+            config: *config,
+        });
+    }
+    let outputs = executor.run(tasks)?;
+    for (chunk, features) in missing.chunks(per_task).zip(outputs) {
+        for (&i, f) in chunk.iter().zip(features) {
+            cache.insert(db.hashes[i], f);
+        }
+    }
+    Ok(db.hashes.iter().map(|h| cache[h].clone()).collect())
+}
+
+/// Candidate features from the percepts of one (class, action), at most `budget`: the bits that
+/// vary among them, or their descriptors with near-duplicates (within ε) merged.
+///
+/// Descriptors are taken from the percepts with the largest |residual| first: a feature that
+/// explains the spread of the residuals must be present in (or absent from) exactly those
+/// percepts, and with thousands of percepts a uniform draw would rarely pick them. Within a
+/// percept, rows are shuffled by `seed` so that no keypoint order is favoured.
+fn candidates(
+    percepts: &[&PerceptFeatures],
+    weights: &[f64],
+    epsilon: f32,
+    budget: usize,
+    seed: Seed,
+) -> Vec<Feature> {
+    let eps2 = epsilon * epsilon;
+    match percepts.first() {
+        Some(PerceptFeatures::Bits(first)) => (0..first.len())
+            .filter(|&i| {
+                let set = percepts
+                    .iter()
+                    .filter(|p| p.has(&Feature::Bit(i), 0.0))
+                    .count();
+                set > 0 && set < percepts.len()
+            })
+            .take(budget)
+            .map(Feature::Bit)
+            .collect(),
+        Some(PerceptFeatures::Descriptors { dim, .. }) => {
+            let dim = *dim;
+            let mut order: Vec<usize> = (0..percepts.len()).collect();
+            order.sort_by(|&a, &b| weights[b].total_cmp(&weights[a]).then(a.cmp(&b)));
+            let mut rng = seed.rng();
+            let mut chosen: Vec<Feature> = Vec::new();
+            'percepts: for i in order {
+                let PerceptFeatures::Descriptors { rows, .. } = percepts[i] else {
+                    continue;
+                };
+                if dim == 0 {
+                    continue;
+                }
+                let mut own: Vec<&[f32]> = rows.chunks_exact(dim).collect();
+                for k in (1..own.len()).rev() {
+                    own.swap(k, rng.random_range(0..=k));
+                }
+                for row in own {
+                    if chosen.len() >= budget {
+                        break 'percepts;
+                    }
+                    let duplicate = chosen.iter().any(|c| match c {
+                        Feature::Descriptor(d) => crate::vision::presence::within(d, row, eps2),
+                        Feature::Bit(_) => false,
+                    });
+                    if !duplicate {
+                        chosen.push(Feature::Descriptor(row.to_vec()));
+                    }
+                }
+            }
+            chosen
+        }
+        None => Vec::new(),
+    }
+}
+
+/// Learns a percept classifier and Q over its classes on `env` (discrete actions).
+pub fn learn(
+    env: &mut dyn Environment,
+    params: &RlvcParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_stage: &mut dyn FnMut(&StageReport),
+) -> Result<RlvcRun, ExecError> {
+    params
+        .validate()
+        .map_err(|(key, expected)| failure(format!("rlvc.{key}: expected {expected}")))?;
+    let Space::Discrete(n_actions) = env.action_space() else {
+        return Err(failure("RLVC needs a discrete action space"));
+    };
+    let started = Instant::now();
+    let epsilon = params.features.epsilon();
+    let mut classifier = PerceptClassifier::single_class(epsilon);
+    let mut cache: HashMap<[u8; 32], PerceptFeatures> = HashMap::new();
+    let mut stages = Vec::new();
+    let mut collected = 0;
+    let mut db = InteractionDatabase::default();
+    let mut q = QTable::new(1, n_actions, 0.0);
+
+    for stage in 0..=params.max_stages {
+        // PLUMBING: the database of this stage, and the features of its percepts.
+        if stage == 0 || params.refresh == Refresh::EachStage {
+            db = InteractionDatabase::default();
+            let policy_model = (stage > 0 && params.exploration == ExplorationKind::EpsilonGreedy)
+                .then(|| RlvcModel {
+                    classifier: classifier.clone(),
+                    q: q.clone(),
+                    features: params.features,
+                });
+            let act = |o: &Observation| {
+                policy_model.as_ref().map_or(0, |m| {
+                    PerceptFeatures::of(o, &params.features).map_or(0, |f| m.act(&f))
+                })
+            };
+            let explorer = match &policy_model {
+                Some(_) => Explorer::EpsilonGreedy {
+                    epsilon: params.epsilon,
+                    policy: &act,
+                },
+                None => Explorer::Uniform,
+            };
+            collect(
+                env,
+                params.interactions,
+                params.max_episode_steps,
+                &explorer,
+                seed.child("collect").child(stage),
+                &mut db,
+            )
+            .map_err(failure)?;
+            collected += db.interactions.len();
+        }
+        let features = features_of(&db, &mut cache, &params.features, executor)?;
+
+        // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
+        let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
+        let mapped: Vec<Interaction> = db
+            .interactions
+            .iter()
+            .map(|it| Interaction {
+                state: class_of[it.percept as usize],
+                action: it.action,
+                reward: it.reward,
+                next_state: class_of[it.next_percept as usize],
+                terminal: it.terminal,
+            })
+            .collect();
+        let n_classes = classifier.n_classes;
+        let estimated = estimate_mdp(
+            n_classes,
+            n_actions,
+            params.discount,
+            &mapped,
+            UnvisitedPairs::Unavailable,
+        )
+        .map_err(|e| failure(e.to_string()))?;
+        q = value_iteration(&estimated.mdp, SolveOptions::default())
+            .map_err(|e| failure(e.to_string()))?
+            .q;
+        let residuals =
+            bellman_residuals(&q, params.discount, &mapped).map_err(|e| failure(e.to_string()))?;
+
+        // ALGORITHM: Algorithm 4.2 per (class, action), then candidate scoring (Algorithm 4.3).
+        let mut by_pair: Vec<Vec<usize>> = vec![Vec::new(); n_classes * n_actions];
+        for (t, it) in mapped.iter().enumerate() {
+            by_pair[it.state * n_actions + it.action].push(t);
+        }
+        let aliased: Vec<usize> = (0..n_classes)
+            .filter(|&c| {
+                (0..n_actions).any(|a| {
+                    let samples = &by_pair[c * n_actions + a];
+                    samples.len() >= params.min_samples
+                        && Moments::of(samples.iter().map(|&t| residuals[t])).variance
+                            > params.alias_variance
+                })
+            })
+            .collect();
+        let mut tasks = Vec::new();
+        let mut owners = Vec::new(); // (class, action, candidate list index) of each task
+        let mut pools: Vec<Vec<Feature>> = Vec::new();
+        let refine = stage < params.max_stages && n_classes < params.max_classes;
+        for &c in aliased.iter().filter(|_| refine) {
+            for a in 0..n_actions {
+                let samples = &by_pair[c * n_actions + a];
+                if samples.len() < 2 * params.min_samples {
+                    continue;
+                }
+                let mut local: HashMap<PerceptId, u32> = HashMap::new();
+                let mut distinct: Vec<PerceptId> = Vec::new();
+                let sample_pairs: Vec<(u32, f64)> = samples
+                    .iter()
+                    .map(|&t| {
+                        let p = db.interactions[t].percept;
+                        let id = *local.entry(p).or_insert_with(|| {
+                            distinct.push(p);
+                            (distinct.len() - 1) as u32
+                        });
+                        (id, residuals[t])
+                    })
+                    .collect();
+                let percepts: Vec<PerceptFeatures> = distinct
+                    .iter()
+                    .map(|&p| features[p as usize].clone())
+                    .collect();
+                let refs: Vec<&PerceptFeatures> = percepts.iter().collect();
+                let mut weights = vec![0.0f64; percepts.len()];
+                for &(local_id, residual) in &sample_pairs {
+                    let w = &mut weights[local_id as usize];
+                    *w = w.max(residual.abs());
+                }
+                let pool = candidates(
+                    &refs,
+                    &weights,
+                    epsilon,
+                    params.candidate_budget,
+                    seed.child("candidates").child(stage).child(c).child(a),
+                );
+                for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
+                    tasks.push(ScoreCandidates {
+                        stage,
+                        class: c,
+                        action: a,
+                        percepts: percepts.clone(),
+                        samples: sample_pairs.clone(),
+                        candidates: chunk.to_vec(),
+                        first_candidate: chunk_index * params.candidates_per_task,
+                        epsilon,
+                        min_samples: params.min_samples,
+                    });
+                    owners.push((c, a, pools.len()));
+                }
+                pools.push(pool);
+            }
+        }
+        let candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
+        let scores = executor.run(tasks)?;
+
+        // Per aliased class: the best (action, feature) over all slices, then the t-test.
+        let mut best: Vec<Option<(CandidateScore, usize)>> = vec![None; n_classes];
+        for ((c, _a, pool), score) in owners.iter().zip(scores) {
+            let Some(score) = score else { continue };
+            let keep = match &best[*c] {
+                None => true,
+                Some((b, b_pool)) => {
+                    better(&score, b)
+                        || (score.gain == b.gain && score.candidate == b.candidate && pool < b_pool)
+                }
+            };
+            if keep {
+                best[*c] = Some((score, *pool));
+            }
+        }
+        let mut splits = 0;
+        for (c, found) in best.iter().enumerate() {
+            let Some((score, pool)) = found else { continue };
+            if classifier.n_classes >= params.max_classes {
+                break;
+            }
+            let p = p_value(score.present, score.absent, params.test);
+            tracing::debug!(
+                stage,
+                class = c,
+                gain = score.gain,
+                p,
+                present = score.present.n,
+                absent = score.absent.n,
+                "best candidate"
+            );
+            if p < params.alpha {
+                let feature = pools[*pool][score.candidate].clone();
+                if classifier.split(c, feature).is_some() {
+                    splits += 1;
+                }
+            }
+        }
+        let report = StageReport {
+            stage,
+            classes: n_classes,
+            aliased: aliased.len(),
+            splits,
+            features: classifier.features.len(),
+            interactions: db.interactions.len(),
+            percepts: db.percepts.len(),
+            candidates: candidates_scored,
+            elapsed_seconds: started.elapsed().as_secs_f64(),
+        };
+        on_stage(&report);
+        stages.push(report);
+        if splits == 0 {
+            break;
+        }
+    }
+    // The final Q must belong to the final classifier: re-solve if the last stage split.
+    if classifier.n_classes != q.n_states() {
+        let features = features_of(&db, &mut cache, &params.features, executor)?;
+        let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
+        let mapped: Vec<Interaction> = db
+            .interactions
+            .iter()
+            .map(|it| Interaction {
+                state: class_of[it.percept as usize],
+                action: it.action,
+                reward: it.reward,
+                next_state: class_of[it.next_percept as usize],
+                terminal: it.terminal,
+            })
+            .collect();
+        let estimated = estimate_mdp(
+            classifier.n_classes,
+            n_actions,
+            params.discount,
+            &mapped,
+            UnvisitedPairs::Unavailable,
+        )
+        .map_err(|e| failure(e.to_string()))?;
+        q = value_iteration(&estimated.mdp, SolveOptions::default())
+            .map_err(|e| failure(e.to_string()))?
+            .q;
+    }
+    Ok(RlvcRun {
+        model: RlvcModel {
+            classifier,
+            q,
+            features: params.features,
+        },
+        stages,
+        interactions_collected: collected,
+    })
+}

@@ -1,0 +1,146 @@
+//! RLVC — Reinforcement Learning of Visual Classes (thesis ch. 4; Jodogne & Piater 2005, 2007).
+//!
+//! A percept classifier (a tree of feature-presence tests, [`PerceptClassifier`]) turns percepts
+//! into visual classes; the interactions mapped through it give a finite MDP, estimated by
+//! frequencies and solved by value iteration; a class whose Bellman residuals spread is aliased
+//! and is split by the feature that best explains the spread, if a t-test finds it significant.
+//! [`learn`] repeats until no class is aliased or no significant feature remains.
+//!
+//! Features are bits of vector percepts (the binary gridworld) or local visual descriptors of
+//! image percepts ([`crate::vision`]). Candidate scoring runs as [`ScoreCandidates`] tasks
+//! through an [`crate::exec::Executor`], and feature extraction as [`ExtractFeatures`] tasks.
+
+mod classifier;
+mod learn;
+mod percepts;
+mod select;
+
+pub use classifier::{Node, PerceptClassifier};
+pub use learn::{ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, learn};
+pub use percepts::{Feature, PerceptFeatures};
+pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};
+
+use crate::vision::FeatureConfig;
+use serde::{Deserialize, Serialize};
+
+/// Whether the interaction database is collected once or anew at each stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Refresh {
+    /// One database for the whole run.
+    Once,
+    /// A new database at every stage, explored with the current policy.
+    EachStage,
+}
+
+/// How interactions are explored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExplorationKind {
+    /// Uniformly random actions.
+    Uniform,
+    /// ε-greedy on the current policy (from the second database on).
+    EpsilonGreedy,
+}
+
+/// `[rlvc]` in a job file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RlvcParams {
+    /// Interactions per database.
+    pub interactions: usize,
+    /// Step cap of an exploration episode (a truncation).
+    pub max_episode_steps: usize,
+    /// `"once"` or `"each-stage"`.
+    pub refresh: Refresh,
+    /// `"uniform"` or `"epsilon-greedy"`.
+    pub exploration: ExplorationKind,
+    /// ε of ε-greedy exploration.
+    pub epsilon: f64,
+    /// Explore from every state (any cell, place or point) rather than the task's starts; the
+    /// evaluation always uses the task's own starts.
+    pub exploring_starts: bool,
+    /// Discount γ of the mapped MDP.
+    pub discount: f64,
+    /// Stop after this many refinement stages.
+    pub max_stages: usize,
+    /// Stop refining once there are this many visual classes.
+    pub max_classes: usize,
+    /// Significance level α of the t-test.
+    pub alpha: f64,
+    /// `"welch"` or `"student"`.
+    pub test: SignificanceTest,
+    /// Fewest samples of a (class, action) to test it, and of each side of a split.
+    pub min_samples: usize,
+    /// A (class, action) is aliased when the variance of its residuals exceeds this.
+    pub alias_variance: f64,
+    /// Most candidate features scored per (class, action), drawn at random, near-duplicates merged.
+    pub candidate_budget: usize,
+    /// Candidates per scoring task.
+    pub candidates_per_task: usize,
+    /// The visual features of image percepts (`[rlvc.features]`).
+    pub features: FeatureConfig,
+}
+
+impl Default for RlvcParams {
+    fn default() -> Self {
+        RlvcParams {
+            interactions: 5000,
+            max_episode_steps: 20,
+            refresh: Refresh::Once,
+            exploration: ExplorationKind::Uniform,
+            epsilon: 0.1,
+            exploring_starts: true,
+            discount: 0.9,
+            max_stages: 50,
+            max_classes: 500,
+            alpha: 0.05,
+            test: SignificanceTest::Welch,
+            min_samples: 5,
+            alias_variance: 1e-12,
+            candidate_budget: 500,
+            candidates_per_task: 100,
+            features: FeatureConfig::default(),
+        }
+    }
+}
+
+impl RlvcParams {
+    /// Checks ranges; the error names the offending field and what was expected.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.interactions == 0 {
+            return Err(("interactions", "at least 1".into()));
+        }
+        if self.max_episode_steps == 0 {
+            return Err(("max_episode_steps", "at least 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(("epsilon", "a probability in [0, 1]".into()));
+        }
+        if !(0.0..1.0).contains(&self.discount) {
+            return Err(("discount", "a number in [0, 1)".into()));
+        }
+        if !(self.alpha > 0.0 && self.alpha < 1.0) {
+            return Err(("alpha", "a level in (0, 1)".into()));
+        }
+        if self.min_samples < 2 {
+            return Err(("min_samples", "at least 2".into()));
+        }
+        if !(self.alias_variance >= 0.0 && self.alias_variance.is_finite()) {
+            return Err(("alias_variance", "a non-negative number".into()));
+        }
+        if self.candidate_budget == 0 || self.candidates_per_task == 0 {
+            return Err((
+                "candidate_budget",
+                "at least 1 (and candidates_per_task too)".into(),
+            ));
+        }
+        if self.max_classes < 1 {
+            return Err(("max_classes", "at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests;

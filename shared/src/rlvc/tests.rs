@@ -1,0 +1,199 @@
+//! RLVC against problems with known answers.
+
+use super::*;
+use crate::env::{
+    Action, BinaryGridworldParams, EnvError, Environment, Evaluable, Observation, Space, Step,
+};
+use crate::exec::LocalExecutor;
+use crate::seed::Seed;
+
+/// The corridor L – M – G of the specification's worked example: L and M look alike but for
+/// one bit that only M shows; entering G (from M, moving right) pays 1 and ends the episode.
+struct Corridor {
+    cell: usize,
+}
+
+impl Corridor {
+    fn percept(&self) -> Observation {
+        Observation::Vector(vec![1.0, if self.cell == 1 { 1.0 } else { 0.0 }, 1.0])
+    }
+}
+
+impl Environment for Corridor {
+    fn observation_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0; 3],
+            high: vec![1.0; 3],
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.cell = (seed.0 % 2) as usize;
+        self.percept()
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Action::Discrete(a) = action else {
+            return Err(EnvError::NotRunning);
+        };
+        let right = *a == 1;
+        if right && self.cell == 1 {
+            self.cell = 2;
+            return Ok(Step {
+                observation: Observation::Vector(vec![0.0, 0.0, 0.0]),
+                reward: 1.0,
+                terminated: true,
+                truncated: false,
+            });
+        }
+        self.cell = if right { 1 } else { 0 };
+        Ok(Step {
+            observation: self.percept(),
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+        })
+    }
+}
+
+fn small_params() -> RlvcParams {
+    RlvcParams {
+        interactions: 400,
+        max_episode_steps: 20,
+        ..RlvcParams::default()
+    }
+}
+
+#[test]
+fn the_worked_corridor_example_splits_once_on_the_distinguishing_bit() {
+    let mut env = Corridor { cell: 0 };
+    let executor = LocalExecutor::new(2).unwrap();
+    let run = learn(&mut env, &small_params(), Seed(1), &executor, &mut |_| {}).unwrap();
+    let model = &run.model;
+    assert_eq!(model.classifier.features, vec![Feature::Bit(1)]);
+    // The goal's percept forms no class of its own: it is only ever a terminal next state.
+    assert_eq!(model.classifier.n_classes, 2);
+    let m = model
+        .classifier
+        .classify(&PerceptFeatures::Bits(vec![true, true, true]));
+    let l = model
+        .classifier
+        .classify(&PerceptFeatures::Bits(vec![true, false, true]));
+    assert_ne!(m, l);
+    assert!((model.q.get(m, 1) - 1.0).abs() < 1e-9);
+    assert!((model.q.get(l, 1) - 0.9).abs() < 1e-9);
+    assert_eq!(
+        run.stages.len(),
+        2,
+        "one stage splits, the next finds nothing aliased"
+    );
+    assert_eq!(run.stages[1].aliased, 0);
+}
+
+#[test]
+fn on_the_binary_gridworld_only_informative_bits_are_selected_and_the_policy_is_optimal() {
+    let task = BinaryGridworldParams::default();
+    let mut env = task.build().unwrap();
+    let informative = env.informative_bits();
+    let params = RlvcParams {
+        interactions: 6000,
+        ..RlvcParams::default()
+    };
+    let executor = LocalExecutor::new(2).unwrap();
+    let run = learn(&mut env, &params, Seed(3), &executor, &mut |_| {}).unwrap();
+    for f in &run.model.classifier.features {
+        match f {
+            Feature::Bit(i) => assert!(*i < informative, "distractor bit {i} selected"),
+            other => panic!("unexpected feature {other:?}"),
+        }
+    }
+    // The greedy policy reaches the goal from the start by a shortest path.
+    let layout = env.layout().clone();
+    let mut check = task.build().unwrap();
+    let mut observation = check.reset(Seed(0));
+    let mut steps = 0;
+    loop {
+        let Observation::Vector(v) = &observation else {
+            panic!()
+        };
+        let bits = PerceptFeatures::Bits(v.iter().map(|&x| x > 0.5).collect());
+        let step = check.step(&Action::Discrete(run.model.act(&bits))).unwrap();
+        steps += 1;
+        if step.terminated {
+            break;
+        }
+        assert!(steps < 50, "the policy does not reach the goal");
+        observation = step.observation;
+    }
+    assert!(check.succeeded());
+    assert_eq!(steps as u32, layout.distance(layout.starts()[0]).unwrap());
+}
+
+#[test]
+fn a_run_gives_the_same_model_on_any_thread_count() {
+    let task = BinaryGridworldParams::default();
+    let params = RlvcParams {
+        interactions: 3000,
+        candidates_per_task: 2,
+        ..RlvcParams::default()
+    };
+    let run = |threads| {
+        let mut env = task.build().unwrap();
+        let executor = LocalExecutor::new(threads).unwrap();
+        let run = learn(&mut env, &params, Seed(9), &executor, &mut |_| {}).unwrap();
+        serde_json::to_string(&run.model).unwrap()
+    };
+    assert_eq!(run(1), run(4));
+}
+
+#[test]
+fn welch_and_student_p_values_match_the_textbook() {
+    let a = Moments::of([1.0, 2.0, 3.0, 4.0, 5.0].into_iter());
+    let b = Moments::of([6.0, 7.0, 8.0, 9.0, 10.0].into_iter());
+    // Equal variances 2.5, t = −5, df = 8: p = 0.001052.
+    for test in [SignificanceTest::Welch, SignificanceTest::Student] {
+        let p = p_value(a, b, test);
+        assert!((p - 0.001052).abs() < 2e-5, "{test:?}: {p}");
+    }
+    let same = Moments::of([1.0, 2.0, 3.0].into_iter());
+    assert!(p_value(same, same, SignificanceTest::Welch) > 0.99);
+    let zero_a = Moments::of([1.0, 1.0, 1.0].into_iter());
+    let zero_b = Moments::of([0.0, 0.0, 0.0].into_iter());
+    assert_eq!(
+        p_value(zero_a, zero_b, SignificanceTest::Welch),
+        0.0,
+        "constant, different means"
+    );
+    assert_eq!(p_value(zero_a, zero_a, SignificanceTest::Welch), 1.0);
+}
+
+#[test]
+fn classifiers_split_classify_and_reject_broken_files() {
+    let mut c = PerceptClassifier::single_class(0.3);
+    let new = c.split(0, Feature::Bit(2)).unwrap();
+    assert_eq!(new, 1);
+    c.split(1, Feature::Bit(0)).unwrap();
+    c.validate().unwrap();
+    let p = |bits: &[bool]| PerceptFeatures::Bits(bits.to_vec());
+    assert_eq!(c.classify(&p(&[false, false, false])), 0);
+    assert_eq!(c.classify(&p(&[false, false, true])), 1);
+    assert_eq!(c.classify(&p(&[true, false, true])), 2);
+    let json = serde_json::to_string(&c).unwrap();
+    let back: PerceptClassifier = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, c);
+    let mut broken = c.clone();
+    broken.nodes[0] = Node::Test {
+        feature: 9,
+        present: 1,
+        absent: 2,
+    };
+    assert!(broken.validate().unwrap_err().contains("feature 9"));
+    let mut cyclic = c;
+    cyclic.nodes[0] = Node::Test {
+        feature: 0,
+        present: 0,
+        absent: 2,
+    };
+    assert!(cyclic.validate().is_err());
+}

@@ -1,0 +1,319 @@
+//! The model file: a versioned, checksummed, little-endian encoding of a [`Forest`].
+//!
+//! Every field is written explicitly (never struct memory), so the bytes are the same on every
+//! machine and a forest's bytes are a function of its content alone. The layout is described
+//! field by field in `docs/trees.md`; in short:
+//!
+//! ```text
+//! header   "VCPTREES" · version u32 · kind u32 · n_features u32 · n_classes u32 · n_trees u32
+//! tree ×n  n_nodes u32 · n_distributions u32 · node (12 bytes) ×n_nodes · f64 ×(n_distributions·n_classes)
+//! trailer  BLAKE3-256 of every byte before it
+//! node     split: feature u32 · threshold f32 · right u32
+//!          leaf:  0xFFFFFFFF · value f64  |  0xFFFFFFFE · class u32 · 0 u32  |  0xFFFFFFFD · row u32 · 0 u32
+//! ```
+//!
+//! Reading checks, in order: the magic, the version (a newer one is refused by name), the
+//! checksum (which catches truncation and corruption), then every count and node; a file that
+//! fails any check is refused with a [`FormatError`] and never panics.
+
+use std::path::Path;
+
+use super::data::MAX_FEATURES;
+use super::forest::{Forest, ForestKind};
+use super::tree::{Node, Tree};
+
+/// The first eight bytes of every model file.
+pub const MAGIC: [u8; 8] = *b"VCPTREES";
+
+/// The format version this build writes and the newest it reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+const HEADER_BYTES: usize = 28;
+const CHECKSUM_BYTES: usize = 32;
+/// Bytes of one encoded node.
+pub const NODE_BYTES: usize = 12;
+
+const TAG_VALUE: u32 = 0xFFFF_FFFF;
+const TAG_CLASS: u32 = 0xFFFF_FFFE;
+const TAG_DISTRIBUTION: u32 = 0xFFFF_FFFD;
+const _: () = assert!(MAX_FEATURES as u64 <= TAG_DISTRIBUTION as u64);
+
+/// Why a model file could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    /// The bytes do not start with [`MAGIC`].
+    #[error("not a vcp Extra-Trees model (the file does not start with \"VCPTREES\")")]
+    NotAModel,
+    /// The file was written by a newer vcp.
+    #[error(
+        "model format version {found} is newer than this build of vcp reads (version {supported}); upgrade vcp"
+    )]
+    NewerVersion {
+        /// The version in the file.
+        found: u32,
+        /// [`FORMAT_VERSION`].
+        supported: u32,
+    },
+    /// The version field is not one vcp ever wrote.
+    #[error("model format version {0} is not a version vcp ever wrote")]
+    UnknownVersion(u32),
+    /// The file is shorter than its header and checksum.
+    #[error("model file is truncated: {len} bytes is shorter than the smallest model")]
+    Truncated {
+        /// The file's length.
+        len: usize,
+    },
+    /// The checksum does not match the content.
+    #[error("model file is corrupted or truncated: its BLAKE3 checksum does not match its content")]
+    Checksum,
+    /// The checksum matches but the content is not a valid forest.
+    #[error("model file is malformed: {0}")]
+    Malformed(String),
+    /// The file could not be read or written.
+    #[error("cannot {action} model file {path}: {source}")]
+    Io {
+        /// "read" or "write".
+        action: &'static str,
+        /// The file.
+        path: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+}
+
+impl Forest {
+    /// The model file bytes of this forest (see the module docs).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + self.n_nodes() * 16);
+        out.extend_from_slice(&MAGIC);
+        let (kind, n_classes) = match self.kind() {
+            ForestKind::Regression => (0u32, 0u32),
+            ForestKind::Classification { n_classes } => (1, n_classes),
+        };
+        for word in [
+            FORMAT_VERSION,
+            kind,
+            self.n_features() as u32,
+            n_classes,
+            self.trees().len() as u32,
+        ] {
+            out.extend_from_slice(&word.to_le_bytes());
+        }
+        for tree in self.trees() {
+            let stride = (tree.n_classes() as usize).max(1);
+            out.extend_from_slice(&(tree.n_nodes() as u32).to_le_bytes());
+            out.extend_from_slice(&((tree.distributions().len() / stride) as u32).to_le_bytes());
+            for node in tree.nodes() {
+                let (a, b, c) = match *node {
+                    Node::Split {
+                        feature,
+                        threshold,
+                        right,
+                    } => (feature, threshold.to_bits(), right),
+                    Node::Value(v) => {
+                        let bits = v.to_bits();
+                        (TAG_VALUE, bits as u32, (bits >> 32) as u32)
+                    }
+                    Node::Class(class) => (TAG_CLASS, class, 0),
+                    Node::Distribution(row) => (TAG_DISTRIBUTION, row, 0),
+                };
+                for word in [a, b, c] {
+                    out.extend_from_slice(&word.to_le_bytes());
+                }
+            }
+            for p in tree.distributions() {
+                out.extend_from_slice(&p.to_le_bytes());
+            }
+        }
+        let checksum = blake3::hash(&out);
+        out.extend_from_slice(checksum.as_bytes());
+        out
+    }
+
+    /// Reads a forest from model file bytes, refusing anything but a complete, intact file of
+    /// a version this build reads.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Forest, FormatError> {
+        if bytes.len() < MAGIC.len() || bytes[..MAGIC.len()] != MAGIC {
+            return Err(FormatError::NotAModel);
+        }
+        let mut header = Reader {
+            bytes,
+            at: MAGIC.len(),
+        };
+        let version = header
+            .u32()
+            .map_err(|_| FormatError::Truncated { len: bytes.len() })?;
+        if version > FORMAT_VERSION {
+            return Err(FormatError::NewerVersion {
+                found: version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        if version == 0 {
+            return Err(FormatError::UnknownVersion(version));
+        }
+        if bytes.len() < HEADER_BYTES + CHECKSUM_BYTES {
+            return Err(FormatError::Truncated { len: bytes.len() });
+        }
+        let (content, checksum) = bytes.split_at(bytes.len() - CHECKSUM_BYTES);
+        if blake3::hash(content).as_bytes() != checksum {
+            return Err(FormatError::Checksum);
+        }
+        let mut reader = Reader {
+            bytes: content,
+            at: header.at,
+        };
+        let kind = reader.u32()?;
+        let n_features = reader.u32()?;
+        let n_classes = reader.u32()?;
+        let n_trees = reader.u32()?;
+        let kind = match (kind, n_classes) {
+            (0, 0) => ForestKind::Regression,
+            (1, n) if n > 0 => ForestKind::Classification { n_classes: n },
+            _ => {
+                return Err(FormatError::Malformed(format!(
+                    "forest kind {kind} with {n_classes} classes"
+                )));
+            }
+        };
+        if n_features as usize > MAX_FEATURES {
+            return Err(FormatError::Malformed(format!("{n_features} attributes")));
+        }
+        let mut trees = Vec::new();
+        for t in 0..n_trees {
+            trees.push(reader.tree(n_classes).map_err(|e| match e {
+                FormatError::Malformed(why) => FormatError::Malformed(format!("tree {t}: {why}")),
+                other => other,
+            })?);
+        }
+        if reader.at != content.len() {
+            return Err(FormatError::Malformed(format!(
+                "{} unexpected bytes after the last tree",
+                content.len() - reader.at
+            )));
+        }
+        Forest::new(kind, n_features as usize, trees)
+            .map_err(|e| FormatError::Malformed(e.to_string()))
+    }
+
+    /// Writes the model file to `path`.
+    pub fn save(&self, path: &Path) -> Result<(), FormatError> {
+        std::fs::write(path, self.to_bytes()).map_err(|source| FormatError::Io {
+            action: "write",
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads the model file at `path`.
+    pub fn load(path: &Path) -> Result<Forest, FormatError> {
+        let bytes = std::fs::read(path).map_err(|source| FormatError::Io {
+            action: "read",
+            path: path.display().to_string(),
+            source,
+        })?;
+        Forest::from_bytes(&bytes)
+    }
+}
+
+/// A forest travels inside tasks and outputs as its model file bytes, so whatever receives one
+/// gets the same checks as [`Forest::load`].
+impl serde::Serialize for Forest {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_bytes(&self.to_bytes())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Forest {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Forest, D::Error> {
+        let bytes = <Vec<u8> as serde::Deserialize>::deserialize(deserializer)?;
+        Forest::from_bytes(&bytes).map_err(serde::de::Error::custom)
+    }
+}
+
+/// A bounds-checked little-endian cursor over checksummed content.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl Reader<'_> {
+    fn take(&mut self, n: usize) -> Result<&[u8], FormatError> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&end| end <= self.bytes.len())
+            .ok_or_else(|| {
+                FormatError::Malformed(format!(
+                    "a count runs past the end of the file (needs {n} bytes at offset {})",
+                    self.at
+                ))
+            })?;
+        let slice = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(slice)
+    }
+
+    fn u32(&mut self) -> Result<u32, FormatError> {
+        let mut word = [0u8; 4];
+        word.copy_from_slice(self.take(4)?);
+        Ok(u32::from_le_bytes(word))
+    }
+
+    fn tree(&mut self, n_classes: u32) -> Result<Tree, FormatError> {
+        let n_nodes = self.u32()? as usize;
+        let n_rows = self.u32()? as usize;
+        if n_classes == 0 && n_rows != 0 {
+            return Err(FormatError::Malformed(format!(
+                "a regression tree with {n_rows} class distributions"
+            )));
+        }
+        let node_bytes = self.take(n_nodes.saturating_mul(NODE_BYTES))?;
+        let mut nodes = Vec::with_capacity(n_nodes);
+        for record in node_bytes.chunks_exact(NODE_BYTES) {
+            let word = |i: usize| {
+                let mut w = [0u8; 4];
+                w.copy_from_slice(&record[4 * i..4 * i + 4]);
+                u32::from_le_bytes(w)
+            };
+            let (a, b, c) = (word(0), word(1), word(2));
+            nodes.push(match a {
+                TAG_VALUE => Node::Value(f64::from_bits(u64::from(b) | (u64::from(c) << 32))),
+                TAG_CLASS | TAG_DISTRIBUTION if c != 0 => {
+                    return Err(FormatError::Malformed(format!(
+                        "leaf {} has a non-zero reserved word",
+                        nodes.len()
+                    )));
+                }
+                TAG_CLASS => Node::Class(b),
+                TAG_DISTRIBUTION => Node::Distribution(b),
+                feature if feature as usize <= MAX_FEATURES => Node::Split {
+                    feature,
+                    threshold: f32::from_bits(b),
+                    right: c,
+                },
+                tag => {
+                    return Err(FormatError::Malformed(format!(
+                        "node {} has unknown tag {tag:#x}",
+                        nodes.len()
+                    )));
+                }
+            });
+        }
+        let n_values = n_rows
+            .checked_mul(n_classes as usize)
+            .and_then(|n| n.checked_mul(8))
+            .unwrap_or(usize::MAX);
+        let distributions = self
+            .take(n_values)?
+            .chunks_exact(8)
+            .map(|chunk| {
+                let mut w = [0u8; 8];
+                w.copy_from_slice(chunk);
+                f64::from_le_bytes(w)
+            })
+            .collect();
+        Tree::from_parts(nodes, distributions, n_classes)
+            .map_err(|e| FormatError::Malformed(e.to_string()))
+    }
+}

@@ -1,0 +1,346 @@
+//! The remote worker: registers with a coordinator, pulls leased tasks up to its thread count,
+//! runs them with the [`TaskRegistry`] and reports their results.
+//!
+//! It survives the coordinator going away: every call is retried with a capped exponential
+//! backoff, and when the coordinator no longer knows it (it restarted) it registers again. On
+//! shutdown it stops pulling, finishes the tasks it is running and reports them; tasks it had not
+//! started go back to the queue when their lease expires.
+
+use crate::registry::{TaskRegistry, run_assignment};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{Semaphore, watch};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+use tonic::{Code, Status};
+use vcp_proto::connect::{BearerToken, ConnectOptions, endpoint};
+use vcp_proto::v1::worker_service_client::WorkerServiceClient;
+use vcp_proto::v1::{
+    HeartbeatRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskAssignment,
+    TaskFailure, TaskResult, task_result::Outcome,
+};
+use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// Where the coordinator is and how to authenticate.
+    pub connect: ConnectOptions,
+    /// Tasks run at once (at least 1).
+    pub threads: usize,
+    /// The name shown by `vcp workers`.
+    pub name: String,
+}
+
+/// Why a worker stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The options are unusable (URL, TLS files, token).
+    #[error("{0}")]
+    Config(String),
+    /// The coordinator refused this worker for good (wrong token, wrong version, bad request).
+    #[error("the coordinator refused this worker: {0}")]
+    Refused(String),
+}
+
+/// More than can ever be in flight: shutdown takes them all to wait for every report.
+const IN_FLIGHT_PERMITS: u32 = 1 << 20;
+
+type Client = WorkerServiceClient<InterceptedService<Channel, BearerToken>>;
+
+/// Statuses that no retry can fix: the worker exits with the coordinator's message.
+fn is_fatal(status: &Status) -> bool {
+    matches!(
+        status.code(),
+        Code::Unauthenticated
+            | Code::PermissionDenied
+            | Code::InvalidArgument
+            | Code::FailedPrecondition
+            | Code::Unimplemented
+    )
+}
+
+fn describe(status: &Status) -> String {
+    format!("{:?}: {}", status.code(), status.message())
+}
+
+/// Capped exponential backoff between attempts to reach the coordinator.
+struct Backoff {
+    next: Duration,
+}
+
+impl Backoff {
+    const FIRST: Duration = Duration::from_millis(50);
+    const MAX: Duration = Duration::from_secs(5);
+
+    fn new() -> Self {
+        Backoff { next: Self::FIRST }
+    }
+    fn reset(&mut self) {
+        self.next = Self::FIRST;
+    }
+    async fn wait(&mut self) {
+        tokio::time::sleep(self.next).await;
+        self.next = (self.next * 2).min(Self::MAX);
+    }
+}
+
+struct Session {
+    worker_id: String,
+    heartbeat_interval: Duration,
+}
+
+/// Runs the worker until `shutdown` turns true (then finishes its running tasks) or the
+/// coordinator refuses it.
+pub async fn run_worker(
+    options: WorkerOptions,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<(), WorkerError> {
+    let threads = options.threads.clamp(1, 1024);
+    let registry = Arc::new(TaskRegistry::with_builtin_tasks());
+    let token = BearerToken::new(options.connect.token.as_deref())
+        .map_err(|e| WorkerError::Config(e.to_string()))?;
+    // A lazy channel reconnects by itself; calls fail with UNAVAILABLE while nobody answers.
+    let channel = endpoint(&options.connect)
+        .map_err(|e| WorkerError::Config(e.to_string()))?
+        .connect_lazy();
+    let client: Client = WorkerServiceClient::with_interceptor(channel, token)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let slots = Arc::new(Semaphore::new(threads));
+    let in_flight = Arc::new(Semaphore::new(IN_FLIGHT_PERMITS as usize));
+    let mut backoff = Backoff::new();
+    tracing::info!(coordinator = %options.connect.url, threads, "worker starting");
+    'sessions: while !*shutdown.borrow() {
+        let session = tokio::select! {
+            session = register(&client, &options, threads, &registry, &mut backoff) => session?,
+            _ = shutdown.changed() => break 'sessions,
+        };
+        tracing::info!(worker_id = %session.worker_id, "registered with the coordinator");
+        let heartbeats = heartbeat_loop(client.clone(), &session, threads, Arc::clone(&slots));
+        let pulls = pull_loop(
+            client.clone(),
+            &session,
+            Arc::clone(&registry),
+            Arc::clone(&slots),
+            threads,
+            Arc::clone(&in_flight),
+            shutdown.clone(),
+        );
+        // Either loop ends the session: NOT_FOUND (register again), shutdown, or a refusal.
+        let ended = tokio::select! {
+            ended = heartbeats => ended,
+            ended = pulls => ended,
+        };
+        match ended {
+            SessionEnd::Reregister => {
+                tracing::warn!("the coordinator no longer knows this worker; registering again");
+            }
+            SessionEnd::Shutdown => break 'sessions,
+            SessionEnd::Refused(message) => return Err(WorkerError::Refused(message)),
+        }
+    }
+    // Finish what is running: every slot comes back once its task is reported.
+    tracing::info!("shutting down: finishing the running tasks");
+    let _all = slots.acquire_many(threads as u32).await;
+    let _reported = in_flight.acquire_many(IN_FLIGHT_PERMITS).await;
+    tracing::info!("worker stopped");
+    Ok(())
+}
+
+async fn register(
+    client: &Client,
+    options: &WorkerOptions,
+    threads: usize,
+    registry: &TaskRegistry,
+    backoff: &mut Backoff,
+) -> Result<Session, WorkerError> {
+    loop {
+        let request = RegisterWorkerRequest {
+            protocol_version: PROTOCOL_VERSION,
+            name: options.name.clone(),
+            threads: threads as u32,
+            task_kinds: registry.kinds().map(str::to_owned).collect(),
+        };
+        match client.clone().register_worker(request).await {
+            Ok(reply) => {
+                backoff.reset();
+                let reply = reply.into_inner();
+                let heartbeat_interval =
+                    Duration::from_millis(reply.heartbeat_interval_ms.clamp(10, 60_000));
+                return Ok(Session {
+                    worker_id: reply.worker_id,
+                    heartbeat_interval,
+                });
+            }
+            Err(status) if is_fatal(&status) => {
+                return Err(WorkerError::Refused(describe(&status)));
+            }
+            Err(status) => {
+                tracing::warn!(error = %describe(&status), "cannot register; retrying");
+                backoff.wait().await;
+            }
+        }
+    }
+}
+
+enum SessionEnd {
+    Reregister,
+    Shutdown,
+    Refused(String),
+}
+
+async fn heartbeat_loop(
+    client: Client,
+    session: &Session,
+    threads: usize,
+    slots: Arc<Semaphore>,
+) -> SessionEnd {
+    let mut ticker = tokio::time::interval(session.heartbeat_interval);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        ticker.tick().await;
+        let running = threads.saturating_sub(slots.available_permits()) as u32;
+        let request = HeartbeatRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: session.worker_id.clone(),
+            running,
+        };
+        match client.clone().heartbeat(request).await {
+            Ok(reply) => {
+                let revoked = reply.into_inner().revoked_task_hashes.len();
+                if revoked > 0 {
+                    // Running tasks cannot be interrupted (they are pure computations); their
+                    // results will simply be dropped.
+                    tracing::debug!(revoked, "the coordinator revoked tasks of this worker");
+                }
+            }
+            Err(status) if status.code() == Code::NotFound => return SessionEnd::Reregister,
+            Err(status) if is_fatal(&status) => return SessionEnd::Refused(describe(&status)),
+            Err(status) => tracing::warn!(error = %describe(&status), "heartbeat failed"),
+        }
+    }
+}
+
+async fn pull_loop(
+    client: Client,
+    session: &Session,
+    registry: Arc<TaskRegistry>,
+    slots: Arc<Semaphore>,
+    threads: usize,
+    in_flight: Arc<Semaphore>,
+    mut shutdown: watch::Receiver<bool>,
+) -> SessionEnd {
+    let mut backoff = Backoff::new();
+    loop {
+        if *shutdown.borrow() {
+            return SessionEnd::Shutdown;
+        }
+        // Wait for a free slot, then take every other free one: pull as many tasks as we can run.
+        let first = tokio::select! {
+            permit = Arc::clone(&slots).acquire_owned() => match permit {
+                Ok(permit) => permit,
+                Err(_) => return SessionEnd::Shutdown,
+            },
+            _ = shutdown.changed() => return SessionEnd::Shutdown,
+        };
+        let mut permits = vec![first];
+        while permits.len() < threads {
+            match Arc::clone(&slots).try_acquire_owned() {
+                Ok(permit) => permits.push(permit),
+                Err(_) => break,
+            }
+        }
+        let request = PullTasksRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: session.worker_id.clone(),
+            max_tasks: permits.len() as u32,
+            wait_ms: 10_000,
+        };
+        let mut puller = client.clone();
+        let reply = tokio::select! {
+            reply = puller.pull_tasks(request) => reply,
+            _ = shutdown.changed() => return SessionEnd::Shutdown,
+        };
+        let tasks = match reply {
+            Ok(reply) => {
+                backoff.reset();
+                reply.into_inner().tasks
+            }
+            Err(status) if status.code() == Code::NotFound => return SessionEnd::Reregister,
+            Err(status) if is_fatal(&status) => return SessionEnd::Refused(describe(&status)),
+            Err(status) => {
+                tracing::warn!(error = %describe(&status), "cannot pull tasks; retrying");
+                drop(permits);
+                backoff.wait().await;
+                continue;
+            }
+        };
+        for (assignment, permit) in tasks.into_iter().zip(permits.drain(..)) {
+            let client = client.clone();
+            let registry = Arc::clone(&registry);
+            let worker_id = session.worker_id.clone();
+            let in_flight = Arc::clone(&in_flight);
+            tokio::spawn(async move {
+                // Held until the result is reported, so shutdown waits for the report too.
+                let _reporting = in_flight.acquire_owned().await;
+                run_and_report(client, registry, worker_id, assignment, permit).await;
+            });
+        }
+        // Permits left over (fewer tasks than slots) are released here.
+    }
+}
+
+async fn run_and_report(
+    client: Client,
+    registry: Arc<TaskRegistry>,
+    worker_id: String,
+    assignment: TaskAssignment,
+    slot: tokio::sync::OwnedSemaphorePermit,
+) {
+    let task_id = assignment.task_id.clone();
+    tracing::debug!(task = %task_id, kind = %assignment.kind, "running task");
+    let header = TaskResult {
+        protocol_version: PROTOCOL_VERSION,
+        job_id: assignment.job_id.clone(),
+        task_id: assignment.task_id.clone(),
+        outcome: None,
+        task_hash: assignment.task_hash.clone(),
+    };
+    // Tasks are CPU-bound: never on the async runtime's threads.
+    let result =
+        match tokio::task::spawn_blocking(move || run_assignment(&registry, &assignment)).await {
+            Ok(result) => result,
+            Err(panic) => {
+                tracing::error!(task = %task_id, error = %panic, "task panicked");
+                TaskResult {
+                    outcome: Some(Outcome::Failure(TaskFailure {
+                        message: format!("the task panicked on worker {worker_id}: {panic}"),
+                        permanent: false,
+                    })),
+                    ..header
+                }
+            }
+        };
+    // The slot is free once the computation is: the next pull overlaps this report.
+    drop(slot);
+    let mut backoff = Backoff::new();
+    loop {
+        let request = ReportResultRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: worker_id.clone(),
+            result: Some(result.clone()),
+        };
+        match client.clone().report_result(request).await {
+            Ok(_) => return,
+            Err(status) if is_fatal(&status) || status.code() == Code::OutOfRange => {
+                tracing::error!(task = %task_id, error = %describe(&status), "result refused");
+                return;
+            }
+            Err(status) => {
+                tracing::warn!(task = %task_id, error = %describe(&status), "cannot report; retrying");
+                backoff.wait().await;
+            }
+        }
+    }
+}
