@@ -364,3 +364,29 @@ fn previews_show_each_task() {
         );
     }
 }
+
+#[test]
+fn slip_replaces_moves_at_the_configured_rate() {
+    // In an open room, with slip 0.4 a move goes astray with probability 0.4 · 3/4 = 0.3.
+    let params = GridworldParams {
+        layout: "#######\n#.....#\n#..S..#\n#.....#\n#....G#\n#######".into(),
+        slip: 0.4,
+        ..GridworldParams::default()
+    };
+    let mut env = params.build().unwrap();
+    let n = 4000;
+    let mut astray = 0;
+    for i in 0..n {
+        env.reset(Seed(i));
+        let step = env.step(&Action::Discrete(0)).unwrap();
+        let TrueState::Cell { row, column } = env.true_state() else {
+            panic!()
+        };
+        if (row, column) != (1, 3) {
+            astray += 1;
+        }
+        assert!(!step.terminated);
+    }
+    let rate = f64::from(astray) / n as f64;
+    assert!((rate - 0.3).abs() < 0.025, "astray rate {rate}");
+}
