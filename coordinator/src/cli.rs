@@ -24,6 +24,8 @@ pub enum Command {
     Render(RenderArgs),
     /// Detect an image's local features: print the keypoint count, draw them with -o.
     Features(FeaturesArgs),
+    /// Predict with an Extra-Trees model (from an extra-trees job) on a CSV file.
+    Predict(PredictArgs),
     /// Print the action a learned model chooses for an image.
     Act(ActArgs),
     /// Re-evaluate a learned model on a job's task.
@@ -139,4 +141,16 @@ pub struct FeaturesArgs {
     /// Keep at most this many keypoints, the strongest first (0: all).
     #[arg(long, default_value_t = 300)]
     pub max_keypoints: usize,
+}
+
+/// `vcp predict`.
+#[derive(Debug, clap::Args)]
+pub struct PredictArgs {
+    /// The model: an extra-trees run directory, or its `model.bin` (with `columns.json` beside it).
+    pub model: PathBuf,
+    /// The CSV file: a header row naming at least the model's attribute columns.
+    pub csv: PathBuf,
+    /// Write the predictions here instead of standard output.
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
 }

@@ -83,6 +83,17 @@ pub struct DataSpec {
     /// Generated data instead of a CSV file.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub synthetic: Option<SyntheticSpec>,
+    /// Fraction of the CSV's rows held out (drawn by the job's seed) to score the forest out of
+    /// sample; 0 trains on every row.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub holdout: Option<f64>,
+}
+
+impl DataSpec {
+    /// The held-out fraction of a CSV learning set (default 0.2).
+    pub fn holdout_fraction(&self) -> f64 {
+        self.holdout.unwrap_or(0.2)
+    }
 }
 
 /// `[data.synthetic]`: Friedman's regression problem #1,
@@ -197,8 +208,23 @@ impl ExtraTreesJob {
                         "the name of the CSV column to predict".into(),
                     ));
                 };
-                vcp_shared::trees::learning_set_from_csv(text, target, data.classification)
-                    .map_err(|e| ("data.csv".into(), format!("a usable CSV file, but {e}")))?;
+                let csv =
+                    vcp_shared::trees::learning_set_from_csv(text, target, data.classification)
+                        .map_err(|e| ("data.csv".into(), format!("a usable CSV file, but {e}")))?;
+                let fraction = data.holdout_fraction();
+                if !(0.0..0.9).contains(&fraction) {
+                    return Err(("data.holdout".into(), "a fraction in [0, 0.9)".into()));
+                }
+                let held = (csv.learning_set.n_rows() as f64 * fraction).round() as usize;
+                if fraction > 0.0 && (held == 0 || held + 2 > csv.learning_set.n_rows()) {
+                    return Err((
+                        "data.holdout".into(),
+                        format!(
+                            "a fraction leaving at least one held-out and two training rows of {}",
+                            csv.learning_set.n_rows()
+                        ),
+                    ));
+                }
             }
             (None, Some(synthetic)) => {
                 if synthetic.generator != "friedman1" {
@@ -228,6 +254,12 @@ impl ExtraTreesJob {
                 }
                 if !synthetic.noise.is_finite() || synthetic.noise < 0.0 {
                     return Err(("data.synthetic.noise".into(), "a finite number ≥ 0".into()));
+                }
+                if data.holdout.is_some() {
+                    return Err((
+                        "data.holdout".into(),
+                        "no holdout with synthetic data (use `test_rows`)".into(),
+                    ));
                 }
                 if data.classification || data.target.is_some() {
                     return Err((

@@ -6,6 +6,7 @@ mod connect;
 mod coordinator;
 mod eval;
 mod features;
+mod predict;
 mod render;
 mod run;
 mod tasks;
@@ -20,6 +21,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Tasks(args) => tasks::tasks(args),
         Command::Render(args) => render::render(args),
         Command::Features(args) => features::features(args),
+        Command::Predict(args) => predict::predict(args),
         Command::Act(args) => act::act(args),
         Command::Eval(args) => eval::eval(args),
         Command::Coordinator(args) => coordinator::coordinator(args),

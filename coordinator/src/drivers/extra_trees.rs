@@ -65,6 +65,43 @@ fn friedman1(spec: &SyntheticSpec, rows: usize, seed: Seed) -> anyhow::Result<Le
     Ok(LearningSet::regression(features, y)?)
 }
 
+/// The columns of a CSV-trained model: `columns.json` beside `model.bin`.
+#[derive(Serialize, serde::Deserialize)]
+pub struct Columns {
+    /// Attribute columns, in the model's feature order.
+    pub features: Vec<String>,
+    /// The predicted column.
+    pub target: String,
+    /// Class names by label (classification), empty for regression.
+    pub classes: Vec<String>,
+}
+
+/// Splits off `fraction` of the rows (a seeded shuffle) as a test set.
+fn holdout_split(
+    all: &LearningSet,
+    fraction: f64,
+    seed: Seed,
+) -> anyhow::Result<(LearningSet, Option<LearningSet>)> {
+    let n = all.n_rows();
+    let held = (n as f64 * fraction).round() as usize;
+    if held == 0 {
+        return Ok((all.clone(), None));
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = seed.rng();
+    for i in (1..n).rev() {
+        order.swap(i, rng.random_range(0..=i));
+    }
+    let (test_rows, train_rows) = order.split_at(held);
+    let (mut train_rows, mut test_rows) = (train_rows.to_vec(), test_rows.to_vec());
+    train_rows.sort_unstable();
+    test_rows.sort_unstable();
+    Ok((
+        all.select_rows(&train_rows)?,
+        Some(all.select_rows(&test_rows)?),
+    ))
+}
+
 /// Runs the job; returns the summary printed at the end.
 pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
@@ -74,7 +111,23 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
             let target = job.data.target.as_deref().unwrap_or_default();
             let csv = learning_set_from_csv(text, target, job.data.classification)
                 .context("cannot read the CSV data")?;
-            (csv.learning_set, None, format!("CSV, target {target}"))
+            // What `vcp predict` needs to read a new CSV the way this one was read.
+            let columns = Columns {
+                features: csv.feature_names.clone(),
+                target: target.to_owned(),
+                classes: csv.class_names.clone(),
+            };
+            dir.write("columns.json", &serde_json::to_vec_pretty(&columns)?)?;
+            let (train, test) = holdout_split(
+                &csv.learning_set,
+                job.data.holdout_fraction(),
+                root.child("holdout"),
+            )?;
+            let data = format!(
+                "CSV, target {target}, {} rows held out",
+                test.as_ref().map_or(0, |t| t.n_rows())
+            );
+            (train, test, data)
         }
         (None, Some(synthetic)) => {
             let learning = friedman1(synthetic, synthetic.rows, root.child("data"))?;
