@@ -63,7 +63,11 @@ impl Seed {
 
     /// The seed of the child identified by `part` (see the module docs for the exact formula).
     pub fn child(self, part: impl Into<SeedPart>) -> Self {
-        let mut hasher = blake3::Hasher::new_derive_key("vcp seed v1");
+        // Deriving the context key is half the cost of a child seed: derive it once.
+        static KEYED: std::sync::OnceLock<blake3::Hasher> = std::sync::OnceLock::new();
+        let mut hasher = KEYED
+            .get_or_init(|| blake3::Hasher::new_derive_key("vcp seed v1"))
+            .clone();
         hasher.update(&self.0.to_le_bytes());
         match part.into() {
             SeedPart::Index(n) => {
@@ -104,13 +108,9 @@ mod tests {
         // These values are part of every model's bytes: if this test fails, the seed formula
         // changed and every stored model would come out different.
         let s = Seed::job(42).child("eval").child(7u64);
+        assert_eq!(s, Seed(14_303_011_331_184_955_214));
+        assert_eq!(s.rng().random::<u64>(), 11_947_409_374_316_599_459);
         assert_eq!(s, Seed::job(42).path(["eval"]).child(7u64));
-        let again = Seed::job(42).child("eval").child(7u64);
-        assert_eq!(s, again);
-        let mut rng = s.rng();
-        let first: u64 = rng.random();
-        let mut rng2 = again.rng();
-        assert_eq!(first, rng2.random::<u64>());
     }
 
     #[test]
