@@ -3,8 +3,9 @@
 //! In a job file a photo is a string: the name of a bundled photograph (`"coffee"`, `"chelsea"`,
 //! `"astronaut"`, `"rocket"`, `"camera"`) or a path relative to the job file. Loading a job
 //! resolves it into content, so a task never carries a path a worker could not open: in
-//! human-readable formats (TOML, JSON) a photo is its name; on the wire (postcard) it is the
-//! bundled name or the file's bytes.
+//! human-readable formats (TOML, JSON) a bundled photo is its name and a file is
+//! `{ path, bytes_base64 }` (what `vcp submit` sends to a coordinator); on the wire (postcard) it
+//! is the bundled name or the file's bytes.
 
 use super::EnvError;
 use image::RgbImage;
@@ -99,10 +100,26 @@ fn decode(bytes: &[u8], label: &str) -> Result<RgbImage, String> {
         .map_err(|e| format!("{label} is not a readable PNG or JPEG image: {e}"))
 }
 
+/// The human-readable forms: a name or path, or a file with its content.
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum HumanPhoto {
+    Name(String),
+    Embedded { path: String, bytes_base64: String },
+}
+
 impl Serialize for Photo {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         if serializer.is_human_readable() {
-            return serializer.serialize_str(self.label());
+            use base64::Engine;
+            return match self {
+                Photo::File { path, bytes } => HumanPhoto::Embedded {
+                    path: path.clone(),
+                    bytes_base64: base64::engine::general_purpose::STANDARD.encode(bytes),
+                }
+                .serialize(serializer),
+                other => serializer.serialize_str(other.label()),
+            };
         }
         match self {
             Photo::Bundled(name) => WirePhoto::Bundled(name.clone()).serialize(serializer),
@@ -121,8 +138,20 @@ impl Serialize for Photo {
 impl<'de> Deserialize<'de> for Photo {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
         if deserializer.is_human_readable() {
-            let name = String::deserialize(deserializer)?;
-            return Ok(Photo::Unresolved(name));
+            use base64::Engine;
+            return match HumanPhoto::deserialize(deserializer)? {
+                HumanPhoto::Name(name) => Ok(Photo::Unresolved(name)),
+                HumanPhoto::Embedded { path, bytes_base64 } => {
+                    let bytes = base64::engine::general_purpose::STANDARD
+                        .decode(bytes_base64.as_bytes())
+                        .map_err(|e| {
+                            serde::de::Error::custom(format!(
+                                "photo {path:?}: bytes_base64 is not base64: {e}"
+                            ))
+                        })?;
+                    Ok(Photo::File { path, bytes })
+                }
+            };
         }
         Ok(match WirePhoto::deserialize(deserializer)? {
             WirePhoto::Bundled(name) => Photo::Bundled(name),

@@ -349,6 +349,19 @@ fn photos_resolve_from_files_and_bad_files_are_named() {
     let wire = postcard::to_stdvec(&mine).unwrap();
     let back: Photo = postcard::from_bytes(&wire).unwrap();
     assert_eq!(back.load().unwrap(), img);
+    // A resolved job written as TOML (what `vcp submit` sends) keeps the photo's content.
+    let spec = TaskSpec::VisualGridworld(VisualGridworldParams {
+        photo: mine.clone(),
+        ..VisualGridworldParams::default()
+    });
+    let text = toml::to_string(&spec).unwrap();
+    let again: TaskSpec = toml::from_str(&text).unwrap();
+    assert_eq!(again, spec);
+    let mut resolved = again.clone();
+    resolved
+        .resolve_files(std::path::Path::new("/nonexistent"))
+        .unwrap();
+    assert_eq!(resolved, spec, "an embedded photo needs no file");
 }
 
 #[test]
