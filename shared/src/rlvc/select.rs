@@ -128,6 +128,25 @@ pub struct ScoreCandidates {
     pub min_samples: usize,
 }
 
+/// A presence index over the descriptors of `percepts`, when they all are descriptor sets of
+/// one dimension (percept `i` of the index is `percepts[i]`).
+fn descriptor_index(percepts: &[PerceptFeatures]) -> Option<crate::vision::PresenceIndex> {
+    let dim = match percepts.first()? {
+        PerceptFeatures::Descriptors { dim, .. } if *dim > 0 => *dim,
+        _ => return None,
+    };
+    let mut set = crate::vision::DescriptorSet::new(dim);
+    for p in percepts {
+        match p {
+            PerceptFeatures::Descriptors { dim: d, rows } if *d == dim || rows.is_empty() => {
+                set.push_image(rows).ok()?;
+            }
+            _ => return None,
+        }
+    }
+    Some(crate::vision::PresenceIndex::build(&set))
+}
+
 /// `a` is a better split than `b`: higher gain, then lower candidate index (deterministic).
 pub fn better(a: &CandidateScore, b: &CandidateScore) -> bool {
     a.gain > b.gain || (a.gain == b.gain && a.candidate < b.candidate)
@@ -167,9 +186,24 @@ impl Task for ScoreCandidates {
         };
         let mut best: Option<CandidateScore> = None;
         let mut present_of = vec![false; self.percepts.len()];
+        // Descriptor percepts: one k-d index over all their descriptors answers every candidate
+        // of the slice (several times faster than scanning each percept per candidate).
+        let index = descriptor_index(&self.percepts);
         for (offset, candidate) in self.candidates.iter().enumerate() {
-            for (slot, percept) in present_of.iter_mut().zip(&self.percepts) {
-                *slot = percept.has(candidate, eps2);
+            match (&index, candidate) {
+                (Some(index), Feature::Descriptor(d)) => {
+                    let bits = index
+                        .presence(d, self.epsilon)
+                        .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
+                    for (i, slot) in present_of.iter_mut().enumerate() {
+                        *slot = bits.get(i);
+                    }
+                }
+                _ => {
+                    for (slot, percept) in present_of.iter_mut().zip(&self.percepts) {
+                        *slot = percept.has(candidate, eps2);
+                    }
+                }
             }
             let with = self
                 .samples

@@ -197,3 +197,69 @@ fn classifiers_split_classify_and_reject_broken_files() {
     };
     assert!(cyclic.validate().is_err());
 }
+
+#[test]
+fn indexed_candidate_scoring_matches_a_brute_force_scan() {
+    use rand::RngExt;
+    let mut rng = Seed(12).rng();
+    let dim = 8;
+    let percepts: Vec<PerceptFeatures> = (0..40)
+        .map(|_| {
+            let n = rng.random_range(0..6);
+            PerceptFeatures::Descriptors {
+                dim,
+                rows: (0..n * dim)
+                    .map(|_| rng.random_range(0.0..1.0f32))
+                    .collect(),
+            }
+        })
+        .collect();
+    let candidates: Vec<Feature> = (0..60)
+        .map(|_| Feature::Descriptor((0..dim).map(|_| rng.random_range(0.0..1.0f32)).collect()))
+        .collect();
+    let samples: Vec<(u32, f64)> = (0..200)
+        .map(|_| (rng.random_range(0..40u32), rng.random_range(-1.0..1.0)))
+        .collect();
+    let epsilon = 0.9;
+    let task = ScoreCandidates {
+        stage: 0,
+        class: 0,
+        action: 0,
+        percepts: percepts.clone(),
+        samples: samples.clone(),
+        candidates: candidates.clone(),
+        first_candidate: 0,
+        epsilon,
+        min_samples: 3,
+    };
+    let indexed = crate::exec::Task::run(&task)
+        .unwrap()
+        .expect("some candidate splits");
+    // The same best split, found by testing every percept directly.
+    let mut expected: Option<(usize, usize)> = None; // (candidate, present count)
+    let mut best_gain = f64::NEG_INFINITY;
+    let total = Moments::of(samples.iter().map(|s| s.1));
+    let pop = |m: Moments| {
+        if m.n > 1 {
+            m.variance * (m.n - 1) as f64 / m.n as f64
+        } else {
+            0.0
+        }
+    };
+    for (i, c) in candidates.iter().enumerate() {
+        let present = |s: &&(u32, f64)| percepts[s.0 as usize].has(c, epsilon * epsilon);
+        let with = Moments::of(samples.iter().filter(present).map(|s| s.1));
+        let without = Moments::of(samples.iter().filter(|s| !present(s)).map(|s| s.1));
+        if with.n < 3 || without.n < 3 {
+            continue;
+        }
+        let n = samples.len() as f64;
+        let gain = pop(total) - with.n as f64 / n * pop(with) - without.n as f64 / n * pop(without);
+        if gain > best_gain {
+            best_gain = gain;
+            expected = Some((i, with.n));
+        }
+    }
+    assert_eq!(Some((indexed.candidate, indexed.present.n)), expected);
+    assert_eq!(indexed.gain, best_gain);
+}
