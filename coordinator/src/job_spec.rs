@@ -322,7 +322,8 @@ pub fn parse_job_spec(text: &str, path: &Path, base: &Path) -> Result<JobSpec, J
         expected,
     };
     job.resolve_and_validate(base).map_err(invalid)?;
-    validate_name(&job.name).map_err(|expected| invalid(("name".into(), expected)))?;
+    vcp_shared::job::validate_name(&job.name)
+        .map_err(|expected| invalid(("name".into(), expected)))?;
     Ok(JobSpec::ExtraTrees(job))
 }
 
@@ -335,23 +336,6 @@ fn mention_extra_trees(error: JobError, path: &Path) -> JobError {
             expected: format!("{expected} (or \"extra-trees\")"),
         },
         other => other,
-    }
-}
-
-fn validate_name(name: &str) -> Result<(), String> {
-    let ok = !name.is_empty()
-        && name.len() <= 100
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-        && !name.starts_with('.');
-    if ok {
-        Ok(())
-    } else {
-        Err(
-            "1 to 100 characters among letters, digits, '-', '_' and '.', not starting with '.'"
-                .into(),
-        )
     }
 }
 

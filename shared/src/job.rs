@@ -256,8 +256,8 @@ pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
     Ok(task)
 }
 
-/// Job names become directory names: keep them portable.
-fn validate_name(name: &str) -> Result<(), String> {
+/// Job names become directory names: keep them portable. Every job kind checks its name here.
+pub fn validate_name(name: &str) -> Result<(), String> {
     let ok = !name.is_empty()
         && name.len() <= 100
         && name

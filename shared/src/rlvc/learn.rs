@@ -262,6 +262,46 @@ fn candidates(
     }
 }
 
+/// The interactions of `db` mapped through the classifier: percepts become visual classes
+/// (§4.4.1).
+fn map_interactions(
+    db: &InteractionDatabase,
+    features: &[PerceptFeatures],
+    classifier: &PerceptClassifier,
+) -> Vec<Interaction> {
+    let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
+    db.interactions
+        .iter()
+        .map(|it| Interaction {
+            state: class_of[it.percept as usize],
+            action: it.action,
+            reward: it.reward,
+            next_state: class_of[it.next_percept as usize],
+            terminal: it.terminal,
+        })
+        .collect()
+}
+
+/// Q of the MDP over visual classes estimated from `mapped` (never-tried pairs unavailable).
+fn solve_mapped(
+    mapped: &[Interaction],
+    n_classes: usize,
+    n_actions: usize,
+    discount: f64,
+) -> Result<QTable, ExecError> {
+    let estimated = estimate_mdp(
+        n_classes,
+        n_actions,
+        discount,
+        mapped,
+        UnvisitedPairs::Unavailable,
+    )
+    .map_err(|e| failure(e.to_string()))?;
+    Ok(value_iteration(&estimated.mdp, SolveOptions::default())
+        .map_err(|e| failure(e.to_string()))?
+        .q)
+}
+
 /// Learns a percept classifier and Q over its classes on `env` (discrete actions).
 pub fn learn(
     env: &mut dyn Environment,
@@ -321,30 +361,9 @@ pub fn learn(
         let features = features_of(&db, &mut cache, &params.features, executor)?;
 
         // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
-        let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
-        let mapped: Vec<Interaction> = db
-            .interactions
-            .iter()
-            .map(|it| Interaction {
-                state: class_of[it.percept as usize],
-                action: it.action,
-                reward: it.reward,
-                next_state: class_of[it.next_percept as usize],
-                terminal: it.terminal,
-            })
-            .collect();
+        let mapped = map_interactions(&db, &features, &classifier);
         let n_classes = classifier.n_classes;
-        let estimated = estimate_mdp(
-            n_classes,
-            n_actions,
-            params.discount,
-            &mapped,
-            UnvisitedPairs::Unavailable,
-        )
-        .map_err(|e| failure(e.to_string()))?;
-        q = value_iteration(&estimated.mdp, SolveOptions::default())
-            .map_err(|e| failure(e.to_string()))?
-            .q;
+        q = solve_mapped(&mapped, n_classes, n_actions, params.discount)?;
         let residuals =
             bellman_residuals(&q, params.discount, &mapped).map_err(|e| failure(e.to_string()))?;
 
@@ -481,29 +500,8 @@ pub fn learn(
     // The final Q must belong to the final classifier: re-solve if the last stage split.
     if classifier.n_classes != q.n_states() {
         let features = features_of(&db, &mut cache, &params.features, executor)?;
-        let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
-        let mapped: Vec<Interaction> = db
-            .interactions
-            .iter()
-            .map(|it| Interaction {
-                state: class_of[it.percept as usize],
-                action: it.action,
-                reward: it.reward,
-                next_state: class_of[it.next_percept as usize],
-                terminal: it.terminal,
-            })
-            .collect();
-        let estimated = estimate_mdp(
-            classifier.n_classes,
-            n_actions,
-            params.discount,
-            &mapped,
-            UnvisitedPairs::Unavailable,
-        )
-        .map_err(|e| failure(e.to_string()))?;
-        q = value_iteration(&estimated.mdp, SolveOptions::default())
-            .map_err(|e| failure(e.to_string()))?
-            .q;
+        let mapped = map_interactions(&db, &features, &classifier);
+        q = solve_mapped(&mapped, classifier.n_classes, n_actions, params.discount)?;
     }
     Ok(RlvcRun {
         model: RlvcModel {
