@@ -156,18 +156,11 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
         "q-learning" => {
             let mut job: QLearningJob =
                 toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            job.task
-                .resolve_files(base)
-                .map_err(|(key, expected)| invalid(key, expected))?;
-            job.task
-                .validate()
-                .map_err(|(key, expected)| invalid(key, expected))?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+                .map_err(|(k, e)| invalid(k, e))?;
             job.q_learning
                 .validate()
                 .map_err(|(key, expected)| invalid(format!("q_learning.{key}"), expected))?;
-            job.evaluation
-                .validate()
-                .map_err(|(key, expected)| invalid(format!("evaluation.{key}"), expected))?;
             if !matches!(job.task, TaskSpec::Gridworld(_)) {
                 return Err(invalid(
                     "task".into(),
@@ -183,18 +176,11 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
         }
         "rlvc" => {
             let mut job: RlvcJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            job.task
-                .resolve_files(base)
-                .map_err(|(key, expected)| invalid(key, expected))?;
-            job.task
-                .validate()
-                .map_err(|(key, expected)| invalid(key, expected))?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+                .map_err(|(k, e)| invalid(k, e))?;
             job.rlvc
                 .validate()
                 .map_err(|(key, expected)| invalid(format!("rlvc.{key}"), expected))?;
-            job.evaluation
-                .validate()
-                .map_err(|(key, expected)| invalid(format!("evaluation.{key}"), expected))?;
             let perceivable = match &job.task {
                 TaskSpec::BinaryGridworld(_)
                 | TaskSpec::VisualGridworld(_)
@@ -221,6 +207,19 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
             format!("one of {JOB_KINDS:?}, but found {other:?}"),
         )),
     }
+}
+
+/// What every learner's job shares: read the task's files, check the task and `[evaluation]`.
+fn check_task_and_evaluation(
+    task: &mut TaskSpec,
+    evaluation: &EvaluationParams,
+    base: &Path,
+) -> Result<(), (String, String)> {
+    task.resolve_files(base)?;
+    task.validate()?;
+    evaluation
+        .validate()
+        .map_err(|(key, expected)| (format!("evaluation.{key}"), expected))
 }
 
 #[derive(Deserialize)]
