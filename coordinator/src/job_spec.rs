@@ -41,6 +41,7 @@ impl JobSpec {
         let text = match self {
             JobSpec::Shared(Job::QLearning(job)) => toml::to_string(job)?,
             JobSpec::Shared(Job::Rlvc(job)) => toml::to_string(job)?,
+            JobSpec::Shared(Job::Vapi(job)) => toml::to_string(job)?,
             JobSpec::ExtraTrees(job) => toml::to_string(job)?,
         };
         Ok(text)

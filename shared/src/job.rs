@@ -7,11 +7,12 @@
 use crate::env::{EvaluationParams, TaskSpec};
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
+use crate::vapi::VapiParams;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The kinds of job vcp runs, as written in `kind = "..."`.
-pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc"];
+pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi"];
 
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
@@ -85,6 +86,27 @@ pub struct RlvcJob {
     pub evaluation: EvaluationParams,
 }
 
+/// A V-API job: `kind = "vapi"`, approximate policy iteration with Extra-Trees over the raw
+/// features of images (or over state vectors).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VapiJob {
+    /// Name of the job (used for the output directory).
+    pub name: String,
+    /// Always `"vapi"`.
+    pub kind: String,
+    /// The job's root seed: every random choice derives from it.
+    pub seed: u64,
+    /// The task to learn.
+    pub task: TaskSpec,
+    /// Learner parameters.
+    #[serde(default)]
+    pub vapi: VapiParams,
+    /// Evaluation of the learned policy.
+    #[serde(default)]
+    pub evaluation: EvaluationParams,
+}
+
 /// A parsed and validated job.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Job {
@@ -92,6 +114,8 @@ pub enum Job {
     QLearning(QLearningJob),
     /// RLVC.
     Rlvc(RlvcJob),
+    /// V-API.
+    Vapi(VapiJob),
 }
 
 impl Job {
@@ -100,6 +124,7 @@ impl Job {
         match self {
             Job::QLearning(j) => &j.name,
             Job::Rlvc(j) => &j.name,
+            Job::Vapi(j) => &j.name,
         }
     }
 
@@ -108,6 +133,7 @@ impl Job {
         match self {
             Job::QLearning(_) => "q-learning",
             Job::Rlvc(_) => "rlvc",
+            Job::Vapi(_) => "vapi",
         }
     }
 }
@@ -201,6 +227,29 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
             }
             validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
             Ok(Job::Rlvc(job))
+        }
+        "vapi" => {
+            let mut job: VapiJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+                .map_err(|(k, e)| invalid(k, e))?;
+            job.vapi
+                .validate()
+                .map_err(|(key, expected)| invalid(format!("vapi.{key}"), expected))?;
+            if matches!(
+                job.task,
+                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
+            ) {
+                return Err(invalid(
+                    "task".into(),
+                    format!(
+                        "a task with discrete actions and image or vector percepts for V-API; {} is not one \
+                         (gridworld: use q-learning; continuous-navigation: use rljc)",
+                        job.task.name()
+                    ),
+                ));
+            }
+            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
+            Ok(Job::Vapi(job))
         }
         other => Err(invalid(
             "kind".into(),

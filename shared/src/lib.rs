@@ -3,7 +3,8 @@
 //! One home per concept of the thesis "Closed-Loop Learning of Visual Control Policies":
 //! [`rl`] (finite MDPs, value and policy iteration, Q-learning), [`env`] (the Gymnasium-shaped
 //! environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`] (visual features),
-//! [`rlvc`] (Reinforcement Learning of Visual Classes), [`data`] (interaction databases),
+//! [`rlvc`] (Reinforcement Learning of Visual Classes), [`vapi`] (Visual Approximate Policy
+//! Iteration), [`data`] (interaction databases),
 //! [`policy`] (learned policies of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation) and [`job`] (typed job
 //! files).
 #![deny(missing_docs)]
@@ -17,4 +18,5 @@ pub mod rl;
 pub mod rlvc;
 pub mod seed;
 pub mod trees;
+pub mod vapi;
 pub mod vision;

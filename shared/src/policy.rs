@@ -4,6 +4,9 @@
 use crate::env::{Action, Observation, TabularPolicy};
 use crate::exec::TaskError;
 use crate::rlvc::{PerceptFeatures, RlvcModel};
+use crate::trees::Forest;
+use crate::vapi::VapiModel;
+use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
 /// A policy that maps observations to actions.
@@ -13,6 +16,8 @@ pub enum Policy {
     Tabular(TabularPolicy),
     /// A percept classifier and Q over its classes (RLVC).
     Rlvc(RlvcModel),
+    /// One Extra-Trees forest per action over raw features (V-API).
+    Vapi(VapiModel),
 }
 
 /// Remembers the action of each distinct observation (by content hash): a percept's features
@@ -48,6 +53,10 @@ impl Policy {
                     .map_err(TaskError::InvalidInput)?;
                 Ok(Action::Discrete(model.act(&percept)))
             }
+            Policy::Vapi(model) => model
+                .act_on(observation)
+                .map(Action::Discrete)
+                .map_err(TaskError::InvalidInput),
         }
     }
 }
@@ -87,6 +96,56 @@ pub struct RlvcModelFile {
     pub n_actions: usize,
     /// The classifier (selected features with their descriptors, the tree) and Q.
     pub model: RlvcModel,
+}
+
+/// What `model.json` holds for a V-API run; the forests are files beside it, in the compact
+/// Extra-Trees format ([`crate::trees::format`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VapiModelFile {
+    /// Always `"vapi"`.
+    pub kind: String,
+    /// [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Number of actions of the task.
+    pub n_actions: usize,
+    /// How image percepts become features.
+    pub features: FeatureConfig,
+    /// Floats per feature.
+    pub feature_dim: usize,
+    /// Q of a featureless percept, per action.
+    pub featureless: Vec<f64>,
+    /// The forest file of each action, relative to `model.json` (`null`: no forest, the
+    /// featureless value for every percept).
+    pub forests: Vec<Option<String>>,
+}
+
+impl VapiModelFile {
+    /// The `model.json` content of `model` and the forest files it names, with their bytes.
+    pub fn of(model: &VapiModel) -> (VapiModelFile, Vec<(String, Vec<u8>)>) {
+        let mut files = Vec::new();
+        let forests = model
+            .forests
+            .iter()
+            .enumerate()
+            .map(|(a, forest)| {
+                forest.as_ref().map(|f| {
+                    let name = format!("q-action-{a}.forest");
+                    files.push((name.clone(), f.to_bytes()));
+                    name
+                })
+            })
+            .collect();
+        let file = VapiModelFile {
+            kind: "vapi".into(),
+            format_version: MODEL_FORMAT_VERSION,
+            n_actions: model.n_actions(),
+            features: model.features,
+            feature_dim: model.feature_dim,
+            featureless: model.featureless.clone(),
+            forests,
+        };
+        (file, files)
+    }
 }
 
 #[derive(Deserialize)]
@@ -137,6 +196,50 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
                 )));
             }
             Ok(Policy::Rlvc(saved.model))
+        }
+        "vapi" => {
+            let saved: VapiModelFile =
+                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            if saved.forests.len() != saved.n_actions {
+                return Err(invalid(format!(
+                    "{} forests for {} actions",
+                    saved.forests.len(),
+                    saved.n_actions
+                )));
+            }
+            let folder = file.parent().unwrap_or(std::path::Path::new("."));
+            let mut forests = Vec::with_capacity(saved.forests.len());
+            for name in &saved.forests {
+                let Some(name) = name else {
+                    forests.push(None);
+                    continue;
+                };
+                // Forest files sit beside model.json: refuse paths that would leave it.
+                if name.contains(['/', '\\']) || name.starts_with('.') {
+                    return Err(invalid(format!(
+                        "forest file name {name:?} is not a plain name"
+                    )));
+                }
+                let path = folder.join(name);
+                let bytes = std::fs::read(&path).map_err(|e| ModelError::Read {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                })?;
+                forests.push(Some(Forest::from_bytes(&bytes).map_err(|e| {
+                    ModelError::Invalid {
+                        path: path.display().to_string(),
+                        message: e.to_string(),
+                    }
+                })?));
+            }
+            let model = VapiModel::new(
+                saved.features,
+                saved.feature_dim,
+                forests,
+                saved.featureless,
+            )
+            .map_err(invalid)?;
+            Ok(Policy::Vapi(model))
         }
         "q-learning" => {
             let saved: TabularFile =

@@ -5,6 +5,7 @@ use crate::cli::ActArgs;
 use vcp_shared::env::Observation;
 use vcp_shared::policy::{Policy, load_model};
 use vcp_shared::rlvc::PerceptFeatures;
+use vcp_shared::vapi::RawFeatures;
 
 pub fn act(args: ActArgs) -> anyhow::Result<()> {
     let policy = load_model(&args.model).map_err(|e| UsageError(e.to_string()))?;
@@ -29,6 +30,30 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
                         };
                         println!("Q(class {class}, action {a}) = {shown}{mark}");
                     }
+                }
+            }
+            Ok(())
+        }
+        Policy::Vapi(model) => {
+            let raw = RawFeatures::of(&Observation::Image(picture.rgb), &model.features)
+                .map_err(anyhow::Error::msg)?;
+            if !raw.is_empty() && raw.dim != model.feature_dim {
+                return Err(UsageError(format!(
+                    "{} reads features of {} floats (a state-vector model?), the image gives {}",
+                    args.model.display(),
+                    model.feature_dim,
+                    raw.dim
+                ))
+                .into());
+            }
+            let q = model.q_values(&raw).map_err(anyhow::Error::msg)?;
+            let action = model.act(&raw).map_err(anyhow::Error::msg)?;
+            println!("{action}");
+            if args.verbose {
+                println!("{} local features in the image", raw.len());
+                for (a, value) in q.iter().enumerate() {
+                    let mark = if a == action { "  ← chosen" } else { "" };
+                    println!("Q(image, action {a}) = {value:.6}{mark}");
                 }
             }
             Ok(())

@@ -1,8 +1,10 @@
 //! Job drivers: run one kind of job's learning loop with an executor and write its outputs.
 
 pub mod extra_trees;
+pub mod maps;
 pub mod q_learning;
 pub mod rlvc;
+pub mod vapi;
 
 use crate::job_spec::JobSpec;
 use crate::run_dir::RunDir;
@@ -20,6 +22,7 @@ pub fn run_job(
     match job {
         JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, progress),
         JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, progress),
+        JobSpec::Shared(Job::Vapi(job)) => vapi::run(job, executor, dir, progress),
         JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir),
     }
 }
@@ -37,4 +40,12 @@ pub fn progress_bar(len: u64, enabled: bool, what: &str) -> indicatif::ProgressB
     bar.set_style(style);
     bar.set_prefix(what.to_owned());
     bar
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), in MiB; `None` elsewhere.
+pub fn peak_memory_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?;
+    let kib: f64 = line.trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib / 1024.0)
 }

@@ -6,15 +6,14 @@
 //! per stage), `report.json`, `report.txt`, and for grid and navigation tasks `classes.png`
 //! (visual classes over the grid or photograph), `policy.png` and `value.png`.
 
+use super::maps::{Reading, write_maps};
 use crate::run_dir::RunDir;
 use anyhow::Context;
-use image::{Rgb, RgbImage};
+use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::{
-    EvalEpisodes, EvaluationReport, NavigationActions, Observation, TaskSpec, render,
-};
+use vcp_shared::env::{EvalEpisodes, EvaluationReport, Observation, render};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
@@ -91,7 +90,8 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let cells_with_optimal_action = write_maps(dir, &job.task, &run.model)?;
+    let cells_with_optimal_action =
+        write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
     let report = Report {
         job: &job.name,
         kind: "rlvc",
@@ -195,141 +195,15 @@ fn write_learning_curve(dir: &RunDir, stages: &[StageReport]) -> anyhow::Result<
     Ok(())
 }
 
-/// A distinct colour per class (golden-angle hues).
-fn class_colour(class: usize) -> Rgb<u8> {
-    let hue = (class as f64 * 137.508) % 360.0;
-    let (s, v) = (0.65, 0.95);
-    let c = v * s;
-    let x = c * (1.0 - ((hue / 60.0) % 2.0 - 1.0).abs());
-    let (r, g, b) = match (hue / 60.0) as u32 {
-        0 => (c, x, 0.0),
-        1 => (x, c, 0.0),
-        2 => (0.0, c, x),
-        3 => (0.0, x, c),
-        4 => (x, 0.0, c),
-        _ => (c, 0.0, x),
-    };
-    let m = v - c;
-    let byte = |u: f64| ((u + m) * 255.0).round() as u8;
-    Rgb([byte(r), byte(g), byte(b)])
-}
-
-/// Classes, policy and value maps over the grid (visual gridworld) or the photograph
-/// (navigation); for grids, returns [cells whose greedy action is optimal, non-goal cells].
-fn write_maps(
-    dir: &RunDir,
-    task: &TaskSpec,
-    model: &RlvcModel,
-) -> anyhow::Result<Option<[usize; 2]>> {
-    let classify = |img: &RgbImage| -> anyhow::Result<usize> {
-        let percept = PerceptFeatures::of(&Observation::Image(img.clone()), &model.features)
-            .map_err(anyhow::Error::msg)?;
-        Ok(model.classifier.classify(&percept))
-    };
-    let value = |class: usize| {
-        if class < model.q.n_states() {
-            model.q.max(class)
-        } else {
-            0.0
-        }
-    };
-    let action = |class: usize| {
-        if class < model.q.n_states() {
-            model.q.greedy(class)
-        } else {
-            None
-        }
-    };
-    match task {
-        TaskSpec::VisualGridworld(p) => {
-            const CELL: u32 = 48;
-            let env = p.build()?;
-            let layout = env.layout();
-            let mut classes = Vec::with_capacity(layout.n_states());
-            for s in 0..layout.n_states() {
-                let view = env.view_of(s).context("a state without a view")?;
-                classes.push(classify(view)?);
-            }
-            let views = |s: usize| env.view_of(s).cloned();
-            let background = render::grid_background(layout, CELL, Some(&views));
-            let policy: Vec<Option<usize>> = classes.iter().map(|&c| action(c)).collect();
-            render::save_png(
-                &render::grid_policy_map(layout, &policy, &background, CELL)?,
-                &dir.path().join("policy.png"),
-            )?;
-            let values: Vec<f64> = classes.iter().map(|&c| value(c)).collect();
-            render::save_png(
-                &render::grid_value_map(layout, &values, CELL),
-                &dir.path().join("value.png"),
-            )?;
-            let mut class_map = render::grid_background(layout, CELL, None);
-            for (s, &c) in classes.iter().enumerate() {
-                let (row, column) = layout.position(s);
-                for dy in 1..CELL {
-                    for dx in 1..CELL {
-                        class_map.put_pixel(
-                            column as u32 * CELL + dx,
-                            row as u32 * CELL + dy,
-                            class_colour(c),
-                        );
-                    }
-                }
-            }
-            render::save_png(&class_map, &dir.path().join("classes.png"))?;
-            let cells: Vec<usize> = (0..layout.n_states())
-                .filter(|&s| !layout.is_goal(s))
-                .collect();
-            let optimal = cells
-                .iter()
-                .filter(|&&s| policy[s].is_some_and(|a| layout.optimal_actions(s).contains(&a)))
-                .count();
-            return Ok(Some([optimal, cells.len()]));
-        }
-        TaskSpec::Navigation(p) => {
-            let env = p.build(NavigationActions::Moves)?;
-            let photo = env.photo().clone();
-            let (w, h) = (f64::from(photo.width()), f64::from(photo.height()));
-            let n = 20usize;
-            let mut classes = Vec::with_capacity(n * n);
-            let mut arrows = Vec::new();
-            for i in 0..n {
-                for j in 0..n {
-                    let (x, y) = ((j as f64 + 0.5) / n as f64, (i as f64 + 0.5) / n as f64);
-                    let class = classify(&env.view_at(x, y))?;
-                    classes.push(class);
-                    if let Some(a) = action(class) {
-                        let angle = render::move_angle(vcp_shared::env::Move::ALL[a.min(3)]);
-                        let length = w.min(h) / n as f64 * 0.6;
-                        arrows.push(render::Arrow {
-                            x: x * w - angle.cos() * length / 2.0,
-                            y: y * h - angle.sin() * length / 2.0,
-                            angle,
-                            length,
-                        });
-                    }
-                }
-            }
-            render::save_png(
-                &render::draw_arrows(&photo, &arrows, Rgb([230, 20, 20]))?,
-                &dir.path().join("policy.png"),
-            )?;
-            let values: Vec<f64> = classes.iter().map(|&c| value(c)).collect();
-            render::save_png(
-                &render::heat_overlay(&photo, &values, n, n, 0.6),
-                &dir.path().join("value.png"),
-            )?;
-            let mut class_map = photo.clone();
-            for (x, y, pixel) in class_map.enumerate_pixels_mut() {
-                let r = ((y as usize * n) / photo.height() as usize).min(n - 1);
-                let c = ((x as usize * n) / photo.width() as usize).min(n - 1);
-                let colour = class_colour(classes[r * n + c]);
-                for k in 0..3 {
-                    pixel[k] = ((u16::from(pixel[k]) + 2 * u16::from(colour[k])) / 3) as u8;
-                }
-            }
-            render::save_png(&class_map, &dir.path().join("classes.png"))?;
-        }
-        _ => {}
-    }
-    Ok(None)
+/// What the model makes of one view: its visual class, greedy action and value.
+fn reading(model: &RlvcModel, img: &RgbImage) -> anyhow::Result<Reading> {
+    let percept = PerceptFeatures::of(&Observation::Image(img.clone()), &model.features)
+        .map_err(anyhow::Error::msg)?;
+    let class = model.classifier.classify(&percept);
+    let known = class < model.q.n_states();
+    Ok(Reading {
+        class: Some(class),
+        action: if known { model.q.greedy(class) } else { None },
+        value: if known { model.q.max(class) } else { 0.0 },
+    })
 }

@@ -176,6 +176,47 @@ impl CarOnHillParams {
     }
 }
 
+/// The score J of Ernst, Geurts & Wehenkel (2005): the mean discounted return (γ = 0.95,
+/// horizon 100) of a policy over the 289 start states p = 0.125·i, s = 0.375·j, i, j ∈ −8..8.
+pub const SCORE_DISCOUNT: f64 = 0.95;
+/// The horizon of [`CarOnHillParams::score`].
+pub const SCORE_HORIZON: usize = 100;
+
+impl CarOnHillParams {
+    /// J of the policy `act` (see [`SCORE_DISCOUNT`]): the fitted-Q literature's figure of merit.
+    pub fn score(
+        &self,
+        act: &mut dyn FnMut(&Observation) -> Result<usize, String>,
+    ) -> Result<f64, String> {
+        let mut env = self.build().map_err(|e| e.to_string())?;
+        let mut total = 0.0;
+        let mut starts = 0;
+        for i in -8..=8 {
+            for j in -8..=8 {
+                let mut observation = env.reset_to(CarState {
+                    position: 0.125 * f64::from(i),
+                    speed: 0.375 * f64::from(j),
+                });
+                let mut discount = 1.0;
+                for _ in 0..SCORE_HORIZON {
+                    let action = act(&observation)?;
+                    let step = env
+                        .step(&Action::Discrete(action))
+                        .map_err(|e| e.to_string())?;
+                    total += discount * step.reward;
+                    discount *= SCORE_DISCOUNT;
+                    observation = step.observation;
+                    if step.terminated {
+                        break;
+                    }
+                }
+                starts += 1;
+            }
+        }
+        Ok(total / f64::from(starts))
+    }
+}
+
 /// The optimal policy of the task discretised on an n×n grid over p ∈ [−1, 1], s ∈ [−3, 3]
 /// (nearest-neighbour transitions, γ = 0.95), used for reference trajectories.
 struct Reference {
@@ -303,6 +344,14 @@ impl CarOnHill {
             }
         }
         img
+    }
+
+    /// Starts an episode in `state` (a scoring start, not drawn from the task's starts).
+    pub fn reset_to(&mut self, state: CarState) -> Observation {
+        self.state = state;
+        self.running = true;
+        self.reached_goal = false;
+        self.observe()
     }
 
     fn observe(&self) -> Observation {

@@ -163,8 +163,9 @@ fn failure(message: impl Into<String>) -> ExecError {
     ExecError::Unavailable(message.into())
 }
 
-/// Features of every percept of `db`, computed once per content hash.
-fn features_of(
+/// Features of every percept of `db`, computed once per content hash, extraction running as
+/// [`ExtractFeatures`] tasks. (V-API takes its images' descriptors from here too.)
+pub fn features_of(
     db: &InteractionDatabase,
     cache: &mut HashMap<[u8; 32], PerceptFeatures>,
     config: &FeatureConfig,

@@ -16,7 +16,9 @@ mod percepts;
 mod select;
 
 pub use classifier::{Node, PerceptClassifier};
-pub use learn::{ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, learn};
+pub use learn::{
+    ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, features_of, learn,
+};
 pub use percepts::{Feature, PerceptFeatures};
 pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};
 

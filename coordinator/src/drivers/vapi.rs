@@ -1,0 +1,261 @@
+//! The `vapi` job: approximate policy iteration with Extra-Trees over raw visual features
+//! (thesis ch. 6), evaluated against the task's optimum.
+//!
+//! Outputs: `model.json` with one `q-action-N.forest` per action (the compact Extra-Trees
+//! format), `iterations.csv`, `learning_curve.png` (policy change and selection success per
+//! iteration), `report.json`, `report.txt`, and for grid and navigation tasks `policy.png` and
+//! `value.png`.
+
+use super::maps::{Reading, write_maps};
+use crate::run_dir::RunDir;
+use image::RgbImage;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::time::Instant;
+use vcp_shared::env::{
+    CarObservation, EvalEpisodes, EvaluationReport, Observation, Space, TaskSpec, render,
+};
+use vcp_shared::exec::Executor;
+use vcp_shared::job::VapiJob;
+use vcp_shared::policy::{Policy, VapiModelFile};
+use vcp_shared::seed::Seed;
+use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn};
+
+#[derive(Serialize)]
+struct Report<'a> {
+    job: &'a str,
+    kind: &'static str,
+    seed: u64,
+    task: &'static str,
+    interactions: usize,
+    selection_steps: u64,
+    percepts: usize,
+    samples_per_action: &'a [usize],
+    iterations: &'a [IterationReport],
+    best_iteration: usize,
+    nodes: usize,
+    learning_seconds: f64,
+    evaluation: &'a EvaluationReport,
+    evaluation_seconds: f64,
+    /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
+    score: Option<f64>,
+    /// For grid tasks: non-goal cells whose greedy action starts a shortest path, of all.
+    cells_with_optimal_action: Option<[usize; 2]>,
+    /// Peak resident memory of the process that ran the job (Linux), MiB.
+    peak_memory_mib: Option<f64>,
+}
+
+/// Runs the job; returns the summary printed at the end.
+pub fn run(
+    job: &VapiJob,
+    executor: &impl Executor,
+    dir: &RunDir,
+    progress: bool,
+) -> anyhow::Result<String> {
+    let root = Seed::job(job.seed);
+    let n_actions = match job.task.build()?.action_space() {
+        Space::Discrete(n) => n,
+        other => anyhow::bail!("vapi needs discrete actions, the task has {other:?}"),
+    };
+
+    // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
+    let started = Instant::now();
+    let bar = super::progress_bar(job.vapi.iterations as u64, progress, "vapi");
+    let run = learn(
+        &job.task,
+        &job.vapi,
+        root.child("vapi"),
+        executor,
+        &mut |it: &IterationReport| {
+            let selection = it.selection.as_ref().map_or(String::new(), |s| {
+                format!(", selection success {:.0}%", s.success_rate * 100.0)
+            });
+            bar.set_message(format!(
+                "iteration {}: policy changed on {:.1}% of percepts{selection}, {:.1} s",
+                it.iteration,
+                it.changed_fraction * 100.0,
+                it.elapsed_seconds
+            ));
+            bar.inc(1);
+        },
+    )?;
+    bar.finish_and_clear();
+    let learning_seconds = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    let policy = Policy::Vapi(run.model.clone());
+    let tasks = EvalEpisodes::batch(
+        &job.task,
+        &policy,
+        &job.evaluation,
+        root.child("eval"),
+        executor.parallelism() * 4,
+    );
+    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let score = match &job.task {
+        TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
+            p.score(&mut |o: &Observation| run.model.act_on(o))
+                .map_err(anyhow::Error::msg)?,
+        ),
+        _ => None,
+    };
+    let evaluation_seconds = started.elapsed().as_secs_f64();
+
+    // PLUMBING: outputs.
+    let cells_with_optimal_action =
+        write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let (model_file, forest_files) = VapiModelFile::of(&run.model);
+    anyhow::ensure!(
+        model_file.n_actions == n_actions,
+        "the model has {} actions, the task {n_actions}",
+        model_file.n_actions
+    );
+    for (name, bytes) in &forest_files {
+        dir.write(name, bytes)?;
+    }
+    dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
+    let report = Report {
+        job: &job.name,
+        kind: "vapi",
+        seed: job.seed,
+        task: job.task.name(),
+        interactions: run.interactions,
+        selection_steps: run.selection_steps,
+        percepts: run.percepts,
+        samples_per_action: &run.samples_per_action,
+        iterations: &run.iterations,
+        best_iteration: run.best_iteration,
+        nodes: run
+            .model
+            .forests
+            .iter()
+            .flatten()
+            .map(|f| f.n_nodes())
+            .sum(),
+        learning_seconds,
+        evaluation: &evaluation,
+        evaluation_seconds,
+        score,
+        cells_with_optimal_action,
+        peak_memory_mib: super::peak_memory_mib(),
+    };
+    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    let summary = summary_text(job, &report);
+    dir.write("report.txt", format!("{summary}\n").as_bytes())?;
+    dir.write("iterations.csv", iterations_csv(&run.iterations).as_bytes())?;
+    write_learning_curve(dir, &run.iterations)?;
+    Ok(summary)
+}
+
+/// What the model makes of one view: its greedy action and value.
+fn reading(model: &VapiModel, img: &RgbImage) -> anyhow::Result<Reading> {
+    let raw = RawFeatures::of(&Observation::Image(img.clone()), &model.features)
+        .map_err(anyhow::Error::msg)?;
+    let q = model.q_values(&raw).map_err(anyhow::Error::msg)?;
+    let action = model.act(&raw).map_err(anyhow::Error::msg)?;
+    Ok(Reading {
+        class: None,
+        action: Some(action),
+        value: q[action],
+    })
+}
+
+fn summary_text(job: &VapiJob, report: &Report) -> String {
+    let e = report.evaluation;
+    let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
+    let mut text = format!(
+        "job        {} (vapi, seed {})\n\
+         task       {}\n\
+         learning   {} iterations (best: {}), {} interactions + {} selection steps, {} percepts, \
+         {} nodes, {:.2} s\n\
+         evaluation {} episodes: success {:.1}%, mean steps {} (optimum {}, ratio {})",
+        job.name,
+        job.seed,
+        report.task,
+        report.iterations.len(),
+        report.best_iteration,
+        report.interactions,
+        report.selection_steps,
+        report.percepts,
+        report.nodes,
+        report.learning_seconds,
+        e.episodes,
+        e.success_rate * 100.0,
+        fmt(e.mean_steps),
+        fmt(e.mean_optimal_steps),
+        e.steps_ratio
+            .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+    );
+    if let Some(score) = report.score {
+        let _ = write!(
+            text,
+            "\nscore      J = {score:.4} over the 289 standard starts"
+        );
+    }
+    if let Some([good, all]) = report.cells_with_optimal_action {
+        let _ = write!(
+            text,
+            "\ncells      {good} of {all} non-goal cells take an optimal action"
+        );
+    }
+    if let Some(mib) = report.peak_memory_mib {
+        let _ = write!(text, "\nmemory     peak resident {mib:.0} MiB");
+    }
+    text
+}
+
+fn iterations_csv(iterations: &[IterationReport]) -> String {
+    let mut out = String::from(
+        "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,elapsed_seconds\n",
+    );
+    for it in iterations {
+        let (success, steps) = it
+            .selection
+            .as_ref()
+            .map_or((String::new(), String::new()), |s| {
+                (
+                    s.success_rate.to_string(),
+                    s.mean_steps.map_or(String::new(), |m| m.to_string()),
+                )
+            });
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{}",
+            it.iteration,
+            it.backups,
+            it.changed_percepts,
+            it.changed_fraction,
+            success,
+            steps,
+            it.elapsed_seconds
+        );
+    }
+    out
+}
+
+fn write_learning_curve(dir: &RunDir, iterations: &[IterationReport]) -> anyhow::Result<()> {
+    let mut series = vec![render::Series {
+        label: "policy changed (% of percepts)".into(),
+        points: iterations
+            .iter()
+            .map(|it| (it.iteration as f64, it.changed_fraction * 100.0))
+            .collect(),
+    }];
+    if iterations.iter().all(|it| it.selection.is_some()) {
+        series.push(render::Series {
+            label: "selection success (%)".into(),
+            points: iterations
+                .iter()
+                .filter_map(|it| {
+                    it.selection
+                        .as_ref()
+                        .map(|s| (it.iteration as f64, s.success_rate * 100.0))
+                })
+                .collect(),
+        });
+    }
+    let curve = render::learning_curve("V-API iterations", "iteration", "%", &series)?;
+    render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
+    Ok(())
+}

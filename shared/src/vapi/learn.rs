@@ -1,0 +1,422 @@
+//! Algorithm 6.1 (Nonparametric API) with Algorithm 6.3 (modified policy evaluation) and the
+//! RETQ oracle, read top to bottom.
+
+use super::VapiParams;
+use super::model::{RawFeatures, VapiModel, greedy};
+use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
+use crate::env::{EvalEpisodes, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec};
+use crate::exec::{ExecError, Executor};
+use crate::policy::Policy;
+use crate::rlvc::{PerceptFeatures, features_of};
+use crate::seed::Seed;
+use crate::trees::{FeatureMatrix, Forest, ForestKind, LearningSet, TreeTask};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One policy-iteration step, as reported to progress observers and in the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationReport {
+    /// k: this step evaluated π_k and produced π_{k+1}.
+    pub iteration: usize,
+    /// Fitted backups run.
+    pub backups: usize,
+    /// Distinct percepts of the batch whose greedy action changed from π_k to π_{k+1}.
+    pub changed_percepts: usize,
+    /// changed_percepts / distinct percepts (Fig. 6.4's measure of policy change).
+    pub changed_fraction: f64,
+    /// How π_{k+1} did on the selection episodes (none if selection is off).
+    pub selection: Option<EvaluationReport>,
+    /// Seconds since the start of learning.
+    pub elapsed_seconds: f64,
+}
+
+/// The result of [`learn`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct VapiRun {
+    /// The best policy's approximator (by selection episodes; the last one without them).
+    pub model: VapiModel,
+    /// Which iteration produced it (π_{best + 1}).
+    pub best_iteration: usize,
+    /// Every iteration.
+    pub iterations: Vec<IterationReport>,
+    /// Interactions in the batch.
+    pub interactions: usize,
+    /// Environment steps spent by the selection episodes.
+    pub selection_steps: u64,
+    /// Distinct percepts in the batch.
+    pub percepts: usize,
+    /// Training samples (features) per action.
+    pub samples_per_action: Vec<usize>,
+}
+
+fn failure(message: impl Into<String>) -> ExecError {
+    ExecError::Unavailable(message.into())
+}
+
+/// The training rows of one action: the features of every distinct percept the action was
+/// taken from, each carrying the mean target of that percept's interactions with the action.
+///
+/// Identical images have identical features, so their interactions can only be fitted by the
+/// mean of their targets: grouping them first keeps one row per feature instead of one per
+/// feature and visit, and the matrix is built once for every backup (only targets change).
+struct ActionSamples {
+    /// (percept, interactions taken from it with this action), in percept order.
+    groups: Vec<(PerceptId, Vec<usize>)>,
+    /// The features of the groups that have some, column-major; `None` if no group has any.
+    matrix: Option<FeatureMatrix>,
+    /// The group of each matrix row.
+    row_group: Vec<u32>,
+    /// Groups whose percept has no feature.
+    featureless_groups: Vec<u32>,
+}
+
+impl ActionSamples {
+    fn build(
+        db: &InteractionDatabase,
+        raw: &[RawFeatures],
+        action: usize,
+        dim: usize,
+    ) -> Result<ActionSamples, ExecError> {
+        let mut by_percept: std::collections::BTreeMap<PerceptId, Vec<usize>> = Default::default();
+        for (t, it) in db.interactions.iter().enumerate() {
+            if it.action == action {
+                by_percept.entry(it.percept).or_default().push(t);
+            }
+        }
+        let groups: Vec<(PerceptId, Vec<usize>)> = by_percept.into_iter().collect();
+        let mut row_group = Vec::new();
+        let mut featureless_groups = Vec::new();
+        for (g, (p, _)) in groups.iter().enumerate() {
+            let n = raw[*p as usize].len();
+            if n == 0 {
+                featureless_groups.push(g as u32);
+            }
+            row_group.extend(std::iter::repeat_n(g as u32, n));
+        }
+        let matrix = if row_group.is_empty() {
+            None
+        } else {
+            let n_rows = row_group.len();
+            let mut values = vec![0.0f32; n_rows * dim];
+            let mut r = 0;
+            for (p, _) in &groups {
+                for row in raw[*p as usize].iter() {
+                    for (f, &x) in row.iter().enumerate() {
+                        values[f * n_rows + r] = x;
+                    }
+                    r += 1;
+                }
+            }
+            Some(
+                FeatureMatrix::from_columns(n_rows, dim, values)
+                    .map_err(|e| failure(format!("training features of action {action}: {e}")))?,
+            )
+        };
+        Ok(ActionSamples {
+            groups,
+            matrix,
+            row_group,
+            featureless_groups,
+        })
+    }
+}
+
+/// Q̂ of the current approximator for some (percept, action) pairs: `None` is Q ≡ 0.
+fn predict(
+    model: Option<&VapiModel>,
+    raw: &[RawFeatures],
+    pairs: &[(PerceptId, usize)],
+) -> Result<Vec<f64>, ExecError> {
+    let Some(model) = model else {
+        return Ok(vec![0.0; pairs.len()]);
+    };
+    pairs
+        .par_iter()
+        .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(failure))
+        .collect()
+}
+
+/// The greedy action of every percept under `model` (action 0 everywhere under Q ≡ 0).
+fn greedy_actions(
+    model: Option<&VapiModel>,
+    raw: &[RawFeatures],
+    n_actions: usize,
+) -> Result<Vec<usize>, ExecError> {
+    let pairs: Vec<(PerceptId, usize)> = (0..raw.len() as PerceptId)
+        .flat_map(|p| (0..n_actions).map(move |a| (p, a)))
+        .collect();
+    let q = predict(model, raw, &pairs)?;
+    Ok(q.chunks_exact(n_actions).map(greedy).collect())
+}
+
+/// The raw features of every percept of `db`: image descriptors through extraction tasks
+/// (cached by content hash), state vectors as they are.
+fn raw_features_of(
+    db: &InteractionDatabase,
+    params: &VapiParams,
+    cache: &mut HashMap<[u8; 32], PerceptFeatures>,
+    executor: &impl Executor,
+) -> Result<Vec<RawFeatures>, ExecError> {
+    if db
+        .percepts
+        .iter()
+        .all(|p| matches!(p, Observation::Image(_)))
+    {
+        let features = features_of(db, cache, &params.features, executor)?;
+        return features
+            .iter()
+            .map(|f| {
+                RawFeatures::from_descriptors(f)
+                    .ok_or_else(|| failure("an image percept gave binary features"))
+            })
+            .collect();
+    }
+    db.percepts
+        .iter()
+        .map(|p| RawFeatures::of(p, &params.features).map_err(failure))
+        .collect()
+}
+
+/// Selection key of an evaluation: success first, then fewer steps, then return.
+fn selection_key(report: &EvaluationReport) -> (f64, f64, f64) {
+    (
+        report.success_rate,
+        -report.mean_steps.unwrap_or(f64::INFINITY),
+        report.mean_return,
+    )
+}
+
+/// Learns a V-API policy on `task` (discrete actions).
+pub fn learn(
+    task: &TaskSpec,
+    params: &VapiParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_iteration: &mut dyn FnMut(&IterationReport),
+) -> Result<VapiRun, ExecError> {
+    params
+        .validate()
+        .map_err(|(key, expected)| failure(format!("vapi.{key}: expected {expected}")))?;
+    let training_task = if params.exploring_starts {
+        task.with_exploring_starts()
+    } else {
+        task.clone()
+    };
+    let mut env = training_task
+        .build()
+        .map_err(|e| failure(format!("cannot build the task: {e}")))?;
+    let Space::Discrete(n_actions) = env.action_space() else {
+        return Err(failure("V-API needs a discrete action space"));
+    };
+    let started = Instant::now();
+
+    // PLUMBING: one batch of random interactions and the raw features of its percepts.
+    let mut db = InteractionDatabase::default();
+    collect(
+        env.as_mut(),
+        params.interactions,
+        params.max_episode_steps,
+        &Explorer::Uniform,
+        seed.child("collect"),
+        &mut db,
+    )
+    .map_err(failure)?;
+    let mut cache = HashMap::new();
+    let raw = raw_features_of(&db, params, &mut cache, executor)?;
+    let dim = raw.iter().find(|r| !r.is_empty()).map_or(0, |r| r.dim);
+    if let Some((p, r)) = raw
+        .iter()
+        .enumerate()
+        .find(|(_, r)| !r.is_empty() && r.dim != dim)
+    {
+        return Err(failure(format!(
+            "percept {p} has features of {} floats, others of {dim}",
+            r.dim
+        )));
+    }
+    let samples: Vec<ActionSamples> = (0..n_actions)
+        .map(|a| ActionSamples::build(&db, &raw, a, dim))
+        .collect::<Result<_, _>>()?;
+    // The percepts whose value a backup needs: the non-terminal s'_t.
+    let mut next_percepts: Vec<PerceptId> = db
+        .interactions
+        .iter()
+        .filter(|it| !it.terminal)
+        .map(|it| it.next_percept)
+        .collect();
+    next_percepts.sort_unstable();
+    next_percepts.dedup();
+    let forest_params = params.forest();
+
+    // ALGORITHM: Nonparametric API (6.1). π_0 is the exploration policy (uniformly random):
+    // evaluating it spreads value wherever the data reaches, where the arbitrary greedy policy
+    // of Q_0 ≡ 0 (one action everywhere) would leave most percepts at 0 and let value creep
+    // one step per iteration.
+    let mut q_k: Option<VapiModel> = None;
+    let mut policy_k: Option<Vec<usize>> = None;
+    let mut best: Option<(VapiModel, usize, (f64, f64, f64))> = None;
+    let mut iterations = Vec::new();
+    let mut selection_steps = 0;
+    for k in 0..params.iterations {
+        // ALGORITHM: modified policy evaluation of π_k (6.3): H fitted backups toward
+        // r + γ·Q̂(s', π_k(s')) (for π_0, the mean over actions).
+        let mut q_hat = if params.warm_start { q_k.clone() } else { None };
+        let pairs: Vec<(PerceptId, usize)> = match &policy_k {
+            Some(policy) => next_percepts
+                .iter()
+                .map(|&p| (p, policy[p as usize]))
+                .collect(),
+            None => next_percepts
+                .iter()
+                .flat_map(|&p| (0..n_actions).map(move |a| (p, a)))
+                .collect(),
+        };
+        let per_percept = if policy_k.is_some() { 1 } else { n_actions };
+        for backup in 0..params.backups {
+            let predicted = predict(q_hat.as_ref(), &raw, &pairs)?;
+            let mut next_value = vec![0.0; raw.len()];
+            for (pair, values) in pairs
+                .chunks_exact(per_percept)
+                .zip(predicted.chunks_exact(per_percept))
+            {
+                next_value[pair[0].0 as usize] = values.iter().sum::<f64>() / per_percept as f64;
+            }
+            let target = |t: usize| {
+                let it = &db.interactions[t];
+                let future = if it.terminal {
+                    0.0
+                } else {
+                    next_value[it.next_percept as usize]
+                };
+                it.reward + params.discount * future
+            };
+            // RETQ (6.6): per action, one sample per feature carrying its percept's target.
+            let mut tasks = Vec::new();
+            let mut featureless = vec![0.0; n_actions];
+            let mut has_forest = vec![false; n_actions];
+            for (a, s) in samples.iter().enumerate() {
+                let group_target: Vec<f64> = s
+                    .groups
+                    .iter()
+                    .map(|(_, ts)| ts.iter().map(|&t| target(t)).sum::<f64>() / ts.len() as f64)
+                    .collect();
+                if !s.featureless_groups.is_empty() {
+                    featureless[a] = s
+                        .featureless_groups
+                        .iter()
+                        .map(|&g| group_target[g as usize])
+                        .sum::<f64>()
+                        / s.featureless_groups.len() as f64;
+                }
+                let Some(matrix) = &s.matrix else { continue };
+                let y = s
+                    .row_group
+                    .iter()
+                    .map(|&g| group_target[g as usize])
+                    .collect();
+                let learning_set = Arc::new(
+                    LearningSet::regression(matrix.clone(), y)
+                        .map_err(|e| failure(format!("training set of action {a}: {e}")))?,
+                );
+                let forest_seed = seed
+                    .child("iteration")
+                    .child(k)
+                    .child("backup")
+                    .child(backup)
+                    .child("action")
+                    .child(a);
+                has_forest[a] = true;
+                tasks.extend((0..params.trees as u32).map(|tree_index| TreeTask {
+                    learning_set: Arc::clone(&learning_set),
+                    params: forest_params.clone(),
+                    forest_seed,
+                    tree_index,
+                }));
+            }
+            let mut trees = executor.run(tasks)?.into_iter();
+            let forests = has_forest
+                .iter()
+                .map(|&has| {
+                    has.then(|| {
+                        Forest::new(
+                            ForestKind::Regression,
+                            dim,
+                            trees.by_ref().take(params.trees).collect(),
+                        )
+                        .map_err(|e| failure(e.to_string()))
+                    })
+                    .transpose()
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            q_hat =
+                Some(VapiModel::new(params.features, dim, forests, featureless).map_err(failure)?);
+        }
+        let q_next = q_hat.ok_or_else(|| failure("no backup ran"))?;
+
+        // ALGORITHM: the policy-change test (6.2) on every distinct percept of the batch.
+        let policy_next = greedy_actions(Some(&q_next), &raw, n_actions)?;
+        let changed = policy_k.as_ref().map_or(raw.len(), |policy| {
+            policy
+                .iter()
+                .zip(&policy_next)
+                .filter(|(a, b)| a != b)
+                .count()
+        });
+
+        // Keep the best policy by evaluation episodes (API oscillates), from the training starts:
+        // with exploring starts, from every state, so a policy that fails far from the task's
+        // start is not preferred.
+        let selection = if params.selection_episodes > 0 {
+            let episodes = EvalEpisodes::batch(
+                &training_task,
+                &Policy::Vapi(q_next.clone()),
+                &EvaluationParams {
+                    episodes: params.selection_episodes,
+                    max_steps: params.selection_max_steps,
+                },
+                seed.child("selection"),
+                executor.parallelism() * 4,
+            );
+            let outcomes: Vec<_> = executor.run(episodes)?.into_iter().flatten().collect();
+            selection_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
+            Some(EvaluationReport::from_outcomes(&outcomes))
+        } else {
+            None
+        };
+        let key = selection
+            .as_ref()
+            .map_or((0.0, 0.0, k as f64), selection_key);
+        // Ties go to the later policy: it has seen more improvement steps.
+        if best.as_ref().is_none_or(|(_, _, b)| key >= *b) {
+            best = Some((q_next.clone(), k, key));
+        }
+        let report = IterationReport {
+            iteration: k,
+            backups: params.backups,
+            changed_percepts: changed,
+            changed_fraction: changed as f64 / raw.len().max(1) as f64,
+            selection,
+            elapsed_seconds: started.elapsed().as_secs_f64(),
+        };
+        on_iteration(&report);
+        iterations.push(report);
+        q_k = Some(q_next);
+        policy_k = Some(policy_next);
+        if changed == 0 {
+            break;
+        }
+    }
+    let (model, best_iteration, _) = best.ok_or_else(|| failure("no iteration ran"))?;
+    Ok(VapiRun {
+        model,
+        best_iteration,
+        iterations,
+        interactions: db.interactions.len(),
+        selection_steps,
+        percepts: db.percepts.len(),
+        samples_per_action: samples.iter().map(|s| s.row_group.len()).collect(),
+    })
+}

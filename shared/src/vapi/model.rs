@@ -1,0 +1,222 @@
+//! RETQ, the Raw Extra-Tree Q approximator (Algorithm 6.6): one regression forest per action
+//! over the raw features of percepts; a percept's Q-value is the mean over its features.
+
+use crate::env::Observation;
+use crate::rlvc::PerceptFeatures;
+use crate::trees::{Forest, ForestKind};
+use crate::vision::FeatureConfig;
+use serde::{Deserialize, Serialize};
+
+/// `G_R(s)`: the raw feature vectors of one percept, row-major.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct RawFeatures {
+    /// Floats per feature.
+    pub dim: usize,
+    /// `len() / dim` features of `dim` floats.
+    pub rows: Vec<f32>,
+}
+
+impl RawFeatures {
+    /// The raw features of an observation: an image's local descriptors (by `config`), or a
+    /// state vector as its single feature (the non-visual mode).
+    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<RawFeatures, String> {
+        match observation {
+            Observation::Vector(v) => Ok(RawFeatures {
+                dim: v.len(),
+                rows: v.clone(),
+            }),
+            Observation::Image(_) => match PerceptFeatures::of(observation, config)? {
+                PerceptFeatures::Descriptors { dim, rows } => Ok(RawFeatures { dim, rows }),
+                PerceptFeatures::Bits(_) => Err("an image gave binary features".into()),
+            },
+            Observation::Discrete(_) => Err(
+                "V-API perceives images or state vectors; this task gives a bare state index \
+                 (use q-learning)"
+                    .into(),
+            ),
+        }
+    }
+
+    /// From an RLVC percept's descriptors (images only; bits have no raw form here).
+    pub fn from_descriptors(features: &PerceptFeatures) -> Option<RawFeatures> {
+        match features {
+            PerceptFeatures::Descriptors { dim, rows } => Some(RawFeatures {
+                dim: *dim,
+                rows: rows.clone(),
+            }),
+            PerceptFeatures::Bits(_) => None,
+        }
+    }
+
+    /// Number of features.
+    pub fn len(&self) -> usize {
+        self.rows.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    /// Whether the percept has no feature at all (then its Q is the per-action fallback).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The features, one slice each.
+    pub fn iter(&self) -> impl Iterator<Item = &[f32]> {
+        self.rows.chunks_exact(self.dim.max(1)).take(self.len())
+    }
+}
+
+/// A V-API model: Q(s, a) = mean over the features v of s of `forests[a](v)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ModelWire", into = "ModelWire")]
+pub struct VapiModel {
+    /// How image percepts become features (ignored for state vectors).
+    pub features: FeatureConfig,
+    /// Floats per feature the forests read.
+    pub feature_dim: usize,
+    /// One regression forest per action; `None` for an action no featured sample tried (its Q
+    /// is then its `featureless` value for every percept).
+    pub forests: Vec<Option<Forest>>,
+    /// Q of a percept without any feature, per action: the mean target of such percepts in the
+    /// last training set (0 if there were none).
+    pub featureless: Vec<f64>,
+}
+
+impl VapiModel {
+    /// Joins per-action forests, checking that they agree on the input size.
+    pub fn new(
+        features: FeatureConfig,
+        feature_dim: usize,
+        forests: Vec<Option<Forest>>,
+        featureless: Vec<f64>,
+    ) -> Result<VapiModel, String> {
+        if forests.is_empty() {
+            return Err("a V-API model needs one forest per action, got none".into());
+        }
+        if featureless.len() != forests.len() {
+            return Err(format!(
+                "{} featureless values for {} actions",
+                featureless.len(),
+                forests.len()
+            ));
+        }
+        if let Some(v) = featureless.iter().find(|v| !v.is_finite()) {
+            return Err(format!("a featureless Q-value is {v}"));
+        }
+        let dim = feature_dim;
+        for (a, forest) in forests.iter().enumerate() {
+            let Some(forest) = forest else { continue };
+            if forest.kind() != ForestKind::Regression {
+                return Err(format!(
+                    "the forest of action {a} is not a regression forest"
+                ));
+            }
+            if forest.n_features() != dim {
+                return Err(format!(
+                    "the forest of action {a} reads {} attributes, the model {dim}",
+                    forest.n_features()
+                ));
+            }
+        }
+        Ok(VapiModel {
+            features,
+            feature_dim,
+            forests,
+            featureless,
+        })
+    }
+
+    /// Number of actions.
+    pub fn n_actions(&self) -> usize {
+        self.forests.len()
+    }
+
+    /// Q(s, action) for a percept's raw features.
+    pub fn q(&self, raw: &RawFeatures, action: usize) -> Result<f64, String> {
+        let forest = self
+            .forests
+            .get(action)
+            .ok_or_else(|| format!("action {action} of {}", self.n_actions()))?;
+        if !raw.is_empty() && raw.dim != self.feature_dim {
+            return Err(format!(
+                "the percept's features have {} floats, the model reads {}",
+                raw.dim, self.feature_dim
+            ));
+        }
+        let Some(forest) = forest.as_ref().filter(|_| !raw.is_empty()) else {
+            return Ok(self.featureless[action]);
+        };
+        let mut sum = 0.0;
+        for row in raw.iter() {
+            sum += forest.predict_row(row).map_err(|e| e.to_string())?;
+        }
+        Ok(sum / raw.len() as f64)
+    }
+
+    /// Q(s, a) for every action.
+    pub fn q_values(&self, raw: &RawFeatures) -> Result<Vec<f64>, String> {
+        (0..self.n_actions()).map(|a| self.q(raw, a)).collect()
+    }
+
+    /// The greedy action for a percept's raw features (lowest index among ties).
+    pub fn act(&self, raw: &RawFeatures) -> Result<usize, String> {
+        Ok(greedy(&self.q_values(raw)?))
+    }
+
+    /// The greedy action for an observation.
+    pub fn act_on(&self, observation: &Observation) -> Result<usize, String> {
+        self.act(&RawFeatures::of(observation, &self.features)?)
+    }
+}
+
+/// The index of the largest value, the lowest among ties (0 for an empty slice).
+pub(crate) fn greedy(values: &[f64]) -> usize {
+    let mut best = 0;
+    for (a, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = a;
+        }
+    }
+    best
+}
+
+/// The serde form of [`VapiModel`]: forests in their compact binary format.
+#[derive(Serialize, Deserialize)]
+struct ModelWire {
+    features: FeatureConfig,
+    feature_dim: usize,
+    forests: Vec<Option<Vec<u8>>>,
+    featureless: Vec<f64>,
+}
+
+impl From<VapiModel> for ModelWire {
+    fn from(model: VapiModel) -> ModelWire {
+        ModelWire {
+            features: model.features,
+            feature_dim: model.feature_dim,
+            forests: model
+                .forests
+                .iter()
+                .map(|f| f.as_ref().map(Forest::to_bytes))
+                .collect(),
+            featureless: model.featureless,
+        }
+    }
+}
+
+impl TryFrom<ModelWire> for VapiModel {
+    type Error = String;
+    fn try_from(wire: ModelWire) -> Result<VapiModel, String> {
+        let forests = wire
+            .forests
+            .iter()
+            .enumerate()
+            .map(|(a, bytes)| {
+                bytes
+                    .as_deref()
+                    .map(Forest::from_bytes)
+                    .transpose()
+                    .map_err(|e| format!("forest of action {a}: {e}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        VapiModel::new(wire.features, wire.feature_dim, forests, wire.featureless)
+    }
+}

@@ -1,0 +1,90 @@
+//! V-API on the small visual gridworld: the learned policy is optimal from every cell, and the
+//! same forests come out on any thread count.
+
+use vcp_shared::env::{Observation, Photo, TaskSpec, VisualGridworldParams};
+use vcp_shared::exec::LocalExecutor;
+use vcp_shared::policy::Policy;
+use vcp_shared::seed::Seed;
+use vcp_shared::vapi::{VapiParams, learn};
+
+fn task() -> VisualGridworldParams {
+    VisualGridworldParams {
+        preset: "small".into(),
+        photo: Photo::Bundled("chelsea".into()),
+        view: 64,
+        ..VisualGridworldParams::default()
+    }
+}
+
+fn params() -> VapiParams {
+    let mut params = VapiParams {
+        interactions: 1000,
+        max_episode_steps: 20,
+        trees: 20,
+        k: Some(11),
+        backups: 5,
+        selection_episodes: 20,
+        ..VapiParams::default()
+    };
+    params.features.max_keypoints = 60;
+    params.features.scale_space.upsample = true;
+    params.features.dog.contrast_threshold = 0.02;
+    params
+}
+
+#[test]
+fn vapi_learns_the_optimal_policy_of_the_small_visual_gridworld() {
+    let spec = TaskSpec::VisualGridworld(task());
+    let executor = LocalExecutor::new(2).unwrap();
+    let run = learn(
+        &spec,
+        &params(),
+        Seed::job(1).child("vapi"),
+        &executor,
+        &mut |_| {},
+    )
+    .unwrap();
+    let model = &run.model;
+    let world = task().build().unwrap();
+    let layout = world.layout();
+    for s in 0..layout.n_states() {
+        if layout.is_goal(s) {
+            continue;
+        }
+        let view = world.view_of(s).unwrap().clone();
+        let action = model.act_on(&Observation::Image(view)).unwrap();
+        assert!(
+            layout.optimal_actions(s).contains(&action),
+            "cell {:?}: action {action} is not on a shortest path (iterations {:?})",
+            layout.position(s),
+            run.iterations
+                .iter()
+                .map(|i| i.changed_percepts)
+                .collect::<Vec<_>>()
+        );
+    }
+    // Policy iteration ended because the policy stopped changing, not at the cap.
+    assert_eq!(run.iterations.last().unwrap().changed_percepts, 0);
+    // The model survives its wire form (what evaluation tasks carry to workers).
+    let policy = Policy::Vapi(model.clone());
+    let bytes = postcard::to_stdvec(&policy).unwrap();
+    assert_eq!(postcard::from_bytes::<Policy>(&bytes).unwrap(), policy);
+}
+
+#[test]
+fn vapi_gives_the_same_forests_on_any_thread_count() {
+    let spec = TaskSpec::VisualGridworld(task());
+    let params = VapiParams {
+        interactions: 300,
+        iterations: 2,
+        backups: 2,
+        trees: 4,
+        ..params()
+    };
+    let run = |threads| {
+        let executor = LocalExecutor::new(threads).unwrap();
+        let run = learn(&spec, &params, Seed(5), &executor, &mut |_| {}).unwrap();
+        postcard::to_stdvec(&run.model).unwrap()
+    };
+    assert_eq!(run(1), run(3));
+}
