@@ -1,20 +1,22 @@
 #!/usr/bin/env bash
-# The smallest RLVC interaction budget that gives the optimal policy from every cell for five
-# seeds, on a visual gridworld example (default: the small one).
-#   bench/rlvc/sample_efficiency.sh [examples/visual-gridworld-small.toml] [budgets...]
+# The smallest interaction budget that gives the optimal policy from every cell for every seed,
+# on a visual gridworld job of any learner (default: RLVC on the small gridworld, seeds 1..5).
+#   [SEEDS=5] bench/sample_efficiency.sh [examples/visual-gridworld-small.toml] [budgets...]
+#   SEEDS=3 bench/sample_efficiency.sh examples/vapi-visual-gridworld.toml 300 500 750 1000
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/.."
 job=${1:-examples/visual-gridworld-small.toml}
 shift || true
 budgets=${*:-"100 200 300 400 500 750 1000 1500 2000 3000"}
+seeds=${SEEDS:-5}
 cargo build --release -q
 vcp=target/release/vcp
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-printf '%-8s %-40s %s\n' budget "optimal cells per seed (1..5)" "wall s (mean)"
+printf '%-8s %-40s %s\n' budget "optimal cells per seed (1..$seeds)" "wall s (mean)"
 for budget in $budgets; do
   line=""; all=1; total=0
-  for seed in 1 2 3 4 5; do
+  for seed in $(seq 1 "$seeds"); do
     sed -e "s/^seed = .*/seed = $seed/" -e "s/^interactions = .*/interactions = $budget/" "$job" > "$work/job.toml"
     start=$(date +%s.%N)
     "$vcp" run "$work/job.toml" -o "$work/run-$budget-$seed" -q > /dev/null
@@ -24,5 +26,5 @@ for budget in $budgets; do
     line="$line $cells"
     [ "${cells%/*}" = "${cells#*/}" ] || all=0
   done
-  printf '%-8s %-40s %.2f %s\n' "$budget" "$line" "$(echo "$total / 5" | bc -l)" "$([ $all = 1 ] && echo '← all optimal')"
+  printf '%-8s %-40s %.2f %s\n' "$budget" "$line" "$(echo "$total / $seeds" | bc -l)" "$([ $all = 1 ] && echo '← all optimal')"
 done
