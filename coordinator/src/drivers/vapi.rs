@@ -207,7 +207,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
 
 fn iterations_csv(iterations: &[IterationReport]) -> String {
     let mut out = String::from(
-        "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,elapsed_seconds\n",
+        "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,selection_score,elapsed_seconds\n",
     );
     for it in iterations {
         let (success, steps) = it
@@ -221,13 +221,14 @@ fn iterations_csv(iterations: &[IterationReport]) -> String {
             });
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{}",
             it.iteration,
             it.backups,
             it.changed_percepts,
             it.changed_fraction,
             success,
             steps,
+            it.selection_score.map_or(String::new(), |s| s.to_string()),
             it.elapsed_seconds
         );
     }

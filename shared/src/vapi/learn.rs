@@ -4,7 +4,9 @@
 use super::VapiParams;
 use super::model::{RawFeatures, VapiModel, greedy};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
-use crate::env::{EvalEpisodes, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec};
+use crate::env::{
+    EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec,
+};
 use crate::exec::{ExecError, Executor};
 use crate::policy::Policy;
 use crate::rlvc::{PerceptFeatures, features_of};
@@ -29,6 +31,8 @@ pub struct IterationReport {
     pub changed_fraction: f64,
     /// How π_{k+1} did on the selection episodes (none if selection is off).
     pub selection: Option<EvaluationReport>,
+    /// Its selection score: mean of γ^(steps − 1) over successes, 0 for failures.
+    pub selection_score: Option<f64>,
     /// Seconds since the start of learning.
     pub elapsed_seconds: f64,
 }
@@ -180,13 +184,16 @@ fn raw_features_of(
         .collect()
 }
 
-/// Selection key of an evaluation: success first, then fewer steps, then return.
-fn selection_key(report: &EvaluationReport) -> (f64, f64, f64) {
-    (
-        report.success_rate,
-        -report.mean_steps.unwrap_or(f64::INFINITY),
-        report.mean_return,
-    )
+/// The selection score of a policy: the mean over episodes of γ^(steps − 1) for a success and 0
+/// for a failure — the discounted return of a task rewarding only the goal, so that reaching it
+/// more often *and* sooner both count (success rate alone ties policies that wander).
+fn selection_score(outcomes: &[EpisodeOutcome], discount: f64) -> f64 {
+    let total: f64 = outcomes
+        .iter()
+        .filter(|o| o.success)
+        .map(|o| discount.powi(o.steps.saturating_sub(1) as i32))
+        .sum();
+    total / outcomes.len().max(1) as f64
 }
 
 /// Learns a V-API policy on `task` (discrete actions).
@@ -237,6 +244,13 @@ pub fn learn(
             r.dim
         )));
     }
+    tracing::info!(
+        interactions = db.interactions.len(),
+        percepts = db.percepts.len(),
+        features = raw.iter().map(RawFeatures::len).sum::<usize>(),
+        elapsed_seconds = started.elapsed().as_secs_f64(),
+        "V-API batch collected and its features extracted"
+    );
     let samples: Vec<ActionSamples> = (0..n_actions)
         .map(|a| ActionSamples::build(&db, &raw, a, dim))
         .collect::<Result<_, _>>()?;
@@ -257,7 +271,7 @@ pub fn learn(
     // one step per iteration.
     let mut q_k: Option<VapiModel> = None;
     let mut policy_k: Option<Vec<usize>> = None;
-    let mut best: Option<(VapiModel, usize, (f64, f64, f64))> = None;
+    let mut best: Option<(VapiModel, usize, f64)> = None;
     let mut iterations = Vec::new();
     let mut selection_steps = 0;
     for k in 0..params.iterations {
@@ -382,13 +396,15 @@ pub fn learn(
             );
             let outcomes: Vec<_> = executor.run(episodes)?.into_iter().flatten().collect();
             selection_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
-            Some(EvaluationReport::from_outcomes(&outcomes))
+            Some((
+                EvaluationReport::from_outcomes(&outcomes),
+                selection_score(&outcomes, params.discount),
+            ))
         } else {
             None
         };
-        let key = selection
-            .as_ref()
-            .map_or((0.0, 0.0, k as f64), selection_key);
+        let key = selection.as_ref().map_or(0.0, |(_, score)| *score);
+        let (selection, selection_score) = selection.unzip();
         // Ties go to the later policy: it has seen more improvement steps.
         if best.as_ref().is_none_or(|(_, _, b)| key >= *b) {
             best = Some((q_next.clone(), k, key));
@@ -399,8 +415,16 @@ pub fn learn(
             changed_percepts: changed,
             changed_fraction: changed as f64 / raw.len().max(1) as f64,
             selection,
+            selection_score,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
+        tracing::info!(
+            iteration = k,
+            changed,
+            selection_success = report.selection.as_ref().map(|s| s.success_rate),
+            elapsed_seconds = report.elapsed_seconds,
+            "V-API iteration"
+        );
         on_iteration(&report);
         iterations.push(report);
         q_k = Some(q_next);
