@@ -85,6 +85,21 @@ pub struct WorkerArgs {
     /// Name shown by `vcp workers` [default: the host name].
     #[arg(long, env = "VCP_WORKER_NAME")]
     pub name: Option<String>,
+    /// Serve this worker's cached pieces to other workers on this address, e.g.
+    /// 127.0.0.1:0 (any free port) or 0.0.0.0:7879 with --advertise [default: serve none].
+    #[arg(long, env = "VCP_WORKER_LISTEN", value_name = "HOST:PORT")]
+    pub listen: Option<String>,
+    /// The URL other workers reach this worker's piece service at
+    /// [default: http:// (https:// with --tls-cert) and the bound address].
+    #[arg(long, env = "VCP_WORKER_ADVERTISE", value_name = "URL")]
+    pub advertise: Option<String>,
+    /// Also keep whole blobs (task inputs such as learning sets) in this directory, so a
+    /// restarted worker fetches them again only if they fail verification.
+    #[arg(long, env = "VCP_CACHE_DIR", value_name = "DIR")]
+    pub cache_dir: Option<PathBuf>,
+    /// Memory for cached blobs, in MiB; least recently used blobs are evicted [default: 1024].
+    #[arg(long, env = "VCP_CACHE_MB", value_name = "MIB")]
+    pub cache_mb: Option<u64>,
 }
 
 /// `vcp submit`.

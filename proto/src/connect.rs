@@ -1,5 +1,6 @@
-//! Opening a channel to a coordinator: `http://` or `https://` (TLS, optionally with a client
-//! certificate for mutual TLS), and a bearer token attached to every call.
+//! Opening a channel to a coordinator (or a peer worker): `http://` or `https://` (TLS,
+//! optionally with a client certificate for mutual TLS), a bearer token attached to every call,
+//! and [`TokenCheck`], the servers' side of that token.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -68,6 +69,45 @@ impl Interceptor for BearerToken {
                 .insert(crate::AUTHORIZATION, value.clone());
         }
         Ok(request)
+    }
+}
+
+/// Checks `authorization: Bearer <token>` on every call, in constant time: the interceptor of
+/// every vcp server (coordinator services, a worker's piece service).
+#[derive(Clone)]
+pub struct TokenCheck {
+    /// BLAKE3 of the expected token; `blake3::Hash` compares in constant time.
+    expected: Option<blake3::Hash>,
+}
+
+impl TokenCheck {
+    /// A check for `token` (none: every call passes).
+    pub fn new(token: Option<&str>) -> Self {
+        TokenCheck {
+            expected: token.map(|t| blake3::hash(t.as_bytes())),
+        }
+    }
+}
+
+impl Interceptor for TokenCheck {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        let Some(expected) = self.expected else {
+            return Ok(request);
+        };
+        let presented = request
+            .metadata()
+            .get(crate::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        match presented {
+            None => Err(Status::unauthenticated(
+                "this coordinator requires a token: pass --token, --token-file or VCP_TOKEN",
+            )),
+            Some(token) if blake3::hash(token.as_bytes()) == expected => Ok(request),
+            Some(_) => Err(Status::unauthenticated(
+                "wrong token: it is not the coordinator's token",
+            )),
+        }
     }
 }
 

@@ -345,14 +345,22 @@ fn trees_resealed_random_corruptions_never_panic() {
 
 #[test]
 fn trees_tasks_survive_the_wire_and_received_trees_are_validated() {
-    let data = Arc::new(regression_set(200, 3, 13));
+    // Large enough to travel as a blob beside the payload, not inside it.
+    let data = Arc::new(regression_set(2000, 3, 13));
     let task = TreeTask {
-        learning_set: data,
+        learning_set: data.into(),
         params: params(1, None, 2),
         forest_seed: Seed::job(1),
         tree_index: 4,
     };
-    let decoded: TreeTask = decode_task(&EncodedTask::encode(&task).unwrap()).unwrap();
+    let encoded = EncodedTask::encode(&task).unwrap();
+    assert_eq!(encoded.blobs.len(), 1);
+    assert!(
+        encoded.payload.len() < 200,
+        "{} bytes",
+        encoded.payload.len()
+    );
+    let decoded: TreeTask = decode_task(&encoded).unwrap();
     let tree = task.run().unwrap();
     assert_eq!(decoded.run().unwrap(), tree);
     let bytes = postcard::to_stdvec(&tree).unwrap();

@@ -9,8 +9,9 @@ use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
 use vcp_shared::exec::{EncodedTask, ExecError, Task, TaskError, decode_output};
 
 /// Encodes each task as a [`TaskAssignment`], passes it as bytes through the registry and
-/// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network. A job
-/// run this way proves that each of its tasks survives the wire.
+/// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network and
+/// the piece transfer of blobs. A job run this way proves that each of its tasks survives the
+/// wire.
 pub struct InProcessExecutor {
     registry: TaskRegistry,
     job_id: String,
@@ -34,6 +35,7 @@ impl InProcessExecutor {
 
     fn run_one<T: Task>(&self, task: &T) -> Result<T::Output, ExecError> {
         let encoded = EncodedTask::encode(task)?;
+        let blobs = encoded.blobs;
         let assignment = TaskAssignment {
             protocol_version: PROTOCOL_VERSION,
             job_id: self.job_id.clone(),
@@ -43,6 +45,7 @@ impl InProcessExecutor {
             payload: encoded.payload,
             // Results are not looked up by hash in process, so none is computed.
             task_hash: Vec::new(),
+            blobs: blobs.iter().map(|b| b.id().0.to_vec()).collect(),
         };
         let codec = |message: String| ExecError::Codec {
             kind: T::KIND.to_owned(),
@@ -51,7 +54,9 @@ impl InProcessExecutor {
         let on_the_wire = assignment.encode_to_vec();
         let received = TaskAssignment::decode(on_the_wire.as_slice())
             .map_err(|e| codec(format!("assignment does not decode: {e}")))?;
-        let reply = run_assignment(&self.registry, &received).encode_to_vec();
+        // The blobs are handed over as they are (no pieces to move within one process): each is
+        // shared by the batch's tasks and decoded once.
+        let reply = run_assignment(&self.registry, &received, blobs).encode_to_vec();
         let result = TaskResult::decode(reply.as_slice())
             .map_err(|e| codec(format!("result does not decode: {e}")))?;
         match result.outcome {

@@ -7,9 +7,12 @@
 //! - [`InProcessExecutor`]: an [`Executor`] that sends every task through the wire format and
 //!   the registry on local threads: the code path of a remote worker, without the network.
 //! - [`run_worker`]: the remote worker of `vcp worker`: registers with a coordinator, pulls
-//!   leased tasks, runs them and reports their results.
+//!   leased tasks, fetches the blobs they name, runs them and reports their results.
+//! - [`pieces`]: the piece service every node serves, and the worker's piece cache.
 
+mod fetch;
 mod in_process;
+pub mod pieces;
 mod registry;
 mod remote;
 

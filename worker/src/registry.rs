@@ -1,10 +1,11 @@
 //! Task kinds known to this worker, and the execution of one assignment.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult, task_result::Outcome};
 use vcp_shared::exec::{
-    EncodedTask, ExecError, Task, TaskError, TaskId, decode_task, encode_output,
+    Blob, EncodedTask, ExecError, Task, TaskError, TaskId, decode_task, encode_output,
 };
 
 /// Why a task failed on a worker: the message, and whether a retry could help.
@@ -86,7 +87,12 @@ impl TaskRegistry {
 }
 
 /// Runs one assignment and packages its outcome; a wrong protocol version is a failure.
-pub fn run_assignment(registry: &TaskRegistry, assignment: &TaskAssignment) -> TaskResult {
+/// `blobs` are the blobs the assignment names (`TaskAssignment::blobs`), already verified.
+pub fn run_assignment(
+    registry: &TaskRegistry,
+    assignment: &TaskAssignment,
+    blobs: Vec<Arc<Blob>>,
+) -> TaskResult {
     let outcome = if assignment.protocol_version != PROTOCOL_VERSION {
         Outcome::Failure(TaskFailure {
             message: format!(
@@ -101,6 +107,7 @@ pub fn run_assignment(registry: &TaskRegistry, assignment: &TaskAssignment) -> T
             id: TaskId(assignment.task_id.clone()),
             format_version: assignment.format_version,
             payload: assignment.payload.clone(),
+            blobs,
         };
         match registry.run(&encoded) {
             Ok(output) => Outcome::Output(output),

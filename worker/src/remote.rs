@@ -1,19 +1,26 @@
 //! The remote worker: registers with a coordinator, pulls leased tasks up to its thread count,
 //! runs them with the [`TaskRegistry`] and reports their results.
 //!
+//! Large task inputs (blobs) come through [`crate::fetch`] into the worker's [`PieceCache`];
+//! with `listen` set, the worker serves its pieces to the other workers.
+//!
 //! It survives the coordinator going away: every call is retried with a capped exponential
 //! backoff, and when the coordinator no longer knows it (it restarted) it registers again. On
 //! shutdown it stops pulling, finishes the tasks it is running and reports them; tasks it had not
 //! started go back to the queue when their lease expires.
 
+use crate::fetch::Fetcher;
+use crate::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, PieceCache};
 use crate::registry::{TaskRegistry, run_assignment};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{Semaphore, watch};
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::Channel;
+use tonic::transport::{Certificate, Channel, Identity, Server, ServerTlsConfig};
 use tonic::{Code, Status};
-use vcp_proto::connect::{BearerToken, ConnectOptions, endpoint};
+use vcp_proto::connect::{BearerToken, ConnectOptions, TokenCheck, endpoint};
+use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
 use vcp_proto::v1::{
     HeartbeatRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskAssignment,
@@ -30,6 +37,16 @@ pub struct WorkerOptions {
     pub threads: usize,
     /// The name shown by `vcp workers`.
     pub name: String,
+    /// Serve this worker's pieces to other workers on this address (`HOST:PORT`; port 0: any
+    /// free port). None: it only fetches.
+    pub listen: Option<String>,
+    /// The URL other workers reach the piece service at (default: `http://` or, with a TLS
+    /// identity, `https://` and the bound address).
+    pub advertise: Option<String>,
+    /// Bytes of blobs the cache keeps in memory.
+    pub cache_bytes: u64,
+    /// A directory that keeps whole blobs across restarts.
+    pub cache_dir: Option<PathBuf>,
 }
 
 /// Why a worker stopped.
@@ -47,6 +64,60 @@ pub enum WorkerError {
 const IN_FLIGHT_PERMITS: u32 = 1 << 20;
 
 type Client = WorkerServiceClient<InterceptedService<Channel, BearerToken>>;
+
+/// Starts the piece service on `listen`; returns the URL to advertise.
+async fn serve_pieces(
+    options: &WorkerOptions,
+    cache: Arc<PieceCache>,
+) -> Result<(String, tokio::task::JoinHandle<()>), WorkerError> {
+    let listen = options.listen.as_deref().unwrap_or_default();
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .map_err(|e| WorkerError::Config(format!("cannot listen on {listen}: {e}")))?;
+    let address = listener
+        .local_addr()
+        .map_err(|e| WorkerError::Config(format!("cannot listen on {listen}: {e}")))?;
+    let tls = options.connect.tls_identity.is_some();
+    let url = match &options.advertise {
+        Some(url) => url.clone(),
+        None if address.ip().is_unspecified() => {
+            return Err(WorkerError::Config(format!(
+                "--listen {listen} binds every interface: give --advertise URL, the address other workers reach this one at"
+            )));
+        }
+        None => format!("{}://{address}", if tls { "https" } else { "http" }),
+    };
+    let mut server = Server::builder().tcp_nodelay(true);
+    if let Some((cert, key)) = &options.connect.tls_identity {
+        // The worker's client identity serves TLS too; with a CA, peers need certificates
+        // signed by it (mutual TLS), as the coordinator does.
+        let read = |path: &PathBuf| {
+            std::fs::read(path)
+                .map_err(|e| WorkerError::Config(format!("cannot read {}: {e}", path.display())))
+        };
+        let mut config =
+            ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
+        if let Some(ca) = &options.connect.tls_ca {
+            config = config.client_ca_root(Certificate::from_pem(read(ca)?));
+        }
+        server = server
+            .tls_config(config)
+            .map_err(|e| WorkerError::Config(format!("TLS configuration is unusable: {e}")))?;
+    }
+    let service = PieceServiceServer::new(PieceApi(cache))
+        .max_decoding_message_size(MAX_PIECE_REQUEST_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let check = TokenCheck::new(options.connect.token.as_deref());
+    let router = server.add_service(InterceptedService::new(service, check));
+    let handle = tokio::spawn(async move {
+        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+        if let Err(error) = router.serve_with_incoming(incoming).await {
+            tracing::error!(%error, "the piece service stopped");
+        }
+    });
+    tracing::info!(%url, "serving pieces");
+    Ok((url, handle))
+}
 
 /// Statuses that no retry can fix: the worker exits with the coordinator's message.
 fn is_fatal(status: &Status) -> bool {
@@ -104,24 +175,55 @@ pub async fn run_worker(
     let channel = endpoint(&options.connect)
         .map_err(|e| WorkerError::Config(e.to_string()))?
         .connect_lazy();
-    let client: Client = WorkerServiceClient::with_interceptor(channel, token)
+    let client: Client = WorkerServiceClient::with_interceptor(channel.clone(), token.clone())
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let cache = Arc::new(
+        PieceCache::new(options.cache_bytes, options.cache_dir.clone()).map_err(|e| {
+            WorkerError::Config(format!(
+                "cannot use the cache directory {}: {e}",
+                options
+                    .cache_dir
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display()
+            ))
+        })?,
+    );
+    let fetcher = Arc::new(Fetcher::new(
+        Arc::clone(&cache),
+        client.clone(),
+        channel,
+        options.connect.clone(),
+        token,
+    ));
+    let (piece_url, piece_server) = match options.listen {
+        Some(_) => {
+            let (url, handle) = serve_pieces(&options, Arc::clone(&cache)).await?;
+            (url, Some(handle))
+        }
+        None => (String::new(), None),
+    };
     let slots = Arc::new(Semaphore::new(threads));
     let in_flight = Arc::new(Semaphore::new(IN_FLIGHT_PERMITS as usize));
     let mut backoff = Backoff::new();
     tracing::info!(coordinator = %options.connect.url, threads, "worker starting");
     'sessions: while !*shutdown.borrow() {
         let session = tokio::select! {
-            session = register(&client, &options, threads, &registry, &mut backoff) => session?,
+            session = register(&client, &options, threads, &registry, &piece_url, &mut backoff) => session?,
             _ = shutdown.changed() => break 'sessions,
         };
         tracing::info!(worker_id = %session.worker_id, "registered with the coordinator");
+        // A new registration starts with no holdings on the tracker: tell it what we have.
+        fetcher.announce_all(&session.worker_id).await;
         let heartbeats = heartbeat_loop(client.clone(), &session, threads, Arc::clone(&slots));
         let pulls = pull_loop(
             client.clone(),
             &session,
-            Arc::clone(&registry),
+            Arc::new(Runner {
+                registry: Arc::clone(&registry),
+                fetcher: Arc::clone(&fetcher),
+            }),
             Arc::clone(&slots),
             threads,
             Arc::clone(&in_flight),
@@ -144,7 +246,10 @@ pub async fn run_worker(
     tracing::info!("shutting down: finishing the running tasks");
     let _all = slots.acquire_many(threads as u32).await;
     let _reported = in_flight.acquire_many(IN_FLIGHT_PERMITS).await;
-    tracing::info!("worker stopped");
+    if let Some(server) = piece_server {
+        server.abort();
+    }
+    tracing::info!(piece_bytes_served = cache.served_bytes(), "worker stopped");
     Ok(())
 }
 
@@ -153,6 +258,7 @@ async fn register(
     options: &WorkerOptions,
     threads: usize,
     registry: &TaskRegistry,
+    piece_url: &str,
     backoff: &mut Backoff,
 ) -> Result<Session, WorkerError> {
     loop {
@@ -161,6 +267,7 @@ async fn register(
             name: options.name.clone(),
             threads: threads as u32,
             task_kinds: registry.kinds().map(str::to_owned).collect(),
+            piece_url: piece_url.to_owned(),
         };
         match client.clone().register_worker(request).await {
             Ok(reply) => {
@@ -225,7 +332,7 @@ async fn heartbeat_loop(
 async fn pull_loop(
     client: Client,
     session: &Session,
-    registry: Arc<TaskRegistry>,
+    runner: Arc<Runner>,
     slots: Arc<Semaphore>,
     threads: usize,
     in_flight: Arc<Semaphore>,
@@ -278,22 +385,28 @@ async fn pull_loop(
         };
         for (assignment, permit) in tasks.into_iter().zip(permits.drain(..)) {
             let client = client.clone();
-            let registry = Arc::clone(&registry);
+            let runner = Arc::clone(&runner);
             let worker_id = session.worker_id.clone();
             let in_flight = Arc::clone(&in_flight);
             tokio::spawn(async move {
                 // Held until the result is reported, so shutdown waits for the report too.
                 let _reporting = in_flight.acquire_owned().await;
-                run_and_report(client, registry, worker_id, assignment, permit).await;
+                run_and_report(client, runner, worker_id, assignment, permit).await;
             });
         }
         // Permits left over (fewer tasks than slots) are released here.
     }
 }
 
+/// What running an assignment needs: the task kinds, and the blobs' fetcher.
+struct Runner {
+    registry: Arc<TaskRegistry>,
+    fetcher: Arc<Fetcher>,
+}
+
 async fn run_and_report(
     client: Client,
-    registry: Arc<TaskRegistry>,
+    runner: Arc<Runner>,
     worker_id: String,
     assignment: TaskAssignment,
     slot: tokio::sync::OwnedSemaphorePermit,
@@ -307,21 +420,33 @@ async fn run_and_report(
         outcome: None,
         task_hash: assignment.task_hash.clone(),
     };
-    // Tasks are CPU-bound: never on the async runtime's threads.
-    let result =
-        match tokio::task::spawn_blocking(move || run_assignment(&registry, &assignment)).await {
-            Ok(result) => result,
-            Err(panic) => {
-                tracing::error!(task = %task_id, error = %panic, "task panicked");
-                TaskResult {
-                    outcome: Some(Outcome::Failure(TaskFailure {
-                        message: format!("the task panicked on worker {worker_id}: {panic}"),
-                        permanent: false,
-                    })),
-                    ..header
+    let failure = |message: String| TaskResult {
+        outcome: Some(Outcome::Failure(TaskFailure {
+            message,
+            permanent: false,
+        })),
+        ..header.clone()
+    };
+    let result = match runner.fetcher.blobs(&worker_id, &assignment.blobs).await {
+        // Not permanent: another worker (or a later try) may reach the pieces.
+        Err(message) => {
+            tracing::warn!(task = %task_id, %message, "cannot get the task's inputs");
+            failure(format!("worker {worker_id}: {message}"))
+        }
+        // Tasks are CPU-bound: never on the async runtime's threads.
+        Ok(blobs) => {
+            let registry = Arc::clone(&runner.registry);
+            match tokio::task::spawn_blocking(move || run_assignment(&registry, &assignment, blobs))
+                .await
+            {
+                Ok(result) => result,
+                Err(panic) => {
+                    tracing::error!(task = %task_id, error = %panic, "task panicked");
+                    failure(format!("the task panicked on worker {worker_id}: {panic}"))
                 }
             }
-        };
+        }
+    };
     // The slot is free once the computation is: the next pull overlaps this report.
     drop(slot);
     let mut backoff = Backoff::new();

@@ -70,21 +70,24 @@ fn bad_assignments_are_refused_not_panicked_on() {
         format_version: encoded.format_version,
         payload: encoded.payload.clone(),
         task_hash: vec![7; 32],
+        blobs: Vec::new(),
     };
     assert_eq!(
-        run_assignment(&registry, &good).task_hash,
+        run_assignment(&registry, &good, Vec::new()).task_hash,
         vec![7; 32],
         "a result names the task it answers"
     );
     assert!(matches!(
-        run_assignment(&registry, &good).outcome,
+        run_assignment(&registry, &good, Vec::new()).outcome,
         Some(Outcome::Output(_))
     ));
-    let failure = |assignment: TaskAssignment| match run_assignment(&registry, &assignment).outcome
-    {
-        Some(Outcome::Failure(f)) => f,
-        other => panic!("expected a failure, got {other:?}"),
-    };
+    let failure =
+        |assignment: TaskAssignment| match run_assignment(&registry, &assignment, Vec::new())
+            .outcome
+        {
+            Some(Outcome::Failure(f)) => f,
+            other => panic!("expected a failure, got {other:?}"),
+        };
     let wrong_version = failure(TaskAssignment {
         protocol_version: 99,
         ..good.clone()

@@ -1,7 +1,8 @@
 //! The cluster executor: the same [`Executor`] contract as `vcp run`'s, with tasks run by
 //! remote workers.
 //!
-//! `run` encodes every task, hashes it, takes the outputs already in the result table (so a
+//! `run` encodes every task (its large shared inputs become blobs, published on the tracker
+//! for the batch's lifetime, so the coordinator serves their pieces), hashes it, takes the outputs already in the result table (so a
 //! restarted coordinator replaying a job redoes no finished task), queues the rest as leased
 //! tasks and blocks until every result is in. Outputs come back in task order, so the learning
 //! loop cannot tell it from the local executors.
@@ -65,6 +66,8 @@ impl Executor for ClusterExecutor {
         let mut outputs: Vec<Option<Arc<Vec<u8>>>> = vec![None; batch.len()];
         let (waiter, results) = mpsc::channel();
         let mut remaining = 0;
+        // The coordinator serves the batch's blobs until the batch ends (this is dropped).
+        let mut publication = self.scheduler.tracker().publication();
         // Encode, look up and queue task by task: workers start on the first task while the
         // coordinator still encodes the others.
         for (i, task) in batch.iter().enumerate() {
@@ -87,6 +90,9 @@ impl Executor for ClusterExecutor {
                     self.job.add_done(1, true);
                 }
                 None => {
+                    for blob in &encoded.blobs {
+                        publication.add(blob);
+                    }
                     let assignment = TaskAssignment {
                         protocol_version: PROTOCOL_VERSION,
                         job_id: self.job.id().to_owned(),
@@ -95,6 +101,7 @@ impl Executor for ClusterExecutor {
                         format_version: encoded.format_version,
                         payload: encoded.payload,
                         task_hash: hash.to_vec(),
+                        blobs: encoded.blobs.iter().map(|b| b.id().0.to_vec()).collect(),
                     };
                     self.scheduler
                         .enqueue(self.job.id(), vec![(hash, assignment)], &waiter);

@@ -2,6 +2,7 @@
 //!
 //! - [`store`]: redb database + content-addressed blobs under `--data-dir`;
 //! - [`scheduler`]: the task queue, leases, retries and who waits for which result;
+//! - [`tracker`]: the blobs the coordinator serves and which worker holds which piece;
 //! - [`executor`]: `ClusterExecutor`, the `Executor` the drivers run with on a coordinator;
 //! - [`jobs`]: submission, the driver threads, progress, cancellation, resumption;
 //! - [`service`]: the gRPC handlers; [`server`]: start-up, token check, TLS, health.
@@ -12,3 +13,4 @@ pub mod scheduler;
 pub mod server;
 pub mod service;
 pub mod store;
+pub mod tracker;

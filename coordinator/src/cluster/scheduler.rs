@@ -9,13 +9,22 @@
 //!
 //! The state sits behind one `std::sync::Mutex` held for microseconds (no I/O under it); the
 //! async handlers and the blocking job threads both use it.
+//!
+//! Data locality: a pull first takes, from the head of the queue, tasks whose blobs the worker
+//! holds whole (as the [`Tracker`] knows), then tasks in queue order. Which worker runs a task
+//! never changes its result, so this only saves transfers.
 
 use super::store::TaskHash;
+use super::tracker::Tracker;
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
 use vcp_proto::v1::TaskAssignment;
+use vcp_shared::exec::BlobId;
+
+/// How far into the queue a pull looks for tasks whose data the worker holds.
+const LOCALITY_WINDOW: usize = 256;
 
 /// What a waiting executor is told about one of its tasks.
 #[derive(Debug, Clone)]
@@ -41,6 +50,8 @@ type TaskKey = (String, TaskHash);
 
 struct Entry {
     assignment: Arc<TaskAssignment>,
+    /// The blobs the task reads (for locality).
+    blobs: Vec<BlobId>,
     lease: Option<Lease>,
     failures: u32,
     waiters: Vec<Waiter>,
@@ -101,6 +112,7 @@ pub enum Completion {
 /// The task queue and its leases.
 pub struct Scheduler {
     state: Mutex<State>,
+    tracker: Arc<Tracker>,
     work_available: Notify,
     lease_time: Duration,
     retry_budget: u32,
@@ -111,6 +123,7 @@ impl Scheduler {
     pub fn new(lease_time: Duration, retry_budget: u32) -> Self {
         Scheduler {
             state: Mutex::new(State::default()),
+            tracker: Arc::new(Tracker::default()),
             work_available: Notify::new(),
             lease_time,
             retry_budget: retry_budget.max(1),
@@ -120,6 +133,11 @@ impl Scheduler {
     /// How long a lease lasts.
     pub fn lease_time(&self) -> Duration {
         self.lease_time
+    }
+
+    /// The piece tracker (its workers are this scheduler's).
+    pub fn tracker(&self) -> &Arc<Tracker> {
+        &self.tracker
     }
 
     fn lock(&self) -> MutexGuard<'_, State> {
@@ -161,9 +179,15 @@ impl Scheduler {
             match state.entries.get_mut(&key) {
                 Some(entry) => entry.waiters.push(waiter.clone()),
                 None => {
+                    let blobs = assignment
+                        .blobs
+                        .iter()
+                        .filter_map(|b| BlobId::from_slice(b))
+                        .collect();
                     state.entries.insert(
                         key.clone(),
                         Entry {
+                            blobs,
                             assignment: Arc::new(assignment),
                             lease: None,
                             failures: 0,
@@ -184,6 +208,8 @@ impl Scheduler {
         worker_id: &str,
         max: usize,
     ) -> Result<Vec<Arc<TaskAssignment>>, UnknownWorker> {
+        // Asked before taking our lock: the two locks are never held together.
+        let held = self.tracker.held_blobs(worker_id);
         let mut state = self.lock();
         let State {
             queue,
@@ -194,6 +220,39 @@ impl Scheduler {
         let worker = workers.get_mut(worker_id).ok_or(UnknownWorker)?;
         worker.last_seen = Instant::now();
         let mut leased = Vec::new();
+        let lease = |entry: &mut Entry| {
+            entry.lease = Some(Lease {
+                worker_id: worker_id.to_owned(),
+                expires: Instant::now() + self.lease_time,
+            });
+            Arc::clone(&entry.assignment)
+        };
+        // First the tasks near the head whose blobs this worker holds.
+        let mut i = 0;
+        let mut scanned = 0;
+        while !held.is_empty() && leased.len() < max && i < queue.len() && scanned < LOCALITY_WINDOW
+        {
+            scanned += 1;
+            let local = match entries.get(&queue[i]) {
+                Some(entry) if entry.lease.is_none() => {
+                    !entry.blobs.is_empty() && entry.blobs.iter().all(|b| held.contains(b))
+                }
+                // Dropped or leased: stale in the queue.
+                _ => {
+                    queue.remove(i);
+                    continue;
+                }
+            };
+            if !local {
+                i += 1;
+                continue;
+            }
+            let Some(key) = queue.remove(i) else { break };
+            if let Some(entry) = entries.get_mut(&key) {
+                leased.push(lease(entry));
+                worker.leased.insert(key);
+            }
+        }
         while leased.len() < max {
             let Some(key) = queue.pop_front() else { break };
             // Dropped (cancelled) or leased entries may linger in the queue: skip them.
@@ -203,11 +262,7 @@ impl Scheduler {
             if entry.lease.is_some() {
                 continue;
             }
-            entry.lease = Some(Lease {
-                worker_id: worker_id.to_owned(),
-                expires: Instant::now() + self.lease_time,
-            });
-            leased.push(Arc::clone(&entry.assignment));
+            leased.push(lease(entry));
             worker.leased.insert(key);
         }
         Ok(leased)
@@ -366,13 +421,19 @@ impl Scheduler {
             self.count_failure(&mut state, key, entry, message, false);
         }
         let forget_after = self.lease_time * 3;
+        let mut forgotten = Vec::new();
         state.workers.retain(|id, worker| {
             let keep = now.duration_since(worker.last_seen) < forget_after;
             if !keep {
                 tracing::warn!(worker_id = %id, name = %worker.name, "worker silent; forgotten");
+                forgotten.push(id.clone());
             }
             keep
         });
+        drop(state);
+        if !forgotten.is_empty() {
+            self.tracker.forget(&forgotten);
+        }
     }
 
     /// Drops every task of `job_id` and tells its waiters it was cancelled; workers holding
@@ -528,6 +589,68 @@ mod tests {
                 .await
                 .unwrap()
                 .is_empty()
+        );
+    }
+
+    #[tokio::test]
+    async fn a_worker_is_handed_the_tasks_whose_blobs_it_holds_first() {
+        use super::super::tracker::Announcement;
+        use vcp_shared::exec::Blob;
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let blob = Arc::new(Blob::new(vec![5; 100_000]));
+        let mut publication = scheduler.tracker().publication();
+        publication.add(&blob);
+        let with_blob = |n: u8, id: Option<BlobId>| {
+            let (hash, mut assignment) = task(n);
+            assignment.blobs = id.iter().map(|b| b.0.to_vec()).collect();
+            (hash, assignment)
+        };
+        let (tx, _rx) = mpsc::channel();
+        let other = BlobId([9; 32]);
+        scheduler.enqueue(
+            "j",
+            vec![
+                with_blob(1, Some(other)),
+                with_blob(2, None),
+                with_blob(3, Some(blob.id())),
+                with_blob(4, Some(blob.id())),
+            ],
+            &tx,
+        );
+        let holder = scheduler.register("holder", 1);
+        let newcomer = scheduler.register("newcomer", 1);
+        for id in [&holder, &newcomer] {
+            scheduler.tracker().register(id, "http://x");
+        }
+        scheduler
+            .tracker()
+            .announce(
+                &holder,
+                Announcement {
+                    blob: blob.id(),
+                    held: (0..blob.manifest().piece_count()).collect(),
+                    dropped: false,
+                    from_peers: 0,
+                    from_coordinator: 0,
+                    corrupt: Vec::new(),
+                },
+            )
+            .unwrap();
+        let ids = |tasks: Vec<Arc<TaskAssignment>>| -> Vec<String> {
+            tasks.iter().map(|t| t.task_id.clone()).collect()
+        };
+        assert_eq!(
+            ids(scheduler.pull(&holder, 1, Duration::ZERO).await.unwrap()),
+            vec!["t3"]
+        );
+        // Without holdings, queue order.
+        assert_eq!(
+            ids(scheduler.pull(&newcomer, 2, Duration::ZERO).await.unwrap()),
+            vec!["t1", "t2"]
+        );
+        assert_eq!(
+            ids(scheduler.pull(&holder, 5, Duration::ZERO).await.unwrap()),
+            vec!["t4"]
         );
     }
 }

@@ -10,12 +10,13 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio_stream::wrappers::TcpListenerStream;
-use tonic::service::Interceptor;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
-use tonic::{Request, Status};
 use vcp_proto::MAX_MESSAGE_BYTES;
+use vcp_proto::connect::TokenCheck;
 use vcp_proto::v1::client_service_server::ClientServiceServer;
+use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_server::WorkerServiceServer;
+use vcp_worker::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi};
 
 /// How a coordinator runs.
 #[derive(Debug, Clone)]
@@ -38,44 +39,6 @@ pub struct CoordinatorOptions {
     pub retry_budget: u32,
     /// The fixed batch-sizing hint of every job (see `ClusterExecutor::new`).
     pub parallelism: usize,
-}
-
-/// Checks `authorization: Bearer <token>` on every call, in constant time.
-#[derive(Clone)]
-pub struct TokenCheck {
-    /// BLAKE3 of the expected token; `blake3::Hash` compares in constant time.
-    expected: Option<blake3::Hash>,
-}
-
-impl TokenCheck {
-    /// A check for `token` (none: every call passes).
-    pub fn new(token: Option<&str>) -> Self {
-        TokenCheck {
-            expected: token.map(|t| blake3::hash(t.as_bytes())),
-        }
-    }
-}
-
-impl Interceptor for TokenCheck {
-    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
-        let Some(expected) = self.expected else {
-            return Ok(request);
-        };
-        let presented = request
-            .metadata()
-            .get(vcp_proto::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        match presented {
-            None => Err(Status::unauthenticated(
-                "this coordinator requires a token: pass --token, --token-file or VCP_TOKEN",
-            )),
-            Some(token) if blake3::hash(token.as_bytes()) == expected => Ok(request),
-            Some(_) => Err(Status::unauthenticated(
-                "wrong token: it is not the coordinator's token",
-            )),
-        }
-    }
 }
 
 fn read_pem(what: &str, path: &PathBuf) -> anyhow::Result<Vec<u8>> {
@@ -134,6 +97,10 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_serving::<ClientServiceServer<ClientApi>>().await;
     health.set_serving::<WorkerServiceServer<WorkerApi>>().await;
+    // The coordinator seeds every blob of its running batches.
+    let piece_api = PieceServiceServer::new(PieceApi(Arc::clone(scheduler.tracker())))
+        .max_decoding_message_size(MAX_PIECE_REQUEST_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let check = TokenCheck::new(options.token.as_deref());
     let client_api = ClientServiceServer::new(ClientApi {
         jobs: Arc::clone(&jobs),
@@ -184,7 +151,11 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
             check.clone(),
         ))
         .add_service(tonic::service::interceptor::InterceptedService::new(
-            worker_api, check,
+            worker_api,
+            check.clone(),
+        ))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            piece_api, check,
         ))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
             let _ = stopped.await;

@@ -4,6 +4,7 @@
 use super::jobs::{JobRequestError, Jobs};
 use super::scheduler::{Completion, Scheduler, UnknownWorker};
 use super::store::{TaskHash, crash};
+use super::tracker::{Announcement, MAX_PIECES};
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
@@ -15,20 +16,26 @@ use vcp_proto::v1::client_service_server::ClientService;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::worker_service_server::WorkerService;
 use vcp_proto::v1::{
-    ArtifactChunk, GetArtifactRequest, GetJobRequest, HeartbeatReply, HeartbeatRequest, JobState,
-    JobStatus, ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest,
-    PullTasksReply, PullTasksRequest, RegisterWorkerReply, RegisterWorkerRequest,
+    AnnouncePiecesReply, AnnouncePiecesRequest, ArtifactChunk, GetArtifactRequest, GetJobRequest,
+    HeartbeatReply, HeartbeatRequest, JobState, JobStatus, ListJobsReply, ListJobsRequest,
+    ListWorkersReply, ListWorkersRequest, LocatePiecesReply, LocatePiecesRequest, Peer,
+    PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply, RegisterWorkerRequest,
     ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
+use vcp_worker::pieces::{blob_id_field, check_version};
 
-/// Refuses a message of another protocol version.
-fn check_version(version: u32) -> Result<(), Status> {
-    if version == PROTOCOL_VERSION {
+/// Refuses a piece URL that is not one (empty: the worker serves no pieces).
+fn check_piece_url(url: &str) -> Result<(), Status> {
+    let scheme_ok = url.starts_with("http://") || url.starts_with("https://");
+    if url.is_empty()
+        || (scheme_ok
+            && url.len() <= 512
+            && tonic::transport::Endpoint::from_shared(url.to_owned()).is_ok())
+    {
         Ok(())
     } else {
-        Err(Status::failed_precondition(format!(
-            "protocol version {version} is not supported (this coordinator speaks version {PROTOCOL_VERSION}); \
-             use the same vcp release everywhere"
+        Err(Status::invalid_argument(format!(
+            "`piece_url` {url:?} is not an http:// or https:// URL of at most 512 bytes"
         )))
     }
 }
@@ -140,9 +147,13 @@ impl WorkerService for WorkerApi {
                 request.threads
             )));
         }
+        check_piece_url(&request.piece_url)?;
         let name: String = request.name.chars().take(100).collect();
         let worker_id = self.scheduler.register(&name, request.threads);
-        tracing::info!(%worker_id, %name, threads = request.threads, "worker registered");
+        self.scheduler
+            .tracker()
+            .register(&worker_id, &request.piece_url);
+        tracing::info!(%worker_id, %name, threads = request.threads, piece_url = %request.piece_url, "worker registered");
         let lease = self.scheduler.lease_time();
         Ok(Response::new(RegisterWorkerReply {
             protocol_version: PROTOCOL_VERSION,
@@ -232,6 +243,77 @@ impl WorkerService for WorkerApi {
         Ok(Response::new(ReportResultReply {
             protocol_version: PROTOCOL_VERSION,
             accepted,
+        }))
+    }
+
+    async fn locate_pieces(
+        &self,
+        request: Request<LocatePiecesRequest>,
+    ) -> Result<Response<LocatePiecesReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        let blob = blob_id_field(&request.blob, "blob")?;
+        let tracker = self.scheduler.tracker();
+        if !tracker.knows(worker_id) {
+            return Err(unknown_worker(UnknownWorker));
+        }
+        let found = tracker
+            .locate(worker_id, &blob)
+            .ok_or_else(|| Status::not_found(format!("nobody holds blob {blob}")))?;
+        Ok(Response::new(LocatePiecesReply {
+            protocol_version: PROTOCOL_VERSION,
+            peers: found
+                .peers
+                .into_iter()
+                .map(|(worker_id, url)| Peer { worker_id, url })
+                .collect(),
+            pieces: found
+                .pieces
+                .into_iter()
+                .map(|peers| PieceHolders { peers })
+                .collect(),
+        }))
+    }
+
+    async fn announce_pieces(
+        &self,
+        request: Request<AnnouncePiecesRequest>,
+    ) -> Result<Response<AnnouncePiecesReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        let blob = blob_id_field(&request.blob, "blob")?;
+        if request.held.len() > MAX_PIECES as usize || request.corrupt.len() > MAX_PIECES as usize {
+            return Err(Status::out_of_range(format!(
+                "at most {MAX_PIECES} pieces per announcement"
+            )));
+        }
+        let tracker = self.scheduler.tracker();
+        if !tracker.knows(worker_id) {
+            return Err(unknown_worker(UnknownWorker));
+        }
+        for corrupt in &request.corrupt {
+            tracing::warn!(reporter = %worker_id, peer = %corrupt.worker_id, %blob,
+                piece = corrupt.index, "a peer served a corrupt piece");
+        }
+        let news = Announcement {
+            blob,
+            held: request.held,
+            dropped: request.dropped,
+            from_peers: request.bytes_from_peers,
+            from_coordinator: request.bytes_from_coordinator,
+            corrupt: request
+                .corrupt
+                .into_iter()
+                .map(|c| (c.worker_id, c.index))
+                .collect(),
+        };
+        tracker
+            .announce(worker_id, news)
+            .map_err(Status::out_of_range)?;
+        Ok(Response::new(AnnouncePiecesReply {
+            protocol_version: PROTOCOL_VERSION,
         }))
     }
 }
@@ -417,22 +499,32 @@ impl ClientService for ClientApi {
         request: Request<ListWorkersRequest>,
     ) -> Result<Response<ListWorkersReply>, Status> {
         check_version(request.into_inner().protocol_version)?;
+        let tracker = self.scheduler.tracker();
         let workers = self
             .scheduler
             .workers()
             .into_iter()
-            .map(|w| WorkerStatus {
-                worker_id: w.worker_id,
-                name: w.name,
-                threads: w.threads,
-                leased: w.leased,
-                completed: w.completed,
-                last_seen_ms_ago: w.last_seen.as_millis() as u64,
+            .map(|w| {
+                let pieces = tracker.stats(&w.worker_id);
+                WorkerStatus {
+                    worker_id: w.worker_id,
+                    name: w.name,
+                    threads: w.threads,
+                    leased: w.leased,
+                    completed: w.completed,
+                    last_seen_ms_ago: w.last_seen.as_millis() as u64,
+                    piece_url: pieces.url,
+                    blobs_held: pieces.blobs_held,
+                    piece_bytes_from_peers: pieces.from_peers,
+                    piece_bytes_from_coordinator: pieces.from_coordinator,
+                    corrupt_pieces_served: pieces.corrupt_served,
+                }
             })
             .collect();
         Ok(Response::new(ListWorkersReply {
             protocol_version: PROTOCOL_VERSION,
             workers,
+            piece_bytes_served: tracker.served_bytes(),
         }))
     }
 }

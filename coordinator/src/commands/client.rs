@@ -304,15 +304,15 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
 pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
     runtime()?.block_on(async {
         let mut connection = open(&args.connect).await?;
-        let workers = connection
+        let reply = connection
             .client
             .list_workers(ListWorkersRequest {
                 protocol_version: PROTOCOL_VERSION,
             })
             .await
             .map_err(|s| status_error(s, &connection.url))?
-            .into_inner()
-            .workers;
+            .into_inner();
+        let workers = reply.workers;
         if args.json {
             let value: Vec<_> = workers
                 .iter()
@@ -321,6 +321,10 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
                         "worker_id": w.worker_id, "name": w.name, "threads": w.threads,
                         "leased": w.leased, "completed": w.completed,
                         "last_seen_ms_ago": w.last_seen_ms_ago,
+                        "piece_url": w.piece_url, "blobs_held": w.blobs_held,
+                        "piece_bytes_from_peers": w.piece_bytes_from_peers,
+                        "piece_bytes_from_coordinator": w.piece_bytes_from_coordinator,
+                        "corrupt_pieces_served": w.corrupt_pieces_served,
                     })
                 })
                 .collect();
@@ -342,6 +346,11 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
                 w.last_seen_ms_ago as f64 / 1000.0
             );
         }
+        let from_peers: u64 = workers.iter().map(|w| w.piece_bytes_from_peers).sum();
+        println!(
+            "piece bytes: {} served by the coordinator, {from_peers} fetched from peers",
+            reply.piece_bytes_served
+        );
         Ok(())
     })
 }

@@ -42,6 +42,14 @@ pub struct ConfigFile {
     pub threads: Option<usize>,
     /// Worker: its name.
     pub name: Option<String>,
+    /// Worker: address its piece service listens on.
+    pub piece_listen: Option<String>,
+    /// Worker: URL other workers reach its piece service at.
+    pub advertise: Option<String>,
+    /// Worker: directory of its blob cache.
+    pub cache_dir: Option<PathBuf>,
+    /// Worker: memory for cached blobs, in MiB.
+    pub cache_mb: Option<u64>,
 }
 
 impl ConfigFile {
@@ -63,6 +71,7 @@ impl ConfigFile {
             &mut config.tls_key,
             &mut config.tls_client_ca,
             &mut config.data_dir,
+            &mut config.cache_dir,
         ]
         .into_iter()
         .flatten()

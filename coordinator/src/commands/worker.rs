@@ -27,10 +27,18 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
         })
         .filter(|n| !n.is_empty())
         .unwrap_or_else(|| "worker".into());
+    let cache_mb = args.cache_mb.or(config.cache_mb).unwrap_or(1024);
+    if cache_mb == 0 {
+        return Err(UsageError("--cache-mb must be at least 1".into()).into());
+    }
     let options = WorkerOptions {
         connect,
         threads,
         name,
+        listen: args.listen.or(config.piece_listen.clone()),
+        advertise: args.advertise.or(config.advertise.clone()),
+        cache_bytes: cache_mb.saturating_mul(1 << 20),
+        cache_dir: args.cache_dir.or(config.cache_dir.clone()),
     };
     runtime()?.block_on(async move {
         let (stop, stopped) = tokio::sync::watch::channel(false);

@@ -9,9 +9,11 @@
 //! cluster executor of the coordinator, which sends the [`EncodedTask`] form of each task to
 //! workers. Same loop code, same results, whatever ran the tasks.
 
+pub mod blob;
 mod local;
 mod wire;
 
+pub use blob::{Blob, BlobId, Manifest, Shared};
 pub use local::LocalExecutor;
 pub use wire::{EncodedTask, TASK_FORMAT_VERSION, decode_output, decode_task, encode_output};
 
@@ -21,8 +23,9 @@ use std::fmt;
 
 /// A unit of heavy work: pure, seeded, serialisable.
 ///
-/// Implementations carry everything they read (or the content hashes of it) and the seed they
-/// draw from; `run` must not read clocks, globals or shared random state.
+/// Implementations carry everything they read and the seed they draw from; a large input that
+/// many tasks share is a [`Shared`] field, which travels as a content-addressed blob. `run`
+/// must not read clocks, globals or shared random state.
 pub trait Task: Serialize + DeserializeOwned + Send + Sync {
     /// The stable name of this kind of task on the wire, e.g. `"eval-episodes"`.
     const KIND: &'static str;

@@ -2,15 +2,18 @@
 //!
 //! Payloads are postcard (compact, not self-describing), so every encoded task carries its kind
 //! and [`TASK_FORMAT_VERSION`]; a worker refuses what it cannot read instead of misreading it.
+//! Large shared inputs are not in the payload but beside it, as [`Blob`]s (see [`super::blob`]).
 
+use super::blob::{Blob, decode_with_blobs, encode_with_blobs};
 use super::{ExecError, Task, TaskId};
-use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Version of the payload encoding; bumped whenever a task's or output's fields change.
-pub const TASK_FORMAT_VERSION: u32 = 1;
+/// Version 2: large [`super::Shared`] fields are blob references.
+pub const TASK_FORMAT_VERSION: u32 = 2;
 
 /// A task as bytes: what the coordinator sends and a worker decodes by `kind`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone)]
 pub struct EncodedTask {
     /// [`Task::KIND`] of the encoded task.
     pub kind: String,
@@ -20,12 +23,17 @@ pub struct EncodedTask {
     pub format_version: u32,
     /// The postcard encoding of the task.
     pub payload: Vec<u8>,
+    /// The blobs the payload refers to, each once: built by [`EncodedTask::encode`] (and
+    /// shared by every task of the batch that holds the same [`super::Shared`] value); on a
+    /// worker, fetched by id before decoding.
+    pub blobs: Vec<Arc<Blob>>,
 }
 
 impl EncodedTask {
-    /// Encodes `task`.
+    /// Encodes `task`; its large shared inputs become blobs.
     pub fn encode<T: Task>(task: &T) -> Result<Self, ExecError> {
-        let payload = postcard::to_stdvec(task).map_err(|e| ExecError::Codec {
+        let (payload, blobs) = encode_with_blobs(task);
+        let payload = payload.map_err(|e| ExecError::Codec {
             kind: T::KIND.to_owned(),
             message: format!("cannot encode task: {e}"),
         })?;
@@ -34,6 +42,7 @@ impl EncodedTask {
             id: task.id(),
             format_version: TASK_FORMAT_VERSION,
             payload,
+            blobs,
         })
     }
 }
@@ -53,8 +62,12 @@ pub fn decode_task<T: Task>(encoded: &EncodedTask) -> Result<T, ExecError> {
             encoded.format_version
         )));
     }
-    postcard::from_bytes(&encoded.payload)
-        .map_err(|e| codec(format!("malformed payload of task {}: {e}", encoded.id)))
+    decode_with_blobs(&encoded.payload, &encoded.blobs).map_err(|e| {
+        codec(format!(
+            "malformed payload of task {} (or a blob it refers to): {e}",
+            encoded.id
+        ))
+    })
 }
 
 /// Encodes a task's output.

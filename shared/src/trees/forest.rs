@@ -8,7 +8,7 @@ use super::data::{FeatureMatrix, LearningSet, Targets};
 use super::params::ExtraTreesParams;
 use super::task::{SubtreeTask, TreeTask, TreeTopTask};
 use super::tree::Tree;
-use crate::exec::Executor;
+use crate::exec::{Executor, Shared};
 use crate::seed::Seed;
 
 /// How many trees (one-row prediction) or rows (batches) are walked side by side.
@@ -359,9 +359,10 @@ pub fn fit_forest<E: Executor + ?Sized>(
     params.validate()?;
     let kind = ForestKind::of(learning_set.targets());
     let n_features = learning_set.n_features();
+    let learning_set = Shared::new(learning_set);
     let batch = (0..params.n_trees as u32)
         .map(|tree_index| TreeTask {
-            learning_set: Arc::clone(&learning_set),
+            learning_set: learning_set.clone(),
             params: params.clone(),
             forest_seed,
             tree_index,
@@ -385,10 +386,11 @@ pub fn fit_forest_by_subtrees<E: Executor + ?Sized>(
     params.validate()?;
     let kind = ForestKind::of(learning_set.targets());
     let n_features = learning_set.n_features();
+    let learning_set = Shared::new(learning_set);
     let tops = executor.run(
         (0..params.n_trees as u32)
             .map(|tree_index| TreeTopTask {
-                learning_set: Arc::clone(&learning_set),
+                learning_set: learning_set.clone(),
                 params: params.clone(),
                 forest_seed,
                 tree_index,
@@ -400,7 +402,7 @@ pub fn fit_forest_by_subtrees<E: Executor + ?Sized>(
     for (tree_index, top) in tops.iter().enumerate() {
         for path in top.frontiers() {
             subtree_batch.push(SubtreeTask {
-                learning_set: Arc::clone(&learning_set),
+                learning_set: learning_set.clone(),
                 params: params.clone(),
                 forest_seed,
                 tree_index: tree_index as u32,

@@ -1,10 +1,9 @@
 //! The units of work of forest fitting, as [`Task`]s: one tree, one tree top, one subtree.
 //!
-//! Each task carries the learning set it reads (shared, not copied, inside one process), the
-//! parameters, the forest seed and the identity of what it builds; its output depends on
+//! Each task carries the learning set it reads (a [`Shared`]: not copied inside one process, one
+//! content-addressed blob on the wire), the parameters, the forest seed and the identity of what
+//! it builds; its output depends on
 //! nothing else, so any executor, local or remote, returns the same bytes.
-
-use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -13,7 +12,7 @@ use super::builder::{build_subtree, build_tree, build_tree_top};
 use super::data::LearningSet;
 use super::params::ExtraTreesParams;
 use super::tree::{NodePath, Side, Tree, TreeTop};
-use crate::exec::{Task, TaskError, TaskId};
+use crate::exec::{Shared, Task, TaskError, TaskId};
 use crate::seed::Seed;
 
 impl From<TreesError> for TaskError {
@@ -31,7 +30,7 @@ impl From<TreesError> for TaskError {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TreeTask {
     /// The learning set every tree of the forest sees whole.
-    pub learning_set: Arc<LearningSet>,
+    pub learning_set: Shared<LearningSet>,
     /// `M`, `K`, `n_min`, depth bound.
     pub params: ExtraTreesParams,
     /// The seed of the forest; the tree's seeds derive from it and `tree_index`.
@@ -62,7 +61,7 @@ impl Task for TreeTask {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TreeTopTask {
     /// The learning set.
-    pub learning_set: Arc<LearningSet>,
+    pub learning_set: Shared<LearningSet>,
     /// `M`, `K`, `n_min`, depth bound.
     pub params: ExtraTreesParams,
     /// The seed of the forest.
@@ -99,7 +98,7 @@ impl Task for TreeTopTask {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SubtreeTask {
     /// The learning set.
-    pub learning_set: Arc<LearningSet>,
+    pub learning_set: Shared<LearningSet>,
     /// `M`, `K`, `n_min`, depth bound.
     pub params: ExtraTreesParams,
     /// The seed of the forest.

@@ -1,0 +1,532 @@
+//! Pieces of blobs on the wire: the piece service every node serves ([`PieceApi`], over a
+//! [`PieceSource`]: the coordinator's published blobs or a worker's [`PieceCache`]), the
+//! conversions of manifests and ids, and the worker's content-addressed cache.
+//!
+//! Everything that arrives is checked: ids are 32 bytes, manifests hash to the id asked for and
+//! are consistent ([`Manifest::check`]), pieces are verified against their manifest before they
+//! are stored or served.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use tonic::{Request, Response, Status};
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::piece_service_server::PieceService;
+use vcp_proto::v1::{
+    BlobManifest, GetManifestReply, GetManifestRequest, GetPieceReply, GetPieceRequest,
+};
+use vcp_shared::exec::{Blob, BlobId, Manifest};
+
+/// The largest request a piece server accepts (requests are an id and an index).
+pub const MAX_PIECE_REQUEST_BYTES: usize = 4096;
+
+/// A manifest as the wire carries it.
+pub fn manifest_to_proto(manifest: &Manifest) -> BlobManifest {
+    BlobManifest {
+        total_len: manifest.total_len,
+        piece_len: manifest.piece_len,
+        pieces: manifest.pieces.iter().map(|h| h.to_vec()).collect(),
+    }
+}
+
+/// A manifest from the wire: every hash 32 bytes, consistent, and hashing to `expected`.
+pub fn manifest_from_proto(proto: BlobManifest, expected: &BlobId) -> Result<Manifest, String> {
+    let pieces = proto
+        .pieces
+        .iter()
+        .enumerate()
+        .map(|(i, h)| {
+            <[u8; 32]>::try_from(h.as_slice())
+                .map_err(|_| format!("piece hash {i} is {} bytes, not 32", h.len()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let manifest = Manifest {
+        total_len: proto.total_len,
+        piece_len: proto.piece_len,
+        pieces,
+    };
+    manifest.check().map_err(|e| e.to_string())?;
+    if manifest.id() != *expected {
+        return Err(format!(
+            "the manifest received hashes to {}, not to the blob {expected} asked for",
+            manifest.id()
+        ));
+    }
+    Ok(manifest)
+}
+
+/// A blob id field of a request: exactly 32 bytes, else INVALID_ARGUMENT naming the field.
+pub fn blob_id_field(bytes: &[u8], field: &str) -> Result<BlobId, Status> {
+    BlobId::from_slice(bytes).ok_or_else(|| {
+        Status::invalid_argument(format!("`{field}` must be 32 bytes, got {}", bytes.len()))
+    })
+}
+
+/// Refuses a message of another protocol version.
+pub fn check_version(version: u32) -> Result<(), Status> {
+    if version == PROTOCOL_VERSION {
+        Ok(())
+    } else {
+        Err(Status::failed_precondition(format!(
+            "protocol version {version} is not supported (this node speaks version {PROTOCOL_VERSION}); \
+             use the same vcp release everywhere"
+        )))
+    }
+}
+
+/// What a node holds of one piece.
+pub enum PieceLookup {
+    /// The verified bytes.
+    Piece(Vec<u8>),
+    /// This node does not know the blob.
+    UnknownBlob,
+    /// The blob has only this many pieces.
+    OutOfRange(u32),
+    /// The blob is known but this piece is not here (yet).
+    NotHeld,
+}
+
+/// Where a piece server's pieces come from.
+pub trait PieceSource: Send + Sync + 'static {
+    /// The manifest of blob `id`, if this node knows it.
+    fn manifest(&self, id: &BlobId) -> Option<Manifest>;
+    /// Piece `index` of blob `id`.
+    fn piece(&self, id: &BlobId, index: u32) -> PieceLookup;
+    /// `bytes` of pieces were just served (for the node's counters).
+    fn served(&self, bytes: u64);
+}
+
+impl<S: PieceSource> PieceSource for Arc<S> {
+    fn manifest(&self, id: &BlobId) -> Option<Manifest> {
+        (**self).manifest(id)
+    }
+    fn piece(&self, id: &BlobId, index: u32) -> PieceLookup {
+        (**self).piece(id, index)
+    }
+    fn served(&self, bytes: u64) {
+        (**self).served(bytes)
+    }
+}
+
+/// The piece service over `S`.
+pub struct PieceApi<S>(pub S);
+
+#[tonic::async_trait]
+impl<S: PieceSource> PieceService for PieceApi<S> {
+    async fn get_manifest(
+        &self,
+        request: Request<GetManifestRequest>,
+    ) -> Result<Response<GetManifestReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let id = blob_id_field(&request.blob, "blob")?;
+        let manifest = self
+            .0
+            .manifest(&id)
+            .ok_or_else(|| Status::not_found(format!("blob {id} is not known here")))?;
+        Ok(Response::new(GetManifestReply {
+            protocol_version: PROTOCOL_VERSION,
+            manifest: Some(manifest_to_proto(&manifest)),
+        }))
+    }
+
+    async fn get_piece(
+        &self,
+        request: Request<GetPieceRequest>,
+    ) -> Result<Response<GetPieceReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let id = blob_id_field(&request.blob, "blob")?;
+        let index = request.index;
+        match self.0.piece(&id, index) {
+            PieceLookup::Piece(data) => {
+                self.0.served(data.len() as u64);
+                Ok(Response::new(GetPieceReply {
+                    protocol_version: PROTOCOL_VERSION,
+                    data,
+                }))
+            }
+            PieceLookup::UnknownBlob => {
+                Err(Status::not_found(format!("blob {id} is not known here")))
+            }
+            PieceLookup::OutOfRange(count) => Err(Status::out_of_range(format!(
+                "piece {index} does not exist: blob {id} has {count} pieces"
+            ))),
+            PieceLookup::NotHeld => Err(Status::not_found(format!(
+                "piece {index} of blob {id} is not held here"
+            ))),
+        }
+    }
+}
+
+/// A blob in the cache: complete, or being fetched piece by piece.
+enum Slot {
+    Partial {
+        manifest: Manifest,
+        pieces: Vec<Option<Vec<u8>>>,
+    },
+    Complete {
+        blob: Arc<Blob>,
+        last_used: u64,
+    },
+}
+
+#[derive(Default)]
+struct CacheState {
+    slots: HashMap<BlobId, Slot>,
+    bytes: u64,
+    clock: u64,
+}
+
+/// A worker's content-addressed cache of blobs and pieces: in memory up to a byte bound
+/// (least recently used whole blobs go first), optionally backed by a directory that survives
+/// restarts. Only verified pieces enter it.
+pub struct PieceCache {
+    state: Mutex<CacheState>,
+    limit: u64,
+    dir: Option<PathBuf>,
+    served: AtomicU64,
+}
+
+/// What completing a blob did to the cache.
+pub struct Completed {
+    /// The blob, whole.
+    pub blob: Arc<Blob>,
+    /// Blobs evicted from memory to stay under the bound.
+    pub evicted: Vec<BlobId>,
+}
+
+impl PieceCache {
+    /// A cache of at most `limit` bytes in memory, backed by `dir` if given (created here).
+    pub fn new(limit: u64, dir: Option<PathBuf>) -> std::io::Result<Self> {
+        if let Some(dir) = &dir {
+            std::fs::create_dir_all(dir)?;
+        }
+        Ok(PieceCache {
+            state: Mutex::new(CacheState::default()),
+            limit,
+            dir,
+            served: AtomicU64::new(0),
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, CacheState> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Piece bytes this cache served to peers.
+    pub fn served_bytes(&self) -> u64 {
+        self.served.load(Ordering::Relaxed)
+    }
+
+    /// The whole blob, if it is in memory.
+    pub fn get(&self, id: &BlobId) -> Option<Arc<Blob>> {
+        let mut state = self.lock();
+        state.clock += 1;
+        let now = state.clock;
+        match state.slots.get_mut(id) {
+            Some(Slot::Complete { blob, last_used }) => {
+                *last_used = now;
+                Some(Arc::clone(blob))
+            }
+            _ => None,
+        }
+    }
+
+    /// The pieces of blob `id` not held yet (`None`: the blob is not being fetched).
+    pub fn missing(&self, id: &BlobId) -> Option<Vec<u32>> {
+        match self.lock().slots.get(id)? {
+            Slot::Partial { pieces, .. } => Some(
+                (0..pieces.len() as u32)
+                    .filter(|&i| pieces[i as usize].is_none())
+                    .collect(),
+            ),
+            Slot::Complete { .. } => Some(Vec::new()),
+        }
+    }
+
+    /// Starts fetching a blob (nothing if it is known already).
+    pub fn start(&self, manifest: Manifest) {
+        let mut state = self.lock();
+        let id = manifest.id();
+        state.slots.entry(id).or_insert_with(|| Slot::Partial {
+            pieces: vec![None; manifest.pieces.len()],
+            manifest,
+        });
+    }
+
+    /// Stores piece `index` of blob `id` after checking it against the manifest; returns the
+    /// whole blob once this was its last missing piece.
+    pub fn put_piece(
+        &self,
+        id: &BlobId,
+        index: u32,
+        bytes: Vec<u8>,
+    ) -> Result<Option<Completed>, String> {
+        let mut state = self.lock();
+        let Some(Slot::Partial { manifest, pieces }) = state.slots.get_mut(id) else {
+            return Err(format!("blob {id} is not being fetched"));
+        };
+        manifest
+            .verify_piece(index, &bytes)
+            .map_err(|e| e.to_string())?;
+        let len = bytes.len() as u64;
+        let slot = &mut pieces[index as usize];
+        if slot.is_some() {
+            return Ok(None);
+        }
+        *slot = Some(bytes);
+        let complete = pieces.iter().all(Option::is_some);
+        state.bytes += len;
+        if !complete {
+            return Ok(None);
+        }
+        let Some(Slot::Partial { manifest, pieces }) = state.slots.remove(id) else {
+            return Err(format!("blob {id} vanished while being completed"));
+        };
+        let pieces: Vec<&[u8]> = pieces.iter().flatten().map(Vec::as_slice).collect();
+        let blob = Arc::new(Blob::from_pieces(manifest, &pieces).map_err(|e| e.to_string())?);
+        Ok(Some(self.insert_complete(&mut state, blob, false)))
+    }
+
+    /// Adds a whole blob; `count` says whether its bytes are new to the byte count.
+    fn insert_complete(&self, state: &mut CacheState, blob: Arc<Blob>, count: bool) -> Completed {
+        state.clock += 1;
+        let id = blob.id();
+        if count {
+            state.bytes += blob.bytes().len() as u64;
+        }
+        state.slots.insert(
+            id,
+            Slot::Complete {
+                blob: Arc::clone(&blob),
+                last_used: state.clock,
+            },
+        );
+        // Over the bound: evict whole blobs, least recently used first, never the new one.
+        let mut evicted = Vec::new();
+        while state.bytes > self.limit {
+            let victim = state
+                .slots
+                .iter()
+                .filter_map(|(k, slot)| match slot {
+                    Slot::Complete { last_used, .. } if *k != id => Some((*last_used, *k)),
+                    _ => None,
+                })
+                .min();
+            let Some((_, victim)) = victim else { break };
+            if let Some(Slot::Complete { blob, .. }) = state.slots.remove(&victim) {
+                state.bytes -= blob.bytes().len() as u64;
+            }
+            evicted.push(victim);
+        }
+        Completed { blob, evicted }
+    }
+
+    /// Every whole blob in memory (to announce after registering).
+    pub fn complete_blobs(&self) -> Vec<(BlobId, u32)> {
+        self.lock()
+            .slots
+            .iter()
+            .filter_map(|(id, slot)| match slot {
+                Slot::Complete { blob, .. } => Some((*id, blob.manifest().piece_count())),
+                Slot::Partial { .. } => None,
+            })
+            .collect()
+    }
+
+    fn disk_path(&self, id: &BlobId) -> Option<PathBuf> {
+        let hex: String = id.0.iter().map(|b| format!("{b:02x}")).collect();
+        self.dir.as_ref().map(|d| d.join(format!("{hex}.blob")))
+    }
+
+    /// Writes a whole blob to the cache directory (if any), atomically. Blocking.
+    pub fn persist(&self, blob: &Blob) {
+        let Some(path) = self.disk_path(&blob.id()) else {
+            return;
+        };
+        if path.exists() {
+            return;
+        }
+        let partial = path.with_extension("partial");
+        let written =
+            std::fs::write(&partial, blob.bytes()).and_then(|()| std::fs::rename(&partial, &path));
+        if let Err(error) = written {
+            tracing::warn!(%error, path = %path.display(), "cannot write to the cache directory");
+        }
+    }
+
+    /// The blob of `manifest` from the cache directory, verified piece by piece; a file that
+    /// does not match is deleted. Blocking.
+    pub fn load(&self, manifest: &Manifest) -> Option<Completed> {
+        let id = manifest.id();
+        let path = self.disk_path(&id)?;
+        let bytes = std::fs::read(&path).ok()?;
+        let blob = Blob::with_piece_len(bytes, manifest.piece_len);
+        if blob.id() != id {
+            tracing::warn!(path = %path.display(), "cached blob is corrupt; deleting it");
+            let _ = std::fs::remove_file(&path);
+            return None;
+        }
+        let mut state = self.lock();
+        if let Some(Slot::Complete { blob, .. }) = state.slots.get(&id) {
+            return Some(Completed {
+                blob: Arc::clone(blob),
+                evicted: Vec::new(),
+            });
+        }
+        // A partial copy in memory is superseded by the whole one.
+        if let Some(Slot::Partial { pieces, .. }) = state.slots.remove(&id) {
+            let held: u64 = pieces.iter().flatten().map(|p| p.len() as u64).sum();
+            state.bytes -= held;
+        }
+        Some(self.insert_complete(&mut state, Arc::new(blob), true))
+    }
+}
+
+impl PieceSource for PieceCache {
+    fn manifest(&self, id: &BlobId) -> Option<Manifest> {
+        match self.lock().slots.get(id)? {
+            Slot::Partial { manifest, .. } => Some(manifest.clone()),
+            Slot::Complete { blob, .. } => Some(blob.manifest().clone()),
+        }
+    }
+
+    fn piece(&self, id: &BlobId, index: u32) -> PieceLookup {
+        let state = self.lock();
+        match state.slots.get(id) {
+            None => PieceLookup::UnknownBlob,
+            Some(Slot::Complete { blob, .. }) => match blob.piece(index) {
+                Some(piece) => PieceLookup::Piece(piece.to_vec()),
+                None => PieceLookup::OutOfRange(blob.manifest().piece_count()),
+            },
+            Some(Slot::Partial { pieces, .. }) => match pieces.get(index as usize) {
+                Some(Some(piece)) => PieceLookup::Piece(piece.clone()),
+                Some(None) => PieceLookup::NotHeld,
+                None => PieceLookup::OutOfRange(pieces.len() as u32),
+            },
+        }
+    }
+
+    fn served(&self, bytes: u64) {
+        self.served.fetch_add(bytes, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob(n: usize, seed: u8) -> Blob {
+        Blob::with_piece_len(
+            (0..n).map(|i| (i as u8).wrapping_mul(seed)).collect(),
+            16 * 1024,
+        )
+    }
+
+    #[test]
+    fn pieces_enter_the_cache_only_verified_and_complete_a_blob() {
+        let cache = PieceCache::new(1 << 30, None).unwrap();
+        let source = blob(40_000, 3);
+        let id = source.id();
+        assert!(matches!(cache.piece(&id, 0), PieceLookup::UnknownBlob));
+        cache.start(source.manifest().clone());
+        assert_eq!(cache.missing(&id), Some(vec![0, 1, 2]));
+        let mut bad = source.piece(1).unwrap().to_vec();
+        bad[0] ^= 0xff;
+        assert!(cache.put_piece(&id, 1, bad).is_err(), "a corrupt piece");
+        assert!(cache.put_piece(&id, 5, vec![]).is_err(), "no such piece");
+        assert!(matches!(cache.piece(&id, 1), PieceLookup::NotHeld));
+        assert!(matches!(cache.piece(&id, 9), PieceLookup::OutOfRange(3)));
+        for i in [2, 0] {
+            let done = cache
+                .put_piece(&id, i, source.piece(i).unwrap().to_vec())
+                .unwrap();
+            assert!(done.is_none());
+        }
+        // A partial blob serves the pieces it has.
+        assert!(
+            matches!(cache.piece(&id, 2), PieceLookup::Piece(p) if p == source.piece(2).unwrap())
+        );
+        let done = cache
+            .put_piece(&id, 1, source.piece(1).unwrap().to_vec())
+            .unwrap()
+            .unwrap();
+        assert_eq!(done.blob.bytes(), source.bytes());
+        assert_eq!(cache.get(&id).unwrap().id(), id);
+        assert_eq!(cache.complete_blobs(), vec![(id, 3)]);
+    }
+
+    #[test]
+    fn the_memory_bound_evicts_the_least_recently_used_blob() {
+        let cache = PieceCache::new(100_000, None).unwrap();
+        let blobs: Vec<Blob> = (1..=3).map(|s| blob(40_000, s)).collect();
+        let mut evicted = Vec::new();
+        for (n, b) in blobs.iter().enumerate() {
+            cache.start(b.manifest().clone());
+            for i in 0..3 {
+                if let Some(done) = cache
+                    .put_piece(&b.id(), i, b.piece(i).unwrap().to_vec())
+                    .unwrap()
+                {
+                    evicted.extend(done.evicted);
+                }
+            }
+            if n == 1 {
+                // Touch the first: the second is now the least recently used.
+                assert!(cache.get(&blobs[0].id()).is_some());
+            }
+        }
+        assert_eq!(evicted, vec![blobs[1].id()]);
+        assert!(cache.get(&blobs[1].id()).is_none());
+        assert!(cache.get(&blobs[0].id()).is_some());
+        assert!(cache.get(&blobs[2].id()).is_some());
+    }
+
+    #[test]
+    fn the_cache_directory_survives_and_a_corrupt_file_is_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let source = blob(40_000, 5);
+        let manifest = source.manifest().clone();
+        {
+            let cache = PieceCache::new(1 << 30, Some(dir.path().to_owned())).unwrap();
+            cache.persist(&source);
+        }
+        let cache = PieceCache::new(1 << 30, Some(dir.path().to_owned())).unwrap();
+        let loaded = cache.load(&manifest).unwrap();
+        assert_eq!(loaded.blob.bytes(), source.bytes());
+        // Flip one byte on disk: the next process refuses the file and deletes it.
+        let path = cache.disk_path(&source.id()).unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[20_000] ^= 1;
+        std::fs::write(&path, bytes).unwrap();
+        let fresh = PieceCache::new(1 << 30, Some(dir.path().to_owned())).unwrap();
+        assert!(fresh.load(&manifest).is_none());
+        assert!(!path.exists());
+    }
+
+    #[test]
+    fn manifests_from_the_wire_must_hash_to_the_id_asked_for() {
+        let source = blob(40_000, 7);
+        let proto = manifest_to_proto(source.manifest());
+        let id = source.id();
+        assert_eq!(
+            manifest_from_proto(proto.clone(), &id).unwrap(),
+            *source.manifest()
+        );
+        let other = blob(40_000, 9).id();
+        assert!(manifest_from_proto(proto.clone(), &other).is_err());
+        let mut short = proto;
+        short.pieces[0].pop();
+        assert!(
+            manifest_from_proto(short, &id)
+                .unwrap_err()
+                .contains("31 bytes")
+        );
+        assert_eq!(
+            blob_id_field(&[1; 31], "blob").unwrap_err().code(),
+            tonic::Code::InvalidArgument
+        );
+    }
+}
