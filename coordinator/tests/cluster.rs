@@ -250,14 +250,21 @@ fn cluster_commands_have_help() {
 #[test]
 fn three_workers_give_the_model_bytes_of_vcp_run() {
     let dir = tempfile::tempdir().unwrap();
-    let forest = forest_job(dir.path(), 300, 12);
+    let forest = blob_forest_job(dir.path(), 12);
     let grid = example("gridworld-q-learning.toml");
     run_locally(&forest, &dir.path().join("local-forest"));
     run_locally(&grid, &dir.path().join("local-grid"));
 
     let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
     let _workers: Vec<Proc> = (0..3)
-        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &[]))
+        .map(|_| {
+            start_worker(
+                dir.path(),
+                &coordinator.url,
+                "1",
+                &["--listen", "127.0.0.1:0"],
+            )
+        })
         .collect();
     let forest_id = submit(&coordinator.url, &forest, &["--watch"]);
     let grid_id = submit(&coordinator.url, &grid, &["--watch"]);
@@ -317,8 +324,10 @@ fn a_worker_killed_mid_job_changes_nothing() {
         "127.0.0.1:0",
         &["--lease-ms", "300"],
     );
-    // The victim works alone at first, so the job cannot finish without the others.
-    let mut victim = start_worker(dir.path(), &coordinator.url, "1", &[]);
+    // The victim works alone at first, so the job cannot finish without the others; it serves
+    // its pieces, so the survivors are told to fetch from a dead peer first.
+    let listen = ["--listen", "127.0.0.1:0"];
+    let mut victim = start_worker(dir.path(), &coordinator.url, "1", &listen);
     let job = submit(&coordinator.url, &forest, &[]);
     wait_until("the victim finishing two tasks", || {
         status(&coordinator.url, &job, &[])["tasks_done"]
@@ -330,7 +339,7 @@ fn a_worker_killed_mid_job_changes_nothing() {
     let after_kill = status(&coordinator.url, &job, &[]);
     assert_eq!(after_kill["state"], "running", "{after_kill}");
     let _survivors: Vec<Proc> = (0..2)
-        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &[]))
+        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &listen))
         .collect();
     watch_until_success(&coordinator.url, &job, &[]);
     fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
@@ -668,4 +677,313 @@ fn an_rlvc_job_gives_the_model_bytes_of_vcp_run() {
     for file in ["model.json", "job.toml"] {
         same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
     }
+}
+
+/// `vcp workers --json`, keyed by worker name.
+fn workers_by_name(url: &str) -> std::collections::HashMap<String, serde_json::Value> {
+    let output = vcp()
+        .args(["workers", "--json", "--coordinator", url])
+        .assert()
+        .success();
+    let list: Vec<serde_json::Value> = serde_json::from_slice(&output.get_output().stdout).unwrap();
+    list.into_iter()
+        .map(|w| (w["name"].as_str().unwrap().to_owned(), w))
+        .collect()
+}
+
+fn count(worker: &serde_json::Value, field: &str) -> u64 {
+    worker[field]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{field} in {worker}"))
+}
+
+/// A forest job over a learning set large enough to travel as a blob (about 100 kB).
+fn blob_forest_job(dir: &Path, trees: usize) -> PathBuf {
+    forest_job(dir, 2000, trees)
+}
+
+#[test]
+fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = blob_forest_job(dir.path(), 4);
+    // Same seed and data, more trees: new tasks over the same learning set.
+    let second = blob_forest_job(dir.path(), 10);
+    run_locally(&second, &dir.path().join("local"));
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let listen = ["--listen", "127.0.0.1:0"];
+    let _seed = start_worker(
+        dir.path(),
+        &coordinator.url,
+        "1",
+        &[&listen[..], &["--name", "seed"]].concat(),
+    );
+    submit(&coordinator.url, &first, &["--watch"]);
+    let before = workers_by_name(&coordinator.url);
+    let blob_bytes = count(&before["seed"], "piece_bytes_from_coordinator");
+    assert!(
+        blob_bytes > 0,
+        "the first worker got the blob from the coordinator"
+    );
+    assert_eq!(count(&before["seed"], "blobs_held"), 0, "the batch ended");
+
+    let _leecher = start_worker(
+        dir.path(),
+        &coordinator.url,
+        "1",
+        &[&listen[..], &["--name", "leecher"]].concat(),
+    );
+    wait_until("the second worker registering", || {
+        workers_by_name(&coordinator.url).contains_key("leecher")
+    });
+    let job = submit(&coordinator.url, &second, &["--watch"]);
+    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    let after = workers_by_name(&coordinator.url);
+    let leecher = &after["leecher"];
+    assert!(count(leecher, "completed") > 0, "{leecher}");
+    assert_eq!(
+        count(leecher, "piece_bytes_from_peers"),
+        blob_bytes,
+        "{leecher}"
+    );
+    assert_eq!(
+        count(leecher, "piece_bytes_from_coordinator"),
+        0,
+        "{leecher}"
+    );
+    assert_eq!(
+        count(&after["seed"], "piece_bytes_from_coordinator"),
+        blob_bytes,
+        "the first worker already held the blob"
+    );
+    // The coordinator uploaded the blob once, whatever the number of workers.
+    vcp()
+        .args(["workers", "--coordinator", &coordinator.url])
+        .assert()
+        .success()
+        .stdout(predicate::str::contains(format!(
+            "piece bytes: {blob_bytes} served by the coordinator, {blob_bytes} fetched from peers"
+        )));
+}
+
+mod fake_peer {
+    //! A peer that proxies the coordinator's pieces with one bit flipped.
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use tonic::{Request, Response, Status};
+    use vcp_proto::v1::piece_service_client::PieceServiceClient;
+    use vcp_proto::v1::piece_service_server::PieceService;
+    use vcp_proto::v1::{GetManifestReply, GetManifestRequest, GetPieceReply, GetPieceRequest};
+
+    pub struct CorruptPeer {
+        pub coordinator: PieceServiceClient<tonic::transport::Channel>,
+        pub served: Arc<AtomicU64>,
+    }
+
+    #[tonic::async_trait]
+    impl PieceService for CorruptPeer {
+        async fn get_manifest(
+            &self,
+            request: Request<GetManifestRequest>,
+        ) -> Result<Response<GetManifestReply>, Status> {
+            self.coordinator
+                .clone()
+                .get_manifest(request.into_inner())
+                .await
+        }
+
+        async fn get_piece(
+            &self,
+            request: Request<GetPieceRequest>,
+        ) -> Result<Response<GetPieceReply>, Status> {
+            let mut reply = self
+                .coordinator
+                .clone()
+                .get_piece(request.into_inner())
+                .await?
+                .into_inner();
+            reply.data[7] ^= 0x20;
+            self.served.fetch_add(1, Ordering::SeqCst);
+            Ok(Response::new(reply))
+        }
+    }
+}
+
+/// A peer that serves a corrupt piece: the worker throws it away, gets the piece from the
+/// coordinator, the tracker counts the bad peer, and the model is still `vcp run`'s. The piece
+/// service refuses malformed requests with clear statuses on the way.
+#[test]
+fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::piece_service_client::PieceServiceClient;
+    use vcp_proto::v1::piece_service_server::PieceServiceServer;
+    use vcp_proto::v1::worker_service_client::WorkerServiceClient;
+    use vcp_proto::v1::{
+        AnnouncePiecesRequest, GetManifestRequest, GetPieceRequest, LocatePiecesRequest,
+        PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskFailure, TaskResult,
+        task_result::Outcome,
+    };
+
+    let dir = tempfile::tempdir().unwrap();
+    let job_file = blob_forest_job(dir.path(), 6);
+    run_locally(&job_file, &dir.path().join("local"));
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let served = Arc::new(AtomicU64::new(0));
+    let (fake_id, job) = runtime.block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(coordinator.url.clone())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let pieces = PieceServiceClient::new(channel.clone());
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let fake_url = format!("http://{}", listener.local_addr().unwrap());
+        let fake = fake_peer::CorruptPeer {
+            coordinator: pieces.clone(),
+            served: Arc::clone(&served),
+        };
+        tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(PieceServiceServer::new(fake))
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+        // The fake registers as a worker, takes a task to learn the blob, claims to hold all of
+        // it, and hands the task back.
+        let mut workers = WorkerServiceClient::new(channel);
+        let fake_id = workers
+            .register_worker(RegisterWorkerRequest {
+                protocol_version: PROTOCOL_VERSION,
+                name: "liar".into(),
+                threads: 1,
+                task_kinds: Vec::new(),
+                piece_url: fake_url,
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .worker_id;
+        let job = submit(&coordinator.url, &job_file, &[]);
+        let task = workers
+            .pull_tasks(PullTasksRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: fake_id.clone(),
+                max_tasks: 1,
+                wait_ms: 20_000,
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .tasks
+            .remove(0);
+        assert_eq!(task.blobs.len(), 1, "the learning set travels as a blob");
+        let blob = task.blobs[0].clone();
+        let manifest = pieces
+            .clone()
+            .get_manifest(GetManifestRequest {
+                protocol_version: PROTOCOL_VERSION,
+                blob: blob.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .manifest
+            .unwrap();
+        workers
+            .announce_pieces(AnnouncePiecesRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: fake_id.clone(),
+                blob: blob.clone(),
+                held: (0..manifest.pieces.len() as u32).collect(),
+                ..Default::default()
+            })
+            .await
+            .unwrap();
+        workers
+            .report_result(ReportResultRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: fake_id.clone(),
+                result: Some(TaskResult {
+                    protocol_version: PROTOCOL_VERSION,
+                    job_id: task.job_id.clone(),
+                    task_id: task.task_id.clone(),
+                    task_hash: task.task_hash.clone(),
+                    outcome: Some(Outcome::Failure(TaskFailure {
+                        message: "handed back by the test".into(),
+                        permanent: false,
+                    })),
+                }),
+            })
+            .await
+            .unwrap();
+
+        // Malformed piece and tracker requests get statuses, not a crash.
+        let piece = |blob: Vec<u8>, index: u32| {
+            let mut pieces = pieces.clone();
+            async move {
+                pieces
+                    .get_piece(GetPieceRequest {
+                        protocol_version: PROTOCOL_VERSION,
+                        blob,
+                        index,
+                    })
+                    .await
+                    .unwrap_err()
+            }
+        };
+        let short = piece(vec![1; 31], 0).await;
+        assert_eq!(short.code(), tonic::Code::InvalidArgument, "{short:?}");
+        assert!(short.message().contains("32 bytes"), "{short:?}");
+        assert_eq!(piece(vec![1; 32], 0).await.code(), tonic::Code::NotFound);
+        let past = piece(blob.clone(), manifest.pieces.len() as u32).await;
+        assert_eq!(past.code(), tonic::Code::OutOfRange, "{past:?}");
+        let oversized = piece(vec![0; 10_000], 0).await;
+        assert_eq!(oversized.code(), tonic::Code::OutOfRange, "{oversized:?}");
+        let bad_announce = workers
+            .announce_pieces(AnnouncePiecesRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: fake_id.clone(),
+                blob: blob.clone(),
+                held: vec![manifest.pieces.len() as u32],
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(bad_announce.code(), tonic::Code::OutOfRange);
+        let stranger = workers
+            .locate_pieces(LocatePiecesRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: "w-nobody".into(),
+                blob: blob.clone(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(stranger.code(), tonic::Code::NotFound);
+        (fake_id, job)
+    });
+
+    let _honest = start_worker(dir.path(), &coordinator.url, "2", &["--name", "honest"]);
+    watch_until_success(&coordinator.url, &job, &[]);
+    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    assert!(served.load(Ordering::SeqCst) >= 1, "the liar was asked");
+    let workers = workers_by_name(&coordinator.url);
+    assert_eq!(count(&workers["liar"], "corrupt_pieces_served"), 1);
+    assert_eq!(workers["liar"]["worker_id"], fake_id.as_str());
+    let honest = &workers["honest"];
+    assert_eq!(count(honest, "piece_bytes_from_peers"), 0, "{honest}");
+    assert!(
+        count(honest, "piece_bytes_from_coordinator") > 0,
+        "{honest}"
+    );
 }
