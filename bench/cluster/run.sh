@@ -14,10 +14,13 @@
 # Checks the model bytes are identical. Best of REPEAT runs each. Not a test: run it by hand, e.g.
 #   bench/cluster/run.sh                      # builds target/release/vcp if needed
 #   VCP=/path/to/vcp THREADS=2 REPEAT=3 bench/cluster/run.sh
+#   WORKER_FLAGS= VCP=old/vcp bench/cluster/run.sh   # a build without `vcp worker --listen`
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
 threads=${THREADS:-2}
+# Workers serve their pieces to each other, as README's deployment does.
+worker_flags=${WORKER_FLAGS---listen 127.0.0.1:0}
 repeat=${REPEAT:-3}
 vcp=${VCP:-}
 if [ -z "$vcp" ]; then
@@ -81,7 +84,8 @@ cluster_run() { # workers, threads per worker, label
     for _ in $(seq 200); do [ -s "$address" ] && break; sleep 0.05; done
     local url="http://$(cat "$address")" worker_pids=()
     for w in $(seq "$workers"); do
-      "$vcp" worker --coordinator "$url" --threads "$per_worker" 2> "$work/worker-$label-$i-$w.log" &
+      # shellcheck disable=SC2086 # flags are words
+      "$vcp" worker --coordinator "$url" --threads "$per_worker" $worker_flags 2> "$work/worker-$label-$i-$w.log" &
       worker_pids+=("$!")
       pids+=("$!")
     done
