@@ -7,7 +7,7 @@ use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec,
 };
-use crate::exec::{ExecError, Executor};
+use crate::exec::{ExecError, Executor, Shared};
 use crate::policy::Policy;
 use crate::rlvc::{PerceptFeatures, features_of};
 use crate::seed::Seed;
@@ -331,10 +331,11 @@ pub fn learn(
                     .iter()
                     .map(|&g| group_target[g as usize])
                     .collect();
-                let learning_set = Arc::new(
+                // Shared: the trees of one forest encode and ship their learning set once.
+                let learning_set = Shared::new(Arc::new(
                     LearningSet::regression(matrix.clone(), y)
                         .map_err(|e| failure(format!("training set of action {a}: {e}")))?,
-                );
+                ));
                 let forest_seed = seed
                     .child("iteration")
                     .child(k)
@@ -344,7 +345,7 @@ pub fn learn(
                     .child(a);
                 has_forest[a] = true;
                 tasks.extend((0..params.trees as u32).map(|tree_index| TreeTask {
-                    learning_set: Arc::clone(&learning_set),
+                    learning_set: learning_set.clone(),
                     params: forest_params.clone(),
                     forest_seed,
                     tree_index,
