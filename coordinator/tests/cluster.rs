@@ -987,3 +987,54 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
         "{honest}"
     );
 }
+
+#[test]
+fn a_vapi_job_gives_the_forest_bytes_of_vcp_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("vapi.toml");
+    std::fs::write(
+        &job,
+        r#"
+name = "vapi-small"
+kind = "vapi"
+seed = 2
+
+[task.visual-gridworld]
+preset = "small"
+photo = "chelsea"
+view = 64
+
+[vapi]
+interactions = 300
+iterations = 2
+backups = 2
+trees = 4
+k = 11
+selection_episodes = 8
+
+[vapi.features]
+max_keypoints = 40
+
+[evaluation]
+episodes = 10
+max_steps = 50
+"#,
+    )
+    .unwrap();
+    run_locally(&job, &dir.path().join("local"));
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let _workers: Vec<Proc> = (0..2)
+        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &[]))
+        .collect();
+    let id = submit(&coordinator.url, &job, &["--watch"]);
+    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
+    for file in [
+        "model.json",
+        "q-action-0.forest",
+        "q-action-1.forest",
+        "q-action-2.forest",
+        "q-action-3.forest",
+    ] {
+        same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
+    }
+}
