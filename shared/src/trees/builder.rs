@@ -18,7 +18,7 @@
 
 use super::TreesError;
 use super::criterion::{Criterion, InformationGain, VarianceReduction};
-use super::data::{LearningSet, Targets};
+use super::data::{Columns, LearningSet, Targets};
 use super::params::ExtraTreesParams;
 use super::partition::stable_partition;
 use super::splitter::RandomSplitter;
@@ -58,7 +58,7 @@ pub fn build_tree(
         path: NodePath::root(),
         seed: forest_seed.child(u64::from(tree_index)),
     };
-    Ok(grow_any(learning_set, params, root, None)?.tree)
+    Ok(grow_any(learning_set, params, root, Limits::full())?.tree)
 }
 
 /// Grows exactly the subtree that [`build_tree`] grows under the node reached by `path`.
@@ -97,7 +97,7 @@ pub fn build_subtree(
         path: path.clone(),
         seed: node_seed(forest_seed, tree_index, path),
     };
-    Ok(grow_any(learning_set, params, root, None)?.tree)
+    Ok(grow_any(learning_set, params, root, Limits::full())?.tree)
 }
 
 /// Grows the top `depth` levels of tree `tree_index`: the nodes at depth `depth` are left as
@@ -116,11 +116,36 @@ pub fn build_tree_top(
         path: NodePath::root(),
         seed: forest_seed.child(u64::from(tree_index)),
     };
-    let grown = grow_any(learning_set, params, root, Some(depth))?;
+    let grown = grow_any(learning_set, params, root, Limits::top(depth))?;
     Ok(TreeTop {
         tree: grown.tree,
         frontiers: grown.frontiers,
     })
+}
+
+/// Where growth stops, and how large a local block may be.
+#[derive(Debug, Clone, Copy)]
+struct Limits {
+    /// Nodes at this depth are left as frontiers (tree tops).
+    frontier_depth: Option<u32>,
+    /// See [`LOCAL_BYTES`].
+    local_bytes: usize,
+}
+
+impl Limits {
+    fn full() -> Self {
+        Limits {
+            frontier_depth: None,
+            local_bytes: LOCAL_BYTES,
+        }
+    }
+
+    fn top(depth: u32) -> Self {
+        Limits {
+            frontier_depth: Some(depth),
+            ..Limits::full()
+        }
+    }
 }
 
 /// Where growth starts: the rows reaching the node (in increasing order), its path and seed.
@@ -140,7 +165,7 @@ fn grow_any(
     learning_set: &LearningSet,
     params: &ExtraTreesParams,
     root: Root,
-    frontier_depth: Option<u32>,
+    limits: Limits,
 ) -> Result<Grown, TreesError> {
     if learning_set.n_rows() == 0 {
         return Err(TreesError::InvalidData(
@@ -157,7 +182,7 @@ fn grow_any(
                 targets,
                 VarianceReduction::default(),
                 0,
-                frontier_depth,
+                limits,
             )
         }
         Targets::Classification { labels, n_classes } => {
@@ -169,7 +194,7 @@ fn grow_any(
                 targets,
                 InformationGain::new(*n_classes),
                 *n_classes,
-                frontier_depth,
+                limits,
             )
         }
     }
@@ -189,103 +214,61 @@ struct PendingNode {
     parent: u32,
 }
 
+/// The bytes of attribute values a node's local copy may hold. Measured on 50,000 × 128
+/// (`bench/extratrees`): 0.5–2 MiB all help, 2 MiB the most; a column of the copy is then a few
+/// pages, so the subtree's reads hit the cache and the TLB.
+const LOCAL_BYTES: usize = 2 << 20;
+
 fn grow<C: Criterion>(
     learning_set: &LearningSet,
     params: &ExtraTreesParams,
     root: Root,
     mut targets: Vec<C::Target>,
-    mut criterion: C,
+    criterion: C,
     n_classes: u32,
-    frontier_depth: Option<u32>,
+    limits: Limits,
 ) -> Result<Grown, TreesError> {
+    let Limits {
+        frontier_depth,
+        local_bytes,
+    } = limits;
     let features = learning_set.features();
-    let k = params.resolved_k(features.n_features(), n_classes > 0);
+    let n_features = features.n_features();
+    let k = params.resolved_k(n_features, n_classes > 0);
     let mut samples = root.rows;
     let n = samples.len();
-    let mut scratch_samples = vec![0u32; n];
-    let mut scratch_targets = targets.clone();
-    let mut splitter = RandomSplitter::new(features.n_features(), n, k);
-    let root_depth = root.path.depth();
-
-    let mut nodes: Vec<Node> = Vec::new();
-    let mut distributions = Vec::new();
-    // Only tree tops need parent links, to write out the paths of their frontiers.
-    let mut links: Vec<(u32, Option<Side>)> = Vec::new();
-    let mut frontiers = Vec::new();
-    let mut stack = vec![PendingNode {
+    let local_rows = (local_bytes / (4 * n_features.max(1))).min(n);
+    let mut grower = Grower {
+        params,
+        frontier_depth,
+        root_path: &root.path,
+        criterion,
+        splitter: RandomSplitter::new(n_features, n, k),
+        scratch_samples: vec![0u32; n],
+        scratch_targets: targets.clone(),
+        local_rows,
+        local_values: Vec::new(),
+        local_samples: Vec::new(),
+        nodes: Vec::new(),
+        distributions: Vec::new(),
+        links: Vec::new(),
+        frontiers: Vec::new(),
+    };
+    let first = PendingNode {
         start: 0,
         end: n,
-        depth: root_depth,
+        depth: root.path.depth(),
         seed: root.seed,
         side: None,
         parent: 0,
-    }];
-    while let Some(pending) = stack.pop() {
-        let index = nodes.len() as u32;
-        if pending.side == Some(Side::Right)
-            && let Node::Split { right, .. } = &mut nodes[pending.parent as usize]
-        {
-            *right = index;
-        }
-        if frontier_depth.is_some() {
-            links.push((pending.parent, pending.side));
-        }
-        let (start, end) = (pending.start, pending.end);
-        if frontier_depth == Some(pending.depth) {
-            frontiers.push((index, trace_path(&root.path, &nodes, &links, index)));
-            nodes.push(criterion.placeholder());
-            continue;
-        }
-        let node_targets = &targets[start..end];
-        criterion.init(node_targets);
-        let may_split = end - start >= params.n_min
-            && params.max_depth.is_none_or(|max| pending.depth < max)
-            && !criterion.is_constant();
-        let mut seeds_and_split = None;
-        if may_split {
-            let mut rng = pending.seed.rng();
-            let seeds = children_seeds(&mut rng);
-            seeds_and_split = splitter
-                .split(
-                    features,
-                    &samples[start..end],
-                    node_targets,
-                    &mut criterion,
-                    &mut rng,
-                )
-                .map(|split| (seeds, split));
-        }
-        let Some(([left_seed, right_seed], split)) = seeds_and_split else {
-            nodes.push(criterion.leaf(&mut distributions));
-            continue;
-        };
-        let n_left = stable_partition(
-            &mut samples[start..end],
-            &mut targets[start..end],
-            splitter.best_values(end - start),
-            split.threshold,
-            &mut scratch_samples,
-            &mut scratch_targets,
-        );
-        nodes.push(Node::Split {
-            feature: split.feature,
-            threshold: split.threshold,
-            right: 0,
-        });
-        for (side, seed, start, end) in [
-            (Side::Right, right_seed, start + n_left, end),
-            (Side::Left, left_seed, start, start + n_left),
-        ] {
-            stack.push(PendingNode {
-                start,
-                end,
-                depth: pending.depth + 1,
-                seed,
-                side: Some(side),
-                parent: index,
-            });
-        }
-    }
+    };
+    grower.grow_from(features.columns(), &mut samples, &mut targets, first, false);
+    let Grower {
+        nodes,
+        distributions,
+        frontiers,
+        ..
+    } = grower;
     if nodes.len() > u32::MAX as usize {
         return Err(TreesError::InvalidData(
             "the tree would have more than 2³² nodes".into(),
@@ -293,6 +276,167 @@ fn grow<C: Criterion>(
     }
     let tree = Tree::from_parts(nodes, distributions, n_classes)?;
     Ok(Grown { tree, frontiers })
+}
+
+/// The state of one growth: the nodes made so far and the buffers the splits reuse.
+struct Grower<'a, C: Criterion> {
+    params: &'a ExtraTreesParams,
+    frontier_depth: Option<u32>,
+    root_path: &'a NodePath,
+    criterion: C,
+    splitter: RandomSplitter,
+    scratch_samples: Vec<u32>,
+    scratch_targets: Vec<C::Target>,
+    /// Nodes with at most this many samples are grown on a local copy of their rows.
+    local_rows: usize,
+    local_values: Vec<f32>,
+    local_samples: Vec<u32>,
+    nodes: Vec<Node>,
+    distributions: Vec<f64>,
+    /// Only tree tops need parent links, to write out the paths of their frontiers.
+    links: Vec<(u32, Option<Side>)>,
+    frontiers: Vec<(u32, NodePath)>,
+}
+
+impl<C: Criterion> Grower<'_, C> {
+    /// Grows the subtree under `first`, whose samples are `samples[first.start..first.end]`
+    /// (rows of `columns`), appending its nodes in pre-order.
+    ///
+    /// Deep nodes' rows are scattered over the learning set, so reading one attribute of each
+    /// costs a cache miss. Once a node is small enough (and `local` is false), its rows are
+    /// copied once into a compact block and the whole subtree under it is grown on that block,
+    /// renumbered `0..n` in the same order: every value, and so every split, is the same.
+    fn grow_from(
+        &mut self,
+        columns: Columns<'_>,
+        samples: &mut [u32],
+        targets: &mut [C::Target],
+        first: PendingNode,
+        local: bool,
+    ) {
+        let mut stack = vec![first];
+        while let Some(pending) = stack.pop() {
+            let (start, end) = (pending.start, pending.end);
+            if !local
+                && end - start <= self.local_rows
+                && end - start < columns.n_rows
+                && end - start >= self.params.n_min.max(2)
+                && self.frontier_depth.is_none_or(|d| pending.depth < d)
+            {
+                self.grow_local(
+                    columns,
+                    &samples[start..end],
+                    &mut targets[start..end],
+                    pending,
+                );
+                continue;
+            }
+            let index = self.nodes.len() as u32;
+            if pending.side == Some(Side::Right)
+                && let Node::Split { right, .. } = &mut self.nodes[pending.parent as usize]
+            {
+                *right = index;
+            }
+            if self.frontier_depth.is_some() {
+                self.links.push((pending.parent, pending.side));
+            }
+            if self.frontier_depth == Some(pending.depth) {
+                let path = trace_path(self.root_path, &self.nodes, &self.links, index);
+                self.frontiers.push((index, path));
+                self.nodes.push(self.criterion.placeholder());
+                continue;
+            }
+            let node_targets = &targets[start..end];
+            self.criterion.init(node_targets);
+            let may_split = end - start >= self.params.n_min
+                && self.params.max_depth.is_none_or(|max| pending.depth < max)
+                && !self.criterion.is_constant();
+            let mut seeds_and_split = None;
+            if may_split {
+                let mut rng = pending.seed.rng();
+                let seeds = children_seeds(&mut rng);
+                seeds_and_split = self
+                    .splitter
+                    .split(
+                        columns,
+                        &samples[start..end],
+                        node_targets,
+                        &mut self.criterion,
+                        &mut rng,
+                    )
+                    .map(|split| (seeds, split));
+            }
+            let Some(([left_seed, right_seed], split)) = seeds_and_split else {
+                self.nodes
+                    .push(self.criterion.leaf(&mut self.distributions));
+                continue;
+            };
+            let n_left = stable_partition(
+                &mut samples[start..end],
+                &mut targets[start..end],
+                self.splitter.best_values(end - start),
+                split.threshold,
+                &mut self.scratch_samples,
+                &mut self.scratch_targets,
+            );
+            self.nodes.push(Node::Split {
+                feature: split.feature,
+                threshold: split.threshold,
+                right: 0,
+            });
+            for (side, seed, start, end) in [
+                (Side::Right, right_seed, start + n_left, end),
+                (Side::Left, left_seed, start, start + n_left),
+            ] {
+                stack.push(PendingNode {
+                    start,
+                    end,
+                    depth: pending.depth + 1,
+                    seed,
+                    side: Some(side),
+                    parent: index,
+                });
+            }
+        }
+    }
+
+    /// Grows the subtree under `pending` (whose rows are `rows`, aligned with `targets`) on a
+    /// compact copy of those rows.
+    fn grow_local(
+        &mut self,
+        columns: Columns<'_>,
+        rows: &[u32],
+        targets: &mut [C::Target],
+        pending: PendingNode,
+    ) {
+        let n = rows.len();
+        let n_features = columns.n_features;
+        let mut values = std::mem::take(&mut self.local_values);
+        let mut local_samples = std::mem::take(&mut self.local_samples);
+        values.clear();
+        values.resize(n * n_features, 0.0);
+        for (f, out) in values.chunks_exact_mut(n).enumerate() {
+            let column = columns.column(f);
+            for (slot, &r) in out.iter_mut().zip(rows) {
+                *slot = column[r as usize];
+            }
+        }
+        local_samples.clear();
+        local_samples.extend(0..n as u32);
+        let local = Columns {
+            values: &values,
+            n_rows: n,
+            n_features,
+        };
+        let first = PendingNode {
+            start: 0,
+            end: n,
+            ..pending
+        };
+        self.grow_from(local, &mut local_samples, targets, first, true);
+        self.local_values = values;
+        self.local_samples = local_samples;
+    }
 }
 
 /// The path from the growth root to node `index`, following parent links.
@@ -321,4 +465,58 @@ fn trace_path(
     let mut path = root_path.clone();
     path.steps.extend(steps);
     path
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trees::FeatureMatrix;
+
+    fn learning_set(classification: bool) -> LearningSet {
+        let (n, d) = (3000, 7);
+        let mut rng = Seed::job(11).rng();
+        let x: Vec<f32> = (0..n * d)
+            .map(|_| rng.random_range(0..50) as f32 / 7.0)
+            .collect();
+        let features = FeatureMatrix::from_columns(n, d, x.clone()).unwrap();
+        if classification {
+            let labels = (0..n).map(|r| u32::from(x[r] + x[n + r] > 7.0)).collect();
+            LearningSet::classification(features, labels, 2).unwrap()
+        } else {
+            let y = (0..n)
+                .map(|r| f64::from(x[r] * x[2 * n + r]) + (r % 3) as f64)
+                .collect();
+            LearningSet::regression(features, y).unwrap()
+        }
+    }
+
+    #[test]
+    fn local_blocks_grow_the_same_tree_as_the_learning_set() {
+        let params = ExtraTreesParams {
+            n_trees: 1,
+            k: Some(3),
+            n_min: 2,
+            max_depth: None,
+        };
+        for classification in [false, true] {
+            let ls = learning_set(classification);
+            let root = || Root {
+                rows: (0..ls.n_rows() as u32).collect(),
+                path: NodePath::root(),
+                seed: Seed::job(5).child(0u64),
+            };
+            // No local blocks; blocks from a few hundred rows down; blocks from the root's
+            // children down.
+            let grown = [0, 4 * 7 * 300, LOCAL_BYTES].map(|local_bytes| {
+                let limits = Limits {
+                    frontier_depth: None,
+                    local_bytes,
+                };
+                grow_any(&ls, &params, root(), limits).unwrap().tree
+            });
+            assert!(grown[0].n_nodes() > 100);
+            assert_eq!(grown[0], grown[1]);
+            assert_eq!(grown[0], grown[2]);
+        }
+    }
 }

@@ -116,6 +116,15 @@ impl FeatureMatrix {
         &self.values[feature * self.n_rows..(feature + 1) * self.n_rows]
     }
 
+    /// The matrix as the builder reads it.
+    pub(crate) fn columns(&self) -> Columns<'_> {
+        Columns {
+            values: &self.values,
+            n_rows: self.n_rows,
+            n_features: self.n_features,
+        }
+    }
+
     /// Attribute `feature` of row `row`.
     ///
     /// # Panics
@@ -146,6 +155,24 @@ impl FeatureMatrix {
             values.extend(rows.iter().map(|&r| column[r]));
         }
         FeatureMatrix::from_columns(rows.len(), self.n_features, values)
+    }
+}
+
+/// Column-major attribute values of some rows, as the tree builder reads them: the whole
+/// learning set, or a node's local copy (see [`super::builder`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Columns<'a> {
+    /// `values[f * n_rows + r]` is attribute `f` of row `r`.
+    pub values: &'a [f32],
+    pub n_rows: usize,
+    pub n_features: usize,
+}
+
+impl<'a> Columns<'a> {
+    /// All values of attribute `feature`, one per row.
+    #[inline]
+    pub fn column(&self, feature: usize) -> &'a [f32] {
+        &self.values[feature * self.n_rows..(feature + 1) * self.n_rows]
     }
 }
 

@@ -17,7 +17,7 @@
 use rand::RngExt;
 
 use super::criterion::Criterion;
-use super::data::FeatureMatrix;
+use super::data::Columns;
 use super::partition::{gather_columns, gather_min_max};
 use crate::seed::Rng;
 
@@ -62,7 +62,7 @@ impl RandomSplitter {
     /// `targets`, which are aligned with `samples`.
     pub(crate) fn split<C: Criterion>(
         &mut self,
-        features: &FeatureMatrix,
+        features: Columns<'_>,
         samples: &[u32],
         targets: &[C::Target],
         criterion: &mut C,
@@ -114,7 +114,7 @@ impl RandomSplitter {
     /// returns the (min, max) of each.
     fn gather(
         &mut self,
-        features: &FeatureMatrix,
+        features: Columns<'_>,
         batch: &[u32],
         samples: &[u32],
     ) -> [(f32, f32); BATCH] {
