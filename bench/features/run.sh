@@ -6,8 +6,10 @@
 # then times OpenCV on the very same images and prints both with their ratios.
 #
 # Usage: bench/features/run.sh [WORK_DIR]   (default: /tmp/vcp-bench-vision)
-# Environment: VENV (default /tmp/vcp-bench-venv), CARGO_TARGET_DIR as usual, and
-# FEATURES=bench-kornia to add kornia-imgproc's SIFT (issue 4, point 7) to the table.
+# Environment: VENV (default /tmp/vcp-bench-venv), CARGO_TARGET_DIR as usual,
+# FEATURES=bench-kornia to add kornia-imgproc's SIFT (issue 4, point 7) to the table, and
+# IMAGEPROC=0 to skip the blur/gradient comparison with imageproc (bench/features/imageproc-cmp,
+# a separate crate so that imageproc never enters the project's own dependencies).
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -28,3 +30,9 @@ echo "== vcp =="
 echo
 echo "== vcp vs OpenCV (same images, same repeatability protocol) =="
 "$venv/bin/python" "$here/opencv_bench.py" "$work"
+
+if [ "${IMAGEPROC:-1}" != 0 ]; then
+    echo
+    echo "== vcp vs imageproc: Gaussian blur and gradients (issue 4, point 7) =="
+    (cd "$here/imageproc-cmp" && CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target}" cargo run --quiet --release)
+fi

@@ -107,15 +107,154 @@ pub(super) fn blur_row(
     padded: &mut [f32],
     dst: &mut [f32],
 ) {
-    let (w, h) = (image.width, image.height);
+    blur_row_of(|i| image.row(i), image.height, kernel, y, padded, dst)
+}
+
+/// [`blur_row`] of an image of height `h` whose row `i` is `row(i)` (all `dst.len()` wide): the
+/// rows may live in a ring buffer rather than in one image.
+#[inline(always)]
+pub(super) fn blur_row_of<'a>(
+    row: impl Fn(usize) -> &'a [f32],
+    h: usize,
+    kernel: &[f32],
+    y: usize,
+    padded: &mut [f32],
+    dst: &mut [f32],
+) {
+    let w = dst.len();
+    let r = kernel.len() - 1;
+    let mut pairs: [(&[f32], &[f32]); MAX_RADIUS] = [(&[], &[]); MAX_RADIUS];
+    if r > MAX_RADIUS {
+        return blur_row_long(row, h, kernel, y, padded, dst);
+    }
+    for (i, pair) in pairs.iter_mut().enumerate().take(r) {
+        let offset = i as isize + 1;
+        *pair = (
+            &row(reflect(y as isize - offset, h))[..w],
+            &row(reflect(y as isize + offset, h))[..w],
+        );
+    }
+    let pairs = &pairs[..r];
+    let centre = &row(y)[..w];
+    vertical_sum(kernel, centre, pairs, &mut padded[r..r + w]);
+    for j in 0..r {
+        padded[j] = padded[r + reflect(j as isize - r as isize, w)];
+        padded[r + w + j] = padded[r + reflect((w + j) as isize, w)];
+    }
+    horizontal_sum(kernel, padded, dst);
+}
+
+/// The largest kernel radius [`blur_row_of`] keeps its row slices on the stack for (σ ≤ 8).
+const MAX_RADIUS: usize = 32;
+
+// A block of pixels accumulates every tap in registers before it is stored: one load per input
+// pixel and tap, instead of also loading and storing the running sum once per tap. Blocks of
+// 64 pixels give four independent AVX-512 sums (eight AVX2 ones), so the additions do not wait on
+// each other; the rest goes by 16, then one by one. Every pixel's sum keeps the order
+// `k₀·c + k₁·(a₁ + b₁) + k₂·(a₂ + b₂) + …` of a tap-at-a-time loop.
+
+/// `out[x] = k₀·centre[x] + Σᵢ kᵢ·(pairs[i−1].0[x] + pairs[i−1].1[x])`.
+#[inline(always)]
+fn vertical_sum(kernel: &[f32], centre: &[f32], pairs: &[(&[f32], &[f32])], out: &mut [f32]) {
+    let w = out.len();
+    let mut x = 0;
+    while x + 64 <= w {
+        vertical_block::<64>(kernel, centre, pairs, out, x);
+        x += 64;
+    }
+    while x + 16 <= w {
+        vertical_block::<16>(kernel, centre, pairs, out, x);
+        x += 16;
+    }
+    while x < w {
+        vertical_block::<1>(kernel, centre, pairs, out, x);
+        x += 1;
+    }
+}
+
+#[inline(always)]
+fn vertical_block<const N: usize>(
+    kernel: &[f32],
+    centre: &[f32],
+    pairs: &[(&[f32], &[f32])],
+    out: &mut [f32],
+    x: usize,
+) {
+    let c: &[f32; N] = centre[x..x + N].try_into().expect("a block");
+    let mut acc = [0.0f32; N];
+    for lane in 0..N {
+        acc[lane] = kernel[0] * c[lane];
+    }
+    for (&k, &(a, b)) in kernel[1..].iter().zip(pairs) {
+        let a: &[f32; N] = a[x..x + N].try_into().expect("a block");
+        let b: &[f32; N] = b[x..x + N].try_into().expect("a block");
+        for lane in 0..N {
+            acc[lane] += k * (a[lane] + b[lane]);
+        }
+    }
+    out[x..x + N].copy_from_slice(&acc);
+}
+
+/// `out[x] = k₀·p[r + x] + Σᵢ kᵢ·(p[r + x − i] + p[r + x + i])` over the padded row `p`.
+#[inline(always)]
+fn horizontal_sum(kernel: &[f32], padded: &[f32], out: &mut [f32]) {
+    let w = out.len();
+    let mut x = 0;
+    while x + 64 <= w {
+        horizontal_block::<64>(kernel, padded, out, x);
+        x += 64;
+    }
+    while x + 16 <= w {
+        horizontal_block::<16>(kernel, padded, out, x);
+        x += 16;
+    }
+    while x < w {
+        horizontal_block::<1>(kernel, padded, out, x);
+        x += 1;
+    }
+}
+
+#[inline(always)]
+fn horizontal_block<const N: usize>(kernel: &[f32], padded: &[f32], out: &mut [f32], x: usize) {
+    let r = kernel.len() - 1;
+    let c: &[f32; N] = padded[r + x..r + x + N].try_into().expect("a block");
+    let mut acc = [0.0f32; N];
+    for lane in 0..N {
+        acc[lane] = kernel[0] * c[lane];
+    }
+    for (i, &k) in kernel.iter().enumerate().skip(1) {
+        let a: &[f32; N] = padded[r + x - i..r + x - i + N]
+            .try_into()
+            .expect("a block");
+        let b: &[f32; N] = padded[r + x + i..r + x + i + N]
+            .try_into()
+            .expect("a block");
+        for lane in 0..N {
+            acc[lane] += k * (a[lane] + b[lane]);
+        }
+    }
+    out[x..x + N].copy_from_slice(&acc);
+}
+
+/// [`blur_row_of`] for kernels wider than [`MAX_RADIUS`]: the same sums, a tap at a time.
+#[inline(never)]
+fn blur_row_long<'a>(
+    row: impl Fn(usize) -> &'a [f32],
+    h: usize,
+    kernel: &[f32],
+    y: usize,
+    padded: &mut [f32],
+    dst: &mut [f32],
+) {
+    let w = dst.len();
     let r = kernel.len() - 1;
     let column = &mut padded[r..r + w];
-    for (d, &c) in column.iter_mut().zip(image.row(y)) {
+    for (d, &c) in column.iter_mut().zip(row(y)) {
         *d = kernel[0] * c;
     }
     for (i, &k) in kernel.iter().enumerate().skip(1) {
-        let above = image.row(reflect(y as isize - i as isize, h));
-        let below = image.row(reflect((y + i) as isize, h));
+        let above = row(reflect(y as isize - i as isize, h));
+        let below = row(reflect((y + i) as isize, h));
         for ((d, &a), &b) in column.iter_mut().zip(above).zip(below) {
             *d += k * (a + b);
         }
@@ -265,6 +404,24 @@ mod tests {
         let (xx, xy, yy) = hessian(&img);
         assert_eq!((gx.at(4, 5), gy.at(4, 5)), (23.0, 2.0));
         assert_eq!((xx.at(4, 5), xy.at(4, 5), yy.at(4, 5)), (2.0, 3.0, -2.0));
+    }
+
+    #[test]
+    fn blocked_sums_give_the_bits_of_a_tap_at_a_time() {
+        // Widths with and without 64- and 16-pixel blocks and tails; kernels of several radii.
+        for (w, h) in [(1, 4), (15, 9), (16, 5), (83, 12), (150, 7)] {
+            let img = GrayF32::from_fn(w, h, |x, y| ((x * 7 + y * 13) % 17) as f32 / 17.0 + 0.1);
+            for sigma in [0.7, 1.0, 1.6, 3.2] {
+                let kernel = gaussian_half_kernel(sigma);
+                let mut padded = vec![0.0; w + 2 * (kernel.len() - 1)];
+                let (mut blocked, mut reference) = (vec![0.0; w], vec![0.0; w]);
+                for y in 0..h {
+                    blur_row(&img, &kernel, y, &mut padded, &mut blocked);
+                    blur_row_long(|i| img.row(i), h, &kernel, y, &mut padded, &mut reference);
+                    assert_eq!(blocked, reference, "{w}×{h}, σ {sigma}, row {y}");
+                }
+            }
+        }
     }
 
     #[test]
