@@ -2,8 +2,7 @@
 
 use crate::UsageError;
 use crate::cli::EvalArgs;
-use vcp_shared::env::{EvalEpisodes, EvaluationParams, EvaluationReport};
-use vcp_shared::exec::Executor;
+use vcp_shared::env::{EvaluationParams, EvaluationReport, evaluate_policy};
 use vcp_shared::policy::load_model;
 use vcp_shared::seed::Seed;
 use vcp_worker::InProcessExecutor;
@@ -38,8 +37,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         .map_err(|(key, expected)| UsageError(format!("evaluation.{key}: expected {expected}")))?;
     let seed = Seed::job(args.seed.or(section.seed).unwrap_or(0)).child("eval");
     let executor = InProcessExecutor::new("eval", args.threads)?;
-    let tasks = EvalEpisodes::batch(&task, &policy, &params, seed, executor.parallelism() * 4);
-    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    let outcomes = evaluate_policy(&executor, &task, &policy, &params, seed)?;
     let report = EvaluationReport::from_outcomes(&outcomes);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

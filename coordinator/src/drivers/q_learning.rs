@@ -11,7 +11,7 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_shared::env::{
-    EvalEpisodes, EvaluationReport, GridLayout, TabularPolicy, TaskSpec, render,
+    EvaluationReport, GridLayout, TabularPolicy, TaskSpec, evaluate_policy, render,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::QLearningJob;
@@ -94,14 +94,13 @@ pub fn run(
     let policy = TabularPolicy {
         actions: run.q.greedy_policy(),
     };
-    let tasks = EvalEpisodes::batch(
+    let outcomes = evaluate_policy(
+        executor,
         &job.task,
         &vcp_shared::policy::Policy::Tabular(policy.clone()),
         &job.evaluation,
         root.child("eval"),
-        executor.parallelism() * 4,
-    );
-    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let exact = value_iteration(
         &env.to_mdp(job.q_learning.discount)?,
@@ -110,14 +109,13 @@ pub fn run(
     let optimal_policy = TabularPolicy {
         actions: exact.policy,
     };
-    let tasks = EvalEpisodes::batch(
+    let outcomes = evaluate_policy(
+        executor,
         &job.task,
         &vcp_shared::policy::Policy::Tabular(optimal_policy.clone()),
         &job.evaluation,
         root.child("eval"),
-        executor.parallelism() * 4,
-    );
-    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    )?;
     let optimal_evaluation = EvaluationReport::from_outcomes(&outcomes);
     let steps_ratio_to_optimal_policy = match (evaluation.mean_steps, optimal_evaluation.mean_steps)
     {

@@ -13,7 +13,7 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::{EvalEpisodes, EvaluationReport, Observation, render};
+use vcp_shared::env::{EvaluationReport, Observation, evaluate_policy, render};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
@@ -78,14 +78,13 @@ pub fn run(
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
-    let tasks = EvalEpisodes::batch(
+    let outcomes = evaluate_policy(
+        executor,
         &job.task,
         &policy,
         &job.evaluation,
         root.child("eval"),
-        executor.parallelism() * 4,
-    );
-    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let evaluation_seconds = started.elapsed().as_secs_f64();
 

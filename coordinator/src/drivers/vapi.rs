@@ -13,7 +13,7 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_shared::env::{
-    CarObservation, EvalEpisodes, EvaluationReport, Observation, Space, TaskSpec, render,
+    CarObservation, EvaluationReport, Observation, Space, TaskSpec, evaluate_policy, render,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::VapiJob;
@@ -84,14 +84,13 @@ pub fn run(
 
     let started = Instant::now();
     let policy = Policy::Vapi(run.model.clone());
-    let tasks = EvalEpisodes::batch(
+    let outcomes = evaluate_policy(
+        executor,
         &job.task,
         &policy,
         &job.evaluation,
         root.child("eval"),
-        executor.parallelism() * 4,
-    );
-    let outcomes: Vec<_> = executor.run(tasks)?.into_iter().flatten().collect();
+    )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(

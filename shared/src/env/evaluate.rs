@@ -184,6 +184,19 @@ impl EvalEpisodes {
     }
 }
 
+/// Runs `params.episodes` episodes of `policy` on `task` through `executor`, about four tasks
+/// per executor thread; outcomes come back in episode order, whatever ran them.
+pub fn evaluate_policy(
+    executor: &impl crate::exec::Executor,
+    task: &TaskSpec,
+    policy: &Policy,
+    params: &EvaluationParams,
+    seed: Seed,
+) -> Result<Vec<EpisodeOutcome>, crate::exec::ExecError> {
+    let tasks = EvalEpisodes::batch(task, policy, params, seed, executor.parallelism() * 4);
+    Ok(executor.run(tasks)?.into_iter().flatten().collect())
+}
+
 /// Success rate and path length against the optimum over a set of episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvaluationReport {

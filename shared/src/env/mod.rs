@@ -26,6 +26,7 @@ pub use campus::{Campus, CampusParams, PlaceSpec};
 pub use car_on_hill::{CarObservation, CarOnHill, CarOnHillParams, CarState, hill, hill_slope};
 pub use evaluate::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, TabularPolicy,
+    evaluate_policy,
 };
 pub use gridworld::{GridLayout, Gridworld, GridworldParams, LayoutError, Move};
 pub use navigation::{Navigation, NavigationActions, NavigationParams, Region};

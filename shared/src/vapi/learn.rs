@@ -5,7 +5,8 @@ use super::VapiParams;
 use super::model::{RawFeatures, VapiModel, greedy};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{
-    EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec,
+    EpisodeOutcome, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec,
+    evaluate_policy,
 };
 use crate::exec::{ExecError, Executor, Shared};
 use crate::policy::Policy;
@@ -385,7 +386,8 @@ pub fn learn(
         // with exploring starts, from every state, so a policy that fails far from the task's
         // start is not preferred.
         let selection = if params.selection_episodes > 0 {
-            let episodes = EvalEpisodes::batch(
+            let outcomes = evaluate_policy(
+                executor,
                 &training_task,
                 &Policy::Vapi(q_next.clone()),
                 &EvaluationParams {
@@ -393,9 +395,7 @@ pub fn learn(
                     max_steps: params.selection_max_steps,
                 },
                 seed.child("selection"),
-                executor.parallelism() * 4,
-            );
-            let outcomes: Vec<_> = executor.run(episodes)?.into_iter().flatten().collect();
+            )?;
             selection_steps += outcomes.iter().map(|o| o.steps as u64).sum::<u64>();
             Some((
                 EvaluationReport::from_outcomes(&outcomes),
