@@ -1,45 +1,28 @@
 //! `vcp run` of an RLVC job on a user's own photograph and layout, then `vcp act` and `vcp eval`
 //! on the model it wrote.
 
-use assert_cmd::Command;
-use predicates::prelude::*;
+mod common;
 
-fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
-}
+use common::{LAYOUT, start_view, users_photo, vcp};
+use predicates::prelude::*;
 
 #[test]
 fn rlvc_on_a_users_photo_and_layout_then_act_and_eval() {
     let dir = tempfile::tempdir().unwrap();
-    // A photograph of one's own: smooth colour gradients with a grid of dark dots.
-    let photo = image::RgbImage::from_fn(320, 200, |x, y| {
-        let dot = (x % 23 < 4 && y % 19 < 4) || ((x + 2 * y) % 41 < 3);
-        if dot {
-            image::Rgb([20, 20, 30])
-        } else {
-            image::Rgb([
-                (x * 255 / 320) as u8,
-                (y * 255 / 200) as u8,
-                ((x * y) % 256) as u8,
-            ])
-        }
-    });
+    let photo = users_photo();
     photo.save(dir.path().join("my-room.png")).unwrap();
     let job = dir.path().join("job.toml");
     std::fs::write(
         &job,
-        r#"
+        format!(
+            r#"
 name = "my-room"
 kind = "rlvc"
 seed = 3
 
 [task.visual-gridworld]
 layout = """
-######
-#S..G#
-#.#..#
-######
-"""
+{LAYOUT}"""
 photo = "my-room.png"
 view = 64
 
@@ -59,7 +42,8 @@ contrast_threshold = 0.02
 [evaluation]
 episodes = 20
 max_steps = 50
-"#,
+"#
+        ),
     )
     .unwrap();
     let out = dir.path().join("run");
@@ -93,10 +77,7 @@ max_steps = 50
 
     // `vcp act` on the start cell's view: the start (row 1, column 1) must move right (action 1).
     let view = image::imageops::crop_imm(&photo, 0, 0, 64, 64).to_image();
-    // The start cell's view is the crop at its column/row of the layout's 6×4 grid.
-    let (sx, sy) = ((320 - 64) as f64 / 5.0, (200 - 64) as f64 / 3.0);
-    let start =
-        image::imageops::crop_imm(&photo, sx.round() as u32, sy.round() as u32, 64, 64).to_image();
+    let start = start_view(&photo);
     start.save(dir.path().join("start.png")).unwrap();
     view.save(dir.path().join("corner.png")).unwrap();
     vcp()

@@ -1,45 +1,28 @@
 //! `vcp run` of a V-API job on a user's own photograph and layout, then `vcp act` and
 //! `vcp eval` on the model it wrote, and a damaged forest file refused by name.
 
-use assert_cmd::Command;
-use predicates::prelude::*;
+mod common;
 
-fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
-}
+use common::{LAYOUT, start_view, users_photo, vcp};
+use predicates::prelude::*;
 
 #[test]
 fn vapi_on_a_users_photo_and_layout_then_act_and_eval() {
     let dir = tempfile::tempdir().unwrap();
-    // A photograph of one's own: smooth colour gradients with a grid of dark dots.
-    let photo = image::RgbImage::from_fn(320, 200, |x, y| {
-        let dot = (x % 23 < 4 && y % 19 < 4) || ((x + 2 * y) % 41 < 3);
-        if dot {
-            image::Rgb([20, 20, 30])
-        } else {
-            image::Rgb([
-                (x * 255 / 320) as u8,
-                (y * 255 / 200) as u8,
-                ((x * y) % 256) as u8,
-            ])
-        }
-    });
+    let photo = users_photo();
     photo.save(dir.path().join("my-room.png")).unwrap();
     let job = dir.path().join("job.toml");
     std::fs::write(
         &job,
-        r#"
+        format!(
+            r#"
 name = "my-room"
 kind = "vapi"
 seed = 3
 
 [task.visual-gridworld]
 layout = """
-######
-#S..G#
-#.#..#
-######
-"""
+{LAYOUT}"""
 photo = "my-room.png"
 view = 64
 
@@ -62,7 +45,8 @@ contrast_threshold = 0.02
 [evaluation]
 episodes = 20
 max_steps = 50
-"#,
+"#
+        ),
     )
     .unwrap();
     let out = dir.path().join("run");
@@ -97,9 +81,7 @@ max_steps = 50
     );
 
     // The start cell (row 1, column 1 of the 6×4 grid) must move right (action 1).
-    let (sx, sy) = ((320 - 64) as f64 / 5.0, (200 - 64) as f64 / 3.0);
-    let start =
-        image::imageops::crop_imm(&photo, sx.round() as u32, sy.round() as u32, 64, 64).to_image();
+    let start = start_view(&photo);
     start.save(dir.path().join("start.png")).unwrap();
     vcp()
         .arg("act")
