@@ -6,7 +6,7 @@ use super::select::{CandidateScore, Moments, ScoreCandidates, better, p_value};
 use super::{ExplorationKind, Refresh, RlvcParams};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Observation, Space};
-use crate::exec::{ExecError, Executor, Task, TaskError, TaskId};
+use crate::exec::{ExecError, Executor, Shared, Task, TaskError, TaskId};
 use crate::rl::{
     Interaction, QTable, SolveOptions, UnvisitedPairs, bellman_residuals, estimate_mdp,
     value_iteration,
@@ -423,6 +423,8 @@ pub fn learn(
                     params.candidate_budget,
                     seed.child("candidates").child(stage).child(c).child(a),
                 );
+                let percepts = Shared::new(std::sync::Arc::new(percepts));
+                let sample_pairs = Shared::new(std::sync::Arc::new(sample_pairs));
                 for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
                     tasks.push(ScoreCandidates {
                         stage,

@@ -7,7 +7,7 @@
 //! finds the two groups' means different at level α.
 
 use super::percepts::{Feature, PerceptFeatures};
-use crate::exec::{Task, TaskError, TaskId};
+use crate::exec::{Shared, Task, TaskError, TaskId};
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
@@ -114,10 +114,11 @@ pub struct ScoreCandidates {
     pub class: usize,
     /// The action whose residuals are split.
     pub action: usize,
-    /// The distinct percepts of the samples.
-    pub percepts: Vec<PerceptFeatures>,
+    /// The distinct percepts of the samples: shared by every slice of the (class, action), so
+    /// a cluster ships them once as a blob rather than once per slice.
+    pub percepts: Shared<Vec<PerceptFeatures>>,
     /// Each sample: (index into `percepts`, Bellman residual).
-    pub samples: Vec<(u32, f64)>,
+    pub samples: Shared<Vec<(u32, f64)>>,
     /// The candidates of this slice.
     pub candidates: Vec<Feature>,
     /// Index of `candidates[0]` in the full list.
@@ -200,7 +201,7 @@ impl Task for ScoreCandidates {
                     }
                 }
                 _ => {
-                    for (slot, percept) in present_of.iter_mut().zip(&self.percepts) {
+                    for (slot, percept) in present_of.iter_mut().zip(self.percepts.iter()) {
                         *slot = percept.has(candidate, eps2);
                     }
                 }
