@@ -42,17 +42,11 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
         println!(
-            "{} episodes on {}: success {:.1}%, mean steps {} (optimum {}, ratio {})",
+            "{} episodes on {}: {}",
             report.episodes,
             task.name(),
-            report.success_rate * 100.0,
-            fmt(report.mean_steps),
-            fmt(report.mean_optimal_steps),
-            report
-                .steps_ratio
-                .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+            report.summary()
         );
     }
     Ok(())

@@ -121,13 +121,11 @@ pub fn run(
 }
 
 fn summary_text(job: &RlvcJob, report: &Report) -> String {
-    let e = report.evaluation;
-    let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
     format!(
         "job        {} (rlvc, seed {})\n\
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
-         evaluation {} episodes: success {:.1}%, mean steps {} (optimum {}, ratio {}){}",
+         evaluation {} episodes: {}{}",
         job.name,
         job.seed,
         report.task,
@@ -136,12 +134,8 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         report.features,
         report.interactions,
         report.learning_seconds,
-        e.episodes,
-        e.success_rate * 100.0,
-        fmt(e.mean_steps),
-        fmt(e.mean_optimal_steps),
-        e.steps_ratio
-            .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+        report.evaluation.episodes,
+        report.evaluation.summary(),
         report
             .cells_with_optimal_action
             .map_or(String::new(), |[good, all]| {

@@ -161,14 +161,12 @@ fn reading(model: &VapiModel, img: &RgbImage) -> anyhow::Result<Reading> {
 }
 
 fn summary_text(job: &VapiJob, report: &Report) -> String {
-    let e = report.evaluation;
-    let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
     let mut text = format!(
         "job        {} (vapi, seed {})\n\
          task       {}\n\
          learning   {} iterations (best: {}), {} interactions + {} selection steps, {} percepts, \
          {} nodes, {:.2} s\n\
-         evaluation {} episodes: success {:.1}%, mean steps {} (optimum {}, ratio {})",
+         evaluation {} episodes: {}",
         job.name,
         job.seed,
         report.task,
@@ -179,12 +177,8 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
         report.percepts,
         report.nodes,
         report.learning_seconds,
-        e.episodes,
-        e.success_rate * 100.0,
-        fmt(e.mean_steps),
-        fmt(e.mean_optimal_steps),
-        e.steps_ratio
-            .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+        report.evaluation.episodes,
+        report.evaluation.summary(),
     );
     if let Some(score) = report.score {
         let _ = write!(

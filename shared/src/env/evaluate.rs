@@ -217,6 +217,19 @@ pub struct EvaluationReport {
 }
 
 impl EvaluationReport {
+    /// One line for people: `success 97.0%, mean steps 21.47 (optimum 15.37, ratio 1.397)`.
+    pub fn summary(&self) -> String {
+        let fmt = |v: Option<f64>| v.map_or("n/a".to_owned(), |v| format!("{v:.2}"));
+        format!(
+            "success {:.1}%, mean steps {} (optimum {}, ratio {})",
+            self.success_rate * 100.0,
+            fmt(self.mean_steps),
+            fmt(self.mean_optimal_steps),
+            self.steps_ratio
+                .map_or("n/a".to_owned(), |r| format!("{r:.3}")),
+        )
+    }
+
     /// Summarises outcomes.
     pub fn from_outcomes(outcomes: &[EpisodeOutcome]) -> Self {
         let episodes = outcomes.len() as u64;
