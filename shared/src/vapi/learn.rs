@@ -129,32 +129,30 @@ impl ActionSamples {
     }
 }
 
-/// Q̂ of the current approximator for some (percept, action) pairs: `None` is Q ≡ 0.
+/// Q̂ of `model` for some (percept, action) pairs.
 fn predict(
-    model: Option<&VapiModel>,
+    model: &VapiModel,
     raw: &[RawFeatures],
     pairs: &[(PerceptId, usize)],
 ) -> Result<Vec<f64>, ExecError> {
-    let Some(model) = model else {
-        return Ok(vec![0.0; pairs.len()]);
-    };
     pairs
         .par_iter()
         .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(failure))
         .collect()
 }
 
-/// The greedy action of every percept under `model` (action 0 everywhere under Q ≡ 0).
-fn greedy_actions(
-    model: Option<&VapiModel>,
+/// Q(p, a) of `model` for every percept p and action a (row-major), and the greedy action of
+/// every percept.
+fn greedy_table(
+    model: &VapiModel,
     raw: &[RawFeatures],
     n_actions: usize,
-) -> Result<Vec<usize>, ExecError> {
+) -> Result<(Vec<usize>, Vec<f64>), ExecError> {
     let pairs: Vec<(PerceptId, usize)> = (0..raw.len() as PerceptId)
         .flat_map(|p| (0..n_actions).map(move |a| (p, a)))
         .collect();
     let q = predict(model, raw, &pairs)?;
-    Ok(q.chunks_exact(n_actions).map(greedy).collect())
+    Ok((q.chunks_exact(n_actions).map(greedy).collect(), q))
 }
 
 /// The raw features of every percept of `db`: image descriptors through extraction tasks
@@ -270,7 +268,9 @@ pub fn learn(
     // evaluating it spreads value wherever the data reaches, where the arbitrary greedy policy
     // of Q_0 ≡ 0 (one action everywhere) would leave most percepts at 0 and let value creep
     // one step per iteration.
-    let mut q_k: Option<VapiModel> = None;
+    // Q_k of every (percept, action) of the batch, kept from the policy-change test: the warm
+    // start's first backup reads it instead of predicting again.
+    let mut q_table_k = vec![0.0; raw.len() * n_actions];
     let mut policy_k: Option<Vec<usize>> = None;
     let mut best: Option<(VapiModel, usize, f64)> = None;
     let mut iterations = Vec::new();
@@ -278,7 +278,7 @@ pub fn learn(
     for k in 0..params.iterations {
         // ALGORITHM: modified policy evaluation of π_k (6.3): H fitted backups toward
         // r + γ·Q̂(s', π_k(s')) (for π_0, the mean over actions).
-        let mut q_hat = if params.warm_start { q_k.clone() } else { None };
+        let mut q_hat: Option<VapiModel> = None;
         let pairs: Vec<(PerceptId, usize)> = match &policy_k {
             Some(policy) => next_percepts
                 .iter()
@@ -291,7 +291,15 @@ pub fn learn(
         };
         let per_percept = if policy_k.is_some() { 1 } else { n_actions };
         for backup in 0..params.backups {
-            let predicted = predict(q_hat.as_ref(), &raw, &pairs)?;
+            let predicted = match &q_hat {
+                Some(model) => predict(model, &raw, &pairs)?,
+                // The first backup starts from Q_k (warm) or from 0.
+                None if params.warm_start => pairs
+                    .iter()
+                    .map(|&(p, a)| q_table_k[p as usize * n_actions + a])
+                    .collect(),
+                None => vec![0.0; pairs.len()],
+            };
             let mut next_value = vec![0.0; raw.len()];
             for (pair, values) in pairs
                 .chunks_exact(per_percept)
@@ -373,7 +381,7 @@ pub fn learn(
         let q_next = q_hat.ok_or_else(|| failure("no backup ran"))?;
 
         // ALGORITHM: the policy-change test (6.2) on every distinct percept of the batch.
-        let policy_next = greedy_actions(Some(&q_next), &raw, n_actions)?;
+        let (policy_next, q_table_next) = greedy_table(&q_next, &raw, n_actions)?;
         let changed = policy_k.as_ref().map_or(raw.len(), |policy| {
             policy
                 .iter()
@@ -408,7 +416,7 @@ pub fn learn(
         let (selection, selection_score) = selection.unzip();
         // Ties go to the later policy: it has seen more improvement steps.
         if best.as_ref().is_none_or(|(_, _, b)| key >= *b) {
-            best = Some((q_next.clone(), k, key));
+            best = Some((q_next, k, key));
         }
         let report = IterationReport {
             iteration: k,
@@ -428,7 +436,7 @@ pub fn learn(
         );
         on_iteration(&report);
         iterations.push(report);
-        q_k = Some(q_next);
+        q_table_k = q_table_next;
         policy_k = Some(policy_next);
         if changed == 0 {
             break;
