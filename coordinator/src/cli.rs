@@ -122,6 +122,10 @@ pub struct EvalArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Also write every episode's outcome to this CSV file (episode, success, steps, optimal
+    /// steps, return): where the mean hides a few long episodes, this shows them.
+    #[arg(long, value_name = "FILE")]
+    pub outcomes: Option<PathBuf>,
 }
 
 /// `vcp features`.

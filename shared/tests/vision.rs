@@ -544,6 +544,43 @@ mod vision {
     }
 
     #[test]
+    fn positions_appended_to_descriptors_are_the_keypoints_places_scaled_by_the_weight() {
+        let picture = vision::load(&asset("camera.png")).expect("asset");
+        let small = GrayF32::from_fn(128, 96, |x, y| picture.gray.at(4 * x, 4 * y));
+        let plain = FeatureConfig {
+            max_keypoints: 30,
+            ..FeatureConfig::default()
+        };
+        let placed = FeatureConfig {
+            position_weight: 2.0,
+            ..plain
+        };
+        let (a, b) = (
+            vision::extract(&small, &plain),
+            vision::extract(&small, &placed),
+        );
+        assert!(!a.is_empty());
+        assert_eq!(b.dim, a.dim + 2);
+        assert_eq!(placed.feature_dim(), b.dim);
+        assert_eq!(a.keypoints, b.keypoints);
+        for (i, k) in b.keypoints.iter().enumerate() {
+            let row = b.descriptor(i);
+            assert_eq!(&row[..a.dim], a.descriptor(i));
+            assert!((row[a.dim] - 2.0 * k.x / 128.0).abs() < 1e-6);
+            assert!((row[a.dim + 1] - 2.0 * k.y / 96.0).abs() < 1e-6);
+        }
+        assert_ne!(plain.digest(), placed.digest());
+        let negative = FeatureConfig {
+            position_weight: -1.0,
+            ..plain
+        };
+        assert_eq!(
+            negative.validate().unwrap_err().0,
+            "features.position_weight"
+        );
+    }
+
+    #[test]
     fn every_detector_and_descriptor_works_on_a_photograph() {
         let picture = vision::load(&asset("camera.png")).expect("asset");
         let small = GrayF32::from_fn(128, 128, |x, y| picture.gray.at(4 * x, 4 * y));

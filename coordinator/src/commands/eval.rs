@@ -39,6 +39,21 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let executor = InProcessExecutor::new("eval", args.threads)?;
     let outcomes = evaluate_policy(&executor, &task, &policy, &params, seed)?;
     let report = EvaluationReport::from_outcomes(&outcomes);
+    if let Some(path) = &args.outcomes {
+        let mut csv = String::from("episode,success,steps,optimal_steps,return\n");
+        for o in &outcomes {
+            csv.push_str(&format!(
+                "{},{},{},{},{}\n",
+                o.episode,
+                o.success,
+                o.steps,
+                o.optimal_steps.map_or(String::new(), |s| s.to_string()),
+                o.total_reward
+            ));
+        }
+        std::fs::write(path, csv)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -18,8 +18,10 @@ pub struct Reading {
 }
 
 /// Writes `policy.png`, `value.png` and (when the readings have classes) `classes.png` for
-/// grid and navigation tasks; for grids, returns [cells whose greedy action is optimal,
-/// non-goal cells]. Other tasks get no maps.
+/// grid and navigation tasks, and returns [places whose greedy action is optimal, places]: the
+/// non-goal cells of a grid, or the points of the maps' 20×20 lattice outside a navigation
+/// goal (a figure far less noisy than evaluation episodes, where one trap can cost 50 steps).
+/// Other tasks get no maps.
 pub fn write_maps(
     dir: &RunDir,
     task: &TaskSpec,
@@ -80,10 +82,20 @@ pub fn write_maps(
             let n = 20usize;
             let mut readings = Vec::with_capacity(n * n);
             let mut arrows = Vec::new();
+            let [mut optimal, mut places] = [0, 0];
             for i in 0..n {
                 for j in 0..n {
                     let (x, y) = ((j as f64 + 0.5) / n as f64, (i as f64 + 0.5) / n as f64);
                     let reading = read(&env.view_at(x, y))?;
+                    if !p.goal.contains(x, y) {
+                        places += 1;
+                        if reading
+                            .action
+                            .is_some_and(|a| env.optimal_moves(x, y).contains(&a))
+                        {
+                            optimal += 1;
+                        }
+                    }
                     if let Some(a) = reading.action {
                         let angle = render::move_angle(vcp_shared::env::Move::ALL[a.min(3)]);
                         let length = w.min(h) / n as f64 * 0.6;
@@ -118,9 +130,20 @@ pub fn write_maps(
                 }
                 render::save_png(&class_map, &dir.path().join("classes.png"))?;
             }
-            Ok(None)
+            Ok(Some([optimal, places]))
         }
         _ => Ok(None),
+    }
+}
+
+/// The report line of [`write_maps`]'s count: cells of a grid, lattice points of a photograph.
+pub fn optimal_actions_line(task: &TaskSpec, [good, all]: [usize; 2]) -> String {
+    match task {
+        TaskSpec::Navigation(_) => format!(
+            "\npositions  {good} of {all} points of a 20×20 lattice outside the goal take an \
+             optimal move"
+        ),
+        _ => format!("\ncells      {good} of {all} non-goal cells take an optimal action"),
     }
 }
 

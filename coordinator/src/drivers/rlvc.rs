@@ -6,7 +6,7 @@
 //! per stage), `report.json`, `report.txt`, and for grid and navigation tasks `classes.png`
 //! (visual classes over the grid or photograph), `policy.png` and `value.png`.
 
-use super::maps::{Reading, write_maps};
+use super::maps::{Reading, optimal_actions_line, write_maps};
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::RgbImage;
@@ -33,8 +33,8 @@ struct Report<'a> {
     learning_seconds: f64,
     evaluation: &'a EvaluationReport,
     evaluation_seconds: f64,
-    /// For grid tasks: free cells whose greedy action starts a shortest path, of all non-goal
-    /// cells (optimal from every start cell when equal).
+    /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
+    /// (optimal from every start cell when equal), the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
 }
 
@@ -138,9 +138,9 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         report.evaluation.summary(),
         report
             .cells_with_optimal_action
-            .map_or(String::new(), |[good, all]| {
-                format!("\ncells      {good} of {all} non-goal cells take an optimal action")
-            }),
+            .map_or(String::new(), |count| optimal_actions_line(
+                &job.task, count
+            )),
     )
 }
 

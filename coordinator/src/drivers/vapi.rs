@@ -6,7 +6,7 @@
 //! iteration), `report.json`, `report.txt`, and for grid and navigation tasks `policy.png` and
 //! `value.png`.
 
-use super::maps::{Reading, write_maps};
+use super::maps::{Reading, optimal_actions_line, write_maps};
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
@@ -39,7 +39,8 @@ struct Report<'a> {
     evaluation_seconds: f64,
     /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
-    /// For grid tasks: non-goal cells whose greedy action starts a shortest path, of all.
+    /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid,
+    /// the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
     /// Peak resident memory of the process that ran the job (Linux), MiB.
     peak_memory_mib: Option<f64>,
@@ -186,11 +187,8 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
             "\nscore      J = {score:.4} over the 289 standard starts"
         );
     }
-    if let Some([good, all]) = report.cells_with_optimal_action {
-        let _ = write!(
-            text,
-            "\ncells      {good} of {all} non-goal cells take an optimal action"
-        );
+    if let Some(count) = report.cells_with_optimal_action {
+        text.push_str(&optimal_actions_line(&job.task, count));
     }
     if let Some(mib) = report.peak_memory_mib {
         let _ = write!(text, "\nmemory     peak resident {mib:.0} MiB");

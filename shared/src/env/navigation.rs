@@ -257,7 +257,8 @@ impl FineGrid {
         self.distances[i * self.n + j]
     }
 
-    fn best_move(&self, x: f64, y: f64) -> usize {
+    /// The distance left after each of the four moves from (x, y) (`u32::MAX`: unreachable).
+    fn distances_after_moves(&self, x: f64, y: f64) -> [u32; 4] {
         let (i, j) = self.cell(x, y);
         let n = self.n;
         let targets = [
@@ -266,12 +267,18 @@ impl FineGrid {
             ((i + self.hop).min(n - 1), j),
             (i, j.saturating_sub(self.hop)),
         ];
-        (0..4)
-            .min_by_key(|&a| {
-                let (r, c) = targets[a];
-                self.distances[r * n + c].unwrap_or(u32::MAX)
-            })
-            .unwrap_or(0)
+        targets.map(|(r, c)| self.distances[r * n + c].unwrap_or(u32::MAX))
+    }
+
+    fn best_move(&self, x: f64, y: f64) -> usize {
+        let after = self.distances_after_moves(x, y);
+        (0..4).min_by_key(|&a| after[a]).unwrap_or(0)
+    }
+
+    fn optimal_moves(&self, x: f64, y: f64) -> Vec<usize> {
+        let after = self.distances_after_moves(x, y);
+        let best = after.iter().min().copied().unwrap_or(u32::MAX);
+        (0..4).filter(|&a| after[a] == best).collect()
     }
 }
 
@@ -328,6 +335,15 @@ impl Navigation {
                     Action::Continuous(vec![heading, length.max(0.0)])
                 }
             }
+        }
+    }
+
+    /// Every move that starts a shortest path from (x, y) (ties: moving right or down both
+    /// shorten the way to a corner goal); empty for continuous actions.
+    pub fn optimal_moves(&self, x: f64, y: f64) -> Vec<usize> {
+        match self.actions {
+            NavigationActions::Moves => self.fine.optimal_moves(x, y),
+            _ => Vec::new(),
         }
     }
 

@@ -110,6 +110,7 @@ impl Default for RlvcParams {
 impl RlvcParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        self.features.validate()?;
         if self.interactions == 0 {
             return Err(("interactions", "at least 1".into()));
         }

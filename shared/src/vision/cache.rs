@@ -157,7 +157,7 @@ impl FeatureGenerator {
         let entry: Entry = postcard::from_bytes(&bytes).ok()?;
         let f = entry.features;
         let consistent = entry.version == ENTRY_VERSION
-            && f.dim == self.config.descriptor.dim()
+            && f.dim == self.config.feature_dim()
             && f.descriptors.len() == f.keypoints.len() * f.dim;
         consistent.then_some(f)
     }

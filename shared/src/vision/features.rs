@@ -86,6 +86,13 @@ pub struct FeatureConfig {
     pub dog: DogParams,
     /// Harris detector parameters.
     pub harris: HarrisParams,
+    /// Appends each keypoint's place in the image, `(x / width, y / height)` times this weight,
+    /// to its descriptor (0: descriptors alone). A descriptor says *what* a patch looks like;
+    /// with its place, it also says *where* in the view it is, which tells neighbouring
+    /// positions apart when the same patches are visible from all of them (navigation
+    /// windows). Trees ignore the scale of an attribute; for presence tests the weight trades
+    /// place against appearance in the ε distance.
+    pub position_weight: f32,
 }
 
 impl Default for FeatureConfig {
@@ -98,6 +105,7 @@ impl Default for FeatureConfig {
             scale_space: ScaleSpaceParams::default(),
             dog: DogParams::default(),
             harris: HarrisParams::default(),
+            position_weight: 0.0,
         }
     }
 }
@@ -107,6 +115,24 @@ impl FeatureConfig {
     pub fn epsilon(&self) -> f32 {
         self.epsilon
             .unwrap_or_else(|| self.descriptor.default_epsilon())
+    }
+
+    /// Checks the values a job file can get wrong; the error names the field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if let Some(eps) = self.epsilon
+            && !(eps.is_finite() && eps > 0.0)
+        {
+            return Err(("features.epsilon", "a positive distance".into()));
+        }
+        if !(self.position_weight.is_finite() && self.position_weight >= 0.0) {
+            return Err(("features.position_weight", "a weight ≥ 0".into()));
+        }
+        Ok(())
+    }
+
+    /// Floats per feature row: the descriptor's, plus 2 when positions are appended.
+    pub fn feature_dim(&self) -> usize {
+        self.descriptor.dim() + if self.position_weight > 0.0 { 2 } else { 0 }
     }
 
     /// A stable digest of what decides the features, part of every cache key: changing any
@@ -129,7 +155,7 @@ impl FeatureConfig {
 pub struct Features {
     /// The keypoints, strongest first.
     pub keypoints: Vec<Keypoint>,
-    /// Floats per descriptor.
+    /// Floats per row: the descriptor, then the keypoint's place if configured.
     pub dim: usize,
     /// `keypoints.len() × dim` floats, row-major.
     pub descriptors: Vec<f32>,
@@ -205,9 +231,25 @@ pub fn extract_with(
         DescriptorKind::Sift => sift::describe(space, &keypoints),
         DescriptorKind::Jet => jet::describe(space, &keypoints),
     };
+    let dim = config.descriptor.dim();
+    let descriptors = if config.position_weight > 0.0 {
+        let (w, h) = (image.width.max(1) as f32, image.height.max(1) as f32);
+        descriptors
+            .chunks_exact(dim)
+            .zip(&keypoints)
+            .flat_map(|(d, k)| {
+                d.iter().copied().chain([
+                    config.position_weight * k.x / w,
+                    config.position_weight * k.y / h,
+                ])
+            })
+            .collect()
+    } else {
+        descriptors
+    };
     Features {
         keypoints,
-        dim: config.descriptor.dim(),
+        dim: config.feature_dim(),
         descriptors,
     }
 }
