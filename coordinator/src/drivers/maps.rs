@@ -81,36 +81,41 @@ pub fn write_maps(
             let (w, h) = (f64::from(photo.width()), f64::from(photo.height()));
             let n = 20usize;
             let mut readings = Vec::with_capacity(n * n);
-            let mut arrows = Vec::new();
+            // Arrows in blue where the move is optimal, in red where it is not.
+            let (mut good_arrows, mut bad_arrows) = (Vec::new(), Vec::new());
             let [mut optimal, mut places] = [0, 0];
             for i in 0..n {
                 for j in 0..n {
                     let (x, y) = ((j as f64 + 0.5) / n as f64, (i as f64 + 0.5) / n as f64);
                     let reading = read(&env.view_at(x, y))?;
+                    let is_optimal = reading
+                        .action
+                        .is_some_and(|a| env.optimal_moves(x, y).contains(&a));
                     if !p.goal.contains(x, y) {
                         places += 1;
-                        if reading
-                            .action
-                            .is_some_and(|a| env.optimal_moves(x, y).contains(&a))
-                        {
-                            optimal += 1;
-                        }
+                        optimal += usize::from(is_optimal);
                     }
                     if let Some(a) = reading.action {
                         let angle = render::move_angle(vcp_shared::env::Move::ALL[a.min(3)]);
                         let length = w.min(h) / n as f64 * 0.6;
-                        arrows.push(render::Arrow {
+                        let arrow = render::Arrow {
                             x: x * w - angle.cos() * length / 2.0,
                             y: y * h - angle.sin() * length / 2.0,
                             angle,
                             length,
-                        });
+                        };
+                        if is_optimal || p.goal.contains(x, y) {
+                            good_arrows.push(arrow);
+                        } else {
+                            bad_arrows.push(arrow);
+                        }
                     }
                     readings.push(reading);
                 }
             }
+            let policy_map = render::draw_arrows(&photo, &good_arrows, Rgb([40, 90, 255]))?;
             render::save_png(
-                &render::draw_arrows(&photo, &arrows, Rgb([230, 20, 20]))?,
+                &render::draw_arrows(&policy_map, &bad_arrows, Rgb([230, 20, 20]))?,
                 &dir.path().join("policy.png"),
             )?;
             let values: Vec<f64> = readings.iter().map(|r| r.value).collect();

@@ -271,7 +271,6 @@ pub fn learn(
     // Q_k of every (percept, action) of the batch, kept from the policy-change test: the warm
     // start's first backup reads it instead of predicting again.
     let mut q_table_k = vec![0.0; raw.len() * n_actions];
-    let mut recent: std::collections::VecDeque<VapiModel> = Default::default();
     let mut policy_k: Option<Vec<usize>> = None;
     let mut best: Option<(VapiModel, usize, f64)> = None;
     let mut iterations = Vec::new();
@@ -379,16 +378,7 @@ pub fn learn(
             q_hat =
                 Some(VapiModel::new(params.features, dim, forests, featureless).map_err(failure)?);
         }
-        let q_evaluated = q_hat.ok_or_else(|| failure("no backup ran"))?;
-        // The policy π_{k+1} is greedy for the mean of the last `average_last` evaluations.
-        recent.push_back(q_evaluated);
-        if recent.len() > params.average_last {
-            recent.pop_front();
-        }
-        let q_next = match recent.len() {
-            1 => recent[0].clone(),
-            _ => VapiModel::average(&recent.iter().collect::<Vec<_>>()).map_err(failure)?,
-        };
+        let q_next = q_hat.ok_or_else(|| failure("no backup ran"))?;
 
         // ALGORITHM: the policy-change test (6.2) on every distinct percept of the batch.
         let (policy_next, q_table_next) = greedy_table(&q_next, &raw, n_actions)?;

@@ -53,10 +53,6 @@ pub struct VapiParams {
     pub n_min: usize,
     /// Optional depth bound of the trees.
     pub max_depth: Option<u32>,
-    /// Act greedily for the mean Q of the last this-many iterations (1: each iteration's own
-    /// Q). API's successive Q-functions err in different places; their mean errs less, so its
-    /// greedy policy has fewer of the local loops that cost an episode dozens of steps.
-    pub average_last: usize,
     /// Evaluation episodes that measure each iteration's policy to keep the best one (0: keep
     /// the last policy).
     pub selection_episodes: u64,
@@ -80,7 +76,6 @@ impl Default for VapiParams {
             k: None,
             n_min: 2,
             max_depth: None,
-            average_last: 1,
             selection_episodes: 50,
             selection_max_steps: 200,
             features: FeatureConfig::default(),
@@ -115,9 +110,6 @@ impl VapiParams {
         }
         if self.n_min < 2 {
             return Err(("n_min", "at least 2".into()));
-        }
-        if self.average_last == 0 {
-            return Err(("average_last", "at least 1".into()));
         }
         if self.selection_max_steps == 0 {
             return Err(("selection_max_steps", "at least 1".into()));

@@ -124,64 +124,6 @@ impl VapiModel {
         })
     }
 
-    /// The mean of several approximators' Q, as one model: per action, the union of their
-    /// trees (a forest predicts the mean of its trees, so with forests of equal size this is
-    /// exactly the mean of their predictions) and the mean of their featureless values.
-    pub fn average(models: &[&VapiModel]) -> Result<VapiModel, String> {
-        let first = models.first().ok_or("no model to average")?;
-        let n_actions = first.n_actions();
-        if let Some(other) = models.iter().find(|m| {
-            m.n_actions() != n_actions
-                || m.feature_dim != first.feature_dim
-                || m.features != first.features
-        }) {
-            return Err(format!(
-                "cannot average a model of {} actions over {}-float features with one of {} \
-                 over {}",
-                other.n_actions(),
-                other.feature_dim,
-                n_actions,
-                first.feature_dim
-            ));
-        }
-        let mut forests = Vec::with_capacity(n_actions);
-        for a in 0..n_actions {
-            let of_action: Vec<Option<&Forest>> =
-                models.iter().map(|m| m.forests[a].as_ref()).collect();
-            forests.push(match of_action.iter().flatten().next() {
-                None => None,
-                Some(_) if of_action.iter().any(Option::is_none) => {
-                    return Err(format!("action {a} has a forest in some models only"));
-                }
-                Some(some) => {
-                    let sizes: Vec<usize> = of_action
-                        .iter()
-                        .flatten()
-                        .map(|f| f.trees().len())
-                        .collect();
-                    if sizes.iter().any(|&n| n != sizes[0]) {
-                        return Err(format!(
-                            "the forests of action {a} differ in size: {sizes:?}"
-                        ));
-                    }
-                    let trees = of_action
-                        .iter()
-                        .flatten()
-                        .flat_map(|f| f.trees().iter().cloned())
-                        .collect();
-                    Some(
-                        Forest::new(ForestKind::Regression, some.n_features(), trees)
-                            .map_err(|e| e.to_string())?,
-                    )
-                }
-            });
-        }
-        let featureless = (0..n_actions)
-            .map(|a| models.iter().map(|m| m.featureless[a]).sum::<f64>() / models.len() as f64)
-            .collect();
-        VapiModel::new(first.features, first.feature_dim, forests, featureless)
-    }
-
     /// Number of actions.
     pub fn n_actions(&self) -> usize {
         self.forests.len()

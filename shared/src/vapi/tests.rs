@@ -68,44 +68,6 @@ fn a_percepts_q_is_the_mean_over_its_features_and_featureless_percepts_use_the_f
 }
 
 #[test]
-fn an_averaged_model_predicts_the_mean_of_its_models() {
-    let config = crate::vision::FeatureConfig::default();
-    let model = |q0: f64, q1: f64, fallback: f64| {
-        VapiModel::new(
-            config,
-            1,
-            vec![Some(constant_forest(q0, 1)), Some(constant_forest(q1, 1))],
-            vec![fallback, 0.0],
-        )
-        .unwrap()
-    };
-    let (a, b, c) = (
-        model(1.0, 0.0, 3.0),
-        model(0.0, 0.5, 0.0),
-        model(0.5, 0.5, 0.0),
-    );
-    let mean = VapiModel::average(&[&a, &b, &c]).unwrap();
-    let one = RawFeatures {
-        dim: 1,
-        rows: vec![0.0],
-    };
-    let q = mean.q_values(&one).unwrap();
-    assert!(
-        (q[0] - 0.5).abs() < 1e-12 && (q[1] - 1.0 / 3.0).abs() < 1e-12,
-        "{q:?}"
-    );
-    assert_eq!(
-        mean.q_values(&RawFeatures::default()).unwrap(),
-        vec![1.0, 0.0]
-    );
-    // Models of different shapes cannot be averaged.
-    let three_actions =
-        VapiModel::new(config, 1, vec![None, None, None], vec![0.0, 0.0, 0.0]).unwrap();
-    assert!(VapiModel::average(&[&a, &three_actions]).is_err());
-    assert!(VapiModel::average(&[]).is_err());
-}
-
-#[test]
 fn models_with_mismatched_forests_are_refused() {
     let config = crate::vision::FeatureConfig::default();
     let err = VapiModel::new(
