@@ -152,6 +152,17 @@ fn navigation_ends_in_the_goal_and_knows_its_optimum() {
     // x must go from 0.5 to 0.85: 7 moves of 0.05 to the right.
     assert_eq!(env.optimal_steps_to_go(), Some(7.0));
     assert_eq!(env.optimal_action(0.5, 0.9), Action::Discrete(1));
+    // Below the goal's top edge only "right" helps; beside its left edge only "down"; far from
+    // it both; the optimal action is always among the optimal moves.
+    assert_eq!(env.optimal_moves(0.5, 0.9), vec![1]);
+    assert_eq!(env.optimal_moves(0.9, 0.3), vec![2]);
+    assert_eq!(env.optimal_moves(0.2, 0.2), vec![1, 2]);
+    for (x, y) in [(0.5, 0.9), (0.9, 0.3), (0.2, 0.2), (0.03, 0.97)] {
+        let Action::Discrete(best) = env.optimal_action(x, y) else {
+            panic!()
+        };
+        assert!(env.optimal_moves(x, y).contains(&best), "({x}, {y})");
+    }
     for k in 1..=7 {
         let step = env.step(&Action::Discrete(1)).unwrap();
         assert_eq!(step.terminated, k == 7, "step {k}");
