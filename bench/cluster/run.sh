@@ -5,9 +5,12 @@
 #     submission to its end (artefacts stored);
 #   - fit: the driver's own timing of the forest fit (`fit_seconds` in report.json), the phase
 #     where every step is a task;
-#   - overhead: the fraction of the cluster's fit time not spent executing tasks, estimated as
-#     1 − fit(embedded) / fit(cluster): what encoding, gRPC, scheduling and durable result
-#     storage add (goal ≤ 5 %);
+#   - outside tasks (the direct measure, goal ≤ 5 %): the fraction of the job's wall time
+#     (submission to end, on the coordinator) during which none of its tasks was executing on a
+#     worker, from `vcp status --json` (`outside_tasks_fraction` = 1 − `task_busy_seconds` /
+#     wall; busy time is the union of the workers' reported execution intervals);
+#   - est. overhead (the older, indirect estimate): 1 − fit(embedded) / fit(cluster), the
+#     fraction of the cluster's fit time not matched by `vcp run`'s fit;
 #   - CPU: user + system CPU seconds of `vcp run`, or of the coordinator and workers together;
 #     "extra CPU" is the cluster's share beyond what `vcp run` needs for the same job (the least
 #     sensitive figure on a machine shared with other work).
@@ -74,7 +77,7 @@ embedded_fit=$(printf '%s\n' "${embedded_fits[@]}" | sort -g | head -n 1)
 embedded_cpu=$(printf '%s\n' "${embedded_cpus[@]}" | sort -g | head -n 1)
 
 cluster_run() { # workers, threads per worker, label
-  local workers=$1 per_worker=$2 label=$3 times=() fits=() cpus=()
+  local workers=$1 per_worker=$2 label=$3 times=() fits=() cpus=() busies=() outsides=()
   for i in $(seq "$repeat"); do
     local data="$work/data-$label-$i" address="$work/address-$label-$i"
     "$vcp" coordinator --listen 127.0.0.1:0 --data-dir "$data" --address-file "$address" \
@@ -98,8 +101,11 @@ cluster_run() { # workers, threads per worker, label
     job=$("$vcp" submit --coordinator "$url" "$work/job.toml")
     "$vcp" watch --coordinator "$url" "$job" > /dev/null 2>&1
     # The coordinator's own clock: submission stored to job finished (artefacts stored).
-    times+=("$("$vcp" status --json --coordinator "$url" "$job" \
-      | awk -F'[:,]' '/submitted_unix_ms/ {s=$2} /finished_unix_ms/ {f=$2} END {printf "%.3f", (f - s) / 1000}')")
+    "$vcp" status --json --coordinator "$url" "$job" > "$work/status-$label-$i.json"
+    times+=("$(awk -F'[:,]' '/submitted_unix_ms/ {s=$2} /finished_unix_ms/ {f=$2} END {printf "%.3f", (f - s) / 1000}' "$work/status-$label-$i.json")")
+    # The coordinator's direct measure: task execution time (union) and the rest of the wall.
+    busies+=("$(awk -F'[:,]' '/"task_busy_seconds"/ {gsub(/ /, "", $2); printf "%.3f", $2}' "$work/status-$label-$i.json")")
+    outsides+=("$(awk -F'[:,]' '/"outside_tasks_fraction"/ {gsub(/ /, "", $2); printf "%.4f", $2}' "$work/status-$label-$i.json")")
     "$vcp" result --coordinator "$url" "$job" -o "$work/result-$label-$i" > /dev/null
     fits+=("$(fit_seconds "$work/result-$label-$i")")
     local total
@@ -114,26 +120,42 @@ cluster_run() { # workers, threads per worker, label
   best=$(printf '%s\n' "${times[@]}" | sort -g | head -n 1)
   best_fit=$(printf '%s\n' "${fits[@]}" | sort -g | head -n 1)
   best_cpu=$(printf '%s\n' "${cpus[@]}" | sort -g | head -n 1)
+  best_busy=$(printf '%s\n' "${busies[@]}" | sort -g | tail -n 1)
+  best_outside=$(printf '%s\n' "${outsides[@]}" | sort -g | head -n 1)
+  all_outside=$(printf '%s\n' "${outsides[@]}" | awk '{printf "%s%.1f%%", (NR > 1 ? " " : ""), 100 * $1}')
 }
 
 cluster_run 1 "$threads" one
 one=$best
 one_fit=$best_fit
 one_cpu=$best_cpu
+one_busy=$best_busy
+one_outside=$best_outside
+one_all=$all_outside
 cluster_run 2 $(( threads > 1 ? threads / 2 : 1 )) two
 two=$best
 two_fit=$best_fit
 two_cpu=$best_cpu
+two_busy=$best_busy
+two_outside=$best_outside
+two_all=$all_outside
 
 trees=${TREES:-64}
 echo "vcp cluster bench: extra-trees, friedman1 ${ROWS:-4000} rows x 10, $trees trees (one task each), $threads threads in total, best of $repeat"
 echo "machine: $(nproc) cores, $(uname -sr)"
 overhead() { echo "100 * (1 - $embedded_fit / $1)" | bc -l; }
 extra() { echo "100 * (1 - $embedded_cpu / $1)" | bc -l; }
-printf '%-26s %7s %7s %9s %9s %10s\n' "run" "wall s" "fit s" "overhead" "CPU s" "extra CPU"
-printf '%-26s %7.3f %7.3f %9s %8.3fs %10s\n' "embedded (vcp run)" "$embedded" "$embedded_fit" "-" "$embedded_cpu" "-"
-printf '%-26s %7.3f %7.3f %8.1f%% %8.3fs %9.1f%%\n' "1 worker x $threads threads" "$one" "$one_fit" "$(overhead "$one_fit")" "$one_cpu" "$(extra "$one_cpu")"
-printf '%-26s %7.3f %7.3f %8.1f%% %8.3fs %9.1f%%\n' "2 workers x $(( threads > 1 ? threads / 2 : 1 )) threads" "$two" "$two_fit" "$(overhead "$two_fit")" "$two_cpu" "$(extra "$two_cpu")"
-echo "overhead  = 1 - fit(embedded) / fit(cluster): the cluster fit's time not spent executing tasks"
+percent() { echo "100 * $1" | bc -l; }
+per_worker=$(( threads > 1 ? threads / 2 : 1 ))
+printf '%-26s %7s %7s %7s %8s %9s %8s %10s\n' "run" "wall s" "fit s" "busy s" "outside" "est. ovh" "CPU s" "extra CPU"
+printf '%-26s %7.3f %7.3f %7s %8s %9s %7.3fs %10s\n' "embedded (vcp run)" "$embedded" "$embedded_fit" "-" "-" "-" "$embedded_cpu" "-"
+printf '%-26s %7.3f %7.3f %7.3f %7.1f%% %8.1f%% %7.3fs %9.1f%%\n' "1 worker x $threads threads" "$one" "$one_fit" "$one_busy" "$(percent "$one_outside")" "$(overhead "$one_fit")" "$one_cpu" "$(extra "$one_cpu")"
+printf '%-26s %7.3f %7.3f %7.3f %7.1f%% %8.1f%% %7.3fs %9.1f%%\n' "2 workers x $per_worker threads" "$two" "$two_fit" "$two_busy" "$(percent "$two_outside")" "$(overhead "$two_fit")" "$two_cpu" "$(extra "$two_cpu")"
+echo "outside   = coordinator time outside task execution: 1 - busy / wall, where busy is the time"
+echo "            (union) during which at least one of the job's tasks was executing on a worker,"
+echo "            as the workers report it, and wall is submission to end on the coordinator"
+echo "            (every run: 1 worker $one_all; 2 workers $two_all)"
+echo "est. ovh  = the older estimate 1 - fit(embedded) / fit(cluster): the cluster fit's time not"
+echo "            matched by vcp run's fit"
 echo "extra CPU = 1 - CPU(vcp run) / CPU(coordinator + workers): the cluster machinery's share of all CPU used"
 echo "model.bin identical in every run"

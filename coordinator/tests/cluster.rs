@@ -288,6 +288,27 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
             file,
         );
     }
+    // The scores are computed by tasks too, identically whoever runs them.
+    let scores = |dir: &Path| {
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap();
+        (
+            report["training_score"].clone(),
+            report["test_score"].clone(),
+        )
+    };
+    assert_eq!(
+        scores(&dir.path().join("local-forest")),
+        scores(&dir.path().join("cluster-forest"))
+    );
+    // A finished job says how long its tasks kept workers busy, and the rest of its wall time.
+    let finished = status(&coordinator.url, &forest_id, &[]);
+    let busy = finished["task_busy_seconds"].as_f64().unwrap();
+    let wall = finished["wall_seconds"].as_f64().unwrap();
+    let outside = finished["outside_tasks_fraction"].as_f64().unwrap();
+    assert!(busy > 0.0, "{finished}");
+    assert!(wall >= 0.0 && (0.0..=1.0).contains(&outside), "{finished}");
     for file in [
         "model.json",
         "q_table.csv",
@@ -914,6 +935,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                     job_id: task.job_id.clone(),
                     task_id: task.task_id.clone(),
                     task_hash: task.task_hash.clone(),
+                    execution_us: 0,
                     outcome: Some(Outcome::Failure(TaskFailure {
                         message: "handed back by the test".into(),
                         permanent: false,

@@ -86,13 +86,15 @@ impl TaskRegistry {
     }
 }
 
-/// Runs one assignment and packages its outcome; a wrong protocol version is a failure.
+/// Runs one assignment and packages its outcome (with how long it took: `execution_us`); a
+/// wrong protocol version is a failure.
 /// `blobs` are the blobs the assignment names (`TaskAssignment::blobs`), already verified.
 pub fn run_assignment(
     registry: &TaskRegistry,
     assignment: &TaskAssignment,
     blobs: Vec<Arc<Blob>>,
 ) -> TaskResult {
+    let started = std::time::Instant::now();
     let outcome = if assignment.protocol_version != PROTOCOL_VERSION {
         Outcome::Failure(TaskFailure {
             message: format!(
@@ -123,5 +125,6 @@ pub fn run_assignment(
         task_id: assignment.task_id.clone(),
         outcome: Some(outcome),
         task_hash: assignment.task_hash.clone(),
+        execution_us: u64::try_from(started.elapsed().as_micros()).unwrap_or(u64::MAX),
     }
 }

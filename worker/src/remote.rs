@@ -419,6 +419,8 @@ async fn run_and_report(
         task_id: assignment.task_id.clone(),
         outcome: None,
         task_hash: assignment.task_hash.clone(),
+        // Nothing was executed unless run_assignment says otherwise.
+        execution_us: 0,
     };
     let failure = |message: String| TaskResult {
         outcome: Some(Outcome::Failure(TaskFailure {

@@ -7,6 +7,7 @@
 //! are deterministic, so the replay asks for the same tasks, and their results come from the
 //! result table instead of the workers.
 
+use super::busy::BusyTime;
 use super::executor::ClusterExecutor;
 use super::scheduler::Scheduler;
 use super::store::{JobRecord, JobState, Store, crash};
@@ -29,6 +30,8 @@ pub struct LiveJob {
     tasks_total: AtomicU64,
     tasks_done: AtomicU64,
     tasks_cached: AtomicU64,
+    /// When this process's tasks of the job were executing on workers.
+    busy: Mutex<BusyTime>,
     changed: watch::Sender<()>,
 }
 
@@ -41,6 +44,7 @@ impl LiveJob {
             tasks_total: AtomicU64::new(0),
             tasks_done: AtomicU64::new(0),
             tasks_cached: AtomicU64::new(0),
+            busy: Mutex::new(BusyTime::new(std::time::Instant::now())),
             changed: watch::channel(()).0,
         })
     }
@@ -72,6 +76,36 @@ impl LiveJob {
             self.tasks_cached.fetch_add(n, Ordering::SeqCst);
         }
         self.changed.send_replace(());
+    }
+
+    /// A result of one of the job's tasks arrived at `arrived`, after the worker executed the
+    /// task for `execution`. Ignored once the job has ended (its busy time is recorded).
+    pub fn add_execution(&self, arrived: std::time::Instant, execution: std::time::Duration) {
+        if self.record().state.is_final() {
+            return;
+        }
+        self.busy
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .add_execution(arrived, execution);
+    }
+
+    /// Seconds during which at least one of the job's tasks executed on a worker: the value
+    /// recorded at the end for a finished job, so far for a running one.
+    fn task_busy_seconds(&self, record: &JobRecord) -> f64 {
+        if record.state.is_final() {
+            record.task_busy_seconds
+        } else {
+            self.live_busy_seconds()
+        }
+    }
+
+    fn live_busy_seconds(&self) -> f64 {
+        self.busy
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .total()
+            .as_secs_f64()
     }
 
     /// Subscribes to changes (each change: call [`Jobs::status`] again).
@@ -170,6 +204,7 @@ impl Jobs {
             message: String::new(),
             submitted_unix_ms: unix_ms(),
             finished_unix_ms: 0,
+            task_busy_seconds: 0.0,
         };
         self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         tracing::info!(job = %id, name = %record.name, kind = %record.kind, "job submitted");
@@ -265,6 +300,7 @@ impl Jobs {
             record.message = message;
             if state.is_final() {
                 record.finished_unix_ms = unix_ms();
+                record.task_busy_seconds = live.live_busy_seconds();
             }
             self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         }
@@ -329,6 +365,7 @@ impl Jobs {
             JobState::Cancelled => v1::JobState::Cancelled,
         };
         JobStatus {
+            task_busy_seconds: live.task_busy_seconds(&record),
             protocol_version: PROTOCOL_VERSION,
             job_id: record.id,
             name: record.name,

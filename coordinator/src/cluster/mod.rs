@@ -5,8 +5,10 @@
 //! - [`tracker`]: the blobs the coordinator serves and which worker holds which piece;
 //! - [`executor`]: `ClusterExecutor`, the `Executor` the drivers run with on a coordinator;
 //! - [`jobs`]: submission, the driver threads, progress, cancellation, resumption;
+//! - [`busy`]: how long a job had a task executing on a worker;
 //! - [`service`]: the gRPC handlers; [`server`]: start-up, token check, TLS, health.
 
+pub mod busy;
 pub mod executor;
 pub mod jobs;
 pub mod scheduler;

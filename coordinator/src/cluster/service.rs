@@ -203,6 +203,7 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<ReportResultRequest>,
     ) -> Result<Response<ReportResultReply>, Status> {
+        let arrived = std::time::Instant::now();
         let request = request.into_inner();
         check_version(request.protocol_version)?;
         let result = request
@@ -214,6 +215,10 @@ impl WorkerService for WorkerApi {
         let outcome = result
             .outcome
             .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
+        // The job's tasks were executing until now (whether this result is wanted or not).
+        if let Ok(live) = self.jobs.get(&job_id) {
+            live.add_execution(arrived, Duration::from_micros(result.execution_us));
+        }
         let accepted = match outcome {
             Outcome::Output(output) => {
                 if !self.scheduler.is_wanted(&job_id, &hash) {

@@ -87,6 +87,11 @@ pub struct JobRecord {
     pub submitted_unix_ms: u64,
     /// Unix milliseconds; 0 while unfinished.
     pub finished_unix_ms: u64,
+    /// Seconds during which at least one of its tasks executed on a worker (set when it
+    /// ends; counted by the coordinator process that ran it to the end). Absent in records
+    /// written before it existed: 0.
+    #[serde(default)]
+    pub task_busy_seconds: f64,
 }
 
 /// One stored output file of a job.
@@ -341,6 +346,7 @@ mod tests {
                     message: String::new(),
                     submitted_unix_ms: 1,
                     finished_unix_ms: 0,
+                    task_busy_seconds: 0.0,
                 })
                 .unwrap();
             store.put_results(&[(hash, b"output".as_slice())]).unwrap();

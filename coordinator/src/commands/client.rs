@@ -146,7 +146,19 @@ async fn follow(connection: &mut Connection, job_id: &str) -> anyhow::Result<()>
     }
 }
 
+/// A finished job's wall time (submission to end, on the coordinator's clock) and the fraction
+/// of it during which none of its tasks executed on a worker.
+fn outside_tasks(status: &JobStatus) -> (Option<f64>, Option<f64>) {
+    if status.finished_unix_ms == 0 || status.finished_unix_ms < status.submitted_unix_ms {
+        return (None, None);
+    }
+    let wall = (status.finished_unix_ms - status.submitted_unix_ms) as f64 / 1000.0;
+    let fraction = (wall > 0.0).then(|| (1.0 - status.task_busy_seconds / wall).clamp(0.0, 1.0));
+    (Some(wall), fraction)
+}
+
 fn status_json(status: &JobStatus) -> serde_json::Value {
+    let (wall_seconds, outside_tasks_fraction) = outside_tasks(status);
     serde_json::json!({
         "job_id": status.job_id,
         "name": status.name,
@@ -158,6 +170,9 @@ fn status_json(status: &JobStatus) -> serde_json::Value {
         "tasks_cached": status.tasks_cached,
         "submitted_unix_ms": status.submitted_unix_ms,
         "finished_unix_ms": status.finished_unix_ms,
+        "wall_seconds": wall_seconds,
+        "task_busy_seconds": status.task_busy_seconds,
+        "outside_tasks_fraction": outside_tasks_fraction,
         "artifacts": status.artifacts.iter().map(|a| serde_json::json!({
             "name": a.name, "size": a.size, "blake3": a.blake3,
         })).collect::<Vec<_>>(),
