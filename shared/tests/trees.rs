@@ -3,11 +3,12 @@
 use std::sync::Arc;
 
 use rand::RngExt;
-use vcp_shared::exec::{EncodedTask, LocalExecutor, Task, decode_task};
+use vcp_shared::exec::{EncodedTask, LocalExecutor, Shared, Task, TaskError, decode_task};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
-    ExtraTreesParams, FeatureMatrix, Forest, FormatError, LearningSet, Node, Tree, TreeTask,
-    build_subtree, build_tree, build_tree_top, fit_forest, fit_forest_by_subtrees,
+    ExtraTreesParams, FeatureMatrix, Forest, FormatError, LearningSet, Node, ScoreTask, Tree,
+    TreeTask, build_subtree, build_tree, build_tree_top, fit_forest, fit_forest_by_subtrees,
+    score_forest, score_forest_by,
 };
 
 /// `n` rows of `d` uniform attributes with a nonlinear noisy target.
@@ -172,6 +173,44 @@ fn trees_with_k_1_have_a_structure_independent_of_the_outputs() {
     let b = build_tree(&other, &p, Seed::job(3), 0).unwrap();
     assert_eq!(structure(&a), structure(&b));
     assert_ne!(a, b, "the leaves do depend on the outputs");
+}
+
+#[test]
+fn trees_scoring_as_tasks_gives_the_same_score_on_1_and_several_threads() {
+    for (data, p) in [
+        (regression_set(1000, 5, 3), params(10, None, 2)),
+        (classification_set(900, 4, 4), params(10, None, 2)),
+    ] {
+        let data = Arc::new(data);
+        let forest = Shared::new(Arc::new(fit(2, &data, &p, 5)));
+        let set = Shared::new(Arc::clone(&data));
+        let serial = forest.score(&data).unwrap();
+        // Row ranges of 37 rows (28 tasks, the last one shorter), and the default split.
+        let by_37 = |threads: usize| {
+            let executor = LocalExecutor::new(threads).unwrap();
+            score_forest_by(&executor, &forest, &set, 37).unwrap()
+        };
+        let one = by_37(1);
+        assert_eq!(one.to_bits(), by_37(2).to_bits(), "2 threads differ from 1");
+        assert_eq!(one.to_bits(), by_37(4).to_bits(), "4 threads differ from 1");
+        assert!(
+            (one - serial).abs() < 1e-12,
+            "{one} against serial {serial}"
+        );
+        let executor = LocalExecutor::new(3).unwrap();
+        let default = score_forest(&executor, &forest, &set).unwrap();
+        assert!(
+            (default - serial).abs() < 1e-12,
+            "{default} against {serial}"
+        );
+        // One task over every row is the serial order exactly.
+        assert_eq!(
+            score_forest_by(&executor, &forest, &set, 1000)
+                .unwrap()
+                .to_bits(),
+            serial.to_bits()
+        );
+    }
 }
 
 #[test]
@@ -363,6 +402,20 @@ fn trees_tasks_survive_the_wire_and_received_trees_are_validated() {
     let decoded: TreeTask = decode_task(&encoded).unwrap();
     let tree = task.run().unwrap();
     assert_eq!(decoded.run().unwrap(), tree);
+    // A scoring task sends the forest and the set as blobs; a range past the set is refused.
+    let forest = fit(1, task.learning_set.arc(), &params(20, None, 2), 3);
+    let mut score = ScoreTask {
+        forest: Shared::new(Arc::new(forest)),
+        data: task.learning_set.clone(),
+        start: 100,
+        end: 900,
+    };
+    let encoded = EncodedTask::encode(&score).unwrap();
+    assert_eq!(encoded.blobs.len(), 2);
+    let decoded: ScoreTask = decode_task(&encoded).unwrap();
+    assert_eq!(decoded.run().unwrap(), score.run().unwrap());
+    score.end = 2001;
+    assert!(matches!(score.run(), Err(TaskError::InvalidInput(_))));
     let bytes = postcard::to_stdvec(&tree).unwrap();
     assert_eq!(postcard::from_bytes::<Tree>(&bytes).unwrap(), tree);
     // A tree whose root points past its end must not deserialize.

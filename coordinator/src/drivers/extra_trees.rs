@@ -12,11 +12,11 @@ use rand::RngExt;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
-use vcp_shared::exec::Executor;
+use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
     FeatureMatrix, ForestKind, LearningSet, fit_forest, fit_forest_by_subtrees,
-    learning_set_from_csv,
+    learning_set_from_csv, score_forest,
 };
 
 #[derive(Serialize)]
@@ -142,18 +142,19 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         }
         (None, None) => anyhow::bail!("the job has no data (it was not validated)"),
     };
-    let learning_set = Arc::new(learning_set);
+    // Shared: the tree tasks and the scoring tasks send it as one blob, encoded once.
+    let learning_set = Shared::new(Arc::new(learning_set));
 
     // ALGORITHM: the forest, as tree tasks (or tree-top then subtree tasks).
     let started = Instant::now();
     let params = job.forest.params();
     let forest_seed = root.child("forest");
     let forest = if job.forest.split_depth == 0 {
-        fit_forest(executor, Arc::clone(&learning_set), &params, forest_seed)?
+        fit_forest(executor, learning_set.clone(), &params, forest_seed)?
     } else {
         fit_forest_by_subtrees(
             executor,
-            Arc::clone(&learning_set),
+            learning_set.clone(),
             &params,
             forest_seed,
             job.forest.split_depth,
@@ -163,8 +164,12 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
 
     // PLUMBING: outputs.
     let model = forest.to_bytes();
-    let training_score = forest.score(&learning_set)?;
-    let test_score = test_set.map(|t| forest.score(&t)).transpose()?;
+    // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
+    let forest = Shared::new(Arc::new(forest));
+    let training_score = score_forest(executor, &forest, &learning_set)?;
+    let test_score = test_set
+        .map(|t| score_forest(executor, &forest, &Shared::new(Arc::new(t))))
+        .transpose()?;
     let task = match forest.kind() {
         ForestKind::Regression => "regression (R²)",
         ForestKind::Classification { .. } => "classification (accuracy)",

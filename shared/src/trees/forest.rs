@@ -1,12 +1,14 @@
 //! A forest: `M` trees, predicting by the mean output (regression) or the mean class
 //! frequencies (classification); and fitting one through an [`Executor`].
 
-use std::sync::Arc;
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
 
 use super::TreesError;
 use super::data::{FeatureMatrix, LearningSet, Targets};
 use super::params::ExtraTreesParams;
-use super::task::{SubtreeTask, TreeTask, TreeTopTask};
+use super::task::{ScoreTask, SubtreeTask, TreeTask, TreeTopTask};
 use super::tree::Tree;
 use crate::exec::{Executor, Shared};
 use crate::seed::Seed;
@@ -228,11 +230,21 @@ impl Forest {
     fn for_each_row_leaf<'a>(
         &'a self,
         x: &FeatureMatrix,
+        visit: impl FnMut(usize, &'a Tree, &'a super::Node),
+    ) {
+        self.for_each_row_leaf_in(x, 0..x.n_rows(), visit);
+    }
+
+    /// [`Forest::for_each_row_leaf`] over the rows `range` of `x` only (within bounds).
+    fn for_each_row_leaf_in<'a>(
+        &'a self,
+        x: &FeatureMatrix,
+        range: Range<usize>,
         mut visit: impl FnMut(usize, &'a Tree, &'a super::Node),
     ) {
         for tree in &self.trees {
-            for first in (0..x.n_rows()).step_by(LOCKSTEP) {
-                let rows = LOCKSTEP.min(x.n_rows() - first);
+            for first in range.clone().step_by(LOCKSTEP) {
+                let rows = LOCKSTEP.min(range.end - first);
                 let mut at = [0usize; LOCKSTEP];
                 let mut walking = [false; LOCKSTEP];
                 walking[..rows].fill(true);
@@ -298,6 +310,70 @@ impl Forest {
         Ok(proba.chunks_exact(n_classes).map(argmax).collect())
     }
 
+    /// What the rows `range` of `data` contribute to [`Forest::score`]: the sum of squared
+    /// errors in row order (regression), or the number of rows predicted right
+    /// (classification). A row's prediction is the same as [`Forest::predict`]'s.
+    pub fn score_part(
+        &self,
+        data: &LearningSet,
+        range: Range<usize>,
+    ) -> Result<ScorePart, TreesError> {
+        let x = data.features();
+        self.check_matrix(x)?;
+        if range.start > range.end || range.end > x.n_rows() {
+            return Err(TreesError::InvalidData(format!(
+                "rows {}..{} of a set of {}",
+                range.start,
+                range.end,
+                x.n_rows()
+            )));
+        }
+        let first = range.start;
+        let m = self.trees.len() as f64;
+        match data.targets() {
+            Targets::Regression(y) => {
+                self.require_regression()?;
+                let mut sums = vec![0.0; range.len()];
+                self.for_each_row_leaf_in(x, range.clone(), |row, _, leaf| {
+                    if let super::Node::Value(v) = leaf {
+                        sums[row - first] += v;
+                    }
+                });
+                let squared_error = sums
+                    .iter()
+                    .zip(&y[range])
+                    .map(|(sum, y)| {
+                        let error = y - sum / m;
+                        error * error
+                    })
+                    .sum();
+                Ok(ScorePart {
+                    squared_error,
+                    correct: 0,
+                })
+            }
+            Targets::Classification { labels, .. } => {
+                let n_classes = self.require_classification()?;
+                let mut frequencies = vec![0.0; range.len() * n_classes];
+                self.for_each_row_leaf_in(x, range.clone(), |row, tree, leaf| {
+                    tree.add_frequencies(
+                        leaf,
+                        &mut frequencies[(row - first) * n_classes..][..n_classes],
+                    );
+                });
+                let correct = frequencies
+                    .chunks_exact(n_classes)
+                    .zip(&labels[range])
+                    .filter(|(f, label)| argmax(f) == **label)
+                    .count() as u64;
+                Ok(ScorePart {
+                    squared_error: 0.0,
+                    correct,
+                })
+            }
+        }
+    }
+
     /// R² (regression) or accuracy (classification) on a learning set.
     pub fn score(&self, data: &LearningSet) -> Result<f64, TreesError> {
         match data.targets() {
@@ -315,6 +391,90 @@ impl Forest {
                 Ok(correct as f64 / labels.len().max(1) as f64)
             }
         }
+    }
+}
+
+/// One row range's share of a forest's score ([`Forest::score_part`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScorePart {
+    /// Regression: the sum of squared errors over the range, in row order.
+    pub squared_error: f64,
+    /// Classification: how many rows of the range are predicted right.
+    pub correct: u64,
+}
+
+/// How many rows one [`ScoreTask`] scores: a function of the set's size and the forest's
+/// only (never of the executor), so the partial sums, and the score, are the same on any
+/// executor. About 2^17 row × tree walks per task, at most 16 tasks.
+pub fn score_rows_per_task(n_rows: usize, n_trees: usize) -> usize {
+    let tasks = (n_rows.saturating_mul(n_trees) >> 17).clamp(1, 16);
+    n_rows.div_ceil(tasks).max(1)
+}
+
+/// The forest's R² (regression) or accuracy (classification) on `data`, as in
+/// [`Forest::score`], computed by [`ScoreTask`]s over row ranges run by `executor`. The
+/// partial sums are added in row-range order, so the result is identical for any executor and
+/// parallelism; it may differ from [`Forest::score`]'s serial sum in the last bits.
+pub fn score_forest<E: Executor + ?Sized>(
+    executor: &E,
+    forest: &Shared<Forest>,
+    data: &Shared<LearningSet>,
+) -> Result<f64, TreesError> {
+    let step = score_rows_per_task(data.n_rows(), forest.trees().len());
+    score_forest_by(executor, forest, data, step)
+}
+
+/// [`score_forest`] with `rows_per_task` rows per task (the last one shorter). The score
+/// depends on `rows_per_task` in its last bits, so a caller must not derive it from the
+/// executor.
+pub fn score_forest_by<E: Executor + ?Sized>(
+    executor: &E,
+    forest: &Shared<Forest>,
+    data: &Shared<LearningSet>,
+    rows_per_task: usize,
+) -> Result<f64, TreesError> {
+    let n = data.n_rows();
+    let step = rows_per_task.max(1);
+    forest.check_matrix(data.features())?;
+    match (forest.kind(), data.targets()) {
+        (ForestKind::Regression, Targets::Regression(_))
+        | (ForestKind::Classification { .. }, Targets::Classification { .. }) => {}
+        _ => {
+            return Err(TreesError::WrongKind(
+                "the forest and the set are not of the same kind (regression, classification)",
+            ));
+        }
+    }
+    let batch = (0..n)
+        .step_by(step)
+        .map(|start| ScoreTask {
+            forest: forest.clone(),
+            data: data.clone(),
+            start: start as u64,
+            end: (start + step).min(n) as u64,
+        })
+        .collect();
+    let parts = executor.run(batch)?;
+    match data.targets() {
+        Targets::Regression(y) => {
+            let n = y.len().max(1) as f64;
+            let mean = y.iter().sum::<f64>() / n;
+            let ss_tot: f64 = y.iter().map(|y| (y - mean) * (y - mean)).sum();
+            let ss_res: f64 = parts.iter().map(|p| p.squared_error).sum();
+            Ok(r_squared_from_sums(ss_res, ss_tot))
+        }
+        Targets::Classification { labels, .. } => {
+            let correct: u64 = parts.iter().map(|p| p.correct).sum();
+            Ok(correct as f64 / labels.len().max(1) as f64)
+        }
+    }
+}
+
+fn r_squared_from_sums(ss_res: f64, ss_tot: f64) -> f64 {
+    if ss_tot == 0.0 {
+        if ss_res == 0.0 { 1.0 } else { 0.0 }
+    } else {
+        1.0 - ss_res / ss_tot
     }
 }
 
@@ -339,11 +499,7 @@ pub fn r_squared(targets: &[f64], predictions: &[f64]) -> f64 {
         .zip(predictions)
         .map(|(y, p)| (y - p) * (y - p))
         .sum();
-    if ss_tot == 0.0 {
-        if ss_res == 0.0 { 1.0 } else { 0.0 }
-    } else {
-        1.0 - ss_res / ss_tot
-    }
+    r_squared_from_sums(ss_res, ss_tot)
 }
 
 /// Fits a forest: one [`TreeTask`] per tree, run by `executor`, trees kept in tree-index order.
@@ -352,14 +508,14 @@ pub fn r_squared(targets: &[f64], predictions: &[f64]) -> f64 {
 /// executor or its parallelism.
 pub fn fit_forest<E: Executor + ?Sized>(
     executor: &E,
-    learning_set: Arc<LearningSet>,
+    learning_set: impl Into<Shared<LearningSet>>,
     params: &ExtraTreesParams,
     forest_seed: Seed,
 ) -> Result<Forest, TreesError> {
     params.validate()?;
+    let learning_set: Shared<LearningSet> = learning_set.into();
     let kind = ForestKind::of(learning_set.targets());
     let n_features = learning_set.n_features();
-    let learning_set = Shared::new(learning_set);
     let batch = (0..params.n_trees as u32)
         .map(|tree_index| TreeTask {
             learning_set: learning_set.clone(),
@@ -378,15 +534,15 @@ pub fn fit_forest<E: Executor + ?Sized>(
 /// workers.
 pub fn fit_forest_by_subtrees<E: Executor + ?Sized>(
     executor: &E,
-    learning_set: Arc<LearningSet>,
+    learning_set: impl Into<Shared<LearningSet>>,
     params: &ExtraTreesParams,
     forest_seed: Seed,
     split_depth: u32,
 ) -> Result<Forest, TreesError> {
     params.validate()?;
+    let learning_set: Shared<LearningSet> = learning_set.into();
     let kind = ForestKind::of(learning_set.targets());
     let n_features = learning_set.n_features();
-    let learning_set = Shared::new(learning_set);
     let tops = executor.run(
         (0..params.n_trees as u32)
             .map(|tree_index| TreeTopTask {

@@ -13,7 +13,8 @@
 //! - [`Tree`] and [`Forest`] hold the result and predict; [`format`] reads and writes the model
 //!   file; [`csv`] reads learning sets from CSV files.
 //! - [`TreeTask`], [`TreeTopTask`] and [`SubtreeTask`] are the [`crate::exec::Task`]s that
-//!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor.
+//!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoreTask`] (one row
+//!   range) is what [`score_forest`] hands out.
 //!
 //! # Determinism
 //! The draws at a node come only from [`node_seed`]`(forest seed, tree index, node path)`, and
@@ -55,10 +56,13 @@ mod tree;
 pub use builder::{build_subtree, build_tree, build_tree_top, node_seed};
 pub use csv::{CsvError, CsvLearningSet, features_from_csv, learning_set_from_csv};
 pub use data::{FeatureMatrix, LearningSet, Targets};
-pub use forest::{Forest, ForestKind, fit_forest, fit_forest_by_subtrees, r_squared};
+pub use forest::{
+    Forest, ForestKind, ScorePart, fit_forest, fit_forest_by_subtrees, r_squared, score_forest,
+    score_forest_by, score_rows_per_task,
+};
 pub use format::FormatError;
 pub use params::ExtraTreesParams;
-pub use task::{SubtreeTask, TreeTask, TreeTopTask};
+pub use task::{ScoreTask, SubtreeTask, TreeTask, TreeTopTask};
 pub use tree::{Node, NodePath, PathStep, Side, Tree, TreeTop};
 
 use crate::exec::ExecError;

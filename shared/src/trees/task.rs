@@ -1,4 +1,5 @@
-//! The units of work of forest fitting, as [`Task`]s: one tree, one tree top, one subtree.
+//! The units of work of forest fitting, as [`Task`]s: one tree, one tree top, one subtree;
+//! and of scoring a forest: one row range.
 //!
 //! Each task carries the learning set it reads (a [`Shared`]: not copied inside one process, one
 //! content-addressed blob on the wire), the parameters, the forest seed and the identity of what
@@ -10,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::TreesError;
 use super::builder::{build_subtree, build_tree, build_tree_top};
 use super::data::LearningSet;
+use super::forest::{Forest, ScorePart};
 use super::params::ExtraTreesParams;
 use super::tree::{NodePath, Side, Tree, TreeTop};
 use crate::exec::{Shared, Task, TaskError, TaskId};
@@ -133,5 +135,41 @@ impl Task for SubtreeTask {
             self.tree_index,
             &self.path,
         )?)
+    }
+}
+
+/// Score a forest on one row range of a set ([`Forest::score_part`]): what
+/// [`super::score_forest`] hands out. The forest and the set are blobs, sent once per worker.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ScoreTask {
+    /// The forest scored.
+    pub forest: Shared<Forest>,
+    /// The set it is scored on (the learning set or a test set).
+    pub data: Shared<LearningSet>,
+    /// The first row of the range.
+    pub start: u64,
+    /// One past its last row.
+    pub end: u64,
+}
+
+impl Task for ScoreTask {
+    const KIND: &'static str = "extra-trees-score";
+    type Output = ScorePart;
+
+    fn id(&self) -> TaskId {
+        TaskId(format!(
+            "extra-trees/score/rows-{}-{}",
+            self.start, self.end
+        ))
+    }
+
+    fn run(&self) -> Result<ScorePart, TaskError> {
+        let row = |r: u64| {
+            usize::try_from(r)
+                .map_err(|_| TaskError::InvalidInput(format!("row {r} is out of range")))
+        };
+        Ok(self
+            .forest
+            .score_part(&self.data, row(self.start)?..row(self.end)?)?)
     }
 }
