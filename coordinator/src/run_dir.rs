@@ -1,11 +1,19 @@
 //! The output directory of a run: created fresh, never overwriting an earlier run's files.
 
 use anyhow::Context;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 /// A directory that holds one run's outputs.
+///
+/// A coordinator's driver runs with a *holding* run directory: the files given to
+/// [`RunDir::write`] stay in memory until the coordinator stores them as artefacts (so a model
+/// file is written once, durably, not to a scratch file first); files that renderers write
+/// into [`RunDir::path`] (images) are on disk as usual.
 pub struct RunDir {
     path: PathBuf,
+    held: Option<Mutex<BTreeMap<String, Vec<u8>>>>,
 }
 
 impl RunDir {
@@ -32,7 +40,25 @@ impl RunDir {
             .with_context(|| format!("cannot create output directory {}", path.display()))?;
         Ok(RunDir {
             path: path.to_owned(),
+            held: None,
         })
+    }
+
+    /// Like [`RunDir::create`], but [`RunDir::write`] keeps the files in memory, for
+    /// [`RunDir::take_held`].
+    pub fn create_holding(path: &Path) -> anyhow::Result<Self> {
+        let mut dir = Self::create(path)?;
+        dir.held = Some(Mutex::new(BTreeMap::new()));
+        Ok(dir)
+    }
+
+    /// The files written with [`RunDir::write`] to a holding directory, by name (none for a
+    /// plain one); they are not held any more.
+    pub fn take_held(&self) -> BTreeMap<String, Vec<u8>> {
+        match &self.held {
+            Some(held) => std::mem::take(&mut *held.lock().unwrap_or_else(|p| p.into_inner())),
+            None => BTreeMap::new(),
+        }
     }
 
     /// The directory.
@@ -40,8 +66,15 @@ impl RunDir {
         &self.path
     }
 
-    /// Writes one output file atomically (temporary file, then rename).
+    /// Writes one output file atomically (temporary file, then rename), or holds it in memory
+    /// (a holding directory).
     pub fn write(&self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
+        if let Some(held) = &self.held {
+            held.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .insert(name.to_owned(), bytes.to_vec());
+            return Ok(());
+        }
         let target = self.path.join(name);
         let partial = self.path.join(format!(".{name}.partial"));
         std::fs::write(&partial, bytes)

@@ -233,7 +233,8 @@ impl Jobs {
             )?;
             // A fresh scratch directory per attempt: the driver writes its files there.
             let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
-            let run_dir = RunDir::create(&scratch)?;
+            // Files the driver writes stay in memory until they are stored as artefacts.
+            let run_dir = RunDir::create_holding(&scratch)?;
             run_dir.write("job.toml", job_text.as_bytes())?;
             let executor = ClusterExecutor::new(
                 Arc::clone(live),
@@ -242,7 +243,7 @@ impl Jobs {
                 self.parallelism,
             );
             let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
-            self.store_artifacts(&live.id, &scratch);
+            self.store_artifacts(&live.id, &scratch, run_dir.take_held());
             // The files are in the store now; the scratch copy is not needed.
             if let Err(error) = std::fs::remove_dir_all(&scratch) {
                 tracing::warn!(%error, dir = %scratch.display(), "cannot remove scratch directory");
@@ -265,28 +266,35 @@ impl Jobs {
         }
     }
 
-    fn store_artifacts(&self, job_id: &str, dir: &Path) {
-        let mut files: Vec<PathBuf> = match std::fs::read_dir(dir) {
+    /// Stores a finished driver's files: those it wrote through the run directory (`held`,
+    /// in memory) and those renderers wrote into `dir` (images).
+    fn store_artifacts(&self, job_id: &str, dir: &Path, held: BTreeMap<String, Vec<u8>>) {
+        let files: Vec<PathBuf> = match std::fs::read_dir(dir) {
             Ok(entries) => entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| p.is_file())
                 .collect(),
             Err(error) => crash(super::store::StoreError::io(dir, error)),
         };
-        files.sort();
+        let mut all = held;
         for path in files {
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
                 continue;
             };
-            if name.starts_with('.') {
+            if name.starts_with('.') || all.contains_key(name) {
                 continue;
             }
             let bytes = std::fs::read(&path)
                 .unwrap_or_else(|error| crash(super::store::StoreError::io(&path, error)));
-            self.store
-                .put_artifact(job_id, name, &bytes)
-                .unwrap_or_else(|e| crash(e));
+            all.insert(name.to_owned(), bytes);
         }
+        let files: Vec<(&str, &[u8])> = all
+            .iter()
+            .map(|(name, bytes)| (name.as_str(), bytes.as_slice()))
+            .collect();
+        self.store
+            .put_artifacts(job_id, &files)
+            .unwrap_or_else(|e| crash(e));
     }
 
     fn set_state(&self, live: &LiveJob, state: JobState, message: String) {

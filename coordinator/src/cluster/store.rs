@@ -244,14 +244,37 @@ impl Store {
         self.blobs.join(&hex[..2]).join(hex)
     }
 
-    /// Stores one output file of a job: the bytes as a blob named by their hash, then the
-    /// index entry.
-    pub fn put_artifact(
+    /// Stores output files of a job: each as a durable blob named by its hash, then all
+    /// their index entries in one transaction.
+    pub fn put_artifacts(
         &self,
         job_id: &str,
-        name: &str,
-        bytes: &[u8],
-    ) -> Result<ArtifactRecord, StoreError> {
+        files: &[(&str, &[u8])],
+    ) -> Result<Vec<ArtifactRecord>, StoreError> {
+        let records = files
+            .iter()
+            .map(|(name, bytes)| self.put_blob(name, bytes))
+            .collect::<Result<Vec<_>, _>>()?;
+        let txn = self.db.begin_write().map_err(|e| self.error(e))?;
+        {
+            let mut table = txn.open_table(ARTIFACTS).map_err(|e| self.error(e))?;
+            for record in &records {
+                let value = serde_json::to_vec(record).map_err(|e| self.error(e))?;
+                table
+                    .insert(
+                        artifact_key(job_id, &record.name).as_str(),
+                        value.as_slice(),
+                    )
+                    .map_err(|e| self.error(e))?;
+            }
+        }
+        txn.commit().map_err(|e| self.error(e))?;
+        Ok(records)
+    }
+
+    /// Writes `bytes` as the blob named by their hash (fsynced, then renamed into place),
+    /// unless it exists; returns the record of `name` for them.
+    fn put_blob(&self, name: &str, bytes: &[u8]) -> Result<ArtifactRecord, StoreError> {
         let hex = blake3::hash(bytes).to_hex().to_string();
         let path = self.blob_path(&hex);
         if !path.exists() {
@@ -267,19 +290,11 @@ impl Store {
             write()
                 .map_err(|e| self.error(format!("cannot write blob {}: {e}", path.display())))?;
         }
-        let record = ArtifactRecord {
+        Ok(ArtifactRecord {
             name: name.to_owned(),
             size: bytes.len() as u64,
             blake3: hex,
-        };
-        let value = serde_json::to_vec(&record).map_err(|e| self.error(e))?;
-        let txn = self.db.begin_write().map_err(|e| self.error(e))?;
-        txn.open_table(ARTIFACTS)
-            .map_err(|e| self.error(e))?
-            .insert(artifact_key(job_id, name).as_str(), value.as_slice())
-            .map_err(|e| self.error(e))?;
-        txn.commit().map_err(|e| self.error(e))?;
-        Ok(record)
+        })
     }
 
     /// The output files of a job, by name.
@@ -350,8 +365,15 @@ mod tests {
                 })
                 .unwrap();
             store.put_results(&[(hash, b"output".as_slice())]).unwrap();
-            store.put_artifact("job-2", "model.bin", b"model").unwrap();
-            store.put_artifact("job-20", "model.bin", b"other").unwrap();
+            store
+                .put_artifacts(
+                    "job-2",
+                    &[("model.bin", b"model".as_slice()), ("report.json", b"{}")],
+                )
+                .unwrap();
+            store
+                .put_artifacts("job-20", &[("model.bin", b"other".as_slice())])
+                .unwrap();
         }
         let store = Store::open(dir.path()).unwrap();
         assert_eq!(store.next_job_id().unwrap(), "job-3");
@@ -359,7 +381,8 @@ mod tests {
         assert_eq!(store.result(&hash).unwrap().unwrap(), b"output");
         assert_eq!(store.result(&[0; 32]).unwrap(), None);
         let artifacts = store.artifacts("job-2").unwrap();
-        assert_eq!(artifacts.len(), 1, "job-20's artefacts are not job-2's");
+        assert_eq!(artifacts.len(), 2, "job-20's artefacts are not job-2's");
         assert_eq!(store.artifact_bytes(&artifacts[0]).unwrap(), b"model");
+        assert_eq!(store.artifact_bytes(&artifacts[1]).unwrap(), b"{}");
     }
 }
