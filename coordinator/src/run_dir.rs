@@ -1,19 +1,24 @@
 //! The output directory of a run: created fresh, never overwriting an earlier run's files.
 
 use anyhow::Context;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::Arc;
+
+/// Where a coordinator's run directory sends the files given to [`RunDir::write`].
+pub trait FileSink: Send + Sync {
+    /// Takes one output file (a later file of the same name replaces it).
+    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()>;
+}
 
 /// A directory that holds one run's outputs.
 ///
-/// A coordinator's driver runs with a *holding* run directory: the files given to
-/// [`RunDir::write`] stay in memory until the coordinator stores them as artefacts (so a model
-/// file is written once, durably, not to a scratch file first); files that renderers write
-/// into [`RunDir::path`] (images) are on disk as usual.
+/// A coordinator's driver runs with a run directory that has a [`FileSink`]: the files given
+/// to [`RunDir::write`] go straight to the artefact store (so a model file is written once,
+/// durably, not to a scratch file first, and while the driver goes on); files that renderers
+/// write into [`RunDir::path`] (images) are on disk as usual.
 pub struct RunDir {
     path: PathBuf,
-    held: Option<Mutex<BTreeMap<String, Vec<u8>>>>,
+    sink: Option<Arc<dyn FileSink>>,
 }
 
 impl RunDir {
@@ -40,25 +45,15 @@ impl RunDir {
             .with_context(|| format!("cannot create output directory {}", path.display()))?;
         Ok(RunDir {
             path: path.to_owned(),
-            held: None,
+            sink: None,
         })
     }
 
-    /// Like [`RunDir::create`], but [`RunDir::write`] keeps the files in memory, for
-    /// [`RunDir::take_held`].
-    pub fn create_holding(path: &Path) -> anyhow::Result<Self> {
+    /// Like [`RunDir::create`], but [`RunDir::write`] hands the files to `sink`.
+    pub fn create_with_sink(path: &Path, sink: Arc<dyn FileSink>) -> anyhow::Result<Self> {
         let mut dir = Self::create(path)?;
-        dir.held = Some(Mutex::new(BTreeMap::new()));
+        dir.sink = Some(sink);
         Ok(dir)
-    }
-
-    /// The files written with [`RunDir::write`] to a holding directory, by name (none for a
-    /// plain one); they are not held any more.
-    pub fn take_held(&self) -> BTreeMap<String, Vec<u8>> {
-        match &self.held {
-            Some(held) => std::mem::take(&mut *held.lock().unwrap_or_else(|p| p.into_inner())),
-            None => BTreeMap::new(),
-        }
     }
 
     /// The directory.
@@ -66,14 +61,11 @@ impl RunDir {
         &self.path
     }
 
-    /// Writes one output file atomically (temporary file, then rename), or holds it in memory
-    /// (a holding directory).
+    /// Writes one output file atomically (temporary file, then rename), or hands it to the
+    /// directory's sink.
     pub fn write(&self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
-        if let Some(held) = &self.held {
-            held.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .insert(name.to_owned(), bytes.to_vec());
-            return Ok(());
+        if let Some(sink) = &self.sink {
+            return sink.put(name, bytes.to_vec());
         }
         let target = self.path.join(name);
         let partial = self.path.join(format!(".{name}.partial"));
@@ -82,5 +74,14 @@ impl RunDir {
         std::fs::rename(&partial, &target)
             .with_context(|| format!("cannot write {}", target.display()))?;
         Ok(())
+    }
+
+    /// [`RunDir::write`] of bytes the caller no longer needs (a sink takes them without a
+    /// copy).
+    pub fn write_owned(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()> {
+        match &self.sink {
+            Some(sink) => sink.put(name, bytes),
+            None => self.write(name, &bytes),
+        }
     }
 }

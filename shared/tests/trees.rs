@@ -412,6 +412,16 @@ fn trees_tasks_survive_the_wire_and_received_trees_are_validated() {
     };
     let encoded = EncodedTask::encode(&score).unwrap();
     assert_eq!(encoded.blobs.len(), 2);
+    // A forest shared with its model bytes encodes to the very same blob.
+    let forest = (*score.forest).clone();
+    let model = forest.to_bytes();
+    let again = ScoreTask {
+        forest: forest.into_shared(&model),
+        ..score.clone()
+    };
+    let encoded_again = EncodedTask::encode(&again).unwrap();
+    assert_eq!(encoded_again.payload, encoded.payload);
+    assert_eq!(encoded_again.blobs[0].bytes(), encoded.blobs[0].bytes());
     let decoded: ScoreTask = decode_task(&encoded).unwrap();
     assert_eq!(decoded.run().unwrap(), score.run().unwrap());
     score.end = 2001;

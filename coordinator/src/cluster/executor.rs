@@ -63,7 +63,14 @@ impl Executor for ClusterExecutor {
         self.job.add_tasks(batch.len() as u64);
         // Identical tasks in one batch (e.g. two policies that agree) run once.
         let mut positions: HashMap<TaskHash, Vec<usize>> = HashMap::new();
-        let mut outputs: Vec<Option<Arc<Vec<u8>>>> = vec![None; batch.len()];
+        // Outputs are decoded as their results arrive, while workers still run the others.
+        let mut outputs: Vec<Option<T::Output>> = (0..batch.len()).map(|_| None).collect();
+        // The stored bytes of tasks found in the result table, for their copies in the batch.
+        let mut stored: HashMap<TaskHash, Vec<u8>> = HashMap::new();
+        let decode_failed = |error: ExecError| {
+            self.scheduler.cancel_job(self.job.id());
+            error
+        };
         let (waiter, results) = mpsc::channel();
         let mut remaining = 0;
         // The coordinator serves the batch's blobs until the batch ends (this is dropped).
@@ -86,7 +93,8 @@ impl Executor for ClusterExecutor {
             }
             match self.store.result(&hash).unwrap_or_else(|e| crash(e)) {
                 Some(bytes) => {
-                    outputs[i] = Some(Arc::new(bytes));
+                    outputs[i] = Some(decode_output::<T>(&bytes).map_err(decode_failed)?);
+                    stored.insert(hash, bytes);
                     self.job.add_done(1, true);
                 }
                 None => {
@@ -111,14 +119,15 @@ impl Executor for ClusterExecutor {
         }
         drop(waiter);
         // Copies of a task whose result was stored already.
-        for indices in positions.values().filter(|p| p.len() > 1) {
-            if let Some(bytes) = outputs[indices[0]].clone() {
+        for (hash, indices) in positions.iter().filter(|(_, p)| p.len() > 1) {
+            if let Some(bytes) = stored.get(hash) {
                 for &p in &indices[1..] {
-                    outputs[p] = Some(Arc::clone(&bytes));
+                    outputs[p] = Some(decode_output::<T>(bytes).map_err(decode_failed)?);
                 }
                 self.job.add_done(indices.len() as u64 - 1, true);
             }
         }
+        drop(stored);
 
         if remaining > 0 {
             // A cancellation that raced with the enqueue: its scheduler sweep may have run
@@ -139,7 +148,7 @@ impl Executor for ClusterExecutor {
                 match outcome {
                     TaskOutcome::Done(bytes) => {
                         for &p in indices {
-                            outputs[p] = Some(Arc::clone(&bytes));
+                            outputs[p] = Some(decode_output::<T>(&bytes).map_err(decode_failed)?);
                         }
                         self.job.add_done(indices.len() as u64, false);
                         remaining -= 1;
@@ -165,9 +174,8 @@ impl Executor for ClusterExecutor {
 
         outputs
             .into_iter()
-            .map(|bytes| match bytes {
-                Some(bytes) => decode_output::<T>(&bytes),
-                None => Err(ExecError::Unavailable("a task has no result".into())),
+            .map(|output| {
+                output.ok_or_else(|| ExecError::Unavailable("a task has no result".into()))
             })
             .collect()
     }

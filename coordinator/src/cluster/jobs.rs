@@ -10,10 +10,10 @@
 use super::busy::BusyTime;
 use super::executor::ClusterExecutor;
 use super::scheduler::Scheduler;
-use super::store::{JobRecord, JobState, Store, crash};
+use super::store::{ArtifactRecord, JobRecord, JobState, Store, StoreError, crash};
 use crate::drivers;
 use crate::job_spec::parse_job_spec;
-use crate::run_dir::RunDir;
+use crate::run_dir::{FileSink, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -111,6 +111,60 @@ impl LiveJob {
     /// Subscribes to changes (each change: call [`Jobs::status`] again).
     pub fn subscribe(&self) -> watch::Receiver<()> {
         self.changed.subscribe()
+    }
+}
+
+type BlobWrite = std::thread::JoinHandle<Result<ArtifactRecord, StoreError>>;
+
+/// A running driver's [`FileSink`]: each file becomes a durable artefact blob on a thread of
+/// its own while the driver goes on (a model file is stored while its scores are computed);
+/// [`ArtifactWriter::finish`] waits for them. Nothing is indexed until the job succeeds, so a
+/// failed or interrupted job leaves only unreferenced, content-addressed blobs.
+struct ArtifactWriter {
+    store: Arc<Store>,
+    pending: Mutex<Vec<(String, BlobWrite)>>,
+}
+
+impl ArtifactWriter {
+    fn new(store: Arc<Store>) -> Self {
+        ArtifactWriter {
+            store,
+            pending: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Waits for every blob write; the records by name (the last file of a name wins).
+    fn finish(&self) -> BTreeMap<String, ArtifactRecord> {
+        let pending = std::mem::take(&mut *self.pending.lock().unwrap_or_else(|p| p.into_inner()));
+        let mut records = BTreeMap::new();
+        for (name, write) in pending {
+            let record = match write.join() {
+                Ok(Ok(record)) => record,
+                Ok(Err(error)) => crash(error),
+                Err(_) => {
+                    tracing::error!(artefact = %name, "the artefact writer panicked");
+                    std::process::exit(1)
+                }
+            };
+            records.insert(name, record);
+        }
+        records
+    }
+}
+
+impl FileSink for ArtifactWriter {
+    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()> {
+        let store = Arc::clone(&self.store);
+        let owned = name.to_owned();
+        let write = std::thread::Builder::new()
+            .name("vcp-artefact".into())
+            .spawn(move || store.put_blob(&owned, &bytes))
+            .map_err(|e| anyhow::anyhow!("cannot start a thread to store {name}: {e}"))?;
+        self.pending
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((name.to_owned(), write));
+        Ok(())
     }
 }
 
@@ -233,8 +287,9 @@ impl Jobs {
             )?;
             // A fresh scratch directory per attempt: the driver writes its files there.
             let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
-            // Files the driver writes stay in memory until they are stored as artefacts.
-            let run_dir = RunDir::create_holding(&scratch)?;
+            // Files the driver writes are stored as artefact blobs at once, in the background.
+            let writer = Arc::new(ArtifactWriter::new(Arc::clone(&self.store)));
+            let run_dir = RunDir::create_with_sink(&scratch, Arc::clone(&writer) as _)?;
             run_dir.write("job.toml", job_text.as_bytes())?;
             let executor = ClusterExecutor::new(
                 Arc::clone(live),
@@ -243,7 +298,7 @@ impl Jobs {
                 self.parallelism,
             );
             let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
-            self.store_artifacts(&live.id, &scratch, run_dir.take_held());
+            self.store_artifacts(&live.id, &scratch, &writer);
             // The files are in the store now; the scratch copy is not needed.
             if let Err(error) = std::fs::remove_dir_all(&scratch) {
                 tracing::warn!(%error, dir = %scratch.display(), "cannot remove scratch directory");
@@ -266,9 +321,11 @@ impl Jobs {
         }
     }
 
-    /// Stores a finished driver's files: those it wrote through the run directory (`held`,
-    /// in memory) and those renderers wrote into `dir` (images).
-    fn store_artifacts(&self, job_id: &str, dir: &Path, held: BTreeMap<String, Vec<u8>>) {
+    /// Stores a finished driver's files: those it wrote through the run directory (blobs
+    /// stored by `writer`) and those renderers wrote into `dir` (images); then indexes them
+    /// all in one transaction.
+    fn store_artifacts(&self, job_id: &str, dir: &Path, writer: &ArtifactWriter) {
+        let mut records = writer.finish();
         let files: Vec<PathBuf> = match std::fs::read_dir(dir) {
             Ok(entries) => entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
@@ -276,24 +333,24 @@ impl Jobs {
                 .collect(),
             Err(error) => crash(super::store::StoreError::io(dir, error)),
         };
-        let mut all = held;
         for path in files {
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
                 continue;
             };
-            if name.starts_with('.') || all.contains_key(name) {
+            if name.starts_with('.') || records.contains_key(name) {
                 continue;
             }
             let bytes = std::fs::read(&path)
                 .unwrap_or_else(|error| crash(super::store::StoreError::io(&path, error)));
-            all.insert(name.to_owned(), bytes);
+            let record = self
+                .store
+                .put_blob(name, &bytes)
+                .unwrap_or_else(|e| crash(e));
+            records.insert(name.to_owned(), record);
         }
-        let files: Vec<(&str, &[u8])> = all
-            .iter()
-            .map(|(name, bytes)| (name.as_str(), bytes.as_slice()))
-            .collect();
+        let records: Vec<ArtifactRecord> = records.into_values().collect();
         self.store
-            .put_artifacts(job_id, &files)
+            .put_artifact_records(job_id, &records)
             .unwrap_or_else(|e| crash(e));
     }
 

@@ -12,7 +12,9 @@ use std::time::Duration;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use vcp_proto::MAX_MESSAGE_BYTES;
-use vcp_proto::connect::TokenCheck;
+use vcp_proto::connect::{
+    HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW, TokenCheck,
+};
 use vcp_proto::v1::client_service_server::ClientServiceServer;
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_server::WorkerServiceServer;
@@ -63,6 +65,9 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
     let mut server = Server::builder()
         .http2_keepalive_interval(Some(Duration::from_secs(10)))
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME)
         .tcp_nodelay(true);
     let tls = options.tls_identity.is_some();
     if let Some((cert, key)) = &options.tls_identity {

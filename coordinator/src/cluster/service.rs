@@ -215,6 +215,8 @@ impl WorkerService for WorkerApi {
         let outcome = result
             .outcome
             .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
+        tracing::debug!(task = %result.task_id, worker = %request.worker_id,
+            execution_us = result.execution_us, "result received");
         // The job's tasks were executing until now (whether this result is wanted or not).
         if let Ok(live) = self.jobs.get(&job_id) {
             live.add_execution(arrived, Duration::from_micros(result.execution_us));

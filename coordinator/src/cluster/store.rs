@@ -10,6 +10,7 @@ use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A task's content hash: BLAKE3 of its kind, format version and payload.
 pub type TaskHash = [u8; 32];
@@ -246,6 +247,7 @@ impl Store {
 
     /// Stores output files of a job: each as a durable blob named by its hash, then all
     /// their index entries in one transaction.
+    #[cfg(test)]
     pub fn put_artifacts(
         &self,
         job_id: &str,
@@ -255,10 +257,21 @@ impl Store {
             .iter()
             .map(|(name, bytes)| self.put_blob(name, bytes))
             .collect::<Result<Vec<_>, _>>()?;
+        self.put_artifact_records(job_id, &records)?;
+        Ok(records)
+    }
+
+    /// Indexes output files of a job whose blobs are stored ([`Store::put_blob`]), in one
+    /// transaction.
+    pub fn put_artifact_records(
+        &self,
+        job_id: &str,
+        records: &[ArtifactRecord],
+    ) -> Result<(), StoreError> {
         let txn = self.db.begin_write().map_err(|e| self.error(e))?;
         {
             let mut table = txn.open_table(ARTIFACTS).map_err(|e| self.error(e))?;
-            for record in &records {
+            for record in records {
                 let value = serde_json::to_vec(record).map_err(|e| self.error(e))?;
                 table
                     .insert(
@@ -268,20 +281,23 @@ impl Store {
                     .map_err(|e| self.error(e))?;
             }
         }
-        txn.commit().map_err(|e| self.error(e))?;
-        Ok(records)
+        txn.commit().map_err(|e| self.error(e))
     }
 
     /// Writes `bytes` as the blob named by their hash (fsynced, then renamed into place),
-    /// unless it exists; returns the record of `name` for them.
-    fn put_blob(&self, name: &str, bytes: &[u8]) -> Result<ArtifactRecord, StoreError> {
+    /// unless it exists; returns the record of `name` for them. Safe to call from several
+    /// threads at once, for the same bytes too.
+    pub fn put_blob(&self, name: &str, bytes: &[u8]) -> Result<ArtifactRecord, StoreError> {
         let hex = blake3::hash(bytes).to_hex().to_string();
         let path = self.blob_path(&hex);
         if !path.exists() {
             let write = || -> std::io::Result<()> {
                 let folder = path.parent().unwrap_or(&self.blobs);
                 std::fs::create_dir_all(folder)?;
-                let partial = folder.join(format!(".{hex}.partial"));
+                // Unique: two writers of the same bytes must not share a temporary file.
+                static WRITES: AtomicU64 = AtomicU64::new(0);
+                let n = WRITES.fetch_add(1, Ordering::Relaxed);
+                let partial = folder.join(format!(".{hex}.{}-{n}.partial", std::process::id()));
                 let mut file = std::fs::File::create(&partial)?;
                 file.write_all(bytes)?;
                 file.sync_all()?;

@@ -164,8 +164,11 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
 
     // PLUMBING: outputs.
     let model = forest.to_bytes();
+    let model_bytes = model.len();
     // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
-    let forest = Shared::new(Arc::new(forest));
+    let forest = forest.into_shared(&model);
+    // Written before the scoring: on a coordinator it is stored while the scoring runs.
+    dir.write_owned("model.bin", model)?;
     let training_score = score_forest(executor, &forest, &learning_set)?;
     let test_score = test_set
         .map(|t| score_forest(executor, &forest, &Shared::new(Arc::new(t))))
@@ -184,7 +187,7 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         task,
         trees: forest.trees().len(),
         nodes: forest.n_nodes(),
-        model_bytes: model.len(),
+        model_bytes,
         training_score,
         test_score,
         fit_seconds,
@@ -207,7 +210,6 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         training_score,
         test_score.map_or(String::new(), |s| format!(", test {s:.4}")),
     );
-    dir.write("model.bin", &model)?;
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
     dir.write("report.txt", format!("{summary}\n").as_bytes())?;
     Ok(summary)

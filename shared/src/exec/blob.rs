@@ -103,13 +103,15 @@ pub struct Manifest {
 }
 
 impl Manifest {
-    /// Cuts `bytes` into pieces of `piece_len` bytes and hashes each.
+    /// Cuts `bytes` into pieces of `piece_len` bytes and hashes each (in parallel: a model
+    /// of hundreds of megabytes is hashed while the cluster waits for it).
     pub fn split(bytes: &[u8], piece_len: u32) -> Manifest {
+        use rayon::prelude::*;
         Manifest {
             total_len: bytes.len() as u64,
             piece_len,
             pieces: bytes
-                .chunks(piece_len.max(1) as usize)
+                .par_chunks(piece_len.max(1) as usize)
                 .map(|piece| *blake3::hash(piece).as_bytes())
                 .collect(),
         }
@@ -237,6 +239,16 @@ impl Blob {
 
     /// Reassembles a blob from its pieces, verifying every one against `manifest`.
     pub fn from_pieces(manifest: Manifest, pieces: &[&[u8]]) -> Result<Blob, BlobError> {
+        for (index, piece) in pieces.iter().enumerate() {
+            manifest.verify_piece(index as u32, piece)?;
+        }
+        Self::from_verified_pieces(manifest, pieces)
+    }
+
+    /// [`Blob::from_pieces`] of pieces each already checked with [`Manifest::verify_piece`]
+    /// (a cache that verified every piece as it arrived): only the counts and sizes are
+    /// checked again, not the hashes.
+    pub fn from_verified_pieces(manifest: Manifest, pieces: &[&[u8]]) -> Result<Blob, BlobError> {
         manifest.check()?;
         if pieces.len() != manifest.pieces.len() {
             return Err(BlobError::Manifest(format!(
@@ -247,7 +259,14 @@ impl Blob {
         }
         let mut bytes = Vec::with_capacity(manifest.total_len as usize);
         for (index, piece) in pieces.iter().enumerate() {
-            manifest.verify_piece(index as u32, piece)?;
+            let expected = manifest.piece_range(index as u32).map_or(0, |r| r.len());
+            if piece.len() != expected {
+                return Err(BlobError::Piece {
+                    blob: manifest.id(),
+                    index: index as u32,
+                    reason: format!("{} bytes, expected {expected}", piece.len()),
+                });
+            }
             bytes.extend_from_slice(piece);
         }
         Ok(Blob {
@@ -375,6 +394,16 @@ impl<T> Shared<T> {
         }
     }
 
+    /// Shares `value` whose postcard bytes the caller already has: `encoded` must be exactly
+    /// what `postcard::to_stdvec(&*value)` gives, which an encode then does not compute again
+    /// (a forest whose model file bytes were just written, say).
+    pub fn with_encoding(value: Arc<T>, encoded: Vec<u8>) -> Self {
+        let shared = Shared::new(value);
+        // A fresh OnceLock: this set cannot fail.
+        let _ = shared.encoded.set(encoding_of(encoded));
+        shared
+    }
+
     /// The shared value.
     pub fn arc(&self) -> &Arc<T> {
         &self.value
@@ -415,6 +444,20 @@ impl<T: fmt::Debug> fmt::Debug for Shared<T> {
     }
 }
 
+/// How the postcard bytes of a shared value travel: inline, or as a blob.
+fn encoding_of(bytes: Vec<u8>) -> Result<Encoded, String> {
+    if bytes.len() < INLINE_LIMIT {
+        Ok(Encoded::Inline)
+    } else if bytes.len() as u64 > MAX_BLOB_BYTES {
+        Err(format!(
+            "a shared input of {} bytes is over the {MAX_BLOB_BYTES}-byte limit",
+            bytes.len()
+        ))
+    } else {
+        Ok(Encoded::Blob(Arc::new(Blob::new(bytes))))
+    }
+}
+
 /// The wire form of a [`Shared`] (postcard: a variant index, then the value or the id).
 #[derive(Serialize)]
 enum WireRef<'a, T> {
@@ -437,16 +480,7 @@ impl<T: Serialize> Serialize for Shared<T> {
         let encoded = self.encoded.get_or_init(|| {
             let bytes =
                 without_context(|| postcard::to_stdvec(&*self.value)).map_err(|e| e.to_string())?;
-            if bytes.len() < INLINE_LIMIT {
-                Ok(Encoded::Inline)
-            } else if bytes.len() as u64 > MAX_BLOB_BYTES {
-                Err(format!(
-                    "a shared input of {} bytes is over the {MAX_BLOB_BYTES}-byte limit",
-                    bytes.len()
-                ))
-            } else {
-                Ok(Encoded::Blob(Arc::new(Blob::new(bytes))))
-            }
+            encoding_of(bytes)
         });
         match encoded.clone().map_err(serde::ser::Error::custom)? {
             Encoded::Inline => WireRef::Inline(&*self.value).serialize(serializer),

@@ -17,6 +17,9 @@
 //! fails any check is refused with a [`FormatError`] and never panics.
 
 use std::path::Path;
+use std::sync::Arc;
+
+use crate::exec::Shared;
 
 use super::data::MAX_FEATURES;
 use super::forest::{Forest, ForestKind};
@@ -216,6 +219,24 @@ impl Forest {
     }
 }
 
+impl Forest {
+    /// This forest as a [`Shared`] task input, given its model file bytes (`model` must be
+    /// [`Forest::to_bytes`] of it): its wire form is built from them, not computed again.
+    pub fn into_shared(self, model: &[u8]) -> Shared<Forest> {
+        struct ModelBytes<'a>(&'a [u8]);
+        impl serde::Serialize for ModelBytes<'_> {
+            fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+                serializer.serialize_bytes(self.0)
+            }
+        }
+        // The same bytes as the Serialize impl below writes (a length, then the model bytes).
+        match postcard::to_extend(&ModelBytes(model), Vec::with_capacity(model.len() + 10)) {
+            Ok(encoded) => Shared::with_encoding(Arc::new(self), encoded),
+            Err(_) => Shared::new(Arc::new(self)),
+        }
+    }
+}
+
 /// A forest travels inside tasks and outputs as its model file bytes, so whatever receives one
 /// gets the same checks as [`Forest::load`].
 impl serde::Serialize for Forest {
@@ -226,8 +247,29 @@ impl serde::Serialize for Forest {
 
 impl<'de> serde::Deserialize<'de> for Forest {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Forest, D::Error> {
-        let bytes = <Vec<u8> as serde::Deserialize>::deserialize(deserializer)?;
-        Forest::from_bytes(&bytes).map_err(serde::de::Error::custom)
+        // As bytes, not as a sequence of u8 (which serde's Vec<u8> asks for: one call per
+        // byte of a model that can weigh hundreds of megabytes).
+        struct ModelVisitor;
+        impl<'de> serde::de::Visitor<'de> for ModelVisitor {
+            type Value = Forest;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("the bytes of a model file")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, bytes: &[u8]) -> Result<Forest, E> {
+                Forest::from_bytes(bytes).map_err(E::custom)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Forest, A::Error> {
+                let mut bytes = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 20));
+                while let Some(byte) = seq.next_element::<u8>()? {
+                    bytes.push(byte);
+                }
+                self.visit_bytes(&bytes)
+            }
+        }
+        deserializer.deserialize_bytes(ModelVisitor)
     }
 }
 
