@@ -116,6 +116,15 @@ fn read_file(what: &str, path: &PathBuf) -> Result<Vec<u8>, ConnectError> {
         .map_err(|e| ConnectError::Config(format!("cannot read {what} {}: {e}", path.display())))
 }
 
+/// HTTP/2 flow-control windows and the largest frame a vcp node accepts, for clients and
+/// servers alike: a 1 MiB piece or a multi-megabyte result then crosses in a few frames, without
+/// waiting for window updates (h2's defaults are 64 KiB–2 MiB windows and 16 KiB frames).
+pub const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
+/// See [`HTTP2_STREAM_WINDOW`].
+pub const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
+/// See [`HTTP2_STREAM_WINDOW`].
+pub const HTTP2_MAX_FRAME: u32 = 1 << 20;
+
 /// The endpoint described by `options`, with TLS configured for `https://`.
 pub fn endpoint(options: &ConnectOptions) -> Result<Endpoint, ConnectError> {
     let url = options.url.trim();
@@ -131,7 +140,10 @@ pub fn endpoint(options: &ConnectOptions) -> Result<Endpoint, ConnectError> {
         .tcp_nodelay(true)
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(20))
-        .keep_alive_while_idle(true);
+        .keep_alive_while_idle(true)
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME);
     if https {
         let mut tls = ClientTlsConfig::new();
         if let Some(ca) = &options.tls_ca {

@@ -7,9 +7,11 @@
 //! when no peer can give it. Every piece is verified before it is stored; a bad one is thrown
 //! away, reported to the tracker (which stops sending others to that peer for it) and fetched
 //! elsewhere. Each stored piece is announced at once, so other workers can fetch it from here
-//! while this worker still fetches the rest.
+//! while this worker still fetches the rest. Up to [`PIECES_IN_FLIGHT`] pieces of a blob are
+//! requested at once, so a transfer is not a sequence of round trips.
 
 use crate::pieces::{PieceCache, manifest_from_proto};
+use futures_util::StreamExt as _;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -30,6 +32,18 @@ type PieceClient = PieceServiceClient<Authed>;
 
 /// How long one piece request may take before the next source is tried.
 const PIECE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Piece requests of one blob in flight at once: a piece's round trips (request, reply,
+/// announcement) overlap the next pieces' transfers.
+const PIECES_IN_FLIGHT: usize = 4;
+
+/// One piece as [`Fetcher::fetch_piece`] got it: the bytes with how many came from peers and
+/// from the coordinator, or the last source's error; and the peers that served it corrupt.
+struct FetchedPiece {
+    index: u32,
+    bytes: Result<(Vec<u8>, u64, u64), String>,
+    corrupt: Vec<CorruptPiece>,
+}
 
 /// One place a piece can come from.
 #[derive(Clone)]
@@ -135,51 +149,30 @@ impl Fetcher {
             manifest.piece_count(),
             worker_id,
         );
-        let (mut from_peers, mut from_coordinator) = (0u64, 0u64);
-        for (index, sources) in order {
-            let mut corrupt = Vec::new();
-            let mut last_error = String::from("no source");
-            let mut stored = None;
-            for source in sources {
-                match self.piece(&source, &manifest, id, index).await {
-                    Ok(bytes) => {
-                        let len = bytes.len() as u64;
-                        match &source {
-                            Source::Peer { .. } => from_peers += len,
-                            Source::Coordinator => from_coordinator += len,
-                        }
-                        stored = Some(self.cache.put_piece(&id, index, bytes)?);
-                        break;
-                    }
-                    Err(PieceError::Corrupt(reason)) => {
-                        tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
-                            "corrupt piece thrown away; fetching it elsewhere");
-                        if let Source::Peer { worker_id, .. } = &source {
-                            corrupt.push(CorruptPiece {
-                                worker_id: worker_id.clone(),
-                                index,
-                            });
-                        }
-                        last_error = reason;
-                    }
-                    Err(PieceError::Unavailable(reason)) => {
-                        tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason, "piece unavailable there");
-                        last_error = reason;
-                    }
+        // Up to PIECES_IN_FLIGHT requests at once (in fetch order), stored and announced one
+        // by one as they complete in that order.
+        let mut fetches = futures_util::stream::iter(order)
+            .map(|(index, sources)| self.fetch_piece(&manifest, id, index, sources))
+            .buffered(PIECES_IN_FLIGHT);
+        while let Some(fetched) = fetches.next().await {
+            let index = fetched.index;
+            let (bytes, from_peers, from_coordinator) = match fetched.bytes {
+                Ok(found) => found,
+                Err(last_error) => {
+                    self.announce(worker_id, id, Vec::new(), 0, 0, fetched.corrupt)
+                        .await;
+                    return Err(format!("piece {index}: {last_error}"));
                 }
-            }
-            let Some(completed) = stored else {
-                self.announce(worker_id, id, Vec::new(), 0, 0, corrupt)
-                    .await;
-                return Err(format!("piece {index}: {last_error}"));
             };
+            // `piece` verified it against the manifest.
+            let completed = self.cache.put_verified_piece(&id, index, bytes)?;
             self.announce(
                 worker_id,
                 id,
                 vec![index],
-                std::mem::take(&mut from_peers),
-                std::mem::take(&mut from_coordinator),
-                corrupt,
+                from_peers,
+                from_coordinator,
+                fetched.corrupt,
             )
             .await;
             if let Some(done) = completed {
@@ -195,6 +188,54 @@ impl Fetcher {
         self.cache
             .get(&id)
             .ok_or_else(|| "the blob is incomplete after fetching every piece".into())
+    }
+
+    /// One piece from the first of `sources` that serves it intact.
+    async fn fetch_piece(
+        &self,
+        manifest: &Manifest,
+        id: BlobId,
+        index: u32,
+        sources: Vec<Source>,
+    ) -> FetchedPiece {
+        let mut corrupt = Vec::new();
+        let mut last_error = String::from("no source");
+        for source in sources {
+            match self.piece(&source, manifest, id, index).await {
+                Ok(bytes) => {
+                    let len = bytes.len() as u64;
+                    let (from_peers, from_coordinator) = match &source {
+                        Source::Peer { .. } => (len, 0),
+                        Source::Coordinator => (0, len),
+                    };
+                    return FetchedPiece {
+                        index,
+                        bytes: Ok((bytes, from_peers, from_coordinator)),
+                        corrupt,
+                    };
+                }
+                Err(PieceError::Corrupt(reason)) => {
+                    tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
+                        "corrupt piece thrown away; fetching it elsewhere");
+                    if let Source::Peer { worker_id, .. } = &source {
+                        corrupt.push(CorruptPiece {
+                            worker_id: worker_id.clone(),
+                            index,
+                        });
+                    }
+                    last_error = reason;
+                }
+                Err(PieceError::Unavailable(reason)) => {
+                    tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason, "piece unavailable there");
+                    last_error = reason;
+                }
+            }
+        }
+        FetchedPiece {
+            index,
+            bytes: Err(last_error),
+            corrupt,
+        }
     }
 
     async fn manifest(&self, id: BlobId) -> Result<Manifest, String> {

@@ -264,13 +264,36 @@ impl PieceCache {
         index: u32,
         bytes: Vec<u8>,
     ) -> Result<Option<Completed>, String> {
+        self.store_piece(id, index, bytes, false)
+    }
+
+    /// [`PieceCache::put_piece`] of a piece the caller checked with
+    /// [`vcp_shared::exec::Manifest::verify_piece`] against this blob's manifest.
+    pub(crate) fn put_verified_piece(
+        &self,
+        id: &BlobId,
+        index: u32,
+        bytes: Vec<u8>,
+    ) -> Result<Option<Completed>, String> {
+        self.store_piece(id, index, bytes, true)
+    }
+
+    fn store_piece(
+        &self,
+        id: &BlobId,
+        index: u32,
+        bytes: Vec<u8>,
+        verified: bool,
+    ) -> Result<Option<Completed>, String> {
         let mut state = self.lock();
         let Some(Slot::Partial { manifest, pieces }) = state.slots.get_mut(id) else {
             return Err(format!("blob {id} is not being fetched"));
         };
-        manifest
-            .verify_piece(index, &bytes)
-            .map_err(|e| e.to_string())?;
+        if !verified {
+            manifest
+                .verify_piece(index, &bytes)
+                .map_err(|e| e.to_string())?;
+        }
         let len = bytes.len() as u64;
         let slot = &mut pieces[index as usize];
         if slot.is_some() {
@@ -286,7 +309,9 @@ impl PieceCache {
             return Err(format!("blob {id} vanished while being completed"));
         };
         let pieces: Vec<&[u8]> = pieces.iter().flatten().map(Vec::as_slice).collect();
-        let blob = Arc::new(Blob::from_pieces(manifest, &pieces).map_err(|e| e.to_string())?);
+        // Every piece was verified on its way in.
+        let blob =
+            Arc::new(Blob::from_verified_pieces(manifest, &pieces).map_err(|e| e.to_string())?);
         Ok(Some(self.insert_complete(&mut state, blob, false)))
     }
 

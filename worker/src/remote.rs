@@ -19,7 +19,10 @@ use tokio::sync::{Semaphore, watch};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, Identity, Server, ServerTlsConfig};
 use tonic::{Code, Status};
-use vcp_proto::connect::{BearerToken, ConnectOptions, TokenCheck, endpoint};
+use vcp_proto::connect::{
+    BearerToken, ConnectOptions, HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW,
+    TokenCheck, endpoint,
+};
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
 use vcp_proto::v1::{
@@ -87,7 +90,11 @@ async fn serve_pieces(
         }
         None => format!("{}://{address}", if tls { "https" } else { "http" }),
     };
-    let mut server = Server::builder().tcp_nodelay(true);
+    let mut server = Server::builder()
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME)
+        .tcp_nodelay(true);
     if let Some((cert, key)) = &options.connect.tls_identity {
         // The worker's client identity serves TLS too; with a CA, peers need certificates
         // signed by it (mutual TLS), as the coordinator does.
