@@ -134,7 +134,15 @@ fn start_worker(dir: &Path, url: &str, threads: &str, extra: &[&str]) -> Proc {
 
 /// A small extra-trees job whose model bytes come entirely from tasks.
 fn forest_job(dir: &Path, rows: usize, trees: usize) -> PathBuf {
-    let path = dir.join(format!("forest-{rows}-{trees}.toml"));
+    forest_job_with(dir, rows, trees, "")
+}
+
+/// [`forest_job`] with more `[forest]` keys.
+fn forest_job_with(dir: &Path, rows: usize, trees: usize, forest_keys: &str) -> PathBuf {
+    let path = dir.join(format!(
+        "forest-{rows}-{trees}-{}.toml",
+        blake3::hash(forest_keys.as_bytes()).to_hex()[..8].to_owned()
+    ));
     std::fs::write(
         &path,
         format!(
@@ -151,6 +159,7 @@ test_rows = 100
 [forest]
 n_trees = {trees}
 split_depth = 2
+{forest_keys}
 "#
         ),
     )
@@ -726,9 +735,11 @@ fn blob_forest_job(dir: &Path, trees: usize) -> PathBuf {
 #[test]
 fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
     let dir = tempfile::tempdir().unwrap();
-    let first = blob_forest_job(dir.path(), 4);
+    // Shallow trees: the forests the scoring tasks read stay inline (under 16 KiB), so the only
+    // blob is the learning set.
+    let first = forest_job_with(dir.path(), 2000, 4, "max_depth = 4");
     // Same seed and data, more trees: new tasks over the same learning set.
-    let second = blob_forest_job(dir.path(), 10);
+    let second = forest_job_with(dir.path(), 2000, 10, "max_depth = 4");
     run_locally(&second, &dir.path().join("local"));
     let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
     let listen = ["--listen", "127.0.0.1:0"];
