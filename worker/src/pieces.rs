@@ -162,9 +162,12 @@ impl<S: PieceSource> PieceService for PieceApi<S> {
 
 /// A blob in the cache: complete, or being fetched piece by piece.
 enum Slot {
+    /// The pieces held so far, each at its place in a buffer of the blob's size (so the
+    /// whole blob needs no copy when its last piece arrives).
     Partial {
         manifest: Manifest,
-        pieces: Vec<Option<Vec<u8>>>,
+        buffer: Vec<u8>,
+        held: Vec<bool>,
     },
     Complete {
         blob: Arc<Blob>,
@@ -237,9 +240,9 @@ impl PieceCache {
     /// The pieces of blob `id` not held yet (`None`: the blob is not being fetched).
     pub fn missing(&self, id: &BlobId) -> Option<Vec<u32>> {
         match self.lock().slots.get(id)? {
-            Slot::Partial { pieces, .. } => Some(
-                (0..pieces.len() as u32)
-                    .filter(|&i| pieces[i as usize].is_none())
+            Slot::Partial { held, .. } => Some(
+                (0..held.len() as u32)
+                    .filter(|&i| !held[i as usize])
                     .collect(),
             ),
             Slot::Complete { .. } => Some(Vec::new()),
@@ -251,7 +254,8 @@ impl PieceCache {
         let mut state = self.lock();
         let id = manifest.id();
         state.slots.entry(id).or_insert_with(|| Slot::Partial {
-            pieces: vec![None; manifest.pieces.len()],
+            buffer: vec![0; manifest.total_len as usize],
+            held: vec![false; manifest.pieces.len()],
             manifest,
         });
     }
@@ -286,7 +290,12 @@ impl PieceCache {
         verified: bool,
     ) -> Result<Option<Completed>, String> {
         let mut state = self.lock();
-        let Some(Slot::Partial { manifest, pieces }) = state.slots.get_mut(id) else {
+        let Some(Slot::Partial {
+            manifest,
+            buffer,
+            held,
+        }) = state.slots.get_mut(id)
+        else {
             return Err(format!("blob {id} is not being fetched"));
         };
         if !verified {
@@ -295,23 +304,36 @@ impl PieceCache {
                 .map_err(|e| e.to_string())?;
         }
         let len = bytes.len() as u64;
-        let slot = &mut pieces[index as usize];
-        if slot.is_some() {
+        let (Some(range), Some(have)) = (manifest.piece_range(index), held.get_mut(index as usize))
+        else {
+            return Err(format!("blob {id} has no piece {index}"));
+        };
+        if *have {
             return Ok(None);
         }
-        *slot = Some(bytes);
-        let complete = pieces.iter().all(Option::is_some);
+        if range.len() != bytes.len() {
+            return Err(format!(
+                "piece {index} of blob {id} has {} bytes, expected {}",
+                bytes.len(),
+                range.len()
+            ));
+        }
+        buffer[range].copy_from_slice(&bytes);
+        *have = true;
+        let complete = held.iter().all(|&h| h);
         state.bytes += len;
         if !complete {
             return Ok(None);
         }
-        let Some(Slot::Partial { manifest, pieces }) = state.slots.remove(id) else {
+        let Some(Slot::Partial {
+            manifest, buffer, ..
+        }) = state.slots.remove(id)
+        else {
             return Err(format!("blob {id} vanished while being completed"));
         };
-        let pieces: Vec<&[u8]> = pieces.iter().flatten().map(Vec::as_slice).collect();
         // Every piece was verified on its way in.
         let blob =
-            Arc::new(Blob::from_verified_pieces(manifest, &pieces).map_err(|e| e.to_string())?);
+            Arc::new(Blob::from_verified_bytes(manifest, buffer).map_err(|e| e.to_string())?);
         Ok(Some(self.insert_complete(&mut state, blob, false)))
     }
 
@@ -402,8 +424,12 @@ impl PieceCache {
             });
         }
         // A partial copy in memory is superseded by the whole one.
-        if let Some(Slot::Partial { pieces, .. }) = state.slots.remove(&id) {
-            let held: u64 = pieces.iter().flatten().map(|p| p.len() as u64).sum();
+        if let Some(Slot::Partial { manifest, held, .. }) = state.slots.remove(&id) {
+            let held: u64 = (0..held.len() as u32)
+                .filter(|&i| held[i as usize])
+                .filter_map(|i| manifest.piece_range(i))
+                .map(|r| r.len() as u64)
+                .sum();
             state.bytes -= held;
         }
         Some(self.insert_complete(&mut state, Arc::new(blob), true))
@@ -426,10 +452,14 @@ impl PieceSource for PieceCache {
                 Some(piece) => PieceLookup::Piece(piece.to_vec()),
                 None => PieceLookup::OutOfRange(blob.manifest().piece_count()),
             },
-            Some(Slot::Partial { pieces, .. }) => match pieces.get(index as usize) {
-                Some(Some(piece)) => PieceLookup::Piece(piece.clone()),
-                Some(None) => PieceLookup::NotHeld,
-                None => PieceLookup::OutOfRange(pieces.len() as u32),
+            Some(Slot::Partial {
+                manifest,
+                buffer,
+                held,
+            }) => match (held.get(index as usize), manifest.piece_range(index)) {
+                (Some(true), Some(range)) => PieceLookup::Piece(buffer[range].to_vec()),
+                (Some(_), _) => PieceLookup::NotHeld,
+                (None, _) => PieceLookup::OutOfRange(held.len() as u32),
             },
         }
     }

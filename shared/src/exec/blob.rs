@@ -277,6 +277,25 @@ impl Blob {
         })
     }
 
+    /// A blob of `bytes` whose pieces were each checked against `manifest` as they arrived
+    /// ([`Manifest::verify_piece`]): only the manifest and the length are checked again.
+    pub fn from_verified_bytes(manifest: Manifest, bytes: Vec<u8>) -> Result<Blob, BlobError> {
+        manifest.check()?;
+        if bytes.len() as u64 != manifest.total_len {
+            return Err(BlobError::Manifest(format!(
+                "{} bytes for a manifest of {}",
+                bytes.len(),
+                manifest.total_len
+            )));
+        }
+        Ok(Blob {
+            id: manifest.id(),
+            manifest,
+            bytes,
+            decoded: Mutex::new(None),
+        })
+    }
+
     /// Its id (the manifest's hash).
     pub fn id(&self) -> BlobId {
         self.id
