@@ -121,10 +121,19 @@ impl Fetcher {
         if let Some(blob) = self.cache.get(&id) {
             return Ok(blob); // fetched while we waited for our turn
         }
-        let manifest = match crate::pieces::PieceSource::manifest(&*self.cache, &id) {
-            Some(manifest) => manifest,
-            None => self.manifest(id).await?,
-        };
+        // Who holds which piece is asked at the same time as the manifest (one round trip
+        // instead of two; unused when the cache directory has the blob).
+        let known = crate::pieces::PieceSource::manifest(&*self.cache, &id);
+        let (manifest, located) = tokio::join!(
+            async {
+                match known {
+                    Some(manifest) => Ok(manifest),
+                    None => self.manifest(id).await,
+                }
+            },
+            self.locate(worker_id, id)
+        );
+        let manifest = manifest?;
         // The cache directory first: a restarted worker fetches nothing it had.
         let cache = Arc::clone(&self.cache);
         let on_disk = {
@@ -142,7 +151,6 @@ impl Fetcher {
         }
         self.cache.start(manifest.clone());
         let missing = self.cache.missing(&id).unwrap_or_default();
-        let located = self.locate(worker_id, id).await;
         let order = fetch_order(
             &missing,
             located.as_ref(),

@@ -128,7 +128,7 @@ impl Forest {
                 out.extend_from_slice(&p.to_le_bytes());
             }
         }
-        let checksum = blake3::hash(&out);
+        let checksum = checksum(&out);
         out.extend_from_slice(checksum.as_bytes());
         out
     }
@@ -159,7 +159,7 @@ impl Forest {
             return Err(FormatError::Truncated { len: bytes.len() });
         }
         let (content, checksum) = bytes.split_at(bytes.len() - CHECKSUM_BYTES);
-        if blake3::hash(content).as_bytes() != checksum {
+        if self::checksum(content).as_bytes() != checksum {
             return Err(FormatError::Checksum);
         }
         let mut reader = Reader {
@@ -182,12 +182,25 @@ impl Forest {
         if n_features as usize > MAX_FEATURES {
             return Err(FormatError::Malformed(format!("{n_features} attributes")));
         }
-        let mut trees = Vec::new();
-        for t in 0..n_trees {
-            trees.push(reader.tree(n_classes).map_err(|e| match e {
+        let in_tree = |t: usize| {
+            move |e| match e {
                 FormatError::Malformed(why) => FormatError::Malformed(format!("tree {t}: {why}")),
                 other => other,
-            })?);
+            }
+        };
+        // The trees' byte ranges in order, then the trees parsed and checked in parallel (a
+        // model can hold millions of nodes); the first error in tree order is the one reported.
+        let mut sections = Vec::new();
+        for t in 0..n_trees as usize {
+            sections.push(reader.tree_section(n_classes).map_err(in_tree(t))?);
+        }
+        let parsed: Vec<Result<Tree, FormatError>> = {
+            use rayon::prelude::*;
+            sections.par_iter().map(|s| s.parse(n_classes)).collect()
+        };
+        let mut trees = Vec::with_capacity(parsed.len());
+        for (t, tree) in parsed.into_iter().enumerate() {
+            trees.push(tree.map_err(in_tree(t))?);
         }
         if reader.at != content.len() {
             return Err(FormatError::Malformed(format!(
@@ -273,14 +286,22 @@ impl<'de> serde::Deserialize<'de> for Forest {
     }
 }
 
+/// BLAKE3 of a model's content, hashed on several threads (the same hash as `blake3::hash`:
+/// a model can weigh hundreds of megabytes).
+fn checksum(content: &[u8]) -> blake3::Hash {
+    let mut hasher = blake3::Hasher::new();
+    hasher.update_rayon(content);
+    hasher.finalize()
+}
+
 /// A bounds-checked little-endian cursor over checksummed content.
 struct Reader<'a> {
     bytes: &'a [u8],
     at: usize,
 }
 
-impl Reader<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8], FormatError> {
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], FormatError> {
         let end = self
             .at
             .checked_add(n)
@@ -302,7 +323,8 @@ impl Reader<'_> {
         Ok(u32::from_le_bytes(word))
     }
 
-    fn tree(&mut self, n_classes: u32) -> Result<Tree, FormatError> {
+    /// The bytes of the next tree: its node records and its distribution values.
+    fn tree_section(&mut self, n_classes: u32) -> Result<TreeSection<'a>, FormatError> {
         let n_nodes = self.u32()? as usize;
         let n_rows = self.u32()? as usize;
         if n_classes == 0 && n_rows != 0 {
@@ -310,8 +332,30 @@ impl Reader<'_> {
                 "a regression tree with {n_rows} class distributions"
             )));
         }
-        let node_bytes = self.take(n_nodes.saturating_mul(NODE_BYTES))?;
-        let mut nodes = Vec::with_capacity(n_nodes);
+        let nodes = self.take(n_nodes.saturating_mul(NODE_BYTES))?;
+        let n_values = n_rows
+            .checked_mul(n_classes as usize)
+            .and_then(|n| n.checked_mul(8))
+            .unwrap_or(usize::MAX);
+        let distributions = self.take(n_values)?;
+        Ok(TreeSection {
+            nodes,
+            distributions,
+        })
+    }
+}
+
+/// One tree's bytes in a model file.
+struct TreeSection<'a> {
+    nodes: &'a [u8],
+    distributions: &'a [u8],
+}
+
+impl TreeSection<'_> {
+    /// The tree these bytes describe, checked.
+    fn parse(&self, n_classes: u32) -> Result<Tree, FormatError> {
+        let node_bytes = self.nodes;
+        let mut nodes = Vec::with_capacity(node_bytes.len() / NODE_BYTES);
         for record in node_bytes.chunks_exact(NODE_BYTES) {
             let word = |i: usize| {
                 let mut w = [0u8; 4];
@@ -342,12 +386,8 @@ impl Reader<'_> {
                 }
             });
         }
-        let n_values = n_rows
-            .checked_mul(n_classes as usize)
-            .and_then(|n| n.checked_mul(8))
-            .unwrap_or(usize::MAX);
         let distributions = self
-            .take(n_values)?
+            .distributions
             .chunks_exact(8)
             .map(|chunk| {
                 let mut w = [0u8; 8];
