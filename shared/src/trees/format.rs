@@ -87,7 +87,13 @@ pub enum FormatError {
 impl Forest {
     /// The model file bytes of this forest (see the module docs).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + self.n_nodes() * 16);
+        let sizes: Vec<usize> = self
+            .trees()
+            .iter()
+            .map(|t| 8 + t.n_nodes() * NODE_BYTES + t.distributions().len() * 8)
+            .collect();
+        let mut out =
+            Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>());
         out.extend_from_slice(&MAGIC);
         let (kind, n_classes) = match self.kind() {
             ForestKind::Regression => (0u32, 0u32),
@@ -102,31 +108,23 @@ impl Forest {
         ] {
             out.extend_from_slice(&word.to_le_bytes());
         }
-        for tree in self.trees() {
-            let stride = (tree.n_classes() as usize).max(1);
-            out.extend_from_slice(&(tree.n_nodes() as u32).to_le_bytes());
-            out.extend_from_slice(&((tree.distributions().len() / stride) as u32).to_le_bytes());
-            for node in tree.nodes() {
-                let (a, b, c) = match *node {
-                    Node::Split {
-                        feature,
-                        threshold,
-                        right,
-                    } => (feature, threshold.to_bits(), right),
-                    Node::Value(v) => {
-                        let bits = v.to_bits();
-                        (TAG_VALUE, bits as u32, (bits >> 32) as u32)
-                    }
-                    Node::Class(class) => (TAG_CLASS, class, 0),
-                    Node::Distribution(row) => (TAG_DISTRIBUTION, row, 0),
-                };
-                for word in [a, b, c] {
-                    out.extend_from_slice(&word.to_le_bytes());
-                }
-            }
-            for p in tree.distributions() {
-                out.extend_from_slice(&p.to_le_bytes());
-            }
+        // Each tree's section is written in place, in parallel (a model can hold millions of
+        // nodes): its size is known beforehand.
+        let header = out.len();
+        out.resize(header + sizes.iter().sum::<usize>(), 0);
+        let mut sections = Vec::with_capacity(sizes.len());
+        let mut rest = &mut out[header..];
+        for &size in &sizes {
+            let (section, after) = rest.split_at_mut(size);
+            sections.push(section);
+            rest = after;
+        }
+        {
+            use rayon::prelude::*;
+            sections
+                .into_par_iter()
+                .zip(self.trees().par_iter())
+                .for_each(|(section, tree)| write_tree(tree, section));
         }
         let checksum = checksum(&out);
         out.extend_from_slice(checksum.as_bytes());
@@ -283,6 +281,36 @@ impl<'de> serde::Deserialize<'de> for Forest {
             }
         }
         deserializer.deserialize_bytes(ModelVisitor)
+    }
+}
+
+/// Writes one tree's section of a model file into `out`, which has exactly its size.
+fn write_tree(tree: &Tree, out: &mut [u8]) {
+    let stride = (tree.n_classes() as usize).max(1);
+    let (counts, rest) = out.split_at_mut(8);
+    counts[..4].copy_from_slice(&(tree.n_nodes() as u32).to_le_bytes());
+    counts[4..].copy_from_slice(&((tree.distributions().len() / stride) as u32).to_le_bytes());
+    let (records, values) = rest.split_at_mut(tree.n_nodes() * NODE_BYTES);
+    for (record, node) in records.chunks_exact_mut(NODE_BYTES).zip(tree.nodes()) {
+        let (a, b, c) = match *node {
+            Node::Split {
+                feature,
+                threshold,
+                right,
+            } => (feature, threshold.to_bits(), right),
+            Node::Value(v) => {
+                let bits = v.to_bits();
+                (TAG_VALUE, bits as u32, (bits >> 32) as u32)
+            }
+            Node::Class(class) => (TAG_CLASS, class, 0),
+            Node::Distribution(row) => (TAG_DISTRIBUTION, row, 0),
+        };
+        record[..4].copy_from_slice(&a.to_le_bytes());
+        record[4..8].copy_from_slice(&b.to_le_bytes());
+        record[8..].copy_from_slice(&c.to_le_bytes());
+    }
+    for (slot, p) in values.chunks_exact_mut(8).zip(tree.distributions()) {
+        slot.copy_from_slice(&p.to_le_bytes());
     }
 }
 
