@@ -37,6 +37,10 @@ const PIECE_TIMEOUT: Duration = Duration::from_secs(30);
 /// announcement) overlap the next pieces' transfers.
 const PIECES_IN_FLIGHT: usize = 4;
 
+/// What to announce about one piece: held pieces, bytes from peers and from the coordinator,
+/// corrupt pieces seen.
+type Announce = (Vec<u32>, u64, u64, Vec<CorruptPiece>);
+
 /// One piece as [`Fetcher::fetch_piece`] got it: the bytes with how many came from peers and
 /// from the coordinator, or the last source's error; and the peers that served it corrupt.
 struct FetchedPiece {
@@ -157,40 +161,52 @@ impl Fetcher {
             manifest.piece_count(),
             worker_id,
         );
-        // Up to PIECES_IN_FLIGHT requests at once (in fetch order), stored and announced one
-        // by one as they complete in that order.
-        let mut fetches = futures_util::stream::iter(order)
-            .map(|(index, sources)| self.fetch_piece(&manifest, id, index, sources))
-            .buffered(PIECES_IN_FLIGHT);
-        while let Some(fetched) = fetches.next().await {
-            let index = fetched.index;
-            let (bytes, from_peers, from_coordinator) = match fetched.bytes {
-                Ok(found) => found,
-                Err(last_error) => {
-                    self.announce(worker_id, id, Vec::new(), 0, 0, fetched.corrupt)
-                        .await;
-                    return Err(format!("piece {index}: {last_error}"));
+        // Up to PIECES_IN_FLIGHT requests at once (in fetch order), each piece stored as it
+        // completes in that order and announced by a second loop, so announcements never hold
+        // back the next requests; every announcement is sent before the blob is returned.
+        let (announcements, mut to_announce) = tokio::sync::mpsc::unbounded_channel::<Announce>();
+        let pump = async move {
+            let mut fetches = futures_util::stream::iter(order)
+                .map(|(index, sources)| self.fetch_piece(&manifest, id, index, sources))
+                .buffered(PIECES_IN_FLIGHT);
+            while let Some(fetched) = fetches.next().await {
+                let index = fetched.index;
+                let (bytes, from_peers, from_coordinator) = match fetched.bytes {
+                    Ok(found) => found,
+                    Err(last_error) => {
+                        let _ = announcements.send((Vec::new(), 0, 0, fetched.corrupt));
+                        return Err(format!("piece {index}: {last_error}"));
+                    }
+                };
+                // `piece` verified it against the manifest.
+                let completed = self.cache.put_verified_piece(&id, index, bytes)?;
+                let _ = announcements.send((
+                    vec![index],
+                    from_peers,
+                    from_coordinator,
+                    fetched.corrupt,
+                ));
+                if let Some(done) = completed {
+                    return Ok(Some((done, manifest.total_len)));
                 }
-            };
-            // `piece` verified it against the manifest.
-            let completed = self.cache.put_verified_piece(&id, index, bytes)?;
-            self.announce(
-                worker_id,
-                id,
-                vec![index],
-                from_peers,
-                from_coordinator,
-                fetched.corrupt,
-            )
-            .await;
-            if let Some(done) = completed {
-                self.announce_evicted(worker_id, &done.evicted).await;
-                let cache = Arc::clone(&self.cache);
-                let blob = Arc::clone(&done.blob);
-                let _ = tokio::task::spawn_blocking(move || cache.persist(&blob)).await;
-                tracing::debug!(blob = %id, bytes = manifest.total_len, "blob complete");
-                return Ok(done.blob);
             }
+            Ok(None)
+        };
+        let announce = async {
+            while let Some((held, from_peers, from_coordinator, corrupt)) = to_announce.recv().await
+            {
+                self.announce(worker_id, id, held, from_peers, from_coordinator, corrupt)
+                    .await;
+            }
+        };
+        let (fetched, ()) = tokio::join!(pump, announce);
+        if let Some((done, total_len)) = fetched? {
+            self.announce_evicted(worker_id, &done.evicted).await;
+            let cache = Arc::clone(&self.cache);
+            let blob = Arc::clone(&done.blob);
+            let _ = tokio::task::spawn_blocking(move || cache.persist(&blob)).await;
+            tracing::debug!(blob = %id, bytes = total_len, "blob complete");
+            return Ok(done.blob);
         }
         // Every piece was there already (another fetch stored them) but the blob was not whole.
         self.cache
