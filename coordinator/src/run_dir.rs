@@ -4,10 +4,14 @@ use anyhow::Context;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The bytes of an output file, shared with whoever else holds them (a model file read from
+/// the blob its forest travels as, say).
+pub type FileBytes = Arc<dyn AsRef<[u8]> + Send + Sync>;
+
 /// Where a coordinator's run directory sends the files given to [`RunDir::write`].
 pub trait FileSink: Send + Sync {
     /// Takes one output file (a later file of the same name replaces it).
-    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()>;
+    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()>;
 }
 
 /// A directory that holds one run's outputs.
@@ -65,7 +69,7 @@ impl RunDir {
     /// directory's sink.
     pub fn write(&self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
         if let Some(sink) = &self.sink {
-            return sink.put(name, bytes.to_vec());
+            return sink.put(name, Arc::new(bytes.to_vec()));
         }
         let target = self.path.join(name);
         let partial = self.path.join(format!(".{name}.partial"));
@@ -76,12 +80,11 @@ impl RunDir {
         Ok(())
     }
 
-    /// [`RunDir::write`] of bytes the caller no longer needs (a sink takes them without a
-    /// copy).
-    pub fn write_owned(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()> {
+    /// [`RunDir::write`] of shared bytes (a sink takes them without a copy).
+    pub fn write_shared(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
         match &self.sink {
             Some(sink) => sink.put(name, bytes),
-            None => self.write(name, &bytes),
+            None => self.write(name, (*bytes).as_ref()),
         }
     }
 }

@@ -412,16 +412,23 @@ fn trees_tasks_survive_the_wire_and_received_trees_are_validated() {
     };
     let encoded = EncodedTask::encode(&score).unwrap();
     assert_eq!(encoded.blobs.len(), 2);
-    // A forest shared with its model bytes encodes to the very same blob.
+    // A forest shared with its model bytes encodes to the very same blob, and the model bytes
+    // read from it are the model file's.
     let forest = (*score.forest).clone();
     let model = forest.to_bytes();
+    let (shared, model_file) = forest.into_shared_with_model();
+    assert_eq!(model_file.as_ref(), model.as_slice());
     let again = ScoreTask {
-        forest: forest.into_shared(&model),
+        forest: shared,
         ..score.clone()
     };
     let encoded_again = EncodedTask::encode(&again).unwrap();
     assert_eq!(encoded_again.payload, encoded.payload);
     assert_eq!(encoded_again.blobs[0].bytes(), encoded.blobs[0].bytes());
+    // A forest small enough to travel inline has its model bytes on their own.
+    let small = fit(1, task.learning_set.arc(), &params(1, None, 1000), 3);
+    let (_, small_file) = small.clone().into_shared_with_model();
+    assert_eq!(small_file.as_ref(), small.to_bytes().as_slice());
     let decoded: ScoreTask = decode_task(&encoded).unwrap();
     assert_eq!(decoded.run().unwrap(), score.run().unwrap());
     score.end = 2001;

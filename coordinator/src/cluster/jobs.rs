@@ -13,7 +13,7 @@ use super::scheduler::Scheduler;
 use super::store::{ArtifactRecord, JobRecord, JobState, Store, StoreError, crash};
 use crate::drivers;
 use crate::job_spec::parse_job_spec;
-use crate::run_dir::{FileSink, RunDir};
+use crate::run_dir::{FileBytes, FileSink, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -153,12 +153,12 @@ impl ArtifactWriter {
 }
 
 impl FileSink for ArtifactWriter {
-    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()> {
+    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
         let store = Arc::clone(&self.store);
         let owned = name.to_owned();
         let write = std::thread::Builder::new()
             .name("vcp-artefact".into())
-            .spawn(move || store.put_blob(&owned, &bytes))
+            .spawn(move || store.put_blob(&owned, (*bytes).as_ref()))
             .map_err(|e| anyhow::anyhow!("cannot start a thread to store {name}: {e}"))?;
         self.pending
             .lock()

@@ -163,12 +163,12 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
     let fit_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let model = forest.to_bytes();
-    let model_bytes = model.len();
-    // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
-    let forest = forest.into_shared(&model);
+    // The model bytes are the forest's blob for the scoring tasks too (encoded once).
+    let (forest, model) = forest.into_shared_with_model();
+    let model_bytes = model.as_ref().len();
     // Written before the scoring: on a coordinator it is stored while the scoring runs.
-    dir.write_owned("model.bin", model)?;
+    dir.write_shared("model.bin", Arc::new(model))?;
+    // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
     let training_score = score_forest(executor, &forest, &learning_set)?;
     let test_score = test_set
         .map(|t| score_forest(executor, &forest, &Shared::new(Arc::new(t))))

@@ -423,6 +423,15 @@ impl<T> Shared<T> {
         shared
     }
 
+    /// The blob this value travels as, once it was encoded as one (`None`: not encoded yet,
+    /// or small enough to travel inline).
+    pub fn blob(&self) -> Option<Arc<Blob>> {
+        match self.encoded.get() {
+            Some(Ok(Encoded::Blob(blob))) => Some(Arc::clone(blob)),
+            _ => None,
+        }
+    }
+
     /// The shared value.
     pub fn arc(&self) -> &Arc<T> {
         &self.value

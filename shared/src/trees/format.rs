@@ -19,7 +19,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::exec::Shared;
+use crate::exec::{Blob, Shared};
 
 use super::data::MAX_FEATURES;
 use super::forest::{Forest, ForestKind};
@@ -87,13 +87,30 @@ pub enum FormatError {
 impl Forest {
     /// The model file bytes of this forest (see the module docs).
     pub fn to_bytes(&self) -> Vec<u8> {
+        self.encode(false).0
+    }
+
+    /// The model file bytes, after the length prefix postcard writes before a byte string
+    /// when `prefixed` (so the buffer is this forest's postcard encoding); returns the buffer
+    /// and where the model starts in it.
+    fn encode(&self, prefixed: bool) -> (Vec<u8>, usize) {
         let sizes: Vec<usize> = self
             .trees()
             .iter()
             .map(|t| 8 + t.n_nodes() * NODE_BYTES + t.distributions().len() * 8)
             .collect();
-        let mut out =
-            Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>());
+        let model_len = HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>();
+        let mut out = Vec::with_capacity(model_len + 10);
+        if prefixed {
+            // postcard's length of a byte string: an unsigned LEB128 varint.
+            let mut len = model_len;
+            while len >= 0x80 {
+                out.push((len as u8 & 0x7f) | 0x80);
+                len >>= 7;
+            }
+            out.push(len as u8);
+        }
+        let start = out.len();
         out.extend_from_slice(&MAGIC);
         let (kind, n_classes) = match self.kind() {
             ForestKind::Regression => (0u32, 0u32),
@@ -126,9 +143,9 @@ impl Forest {
                 .zip(self.trees().par_iter())
                 .for_each(|(section, tree)| write_tree(tree, section));
         }
-        let checksum = checksum(&out);
+        let checksum = checksum(&out[start..]);
         out.extend_from_slice(checksum.as_bytes());
-        out
+        (out, start)
     }
 
     /// Reads a forest from model file bytes, refusing anything but a complete, intact file of
@@ -231,19 +248,40 @@ impl Forest {
 }
 
 impl Forest {
-    /// This forest as a [`Shared`] task input, given its model file bytes (`model` must be
-    /// [`Forest::to_bytes`] of it): its wire form is built from them, not computed again.
-    pub fn into_shared(self, model: &[u8]) -> Shared<Forest> {
-        struct ModelBytes<'a>(&'a [u8]);
-        impl serde::Serialize for ModelBytes<'_> {
-            fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-                serializer.serialize_bytes(self.0)
-            }
-        }
-        // The same bytes as the Serialize impl below writes (a length, then the model bytes).
-        match postcard::to_extend(&ModelBytes(model), Vec::with_capacity(model.len() + 10)) {
-            Ok(encoded) => Shared::with_encoding(Arc::new(self), encoded),
-            Err(_) => Shared::new(Arc::new(self)),
+    /// This forest as a [`Shared`] task input together with its model file bytes, encoded
+    /// once: a large forest's blob is its model bytes behind postcard's length prefix, and
+    /// the returned [`ModelFile`] reads them from the blob (no copy).
+    pub fn into_shared_with_model(self) -> (Shared<Forest>, ModelFile) {
+        let (encoded, start) = self.encode(true);
+        let shared = Shared::with_encoding(Arc::new(self), encoded);
+        let model = match shared.blob() {
+            Some(blob) => ModelFile::InBlob { blob, start },
+            // Small enough to travel inline: nothing to share.
+            None => ModelFile::Owned(shared.to_bytes()),
+        };
+        (shared, model)
+    }
+}
+
+/// The model file bytes of a forest, as [`Forest::into_shared_with_model`] gives them.
+#[derive(Debug, Clone)]
+pub enum ModelFile {
+    /// Inside the forest's blob, from `start` on.
+    InBlob {
+        /// The blob (the forest's postcard encoding).
+        blob: Arc<Blob>,
+        /// Where the model bytes start.
+        start: usize,
+    },
+    /// On their own.
+    Owned(Vec<u8>),
+}
+
+impl AsRef<[u8]> for ModelFile {
+    fn as_ref(&self) -> &[u8] {
+        match self {
+            ModelFile::InBlob { blob, start } => &blob.bytes()[*start..],
+            ModelFile::Owned(bytes) => bytes,
         }
     }
 }

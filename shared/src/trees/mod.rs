@@ -60,7 +60,7 @@ pub use forest::{
     Forest, ForestKind, ScorePart, fit_forest, fit_forest_by_subtrees, r_squared, score_forest,
     score_forest_by, score_rows_per_task,
 };
-pub use format::FormatError;
+pub use format::{FormatError, ModelFile};
 pub use params::ExtraTreesParams;
 pub use task::{ScoreTask, SubtreeTask, TreeTask, TreeTopTask};
 pub use tree::{Node, NodePath, PathStep, Side, Tree, TreeTop};
