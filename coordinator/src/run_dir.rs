@@ -2,10 +2,27 @@
 
 use anyhow::Context;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The bytes of an output file, shared with whoever else holds them (a model file read from
+/// the blob its forest travels as, say).
+pub type FileBytes = Arc<dyn AsRef<[u8]> + Send + Sync>;
+
+/// Where a coordinator's run directory sends the files given to [`RunDir::write`].
+pub trait FileSink: Send + Sync {
+    /// Takes one output file (a later file of the same name replaces it).
+    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()>;
+}
 
 /// A directory that holds one run's outputs.
+///
+/// A coordinator's driver runs with a run directory that has a [`FileSink`]: the files given
+/// to [`RunDir::write`] go straight to the artefact store (so a model file is written once,
+/// durably, not to a scratch file first, and while the driver goes on); files that renderers
+/// write into [`RunDir::path`] (images) are on disk as usual.
 pub struct RunDir {
     path: PathBuf,
+    sink: Option<Arc<dyn FileSink>>,
 }
 
 impl RunDir {
@@ -32,7 +49,15 @@ impl RunDir {
             .with_context(|| format!("cannot create output directory {}", path.display()))?;
         Ok(RunDir {
             path: path.to_owned(),
+            sink: None,
         })
+    }
+
+    /// Like [`RunDir::create`], but [`RunDir::write`] hands the files to `sink`.
+    pub fn create_with_sink(path: &Path, sink: Arc<dyn FileSink>) -> anyhow::Result<Self> {
+        let mut dir = Self::create(path)?;
+        dir.sink = Some(sink);
+        Ok(dir)
     }
 
     /// The directory.
@@ -40,8 +65,12 @@ impl RunDir {
         &self.path
     }
 
-    /// Writes one output file atomically (temporary file, then rename).
+    /// Writes one output file atomically (temporary file, then rename), or hands it to the
+    /// directory's sink.
     pub fn write(&self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
+        if let Some(sink) = &self.sink {
+            return sink.put(name, Arc::new(bytes.to_vec()));
+        }
         let target = self.path.join(name);
         let partial = self.path.join(format!(".{name}.partial"));
         std::fs::write(&partial, bytes)
@@ -49,5 +78,13 @@ impl RunDir {
         std::fs::rename(&partial, &target)
             .with_context(|| format!("cannot write {}", target.display()))?;
         Ok(())
+    }
+
+    /// [`RunDir::write`] of shared bytes (a sink takes them without a copy).
+    pub fn write_shared(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
+        match &self.sink {
+            Some(sink) => sink.put(name, bytes),
+            None => self.write(name, (*bytes).as_ref()),
+        }
     }
 }

@@ -134,7 +134,15 @@ fn start_worker(dir: &Path, url: &str, threads: &str, extra: &[&str]) -> Proc {
 
 /// A small extra-trees job whose model bytes come entirely from tasks.
 fn forest_job(dir: &Path, rows: usize, trees: usize) -> PathBuf {
-    let path = dir.join(format!("forest-{rows}-{trees}.toml"));
+    forest_job_with(dir, rows, trees, "")
+}
+
+/// [`forest_job`] with more `[forest]` keys.
+fn forest_job_with(dir: &Path, rows: usize, trees: usize, forest_keys: &str) -> PathBuf {
+    let path = dir.join(format!(
+        "forest-{rows}-{trees}-{}.toml",
+        blake3::hash(forest_keys.as_bytes()).to_hex()[..8].to_owned()
+    ));
     std::fs::write(
         &path,
         format!(
@@ -151,6 +159,7 @@ test_rows = 100
 [forest]
 n_trees = {trees}
 split_depth = 2
+{forest_keys}
 "#
         ),
     )
@@ -288,6 +297,27 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
             file,
         );
     }
+    // The scores are computed by tasks too, identically whoever runs them.
+    let scores = |dir: &Path| {
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap();
+        (
+            report["training_score"].clone(),
+            report["test_score"].clone(),
+        )
+    };
+    assert_eq!(
+        scores(&dir.path().join("local-forest")),
+        scores(&dir.path().join("cluster-forest"))
+    );
+    // A finished job says how long its tasks kept workers busy, and the rest of its wall time.
+    let finished = status(&coordinator.url, &forest_id, &[]);
+    let busy = finished["task_busy_seconds"].as_f64().unwrap();
+    let wall = finished["wall_seconds"].as_f64().unwrap();
+    let outside = finished["outside_tasks_fraction"].as_f64().unwrap();
+    assert!(busy > 0.0, "{finished}");
+    assert!(wall >= 0.0 && (0.0..=1.0).contains(&outside), "{finished}");
     for file in [
         "model.json",
         "q_table.csv",
@@ -705,9 +735,11 @@ fn blob_forest_job(dir: &Path, trees: usize) -> PathBuf {
 #[test]
 fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
     let dir = tempfile::tempdir().unwrap();
-    let first = blob_forest_job(dir.path(), 4);
+    // Shallow trees: the forests the scoring tasks read stay inline (under 16 KiB), so the only
+    // blob is the learning set.
+    let first = forest_job_with(dir.path(), 2000, 4, "max_depth = 4");
     // Same seed and data, more trees: new tasks over the same learning set.
-    let second = blob_forest_job(dir.path(), 10);
+    let second = forest_job_with(dir.path(), 2000, 10, "max_depth = 4");
     run_locally(&second, &dir.path().join("local"));
     let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
     let listen = ["--listen", "127.0.0.1:0"];
@@ -914,6 +946,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                     job_id: task.job_id.clone(),
                     task_id: task.task_id.clone(),
                     task_hash: task.task_hash.clone(),
+                    execution_us: 0,
                     outcome: Some(Outcome::Failure(TaskFailure {
                         message: "handed back by the test".into(),
                         permanent: false,

@@ -7,9 +7,11 @@
 //! when no peer can give it. Every piece is verified before it is stored; a bad one is thrown
 //! away, reported to the tracker (which stops sending others to that peer for it) and fetched
 //! elsewhere. Each stored piece is announced at once, so other workers can fetch it from here
-//! while this worker still fetches the rest.
+//! while this worker still fetches the rest. Up to [`PIECES_IN_FLIGHT`] pieces of a blob are
+//! requested at once, so a transfer is not a sequence of round trips.
 
 use crate::pieces::{PieceCache, manifest_from_proto};
+use futures_util::StreamExt as _;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -30,6 +32,22 @@ type PieceClient = PieceServiceClient<Authed>;
 
 /// How long one piece request may take before the next source is tried.
 const PIECE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Piece requests of one blob in flight at once: a piece's round trips (request, reply,
+/// announcement) overlap the next pieces' transfers.
+const PIECES_IN_FLIGHT: usize = 4;
+
+/// What to announce about one piece: held pieces, bytes from peers and from the coordinator,
+/// corrupt pieces seen.
+type Announce = (Vec<u32>, u64, u64, Vec<CorruptPiece>);
+
+/// One piece as [`Fetcher::fetch_piece`] got it: the bytes with how many came from peers and
+/// from the coordinator, or the last source's error; and the peers that served it corrupt.
+struct FetchedPiece {
+    index: u32,
+    bytes: Result<(Vec<u8>, u64, u64), String>,
+    corrupt: Vec<CorruptPiece>,
+}
 
 /// One place a piece can come from.
 #[derive(Clone)]
@@ -107,10 +125,19 @@ impl Fetcher {
         if let Some(blob) = self.cache.get(&id) {
             return Ok(blob); // fetched while we waited for our turn
         }
-        let manifest = match crate::pieces::PieceSource::manifest(&*self.cache, &id) {
-            Some(manifest) => manifest,
-            None => self.manifest(id).await?,
-        };
+        // Who holds which piece is asked at the same time as the manifest (one round trip
+        // instead of two; unused when the cache directory has the blob).
+        let known = crate::pieces::PieceSource::manifest(&*self.cache, &id);
+        let (manifest, located) = tokio::join!(
+            async {
+                match known {
+                    Some(manifest) => Ok(manifest),
+                    None => self.manifest(id).await,
+                }
+            },
+            self.locate(worker_id, id)
+        );
+        let manifest = manifest?;
         // The cache directory first: a restarted worker fetches nothing it had.
         let cache = Arc::clone(&self.cache);
         let on_disk = {
@@ -128,73 +155,111 @@ impl Fetcher {
         }
         self.cache.start(manifest.clone());
         let missing = self.cache.missing(&id).unwrap_or_default();
-        let located = self.locate(worker_id, id).await;
         let order = fetch_order(
             &missing,
             located.as_ref(),
             manifest.piece_count(),
             worker_id,
         );
-        let (mut from_peers, mut from_coordinator) = (0u64, 0u64);
-        for (index, sources) in order {
-            let mut corrupt = Vec::new();
-            let mut last_error = String::from("no source");
-            let mut stored = None;
-            for source in sources {
-                match self.piece(&source, &manifest, id, index).await {
-                    Ok(bytes) => {
-                        let len = bytes.len() as u64;
-                        match &source {
-                            Source::Peer { .. } => from_peers += len,
-                            Source::Coordinator => from_coordinator += len,
-                        }
-                        stored = Some(self.cache.put_piece(&id, index, bytes)?);
-                        break;
+        // Up to PIECES_IN_FLIGHT requests at once (in fetch order), each piece stored as it
+        // completes in that order and announced by a second loop, so announcements never hold
+        // back the next requests; every announcement is sent before the blob is returned.
+        let (announcements, mut to_announce) = tokio::sync::mpsc::unbounded_channel::<Announce>();
+        let pump = async move {
+            let mut fetches = futures_util::stream::iter(order)
+                .map(|(index, sources)| self.fetch_piece(&manifest, id, index, sources))
+                .buffered(PIECES_IN_FLIGHT);
+            while let Some(fetched) = fetches.next().await {
+                let index = fetched.index;
+                let (bytes, from_peers, from_coordinator) = match fetched.bytes {
+                    Ok(found) => found,
+                    Err(last_error) => {
+                        let _ = announcements.send((Vec::new(), 0, 0, fetched.corrupt));
+                        return Err(format!("piece {index}: {last_error}"));
                     }
-                    Err(PieceError::Corrupt(reason)) => {
-                        tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
-                            "corrupt piece thrown away; fetching it elsewhere");
-                        if let Source::Peer { worker_id, .. } = &source {
-                            corrupt.push(CorruptPiece {
-                                worker_id: worker_id.clone(),
-                                index,
-                            });
-                        }
-                        last_error = reason;
-                    }
-                    Err(PieceError::Unavailable(reason)) => {
-                        tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason, "piece unavailable there");
-                        last_error = reason;
-                    }
+                };
+                // `piece` verified it against the manifest.
+                let completed = self.cache.put_verified_piece(&id, index, bytes)?;
+                let _ = announcements.send((
+                    vec![index],
+                    from_peers,
+                    from_coordinator,
+                    fetched.corrupt,
+                ));
+                if let Some(done) = completed {
+                    return Ok(Some((done, manifest.total_len)));
                 }
             }
-            let Some(completed) = stored else {
-                self.announce(worker_id, id, Vec::new(), 0, 0, corrupt)
+            Ok(None)
+        };
+        let announce = async {
+            while let Some((held, from_peers, from_coordinator, corrupt)) = to_announce.recv().await
+            {
+                self.announce(worker_id, id, held, from_peers, from_coordinator, corrupt)
                     .await;
-                return Err(format!("piece {index}: {last_error}"));
-            };
-            self.announce(
-                worker_id,
-                id,
-                vec![index],
-                std::mem::take(&mut from_peers),
-                std::mem::take(&mut from_coordinator),
-                corrupt,
-            )
-            .await;
-            if let Some(done) = completed {
-                self.announce_evicted(worker_id, &done.evicted).await;
-                let cache = Arc::clone(&self.cache);
-                let blob = Arc::clone(&done.blob);
-                let _ = tokio::task::spawn_blocking(move || cache.persist(&blob)).await;
-                tracing::debug!(blob = %id, bytes = manifest.total_len, "blob complete");
-                return Ok(done.blob);
             }
+        };
+        let (fetched, ()) = tokio::join!(pump, announce);
+        if let Some((done, total_len)) = fetched? {
+            self.announce_evicted(worker_id, &done.evicted).await;
+            let cache = Arc::clone(&self.cache);
+            let blob = Arc::clone(&done.blob);
+            let _ = tokio::task::spawn_blocking(move || cache.persist(&blob)).await;
+            tracing::debug!(blob = %id, bytes = total_len, "blob complete");
+            return Ok(done.blob);
         }
         // Every piece was there already (another fetch stored them) but the blob was not whole.
         self.cache
             .get(&id)
             .ok_or_else(|| "the blob is incomplete after fetching every piece".into())
+    }
+
+    /// One piece from the first of `sources` that serves it intact.
+    async fn fetch_piece(
+        &self,
+        manifest: &Manifest,
+        id: BlobId,
+        index: u32,
+        sources: Vec<Source>,
+    ) -> FetchedPiece {
+        let mut corrupt = Vec::new();
+        let mut last_error = String::from("no source");
+        for source in sources {
+            match self.piece(&source, manifest, id, index).await {
+                Ok(bytes) => {
+                    let len = bytes.len() as u64;
+                    let (from_peers, from_coordinator) = match &source {
+                        Source::Peer { .. } => (len, 0),
+                        Source::Coordinator => (0, len),
+                    };
+                    return FetchedPiece {
+                        index,
+                        bytes: Ok((bytes, from_peers, from_coordinator)),
+                        corrupt,
+                    };
+                }
+                Err(PieceError::Corrupt(reason)) => {
+                    tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
+                        "corrupt piece thrown away; fetching it elsewhere");
+                    if let Source::Peer { worker_id, .. } = &source {
+                        corrupt.push(CorruptPiece {
+                            worker_id: worker_id.clone(),
+                            index,
+                        });
+                    }
+                    last_error = reason;
+                }
+                Err(PieceError::Unavailable(reason)) => {
+                    tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason, "piece unavailable there");
+                    last_error = reason;
+                }
+            }
+        }
+        FetchedPiece {
+            index,
+            bytes: Err(last_error),
+            corrupt,
+        }
     }
 
     async fn manifest(&self, id: BlobId) -> Result<Manifest, String> {

@@ -7,12 +7,13 @@
 //! are deterministic, so the replay asks for the same tasks, and their results come from the
 //! result table instead of the workers.
 
+use super::busy::BusyTime;
 use super::executor::ClusterExecutor;
 use super::scheduler::Scheduler;
-use super::store::{JobRecord, JobState, Store, crash};
+use super::store::{ArtifactRecord, JobRecord, JobState, Store, StoreError, crash};
 use crate::drivers;
 use crate::job_spec::parse_job_spec;
-use crate::run_dir::RunDir;
+use crate::run_dir::{FileBytes, FileSink, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -29,6 +30,8 @@ pub struct LiveJob {
     tasks_total: AtomicU64,
     tasks_done: AtomicU64,
     tasks_cached: AtomicU64,
+    /// When this process's tasks of the job were executing on workers.
+    busy: Mutex<BusyTime>,
     changed: watch::Sender<()>,
 }
 
@@ -41,6 +44,7 @@ impl LiveJob {
             tasks_total: AtomicU64::new(0),
             tasks_done: AtomicU64::new(0),
             tasks_cached: AtomicU64::new(0),
+            busy: Mutex::new(BusyTime::new(std::time::Instant::now())),
             changed: watch::channel(()).0,
         })
     }
@@ -74,9 +78,93 @@ impl LiveJob {
         self.changed.send_replace(());
     }
 
+    /// A result of one of the job's tasks arrived at `arrived`, after the worker executed the
+    /// task for `execution`. Ignored once the job has ended (its busy time is recorded).
+    pub fn add_execution(&self, arrived: std::time::Instant, execution: std::time::Duration) {
+        if self.record().state.is_final() {
+            return;
+        }
+        self.busy
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .add_execution(arrived, execution);
+    }
+
+    /// Seconds during which at least one of the job's tasks executed on a worker: the value
+    /// recorded at the end for a finished job, so far for a running one.
+    fn task_busy_seconds(&self, record: &JobRecord) -> f64 {
+        if record.state.is_final() {
+            record.task_busy_seconds
+        } else {
+            self.live_busy_seconds()
+        }
+    }
+
+    fn live_busy_seconds(&self) -> f64 {
+        self.busy
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .total()
+            .as_secs_f64()
+    }
+
     /// Subscribes to changes (each change: call [`Jobs::status`] again).
     pub fn subscribe(&self) -> watch::Receiver<()> {
         self.changed.subscribe()
+    }
+}
+
+type BlobWrite = std::thread::JoinHandle<Result<ArtifactRecord, StoreError>>;
+
+/// A running driver's [`FileSink`]: each file becomes a durable artefact blob on a thread of
+/// its own while the driver goes on (a model file is stored while its scores are computed);
+/// [`ArtifactWriter::finish`] waits for them. Nothing is indexed until the job succeeds, so a
+/// failed or interrupted job leaves only unreferenced, content-addressed blobs.
+struct ArtifactWriter {
+    store: Arc<Store>,
+    pending: Mutex<Vec<(String, BlobWrite)>>,
+}
+
+impl ArtifactWriter {
+    fn new(store: Arc<Store>) -> Self {
+        ArtifactWriter {
+            store,
+            pending: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Waits for every blob write; the records by name (the last file of a name wins).
+    fn finish(&self) -> BTreeMap<String, ArtifactRecord> {
+        let pending = std::mem::take(&mut *self.pending.lock().unwrap_or_else(|p| p.into_inner()));
+        let mut records = BTreeMap::new();
+        for (name, write) in pending {
+            let record = match write.join() {
+                Ok(Ok(record)) => record,
+                Ok(Err(error)) => crash(error),
+                Err(_) => {
+                    tracing::error!(artefact = %name, "the artefact writer panicked");
+                    std::process::exit(1)
+                }
+            };
+            records.insert(name, record);
+        }
+        records
+    }
+}
+
+impl FileSink for ArtifactWriter {
+    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
+        let store = Arc::clone(&self.store);
+        let owned = name.to_owned();
+        let write = std::thread::Builder::new()
+            .name("vcp-artefact".into())
+            .spawn(move || store.put_blob(&owned, (*bytes).as_ref()))
+            .map_err(|e| anyhow::anyhow!("cannot start a thread to store {name}: {e}"))?;
+        self.pending
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((name.to_owned(), write));
+        Ok(())
     }
 }
 
@@ -170,6 +258,7 @@ impl Jobs {
             message: String::new(),
             submitted_unix_ms: unix_ms(),
             finished_unix_ms: 0,
+            task_busy_seconds: 0.0,
         };
         self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         tracing::info!(job = %id, name = %record.name, kind = %record.kind, "job submitted");
@@ -198,7 +287,9 @@ impl Jobs {
             )?;
             // A fresh scratch directory per attempt: the driver writes its files there.
             let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
-            let run_dir = RunDir::create(&scratch)?;
+            // Files the driver writes are stored as artefact blobs at once, in the background.
+            let writer = Arc::new(ArtifactWriter::new(Arc::clone(&self.store)));
+            let run_dir = RunDir::create_with_sink(&scratch, Arc::clone(&writer) as _)?;
             run_dir.write("job.toml", job_text.as_bytes())?;
             let executor = ClusterExecutor::new(
                 Arc::clone(live),
@@ -207,7 +298,7 @@ impl Jobs {
                 self.parallelism,
             );
             let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
-            self.store_artifacts(&live.id, &scratch);
+            self.store_artifacts(&live.id, &scratch, &writer);
             // The files are in the store now; the scratch copy is not needed.
             if let Err(error) = std::fs::remove_dir_all(&scratch) {
                 tracing::warn!(%error, dir = %scratch.display(), "cannot remove scratch directory");
@@ -230,28 +321,37 @@ impl Jobs {
         }
     }
 
-    fn store_artifacts(&self, job_id: &str, dir: &Path) {
-        let mut files: Vec<PathBuf> = match std::fs::read_dir(dir) {
+    /// Stores a finished driver's files: those it wrote through the run directory (blobs
+    /// stored by `writer`) and those renderers wrote into `dir` (images); then indexes them
+    /// all in one transaction.
+    fn store_artifacts(&self, job_id: &str, dir: &Path, writer: &ArtifactWriter) {
+        let mut records = writer.finish();
+        let files: Vec<PathBuf> = match std::fs::read_dir(dir) {
             Ok(entries) => entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| p.is_file())
                 .collect(),
             Err(error) => crash(super::store::StoreError::io(dir, error)),
         };
-        files.sort();
         for path in files {
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
                 continue;
             };
-            if name.starts_with('.') {
+            if name.starts_with('.') || records.contains_key(name) {
                 continue;
             }
             let bytes = std::fs::read(&path)
                 .unwrap_or_else(|error| crash(super::store::StoreError::io(&path, error)));
-            self.store
-                .put_artifact(job_id, name, &bytes)
+            let record = self
+                .store
+                .put_blob(name, &bytes)
                 .unwrap_or_else(|e| crash(e));
+            records.insert(name.to_owned(), record);
         }
+        let records: Vec<ArtifactRecord> = records.into_values().collect();
+        self.store
+            .put_artifact_records(job_id, &records)
+            .unwrap_or_else(|e| crash(e));
     }
 
     fn set_state(&self, live: &LiveJob, state: JobState, message: String) {
@@ -265,6 +365,7 @@ impl Jobs {
             record.message = message;
             if state.is_final() {
                 record.finished_unix_ms = unix_ms();
+                record.task_busy_seconds = live.live_busy_seconds();
             }
             self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         }
@@ -329,6 +430,7 @@ impl Jobs {
             JobState::Cancelled => v1::JobState::Cancelled,
         };
         JobStatus {
+            task_busy_seconds: live.task_busy_seconds(&record),
             protocol_version: PROTOCOL_VERSION,
             job_id: record.id,
             name: record.name,

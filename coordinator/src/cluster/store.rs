@@ -10,6 +10,7 @@ use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A task's content hash: BLAKE3 of its kind, format version and payload.
 pub type TaskHash = [u8; 32];
@@ -87,6 +88,11 @@ pub struct JobRecord {
     pub submitted_unix_ms: u64,
     /// Unix milliseconds; 0 while unfinished.
     pub finished_unix_ms: u64,
+    /// Seconds during which at least one of its tasks executed on a worker (set when it
+    /// ends; counted by the coordinator process that ran it to the end). Absent in records
+    /// written before it existed: 0.
+    #[serde(default)]
+    pub task_busy_seconds: f64,
 }
 
 /// One stored output file of a job.
@@ -239,21 +245,59 @@ impl Store {
         self.blobs.join(&hex[..2]).join(hex)
     }
 
-    /// Stores one output file of a job: the bytes as a blob named by their hash, then the
-    /// index entry.
-    pub fn put_artifact(
+    /// Stores output files of a job: each as a durable blob named by its hash, then all
+    /// their index entries in one transaction.
+    #[cfg(test)]
+    pub fn put_artifacts(
         &self,
         job_id: &str,
-        name: &str,
-        bytes: &[u8],
-    ) -> Result<ArtifactRecord, StoreError> {
+        files: &[(&str, &[u8])],
+    ) -> Result<Vec<ArtifactRecord>, StoreError> {
+        let records = files
+            .iter()
+            .map(|(name, bytes)| self.put_blob(name, bytes))
+            .collect::<Result<Vec<_>, _>>()?;
+        self.put_artifact_records(job_id, &records)?;
+        Ok(records)
+    }
+
+    /// Indexes output files of a job whose blobs are stored ([`Store::put_blob`]), in one
+    /// transaction.
+    pub fn put_artifact_records(
+        &self,
+        job_id: &str,
+        records: &[ArtifactRecord],
+    ) -> Result<(), StoreError> {
+        let txn = self.db.begin_write().map_err(|e| self.error(e))?;
+        {
+            let mut table = txn.open_table(ARTIFACTS).map_err(|e| self.error(e))?;
+            for record in records {
+                let value = serde_json::to_vec(record).map_err(|e| self.error(e))?;
+                table
+                    .insert(
+                        artifact_key(job_id, &record.name).as_str(),
+                        value.as_slice(),
+                    )
+                    .map_err(|e| self.error(e))?;
+            }
+        }
+        txn.commit().map_err(|e| self.error(e))
+    }
+
+    /// Writes `bytes` as the blob named by their hash (fsynced, then renamed into place),
+    /// unless it exists; returns the record of `name` for them. Safe to call from several
+    /// threads at once, for the same bytes too.
+    pub fn put_blob(&self, name: &str, bytes: &[u8]) -> Result<ArtifactRecord, StoreError> {
         let hex = blake3::hash(bytes).to_hex().to_string();
         let path = self.blob_path(&hex);
         if !path.exists() {
             let write = || -> std::io::Result<()> {
                 let folder = path.parent().unwrap_or(&self.blobs);
                 std::fs::create_dir_all(folder)?;
-                let partial = folder.join(format!(".{hex}.partial"));
+                // Unique: two writers of the same bytes must not share a temporary file.
+                static WRITES: AtomicU64 = AtomicU64::new(0);
+                let n = WRITES.fetch_add(1, Ordering::Relaxed);
+                let partial = folder.join(format!(".{hex}.{}-{n}.partial", std::process::id()));
                 let mut file = std::fs::File::create(&partial)?;
                 file.write_all(bytes)?;
                 file.sync_all()?;
@@ -262,19 +306,11 @@ impl Store {
             write()
                 .map_err(|e| self.error(format!("cannot write blob {}: {e}", path.display())))?;
         }
-        let record = ArtifactRecord {
+        Ok(ArtifactRecord {
             name: name.to_owned(),
             size: bytes.len() as u64,
             blake3: hex,
-        };
-        let value = serde_json::to_vec(&record).map_err(|e| self.error(e))?;
-        let txn = self.db.begin_write().map_err(|e| self.error(e))?;
-        txn.open_table(ARTIFACTS)
-            .map_err(|e| self.error(e))?
-            .insert(artifact_key(job_id, name).as_str(), value.as_slice())
-            .map_err(|e| self.error(e))?;
-        txn.commit().map_err(|e| self.error(e))?;
-        Ok(record)
+        })
     }
 
     /// The output files of a job, by name.
@@ -341,11 +377,19 @@ mod tests {
                     message: String::new(),
                     submitted_unix_ms: 1,
                     finished_unix_ms: 0,
+                    task_busy_seconds: 0.0,
                 })
                 .unwrap();
             store.put_results(&[(hash, b"output".as_slice())]).unwrap();
-            store.put_artifact("job-2", "model.bin", b"model").unwrap();
-            store.put_artifact("job-20", "model.bin", b"other").unwrap();
+            store
+                .put_artifacts(
+                    "job-2",
+                    &[("model.bin", b"model".as_slice()), ("report.json", b"{}")],
+                )
+                .unwrap();
+            store
+                .put_artifacts("job-20", &[("model.bin", b"other".as_slice())])
+                .unwrap();
         }
         let store = Store::open(dir.path()).unwrap();
         assert_eq!(store.next_job_id().unwrap(), "job-3");
@@ -353,7 +397,8 @@ mod tests {
         assert_eq!(store.result(&hash).unwrap().unwrap(), b"output");
         assert_eq!(store.result(&[0; 32]).unwrap(), None);
         let artifacts = store.artifacts("job-2").unwrap();
-        assert_eq!(artifacts.len(), 1, "job-20's artefacts are not job-2's");
+        assert_eq!(artifacts.len(), 2, "job-20's artefacts are not job-2's");
         assert_eq!(store.artifact_bytes(&artifacts[0]).unwrap(), b"model");
+        assert_eq!(store.artifact_bytes(&artifacts[1]).unwrap(), b"{}");
     }
 }

@@ -12,11 +12,11 @@ use rand::RngExt;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
-use vcp_shared::exec::Executor;
+use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
     FeatureMatrix, ForestKind, LearningSet, fit_forest, fit_forest_by_subtrees,
-    learning_set_from_csv,
+    learning_set_from_csv, score_forest,
 };
 
 #[derive(Serialize)]
@@ -142,18 +142,19 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         }
         (None, None) => anyhow::bail!("the job has no data (it was not validated)"),
     };
-    let learning_set = Arc::new(learning_set);
+    // Shared: the tree tasks and the scoring tasks send it as one blob, encoded once.
+    let learning_set = Shared::new(Arc::new(learning_set));
 
     // ALGORITHM: the forest, as tree tasks (or tree-top then subtree tasks).
     let started = Instant::now();
     let params = job.forest.params();
     let forest_seed = root.child("forest");
     let forest = if job.forest.split_depth == 0 {
-        fit_forest(executor, Arc::clone(&learning_set), &params, forest_seed)?
+        fit_forest(executor, learning_set.clone(), &params, forest_seed)?
     } else {
         fit_forest_by_subtrees(
             executor,
-            Arc::clone(&learning_set),
+            learning_set.clone(),
             &params,
             forest_seed,
             job.forest.split_depth,
@@ -162,9 +163,16 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
     let fit_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let model = forest.to_bytes();
-    let training_score = forest.score(&learning_set)?;
-    let test_score = test_set.map(|t| forest.score(&t)).transpose()?;
+    // The model bytes are the forest's blob for the scoring tasks too (encoded once).
+    let (forest, model) = forest.into_shared_with_model();
+    let model_bytes = model.as_ref().len();
+    // Written before the scoring: on a coordinator it is stored while the scoring runs.
+    dir.write_shared("model.bin", Arc::new(model))?;
+    // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
+    let training_score = score_forest(executor, &forest, &learning_set)?;
+    let test_score = test_set
+        .map(|t| score_forest(executor, &forest, &Shared::new(Arc::new(t))))
+        .transpose()?;
     let task = match forest.kind() {
         ForestKind::Regression => "regression (R²)",
         ForestKind::Classification { .. } => "classification (accuracy)",
@@ -179,7 +187,7 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         task,
         trees: forest.trees().len(),
         nodes: forest.n_nodes(),
-        model_bytes: model.len(),
+        model_bytes,
         training_score,
         test_score,
         fit_seconds,
@@ -202,7 +210,6 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         training_score,
         test_score.map_or(String::new(), |s| format!(", test {s:.4}")),
     );
-    dir.write("model.bin", &model)?;
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
     dir.write("report.txt", format!("{summary}\n").as_bytes())?;
     Ok(summary)

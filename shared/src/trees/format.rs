@@ -17,6 +17,9 @@
 //! fails any check is refused with a [`FormatError`] and never panics.
 
 use std::path::Path;
+use std::sync::Arc;
+
+use crate::exec::{Blob, Shared};
 
 use super::data::MAX_FEATURES;
 use super::forest::{Forest, ForestKind};
@@ -84,7 +87,30 @@ pub enum FormatError {
 impl Forest {
     /// The model file bytes of this forest (see the module docs).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + self.n_nodes() * 16);
+        self.encode(false).0
+    }
+
+    /// The model file bytes, after the length prefix postcard writes before a byte string
+    /// when `prefixed` (so the buffer is this forest's postcard encoding); returns the buffer
+    /// and where the model starts in it.
+    fn encode(&self, prefixed: bool) -> (Vec<u8>, usize) {
+        let sizes: Vec<usize> = self
+            .trees()
+            .iter()
+            .map(|t| 8 + t.n_nodes() * NODE_BYTES + t.distributions().len() * 8)
+            .collect();
+        let model_len = HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>();
+        let mut out = Vec::with_capacity(model_len + 10);
+        if prefixed {
+            // postcard's length of a byte string: an unsigned LEB128 varint.
+            let mut len = model_len;
+            while len >= 0x80 {
+                out.push((len as u8 & 0x7f) | 0x80);
+                len >>= 7;
+            }
+            out.push(len as u8);
+        }
+        let start = out.len();
         out.extend_from_slice(&MAGIC);
         let (kind, n_classes) = match self.kind() {
             ForestKind::Regression => (0u32, 0u32),
@@ -99,35 +125,27 @@ impl Forest {
         ] {
             out.extend_from_slice(&word.to_le_bytes());
         }
-        for tree in self.trees() {
-            let stride = (tree.n_classes() as usize).max(1);
-            out.extend_from_slice(&(tree.n_nodes() as u32).to_le_bytes());
-            out.extend_from_slice(&((tree.distributions().len() / stride) as u32).to_le_bytes());
-            for node in tree.nodes() {
-                let (a, b, c) = match *node {
-                    Node::Split {
-                        feature,
-                        threshold,
-                        right,
-                    } => (feature, threshold.to_bits(), right),
-                    Node::Value(v) => {
-                        let bits = v.to_bits();
-                        (TAG_VALUE, bits as u32, (bits >> 32) as u32)
-                    }
-                    Node::Class(class) => (TAG_CLASS, class, 0),
-                    Node::Distribution(row) => (TAG_DISTRIBUTION, row, 0),
-                };
-                for word in [a, b, c] {
-                    out.extend_from_slice(&word.to_le_bytes());
-                }
-            }
-            for p in tree.distributions() {
-                out.extend_from_slice(&p.to_le_bytes());
-            }
+        // Each tree's section is written in place, in parallel (a model can hold millions of
+        // nodes): its size is known beforehand.
+        let header = out.len();
+        out.resize(header + sizes.iter().sum::<usize>(), 0);
+        let mut sections = Vec::with_capacity(sizes.len());
+        let mut rest = &mut out[header..];
+        for &size in &sizes {
+            let (section, after) = rest.split_at_mut(size);
+            sections.push(section);
+            rest = after;
         }
-        let checksum = blake3::hash(&out);
+        {
+            use rayon::prelude::*;
+            sections
+                .into_par_iter()
+                .zip(self.trees().par_iter())
+                .for_each(|(section, tree)| write_tree(tree, section));
+        }
+        let checksum = checksum(&out[start..]);
         out.extend_from_slice(checksum.as_bytes());
-        out
+        (out, start)
     }
 
     /// Reads a forest from model file bytes, refusing anything but a complete, intact file of
@@ -156,7 +174,7 @@ impl Forest {
             return Err(FormatError::Truncated { len: bytes.len() });
         }
         let (content, checksum) = bytes.split_at(bytes.len() - CHECKSUM_BYTES);
-        if blake3::hash(content).as_bytes() != checksum {
+        if self::checksum(content).as_bytes() != checksum {
             return Err(FormatError::Checksum);
         }
         let mut reader = Reader {
@@ -179,12 +197,25 @@ impl Forest {
         if n_features as usize > MAX_FEATURES {
             return Err(FormatError::Malformed(format!("{n_features} attributes")));
         }
-        let mut trees = Vec::new();
-        for t in 0..n_trees {
-            trees.push(reader.tree(n_classes).map_err(|e| match e {
+        let in_tree = |t: usize| {
+            move |e| match e {
                 FormatError::Malformed(why) => FormatError::Malformed(format!("tree {t}: {why}")),
                 other => other,
-            })?);
+            }
+        };
+        // The trees' byte ranges in order, then the trees parsed and checked in parallel (a
+        // model can hold millions of nodes); the first error in tree order is the one reported.
+        let mut sections = Vec::new();
+        for t in 0..n_trees as usize {
+            sections.push(reader.tree_section(n_classes).map_err(in_tree(t))?);
+        }
+        let parsed: Vec<Result<Tree, FormatError>> = {
+            use rayon::prelude::*;
+            sections.par_iter().map(|s| s.parse(n_classes)).collect()
+        };
+        let mut trees = Vec::with_capacity(parsed.len());
+        for (t, tree) in parsed.into_iter().enumerate() {
+            trees.push(tree.map_err(in_tree(t))?);
         }
         if reader.at != content.len() {
             return Err(FormatError::Malformed(format!(
@@ -216,6 +247,45 @@ impl Forest {
     }
 }
 
+impl Forest {
+    /// This forest as a [`Shared`] task input together with its model file bytes, encoded
+    /// once: a large forest's blob is its model bytes behind postcard's length prefix, and
+    /// the returned [`ModelFile`] reads them from the blob (no copy).
+    pub fn into_shared_with_model(self) -> (Shared<Forest>, ModelFile) {
+        let (encoded, start) = self.encode(true);
+        let shared = Shared::with_encoding(Arc::new(self), encoded);
+        let model = match shared.blob() {
+            Some(blob) => ModelFile::InBlob { blob, start },
+            // Small enough to travel inline: nothing to share.
+            None => ModelFile::Owned(shared.to_bytes()),
+        };
+        (shared, model)
+    }
+}
+
+/// The model file bytes of a forest, as [`Forest::into_shared_with_model`] gives them.
+#[derive(Debug, Clone)]
+pub enum ModelFile {
+    /// Inside the forest's blob, from `start` on.
+    InBlob {
+        /// The blob (the forest's postcard encoding).
+        blob: Arc<Blob>,
+        /// Where the model bytes start.
+        start: usize,
+    },
+    /// On their own.
+    Owned(Vec<u8>),
+}
+
+impl AsRef<[u8]> for ModelFile {
+    fn as_ref(&self) -> &[u8] {
+        match self {
+            ModelFile::InBlob { blob, start } => &blob.bytes()[*start..],
+            ModelFile::Owned(bytes) => bytes,
+        }
+    }
+}
+
 /// A forest travels inside tasks and outputs as its model file bytes, so whatever receives one
 /// gets the same checks as [`Forest::load`].
 impl serde::Serialize for Forest {
@@ -226,9 +296,68 @@ impl serde::Serialize for Forest {
 
 impl<'de> serde::Deserialize<'de> for Forest {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Forest, D::Error> {
-        let bytes = <Vec<u8> as serde::Deserialize>::deserialize(deserializer)?;
-        Forest::from_bytes(&bytes).map_err(serde::de::Error::custom)
+        // As bytes, not as a sequence of u8 (which serde's Vec<u8> asks for: one call per
+        // byte of a model that can weigh hundreds of megabytes).
+        struct ModelVisitor;
+        impl<'de> serde::de::Visitor<'de> for ModelVisitor {
+            type Value = Forest;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("the bytes of a model file")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, bytes: &[u8]) -> Result<Forest, E> {
+                Forest::from_bytes(bytes).map_err(E::custom)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Forest, A::Error> {
+                let mut bytes = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 20));
+                while let Some(byte) = seq.next_element::<u8>()? {
+                    bytes.push(byte);
+                }
+                self.visit_bytes(&bytes)
+            }
+        }
+        deserializer.deserialize_bytes(ModelVisitor)
     }
+}
+
+/// Writes one tree's section of a model file into `out`, which has exactly its size.
+fn write_tree(tree: &Tree, out: &mut [u8]) {
+    let stride = (tree.n_classes() as usize).max(1);
+    let (counts, rest) = out.split_at_mut(8);
+    counts[..4].copy_from_slice(&(tree.n_nodes() as u32).to_le_bytes());
+    counts[4..].copy_from_slice(&((tree.distributions().len() / stride) as u32).to_le_bytes());
+    let (records, values) = rest.split_at_mut(tree.n_nodes() * NODE_BYTES);
+    for (record, node) in records.chunks_exact_mut(NODE_BYTES).zip(tree.nodes()) {
+        let (a, b, c) = match *node {
+            Node::Split {
+                feature,
+                threshold,
+                right,
+            } => (feature, threshold.to_bits(), right),
+            Node::Value(v) => {
+                let bits = v.to_bits();
+                (TAG_VALUE, bits as u32, (bits >> 32) as u32)
+            }
+            Node::Class(class) => (TAG_CLASS, class, 0),
+            Node::Distribution(row) => (TAG_DISTRIBUTION, row, 0),
+        };
+        record[..4].copy_from_slice(&a.to_le_bytes());
+        record[4..8].copy_from_slice(&b.to_le_bytes());
+        record[8..].copy_from_slice(&c.to_le_bytes());
+    }
+    for (slot, p) in values.chunks_exact_mut(8).zip(tree.distributions()) {
+        slot.copy_from_slice(&p.to_le_bytes());
+    }
+}
+
+/// BLAKE3 of a model's content, hashed on several threads (the same hash as `blake3::hash`:
+/// a model can weigh hundreds of megabytes).
+fn checksum(content: &[u8]) -> blake3::Hash {
+    let mut hasher = blake3::Hasher::new();
+    hasher.update_rayon(content);
+    hasher.finalize()
 }
 
 /// A bounds-checked little-endian cursor over checksummed content.
@@ -237,8 +366,8 @@ struct Reader<'a> {
     at: usize,
 }
 
-impl Reader<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8], FormatError> {
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], FormatError> {
         let end = self
             .at
             .checked_add(n)
@@ -260,7 +389,8 @@ impl Reader<'_> {
         Ok(u32::from_le_bytes(word))
     }
 
-    fn tree(&mut self, n_classes: u32) -> Result<Tree, FormatError> {
+    /// The bytes of the next tree: its node records and its distribution values.
+    fn tree_section(&mut self, n_classes: u32) -> Result<TreeSection<'a>, FormatError> {
         let n_nodes = self.u32()? as usize;
         let n_rows = self.u32()? as usize;
         if n_classes == 0 && n_rows != 0 {
@@ -268,8 +398,30 @@ impl Reader<'_> {
                 "a regression tree with {n_rows} class distributions"
             )));
         }
-        let node_bytes = self.take(n_nodes.saturating_mul(NODE_BYTES))?;
-        let mut nodes = Vec::with_capacity(n_nodes);
+        let nodes = self.take(n_nodes.saturating_mul(NODE_BYTES))?;
+        let n_values = n_rows
+            .checked_mul(n_classes as usize)
+            .and_then(|n| n.checked_mul(8))
+            .unwrap_or(usize::MAX);
+        let distributions = self.take(n_values)?;
+        Ok(TreeSection {
+            nodes,
+            distributions,
+        })
+    }
+}
+
+/// One tree's bytes in a model file.
+struct TreeSection<'a> {
+    nodes: &'a [u8],
+    distributions: &'a [u8],
+}
+
+impl TreeSection<'_> {
+    /// The tree these bytes describe, checked.
+    fn parse(&self, n_classes: u32) -> Result<Tree, FormatError> {
+        let node_bytes = self.nodes;
+        let mut nodes = Vec::with_capacity(node_bytes.len() / NODE_BYTES);
         for record in node_bytes.chunks_exact(NODE_BYTES) {
             let word = |i: usize| {
                 let mut w = [0u8; 4];
@@ -300,12 +452,8 @@ impl Reader<'_> {
                 }
             });
         }
-        let n_values = n_rows
-            .checked_mul(n_classes as usize)
-            .and_then(|n| n.checked_mul(8))
-            .unwrap_or(usize::MAX);
         let distributions = self
-            .take(n_values)?
+            .distributions
             .chunks_exact(8)
             .map(|chunk| {
                 let mut w = [0u8; 8];
