@@ -693,17 +693,23 @@ fn a_worker_stopped_with_sigterm_finishes_its_task_and_exits_cleanly() {
     );
 }
 
+/// Runs `job` with `vcp run` into `dir/local`, and on a coordinator with two one-thread
+/// workers with its result fetched into `dir/cluster`.
+fn run_here_and_on_two_workers(dir: &Path, job: &Path) {
+    run_locally(job, &dir.join("local"));
+    let coordinator = start_coordinator(dir, &dir.join("data"), "127.0.0.1:0", &[]);
+    let _workers: Vec<Proc> = (0..2)
+        .map(|_| start_worker(dir, &coordinator.url, "1", &[]))
+        .collect();
+    let id = submit(&coordinator.url, job, &["--watch"]);
+    fetch_result(&coordinator.url, &id, &dir.join("cluster"), &[]);
+}
+
 #[test]
 fn an_rlvc_job_gives_the_model_bytes_of_vcp_run() {
     let dir = tempfile::tempdir().unwrap();
     let job = example("binary-gridworld.toml");
-    run_locally(&job, &dir.path().join("local"));
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
-    let _workers: Vec<Proc> = (0..2)
-        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &[]))
-        .collect();
-    let id = submit(&coordinator.url, &job, &["--watch"]);
-    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
+    run_here_and_on_two_workers(dir.path(), &job);
     for file in ["model.json", "job.toml"] {
         same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
     }
@@ -1054,13 +1060,7 @@ max_steps = 50
 "#,
     )
     .unwrap();
-    run_locally(&job, &dir.path().join("local"));
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
-    let _workers: Vec<Proc> = (0..2)
-        .map(|_| start_worker(dir.path(), &coordinator.url, "1", &[]))
-        .collect();
-    let id = submit(&coordinator.url, &job, &["--watch"]);
-    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
+    run_here_and_on_two_workers(dir.path(), &job);
     for file in [
         "model.json",
         "q-action-0.forest",

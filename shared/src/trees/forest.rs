@@ -376,21 +376,8 @@ impl Forest {
 
     /// R² (regression) or accuracy (classification) on a learning set.
     pub fn score(&self, data: &LearningSet) -> Result<f64, TreesError> {
-        match data.targets() {
-            Targets::Regression(y) => {
-                let predictions = self.predict(data.features())?;
-                Ok(r_squared(y, &predictions))
-            }
-            Targets::Classification { labels, .. } => {
-                let predictions = self.predict_classes(data.features())?;
-                let correct = labels
-                    .iter()
-                    .zip(&predictions)
-                    .filter(|(a, b)| a == b)
-                    .count();
-                Ok(correct as f64 / labels.len().max(1) as f64)
-            }
-        }
+        let whole = self.score_part(data, 0..data.n_rows())?;
+        Ok(score_from_parts(data, &[whole]))
     }
 }
 
@@ -455,19 +442,27 @@ pub fn score_forest_by<E: Executor + ?Sized>(
         })
         .collect();
     let parts = executor.run(batch)?;
+    Ok(score_from_parts(data, &parts))
+}
+
+/// The score of `data` from its row ranges' parts, added in range order.
+fn score_from_parts(data: &LearningSet, parts: &[ScorePart]) -> f64 {
     match data.targets() {
         Targets::Regression(y) => {
-            let n = y.len().max(1) as f64;
-            let mean = y.iter().sum::<f64>() / n;
-            let ss_tot: f64 = y.iter().map(|y| (y - mean) * (y - mean)).sum();
             let ss_res: f64 = parts.iter().map(|p| p.squared_error).sum();
-            Ok(r_squared_from_sums(ss_res, ss_tot))
+            r_squared_from_sums(ss_res, total_sum_of_squares(y))
         }
         Targets::Classification { labels, .. } => {
             let correct: u64 = parts.iter().map(|p| p.correct).sum();
-            Ok(correct as f64 / labels.len().max(1) as f64)
+            correct as f64 / labels.len().max(1) as f64
         }
     }
+}
+
+/// Σ (y − ȳ)².
+fn total_sum_of_squares(y: &[f64]) -> f64 {
+    let mean = y.iter().sum::<f64>() / y.len().max(1) as f64;
+    y.iter().map(|y| (y - mean) * (y - mean)).sum()
 }
 
 fn r_squared_from_sums(ss_res: f64, ss_tot: f64) -> f64 {
@@ -491,15 +486,12 @@ fn argmax(values: &[f64]) -> u32 {
 /// The coefficient of determination `1 − SS_res / SS_tot` (1 for a perfect fit; 0 when the
 /// targets are constant and predicted exactly is reported as 1).
 pub fn r_squared(targets: &[f64], predictions: &[f64]) -> f64 {
-    let n = targets.len().max(1) as f64;
-    let mean = targets.iter().sum::<f64>() / n;
-    let ss_tot: f64 = targets.iter().map(|y| (y - mean) * (y - mean)).sum();
     let ss_res: f64 = targets
         .iter()
         .zip(predictions)
         .map(|(y, p)| (y - p) * (y - p))
         .sum();
-    r_squared_from_sums(ss_res, ss_tot)
+    r_squared_from_sums(ss_res, total_sum_of_squares(targets))
 }
 
 /// Fits a forest: one [`TreeTask`] per tree, run by `executor`, trees kept in tree-index order.
