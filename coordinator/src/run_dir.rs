@@ -1,25 +1,60 @@
 //! The output directory of a run: created fresh, never overwriting an earlier run's files.
 
 use anyhow::Context;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-
-/// The bytes of an output file, shared with whoever else holds them (a model file read from
-/// the blob its forest travels as, say).
-pub type FileBytes = Arc<dyn AsRef<[u8]> + Send + Sync>;
 
 /// Where a coordinator's run directory sends the files given to [`RunDir::write`].
 pub trait FileSink: Send + Sync {
     /// Takes one output file (a later file of the same name replaces it).
-    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()>;
+    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()>;
+
+    /// Starts one output file written piece by piece ([`RunDir::create_file`]).
+    fn create(&self, name: &str) -> anyhow::Result<Box<dyn OutputFile>>;
+}
+
+/// One output file written piece by piece ([`RunDir::create_file`]): each piece goes out as it
+/// comes (to disk, or to the artefact store, hashed on the way), so a large file is written
+/// while the run goes on; the file exists under its name only after
+/// [`OutputFile::finish`], and one dropped unfinished is no output at all.
+pub trait OutputFile: Send {
+    /// Appends `bytes` to the file.
+    fn append(&mut self, bytes: Vec<u8>) -> anyhow::Result<()>;
+
+    /// Completes the file.
+    fn finish(self: Box<Self>) -> anyhow::Result<()>;
+}
+
+/// An [`OutputFile`] in a plain directory: a temporary file renamed on completion.
+struct LocalFile {
+    partial: PathBuf,
+    target: PathBuf,
+    file: std::io::BufWriter<std::fs::File>,
+}
+
+impl OutputFile for LocalFile {
+    fn append(&mut self, bytes: Vec<u8>) -> anyhow::Result<()> {
+        self.file
+            .write_all(&bytes)
+            .with_context(|| format!("cannot write {}", self.partial.display()))
+    }
+
+    fn finish(mut self: Box<Self>) -> anyhow::Result<()> {
+        self.file
+            .flush()
+            .with_context(|| format!("cannot write {}", self.partial.display()))?;
+        std::fs::rename(&self.partial, &self.target)
+            .with_context(|| format!("cannot write {}", self.target.display()))
+    }
 }
 
 /// A directory that holds one run's outputs.
 ///
 /// A coordinator's driver runs with a run directory that has a [`FileSink`]: the files given
-/// to [`RunDir::write`] go straight to the artefact store (so a model file is written once,
-/// durably, not to a scratch file first, and while the driver goes on); files that renderers
-/// write into [`RunDir::path`] (images) are on disk as usual.
+/// to [`RunDir::write`] and [`RunDir::create_file`] go straight to the artefact store (so a
+/// model file is written once, durably, not to a scratch file first, and while the driver goes
+/// on); files that renderers write into [`RunDir::path`] (images) are on disk as usual.
 pub struct RunDir {
     path: PathBuf,
     sink: Option<Arc<dyn FileSink>>,
@@ -69,7 +104,7 @@ impl RunDir {
     /// directory's sink.
     pub fn write(&self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
         if let Some(sink) = &self.sink {
-            return sink.put(name, Arc::new(bytes.to_vec()));
+            return sink.put(name, bytes.to_vec());
         }
         let target = self.path.join(name);
         let partial = self.path.join(format!(".{name}.partial"));
@@ -80,11 +115,19 @@ impl RunDir {
         Ok(())
     }
 
-    /// [`RunDir::write`] of shared bytes (a sink takes them without a copy).
-    pub fn write_shared(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
-        match &self.sink {
-            Some(sink) => sink.put(name, bytes),
-            None => self.write(name, (*bytes).as_ref()),
+    /// Starts the output file `name`, to be written piece by piece (see [`OutputFile`]).
+    pub fn create_file(&self, name: &str) -> anyhow::Result<Box<dyn OutputFile>> {
+        if let Some(sink) = &self.sink {
+            return sink.create(name);
         }
+        let target = self.path.join(name);
+        let partial = self.path.join(format!(".{name}.partial"));
+        let file = std::fs::File::create(&partial)
+            .with_context(|| format!("cannot create {}", partial.display()))?;
+        Ok(Box::new(LocalFile {
+            partial,
+            target,
+            file: std::io::BufWriter::with_capacity(1 << 20, file),
+        }))
     }
 }

@@ -6,9 +6,9 @@ use rand::RngExt;
 use vcp_shared::exec::{EncodedTask, LocalExecutor, Shared, Task, TaskError, decode_task};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
-    ExtraTreesParams, FeatureMatrix, Forest, FormatError, LearningSet, Node, ScoreTask, Tree,
-    TreeTask, build_subtree, build_tree, build_tree_top, fit_forest, fit_forest_by_subtrees,
-    score_forest, score_forest_by,
+    ExtraTreesParams, FeatureMatrix, Forest, ForestKind, ForestScore, FormatError, LearningSet,
+    ModelEncoder, Node, ScoredTree, ScoredTreeTask, Tree, TreeTask, build_subtree, build_tree,
+    build_tree_top, fit_forest, fit_forest_by_subtrees, fit_forest_scored,
 };
 
 /// `n` rows of `d` uniform attributes with a nonlinear noisy target.
@@ -175,42 +175,132 @@ fn trees_with_k_1_have_a_structure_independent_of_the_outputs() {
     assert_ne!(a, b, "the leaves do depend on the outputs");
 }
 
+/// `fit_forest_scored` on `threads` threads: the trees in the order they were handed over,
+/// their leaves, and the scores and model bytes added up from them as they came.
+fn fit_scored(
+    threads: usize,
+    data: &Arc<LearningSet>,
+    test: &Arc<LearningSet>,
+    p: &ExtraTreesParams,
+    seed: u64,
+) -> (Vec<ScoredTree>, f64, f64, Vec<u8>) {
+    let executor = LocalExecutor::new(threads).unwrap();
+    let kind = ForestKind::of(data.targets());
+    let mut training = ForestScore::new(kind, data.n_rows());
+    let mut testing = ForestScore::new(kind, test.n_rows());
+    let (mut encoder, mut model) = ModelEncoder::new(kind, data.n_features(), p.n_trees).unwrap();
+    let mut trees = Vec::new();
+    fit_forest_scored(
+        &executor,
+        Arc::clone(data),
+        Some(Shared::new(Arc::clone(test))),
+        p,
+        Seed::job(seed),
+        |scored| {
+            training
+                .add_tree(&scored.tree, &scored.learning_leaves)
+                .unwrap();
+            testing.add_tree(&scored.tree, &scored.test_leaves).unwrap();
+            model.extend(encoder.tree(&scored.tree).unwrap());
+            trees.push(scored);
+        },
+    )
+    .unwrap();
+    model.extend(encoder.finish().unwrap());
+    let scores = (training.score(data).unwrap(), testing.score(test).unwrap());
+    (trees, scores.0, scores.1, model)
+}
+
 #[test]
-fn trees_scoring_as_tasks_gives_the_same_score_on_1_and_several_threads() {
-    for (data, p) in [
-        (regression_set(1000, 5, 3), params(10, None, 2)),
-        (classification_set(900, 4, 4), params(10, None, 2)),
+fn trees_scored_fits_hand_over_the_plain_forest_its_leaves_scores_and_model_bytes() {
+    for (data, test, p) in [
+        (
+            regression_set(1000, 5, 3),
+            regression_set(300, 5, 4),
+            params(10, None, 2),
+        ),
+        (
+            classification_set(900, 4, 4),
+            classification_set(200, 4, 5),
+            params(10, None, 5),
+        ),
     ] {
-        let data = Arc::new(data);
-        let forest = Shared::new(Arc::new(fit(2, &data, &p, 5)));
-        let set = Shared::new(Arc::clone(&data));
-        let serial = forest.score(&data).unwrap();
-        // Row ranges of 37 rows (28 tasks, the last one shorter), and the default split.
-        let by_37 = |threads: usize| {
-            let executor = LocalExecutor::new(threads).unwrap();
-            score_forest_by(&executor, &forest, &set, 37).unwrap()
-        };
-        let one = by_37(1);
-        assert_eq!(one.to_bits(), by_37(2).to_bits(), "2 threads differ from 1");
-        assert_eq!(one.to_bits(), by_37(4).to_bits(), "4 threads differ from 1");
+        let (data, test) = (Arc::new(data), Arc::new(test));
+        let forest = fit(2, &data, &p, 5);
+        let (trees, training, testing, model) = fit_scored(1, &data, &test, &p, 5);
+        // The same trees, in tree order, as a plain fit.
+        let plain: Vec<&Tree> = forest.trees().iter().collect();
+        let scored: Vec<&Tree> = trees.iter().map(|t| &t.tree).collect();
+        assert_eq!(plain, scored);
+        // The leaves noted while growing are the leaves a walk finds.
+        for scored in &trees {
+            assert_eq!(
+                scored.learning_leaves,
+                scored.tree.leaf_indices(data.features())
+            );
+            assert_eq!(
+                scored.test_leaves,
+                scored.tree.leaf_indices(test.features())
+            );
+        }
+        // The scores added tree by tree are Forest::score's to the bit; the streamed model
+        // is the model file.
+        assert_eq!(training.to_bits(), forest.score(&data).unwrap().to_bits());
+        assert_eq!(testing.to_bits(), forest.score(&test).unwrap().to_bits());
         assert!(
-            (one - serial).abs() < 1e-12,
-            "{one} against serial {serial}"
+            testing < training,
+            "{testing} on the test set, {training} on its own"
         );
-        let executor = LocalExecutor::new(3).unwrap();
-        let default = score_forest(&executor, &forest, &set).unwrap();
-        assert!(
-            (default - serial).abs() < 1e-12,
-            "{default} against {serial}"
-        );
-        // One task over every row is the serial order exactly.
-        assert_eq!(
-            score_forest_by(&executor, &forest, &set, 1000)
-                .unwrap()
-                .to_bits(),
-            serial.to_bits()
-        );
+        assert_eq!(model, forest.to_bytes());
+        // Any parallelism hands over the same.
+        let (_, training_3, testing_3, model_3) = fit_scored(3, &data, &test, &p, 5);
+        assert_eq!(training_3.to_bits(), training.to_bits());
+        assert_eq!(testing_3.to_bits(), testing.to_bits());
+        assert_eq!(model_3, model);
     }
+}
+
+#[test]
+fn trees_scores_and_streamed_models_refuse_what_does_not_fit() {
+    let data = Arc::new(regression_set(300, 3, 8));
+    let classes = Arc::new(classification_set(300, 3, 9));
+    let tree = build_tree(&data, &params(1, None, 2), Seed::job(1), 0).unwrap();
+    let class_tree = build_tree(&classes, &params(1, None, 2), Seed::job(1), 0).unwrap();
+    let leaves = tree.leaf_indices(data.features());
+    let mut score = ForestScore::new(ForestKind::Regression, data.n_rows());
+    // Nothing added yet: no score.
+    assert!(score.score(&data).is_err());
+    // A wrong count of leaves, a split node given as a leaf, a classification tree.
+    assert!(score.add_tree(&tree, &leaves[1..]).is_err());
+    let mut split = leaves.clone();
+    split[7] = 0;
+    assert!(score.add_tree(&tree, &split).is_err());
+    let mut past = leaves.clone();
+    past[7] = tree.n_nodes() as u32;
+    assert!(score.add_tree(&tree, &past).is_err());
+    assert!(score.add_tree(&class_tree, &leaves).is_err());
+    score.add_tree(&tree, &leaves).unwrap();
+    let fit = score.score(&data).unwrap();
+    assert!(fit > 0.999, "n_min 2 nearly fits its own set: {fit}");
+    // A score of another set, or of another kind, is refused.
+    assert!(score.score(&regression_set(30, 3, 8)).is_err());
+    assert!(score.score(&classes).is_err());
+
+    // A model encoder takes exactly the header's trees, each of the forest's kind and width.
+    let (mut encoder, _) = ModelEncoder::new(ForestKind::Regression, 3, 2).unwrap();
+    assert!(encoder.tree(&class_tree).is_err());
+    encoder.tree(&tree).unwrap();
+    let (mut short, _) = ModelEncoder::new(ForestKind::Regression, 3, 2).unwrap();
+    short.tree(&tree).unwrap();
+    assert!(short.finish().is_err(), "one tree of two");
+    encoder.tree(&tree).unwrap();
+    assert!(encoder.tree(&tree).is_err(), "a third tree of two");
+    let (mut narrow, _) = ModelEncoder::new(ForestKind::Regression, 1, 1).unwrap();
+    assert!(
+        narrow.tree(&tree).is_err(),
+        "the tree tests attributes 1 and 2"
+    );
+    assert!(ModelEncoder::new(ForestKind::Regression, 3, 0).is_err());
 }
 
 #[test]
@@ -402,37 +492,21 @@ fn trees_tasks_survive_the_wire_and_received_trees_are_validated() {
     let decoded: TreeTask = decode_task(&encoded).unwrap();
     let tree = task.run().unwrap();
     assert_eq!(decoded.run().unwrap(), tree);
-    // A scoring task sends the forest and the set as blobs; a range past the set is refused.
-    let forest = fit(1, task.learning_set.arc(), &params(20, None, 2), 3);
-    let mut score = ScoreTask {
-        forest: Shared::new(Arc::new(forest)),
-        data: task.learning_set.clone(),
-        start: 100,
-        end: 900,
+    // A scored tree task sends the learning set and the test set as blobs, and gives the
+    // tree of the plain task; a test set of another width is refused.
+    let mut scored = ScoredTreeTask {
+        tree: task.clone(),
+        test_set: Some(Shared::new(Arc::new(regression_set(1500, 3, 14)))),
     };
-    let encoded = EncodedTask::encode(&score).unwrap();
+    let encoded = EncodedTask::encode(&scored).unwrap();
     assert_eq!(encoded.blobs.len(), 2);
-    // A forest shared with its model bytes encodes to the very same blob, and the model bytes
-    // read from it are the model file's.
-    let forest = (*score.forest).clone();
-    let model = forest.to_bytes();
-    let (shared, model_file) = forest.into_shared_with_model();
-    assert_eq!(model_file.as_ref(), model.as_slice());
-    let again = ScoreTask {
-        forest: shared,
-        ..score.clone()
-    };
-    let encoded_again = EncodedTask::encode(&again).unwrap();
-    assert_eq!(encoded_again.payload, encoded.payload);
-    assert_eq!(encoded_again.blobs[0].bytes(), encoded.blobs[0].bytes());
-    // A forest small enough to travel inline has its model bytes on their own.
-    let small = fit(1, task.learning_set.arc(), &params(1, None, 1000), 3);
-    let (_, small_file) = small.clone().into_shared_with_model();
-    assert_eq!(small_file.as_ref(), small.to_bytes().as_slice());
-    let decoded: ScoreTask = decode_task(&encoded).unwrap();
-    assert_eq!(decoded.run().unwrap(), score.run().unwrap());
-    score.end = 2001;
-    assert!(matches!(score.run(), Err(TaskError::InvalidInput(_))));
+    let decoded: ScoredTreeTask = decode_task(&encoded).unwrap();
+    let output = scored.run().unwrap();
+    assert_eq!(output.tree, tree);
+    assert_eq!(decoded.run().unwrap(), output);
+    assert_eq!(decoded.id(), task.id());
+    scored.test_set = Some(Shared::new(Arc::new(regression_set(1500, 4, 14))));
+    assert!(matches!(scored.run(), Err(TaskError::InvalidInput(_))));
     let bytes = postcard::to_stdvec(&tree).unwrap();
     assert_eq!(postcard::from_bytes::<Tree>(&bytes).unwrap(), tree);
     // A tree whose root points past its end must not deserialize.

@@ -57,7 +57,7 @@ impl TaskRegistry {
         registry.register::<vcp_shared::trees::TreeTask>();
         registry.register::<vcp_shared::trees::TreeTopTask>();
         registry.register::<vcp_shared::trees::SubtreeTask>();
-        registry.register::<vcp_shared::trees::ScoreTask>();
+        registry.register::<vcp_shared::trees::ScoredTreeTask>();
         registry
     }
 

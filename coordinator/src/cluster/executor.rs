@@ -5,7 +5,8 @@
 //! for the batch's lifetime, so the coordinator serves their pieces), hashes it, takes the outputs already in the result table (so a
 //! restarted coordinator replaying a job redoes no finished task), queues the rest as leased
 //! tasks and blocks until every result is in. Outputs come back in task order, so the learning
-//! loop cannot tell it from the local executors.
+//! loop cannot tell it from the local executors; `run_in_order` hands each over as soon as the
+//! ones before it are in.
 
 use super::jobs::LiveJob;
 use super::scheduler::{Scheduler, TaskOutcome};
@@ -56,6 +57,16 @@ impl ClusterExecutor {
 
 impl Executor for ClusterExecutor {
     fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
+        let mut outputs = Vec::with_capacity(batch.len());
+        self.run_in_order(batch, |_, output| outputs.push(output))?;
+        Ok(outputs)
+    }
+
+    fn run_in_order<T: Task>(
+        &self,
+        batch: Vec<T>,
+        mut each: impl FnMut(usize, T::Output),
+    ) -> Result<(), ExecError> {
         let cancelled = || ExecError::Unavailable("the job was cancelled".into());
         if self.job.is_cancelled() {
             return Err(cancelled());
@@ -63,8 +74,17 @@ impl Executor for ClusterExecutor {
         self.job.add_tasks(batch.len() as u64);
         // Identical tasks in one batch (e.g. two policies that agree) run once.
         let mut positions: HashMap<TaskHash, Vec<usize>> = HashMap::new();
-        // Outputs are decoded as their results arrive, while workers still run the others.
+        // Outputs are decoded as their results arrive, while workers still run the others,
+        // and handed over in order from `handed` on as soon as the ones before are.
         let mut outputs: Vec<Option<T::Output>> = (0..batch.len()).map(|_| None).collect();
+        let mut handed = 0;
+        let mut hand_over = |outputs: &mut Vec<Option<T::Output>>| {
+            while let Some(output) = outputs.get_mut(handed).and_then(Option::take) {
+                each(handed, output);
+                handed += 1;
+            }
+            handed
+        };
         // The stored bytes of tasks found in the result table, for their copies in the batch.
         let mut stored: HashMap<TaskHash, Vec<u8>> = HashMap::new();
         let decode_failed = |error: ExecError| {
@@ -128,6 +148,7 @@ impl Executor for ClusterExecutor {
             }
         }
         drop(stored);
+        hand_over(&mut outputs);
 
         if remaining > 0 {
             // A cancellation that raced with the enqueue: its scheduler sweep may have run
@@ -152,6 +173,7 @@ impl Executor for ClusterExecutor {
                         }
                         self.job.add_done(indices.len() as u64, false);
                         remaining -= 1;
+                        hand_over(&mut outputs);
                     }
                     TaskOutcome::Failed { message, permanent } => {
                         // The batch is lost: stop its other tasks everywhere.
@@ -172,12 +194,10 @@ impl Executor for ClusterExecutor {
             }
         }
 
-        outputs
-            .into_iter()
-            .map(|output| {
-                output.ok_or_else(|| ExecError::Unavailable("a task has no result".into()))
-            })
-            .collect()
+        if hand_over(&mut outputs) < outputs.len() {
+            return Err(ExecError::Unavailable("a task has no result".into()));
+        }
+        Ok(())
     }
 
     fn parallelism(&self) -> usize {

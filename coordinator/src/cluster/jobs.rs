@@ -13,7 +13,7 @@ use super::scheduler::Scheduler;
 use super::store::{ArtifactRecord, JobRecord, JobState, Store, StoreError, crash};
 use crate::drivers;
 use crate::job_spec::parse_job_spec;
-use crate::run_dir::{FileBytes, FileSink, RunDir};
+use crate::run_dir::{FileSink, OutputFile, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -114,10 +114,11 @@ impl LiveJob {
     }
 }
 
-type BlobWrite = std::thread::JoinHandle<Result<ArtifactRecord, StoreError>>;
+/// A blob being stored; `None` when its writer abandoned it (see [`Store::put_blob_pieces`]).
+type BlobWrite = std::thread::JoinHandle<Result<Option<ArtifactRecord>, StoreError>>;
 
 /// A running driver's [`FileSink`]: each file becomes a durable artefact blob on a thread of
-/// its own while the driver goes on (a model file is stored while its scores are computed);
+/// its own while the driver goes on (a model file is stored tree by tree as the trees come);
 /// [`ArtifactWriter::finish`] waits for them. Nothing is indexed until the job succeeds, so a
 /// failed or interrupted job leaves only unreferenced, content-addressed blobs.
 struct ArtifactWriter {
@@ -139,7 +140,8 @@ impl ArtifactWriter {
         let mut records = BTreeMap::new();
         for (name, write) in pending {
             let record = match write.join() {
-                Ok(Ok(record)) => record,
+                Ok(Ok(Some(record))) => record,
+                Ok(Ok(None)) => continue,
                 Ok(Err(error)) => crash(error),
                 Err(_) => {
                     tracing::error!(artefact = %name, "the artefact writer panicked");
@@ -152,19 +154,70 @@ impl ArtifactWriter {
     }
 }
 
-impl FileSink for ArtifactWriter {
-    fn put(&self, name: &str, bytes: FileBytes) -> anyhow::Result<()> {
-        let store = Arc::clone(&self.store);
+impl ArtifactWriter {
+    /// Runs `store` on a thread of its own, to be waited for by [`ArtifactWriter::finish`].
+    fn spawn(
+        &self,
+        name: &str,
+        store: impl FnOnce(&Store, &str) -> Result<Option<ArtifactRecord>, StoreError> + Send + 'static,
+    ) -> anyhow::Result<()> {
         let owned = name.to_owned();
+        let target = Arc::clone(&self.store);
         let write = std::thread::Builder::new()
             .name("vcp-artefact".into())
-            .spawn(move || store.put_blob(&owned, (*bytes).as_ref()))
+            .spawn(move || {
+                let stored = store(&target, &owned);
+                if let Err(error) = &stored {
+                    tracing::error!(artefact = %owned, %error, "cannot store an artefact");
+                }
+                stored
+            })
             .map_err(|e| anyhow::anyhow!("cannot start a thread to store {name}: {e}"))?;
         self.pending
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .push((name.to_owned(), write));
         Ok(())
+    }
+}
+
+impl FileSink for ArtifactWriter {
+    fn put(&self, name: &str, bytes: Vec<u8>) -> anyhow::Result<()> {
+        self.spawn(name, move |store, name| {
+            store.put_blob(name, &bytes).map(Some)
+        })
+    }
+
+    fn create(&self, name: &str) -> anyhow::Result<Box<dyn OutputFile>> {
+        // A few pieces in flight: the driver goes on while the disk catches up.
+        let (pieces, received) = std::sync::mpsc::sync_channel(8);
+        self.spawn(name, move |store, name| {
+            store.put_blob_pieces(name, received)
+        })?;
+        Ok(Box::new(StoredFile {
+            name: name.to_owned(),
+            pieces,
+        }))
+    }
+}
+
+/// An [`OutputFile`] whose pieces an [`ArtifactWriter`] thread stores as they come.
+struct StoredFile {
+    name: String,
+    pieces: std::sync::mpsc::SyncSender<Option<Vec<u8>>>,
+}
+
+impl OutputFile for StoredFile {
+    fn append(&mut self, bytes: Vec<u8>) -> anyhow::Result<()> {
+        self.pieces.send(Some(bytes)).map_err(|_| {
+            anyhow::anyhow!("the artefact writer of {} stopped (see the log)", self.name)
+        })
+    }
+
+    fn finish(self: Box<Self>) -> anyhow::Result<()> {
+        self.pieces.send(None).map_err(|_| {
+            anyhow::anyhow!("the artefact writer of {} stopped (see the log)", self.name)
+        })
     }
 }
 

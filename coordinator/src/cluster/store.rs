@@ -294,10 +294,7 @@ impl Store {
             let write = || -> std::io::Result<()> {
                 let folder = path.parent().unwrap_or(&self.blobs);
                 std::fs::create_dir_all(folder)?;
-                // Unique: two writers of the same bytes must not share a temporary file.
-                static WRITES: AtomicU64 = AtomicU64::new(0);
-                let n = WRITES.fetch_add(1, Ordering::Relaxed);
-                let partial = folder.join(format!(".{hex}.{}-{n}.partial", std::process::id()));
+                let partial = self.partial_path(folder, &hex);
                 let mut file = std::fs::File::create(&partial)?;
                 file.write_all(bytes)?;
                 file.sync_all()?;
@@ -311,6 +308,73 @@ impl Store {
             size: bytes.len() as u64,
             blake3: hex,
         })
+    }
+
+    /// Writes the pieces received from `pieces` as one blob named by their hash, hashing and
+    /// writing each as it comes; `None` ends the blob. Returns `Ok(None)`, and keeps nothing,
+    /// if the sender goes away before sending `None` (a file its writer abandoned).
+    ///
+    /// The data is synced every [`SYNC_EVERY`] bytes on the way, so the final fsync (before
+    /// the rename that makes the blob exist) has little left to flush.
+    pub fn put_blob_pieces(
+        &self,
+        name: &str,
+        pieces: std::sync::mpsc::Receiver<Option<Vec<u8>>>,
+    ) -> Result<Option<ArtifactRecord>, StoreError> {
+        let partial = self.partial_path(&self.blobs, "streamed");
+        let failed = |e: std::io::Error| {
+            let _ = std::fs::remove_file(&partial);
+            self.error(format!("cannot write blob {}: {e}", partial.display()))
+        };
+        std::fs::create_dir_all(&self.blobs).map_err(failed)?;
+        let mut file = std::fs::File::create(&partial).map_err(failed)?;
+        let mut hasher = blake3::Hasher::new();
+        let (mut size, mut unsynced) = (0u64, 0u64);
+        loop {
+            match pieces.recv() {
+                Ok(Some(piece)) => {
+                    hasher.update(&piece);
+                    file.write_all(&piece).map_err(failed)?;
+                    size += piece.len() as u64;
+                    unsynced += piece.len() as u64;
+                    if unsynced >= SYNC_EVERY {
+                        file.sync_data().map_err(failed)?;
+                        unsynced = 0;
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    drop(file);
+                    let _ = std::fs::remove_file(&partial);
+                    return Ok(None);
+                }
+            }
+        }
+        file.sync_all().map_err(failed)?;
+        drop(file);
+        let hex = hasher.finalize().to_hex().to_string();
+        let path = self.blob_path(&hex);
+        let place = || -> std::io::Result<()> {
+            if path.exists() {
+                return std::fs::remove_file(&partial);
+            }
+            std::fs::create_dir_all(path.parent().unwrap_or(&self.blobs))?;
+            std::fs::rename(&partial, &path)
+        };
+        place().map_err(failed)?;
+        Ok(Some(ArtifactRecord {
+            name: name.to_owned(),
+            size,
+            blake3: hex,
+        }))
+    }
+
+    /// A temporary file in `folder` no other writer uses (two writers of the same bytes
+    /// must not share one).
+    fn partial_path(&self, folder: &Path, stem: &str) -> PathBuf {
+        static WRITES: AtomicU64 = AtomicU64::new(0);
+        let n = WRITES.fetch_add(1, Ordering::Relaxed);
+        folder.join(format!(".{stem}.{}-{n}.partial", std::process::id()))
     }
 
     /// The output files of a job, by name.
@@ -340,6 +404,9 @@ impl Store {
         Ok(bytes)
     }
 }
+
+/// How many bytes a streamed blob is written between two syncs.
+const SYNC_EVERY: u64 = 32 << 20;
 
 fn artifact_key(job_id: &str, name: &str) -> String {
     // '\u{1}' sorts before every character a file name has, so one job's keys are contiguous.

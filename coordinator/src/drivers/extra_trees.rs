@@ -15,8 +15,8 @@ use std::time::Instant;
 use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
-    FeatureMatrix, ForestKind, LearningSet, fit_forest, fit_forest_by_subtrees,
-    learning_set_from_csv, score_forest,
+    ExtraTreesParams, FeatureMatrix, ForestKind, ForestScore, LearningSet, ModelEncoder,
+    fit_forest_by_subtrees, fit_forest_scored, learning_set_from_csv,
 };
 
 #[derive(Serialize)]
@@ -35,6 +35,7 @@ struct Report<'a> {
     training_score: f64,
     /// The same on the independent test set, when the data has one.
     test_score: Option<f64>,
+    /// Fitting the forest, with its model written and scored as the trees arrive.
     fit_seconds: f64,
 }
 
@@ -102,6 +103,78 @@ fn holdout_split(
     ))
 }
 
+/// A fitted forest, as the report gives it.
+struct Fitted {
+    trees: usize,
+    nodes: usize,
+    model_bytes: usize,
+    training_score: f64,
+    test_score: Option<f64>,
+}
+
+/// Fits the forest with one task per tree and, as the trees arrive in order, writes each to
+/// `model.bin` and adds it to the scores: when the last tree is in, the model is written and
+/// scored but for that tree, and the forest never travels back to the workers.
+fn fit_write_and_score(
+    executor: &impl Executor,
+    learning_set: &Shared<LearningSet>,
+    test_set: Option<&Shared<LearningSet>>,
+    params: &ExtraTreesParams,
+    forest_seed: Seed,
+    dir: &RunDir,
+) -> anyhow::Result<Fitted> {
+    let kind = ForestKind::of(learning_set.targets());
+    let (mut encoder, header) = ModelEncoder::new(kind, learning_set.n_features(), params.n_trees)?;
+    let mut model = dir.create_file("model.bin")?;
+    let mut model_bytes = header.len();
+    model.append(header)?;
+    let mut nodes = 0;
+    let mut training = ForestScore::new(kind, learning_set.n_rows());
+    let mut test = test_set.map(|t| ForestScore::new(kind, t.n_rows()));
+    // The first failure to write or score; later trees are then only dropped.
+    let mut failure: Option<anyhow::Error> = None;
+    fit_forest_scored(
+        executor,
+        learning_set.clone(),
+        test_set.cloned(),
+        params,
+        forest_seed,
+        |scored| {
+            if failure.is_some() {
+                return;
+            }
+            let mut add = || -> anyhow::Result<()> {
+                training.add_tree(&scored.tree, &scored.learning_leaves)?;
+                if let Some(test) = &mut test {
+                    test.add_tree(&scored.tree, &scored.test_leaves)?;
+                }
+                let section = encoder.tree(&scored.tree)?;
+                model_bytes += section.len();
+                nodes += scored.tree.n_nodes();
+                model.append(section)
+            };
+            failure = add().err();
+        },
+    )?;
+    if let Some(error) = failure {
+        return Err(error.context("cannot write or score the forest"));
+    }
+    let trailer = encoder.finish()?;
+    model_bytes += trailer.len();
+    model.append(trailer)?;
+    model.finish()?;
+    Ok(Fitted {
+        trees: params.n_trees,
+        nodes,
+        model_bytes,
+        training_score: training.score(learning_set)?,
+        test_score: match (test, test_set) {
+            (Some(score), Some(set)) => Some(score.score(set)?),
+            _ => None,
+        },
+    })
+}
+
 /// Runs the job; returns the summary printed at the end.
 pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
@@ -142,38 +215,51 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         }
         (None, None) => anyhow::bail!("the job has no data (it was not validated)"),
     };
-    // Shared: the tree tasks and the scoring tasks send it as one blob, encoded once.
+    // Shared: every tree task sends it as one blob, encoded once.
     let learning_set = Shared::new(Arc::new(learning_set));
-
-    // ALGORITHM: the forest, as tree tasks (or tree-top then subtree tasks).
-    let started = Instant::now();
+    let test_set = test_set.map(|t| Shared::new(Arc::new(t)));
+    let kind = ForestKind::of(learning_set.targets());
     let params = job.forest.params();
     let forest_seed = root.child("forest");
-    let forest = if job.forest.split_depth == 0 {
-        fit_forest(executor, learning_set.clone(), &params, forest_seed)?
+    let started = Instant::now();
+    let fitted = if job.forest.split_depth == 0 {
+        // ALGORITHM: one task per tree; each tree is written and scored as it arrives.
+        fit_write_and_score(
+            executor,
+            &learning_set,
+            test_set.as_ref(),
+            &params,
+            forest_seed,
+            dir,
+        )?
     } else {
-        fit_forest_by_subtrees(
+        // ALGORITHM: tree tops, then subtrees; scored here once the forest is whole.
+        let forest = fit_forest_by_subtrees(
             executor,
             learning_set.clone(),
             &params,
             forest_seed,
             job.forest.split_depth,
-        )?
+        )?;
+        let model = forest.to_bytes();
+        dir.write("model.bin", &model)?;
+        Fitted {
+            trees: forest.trees().len(),
+            nodes: forest.n_nodes(),
+            model_bytes: model.len(),
+            training_score: forest.score(&learning_set)?,
+            test_score: test_set.as_ref().map(|t| forest.score(t)).transpose()?,
+        }
     };
     let fit_seconds = started.elapsed().as_secs_f64();
-
-    // PLUMBING: outputs.
-    // The model bytes are the forest's blob for the scoring tasks too (encoded once).
-    let (forest, model) = forest.into_shared_with_model();
-    let model_bytes = model.as_ref().len();
-    // Written before the scoring: on a coordinator it is stored while the scoring runs.
-    dir.write_shared("model.bin", Arc::new(model))?;
-    // ALGORITHM: the scores, as row-range tasks over the forest (one blob, like the data).
-    let training_score = score_forest(executor, &forest, &learning_set)?;
-    let test_score = test_set
-        .map(|t| score_forest(executor, &forest, &Shared::new(Arc::new(t))))
-        .transpose()?;
-    let task = match forest.kind() {
+    let Fitted {
+        trees,
+        nodes,
+        model_bytes,
+        training_score,
+        test_score,
+    } = fitted;
+    let task = match kind {
         ForestKind::Regression => "regression (R²)",
         ForestKind::Classification { .. } => "classification (accuracy)",
     };
@@ -185,8 +271,8 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
         rows: learning_set.n_rows(),
         features: learning_set.n_features(),
         task,
-        trees: forest.trees().len(),
-        nodes: forest.n_nodes(),
+        trees,
+        nodes,
         model_bytes,
         training_score,
         test_score,

@@ -43,6 +43,22 @@ pub trait Executor: Send + Sync {
     /// of the first failing task (in batch order) is returned.
     fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError>;
 
+    /// Runs `batch` as [`Executor::run`] does, but hands output `i` to `each(i, output)` in
+    /// batch order as soon as it and every output before it are done, so a caller can use
+    /// the first outputs (write them out, add them up) while the later tasks still run. An
+    /// executor that only has outputs when the whole batch is done hands them all over then
+    /// (this default). On an error, the outputs handed over so far are all there will be.
+    fn run_in_order<T: Task>(
+        &self,
+        batch: Vec<T>,
+        mut each: impl FnMut(usize, T::Output),
+    ) -> Result<(), ExecError> {
+        for (i, output) in self.run(batch)?.into_iter().enumerate() {
+            each(i, output);
+        }
+        Ok(())
+    }
+
     /// How many tasks this executor runs at once (used to size batches).
     fn parallelism(&self) -> usize;
 }

@@ -52,6 +52,18 @@ fn results_are_identical_on_any_thread_count_and_in_task_order() {
 }
 
 #[test]
+fn outputs_are_handed_over_in_task_order() {
+    let executor = LocalExecutor::new(3).unwrap();
+    let all = executor.run(batch(30)).unwrap();
+    let mut handed = Vec::new();
+    executor
+        .run_in_order(batch(30), |i, output| handed.push((i, output)))
+        .unwrap();
+    let expected: Vec<_> = all.into_iter().enumerate().collect();
+    assert_eq!(handed, expected);
+}
+
+#[test]
 fn results_do_not_depend_on_submission_order() {
     let in_order = LocalExecutor::new(2).unwrap().run(batch(40)).unwrap();
     let mut shuffled = batch(40);

@@ -61,6 +61,30 @@ pub fn build_tree(
     Ok(grow_any(learning_set, params, root, Limits::full())?.tree)
 }
 
+/// Grows the same tree as [`build_tree`] and tells, for every row of the learning set, the
+/// index of the leaf it ended in: the tree's predictions on its own learning set, known
+/// without walking it (the builder partitions the rows anyway).
+pub fn build_tree_with_leaves(
+    learning_set: &LearningSet,
+    params: &ExtraTreesParams,
+    forest_seed: Seed,
+    tree_index: u32,
+) -> Result<(Tree, Vec<u32>), TreesError> {
+    params.validate()?;
+    let rows = (0..learning_set.n_rows() as u32).collect();
+    let root = Root {
+        rows,
+        path: NodePath::root(),
+        seed: forest_seed.child(u64::from(tree_index)),
+    };
+    let limits = Limits {
+        record_leaves: true,
+        ..Limits::full()
+    };
+    let grown = grow_any(learning_set, params, root, limits)?;
+    Ok((grown.tree, grown.leaf_of_row))
+}
+
 /// Grows exactly the subtree that [`build_tree`] grows under the node reached by `path`.
 ///
 /// The samples reaching the node are selected by replaying the path's tests over the learning
@@ -130,6 +154,8 @@ struct Limits {
     frontier_depth: Option<u32>,
     /// See [`LOCAL_BYTES`].
     local_bytes: usize,
+    /// Whether to note each row's leaf ([`Grown::leaf_of_row`]).
+    record_leaves: bool,
 }
 
 impl Limits {
@@ -137,6 +163,7 @@ impl Limits {
         Limits {
             frontier_depth: None,
             local_bytes: LOCAL_BYTES,
+            record_leaves: false,
         }
     }
 
@@ -158,6 +185,9 @@ struct Root {
 struct Grown {
     tree: Tree,
     frontiers: Vec<(u32, NodePath)>,
+    /// With [`Limits::record_leaves`]: the leaf index of every row of the learning set (rows
+    /// that do not reach the growth root keep 0); otherwise empty.
+    leaf_of_row: Vec<u32>,
 }
 
 /// Picks the criterion for the learning set's targets (the one `dyn`-free dispatch point).
@@ -231,6 +261,7 @@ fn grow<C: Criterion>(
     let Limits {
         frontier_depth,
         local_bytes,
+        record_leaves,
     } = limits;
     let features = learning_set.features();
     let n_features = features.n_features();
@@ -253,6 +284,11 @@ fn grow<C: Criterion>(
         distributions: Vec::new(),
         links: Vec::new(),
         frontiers: Vec::new(),
+        leaf_of_row: if record_leaves {
+            vec![0; features.n_rows()]
+        } else {
+            Vec::new()
+        },
     };
     let first = PendingNode {
         start: 0,
@@ -262,11 +298,12 @@ fn grow<C: Criterion>(
         side: None,
         parent: 0,
     };
-    grower.grow_from(features.columns(), &mut samples, &mut targets, first, false);
+    grower.grow_from(features.columns(), &mut samples, &mut targets, first, None);
     let Grower {
         nodes,
         distributions,
         frontiers,
+        leaf_of_row,
         ..
     } = grower;
     if nodes.len() > u32::MAX as usize {
@@ -275,7 +312,11 @@ fn grow<C: Criterion>(
         ));
     }
     let tree = Tree::from_parts(nodes, distributions, n_classes)?;
-    Ok(Grown { tree, frontiers })
+    Ok(Grown {
+        tree,
+        frontiers,
+        leaf_of_row,
+    })
 }
 
 /// The state of one growth: the nodes made so far and the buffers the splits reuse.
@@ -296,6 +337,8 @@ struct Grower<'a, C: Criterion> {
     /// Only tree tops need parent links, to write out the paths of their frontiers.
     links: Vec<(u32, Option<Side>)>,
     frontiers: Vec<(u32, NodePath)>,
+    /// See [`Grown::leaf_of_row`].
+    leaf_of_row: Vec<u32>,
 }
 
 impl<C: Criterion> Grower<'_, C> {
@@ -303,21 +346,23 @@ impl<C: Criterion> Grower<'_, C> {
     /// (rows of `columns`), appending its nodes in pre-order.
     ///
     /// Deep nodes' rows are scattered over the learning set, so reading one attribute of each
-    /// costs a cache miss. Once a node is small enough (and `local` is false), its rows are
-    /// copied once into a compact block and the whole subtree under it is grown on that block,
-    /// renumbered `0..n` in the same order: every value, and so every split, is the same.
+    /// costs a cache miss. Once a node is small enough (and this is not already a local
+    /// block), its rows are copied once into a compact block and the whole subtree under it is
+    /// grown on that block, renumbered `0..n` in the same order: every value, and so every
+    /// split, is the same. `block_rows` is `None` on the learning set itself, or the learning
+    /// set's row of each row of a local block.
     fn grow_from(
         &mut self,
         columns: Columns<'_>,
         samples: &mut [u32],
         targets: &mut [C::Target],
         first: PendingNode,
-        local: bool,
+        block_rows: Option<&[u32]>,
     ) {
         let mut stack = vec![first];
         while let Some(pending) = stack.pop() {
             let (start, end) = (pending.start, pending.end);
-            if !local
+            if block_rows.is_none()
                 && end - start <= self.local_rows
                 && end - start < columns.n_rows
                 && end - start >= self.params.n_min.max(2)
@@ -369,6 +414,12 @@ impl<C: Criterion> Grower<'_, C> {
             let Some(([left_seed, right_seed], split)) = seeds_and_split else {
                 self.nodes
                     .push(self.criterion.leaf(&mut self.distributions));
+                if !self.leaf_of_row.is_empty() {
+                    for &sample in &samples[start..end] {
+                        let row = block_rows.map_or(sample, |rows| rows[sample as usize]);
+                        self.leaf_of_row[row as usize] = index;
+                    }
+                }
                 continue;
             };
             let n_left = stable_partition(
@@ -433,7 +484,7 @@ impl<C: Criterion> Grower<'_, C> {
             end: n,
             ..pending
         };
-        self.grow_from(local, &mut local_samples, targets, first, true);
+        self.grow_from(local, &mut local_samples, targets, first, Some(rows));
         self.local_values = values;
         self.local_samples = local_samples;
     }
@@ -509,8 +560,8 @@ mod tests {
             // children down.
             let grown = [0, 4 * 7 * 300, LOCAL_BYTES].map(|local_bytes| {
                 let limits = Limits {
-                    frontier_depth: None,
                     local_bytes,
+                    ..Limits::full()
                 };
                 grow_any(&ls, &params, root(), limits).unwrap().tree
             });

@@ -1,20 +1,13 @@
 //! A forest: `M` trees, predicting by the mean output (regression) or the mean class
 //! frequencies (classification); and fitting one through an [`Executor`].
 
-use std::ops::Range;
-
-use serde::{Deserialize, Serialize};
-
 use super::TreesError;
 use super::data::{FeatureMatrix, LearningSet, Targets};
 use super::params::ExtraTreesParams;
-use super::task::{ScoreTask, SubtreeTask, TreeTask, TreeTopTask};
-use super::tree::Tree;
+use super::task::{ScoredTree, ScoredTreeTask, SubtreeTask, TreeTask, TreeTopTask};
+use super::tree::{LOCKSTEP, Node, Tree};
 use crate::exec::{Executor, Shared};
 use crate::seed::Seed;
-
-/// How many trees (one-row prediction) or rows (batches) are walked side by side.
-const LOCKSTEP: usize = 10;
 
 /// What a forest predicts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,6 +39,28 @@ impl ForestKind {
     }
 }
 
+/// Checks that tree `index` can join a forest of this kind over `n_features` attributes.
+pub(crate) fn check_tree_fits(
+    kind: ForestKind,
+    n_features: usize,
+    index: usize,
+    tree: &Tree,
+) -> Result<(), TreesError> {
+    if tree.n_classes() != kind.n_classes() {
+        return Err(TreesError::MalformedTree(format!(
+            "tree {index} has {} classes, the forest {}",
+            tree.n_classes(),
+            kind.n_classes()
+        )));
+    }
+    if let Some(feature) = tree.max_feature().filter(|&f| f as usize >= n_features) {
+        return Err(TreesError::MalformedTree(format!(
+            "tree {index} tests attribute {feature} of {n_features}"
+        )));
+    }
+    Ok(())
+}
+
 /// An Extra-Trees ensemble.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Forest {
@@ -69,18 +84,7 @@ impl Forest {
             ));
         }
         for (i, tree) in trees.iter().enumerate() {
-            if tree.n_classes() != kind.n_classes() {
-                return Err(TreesError::MalformedTree(format!(
-                    "tree {i} has {} classes, the forest {}",
-                    tree.n_classes(),
-                    kind.n_classes()
-                )));
-            }
-            if let Some(feature) = tree.max_feature().filter(|&f| f >= n_features_u32) {
-                return Err(TreesError::MalformedTree(format!(
-                    "tree {i} tests attribute {feature} of {n_features}"
-                )));
-            }
+            check_tree_fits(kind, n_features, i, tree)?;
         }
         Ok(Forest {
             kind,
@@ -225,47 +229,16 @@ impl Forest {
     }
 
     /// Calls `visit(row, tree, leaf)` for every row of `x` and every tree, trees outside (one
-    /// tree's nodes stay in cache for the whole batch) and, inside, [`LOCKSTEP`] rows walked
-    /// side by side, as in [`Forest::for_each_leaf`].
+    /// tree's nodes stay in cache for the whole batch), rows in order inside.
     fn for_each_row_leaf<'a>(
         &'a self,
         x: &FeatureMatrix,
-        visit: impl FnMut(usize, &'a Tree, &'a super::Node),
-    ) {
-        self.for_each_row_leaf_in(x, 0..x.n_rows(), visit);
-    }
-
-    /// [`Forest::for_each_row_leaf`] over the rows `range` of `x` only (within bounds).
-    fn for_each_row_leaf_in<'a>(
-        &'a self,
-        x: &FeatureMatrix,
-        range: Range<usize>,
-        mut visit: impl FnMut(usize, &'a Tree, &'a super::Node),
+        mut visit: impl FnMut(usize, &'a Tree, &'a Node),
     ) {
         for tree in &self.trees {
-            for first in range.clone().step_by(LOCKSTEP) {
-                let rows = LOCKSTEP.min(range.end - first);
-                let mut at = [0usize; LOCKSTEP];
-                let mut walking = [false; LOCKSTEP];
-                walking[..rows].fill(true);
-                let mut left = rows;
-                while left > 0 {
-                    for j in 0..rows {
-                        if walking[j] {
-                            match tree.child(at[j], |f| x.get(first + j, f)) {
-                                Some(next) => at[j] = next,
-                                None => {
-                                    walking[j] = false;
-                                    left -= 1;
-                                }
-                            }
-                        }
-                    }
-                }
-                for (j, &node) in at.iter().enumerate().take(rows) {
-                    visit(first + j, tree, &tree.nodes()[node]);
-                }
-            }
+            tree.for_each_row_leaf(x, 0..x.n_rows(), |row, leaf| {
+                visit(row, tree, &tree.nodes()[leaf])
+            });
         }
     }
 
@@ -310,151 +283,136 @@ impl Forest {
         Ok(proba.chunks_exact(n_classes).map(argmax).collect())
     }
 
-    /// What the rows `range` of `data` contribute to [`Forest::score`]: the sum of squared
-    /// errors in row order (regression), or the number of rows predicted right
-    /// (classification). A row's prediction is the same as [`Forest::predict`]'s.
-    pub fn score_part(
-        &self,
-        data: &LearningSet,
-        range: Range<usize>,
-    ) -> Result<ScorePart, TreesError> {
+    /// R² (regression) or accuracy (classification) on a learning set: a [`ForestScore`] of
+    /// every tree, the trees' leaves found a few trees at a time in parallel.
+    pub fn score(&self, data: &LearningSet) -> Result<f64, TreesError> {
+        use rayon::prelude::*;
         let x = data.features();
         self.check_matrix(x)?;
-        if range.start > range.end || range.end > x.n_rows() {
+        let mut score = ForestScore::new(self.kind, data.n_rows());
+        // A few trees' leaves at a time: n_rows × 4 bytes each.
+        for group in self.trees.chunks(2 * rayon::current_num_threads().max(1)) {
+            let leaves: Vec<Vec<u32>> = group.par_iter().map(|t| t.leaf_indices(x)).collect();
+            for (tree, leaves) in group.iter().zip(&leaves) {
+                score.add_tree(tree, leaves)?;
+            }
+        }
+        score.score(data)
+    }
+}
+
+/// A forest's score on one set (R² for regression, accuracy for classification), summed tree
+/// by tree from the leaf each row of the set reaches in each tree. Each row's sum adds the
+/// trees in the order they are given, so adding them in tree order gives the same bits
+/// wherever the leaves were found: in the tree tasks ([`fit_forest_scored`]) or by
+/// [`Forest::score`]. A row's prediction is [`Forest::predict`]'s.
+#[derive(Debug, Clone)]
+pub struct ForestScore {
+    kind: ForestKind,
+    n_rows: usize,
+    n_trees: usize,
+    /// Per row: the sum of the trees' values (regression) or class frequencies
+    /// (classification, `n_classes` per row).
+    sums: Vec<f64>,
+}
+
+impl ForestScore {
+    /// No tree yet, for a set of `n_rows` rows.
+    pub fn new(kind: ForestKind, n_rows: usize) -> Self {
+        let width = (kind.n_classes() as usize).max(1);
+        ForestScore {
+            kind,
+            n_rows,
+            n_trees: 0,
+            sums: vec![0.0; n_rows * width],
+        }
+    }
+
+    /// Adds one tree: `leaves[row]` is the index of the leaf that row reaches in it. Refuses a
+    /// tree of another kind, a wrong count or an index that is not a leaf (leaves may come
+    /// from another machine).
+    pub fn add_tree(&mut self, tree: &Tree, leaves: &[u32]) -> Result<(), TreesError> {
+        if tree.n_classes() != self.kind.n_classes() {
+            return Err(TreesError::WrongKind(
+                "the tree and the score are not of the same kind (regression, classification)",
+            ));
+        }
+        if leaves.len() != self.n_rows {
             return Err(TreesError::InvalidData(format!(
-                "rows {}..{} of a set of {}",
-                range.start,
-                range.end,
-                x.n_rows()
+                "{} leaves for a set of {} rows",
+                leaves.len(),
+                self.n_rows
             )));
         }
-        let first = range.start;
-        let m = self.trees.len() as f64;
-        match data.targets() {
-            Targets::Regression(y) => {
-                self.require_regression()?;
-                let mut sums = vec![0.0; range.len()];
-                self.for_each_row_leaf_in(x, range.clone(), |row, _, leaf| {
-                    if let super::Node::Value(v) = leaf {
-                        sums[row - first] += v;
+        // Checked first, so a refused tree adds nothing (a tree of the right kind has only
+        // leaves of its kind).
+        let nodes = tree.nodes();
+        if let Some(&leaf) = leaves
+            .iter()
+            .find(|&&leaf| matches!(nodes.get(leaf as usize), None | Some(Node::Split { .. })))
+        {
+            return Err(TreesError::InvalidData(format!(
+                "node {leaf} is not a leaf of the tree"
+            )));
+        }
+        match self.kind {
+            ForestKind::Regression => {
+                for (sum, &leaf) in self.sums.iter_mut().zip(leaves) {
+                    if let Node::Value(v) = nodes[leaf as usize] {
+                        *sum += v;
                     }
-                });
-                let squared_error = sums
+                }
+            }
+            ForestKind::Classification { n_classes } => {
+                let width = n_classes as usize;
+                for (out, &leaf) in self.sums.chunks_exact_mut(width).zip(leaves) {
+                    tree.add_frequencies(&nodes[leaf as usize], out);
+                }
+            }
+        }
+        self.n_trees += 1;
+        Ok(())
+    }
+
+    /// R² (regression) or accuracy (classification) of the trees added so far, against the
+    /// targets of `data` (the set the leaves are of).
+    pub fn score(&self, data: &LearningSet) -> Result<f64, TreesError> {
+        if data.n_rows() != self.n_rows {
+            return Err(TreesError::InvalidData(format!(
+                "a score of {} rows for a set of {}",
+                self.n_rows,
+                data.n_rows()
+            )));
+        }
+        if self.n_trees == 0 {
+            return Err(TreesError::InvalidData("a score of no tree".into()));
+        }
+        let m = self.n_trees as f64;
+        match (self.kind, data.targets()) {
+            (ForestKind::Regression, Targets::Regression(y)) => {
+                let squared_error = self
+                    .sums
                     .iter()
-                    .zip(&y[range])
+                    .zip(y)
                     .map(|(sum, y)| {
                         let error = y - sum / m;
                         error * error
                     })
                     .sum();
-                Ok(ScorePart {
-                    squared_error,
-                    correct: 0,
-                })
+                Ok(r_squared_from_sums(squared_error, total_sum_of_squares(y)))
             }
-            Targets::Classification { labels, .. } => {
-                let n_classes = self.require_classification()?;
-                let mut frequencies = vec![0.0; range.len() * n_classes];
-                self.for_each_row_leaf_in(x, range.clone(), |row, tree, leaf| {
-                    tree.add_frequencies(
-                        leaf,
-                        &mut frequencies[(row - first) * n_classes..][..n_classes],
-                    );
-                });
-                let correct = frequencies
-                    .chunks_exact(n_classes)
-                    .zip(&labels[range])
-                    .filter(|(f, label)| argmax(f) == **label)
-                    .count() as u64;
-                Ok(ScorePart {
-                    squared_error: 0.0,
-                    correct,
-                })
+            (ForestKind::Classification { n_classes }, Targets::Classification { labels, .. }) => {
+                let correct = self
+                    .sums
+                    .chunks_exact(n_classes as usize)
+                    .zip(labels)
+                    .filter(|(frequencies, label)| argmax(frequencies) == **label)
+                    .count();
+                Ok(correct as f64 / labels.len().max(1) as f64)
             }
-        }
-    }
-
-    /// R² (regression) or accuracy (classification) on a learning set.
-    pub fn score(&self, data: &LearningSet) -> Result<f64, TreesError> {
-        let whole = self.score_part(data, 0..data.n_rows())?;
-        Ok(score_from_parts(data, &[whole]))
-    }
-}
-
-/// One row range's share of a forest's score ([`Forest::score_part`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ScorePart {
-    /// Regression: the sum of squared errors over the range, in row order.
-    pub squared_error: f64,
-    /// Classification: how many rows of the range are predicted right.
-    pub correct: u64,
-}
-
-/// How many rows one [`ScoreTask`] scores: a function of the set's size and the forest's
-/// only (never of the executor), so the partial sums, and the score, are the same on any
-/// executor. About 2^17 row × tree walks per task, at most 16 tasks.
-pub fn score_rows_per_task(n_rows: usize, n_trees: usize) -> usize {
-    let tasks = (n_rows.saturating_mul(n_trees) >> 17).clamp(1, 16);
-    n_rows.div_ceil(tasks).max(1)
-}
-
-/// The forest's R² (regression) or accuracy (classification) on `data`, as in
-/// [`Forest::score`], computed by [`ScoreTask`]s over row ranges run by `executor`. The
-/// partial sums are added in row-range order, so the result is identical for any executor and
-/// parallelism; it may differ from [`Forest::score`]'s serial sum in the last bits.
-pub fn score_forest<E: Executor + ?Sized>(
-    executor: &E,
-    forest: &Shared<Forest>,
-    data: &Shared<LearningSet>,
-) -> Result<f64, TreesError> {
-    let step = score_rows_per_task(data.n_rows(), forest.trees().len());
-    score_forest_by(executor, forest, data, step)
-}
-
-/// [`score_forest`] with `rows_per_task` rows per task (the last one shorter). The score
-/// depends on `rows_per_task` in its last bits, so a caller must not derive it from the
-/// executor.
-pub fn score_forest_by<E: Executor + ?Sized>(
-    executor: &E,
-    forest: &Shared<Forest>,
-    data: &Shared<LearningSet>,
-    rows_per_task: usize,
-) -> Result<f64, TreesError> {
-    let n = data.n_rows();
-    let step = rows_per_task.max(1);
-    forest.check_matrix(data.features())?;
-    match (forest.kind(), data.targets()) {
-        (ForestKind::Regression, Targets::Regression(_))
-        | (ForestKind::Classification { .. }, Targets::Classification { .. }) => {}
-        _ => {
-            return Err(TreesError::WrongKind(
+            _ => Err(TreesError::WrongKind(
                 "the forest and the set are not of the same kind (regression, classification)",
-            ));
-        }
-    }
-    let batch = (0..n)
-        .step_by(step)
-        .map(|start| ScoreTask {
-            forest: forest.clone(),
-            data: data.clone(),
-            start: start as u64,
-            end: (start + step).min(n) as u64,
-        })
-        .collect();
-    let parts = executor.run(batch)?;
-    Ok(score_from_parts(data, &parts))
-}
-
-/// The score of `data` from its row ranges' parts, added in range order.
-fn score_from_parts(data: &LearningSet, parts: &[ScorePart]) -> f64 {
-    match data.targets() {
-        Targets::Regression(y) => {
-            let ss_res: f64 = parts.iter().map(|p| p.squared_error).sum();
-            r_squared_from_sums(ss_res, total_sum_of_squares(y))
-        }
-        Targets::Classification { labels, .. } => {
-            let correct: u64 = parts.iter().map(|p| p.correct).sum();
-            correct as f64 / labels.len().max(1) as f64
+            )),
         }
     }
 }
@@ -518,6 +476,45 @@ pub fn fit_forest<E: Executor + ?Sized>(
         .collect();
     let trees = executor.run(batch)?;
     Forest::new(kind, n_features, trees)
+}
+
+/// Fits the forest [`fit_forest`] fits, one [`ScoredTreeTask`] per tree, and hands each tree
+/// to `each` in tree order, as soon as it and every tree before it are in, with the leaves the
+/// rows of the learning set (and of `test_set`) reach in it. A caller writes the model file
+/// and adds the scores ([`ForestScore`]) while later trees still grow, and the forest never
+/// travels back to the workers to be scored.
+pub fn fit_forest_scored<E: Executor + ?Sized>(
+    executor: &E,
+    learning_set: impl Into<Shared<LearningSet>>,
+    test_set: Option<Shared<LearningSet>>,
+    params: &ExtraTreesParams,
+    forest_seed: Seed,
+    mut each: impl FnMut(ScoredTree),
+) -> Result<(), TreesError> {
+    params.validate()?;
+    let learning_set: Shared<LearningSet> = learning_set.into();
+    if let Some(test) = &test_set
+        && test.n_features() != learning_set.n_features()
+    {
+        return Err(TreesError::InvalidData(format!(
+            "the test set has {} attributes, the learning set {}",
+            test.n_features(),
+            learning_set.n_features()
+        )));
+    }
+    let batch = (0..params.n_trees as u32)
+        .map(|tree_index| ScoredTreeTask {
+            tree: TreeTask {
+                learning_set: learning_set.clone(),
+                params: params.clone(),
+                forest_seed,
+                tree_index,
+            },
+            test_set: test_set.clone(),
+        })
+        .collect();
+    executor.run_in_order(batch, |_, scored| each(scored))?;
+    Ok(())
 }
 
 /// Fits the same forest as [`fit_forest`], but as two rounds of smaller tasks: the top

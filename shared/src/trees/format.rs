@@ -17,12 +17,9 @@
 //! fails any check is refused with a [`FormatError`] and never panics.
 
 use std::path::Path;
-use std::sync::Arc;
-
-use crate::exec::{Blob, Shared};
 
 use super::data::MAX_FEATURES;
-use super::forest::{Forest, ForestKind};
+use super::forest::{Forest, ForestKind, check_tree_fits};
 use super::tree::{Node, Tree};
 
 /// The first eight bytes of every model file.
@@ -87,50 +84,19 @@ pub enum FormatError {
 impl Forest {
     /// The model file bytes of this forest (see the module docs).
     pub fn to_bytes(&self) -> Vec<u8> {
-        self.encode(false).0
-    }
-
-    /// The model file bytes, after the length prefix postcard writes before a byte string
-    /// when `prefixed` (so the buffer is this forest's postcard encoding); returns the buffer
-    /// and where the model starts in it.
-    fn encode(&self, prefixed: bool) -> (Vec<u8>, usize) {
-        let sizes: Vec<usize> = self
-            .trees()
-            .iter()
-            .map(|t| 8 + t.n_nodes() * NODE_BYTES + t.distributions().len() * 8)
-            .collect();
-        let model_len = HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>();
-        let mut out = Vec::with_capacity(model_len + 10);
-        if prefixed {
-            // postcard's length of a byte string: an unsigned LEB128 varint.
-            let mut len = model_len;
-            while len >= 0x80 {
-                out.push((len as u8 & 0x7f) | 0x80);
-                len >>= 7;
-            }
-            out.push(len as u8);
-        }
-        let start = out.len();
-        out.extend_from_slice(&MAGIC);
-        let (kind, n_classes) = match self.kind() {
-            ForestKind::Regression => (0u32, 0u32),
-            ForestKind::Classification { n_classes } => (1, n_classes),
-        };
-        for word in [
-            FORMAT_VERSION,
-            kind,
+        let sizes: Vec<usize> = self.trees().iter().map(tree_section_len).collect();
+        let mut out =
+            Vec::with_capacity(HEADER_BYTES + CHECKSUM_BYTES + sizes.iter().sum::<usize>());
+        out.extend_from_slice(&header(
+            self.kind(),
             self.n_features() as u32,
-            n_classes,
             self.trees().len() as u32,
-        ] {
-            out.extend_from_slice(&word.to_le_bytes());
-        }
+        ));
         // Each tree's section is written in place, in parallel (a model can hold millions of
         // nodes): its size is known beforehand.
-        let header = out.len();
-        out.resize(header + sizes.iter().sum::<usize>(), 0);
+        out.resize(HEADER_BYTES + sizes.iter().sum::<usize>(), 0);
         let mut sections = Vec::with_capacity(sizes.len());
-        let mut rest = &mut out[header..];
+        let mut rest = &mut out[HEADER_BYTES..];
         for &size in &sizes {
             let (section, after) = rest.split_at_mut(size);
             sections.push(section);
@@ -143,9 +109,9 @@ impl Forest {
                 .zip(self.trees().par_iter())
                 .for_each(|(section, tree)| write_tree(tree, section));
         }
-        let checksum = checksum(&out[start..]);
+        let checksum = checksum(&out);
         out.extend_from_slice(checksum.as_bytes());
-        (out, start)
+        out
     }
 
     /// Reads a forest from model file bytes, refusing anything but a complete, intact file of
@@ -247,43 +213,97 @@ impl Forest {
     }
 }
 
-impl Forest {
-    /// This forest as a [`Shared`] task input together with its model file bytes, encoded
-    /// once: a large forest's blob is its model bytes behind postcard's length prefix, and
-    /// the returned [`ModelFile`] reads them from the blob (no copy).
-    pub fn into_shared_with_model(self) -> (Shared<Forest>, ModelFile) {
-        let (encoded, start) = self.encode(true);
-        let shared = Shared::with_encoding(Arc::new(self), encoded);
-        let model = match shared.blob() {
-            Some(blob) => ModelFile::InBlob { blob, start },
-            // Small enough to travel inline: nothing to share.
-            None => ModelFile::Owned(shared.to_bytes()),
+/// A model file written tree by tree, for trees that arrive one at a time: the bytes are
+/// [`Forest::to_bytes`]'s for the same trees. [`ModelEncoder::new`] gives the header,
+/// [`ModelEncoder::tree`] each tree's section (in tree order), [`ModelEncoder::finish`] the
+/// checksum; the caller writes them out in that order.
+#[derive(Debug)]
+pub struct ModelEncoder {
+    kind: ForestKind,
+    n_features: usize,
+    n_trees: usize,
+    trees_encoded: usize,
+    hasher: blake3::Hasher,
+}
+
+impl ModelEncoder {
+    /// An encoder for a forest of `n_trees` trees over `n_features` attributes, and the
+    /// file's header bytes.
+    pub fn new(
+        kind: ForestKind,
+        n_features: usize,
+        n_trees: usize,
+    ) -> Result<(ModelEncoder, Vec<u8>), FormatError> {
+        let (Ok(features), Ok(trees)) = (u32::try_from(n_features), u32::try_from(n_trees)) else {
+            return Err(FormatError::Malformed(format!(
+                "{n_trees} trees over {n_features} attributes is too many"
+            )));
         };
-        (shared, model)
-    }
-}
-
-/// The model file bytes of a forest, as [`Forest::into_shared_with_model`] gives them.
-#[derive(Debug, Clone)]
-pub enum ModelFile {
-    /// Inside the forest's blob, from `start` on.
-    InBlob {
-        /// The blob (the forest's postcard encoding).
-        blob: Arc<Blob>,
-        /// Where the model bytes start.
-        start: usize,
-    },
-    /// On their own.
-    Owned(Vec<u8>),
-}
-
-impl AsRef<[u8]> for ModelFile {
-    fn as_ref(&self) -> &[u8] {
-        match self {
-            ModelFile::InBlob { blob, start } => &blob.bytes()[*start..],
-            ModelFile::Owned(bytes) => bytes,
+        if n_trees == 0 {
+            return Err(FormatError::Malformed(
+                "a forest needs at least one tree".into(),
+            ));
         }
+        let header = header(kind, features, trees).to_vec();
+        let mut hasher = blake3::Hasher::new();
+        hasher.update(&header);
+        let encoder = ModelEncoder {
+            kind,
+            n_features,
+            n_trees,
+            trees_encoded: 0,
+            hasher,
+        };
+        Ok((encoder, header))
     }
+
+    /// The section of the next tree, checked to fit the forest as [`Forest::new`] checks.
+    pub fn tree(&mut self, tree: &Tree) -> Result<Vec<u8>, FormatError> {
+        if self.trees_encoded == self.n_trees {
+            return Err(FormatError::Malformed(format!(
+                "more than the {} trees of the header",
+                self.n_trees
+            )));
+        }
+        check_tree_fits(self.kind, self.n_features, self.trees_encoded, tree)
+            .map_err(|e| FormatError::Malformed(e.to_string()))?;
+        let mut section = vec![0; tree_section_len(tree)];
+        write_tree(tree, &mut section);
+        self.hasher.update(&section);
+        self.trees_encoded += 1;
+        Ok(section)
+    }
+
+    /// The file's last bytes (its checksum), once every tree is encoded.
+    pub fn finish(self) -> Result<Vec<u8>, FormatError> {
+        if self.trees_encoded != self.n_trees {
+            return Err(FormatError::Malformed(format!(
+                "{} of the header's {} trees were encoded",
+                self.trees_encoded, self.n_trees
+            )));
+        }
+        Ok(self.hasher.finalize().as_bytes().to_vec())
+    }
+}
+
+/// The header of a model file.
+fn header(kind: ForestKind, n_features: u32, n_trees: u32) -> [u8; HEADER_BYTES] {
+    let mut out = [0u8; HEADER_BYTES];
+    out[..MAGIC.len()].copy_from_slice(&MAGIC);
+    let (kind, n_classes) = match kind {
+        ForestKind::Regression => (0u32, 0u32),
+        ForestKind::Classification { n_classes } => (1, n_classes),
+    };
+    let words = [FORMAT_VERSION, kind, n_features, n_classes, n_trees];
+    for (slot, word) in out[MAGIC.len()..].chunks_exact_mut(4).zip(words) {
+        slot.copy_from_slice(&word.to_le_bytes());
+    }
+    out
+}
+
+/// The bytes of one tree's section.
+fn tree_section_len(tree: &Tree) -> usize {
+    8 + tree.n_nodes() * NODE_BYTES + tree.distributions().len() * 8
 }
 
 /// A forest travels inside tasks and outputs as its model file bytes, so whatever receives one

@@ -13,8 +13,9 @@
 //! - [`Tree`] and [`Forest`] hold the result and predict; [`format`] reads and writes the model
 //!   file; [`csv`] reads learning sets from CSV files.
 //! - [`TreeTask`], [`TreeTopTask`] and [`SubtreeTask`] are the [`crate::exec::Task`]s that
-//!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoreTask`] (one row
-//!   range) is what [`score_forest`] hands out.
+//!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoredTreeTask`]
+//!   (a tree and the leaves its rows reach) is what [`fit_forest_scored`] hands out, so that
+//!   a [`ForestScore`] adds up the scores tree by tree as the trees arrive.
 //!
 //! # Determinism
 //! The draws at a node come only from [`node_seed`]`(forest seed, tree index, node path)`, and
@@ -53,16 +54,16 @@ mod splitter;
 mod task;
 mod tree;
 
-pub use builder::{build_subtree, build_tree, build_tree_top, node_seed};
+pub use builder::{build_subtree, build_tree, build_tree_top, build_tree_with_leaves, node_seed};
 pub use csv::{CsvError, CsvLearningSet, features_from_csv, learning_set_from_csv};
 pub use data::{FeatureMatrix, LearningSet, Targets};
 pub use forest::{
-    Forest, ForestKind, ScorePart, fit_forest, fit_forest_by_subtrees, r_squared, score_forest,
-    score_forest_by, score_rows_per_task,
+    Forest, ForestKind, ForestScore, fit_forest, fit_forest_by_subtrees, fit_forest_scored,
+    r_squared,
 };
-pub use format::{FormatError, ModelFile};
+pub use format::{FormatError, ModelEncoder};
 pub use params::ExtraTreesParams;
-pub use task::{ScoreTask, SubtreeTask, TreeTask, TreeTopTask};
+pub use task::{ScoredTree, ScoredTreeTask, SubtreeTask, TreeTask, TreeTopTask};
 pub use tree::{Node, NodePath, PathStep, Side, Tree, TreeTop};
 
 use crate::exec::ExecError;

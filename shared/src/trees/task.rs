@@ -1,5 +1,5 @@
-//! The units of work of forest fitting, as [`Task`]s: one tree, one tree top, one subtree;
-//! and of scoring a forest: one row range.
+//! The units of work of forest fitting, as [`Task`]s: one tree (alone, or with the leaves
+//! that score it), one tree top, one subtree.
 //!
 //! Each task carries the learning set it reads (a [`Shared`]: not copied inside one process, one
 //! content-addressed blob on the wire), the parameters, the forest seed and the identity of what
@@ -9,9 +9,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::TreesError;
-use super::builder::{build_subtree, build_tree, build_tree_top};
+use super::builder::{build_subtree, build_tree, build_tree_top, build_tree_with_leaves};
 use super::data::LearningSet;
-use super::forest::{Forest, ScorePart};
 use super::params::ExtraTreesParams;
 use super::tree::{NodePath, Side, Tree, TreeTop};
 use crate::exec::{Shared, Task, TaskError, TaskId};
@@ -138,38 +137,59 @@ impl Task for SubtreeTask {
     }
 }
 
-/// Score a forest on one row range of a set ([`Forest::score_part`]): what
-/// [`super::score_forest`] hands out. The forest and the set are blobs, sent once per worker.
+/// Grow one whole tree, as [`TreeTask`] does, and find the leaf each row of the learning set
+/// reaches in it (known from the growth itself) and each row of an optional test set (by
+/// walking the tree): what [`super::fit_forest_scored`] hands out.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct ScoreTask {
-    /// The forest scored.
-    pub forest: Shared<Forest>,
-    /// The set it is scored on (the learning set or a test set).
-    pub data: Shared<LearningSet>,
-    /// The first row of the range.
-    pub start: u64,
-    /// One past its last row.
-    pub end: u64,
+pub struct ScoredTreeTask {
+    /// The tree to grow.
+    pub tree: TreeTask,
+    /// A set scored besides the learning set, with the learning set's attributes.
+    pub test_set: Option<Shared<LearningSet>>,
 }
 
-impl Task for ScoreTask {
-    const KIND: &'static str = "extra-trees-score";
-    type Output = ScorePart;
+/// What a [`ScoredTreeTask`] gives back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredTree {
+    /// The tree, as [`TreeTask`] grows it.
+    pub tree: Tree,
+    /// The leaf index of each row of the learning set.
+    pub learning_leaves: Vec<u32>,
+    /// The leaf index of each row of the test set (empty without one).
+    pub test_leaves: Vec<u32>,
+}
+
+impl Task for ScoredTreeTask {
+    const KIND: &'static str = "extra-trees-scored-tree";
+    type Output = ScoredTree;
 
     fn id(&self) -> TaskId {
-        TaskId(format!(
-            "extra-trees/score/rows-{}-{}",
-            self.start, self.end
-        ))
+        self.tree.id()
     }
 
-    fn run(&self) -> Result<ScorePart, TaskError> {
-        let row = |r: u64| {
-            usize::try_from(r)
-                .map_err(|_| TaskError::InvalidInput(format!("row {r} is out of range")))
+    fn run(&self) -> Result<ScoredTree, TaskError> {
+        let grow = &self.tree;
+        let (tree, learning_leaves) = build_tree_with_leaves(
+            &grow.learning_set,
+            &grow.params,
+            grow.forest_seed,
+            grow.tree_index,
+        )?;
+        let test_leaves = match &self.test_set {
+            Some(test) if test.n_features() != grow.learning_set.n_features() => {
+                return Err(TaskError::InvalidInput(format!(
+                    "the test set has {} attributes, the learning set {}",
+                    test.n_features(),
+                    grow.learning_set.n_features()
+                )));
+            }
+            Some(test) => tree.leaf_indices(test.features()),
+            None => Vec::new(),
         };
-        Ok(self
-            .forest
-            .score_part(&self.data, row(self.start)?..row(self.end)?)?)
+        Ok(ScoredTree {
+            tree,
+            learning_leaves,
+            test_leaves,
+        })
     }
 }

@@ -7,9 +7,15 @@
 //! Leaves hold their prediction inline ([`Node::Value`], [`Node::Class`]) or point into the
 //! `distributions` table (`n_classes` frequencies per impure classification leaf).
 
+use std::ops::Range;
+
 use serde::{Deserialize, Serialize};
 
 use super::TreesError;
+use super::data::FeatureMatrix;
+
+/// How many rows (batches) or trees (one-row prediction) are walked side by side.
+pub(crate) const LOCKSTEP: usize = 10;
 
 /// One node of a tree.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -232,23 +238,58 @@ impl Tree {
     /// `value` must accept every feature index the tree tests (see [`Tree::max_feature`]).
     #[inline]
     pub fn leaf(&self, value: impl Fn(usize) -> f32) -> &Node {
+        &self.nodes[self.leaf_index(value)]
+    }
+
+    /// The index of the leaf [`Tree::leaf`] reaches.
+    #[inline]
+    pub fn leaf_index(&self, value: impl Fn(usize) -> f32) -> usize {
         let mut i = 0;
-        loop {
-            match &self.nodes[i] {
-                Node::Split {
-                    feature,
-                    threshold,
-                    right,
-                } => {
-                    i = if value(*feature as usize) < *threshold {
-                        i + 1
-                    } else {
-                        *right as usize
-                    };
+        while let Some(next) = self.child(i, &value) {
+            i = next;
+        }
+        i
+    }
+
+    /// Calls `visit(row, leaf index)` for the rows `rows` of `x` (within bounds, with the
+    /// tree's attributes), in row order, walking [`LOCKSTEP`] rows side by side: a row's path
+    /// is a chain of dependent cache misses, and this keeps that many in flight.
+    pub(crate) fn for_each_row_leaf(
+        &self,
+        x: &FeatureMatrix,
+        rows: Range<usize>,
+        mut visit: impl FnMut(usize, usize),
+    ) {
+        for first in rows.clone().step_by(LOCKSTEP) {
+            let n = LOCKSTEP.min(rows.end - first);
+            let mut at = [0usize; LOCKSTEP];
+            let mut walking = [false; LOCKSTEP];
+            walking[..n].fill(true);
+            let mut left = n;
+            while left > 0 {
+                for j in 0..n {
+                    if walking[j] {
+                        match self.child(at[j], |f| x.get(first + j, f)) {
+                            Some(next) => at[j] = next,
+                            None => {
+                                walking[j] = false;
+                                left -= 1;
+                            }
+                        }
+                    }
                 }
-                leaf => return leaf,
+            }
+            for (j, &leaf) in at.iter().enumerate().take(n) {
+                visit(first + j, leaf);
             }
         }
+    }
+
+    /// The leaf index of every row of `x` (which must have the tree's attributes).
+    pub fn leaf_indices(&self, x: &FeatureMatrix) -> Vec<u32> {
+        let mut leaves = vec![0; x.n_rows()];
+        self.for_each_row_leaf(x, 0..x.n_rows(), |row, leaf| leaves[row] = leaf as u32);
+        leaves
     }
 
     /// One step down from node `at`: the child a row whose attribute `f` is `value(f)` goes to,
