@@ -47,7 +47,7 @@ seed = 7
 
 [data.synthetic]
 generator = "friedman1"
-rows = ${ROWS:-4000}
+rows = ${ROWS:-100000}
 features = 10
 
 [forest]
@@ -141,7 +141,7 @@ two_outside=$best_outside
 two_all=$all_outside
 
 trees=${TREES:-64}
-echo "vcp cluster bench: extra-trees, friedman1 ${ROWS:-4000} rows x 10, $trees trees (one task each), $threads threads in total, best of $repeat"
+echo "vcp cluster bench: extra-trees, friedman1 ${ROWS:-100000} rows x 10, $trees trees (one task each), $threads threads in total, best of $repeat"
 echo "machine: $(nproc) cores, $(uname -sr)"
 overhead() { echo "100 * (1 - $embedded_fit / $1)" | bc -l; }
 extra() { echo "100 * (1 - $embedded_cpu / $1)" | bc -l; }

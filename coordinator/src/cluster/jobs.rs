@@ -351,6 +351,7 @@ impl Jobs {
                 self.parallelism,
             );
             let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
+            tracing::debug!(job = %live.id, "driver done; storing artefacts");
             self.store_artifacts(&live.id, &scratch, &writer);
             // The files are in the store now; the scratch copy is not needed.
             if let Err(error) = std::fs::remove_dir_all(&scratch) {

@@ -159,6 +159,7 @@ fn fit_write_and_score(
     if let Some(error) = failure {
         return Err(error.context("cannot write or score the forest"));
     }
+    tracing::debug!("every tree written and scored");
     let trailer = encoder.finish()?;
     model_bytes += trailer.len();
     model.append(trailer)?;
@@ -221,6 +222,7 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
     let kind = ForestKind::of(learning_set.targets());
     let params = job.forest.params();
     let forest_seed = root.child("forest");
+    tracing::debug!(rows = learning_set.n_rows(), "extra-trees data ready");
     let started = Instant::now();
     let fitted = if job.forest.split_depth == 0 {
         // ALGORITHM: one task per tree; each tree is written and scored as it arrives.
