@@ -49,6 +49,13 @@ impl OutputFile for LocalFile {
     }
 }
 
+impl Drop for LocalFile {
+    /// An unfinished file leaves nothing behind (after `finish`, there is nothing to remove).
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.partial);
+    }
+}
+
 /// A directory that holds one run's outputs.
 ///
 /// A coordinator's driver runs with a run directory that has a [`FileSink`]: the files given
@@ -129,5 +136,34 @@ impl RunDir {
             target,
             file: std::io::BufWriter::with_capacity(1 << 20, file),
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_written_piece_by_piece_exists_only_once_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::create(&dir.path().join("run")).unwrap();
+        let mut file = run.create_file("model.bin").unwrap();
+        file.append(b"head ".to_vec()).unwrap();
+        file.append(b"tail".to_vec()).unwrap();
+        assert!(!run.path().join("model.bin").exists());
+        file.finish().unwrap();
+        assert_eq!(
+            std::fs::read(run.path().join("model.bin")).unwrap(),
+            b"head tail"
+        );
+        // Dropped unfinished: no file, no temporary file.
+        let mut file = run.create_file("other.bin").unwrap();
+        file.append(b"half".to_vec()).unwrap();
+        drop(file);
+        let names: Vec<_> = std::fs::read_dir(run.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("model.bin")]);
     }
 }

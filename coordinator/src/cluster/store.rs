@@ -157,7 +157,33 @@ impl Store {
             txn.open_table(ARTIFACTS).map_err(|e| store.error(e))?;
         }
         txn.commit().map_err(|e| store.error(e))?;
+        store.remove_partial_blobs();
         Ok(store)
+    }
+
+    /// Deletes the temporary files of blob writes a killed coordinator left behind (the open
+    /// database is this process's alone, so no other writer has any in flight).
+    fn remove_partial_blobs(&self) {
+        let folders = std::iter::once(self.blobs.clone()).chain(
+            std::fs::read_dir(&self.blobs)
+                .into_iter()
+                .flatten()
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir()),
+        );
+        for folder in folders {
+            for entry in std::fs::read_dir(&folder).into_iter().flatten().flatten() {
+                let path = entry.path();
+                let name = entry.file_name();
+                let name = name.to_string_lossy();
+                if name.starts_with('.')
+                    && name.ends_with(".partial")
+                    && let Err(error) = std::fs::remove_file(&path)
+                {
+                    tracing::warn!(%error, path = %path.display(), "cannot remove a partial blob");
+                }
+            }
+        }
     }
 
     fn error(&self, e: impl std::fmt::Display) -> StoreError {
@@ -467,5 +493,50 @@ mod tests {
         assert_eq!(artifacts.len(), 2, "job-20's artefacts are not job-2's");
         assert_eq!(store.artifact_bytes(&artifacts[0]).unwrap(), b"model");
         assert_eq!(store.artifact_bytes(&artifacts[1]).unwrap(), b"{}");
+    }
+
+    #[test]
+    fn streamed_blobs_are_the_blobs_of_their_bytes_and_abandoned_ones_leave_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        let (pieces, received) = std::sync::mpsc::sync_channel(2);
+        let sender = std::thread::spawn(move || {
+            for piece in [b"model ".to_vec(), vec![7; 100_000], b"end".to_vec()] {
+                pieces.send(Some(piece)).unwrap();
+            }
+            pieces.send(None).unwrap();
+        });
+        let streamed = store
+            .put_blob_pieces("model.bin", received)
+            .unwrap()
+            .unwrap();
+        sender.join().unwrap();
+        let mut whole = b"model ".to_vec();
+        whole.extend(vec![7; 100_000]);
+        whole.extend(b"end");
+        assert_eq!(streamed, store.put_blob("model.bin", &whole).unwrap());
+        assert_eq!(store.artifact_bytes(&streamed).unwrap(), whole);
+        // A writer that goes away before the end leaves no blob and no temporary file.
+        let (pieces, received) = std::sync::mpsc::sync_channel(2);
+        pieces.send(Some(b"half".to_vec())).unwrap();
+        drop(pieces);
+        assert_eq!(store.put_blob_pieces("model.bin", received).unwrap(), None);
+        let leftovers = |folder: &Path| {
+            std::fs::read_dir(folder)
+                .unwrap()
+                .filter(|e| {
+                    let name = e.as_ref().unwrap().file_name();
+                    name.to_string_lossy().ends_with(".partial")
+                })
+                .count()
+        };
+        assert_eq!(leftovers(&dir.path().join("blobs")), 0);
+        // The temporary files of a killed coordinator are deleted when the store reopens.
+        drop(store);
+        let killed = dir.path().join("blobs").join(".streamed.1-0.partial");
+        std::fs::write(&killed, b"half a model").unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        assert!(!killed.exists());
+        assert_eq!(store.artifact_bytes(&streamed).unwrap(), whole);
     }
 }
