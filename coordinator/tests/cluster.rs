@@ -683,6 +683,10 @@ fn a_worker_stopped_with_sigterm_finishes_its_task_and_exits_cleanly() {
         .unwrap();
     assert!(sigterm.success());
     assert_eq!(stopping.wait_exit(), Some(0), "SIGTERM is a clean stop");
+    // It left: the coordinator forgot it at once (not three lease times later) and holds
+    // none of its leases.
+    let workers = workers_by_name(&coordinator.url);
+    assert!(workers.is_empty(), "{workers:?}");
     let _next = start_worker(dir.path(), &coordinator.url, "2", &[]);
     watch_until_success(&coordinator.url, &job, &[]);
     fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);

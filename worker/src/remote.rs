@@ -26,8 +26,8 @@ use vcp_proto::connect::{
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
 use vcp_proto::v1::{
-    HeartbeatRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskAssignment,
-    TaskFailure, TaskResult, task_result::Outcome,
+    HeartbeatRequest, LeaveWorkerRequest, PullTasksRequest, RegisterWorkerRequest,
+    ReportResultRequest, TaskAssignment, TaskFailure, TaskResult, task_result::Outcome,
 };
 use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
 
@@ -215,6 +215,8 @@ pub async fn run_worker(
     let in_flight = Arc::new(Semaphore::new(IN_FLIGHT_PERMITS as usize));
     let mut backoff = Backoff::new();
     tracing::info!(coordinator = %options.connect.url, threads, "worker starting");
+    // The id of the session a shutdown ended, to leave the coordinator with.
+    let mut leaving = None;
     'sessions: while !*shutdown.borrow() {
         let session = tokio::select! {
             session = register(&client, &options, threads, &registry, &piece_url, &mut backoff) => session?,
@@ -245,7 +247,10 @@ pub async fn run_worker(
             SessionEnd::Reregister => {
                 tracing::warn!("the coordinator no longer knows this worker; registering again");
             }
-            SessionEnd::Shutdown => break 'sessions,
+            SessionEnd::Shutdown => {
+                leaving = Some(session.worker_id);
+                break 'sessions;
+            }
             SessionEnd::Refused(message) => return Err(WorkerError::Refused(message)),
         }
     }
@@ -253,12 +258,42 @@ pub async fn run_worker(
     tracing::info!("shutting down: finishing the running tasks");
     let _all = slots.acquire_many(threads as u32).await;
     let _reported = in_flight.acquire_many(IN_FLIGHT_PERMITS).await;
+    if let Some(worker_id) = leaving {
+        leave(&client, worker_id).await;
+    }
     if let Some(server) = piece_server {
         server.abort();
     }
     tracing::info!(piece_bytes_served = cache.served_bytes(), "worker stopped");
     Ok(())
 }
+
+/// Tells the coordinator this worker leaves, so that a task it was handed in a pull the
+/// shutdown interrupted goes back to the queue now rather than when its lease expires.
+async fn leave(client: &Client, worker_id: String) {
+    let request = LeaveWorkerRequest {
+        protocol_version: PROTOCOL_VERSION,
+        worker_id,
+    };
+    let left = tokio::time::timeout(LEAVE_TIMEOUT, client.clone().leave_worker(request)).await;
+    match left {
+        Ok(Ok(reply)) => {
+            let handed_back = reply.into_inner().handed_back;
+            tracing::info!(handed_back, "left the coordinator");
+        }
+        Ok(Err(status)) => {
+            tracing::warn!(error = %describe(&status), "cannot leave the coordinator; the leases this worker holds expire instead");
+        }
+        Err(_) => {
+            tracing::warn!(
+                "the coordinator did not answer within {LEAVE_TIMEOUT:?}; the leases this worker holds expire instead"
+            );
+        }
+    }
+}
+
+/// How long a stopping worker waits for the coordinator to acknowledge that it leaves.
+const LEAVE_TIMEOUT: Duration = Duration::from_secs(5);
 
 async fn register(
     client: &Client,

@@ -436,6 +436,36 @@ impl Scheduler {
         }
     }
 
+    /// A stopping worker leaves: its leased tasks go back to the head of the queue without
+    /// counting an attempt (it hands them back; it did not fail them), and it is forgotten.
+    /// Returns how many tasks went back.
+    pub fn leave(&self, worker_id: &str) -> Result<usize, UnknownWorker> {
+        let mut state = self.lock();
+        let worker = state.workers.remove(worker_id).ok_or(UnknownWorker)?;
+        let mut handed_back = 0;
+        for key in worker.leased {
+            let Some(entry) = state.entries.get_mut(&key) else {
+                continue;
+            };
+            if entry
+                .lease
+                .as_ref()
+                .is_some_and(|lease| lease.worker_id == worker_id)
+            {
+                entry.lease = None;
+                state.queue.push_front(key);
+                handed_back += 1;
+            }
+        }
+        drop(state);
+        self.tracker.forget(&[worker_id.to_owned()]);
+        if handed_back > 0 {
+            self.work_available.notify_waiters();
+        }
+        tracing::info!(%worker_id, handed_back, "worker left");
+        Ok(handed_back)
+    }
+
     /// Drops every task of `job_id` and tells its waiters it was cancelled; workers holding
     /// them are told at their next heartbeat.
     pub fn cancel_job(&self, job_id: &str) {
@@ -534,6 +564,37 @@ mod tests {
         assert_eq!(
             scheduler.pull("nobody", 1, Duration::ZERO).await,
             Err(UnknownWorker)
+        );
+    }
+
+    #[tokio::test]
+    async fn a_leaving_worker_hands_its_leases_back_without_spending_an_attempt() {
+        // A retry budget of 1: a lease counted as lost would fail the task.
+        let scheduler = Scheduler::new(Duration::from_secs(60), 1);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1), task(2), task(3)], &tx);
+        let leaving = scheduler.register("a", 2);
+        let stays = scheduler.register("b", 1);
+        let held = scheduler.pull(&leaving, 2, Duration::ZERO).await.unwrap();
+        assert_eq!(held.len(), 2);
+        let third = scheduler.pull(&stays, 1, Duration::ZERO).await.unwrap();
+        assert_eq!(third[0].task_id, "t3");
+        assert_eq!(scheduler.leave(&leaving), Ok(2));
+        assert_eq!(
+            scheduler.leave(&leaving),
+            Err(UnknownWorker),
+            "it is forgotten"
+        );
+        assert_eq!(scheduler.workers().len(), 1);
+        // Back at the head of the queue, in the order they were held, at once.
+        let again = scheduler.pull(&stays, 2, Duration::ZERO).await.unwrap();
+        let mut ids: Vec<&str> = again.iter().map(|t| t.task_id.as_str()).collect();
+        ids.sort_unstable();
+        assert_eq!(ids, ["t1", "t2"]);
+        assert!(rx.try_recv().is_err(), "nothing failed");
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &stays, Arc::new(vec![1])),
+            Completion::Accepted
         );
     }
 

@@ -17,10 +17,10 @@ use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::worker_service_server::WorkerService;
 use vcp_proto::v1::{
     AnnouncePiecesReply, AnnouncePiecesRequest, ArtifactChunk, GetArtifactRequest, GetJobRequest,
-    HeartbeatReply, HeartbeatRequest, JobState, JobStatus, ListJobsReply, ListJobsRequest,
-    ListWorkersReply, ListWorkersRequest, LocatePiecesReply, LocatePiecesRequest, Peer,
-    PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply, RegisterWorkerRequest,
-    ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
+    HeartbeatReply, HeartbeatRequest, JobState, JobStatus, LeaveWorkerReply, LeaveWorkerRequest,
+    ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest, LocatePiecesReply,
+    LocatePiecesRequest, Peer, PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
+    RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
 use vcp_worker::pieces::{blob_id_field, check_version};
 
@@ -176,6 +176,22 @@ impl WorkerService for WorkerApi {
         Ok(Response::new(HeartbeatReply {
             protocol_version: PROTOCOL_VERSION,
             revoked_task_hashes: revoked.iter().map(|h| h.to_vec()).collect(),
+        }))
+    }
+
+    async fn leave_worker(
+        &self,
+        request: Request<LeaveWorkerRequest>,
+    ) -> Result<Response<LeaveWorkerReply>, Status> {
+        let request = request.into_inner();
+        check_version(request.protocol_version)?;
+        let handed_back = self
+            .scheduler
+            .leave(required(&request.worker_id, "worker_id")?)
+            .map_err(unknown_worker)?;
+        Ok(Response::new(LeaveWorkerReply {
+            protocol_version: PROTOCOL_VERSION,
+            handed_back: handed_back as u32,
         }))
     }
 
