@@ -133,11 +133,12 @@ fn start_worker(dir: &Path, url: &str, threads: &str, extra: &[&str]) -> Proc {
 }
 
 /// A small extra-trees job whose model bytes come entirely from tasks.
+/// A forest job of tree tops and subtrees (`split_depth = 2`): many small tasks.
 fn forest_job(dir: &Path, rows: usize, trees: usize) -> PathBuf {
-    forest_job_with(dir, rows, trees, "")
+    forest_job_with(dir, rows, trees, "split_depth = 2")
 }
 
-/// [`forest_job`] with more `[forest]` keys.
+/// A forest job with these `[forest]` keys (one task per tree without `split_depth`).
 fn forest_job_with(dir: &Path, rows: usize, trees: usize, forest_keys: &str) -> PathBuf {
     let path = dir.join(format!(
         "forest-{rows}-{trees}-{}.toml",
@@ -158,7 +159,6 @@ test_rows = 100
 
 [forest]
 n_trees = {trees}
-split_depth = 2
 {forest_keys}
 "#
         ),
@@ -259,9 +259,12 @@ fn cluster_commands_have_help() {
 #[test]
 fn three_workers_give_the_model_bytes_of_vcp_run() {
     let dir = tempfile::tempdir().unwrap();
+    // Tree tops and subtrees; whole trees, each with the leaves that score it.
     let forest = blob_forest_job(dir.path(), 12);
+    let trees = forest_job_with(dir.path(), 3000, 24, "");
     let grid = example("gridworld-q-learning.toml");
     run_locally(&forest, &dir.path().join("local-forest"));
+    run_locally(&trees, &dir.path().join("local-trees"));
     run_locally(&grid, &dir.path().join("local-grid"));
 
     let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
@@ -276,6 +279,7 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
         })
         .collect();
     let forest_id = submit(&coordinator.url, &forest, &["--watch"]);
+    let trees_id = submit(&coordinator.url, &trees, &["--watch"]);
     let grid_id = submit(&coordinator.url, &grid, &["--watch"]);
     fetch_result(
         &coordinator.url,
@@ -285,19 +289,27 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
     );
     fetch_result(
         &coordinator.url,
+        &trees_id,
+        &dir.path().join("cluster-trees"),
+        &[],
+    );
+    fetch_result(
+        &coordinator.url,
         &grid_id,
         &dir.path().join("cluster-grid"),
         &[],
     );
 
-    for file in ["model.bin", "job.toml"] {
-        same_file(
-            &dir.path().join("local-forest"),
-            &dir.path().join("cluster-forest"),
-            file,
-        );
+    for (local, cluster) in [
+        ("local-forest", "cluster-forest"),
+        ("local-trees", "cluster-trees"),
+    ] {
+        for file in ["model.bin", "job.toml"] {
+            same_file(&dir.path().join(local), &dir.path().join(cluster), file);
+        }
     }
-    // The scores are computed by tasks too, identically whoever runs them.
+    // The scores are the same whoever finds the leaves (the tree tasks, or the coordinator
+    // for assembled trees).
     let scores = |dir: &Path| {
         let report: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
@@ -311,6 +323,10 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
         scores(&dir.path().join("local-forest")),
         scores(&dir.path().join("cluster-forest"))
     );
+    let (training, test) = scores(&dir.path().join("cluster-trees"));
+    assert!(training.as_f64().unwrap() > 0.99, "{training}");
+    assert!(test.as_f64().unwrap() > 0.3, "{test}");
+    assert_eq!((training, test), scores(&dir.path().join("local-trees")));
     // A finished job says how long its tasks kept workers busy, and the rest of its wall time.
     let finished = status(&coordinator.url, &forest_id, &[]);
     let busy = finished["task_busy_seconds"].as_f64().unwrap();
@@ -383,7 +399,8 @@ fn a_worker_killed_mid_job_changes_nothing() {
 #[test]
 fn a_coordinator_killed_and_restarted_resumes_with_the_same_bytes() {
     let dir = tempfile::tempdir().unwrap();
-    let forest = forest_job(dir.path(), 1500, 40);
+    // Whole trees, so the killed coordinator was writing `model.bin` tree by tree.
+    let forest = forest_job_with(dir.path(), 6000, 60, "");
     run_locally(&forest, &dir.path().join("local"));
     let data = dir.path().join("data");
     let mut first = start_coordinator(dir.path(), &data, "127.0.0.1:0", &["--lease-ms", "500"]);
@@ -411,6 +428,20 @@ fn a_coordinator_killed_and_restarted_resumes_with_the_same_bytes() {
         &dir.path().join("cluster"),
         "model.bin",
     );
+    // The half-written model of the killed coordinator is gone from its blob directory.
+    let mut partial = Vec::new();
+    let mut folders = vec![data.join("blobs")];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                folders.push(path);
+            } else if path.to_string_lossy().ends_with(".partial") {
+                partial.push(path);
+            }
+        }
+    }
+    assert!(partial.is_empty(), "{partial:?}");
 }
 
 #[test]
@@ -747,9 +778,9 @@ fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
     let dir = tempfile::tempdir().unwrap();
     // Shallow trees: the forests the scoring tasks read stay inline (under 16 KiB), so the only
     // blob is the learning set.
-    let first = forest_job_with(dir.path(), 2000, 4, "max_depth = 4");
+    let first = forest_job_with(dir.path(), 2000, 4, "split_depth = 2\nmax_depth = 4");
     // Same seed and data, more trees: new tasks over the same learning set.
-    let second = forest_job_with(dir.path(), 2000, 10, "max_depth = 4");
+    let second = forest_job_with(dir.path(), 2000, 10, "split_depth = 2\nmax_depth = 4");
     run_locally(&second, &dir.path().join("local"));
     let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
     let listen = ["--listen", "127.0.0.1:0"];
