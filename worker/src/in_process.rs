@@ -3,7 +3,6 @@
 use super::Executor;
 use crate::registry::{TaskRegistry, run_assignment};
 use prost::Message;
-use rayon::prelude::*;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
 use vcp_shared::exec::{EncodedTask, ExecError, Task, TaskError, decode_output};
@@ -77,10 +76,51 @@ impl InProcessExecutor {
 
 impl Executor for InProcessExecutor {
     fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
-        let results: Vec<Result<T::Output, ExecError>> = self
-            .pool
-            .install(|| batch.par_iter().map(|task| self.run_one(task)).collect());
-        results.into_iter().collect()
+        let mut outputs = Vec::with_capacity(batch.len());
+        self.run_in_order(batch, |_, output| outputs.push(output))?;
+        Ok(outputs)
+    }
+
+    /// Each task is a job of the pool, started in batch order; outputs are handed over from
+    /// this thread as soon as the ones before them are in (so `vcp run` writes a forest's
+    /// model while its last trees grow, as a coordinator does).
+    fn run_in_order<T: Task>(
+        &self,
+        batch: Vec<T>,
+        mut each: impl FnMut(usize, T::Output),
+    ) -> Result<(), ExecError> {
+        let mut results: Vec<Option<Result<T::Output, ExecError>>> =
+            (0..batch.len()).map(|_| None).collect();
+        let mut handed = 0;
+        self.pool.in_place_scope_fifo(|scope| {
+            let (sender, received) = std::sync::mpsc::channel();
+            for (i, task) in batch.iter().enumerate() {
+                let sender = sender.clone();
+                scope.spawn_fifo(move |_| {
+                    let _ = sender.send((i, self.run_one(task)));
+                });
+            }
+            drop(sender);
+            for (i, result) in received {
+                results[i] = Some(result);
+                // Handed over up to the first failure; the error is returned below.
+                while let Some(Some(Ok(_))) = results.get(handed) {
+                    if let Some(Some(Ok(output))) = results.get_mut(handed).map(Option::take) {
+                        each(handed, output);
+                    }
+                    handed += 1;
+                }
+            }
+        });
+        // The first failure in batch order, as `run` reports it.
+        for result in results.into_iter().skip(handed) {
+            match result {
+                Some(Err(error)) => return Err(error),
+                Some(Ok(_)) => {}
+                None => return Err(ExecError::Unavailable("a task has no result".into())),
+            }
+        }
+        Ok(())
     }
 
     fn parallelism(&self) -> usize {

@@ -44,6 +44,18 @@ fn in_process_workers_match_the_local_executor() {
 }
 
 #[test]
+fn outputs_are_handed_over_in_task_order_as_run_returns_them() {
+    let layout = "#S...#\n#.##G#";
+    let executor = InProcessExecutor::new("job-1", 3).unwrap();
+    let all = executor.run(eval_tasks(layout)).unwrap();
+    let mut handed = Vec::new();
+    executor
+        .run_in_order(eval_tasks(layout), |i, output| handed.push((i, output)))
+        .unwrap();
+    assert_eq!(handed, all.into_iter().enumerate().collect::<Vec<_>>());
+}
+
+#[test]
 fn task_failures_come_back_with_their_message() {
     let err = InProcessExecutor::new("job-1", 2)
         .unwrap()
