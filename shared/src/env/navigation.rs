@@ -73,6 +73,10 @@ pub enum NavigationActions {
 pub struct NavigationParams {
     /// The photograph laid over the square: a bundled name or a PNG/JPEG path.
     pub photo: Photo,
+    /// `[width, height]`: the photograph is resampled to this size first (unset: as it is).
+    /// The world is a square, so a square photograph makes a move span as many pixels down
+    /// as across, and the views of neighbouring points overlap as much either way.
+    pub photo_size: Option<[u32; 2]>,
     /// Side of the perceived window, in pixels.
     pub window: u32,
     /// Length of a move, as a fraction of the square's side.
@@ -95,6 +99,7 @@ impl Default for NavigationParams {
     fn default() -> Self {
         NavigationParams {
             photo: Photo::Bundled("astronaut".into()),
+            photo_size: None,
             window: 32,
             step: 0.05,
             noise: 0.01,
@@ -116,6 +121,19 @@ impl NavigationParams {
     /// Reads the photo's file, if it names one.
     pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
         self.photo.resolve(base).map_err(|e| ("photo", e))
+    }
+
+    /// The photograph as the agent's world holds it: decoded, then resampled to
+    /// [`NavigationParams::photo_size`] (Catmull-Rom: deterministic, the same pixels on every
+    /// machine).
+    pub fn image(&self) -> Result<RgbImage, EnvError> {
+        let photo = self.photo.load()?;
+        Ok(match self.photo_size {
+            Some([w, h]) if [w, h] != [photo.width(), photo.height()] => {
+                image::imageops::resize(&photo, w, h, image::imageops::FilterType::CatmullRom)
+            }
+            _ => photo,
+        })
     }
 
     /// Checks ranges and the photo's size; `default_actions` is the task's action space.
@@ -157,9 +175,16 @@ impl NavigationParams {
         if !(8..=1024).contains(&self.window) {
             return Err(("window", "a window side between 8 and 1024 pixels".into()));
         }
+        if let Some([w, h]) = self.photo_size
+            && !((16..=8192).contains(&w) && (16..=8192).contains(&h))
+        {
+            return Err((
+                "photo_size",
+                format!("a width and height between 16 and 8192 pixels, not {w}×{h}"),
+            ));
+        }
         let photo = self
-            .photo
-            .load()
+            .image()
             .map_err(|e| ("photo", format!("a readable image, but {e}")))?;
         if photo.width() <= self.window || photo.height() <= self.window {
             return Err((
@@ -180,7 +205,7 @@ impl NavigationParams {
     pub fn build(&self, default_actions: NavigationActions) -> Result<Navigation, EnvError> {
         self.validate(default_actions)
             .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
-        let photo = self.photo.load()?;
+        let photo = self.image()?;
         let actions = self.actions.unwrap_or(default_actions);
         let fine = FineGrid::solve(self.step, &self.goal);
         Ok(Navigation {

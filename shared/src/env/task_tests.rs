@@ -204,6 +204,41 @@ fn a_window_larger_than_the_photo_is_refused() {
     assert_eq!(err.0, "actions");
 }
 
+#[test]
+fn a_resampled_photo_is_the_world_the_agent_sees() {
+    let coffee = |photo_size| NavigationParams {
+        photo: Photo::Bundled("coffee".into()),
+        photo_size,
+        window: 64,
+        ..NavigationParams::default()
+    };
+    let square = coffee(Some([600, 600]))
+        .build(NavigationActions::Moves)
+        .unwrap();
+    assert_eq!(square.photo().dimensions(), (600, 600));
+    let as_is = coffee(None).build(NavigationActions::Moves).unwrap();
+    assert_eq!(as_is.photo().dimensions(), (600, 400));
+    // The same point, stretched: the square world's window covers less of the photo's height.
+    assert_eq!(square.view_at(0.5, 0.5).dimensions(), (64, 64));
+    assert_ne!(square.view_at(0.5, 0.5), as_is.view_at(0.5, 0.5));
+    // Resampling is a pure function of the photo and the size.
+    let again = coffee(Some([600, 600]))
+        .build(NavigationActions::Moves)
+        .unwrap();
+    assert_eq!(again.view_at(0.3, 0.7), square.view_at(0.3, 0.7));
+    for bad in [[8, 600], [600, 100_000]] {
+        let err = coffee(Some(bad))
+            .validate(NavigationActions::Moves)
+            .unwrap_err();
+        assert_eq!(err.0, "photo_size");
+    }
+    // The window must still fit the resampled photo.
+    let err = coffee(Some([60, 600]))
+        .validate(NavigationActions::Moves)
+        .unwrap_err();
+    assert_eq!(err.0, "window");
+}
+
 /// Car-on-the-hill integrated independently: classical Runge–Kutta with a 0.1 ms step.
 fn rk4_decision(p: f64, s: f64, u: f64) -> (f64, f64) {
     let accel = |p: f64, s: f64| {
