@@ -3,8 +3,8 @@
 # worker and with 2 workers, same total threads. Prints
 #   - wall: embedded, the `vcp run` process; cluster, the coordinator's clock from the job's
 #     submission to its end (artefacts stored);
-#   - fit: the driver's own timing of the forest fit (`fit_seconds` in report.json), the phase
-#     where every step is a task;
+#   - fit: the driver's own timing of the forest fit (`fit_seconds` in report.json): the tree
+#     tasks, with the model written and scored tree by tree as the trees arrive;
 #   - outside tasks (the direct measure, goal ≤ 5 %): the fraction of the job's wall time
 #     (submission to end, on the coordinator) during which none of its tasks was executing on a
 #     worker, from `vcp status --json` (`outside_tasks_fraction` = 1 − `task_busy_seconds` /
