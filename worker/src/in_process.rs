@@ -75,12 +75,6 @@ impl InProcessExecutor {
 }
 
 impl Executor for InProcessExecutor {
-    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
-        let mut outputs = Vec::with_capacity(batch.len());
-        self.run_in_order(batch, |_, output| outputs.push(output))?;
-        Ok(outputs)
-    }
-
     /// Each task is a job of the pool, started in batch order; outputs are handed over from
     /// this thread as soon as the ones before them are in (so `vcp run` writes a forest's
     /// model while its last trees grow, as a coordinator does).

@@ -56,12 +56,6 @@ impl ClusterExecutor {
 }
 
 impl Executor for ClusterExecutor {
-    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
-        let mut outputs = Vec::with_capacity(batch.len());
-        self.run_in_order(batch, |_, output| outputs.push(output))?;
-        Ok(outputs)
-    }
-
     fn run_in_order<T: Task>(
         &self,
         batch: Vec<T>,

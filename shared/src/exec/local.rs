@@ -21,22 +21,25 @@ impl LocalExecutor {
 }
 
 impl Executor for LocalExecutor {
-    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
+    /// Hands the outputs over once the whole batch is done.
+    fn run_in_order<T: Task>(
+        &self,
+        batch: Vec<T>,
+        mut each: impl FnMut(usize, T::Output),
+    ) -> Result<(), ExecError> {
         // Tasks may take very different times: one rayon job per task balances them.
         let results: Vec<_> = self
             .pool
             .install(|| batch.par_iter().map(|task| task.run()).collect());
-        results
-            .into_iter()
-            .zip(&batch)
-            .map(|(result, task)| {
-                result.map_err(|source| ExecError::Task {
-                    id: task.id(),
-                    kind: T::KIND,
-                    source,
-                })
-            })
-            .collect()
+        for (i, (result, task)) in results.into_iter().zip(&batch).enumerate() {
+            let output = result.map_err(|source| ExecError::Task {
+                id: task.id(),
+                kind: T::KIND,
+                source,
+            })?;
+            each(i, output);
+        }
+        Ok(())
     }
 
     fn parallelism(&self) -> usize {

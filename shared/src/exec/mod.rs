@@ -39,24 +39,23 @@ pub trait Task: Serialize + DeserializeOwned + Send + Sync {
 
 /// Runs batches of tasks and returns their outputs in task order.
 pub trait Executor: Send + Sync {
-    /// Runs every task of `batch`; output `i` belongs to task `i`. If any task fails, the error
-    /// of the first failing task (in batch order) is returned.
-    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError>;
-
-    /// Runs `batch` as [`Executor::run`] does, but hands output `i` to `each(i, output)` in
-    /// batch order as soon as it and every output before it are done, so a caller can use
-    /// the first outputs (write them out, add them up) while the later tasks still run. An
-    /// executor that only has outputs when the whole batch is done hands them all over then
-    /// (this default). On an error, the outputs handed over so far are all there will be.
+    /// Runs every task of `batch` and hands output `i` to `each(i, output)` in batch order, as
+    /// soon as it and every output before it are done where the executor can (so a caller can
+    /// use the first outputs — write them out, add them up — while later tasks still run), or
+    /// all at the end. If any task fails, the error of the first failing task (in batch order)
+    /// is returned, and the outputs handed over before it are all there will be.
     fn run_in_order<T: Task>(
         &self,
         batch: Vec<T>,
-        mut each: impl FnMut(usize, T::Output),
-    ) -> Result<(), ExecError> {
-        for (i, output) in self.run(batch)?.into_iter().enumerate() {
-            each(i, output);
-        }
-        Ok(())
+        each: impl FnMut(usize, T::Output),
+    ) -> Result<(), ExecError>;
+
+    /// Runs every task of `batch`; output `i` belongs to task `i`. If any task fails, the error
+    /// of the first failing task (in batch order) is returned.
+    fn run<T: Task>(&self, batch: Vec<T>) -> Result<Vec<T::Output>, ExecError> {
+        let mut outputs = Vec::with_capacity(batch.len());
+        self.run_in_order(batch, |_, output| outputs.push(output))?;
+        Ok(outputs)
     }
 
     /// How many tasks this executor runs at once (used to size batches).

@@ -52,12 +52,7 @@ pub fn build_tree(
     tree_index: u32,
 ) -> Result<Tree, TreesError> {
     params.validate()?;
-    let rows = (0..learning_set.n_rows() as u32).collect();
-    let root = Root {
-        rows,
-        path: NodePath::root(),
-        seed: forest_seed.child(u64::from(tree_index)),
-    };
+    let root = Root::whole_tree(learning_set, forest_seed, tree_index);
     Ok(grow_any(learning_set, params, root, Limits::full())?.tree)
 }
 
@@ -71,12 +66,7 @@ pub fn build_tree_with_leaves(
     tree_index: u32,
 ) -> Result<(Tree, Vec<u32>), TreesError> {
     params.validate()?;
-    let rows = (0..learning_set.n_rows() as u32).collect();
-    let root = Root {
-        rows,
-        path: NodePath::root(),
-        seed: forest_seed.child(u64::from(tree_index)),
-    };
+    let root = Root::whole_tree(learning_set, forest_seed, tree_index);
     let limits = Limits {
         record_leaves: true,
         ..Limits::full()
@@ -134,12 +124,7 @@ pub fn build_tree_top(
     depth: u32,
 ) -> Result<TreeTop, TreesError> {
     params.validate()?;
-    let rows = (0..learning_set.n_rows() as u32).collect();
-    let root = Root {
-        rows,
-        path: NodePath::root(),
-        seed: forest_seed.child(u64::from(tree_index)),
-    };
+    let root = Root::whole_tree(learning_set, forest_seed, tree_index);
     let grown = grow_any(learning_set, params, root, Limits::top(depth))?;
     Ok(TreeTop {
         tree: grown.tree,
@@ -180,6 +165,17 @@ struct Root {
     rows: Vec<u32>,
     path: NodePath,
     seed: Seed,
+}
+
+impl Root {
+    /// The root of tree `tree_index`: every row.
+    fn whole_tree(learning_set: &LearningSet, forest_seed: Seed, tree_index: u32) -> Root {
+        Root {
+            rows: (0..learning_set.n_rows() as u32).collect(),
+            path: NodePath::root(),
+            seed: forest_seed.child(u64::from(tree_index)),
+        }
+    }
 }
 
 struct Grown {
