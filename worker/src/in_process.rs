@@ -32,8 +32,8 @@ impl InProcessExecutor {
         })
     }
 
-    fn run_one<T: Task>(&self, task: &T) -> Result<T::Output, ExecError> {
-        let encoded = EncodedTask::encode(task)?;
+    /// Runs `task`, already encoded as `encoded`, through the registry.
+    fn run_one<T: Task>(&self, task: &T, encoded: EncodedTask) -> Result<T::Output, ExecError> {
         let blobs = encoded.blobs;
         let assignment = TaskAssignment {
             protocol_version: PROTOCOL_VERSION,
@@ -83,15 +83,23 @@ impl Executor for InProcessExecutor {
         batch: Vec<T>,
         mut each: impl FnMut(usize, T::Output),
     ) -> Result<(), ExecError> {
+        // Encoded here, off the pool: a batch's shared inputs are encoded (and their pieces
+        // hashed, in parallel) once, inside a `OnceLock`. A pool thread doing that would steal
+        // another task of the batch while it waits for the hashing, block on the same lock,
+        // and deadlock the pool.
+        let mut encoded = Vec::with_capacity(batch.len());
+        for task in &batch {
+            encoded.push(EncodedTask::encode(task)?);
+        }
         let mut results: Vec<Option<Result<T::Output, ExecError>>> =
             (0..batch.len()).map(|_| None).collect();
         let mut handed = 0;
         self.pool.in_place_scope_fifo(|scope| {
             let (sender, received) = std::sync::mpsc::channel();
-            for (i, task) in batch.iter().enumerate() {
+            for (i, (task, encoded)) in batch.iter().zip(encoded).enumerate() {
                 let sender = sender.clone();
                 scope.spawn_fifo(move |_| {
-                    let _ = sender.send((i, self.run_one(task)));
+                    let _ = sender.send((i, self.run_one(task, encoded)));
                 });
             }
             drop(sender);

@@ -124,9 +124,59 @@ fn the_registry_runs_the_extra_trees_tasks() {
     for kind in [
         "eval-episodes",
         "extra-trees-tree",
+        "extra-trees-scored-tree",
         "extra-trees-top",
         "extra-trees-subtree",
     ] {
         assert!(kinds.contains(&kind), "{kind} is missing from {kinds:?}");
+    }
+}
+
+#[test]
+fn tasks_sharing_large_inputs_run_in_process_without_deadlock() {
+    use std::sync::Arc;
+    use vcp_shared::trees::{ExtraTreesParams, FeatureMatrix, LearningSet, TreeTask};
+    // Two learning sets of many pieces each, their tasks interleaved: each set's encoding
+    // hashes its pieces on the pool's threads, once for the whole batch, while the other
+    // set's is under way.
+    let set = |rows: usize, shift: usize| {
+        let features = 12;
+        let x: Vec<f32> = (0..rows * features)
+            .map(|i| ((i + shift) % 977) as f32)
+            .collect();
+        let y: Vec<f64> = (0..rows).map(|i| (i % 13) as f64).collect();
+        LearningSet::regression(FeatureMatrix::from_columns(rows, features, x).unwrap(), y).unwrap()
+    };
+    let sets = [set(300_000, 0), set(250_000, 7)];
+    let params = ExtraTreesParams {
+        n_trees: 16,
+        k: None,
+        n_min: 5000,
+        max_depth: Some(2),
+    };
+    let (done, finished) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for round in 0..4 {
+            let shared: Vec<vcp_shared::exec::Shared<LearningSet>> =
+                sets.iter().map(|s| Arc::new(s.clone()).into()).collect();
+            let batch: Vec<TreeTask> = (0..16)
+                .map(|tree_index| TreeTask {
+                    learning_set: shared[tree_index as usize % 2].clone(),
+                    params: params.clone(),
+                    forest_seed: Seed(round),
+                    tree_index,
+                })
+                .collect();
+            let trees = InProcessExecutor::new("job-1", 4).unwrap().run(batch);
+            if done.send(trees.map(|t| t.len())).is_err() {
+                return;
+            }
+        }
+    });
+    for _ in 0..4 {
+        let trees = finished
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .expect("the batch did not finish: the pool deadlocked");
+        assert_eq!(trees.unwrap(), 16);
     }
 }

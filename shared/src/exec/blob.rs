@@ -318,6 +318,21 @@ impl Blob {
 
     /// The value these bytes encode, decoded at the first call and shared afterwards.
     pub fn decode<T: DeserializeOwned + Send + Sync + 'static>(&self) -> Result<Arc<T>, BlobError> {
+        let parse = || {
+            without_context(|| postcard::from_bytes::<T>(&self.bytes)).map_err(|e| {
+                BlobError::Decode {
+                    blob: self.id,
+                    reason: e.to_string(),
+                }
+            })
+        };
+        // A decode can run rayon work (a forest's trees are parsed in parallel); a pool thread
+        // waiting for it may run another task of the pool meanwhile, and that task may want
+        // this very blob. It must not wait for the lock its own thread holds: it decodes a
+        // copy of its own.
+        if DECODING.with(|d| d.borrow().contains(&self.id)) {
+            return parse().map(Arc::new);
+        }
         // Held while decoding: concurrent tasks wait for the one decode instead of repeating it.
         let mut decoded = self.decoded.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(value) = decoded.as_ref()
@@ -325,15 +340,38 @@ impl Blob {
         {
             return Ok(value);
         }
-        let value: T = without_context(|| postcard::from_bytes(&self.bytes)).map_err(|e| {
-            BlobError::Decode {
-                blob: self.id,
-                reason: e.to_string(),
-            }
-        })?;
-        let value = Arc::new(value);
+        let value = {
+            let _marked = DecodingMark::new(self.id);
+            Arc::new(parse()?)
+        };
         *decoded = Some(Arc::clone(&value) as Arc<dyn Any + Send + Sync>);
         Ok(value)
+    }
+}
+
+thread_local! {
+    /// The blobs this thread is decoding under their lock ([`Blob::decode`]).
+    static DECODING: std::cell::RefCell<Vec<BlobId>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Marks a blob as being decoded by this thread for as long as it lives.
+struct DecodingMark(BlobId);
+
+impl DecodingMark {
+    fn new(id: BlobId) -> Self {
+        DECODING.with(|d| d.borrow_mut().push(id));
+        DecodingMark(id)
+    }
+}
+
+impl Drop for DecodingMark {
+    fn drop(&mut self) {
+        DECODING.with(|d| {
+            let mut d = d.borrow_mut();
+            if let Some(at) = d.iter().rposition(|id| *id == self.0) {
+                d.remove(at);
+            }
+        });
     }
 }
 
@@ -670,5 +708,46 @@ mod tests {
         assert!(plain.len() > 10_000);
         let back: Holder = postcard::from_bytes(&plain).unwrap();
         assert_eq!(back, tasks[0]);
+    }
+}
+
+#[cfg(test)]
+mod reentrance_tests {
+    use super::*;
+    use std::sync::mpsc;
+
+    /// The blob [`Reentrant`] decodes again while it is being decoded.
+    static SAME: OnceLock<Arc<Blob>> = OnceLock::new();
+
+    /// A value whose decoding decodes its own blob once more on the same thread, as a rayon
+    /// pool thread does when, waiting inside a decode, it runs another task of that blob.
+    struct Reentrant(u64);
+
+    impl<'de> Deserialize<'de> for Reentrant {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let value = u64::deserialize(d)?;
+            let blob = SAME
+                .get()
+                .ok_or_else(|| serde::de::Error::custom("no blob"))?;
+            let again = blob.decode::<u64>().map_err(serde::de::Error::custom)?;
+            Ok(Reentrant(value + *again))
+        }
+    }
+
+    #[test]
+    fn a_blob_decoded_again_by_the_thread_decoding_it_does_not_deadlock() {
+        let blob = Arc::new(Blob::new(postcard::to_stdvec(&21u64).unwrap()));
+        SAME.set(Arc::clone(&blob)).ok();
+        let (done, finished) = mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = done.send(blob.decode::<Reentrant>().map(|r| r.0));
+        });
+        let value = finished
+            .recv_timeout(std::time::Duration::from_secs(20))
+            .expect("the nested decode deadlocked");
+        assert_eq!(value.unwrap(), 42);
+        // Both decodes finished, so the blob is marked on no thread: later ones use the cache.
+        let cached = SAME.get().unwrap().decode::<u64>().unwrap();
+        assert_eq!(*cached, 21);
     }
 }
