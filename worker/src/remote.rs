@@ -93,8 +93,7 @@ async fn serve_pieces(
     let mut server = Server::builder()
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
-        .max_frame_size(HTTP2_MAX_FRAME)
-        .tcp_nodelay(true);
+        .max_frame_size(HTTP2_MAX_FRAME);
     if let Some((cert, key)) = &options.connect.tls_identity {
         // The worker's client identity serves TLS too; with a CA, peers need certificates
         // signed by it (mutual TLS), as the coordinator does.
@@ -117,7 +116,9 @@ async fn serve_pieces(
     let check = TokenCheck::new(options.connect.token.as_deref());
     let router = server.add_service(InterceptedService::new(service, check));
     let handle = tokio::spawn(async move {
-        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+        // As on the coordinator: `tcp_nodelay` does not reach connections from our listener.
+        let incoming =
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
         if let Err(error) = router.serve_with_incoming(incoming).await {
             tracing::error!(%error, "the piece service stopped");
         }

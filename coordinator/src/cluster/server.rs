@@ -9,7 +9,7 @@ use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use vcp_proto::MAX_MESSAGE_BYTES;
 use vcp_proto::connect::{
@@ -67,8 +67,7 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
-        .max_frame_size(HTTP2_MAX_FRAME)
-        .tcp_nodelay(true);
+        .max_frame_size(HTTP2_MAX_FRAME);
     let tls = options.tls_identity.is_some();
     if let Some((cert, key)) = &options.tls_identity {
         let mut config = ServerTlsConfig::new().identity(Identity::from_pem(
@@ -162,9 +161,14 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         .add_service(tonic::service::interceptor::InterceptedService::new(
             piece_api, check,
         ))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
-            let _ = stopped.await;
-        });
+        // `Server::tcp_nodelay` does not reach connections from a listener of ours: without
+        // this, a small reply can wait ~40 ms for a delayed ACK (Nagle).
+        .serve_with_incoming_shutdown(
+            TcpIncoming::from(listener).with_nodelay(Some(true)),
+            async {
+                let _ = stopped.await;
+            },
+        );
     tokio::pin!(server);
     tokio::select! {
         served = &mut server => served.context("the gRPC server failed")?,
