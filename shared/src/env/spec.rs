@@ -160,6 +160,10 @@ pub fn catalog() -> Vec<TaskInfo> {
     let navigation = |actions| {
         let mut docs = vec![
             ("photo", PHOTO_DOC),
+            (
+                "photo_size",
+                "[width, height] to resample the photo to first (square: moves span as many pixels down as across); unset: as it is",
+            ),
             ("window", "side of the perceived window, in pixels"),
             ("step", "move length, as a fraction of the square's side"),
             (
