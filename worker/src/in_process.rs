@@ -5,7 +5,7 @@ use crate::registry::{TaskRegistry, run_assignment};
 use prost::Message;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
-use vcp_shared::exec::{EncodedTask, ExecError, Task, TaskError, decode_output};
+use vcp_shared::exec::{EncodedTask, ExecError, InOrder, Task, TaskError, decode_output};
 
 /// Encodes each task as a [`TaskAssignment`], passes it as bytes through the registry and
 /// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network and
@@ -91,9 +91,9 @@ impl Executor for InProcessExecutor {
         for task in &batch {
             encoded.push(EncodedTask::encode(task)?);
         }
-        let mut results: Vec<Option<Result<T::Output, ExecError>>> =
-            (0..batch.len()).map(|_| None).collect();
-        let mut handed = 0;
+        let mut outputs = InOrder::new(batch.len());
+        // The failure of lowest index: outputs are handed over up to it, and it is returned.
+        let mut first_failure: Option<(usize, ExecError)> = None;
         self.pool.in_place_scope_fifo(|scope| {
             let (sender, received) = std::sync::mpsc::channel();
             for (i, (task, encoded)) in batch.iter().zip(encoded).enumerate() {
@@ -104,25 +104,23 @@ impl Executor for InProcessExecutor {
             }
             drop(sender);
             for (i, result) in received {
-                results[i] = Some(result);
-                // Handed over up to the first failure; the error is returned below.
-                while let Some(Some(Ok(_))) = results.get(handed) {
-                    if let Some(Some(Ok(output))) = results.get_mut(handed).map(Option::take) {
-                        each(handed, output);
+                match result {
+                    Ok(output) => outputs.put(i, output, &mut each),
+                    Err(error) => {
+                        if first_failure.as_ref().is_none_or(|(first, _)| i < *first) {
+                            first_failure = Some((i, error));
+                        }
                     }
-                    handed += 1;
                 }
             }
         });
-        // The first failure in batch order, as `run` reports it.
-        for result in results.into_iter().skip(handed) {
-            match result {
-                Some(Err(error)) => return Err(error),
-                Some(Ok(_)) => {}
-                None => return Err(ExecError::Unavailable("a task has no result".into())),
+        match first_failure {
+            Some((_, error)) => Err(error),
+            None if !outputs.is_complete() => {
+                Err(ExecError::Unavailable("a task has no result".into()))
             }
+            None => Ok(()),
         }
-        Ok(())
     }
 
     fn parallelism(&self) -> usize {

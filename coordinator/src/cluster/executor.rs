@@ -15,7 +15,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, mpsc};
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::TaskAssignment;
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, Task, TaskError, decode_output};
+use vcp_shared::exec::{EncodedTask, ExecError, Executor, InOrder, Task, TaskError, decode_output};
 
 /// The content hash of a task: BLAKE3 over its kind, format version and payload. Equal hashes
 /// mean equal tasks, hence (tasks being pure) equal outputs.
@@ -69,16 +69,8 @@ impl Executor for ClusterExecutor {
         // Identical tasks in one batch (e.g. two policies that agree) run once.
         let mut positions: HashMap<TaskHash, Vec<usize>> = HashMap::new();
         // Outputs are decoded as their results arrive, while workers still run the others,
-        // and handed over in order from `handed` on as soon as the ones before are.
-        let mut outputs: Vec<Option<T::Output>> = (0..batch.len()).map(|_| None).collect();
-        let mut handed = 0;
-        let mut hand_over = |outputs: &mut Vec<Option<T::Output>>| {
-            while let Some(output) = outputs.get_mut(handed).and_then(Option::take) {
-                each(handed, output);
-                handed += 1;
-            }
-            handed
-        };
+        // and handed over in order as soon as the ones before are.
+        let mut outputs = InOrder::new(batch.len());
         // The stored bytes of tasks found in the result table, for their copies in the batch.
         let mut stored: HashMap<TaskHash, Vec<u8>> = HashMap::new();
         let decode_failed = |error: ExecError| {
@@ -107,7 +99,11 @@ impl Executor for ClusterExecutor {
             }
             match self.store.result(&hash).unwrap_or_else(|e| crash(e)) {
                 Some(bytes) => {
-                    outputs[i] = Some(decode_output::<T>(&bytes).map_err(decode_failed)?);
+                    outputs.put(
+                        i,
+                        decode_output::<T>(&bytes).map_err(decode_failed)?,
+                        &mut each,
+                    );
                     stored.insert(hash, bytes);
                     self.job.add_done(1, true);
                 }
@@ -136,13 +132,16 @@ impl Executor for ClusterExecutor {
         for (hash, indices) in positions.iter().filter(|(_, p)| p.len() > 1) {
             if let Some(bytes) = stored.get(hash) {
                 for &p in &indices[1..] {
-                    outputs[p] = Some(decode_output::<T>(bytes).map_err(decode_failed)?);
+                    outputs.put(
+                        p,
+                        decode_output::<T>(bytes).map_err(decode_failed)?,
+                        &mut each,
+                    );
                 }
                 self.job.add_done(indices.len() as u64 - 1, true);
             }
         }
         drop(stored);
-        hand_over(&mut outputs);
 
         if remaining > 0 {
             // A cancellation that raced with the enqueue: its scheduler sweep may have run
@@ -163,11 +162,11 @@ impl Executor for ClusterExecutor {
                 match outcome {
                     TaskOutcome::Done(bytes) => {
                         for &p in indices {
-                            outputs[p] = Some(decode_output::<T>(&bytes).map_err(decode_failed)?);
+                            let output = decode_output::<T>(&bytes).map_err(decode_failed)?;
+                            outputs.put(p, output, &mut each);
                         }
                         self.job.add_done(indices.len() as u64, false);
                         remaining -= 1;
-                        hand_over(&mut outputs);
                     }
                     TaskOutcome::Failed { message, permanent } => {
                         // The batch is lost: stop its other tasks everywhere.
@@ -188,7 +187,7 @@ impl Executor for ClusterExecutor {
             }
         }
 
-        if hand_over(&mut outputs) < outputs.len() {
+        if !outputs.is_complete() {
             return Err(ExecError::Unavailable("a task has no result".into()));
         }
         Ok(())

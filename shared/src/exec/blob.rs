@@ -239,16 +239,6 @@ impl Blob {
 
     /// Reassembles a blob from its pieces, verifying every one against `manifest`.
     pub fn from_pieces(manifest: Manifest, pieces: &[&[u8]]) -> Result<Blob, BlobError> {
-        for (index, piece) in pieces.iter().enumerate() {
-            manifest.verify_piece(index as u32, piece)?;
-        }
-        Self::from_verified_pieces(manifest, pieces)
-    }
-
-    /// [`Blob::from_pieces`] of pieces each already checked with [`Manifest::verify_piece`]
-    /// (a cache that verified every piece as it arrived): only the counts and sizes are
-    /// checked again, not the hashes.
-    pub fn from_verified_pieces(manifest: Manifest, pieces: &[&[u8]]) -> Result<Blob, BlobError> {
         manifest.check()?;
         if pieces.len() != manifest.pieces.len() {
             return Err(BlobError::Manifest(format!(
@@ -259,14 +249,7 @@ impl Blob {
         }
         let mut bytes = Vec::with_capacity(manifest.total_len as usize);
         for (index, piece) in pieces.iter().enumerate() {
-            let expected = manifest.piece_range(index as u32).map_or(0, |r| r.len());
-            if piece.len() != expected {
-                return Err(BlobError::Piece {
-                    blob: manifest.id(),
-                    index: index as u32,
-                    reason: format!("{} bytes, expected {expected}", piece.len()),
-                });
-            }
+            manifest.verify_piece(index as u32, piece)?;
             bytes.extend_from_slice(piece);
         }
         Ok(Blob {
@@ -451,25 +434,6 @@ impl<T> Shared<T> {
         }
     }
 
-    /// Shares `value` whose postcard bytes the caller already has: `encoded` must be exactly
-    /// what `postcard::to_stdvec(&*value)` gives, which an encode then does not compute again
-    /// (a forest whose model file bytes were just written, say).
-    pub fn with_encoding(value: Arc<T>, encoded: Vec<u8>) -> Self {
-        let shared = Shared::new(value);
-        // A fresh OnceLock: this set cannot fail.
-        let _ = shared.encoded.set(encoding_of(encoded));
-        shared
-    }
-
-    /// The blob this value travels as, once it was encoded as one (`None`: not encoded yet,
-    /// or small enough to travel inline).
-    pub fn blob(&self) -> Option<Arc<Blob>> {
-        match self.encoded.get() {
-            Some(Ok(Encoded::Blob(blob))) => Some(Arc::clone(blob)),
-            _ => None,
-        }
-    }
-
     /// The shared value.
     pub fn arc(&self) -> &Arc<T> {
         &self.value
@@ -510,20 +474,6 @@ impl<T: fmt::Debug> fmt::Debug for Shared<T> {
     }
 }
 
-/// How the postcard bytes of a shared value travel: inline, or as a blob.
-fn encoding_of(bytes: Vec<u8>) -> Result<Encoded, String> {
-    if bytes.len() < INLINE_LIMIT {
-        Ok(Encoded::Inline)
-    } else if bytes.len() as u64 > MAX_BLOB_BYTES {
-        Err(format!(
-            "a shared input of {} bytes is over the {MAX_BLOB_BYTES}-byte limit",
-            bytes.len()
-        ))
-    } else {
-        Ok(Encoded::Blob(Arc::new(Blob::new(bytes))))
-    }
-}
-
 /// The wire form of a [`Shared`] (postcard: a variant index, then the value or the id).
 #[derive(Serialize)]
 enum WireRef<'a, T> {
@@ -546,7 +496,16 @@ impl<T: Serialize> Serialize for Shared<T> {
         let encoded = self.encoded.get_or_init(|| {
             let bytes =
                 without_context(|| postcard::to_stdvec(&*self.value)).map_err(|e| e.to_string())?;
-            encoding_of(bytes)
+            if bytes.len() < INLINE_LIMIT {
+                Ok(Encoded::Inline)
+            } else if bytes.len() as u64 > MAX_BLOB_BYTES {
+                Err(format!(
+                    "a shared input of {} bytes is over the {MAX_BLOB_BYTES}-byte limit",
+                    bytes.len()
+                ))
+            } else {
+                Ok(Encoded::Blob(Arc::new(Blob::new(bytes))))
+            }
         });
         match encoded.clone().map_err(serde::ser::Error::custom)? {
             Encoded::Inline => WireRef::Inline(&*self.value).serialize(serializer),

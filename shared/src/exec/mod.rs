@@ -62,6 +62,40 @@ pub trait Executor: Send + Sync {
     fn parallelism(&self) -> usize;
 }
 
+/// The outputs of a batch, completing in any order and handed over in batch order as soon as
+/// every one before them is in: the bookkeeping of [`Executor::run_in_order`].
+#[derive(Debug)]
+pub struct InOrder<O> {
+    slots: Vec<Option<O>>,
+    handed: usize,
+}
+
+impl<O> InOrder<O> {
+    /// Nothing in yet, for a batch of `len` tasks.
+    pub fn new(len: usize) -> Self {
+        InOrder {
+            slots: (0..len).map(|_| None).collect(),
+            handed: 0,
+        }
+    }
+
+    /// Takes output `i`, then hands every output that is now next in order to `each`.
+    pub fn put(&mut self, i: usize, output: O, each: &mut impl FnMut(usize, O)) {
+        if let Some(slot) = self.slots.get_mut(i) {
+            *slot = Some(output);
+        }
+        while let Some(output) = self.slots.get_mut(self.handed).and_then(Option::take) {
+            each(self.handed, output);
+            self.handed += 1;
+        }
+    }
+
+    /// Whether every output of the batch was handed over.
+    pub fn is_complete(&self) -> bool {
+        self.handed == self.slots.len()
+    }
+}
+
 /// A task's identity within its job, as a `/`-separated path.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
 pub struct TaskId(pub String);

@@ -64,6 +64,20 @@ fn outputs_are_handed_over_in_task_order() {
 }
 
 #[test]
+fn outputs_arriving_out_of_order_are_handed_over_in_order() {
+    let mut outputs = InOrder::new(4);
+    let mut handed = Vec::new();
+    let mut each = |i: usize, o: &'static str| handed.push((i, o));
+    outputs.put(2, "c", &mut each);
+    outputs.put(0, "a", &mut each);
+    assert!(!outputs.is_complete());
+    outputs.put(3, "d", &mut each);
+    outputs.put(1, "b", &mut each);
+    assert!(outputs.is_complete());
+    assert_eq!(handed, [(0, "a"), (1, "b"), (2, "c"), (3, "d")]);
+}
+
+#[test]
 fn results_do_not_depend_on_submission_order() {
     let in_order = LocalExecutor::new(2).unwrap().run(batch(40)).unwrap();
     let mut shuffled = batch(40);
