@@ -152,9 +152,7 @@ impl ArtifactWriter {
         }
         records
     }
-}
 
-impl ArtifactWriter {
     /// Runs `store` on a thread of its own, to be waited for by [`ArtifactWriter::finish`].
     fn spawn(
         &self,

@@ -586,7 +586,7 @@ mod tests {
             "it is forgotten"
         );
         assert_eq!(scheduler.workers().len(), 1);
-        // Back at the head of the queue, in the order they were held, at once.
+        // Back in the queue at once, for another worker to take.
         let again = scheduler.pull(&stays, 2, Duration::ZERO).await.unwrap();
         let mut ids: Vec<&str> = again.iter().map(|t| t.task_id.as_str()).collect();
         ids.sort_unstable();

@@ -236,9 +236,7 @@ impl Forest {
         mut visit: impl FnMut(usize, &'a Tree, &'a Node),
     ) {
         for tree in &self.trees {
-            tree.for_each_row_leaf(x, 0..x.n_rows(), |row, leaf| {
-                visit(row, tree, &tree.nodes()[leaf])
-            });
+            tree.for_each_row_leaf(x, |row, leaf| visit(row, tree, &tree.nodes()[leaf]));
         }
     }
 

@@ -7,8 +7,6 @@
 //! Leaves hold their prediction inline ([`Node::Value`], [`Node::Class`]) or point into the
 //! `distributions` table (`n_classes` frequencies per impure classification leaf).
 
-use std::ops::Range;
-
 use serde::{Deserialize, Serialize};
 
 use super::TreesError;
@@ -251,17 +249,13 @@ impl Tree {
         i
     }
 
-    /// Calls `visit(row, leaf index)` for the rows `rows` of `x` (within bounds, with the
-    /// tree's attributes), in row order, walking [`LOCKSTEP`] rows side by side: a row's path
-    /// is a chain of dependent cache misses, and this keeps that many in flight.
-    pub(crate) fn for_each_row_leaf(
-        &self,
-        x: &FeatureMatrix,
-        rows: Range<usize>,
-        mut visit: impl FnMut(usize, usize),
-    ) {
-        for first in rows.clone().step_by(LOCKSTEP) {
-            let n = LOCKSTEP.min(rows.end - first);
+    /// Calls `visit(row, leaf index)` for every row of `x` (which must have the tree's
+    /// attributes), in row order, walking [`LOCKSTEP`] rows side by side: a row's path is a
+    /// chain of dependent cache misses, and this keeps that many in flight.
+    pub(crate) fn for_each_row_leaf(&self, x: &FeatureMatrix, mut visit: impl FnMut(usize, usize)) {
+        let n_rows = x.n_rows();
+        for first in (0..n_rows).step_by(LOCKSTEP) {
+            let n = LOCKSTEP.min(n_rows - first);
             let mut at = [0usize; LOCKSTEP];
             let mut walking = [false; LOCKSTEP];
             walking[..n].fill(true);
@@ -288,7 +282,7 @@ impl Tree {
     /// The leaf index of every row of `x` (which must have the tree's attributes).
     pub fn leaf_indices(&self, x: &FeatureMatrix) -> Vec<u32> {
         let mut leaves = vec![0; x.n_rows()];
-        self.for_each_row_leaf(x, 0..x.n_rows(), |row, leaf| leaves[row] = leaf as u32);
+        self.for_each_row_leaf(x, |row, leaf| leaves[row] = leaf as u32);
         leaves
     }
 
