@@ -113,8 +113,7 @@ impl RunDir {
         if let Some(sink) = &self.sink {
             return sink.put(name, bytes.to_vec());
         }
-        let target = self.path.join(name);
-        let partial = self.path.join(format!(".{name}.partial"));
+        let (target, partial) = self.target_and_partial(name);
         std::fs::write(&partial, bytes)
             .with_context(|| format!("cannot write {}", partial.display()))?;
         std::fs::rename(&partial, &target)
@@ -122,13 +121,21 @@ impl RunDir {
         Ok(())
     }
 
+    /// Where file `name` goes, and the temporary file it is written to first (hidden, so
+    /// nothing picks up a half-written file).
+    fn target_and_partial(&self, name: &str) -> (PathBuf, PathBuf) {
+        (
+            self.path.join(name),
+            self.path.join(format!(".{name}.partial")),
+        )
+    }
+
     /// Starts the output file `name`, to be written piece by piece (see [`OutputFile`]).
     pub fn create_file(&self, name: &str) -> anyhow::Result<Box<dyn OutputFile>> {
         if let Some(sink) = &self.sink {
             return sink.create(name);
         }
-        let target = self.path.join(name);
-        let partial = self.path.join(format!(".{name}.partial"));
+        let (target, partial) = self.target_and_partial(name);
         let file = std::fs::File::create(&partial)
             .with_context(|| format!("cannot create {}", partial.display()))?;
         Ok(Box::new(LocalFile {
