@@ -1,7 +1,7 @@
 //! Photographs that visual tasks show their agents: bundled ones, or any PNG/JPEG a user names.
 //!
 //! In a job file a photo is a string: the name of a bundled photograph (`"coffee"`, `"chelsea"`,
-//! `"astronaut"`, `"rocket"`, `"camera"`) or a path relative to the job file. Loading a job
+//! `"astronaut"`, `"rocket"`, `"camera"`, `"hubble"`) or a path relative to the job file. Loading a job
 //! resolves it into content, so a task never carries a path a worker could not open: in
 //! human-readable formats (TOML, JSON) a bundled photo is its name and a file is
 //! `{ path, bytes_base64 }` (what `vcp submit` sends to a coordinator); on the wire (postcard) it
@@ -18,6 +18,10 @@ const BUNDLED: &[(&str, &[u8])] = &[
     ("astronaut", include_bytes!("../../../assets/astronaut.png")),
     ("rocket", include_bytes!("../../../assets/rocket.jpg")),
     ("camera", include_bytes!("../../../assets/camera.png")),
+    (
+        "hubble",
+        include_bytes!("../../../assets/hubble_deep_field.jpg"),
+    ),
 ];
 
 /// The names of the bundled photographs.

@@ -146,7 +146,7 @@ fn params<T: Serialize + Default>(docs: &[(&'static str, &'static str)]) -> Vec<
         .collect()
 }
 
-const PHOTO_DOC: &str = "a bundled photo (coffee, chelsea, astronaut, rocket, camera) or a PNG/JPEG path relative to the job file";
+const PHOTO_DOC: &str = "a bundled photo (coffee, chelsea, astronaut, rocket, camera, hubble) or a PNG/JPEG path relative to the job file";
 
 /// Every built-in task with its parameters and defaults.
 pub fn catalog() -> Vec<TaskInfo> {

@@ -368,6 +368,19 @@ fn campus_moves_between_places_and_knows_shortest_routes() {
 }
 
 #[test]
+fn every_bundled_photo_resolves_by_name_and_decodes() {
+    let names = bundled_photos();
+    assert!(names.contains(&"hubble"), "{names:?}");
+    for name in names {
+        let mut photo = Photo::Unresolved(name.into());
+        photo.resolve(std::path::Path::new("/nonexistent")).unwrap();
+        assert_eq!(photo, Photo::Bundled(name.into()));
+        let image = photo.load().unwrap();
+        assert!(image.width() >= 300 && image.height() >= 300, "{name}");
+    }
+}
+
+#[test]
 fn photos_resolve_from_files_and_bad_files_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let mut good = Photo::Unresolved("coffee".into());
