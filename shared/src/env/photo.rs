@@ -1,11 +1,11 @@
 //! Photographs that visual tasks show their agents: bundled ones, or any PNG/JPEG a user names.
 //!
-//! In a job file a photo is a string: the name of a bundled photograph (`"coffee"`, `"chelsea"`,
-//! `"astronaut"`, `"rocket"`, `"camera"`, `"hubble"`) or a path relative to the job file. Loading a job
-//! resolves it into content, so a task never carries a path a worker could not open: in
-//! human-readable formats (TOML, JSON) a bundled photo is its name and a file is
-//! `{ path, bytes_base64 }` (what `vcp submit` sends to a coordinator); on the wire (postcard) it
-//! is the bundled name or the file's bytes.
+//! In a job file a photo is a string: the name of a bundled photograph ([`bundled_photos`]:
+//! `"coffee"`, `"hubble"`, ...) or a path relative to the job file. Loading a job resolves it
+//! into content, so a task never carries a path a worker could not open: in human-readable
+//! formats (TOML, JSON) a bundled photo is its name and a file is `{ path, bytes_base64 }` (what
+//! `vcp submit` sends to a coordinator); on the wire (postcard) it is the bundled name or the
+//! file's bytes.
 
 use super::EnvError;
 use image::RgbImage;

@@ -378,6 +378,14 @@ fn every_bundled_photo_resolves_by_name_and_decodes() {
         let image = photo.load().unwrap();
         assert!(image.width() >= 300 && image.height() >= 300, "{name}");
     }
+    // `vcp tasks` lists them by name (its text is written out, so it must keep up).
+    for task in catalog() {
+        for param in task.params.iter().filter(|p| p.name == "photo") {
+            for name in bundled_photos() {
+                assert!(param.doc.contains(name), "{}: {name}", task.name);
+            }
+        }
+    }
 }
 
 #[test]
