@@ -74,6 +74,20 @@ max_steps = 50
         cells[0], cells[1],
         "every cell must take an optimal action: {cells}"
     );
+    let stopped = report["stopped"]["reason"].as_str().unwrap_or_default();
+    assert!(
+        [
+            "no-aliased-class",
+            "no-significant-feature",
+            "stage-cap",
+            "class-cap"
+        ]
+        .contains(&stopped),
+        "the report says why refinement ended: {}",
+        report["stopped"]
+    );
+    let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(summary.contains("\nstopped    "), "{summary}");
 
     // `vcp act` on the start cell's view: the start (row 1, column 1) must move right (action 1).
     let view = image::imageops::crop_imm(&photo, 0, 0, 64, 64).to_image();

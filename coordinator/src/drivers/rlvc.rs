@@ -17,7 +17,7 @@ use vcp_shared::env::{EvaluationReport, Observation, evaluate_policy, render};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, learn};
+use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn};
 use vcp_shared::seed::Seed;
 
 #[derive(Serialize)]
@@ -29,6 +29,8 @@ struct Report<'a> {
     classes: usize,
     features: usize,
     stages: &'a [StageReport],
+    /// Why refinement ended.
+    stopped: &'a StopReason,
     interactions: usize,
     learning_seconds: f64,
     evaluation: &'a EvaluationReport,
@@ -99,6 +101,7 @@ pub fn run(
         classes: run.model.classifier.n_classes,
         features: run.model.classifier.features.len(),
         stages: &run.stages,
+        stopped: &run.stopped,
         interactions: run.interactions_collected,
         learning_seconds,
         evaluation: &evaluation,
@@ -125,6 +128,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         "job        {} (rlvc, seed {})\n\
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
+         stopped    {}{}\n\
          evaluation {} episodes: {}{}",
         job.name,
         job.seed,
@@ -134,6 +138,8 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         report.features,
         report.interactions,
         report.learning_seconds,
+        report.stopped,
+        stop_hint(report.stopped),
         report.evaluation.episodes,
         report.evaluation.summary(),
         report
@@ -142,6 +148,16 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
                 &job.task, count
             )),
     )
+}
+
+/// What to change when refinement stopped for want of evidence rather than of aliasing.
+fn stop_hint(stopped: &StopReason) -> &'static str {
+    match stopped {
+        StopReason::NoSignificantFeature { .. } => {
+            "; more interactions (or longer episodes) give the t-test more samples"
+        }
+        StopReason::StageCap | StopReason::ClassCap | StopReason::NoAliasedClass => "",
+    }
 }
 
 fn stages_csv(stages: &[StageReport]) -> String {

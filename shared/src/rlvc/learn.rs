@@ -147,6 +147,53 @@ impl RlvcModel {
     }
 }
 
+/// Why refinement ended (§3.8's stopping rule, or one of its caps).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "reason")]
+pub enum StopReason {
+    /// No class is aliased: the residuals of every (class, action) are within `alias_variance`.
+    NoAliasedClass,
+    /// Aliased classes remain, but no class's best candidate passed the t-test.
+    NoSignificantFeature {
+        /// Classes still aliased.
+        aliased: usize,
+        /// The smallest p-value among the tested candidates (none when no candidate had
+        /// `min_samples` on both sides).
+        best_p: Option<f64>,
+        /// Samples on the smaller side of that candidate's split.
+        smaller_side: Option<usize>,
+    },
+    /// The stage cap `max_stages` was reached.
+    StageCap,
+    /// The class cap `max_classes` was reached.
+    ClassCap,
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::NoAliasedClass => write!(f, "no class is aliased"),
+            StopReason::NoSignificantFeature {
+                aliased,
+                best_p,
+                smaller_side,
+            } => {
+                let plural = if *aliased == 1 { "" } else { "es" };
+                write!(
+                    f,
+                    "no significant feature in {aliased} aliased class{plural}"
+                )?;
+                if let (Some(p), Some(n)) = (best_p, smaller_side) {
+                    write!(f, " (best p = {p:.3}, {n} samples on its smaller side)")?;
+                }
+                Ok(())
+            }
+            StopReason::StageCap => write!(f, "stage cap (max_stages)"),
+            StopReason::ClassCap => write!(f, "class cap (max_classes)"),
+        }
+    }
+}
+
 /// The result of [`learn`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RlvcRun {
@@ -154,6 +201,8 @@ pub struct RlvcRun {
     pub model: RlvcModel,
     /// Every stage.
     pub stages: Vec<StageReport>,
+    /// Why the last stage was the last.
+    pub stopped: StopReason,
     /// Interactions collected in total.
     pub interactions_collected: usize,
 }
@@ -325,6 +374,8 @@ pub fn learn(
     let mut collected = 0;
     let mut db = InteractionDatabase::default();
     let mut q = QTable::new(1, n_actions, 0.0);
+    // Every path through the last stage (`refine` false) sets it: this value is never kept.
+    let mut stopped = StopReason::StageCap;
 
     for stage in 0..=params.max_stages {
         // PLUMBING: the database of this stage, and the features of its percepts.
@@ -447,8 +498,20 @@ pub fn learn(
 
         // Per aliased class: the best (action, feature) over all slices, then the t-test.
         let mut best: Vec<Option<(CandidateScore, usize)>> = vec![None; n_classes];
-        for ((c, _a, pool), score) in owners.iter().zip(scores) {
+        for ((c, a, pool), score) in owners.iter().zip(scores) {
             let Some(score) = score else { continue };
+            tracing::trace!(
+                stage,
+                class = c,
+                action = a,
+                gain = score.gain,
+                p = p_value(score.present, score.absent, params.test),
+                present = score.present.n,
+                present_mean = score.present.mean,
+                absent = score.absent.n,
+                absent_mean = score.absent.mean,
+                "best candidate of a slice"
+            );
             let keep = match &best[*c] {
                 None => true,
                 Some((b, b_pool)) => {
@@ -461,6 +524,7 @@ pub fn learn(
             }
         }
         let mut splits = 0;
+        let mut most_significant: Option<(f64, usize)> = None;
         for (c, found) in best.iter().enumerate() {
             let Some((score, pool)) = found else { continue };
             if classifier.n_classes >= params.max_classes {
@@ -476,6 +540,10 @@ pub fn learn(
                 absent = score.absent.n,
                 "best candidate"
             );
+            let smaller_side = score.present.n.min(score.absent.n);
+            if most_significant.is_none_or(|(best_p, _)| p < best_p) {
+                most_significant = Some((p, smaller_side));
+            }
             if p < params.alpha {
                 let feature = pools[*pool][score.candidate].clone();
                 if classifier.split(c, feature).is_some() {
@@ -497,6 +565,19 @@ pub fn learn(
         on_stage(&report);
         stages.push(report);
         if splits == 0 {
+            stopped = if aliased.is_empty() {
+                StopReason::NoAliasedClass
+            } else if n_classes >= params.max_classes {
+                StopReason::ClassCap
+            } else if stage >= params.max_stages {
+                StopReason::StageCap
+            } else {
+                StopReason::NoSignificantFeature {
+                    aliased: aliased.len(),
+                    best_p: most_significant.map(|(p, _)| p),
+                    smaller_side: most_significant.map(|(_, n)| n),
+                }
+            };
             break;
         }
     }
@@ -513,6 +594,7 @@ pub fn learn(
             features: params.features,
         },
         stages,
+        stopped,
         interactions_collected: collected,
     })
 }

@@ -89,6 +89,86 @@ fn the_worked_corridor_example_splits_once_on_the_distinguishing_bit() {
         "one stage splits, the next finds nothing aliased"
     );
     assert_eq!(run.stages[1].aliased, 0);
+    assert_eq!(run.stopped, StopReason::NoAliasedClass);
+}
+
+/// One-step episodes whose reward is a coin flip and whose percept is two random bits: every
+/// class stays aliased, and no bit explains the residuals.
+struct CoinFlip {
+    state: u64,
+}
+
+impl CoinFlip {
+    fn next(&mut self) -> u64 {
+        // SplitMix64: enough randomness for a test, and reproducible from the reset seed.
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+}
+
+impl Environment for CoinFlip {
+    fn observation_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0; 2],
+            high: vec![1.0; 2],
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.state = seed.0;
+        let bits = self.next();
+        Observation::Vector(vec![(bits & 1) as f32, ((bits >> 1) & 1) as f32])
+    }
+    fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
+        Ok(Step {
+            observation: Observation::Vector(vec![0.0, 0.0]),
+            reward: (self.next() & 1) as f64,
+            terminated: true,
+            truncated: false,
+        })
+    }
+}
+
+#[test]
+fn a_run_says_why_it_stopped() {
+    let executor = LocalExecutor::new(2).unwrap();
+    let mut coin = CoinFlip { state: 0 };
+    let run = learn(&mut coin, &small_params(), Seed(5), &executor, &mut |_| {}).unwrap();
+    let StopReason::NoSignificantFeature {
+        aliased, best_p, ..
+    } = run.stopped
+    else {
+        panic!("a coin flip has no feature to find: {:?}", run.stopped);
+    };
+    assert!(aliased >= 1);
+    assert!(
+        best_p.is_none_or(|p| p >= small_params().alpha),
+        "{best_p:?}"
+    );
+
+    let mut grid = BinaryGridworldParams::default().build().unwrap();
+    let capped = RlvcParams {
+        interactions: 6000,
+        max_stages: 1,
+        ..RlvcParams::default()
+    };
+    let run = learn(&mut grid, &capped, Seed(3), &executor, &mut |_| {}).unwrap();
+    assert_eq!(run.stopped, StopReason::StageCap);
+    assert_eq!(run.stages.len(), 2, "stage 0 refines, stage 1 only solves");
+    let capped = RlvcParams {
+        max_classes: 2,
+        max_stages: 50,
+        ..capped
+    };
+    let mut grid = BinaryGridworldParams::default().build().unwrap();
+    let run = learn(&mut grid, &capped, Seed(3), &executor, &mut |_| {}).unwrap();
+    assert_eq!(run.stopped, StopReason::ClassCap);
+    assert_eq!(run.model.classifier.n_classes, 2);
 }
 
 #[test]
