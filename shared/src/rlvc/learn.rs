@@ -16,6 +16,7 @@ use crate::vision::FeatureConfig;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// A percept in a serialisable form, for feature-extraction tasks.
@@ -212,41 +213,48 @@ fn failure(message: impl Into<String>) -> ExecError {
     ExecError::Unavailable(message.into())
 }
 
+/// Percepts whose pixels are copied into extraction tasks at a time: the copies of one wave
+/// only, rather than of the whole database (20,000 navigation views are 1 GB of pixels).
+const EXTRACTION_WAVE: usize = 2048;
+
 /// Features of every percept of `db`, computed once per content hash, extraction running as
-/// [`ExtractFeatures`] tasks. (V-API takes its images' descriptors from here too.)
+/// [`ExtractFeatures`] tasks. (V-API takes its images' descriptors from here too.) The features
+/// are shared with the cache, not copied: a navigation database's descriptors are hundreds of MB.
 pub fn features_of(
     db: &InteractionDatabase,
-    cache: &mut HashMap<[u8; 32], PerceptFeatures>,
+    cache: &mut HashMap<[u8; 32], Arc<PerceptFeatures>>,
     config: &FeatureConfig,
     executor: &impl Executor,
-) -> Result<Vec<PerceptFeatures>, ExecError> {
+) -> Result<Vec<Arc<PerceptFeatures>>, ExecError> {
     let missing: Vec<usize> = (0..db.percepts.len())
         .filter(|&i| !cache.contains_key(&db.hashes[i]))
         .collect();
-    let per_task = missing
-        .len()
-        .div_ceil(executor.parallelism().max(1) * 4)
-        .max(1);
-    let mut tasks = Vec::new();
-    for chunk in missing.chunks(per_task) {
-        let percepts = chunk
-            .iter()
-            .map(|&i| PerceptData::of(&db.percepts[i]))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(failure)?;
-        tasks.push(ExtractFeatures {
-            first: chunk[0],
-            percepts,
-            config: *config,
-        });
-    }
-    let outputs = executor.run(tasks)?;
-    for (chunk, features) in missing.chunks(per_task).zip(outputs) {
-        for (&i, f) in chunk.iter().zip(features) {
-            cache.insert(db.hashes[i], f);
+    for wave in missing.chunks(EXTRACTION_WAVE) {
+        let per_task = wave
+            .len()
+            .div_ceil(executor.parallelism().max(1) * 4)
+            .max(1);
+        let mut tasks = Vec::new();
+        for chunk in wave.chunks(per_task) {
+            let percepts = chunk
+                .iter()
+                .map(|&i| PerceptData::of(&db.percepts[i]))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(failure)?;
+            tasks.push(ExtractFeatures {
+                first: chunk[0],
+                percepts,
+                config: *config,
+            });
+        }
+        let outputs = executor.run(tasks)?;
+        for (chunk, features) in wave.chunks(per_task).zip(outputs) {
+            for (&i, f) in chunk.iter().zip(features) {
+                cache.insert(db.hashes[i], Arc::new(f));
+            }
         }
     }
-    Ok(db.hashes.iter().map(|h| cache[h].clone()).collect())
+    Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
 }
 
 /// Candidate features from the percepts of one (class, action), at most `budget`: the bits that
@@ -316,7 +324,7 @@ fn candidates(
 /// (§4.4.1).
 fn map_interactions(
     db: &InteractionDatabase,
-    features: &[PerceptFeatures],
+    features: &[Arc<PerceptFeatures>],
     classifier: &PerceptClassifier,
 ) -> Vec<Interaction> {
     let class_of: Vec<usize> = features.iter().map(|f| classifier.classify(f)).collect();
@@ -369,7 +377,7 @@ pub fn learn(
     let started = Instant::now();
     let epsilon = params.features.epsilon();
     let mut classifier = PerceptClassifier::single_class(epsilon);
-    let mut cache: HashMap<[u8; 32], PerceptFeatures> = HashMap::new();
+    let mut cache: HashMap<[u8; 32], Arc<PerceptFeatures>> = HashMap::new();
     let mut stages = Vec::new();
     let mut collected = 0;
     let mut db = InteractionDatabase::default();
@@ -457,11 +465,11 @@ pub fn learn(
                         (id, residuals[t])
                     })
                     .collect();
-                let percepts: Vec<PerceptFeatures> = distinct
+                let percepts: Vec<Arc<PerceptFeatures>> = distinct
                     .iter()
-                    .map(|&p| features[p as usize].clone())
+                    .map(|&p| Arc::clone(&features[p as usize]))
                     .collect();
-                let refs: Vec<&PerceptFeatures> = percepts.iter().collect();
+                let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
                 let mut weights = vec![0.0f64; percepts.len()];
                 for &(local_id, residual) in &sample_pairs {
                     let w = &mut weights[local_id as usize];
@@ -474,8 +482,8 @@ pub fn learn(
                     params.candidate_budget,
                     seed.child("candidates").child(stage).child(c).child(a),
                 );
-                let percepts = Shared::new(std::sync::Arc::new(percepts));
-                let sample_pairs = Shared::new(std::sync::Arc::new(sample_pairs));
+                let percepts = Shared::new(Arc::new(percepts));
+                let sample_pairs = Shared::new(Arc::new(sample_pairs));
                 for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
                     tasks.push(ScoreCandidates {
                         stage,

@@ -10,6 +10,7 @@ use super::percepts::{Feature, PerceptFeatures};
 use crate::exec::{Shared, Task, TaskError, TaskId};
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ContinuousCDF, StudentsT};
+use std::sync::Arc;
 
 /// Which two-sample t-test decides significance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -116,7 +117,7 @@ pub struct ScoreCandidates {
     pub action: usize,
     /// The distinct percepts of the samples: shared by every slice of the (class, action), so
     /// a cluster ships them once as a blob rather than once per slice.
-    pub percepts: Shared<Vec<PerceptFeatures>>,
+    pub percepts: Shared<Vec<Arc<PerceptFeatures>>>,
     /// Each sample: (index into `percepts`, Bellman residual).
     pub samples: Shared<Vec<(u32, f64)>>,
     /// The candidates of this slice.
@@ -131,14 +132,14 @@ pub struct ScoreCandidates {
 
 /// A presence index over the descriptors of `percepts`, when they all are descriptor sets of
 /// one dimension (percept `i` of the index is `percepts[i]`).
-fn descriptor_index(percepts: &[PerceptFeatures]) -> Option<crate::vision::PresenceIndex> {
-    let dim = match percepts.first()? {
+fn descriptor_index(percepts: &[Arc<PerceptFeatures>]) -> Option<crate::vision::PresenceIndex> {
+    let dim = match percepts.first()?.as_ref() {
         PerceptFeatures::Descriptors { dim, .. } if *dim > 0 => *dim,
         _ => return None,
     };
     let mut set = crate::vision::DescriptorSet::new(dim);
     for p in percepts {
-        match p {
+        match p.as_ref() {
             PerceptFeatures::Descriptors { dim: d, rows } if *d == dim || rows.is_empty() => {
                 set.push_image(rows).ok()?;
             }

@@ -305,7 +305,14 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
         stage: 0,
         class: 0,
         action: 0,
-        percepts: std::sync::Arc::new(percepts.clone()).into(),
+        percepts: std::sync::Arc::new(
+            percepts
+                .iter()
+                .cloned()
+                .map(std::sync::Arc::new)
+                .collect::<Vec<_>>(),
+        )
+        .into(),
         samples: std::sync::Arc::new(samples.clone()).into(),
         candidates: candidates.clone(),
         first_candidate: 0,

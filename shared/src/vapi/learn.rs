@@ -160,7 +160,7 @@ fn greedy_table(
 fn raw_features_of(
     db: &InteractionDatabase,
     params: &VapiParams,
-    cache: &mut HashMap<[u8; 32], PerceptFeatures>,
+    cache: &mut HashMap<[u8; 32], std::sync::Arc<PerceptFeatures>>,
     executor: &impl Executor,
 ) -> Result<Vec<RawFeatures>, ExecError> {
     if db
