@@ -6,6 +6,7 @@ use crate::env::{
 };
 use crate::exec::LocalExecutor;
 use crate::seed::Seed;
+use rand::RngExt;
 
 /// The corridor L – M – G of the specification's worked example: L and M look alike but for
 /// one bit that only M shows; entering G (from M, moving right) pays 1 and ends the episode.
@@ -95,18 +96,7 @@ fn the_worked_corridor_example_splits_once_on_the_distinguishing_bit() {
 /// One-step episodes whose reward is a coin flip and whose percept is two random bits: every
 /// class stays aliased, and no bit explains the residuals.
 struct CoinFlip {
-    state: u64,
-}
-
-impl CoinFlip {
-    fn next(&mut self) -> u64 {
-        // SplitMix64: enough randomness for a test, and reproducible from the reset seed.
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
+    rng: crate::seed::Rng,
 }
 
 impl Environment for CoinFlip {
@@ -120,14 +110,14 @@ impl Environment for CoinFlip {
         Space::Discrete(2)
     }
     fn reset(&mut self, seed: Seed) -> Observation {
-        self.state = seed.0;
-        let bits = self.next();
-        Observation::Vector(vec![(bits & 1) as f32, ((bits >> 1) & 1) as f32])
+        self.rng = seed.rng();
+        let bits: [bool; 2] = [self.rng.random(), self.rng.random()];
+        Observation::Vector(bits.iter().map(|&b| f32::from(u8::from(b))).collect())
     }
     fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
         Ok(Step {
             observation: Observation::Vector(vec![0.0, 0.0]),
-            reward: (self.next() & 1) as f64,
+            reward: if self.rng.random() { 1.0 } else { 0.0 },
             terminated: true,
             truncated: false,
         })
@@ -137,7 +127,7 @@ impl Environment for CoinFlip {
 #[test]
 fn a_run_says_why_it_stopped() {
     let executor = LocalExecutor::new(2).unwrap();
-    let mut coin = CoinFlip { state: 0 };
+    let mut coin = CoinFlip { rng: Seed(0).rng() };
     let run = learn(&mut coin, &small_params(), Seed(5), &executor, &mut |_| {}).unwrap();
     let StopReason::NoSignificantFeature {
         aliased, best_p, ..
@@ -280,7 +270,6 @@ fn classifiers_split_classify_and_reject_broken_files() {
 
 #[test]
 fn indexed_candidate_scoring_matches_a_brute_force_scan() {
-    use rand::RngExt;
     let mut rng = Seed(12).rng();
     let dim = 8;
     let percepts: Vec<PerceptFeatures> = (0..40)
