@@ -134,3 +134,50 @@ fn features_counts_and_draws_keypoints_and_names_bad_images() {
         .code(2)
         .stderr(predicate::str::contains("fake.png"));
 }
+
+#[test]
+fn render_warns_when_views_cannot_be_told_apart() {
+    // A photograph whose left half is one flat colour: the cells cut from it show the same
+    // featureless image, and the start cell needs another move than its neighbour below.
+    let dir = tempfile::tempdir().unwrap();
+    let photo = image::RgbImage::from_fn(256, 192, |x, y| {
+        if x < 150 || (x % 13 < 3 && y % 11 < 3) {
+            image::Rgb([90, 140, 60])
+        } else {
+            image::Rgb([230, 220, 200])
+        }
+    });
+    photo.save(dir.path().join("meadow.png")).unwrap();
+    let job = dir.path().join("job.toml");
+    std::fs::write(
+        &job,
+        "name = \"x\"\nkind = \"rlvc\"\nseed = 1\n[task.visual-gridworld]\n\
+         layout = \"######\\n#S..G#\\n#.#..#\\n#....#\\n######\\n\"\n\
+         photo = \"meadow.png\"\nview = 48\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["render", "--episodes", "1", "--steps", "1", "-o"])
+        .arg(&out)
+        .arg(&job)
+        .assert()
+        .success()
+        .stderr(
+            predicate::str::contains("views have no local feature")
+                .and(predicate::str::contains(
+                    "no policy over these features is optimal",
+                ))
+                .and(predicate::str::contains("perception.tsv")),
+        )
+        .stdout(predicate::str::contains("perception "));
+    let table = std::fs::read_to_string(out.join("perception.tsv")).unwrap();
+    let start = table
+        .lines()
+        .find(|l| l.starts_with("row 1, column 1\t"))
+        .expect("the start cell is listed");
+    let fields: Vec<&str> = start.split('\t').collect();
+    assert_eq!(fields[1], "0", "the flat start view has no local feature");
+    assert_ne!(fields[2], "-", "it looks like other cells");
+}

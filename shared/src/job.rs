@@ -136,6 +136,16 @@ impl Job {
             Job::Vapi(_) => "vapi",
         }
     }
+
+    /// The visual features the job's learner perceives images through (none for tabular
+    /// learners).
+    pub fn feature_config(&self) -> Option<&crate::vision::FeatureConfig> {
+        match self {
+            Job::QLearning(_) => None,
+            Job::Rlvc(j) => Some(&j.rlvc.features),
+            Job::Vapi(j) => Some(&j.vapi.features),
+        }
+    }
 }
 
 #[derive(Deserialize)]

@@ -2,10 +2,11 @@
 
 use crate::UsageError;
 use crate::cli::RenderArgs;
+use crate::drivers;
 use crate::run_dir::RunDir;
 use std::fmt::Write as _;
 use vcp_shared::env::{Observation, render, sample_observations, task_pictures};
-use vcp_shared::job::load_task;
+use vcp_shared::job::{Job, load_job, load_task};
 use vcp_shared::seed::Seed;
 
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
@@ -38,6 +39,18 @@ pub fn render(args: RenderArgs) -> anyhow::Result<()> {
     }
     dir.write("observations.tsv", index.as_bytes())?;
     written.push("observations.tsv".into());
+    // What the job's learner will perceive, when the job names one with visual features.
+    let perception = match load_job(&args.job)
+        .ok()
+        .as_ref()
+        .and_then(Job::feature_config)
+    {
+        Some(config) => drivers::perception::check(&task, config, &dir)?,
+        None => None,
+    };
+    if perception.is_some() {
+        written.push(drivers::perception::PERCEPTION_FILE.into());
+    }
     println!(
         "{} task: {} files in {} ({} sample observations)",
         task.name(),
@@ -45,5 +58,8 @@ pub fn render(args: RenderArgs) -> anyhow::Result<()> {
         dir.path().display(),
         samples.len()
     );
+    if let Some(check) = &perception {
+        println!("{}", drivers::perception::summary_line(check));
+    }
     Ok(())
 }

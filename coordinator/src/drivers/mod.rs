@@ -2,6 +2,7 @@
 
 pub mod extra_trees;
 pub mod maps;
+pub mod perception;
 pub mod q_learning;
 pub mod rlvc;
 pub mod vapi;

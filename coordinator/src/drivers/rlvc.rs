@@ -17,6 +17,7 @@ use vcp_shared::env::{EvaluationReport, Observation, evaluate_policy, render};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
+use vcp_shared::rlvc::ViewCheck;
 use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn};
 use vcp_shared::seed::Seed;
 
@@ -38,6 +39,8 @@ struct Report<'a> {
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
     /// (optimal from every start cell when equal), the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// Before learning: views without local features, identical-looking views.
+    perception: Option<&'a ViewCheck>,
 }
 
 /// Runs the job; returns the summary printed at the end.
@@ -58,6 +61,9 @@ pub fn run(
         vcp_shared::env::Space::Discrete(n) => n,
         other => anyhow::bail!("rlvc needs discrete actions, the task has {other:?}"),
     };
+
+    // Before learning: can the features tell the states apart?
+    let perception = super::perception::check(&job.task, &job.rlvc.features, dir)?;
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
@@ -107,6 +113,7 @@ pub fn run(
         evaluation: &evaluation,
         evaluation_seconds,
         cells_with_optimal_action,
+        perception: perception.as_ref(),
     };
     let model_file = RlvcModelFile {
         kind: "rlvc".into(),
@@ -129,7 +136,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}",
+         evaluation {} episodes: {}{}{}",
         job.name,
         job.seed,
         report.task,
@@ -147,6 +154,10 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
             .map_or(String::new(), |count| optimal_actions_line(
                 &job.task, count
             )),
+        report.perception.map_or(String::new(), |check| format!(
+            "\n{}",
+            super::perception::summary_line(check)
+        )),
     )
 }
 

@@ -18,6 +18,7 @@ use vcp_shared::env::{
 use vcp_shared::exec::Executor;
 use vcp_shared::job::VapiJob;
 use vcp_shared::policy::{Policy, VapiModelFile};
+use vcp_shared::rlvc::ViewCheck;
 use vcp_shared::seed::Seed;
 use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn};
 
@@ -42,6 +43,8 @@ struct Report<'a> {
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid,
     /// the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// Before learning: views without local features, identical-looking views.
+    perception: Option<&'a ViewCheck>,
     /// Peak resident memory of the process that ran the job (Linux), MiB.
     peak_memory_mib: Option<f64>,
 }
@@ -58,6 +61,9 @@ pub fn run(
         Space::Discrete(n) => n,
         other => anyhow::bail!("vapi needs discrete actions, the task has {other:?}"),
     };
+
+    // Before learning: can the features tell the states apart?
+    let perception = super::perception::check(&job.task, &job.vapi.features, dir)?;
 
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
@@ -138,6 +144,7 @@ pub fn run(
         evaluation_seconds,
         score,
         cells_with_optimal_action,
+        perception: perception.as_ref(),
         peak_memory_mib: super::peak_memory_mib(),
     };
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
@@ -189,6 +196,9 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
     }
     if let Some(count) = report.cells_with_optimal_action {
         text.push_str(&optimal_actions_line(&job.task, count));
+    }
+    if let Some(check) = report.perception {
+        let _ = write!(text, "\n{}", super::perception::summary_line(check));
     }
     if let Some(mib) = report.peak_memory_mib {
         let _ = write!(text, "\nmemory     peak resident {mib:.0} MiB");

@@ -19,6 +19,7 @@ mod photo;
 mod preview;
 pub mod render;
 mod spec;
+mod views;
 mod visual_gridworld;
 
 pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
@@ -33,6 +34,7 @@ pub use navigation::{Navigation, NavigationActions, NavigationParams, Region};
 pub use photo::{Photo, bundled_photos, crop};
 pub use preview::{Sample, sample_observations, task_pictures};
 pub use spec::{ParamInfo, TaskInfo, TaskSpec, catalog};
+pub use views::{NAVIGATION_LATTICE, TrueView, true_views};
 pub use visual_gridworld::{VisualGridworld, VisualGridworldParams, layout_preset};
 
 use crate::seed::Seed;

@@ -14,6 +14,7 @@ mod classifier;
 mod learn;
 mod percepts;
 mod select;
+mod separability;
 
 pub use classifier::{Node, PerceptClassifier};
 pub use learn::{
@@ -21,6 +22,7 @@ pub use learn::{
 };
 pub use percepts::{Feature, PerceptFeatures};
 pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};
+pub use separability::{IdenticalViews, ViewCheck, check_views};
 
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
