@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use vcp_shared::job::{Job, JobError};
+use vcp_shared::limits;
 use vcp_shared::trees::ExtraTreesParams;
 
 /// A parsed, validated job of any kind.
@@ -167,9 +168,6 @@ impl ForestSpec {
     }
 }
 
-/// The largest synthetic learning set (rows × features) a job may ask for.
-const MAX_SYNTHETIC_CELLS: usize = 50_000_000;
-
 impl ExtraTreesJob {
     fn resolve_and_validate(&mut self, base: &Path) -> Result<(), (String, String)> {
         let data = &mut self.data;
@@ -181,7 +179,7 @@ impl ExtraTreesJob {
                 ));
             }
             let path = base.join(&file);
-            let text = std::fs::read_to_string(&path).map_err(|e| {
+            let text = limits::read_text_bounded(&path, limits::MAX_CSV_BYTES).map_err(|e| {
                 (
                     "data.csv".into(),
                     format!("a readable file, but {}: {e}", path.display()),
@@ -189,7 +187,7 @@ impl ExtraTreesJob {
             })?;
             data.csv_inline = Some(text);
         }
-        match (&data.csv_inline, &data.synthetic) {
+        let n_features = match (&data.csv_inline, &data.synthetic) {
             (Some(_), Some(_)) => {
                 return Err((
                     "data".into(),
@@ -226,6 +224,7 @@ impl ExtraTreesJob {
                         ),
                     ));
                 }
+                csv.learning_set.n_features()
             }
             (None, Some(synthetic)) => {
                 if synthetic.generator != "friedman1" {
@@ -243,13 +242,15 @@ impl ExtraTreesJob {
                 if synthetic.rows < 2 {
                     return Err(("data.synthetic.rows".into(), "at least 2".into()));
                 }
-                let cells =
-                    (synthetic.rows + synthetic.test_rows).saturating_mul(synthetic.features);
-                if cells > MAX_SYNTHETIC_CELLS {
+                let cells = (synthetic.rows.saturating_add(synthetic.test_rows))
+                    .saturating_mul(synthetic.features);
+                if cells > limits::MAX_LEARNING_SET_CELLS {
                     return Err((
                         "data.synthetic.rows".into(),
                         format!(
-                            "(rows + test_rows) × features at most {MAX_SYNTHETIC_CELLS}, but it is {cells}"
+                            "(rows + test_rows) × features at most {} (the learning set is held in \
+                             memory and read by every tree task), but it is {cells}",
+                            limits::MAX_LEARNING_SET_CELLS
                         ),
                     ));
                 }
@@ -269,15 +270,23 @@ impl ExtraTreesJob {
                             .into(),
                     ));
                 }
+                synthetic.features
             }
-        }
+        };
         let forest = &self.forest;
         forest
             .params()
             .validate()
             .map_err(|e| ("forest".into(), format!("usable parameters, but {e}")))?;
-        if forest.n_trees > 100_000 {
-            return Err(("forest.n_trees".into(), "at most 100000".into()));
+        limits::at_most(forest.n_trees, limits::MAX_TREES, limits::TREES_WHY)
+            .map_err(|e| ("forest.n_trees".into(), e))?;
+        if let Some(k) = forest.k {
+            limits::at_most(
+                k,
+                n_features,
+                "K attributes are drawn among the learning set's attributes",
+            )
+            .map_err(|e| ("forest.k".into(), e))?;
         }
         if forest.split_depth > 20 {
             return Err(("forest.split_depth".into(), "at most 20".into()));
@@ -288,10 +297,7 @@ impl ExtraTreesJob {
 
 /// Reads, parses and validates a job file of any kind.
 pub fn load_job_spec(path: &Path) -> Result<JobSpec, JobError> {
-    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = vcp_shared::job::read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     parse_job_spec(&text, path, base)
 }

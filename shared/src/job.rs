@@ -17,13 +17,13 @@ pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi"];
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {
-    /// The file could not be read.
-    #[error("cannot read job file {path}: {source}")]
+    /// The file could not be read (or is larger than [`crate::limits::MAX_JOB_FILE_BYTES`]).
+    #[error("cannot read job file {path}: {error}")]
     Read {
         /// The job file.
         path: PathBuf,
-        /// Why.
-        source: std::io::Error,
+        /// Why. Not a `source`: the message already says it, and would say it twice.
+        error: std::io::Error,
     },
     /// The TOML is malformed, has an unknown key or a value of the wrong type.
     #[error("job file {path} is invalid: {message}")]
@@ -145,12 +145,19 @@ struct Header {
 
 /// Reads, parses and validates a job file; files it names are read relative to its folder.
 pub fn load_job(path: &Path) -> Result<Job, JobError> {
-    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     parse_job(&text, path, base)
+}
+
+/// Reads a job file's text, at most [`crate::limits::MAX_JOB_FILE_BYTES`] of it.
+pub fn read_job_text(path: &Path) -> Result<String, JobError> {
+    crate::limits::read_text_bounded(path, crate::limits::MAX_JOB_FILE_BYTES).map_err(|error| {
+        JobError::Read {
+            path: path.to_owned(),
+            error,
+        }
+    })
 }
 
 /// Parses and validates job text; `path` is only used in messages, `base` to resolve files.
@@ -279,10 +286,7 @@ struct TaskOnly {
 /// Reads only the `[task.*]` section of a job file (any kind), resolved and validated: what
 /// `vcp render` needs to show a task.
 pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
-    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let invalid = |key: String, expected: String| JobError::Invalid {
         path: path.to_owned(),

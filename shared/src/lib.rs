@@ -5,14 +5,15 @@
 //! environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`] (visual features),
 //! [`rlvc`] (Reinforcement Learning of Visual Classes), [`vapi`] (Visual Approximate Policy
 //! Iteration), [`data`] (interaction databases),
-//! [`policy`] (learned policies of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation) and [`job`] (typed job
-//! files).
+//! [`policy`] (learned policies of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation), [`job`] (typed job
+//! files) and [`limits`] (the bounds on every count and size they may ask for).
 #![deny(missing_docs)]
 
 pub mod data;
 pub mod env;
 pub mod exec;
 pub mod job;
+pub mod limits;
 pub mod policy;
 pub mod rl;
 pub mod rlvc;

@@ -58,9 +58,12 @@ impl BinaryGridworldParams {
 
     /// Checks ranges and the layout; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        if self.distractor_bits > 1024 {
-            return Err(("distractor_bits", "at most 1024".into()));
-        }
+        crate::limits::at_most(
+            self.distractor_bits,
+            crate::limits::MAX_DISTRACTOR_BITS,
+            "every bit is a candidate feature of every percept",
+        )
+        .map_err(|e| ("distractor_bits", e))?;
         self.grid().validate()
     }
 

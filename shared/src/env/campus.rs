@@ -178,6 +178,12 @@ impl CampusParams {
         if self.places.len() < 2 {
             return Err(("places", "at least two places".into()));
         }
+        crate::limits::at_most(
+            self.places.len(),
+            crate::limits::MAX_PLACES,
+            "every place holds four views",
+        )
+        .map_err(|e| ("places", e))?;
         for (i, p) in self.places.iter().enumerate() {
             if self.places[..i].iter().any(|q| q.name == p.name) {
                 return Err((
@@ -202,12 +208,17 @@ impl CampusParams {
                 return Err(("start", format!("names of places, but {s:?} is none")));
             }
         }
-        if self.view_width < 8
-            || self.view_height < 8
-            || self.view_width > 1024
-            || self.view_height > 1024
-        {
-            return Err(("view_width", "view sides between 8 and 1024 pixels".into()));
+        let max = crate::limits::MAX_VIEW_SIDE;
+        for (key, side) in [
+            ("view_width", self.view_width),
+            ("view_height", self.view_height),
+        ] {
+            if !(8..=max).contains(&side) {
+                return Err((
+                    key,
+                    format!("a view side between 8 and {max} pixels, not {side}"),
+                ));
+            }
         }
         let links = self.links()?;
         let distances = distances_to(goal, &links);

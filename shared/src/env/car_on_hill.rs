@@ -134,11 +134,11 @@ impl Default for CarOnHillParams {
 impl CarOnHillParams {
     /// Checks ranges; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        if !(16..=1024).contains(&self.width) {
-            return Err(("width", "between 16 and 1024 pixels".into()));
-        }
-        if !(16..=1024).contains(&self.height) {
-            return Err(("height", "between 16 and 1024 pixels".into()));
+        let max = crate::limits::MAX_VIEW_SIDE;
+        for (key, side) in [("width", self.width), ("height", self.height)] {
+            if !(16..=max).contains(&side) {
+                return Err((key, format!("between 16 and {max} pixels, not {side}")));
+            }
         }
         if let Some([p, s]) = self.start {
             let state = CarState {

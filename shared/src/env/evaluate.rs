@@ -38,7 +38,12 @@ impl EvaluationParams {
         if self.max_steps == 0 {
             return Err(("max_steps", "at least 1".into()));
         }
-        Ok(())
+        crate::limits::check_episodes(
+            ["episodes", "max_steps"],
+            (self.episodes, crate::limits::MAX_EVALUATION_EPISODES),
+            self.max_steps,
+            "each evaluation episode keeps its outcome for the report",
+        )
     }
 }
 

@@ -80,6 +80,15 @@ pub enum LayoutError {
         /// The first row's width.
         expected: usize,
     },
+    /// More cells than [`crate::limits::MAX_LAYOUT_CELLS`].
+    #[error(
+        "layout has {cells} cells (columns × rows), more than the {} the exact solver and tabular learners are built for",
+        crate::limits::MAX_LAYOUT_CELLS
+    )]
+    TooLarge {
+        /// Columns × rows.
+        cells: usize,
+    },
     /// No `S` or no `G`.
     #[error("layout has no {0} cell")]
     Missing(&'static str),
@@ -127,7 +136,11 @@ impl GridLayout {
         };
         let rows = &rows[first..=last];
         let width = rows[0].chars().count();
-        let mut cells = Vec::with_capacity(width * rows.len());
+        let size = width.saturating_mul(rows.len());
+        if size > crate::limits::MAX_LAYOUT_CELLS {
+            return Err(LayoutError::TooLarge { cells: size });
+        }
+        let mut cells = Vec::with_capacity(size);
         for (r, row) in rows.iter().enumerate() {
             let found = row.chars().count();
             if found != width {
@@ -363,12 +376,13 @@ impl GridworldParams {
             ));
         }
         let path = base.join(&file);
-        self.layout = std::fs::read_to_string(&path).map_err(|e| {
-            (
-                "layout_file",
-                format!("a readable file, but {}: {e}", path.display()),
-            )
-        })?;
+        self.layout = crate::limits::read_text_bounded(&path, crate::limits::MAX_LAYOUT_FILE_BYTES)
+            .map_err(|e| {
+                (
+                    "layout_file",
+                    format!("a readable file, but {}: {e}", path.display()),
+                )
+            })?;
         Ok(())
     }
 

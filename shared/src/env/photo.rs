@@ -56,13 +56,14 @@ impl Photo {
             return Ok(());
         }
         let path = base.join(name.as_str());
-        let bytes = std::fs::read(&path).map_err(|e| {
-            format!(
-                "a bundled photo ({}) or a readable image file, but {}: {e}",
-                bundled_photos().join(", "),
-                path.display()
-            )
-        })?;
+        let bytes = crate::limits::read_bounded(&path, crate::limits::MAX_IMAGE_FILE_BYTES)
+            .map_err(|e| {
+                format!(
+                    "a bundled photo ({}) or a readable image file, but {}: {e}",
+                    bundled_photos().join(", "),
+                    path.display()
+                )
+            })?;
         // Decode once now so that a corrupt file is refused at load time, naming it.
         decode(&bytes, &path.display().to_string())?;
         *self = Photo::File {
@@ -99,9 +100,15 @@ impl Photo {
 }
 
 fn decode(bytes: &[u8], label: &str) -> Result<RgbImage, String> {
-    image::load_from_memory(bytes)
+    use crate::vision::VisionError;
+    crate::vision::decode_image(bytes, std::path::Path::new(label))
         .map(|img| img.to_rgb8())
-        .map_err(|e| format!("{label} is not a readable PNG or JPEG image: {e}"))
+        .map_err(|e| match e {
+            VisionError::Decode { reason, .. } => {
+                format!("{label} is not a readable PNG or JPEG image: {reason}")
+            }
+            other => other.to_string(),
+        })
 }
 
 /// The human-readable forms: a name or path, or a file with its content.

@@ -92,6 +92,12 @@ impl QLearningParams {
         if self.max_steps == 0 {
             return Err(("max_steps", "at least 1".into()));
         }
+        crate::limits::check_episodes(
+            ["episodes", "max_steps"],
+            (self.episodes, crate::limits::MAX_EPISODES),
+            self.max_steps,
+            "each training episode keeps a summary for the learning curve",
+        )?;
         if !(0.0..1.0).contains(&self.discount) {
             return Err(("discount", "a number in [0, 1)".into()));
         }

@@ -141,6 +141,31 @@ impl RlvcParams {
         if self.max_classes < 1 {
             return Err(("max_classes", "at least 1".into()));
         }
+        use crate::limits::{self as l, at_most};
+        l::check_interactions(self.interactions, self.max_episode_steps)?;
+        at_most(
+            self.max_stages,
+            l::MAX_STAGES,
+            "each stage re-solves the mapped MDP and scores candidates",
+        )
+        .map_err(|e| ("max_stages", e))?;
+        at_most(
+            self.max_classes,
+            l::MAX_CLASSES,
+            "Q and the samples of each (class, action) grow with classes × actions",
+        )
+        .map_err(|e| ("max_classes", e))?;
+        at_most(
+            self.min_samples,
+            self.interactions,
+            "a (class, action) cannot have more samples than the database has interactions",
+        )
+        .map_err(|e| ("min_samples", e))?;
+        let why = "each candidate is scored against every percept of its (class, action)";
+        at_most(self.candidate_budget, l::MAX_CANDIDATES, why)
+            .map_err(|e| ("candidate_budget", e))?;
+        at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
+            .map_err(|e| ("candidates_per_task", e))?;
         Ok(())
     }
 }

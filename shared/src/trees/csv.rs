@@ -33,6 +33,17 @@ struct Table<'a> {
 }
 
 fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
+    use crate::limits::{MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_LEARNING_SET_CELLS, human_bytes};
+    if text.len() as u64 > MAX_CSV_BYTES {
+        return Err(CsvError {
+            line: 1,
+            message: format!(
+                "the CSV text has {} bytes, more than the {} vcp reads",
+                text.len(),
+                human_bytes(MAX_CSV_BYTES)
+            ),
+        });
+    }
     let mut lines = text
         .lines()
         .enumerate()
@@ -43,6 +54,16 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
         message: "the file is empty (a header row is needed)".into(),
     })?;
     let header: Vec<&str> = header.split(',').map(str::trim).collect();
+    if header.len() > MAX_CSV_COLUMNS {
+        return Err(CsvError {
+            line: header_line,
+            message: format!(
+                "{} columns, more than the {MAX_CSV_COLUMNS} vcp reads",
+                header.len()
+            ),
+        });
+    }
+    let mut names = std::collections::HashSet::with_capacity(header.len());
     for (i, name) in header.iter().enumerate() {
         if name.is_empty() {
             return Err(CsvError {
@@ -50,15 +71,27 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
                 message: format!("column {} of the header has no name", i + 1),
             });
         }
-        if header[..i].contains(name) {
+        if !names.insert(*name) {
             return Err(CsvError {
                 line: header_line,
                 message: format!("column name '{name}' appears twice"),
             });
         }
     }
+    // Rows × columns is the learning set's size: refuse it before it is all in memory.
+    let max_rows = MAX_LEARNING_SET_CELLS / header.len();
     let mut rows = Vec::new();
     for (line, text) in lines {
+        if rows.len() == max_rows {
+            return Err(CsvError {
+                line,
+                message: format!(
+                    "more than {max_rows} data rows: rows × columns ({}) may be at most \
+                     {MAX_LEARNING_SET_CELLS} cells, the learning set every tree task reads",
+                    header.len()
+                ),
+            });
+        }
         let cells: Vec<&str> = text.split(',').map(str::trim).collect();
         if cells.len() != header.len() {
             return Err(CsvError {

@@ -102,8 +102,8 @@ impl VapiParams {
         if self.backups == 0 {
             return Err(("backups", "at least 1".into()));
         }
-        if self.trees == 0 || self.trees > 10_000 {
-            return Err(("trees", "between 1 and 10000".into()));
+        if self.trees == 0 {
+            return Err(("trees", "at least 1".into()));
         }
         if self.k == Some(0) {
             return Err(("k", "at least 1 (or unset for all attributes)".into()));
@@ -113,6 +113,23 @@ impl VapiParams {
         }
         if self.selection_max_steps == 0 {
             return Err(("selection_max_steps", "at least 1".into()));
+        }
+        use crate::limits::{self as l, at_most};
+        l::check_interactions(self.interactions, self.max_episode_steps)?;
+        let why = "each backup of each iteration fits one forest per action";
+        at_most(self.iterations, l::MAX_ITERATIONS, why).map_err(|e| ("iterations", e))?;
+        at_most(self.backups, l::MAX_ITERATIONS, why).map_err(|e| ("backups", e))?;
+        at_most(self.trees, l::MAX_TREES, l::TREES_WHY).map_err(|e| ("trees", e))?;
+        if self.selection_episodes > 0 {
+            l::check_episodes(
+                ["selection_episodes", "selection_max_steps"],
+                (self.selection_episodes, l::MAX_EVALUATION_EPISODES),
+                self.selection_max_steps,
+                "each selection episode keeps its outcome",
+            )?;
+        } else {
+            at_most(self.selection_max_steps, l::MAX_EPISODE_STEPS, l::STEPS_WHY)
+                .map_err(|e| ("selection_max_steps", e))?;
         }
         Ok(())
     }

@@ -127,6 +127,89 @@ impl FeatureConfig {
         if !(self.position_weight.is_finite() && self.position_weight >= 0.0) {
             return Err(("features.position_weight", "a weight ≥ 0".into()));
         }
+        use crate::limits::{MAX_KEYPOINTS, MAX_SCALE_LEVELS, at_most};
+        at_most(
+            self.max_keypoints,
+            MAX_KEYPOINTS,
+            "descriptors are kept for every percept",
+        )
+        .map_err(|e| ("features.max_keypoints", e))?;
+        // Blurs beyond these widths cost kernels and borders as wide as the image, and find
+        // nothing a smaller one does not.
+        let blur = |v: f32, max: f32| v.is_finite() && v > 0.0 && v <= max;
+        let space = &self.scale_space;
+        if !blur(space.sigma0, 16.0) {
+            return Err((
+                "features.scale_space.sigma0",
+                format!("a blur in (0, 16] pixels (Lowe: 1.6), not {}", space.sigma0),
+            ));
+        }
+        if !(space.assumed_blur.is_finite() && (0.0..=space.sigma0).contains(&space.assumed_blur)) {
+            return Err((
+                "features.scale_space.assumed_blur",
+                format!(
+                    "a blur in [0, sigma0 = {}] pixels (Lowe: 0.5), not {}",
+                    space.sigma0, space.assumed_blur
+                ),
+            ));
+        }
+        if space.intervals == 0 {
+            return Err((
+                "features.scale_space.intervals",
+                "at least 1 (Lowe: 3)".into(),
+            ));
+        }
+        at_most(
+            space.intervals,
+            MAX_SCALE_LEVELS,
+            "every interval is a full-size level of each octave",
+        )
+        .map_err(|e| ("features.scale_space.intervals", e))?;
+        at_most(
+            space.max_octaves,
+            MAX_SCALE_LEVELS,
+            "an image halves at every octave",
+        )
+        .map_err(|e| ("features.scale_space.max_octaves", e))?;
+        let dog = &self.dog;
+        if !(dog.contrast_threshold.is_finite() && dog.contrast_threshold >= 0.0) {
+            return Err((
+                "features.dog.contrast_threshold",
+                format!("a contrast ≥ 0, not {}", dog.contrast_threshold),
+            ));
+        }
+        if !(dog.edge_ratio.is_finite() && dog.edge_ratio >= 1.0) {
+            return Err((
+                "features.dog.edge_ratio",
+                format!("a curvature ratio ≥ 1 (Lowe: 10), not {}", dog.edge_ratio),
+            ));
+        }
+        let harris = &self.harris;
+        for (key, value) in [
+            ("features.harris.sigma_d", harris.sigma_d),
+            ("features.harris.sigma_i", harris.sigma_i),
+        ] {
+            if !blur(value, 32.0) {
+                return Err((key, format!("a scale in (0, 32] pixels, not {value}")));
+            }
+        }
+        if !(harris.kappa.is_finite() && (0.0..=0.25).contains(&harris.kappa)) {
+            return Err((
+                "features.harris.kappa",
+                format!(
+                    "a number in [0, 0.25] (usually 0.04–0.06), not {}",
+                    harris.kappa
+                ),
+            ));
+        }
+        if !(harris.relative_threshold.is_finite()
+            && (0.0..=1.0).contains(&harris.relative_threshold))
+        {
+            return Err((
+                "features.harris.relative_threshold",
+                format!("a fraction in [0, 1], not {}", harris.relative_threshold),
+            ));
+        }
         Ok(())
     }
 

@@ -47,4 +47,4 @@ pub use features::{
 pub use index::PresenceIndex;
 pub use keypoint::Keypoint;
 pub use presence::{Bitset, DescriptorSet};
-pub use raster::{GrayF32, Picture, decode, load};
+pub use raster::{GrayF32, Picture, decode, decode_image, load};

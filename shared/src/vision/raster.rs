@@ -6,13 +6,9 @@
 
 use std::path::{Path, PathBuf};
 
-use image::{DynamicImage, ImageReader, RgbImage};
+use image::{DynamicImage, ImageFormat, ImageReader, Limits, RgbImage};
 
 use super::error::VisionError;
-
-/// The largest side vcp accepts: larger images are almost certainly a mistake and would take
-/// gigabytes of scale space.
-pub const MAX_SIDE: u32 = 16_384;
 
 /// A row-major single-channel `f32` image. Intensities of loaded images are in [0, 1].
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -141,24 +137,78 @@ pub fn load(path: &Path) -> Result<Picture, VisionError> {
 
 /// Decodes PNG or JPEG bytes; `label` is the path (or any name) used in error messages.
 pub fn decode(bytes: &[u8], label: &Path) -> Result<Picture, VisionError> {
+    decode_image(bytes, label).map(Picture::from_dynamic)
+}
+
+/// Decodes PNG or JPEG bytes strictly, the one decoder of every image vcp reads: the file size
+/// and the dimensions the header declares are checked against [`crate::limits`] before any
+/// pixel is decoded (a decompression bomb is refused without allocating), and a file cut short
+/// is an error, not an image completed with grey.
+pub fn decode_image(bytes: &[u8], label: &Path) -> Result<DynamicImage, VisionError> {
+    use crate::limits::{MAX_IMAGE_FILE_BYTES, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, human_bytes};
     let decode_error = |reason: String| VisionError::Decode {
         path: PathBuf::from(label),
         reason,
     };
-    let reader = ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| decode_error(e.to_string()))?;
-    if reader.format().is_none() {
-        return Err(decode_error("not a PNG or JPEG file".to_owned()));
+    if bytes.len() as u64 > MAX_IMAGE_FILE_BYTES {
+        return Err(decode_error(format!(
+            "the file has {} bytes, more than the {} vcp reads",
+            bytes.len(),
+            human_bytes(MAX_IMAGE_FILE_BYTES)
+        )));
     }
-    let image = reader.decode().map_err(|e| decode_error(e.to_string()))?;
-    let (width, height) = (image.width(), image.height());
-    if width == 0 || height == 0 || width > MAX_SIDE || height > MAX_SIDE {
+    let reader = || {
+        ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| decode_error(e.to_string()))
+    };
+    let format = reader()?.format();
+    match format {
+        Some(ImageFormat::Png) => {}
+        Some(ImageFormat::Jpeg) => check_jpeg_complete(bytes).map_err(decode_error)?,
+        _ => return Err(decode_error("not a PNG or JPEG file".to_owned())),
+    }
+    let (width, height) = reader()?
+        .into_dimensions()
+        .map_err(|e| decode_error(e.to_string()))?;
+    let pixels = u64::from(width) * u64::from(height);
+    if width == 0
+        || height == 0
+        || width > MAX_IMAGE_SIDE
+        || height > MAX_IMAGE_SIDE
+        || pixels > MAX_IMAGE_PIXELS
+    {
         return Err(VisionError::Dimensions {
             path: PathBuf::from(label),
             width,
             height,
         });
     }
-    Ok(Picture::from_dynamic(image))
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    // 16-bit RGBA, the widest PNG, is 8 bytes a pixel.
+    limits.max_alloc = Some(MAX_IMAGE_PIXELS * 8);
+    let mut reader = reader()?;
+    reader.limits(limits);
+    reader.decode().map_err(|e| decode_error(e.to_string()))
+}
+
+/// A JPEG's last scan must be followed by its end-of-image marker (FF D9). The decoder fills a
+/// truncated scan with grey without an error; inside a scan's entropy-coded data a 0xFF byte is
+/// always followed by 0x00 or a restart marker, so the last FF DA (start of scan) found is the
+/// real last scan, and an FF D9 after it is the end of the image.
+fn check_jpeg_complete(bytes: &[u8]) -> Result<(), String> {
+    let last_scan = bytes
+        .windows(2)
+        .rposition(|w| w == [0xFF, 0xDA])
+        .ok_or("truncated JPEG: no scan (start-of-scan marker FF DA)")?;
+    if bytes[last_scan..].windows(2).any(|w| w == [0xFF, 0xD9]) {
+        Ok(())
+    } else {
+        Err(format!(
+            "truncated JPEG: {} bytes with no end-of-image marker (FF D9) after the last scan",
+            bytes.len()
+        ))
+    }
 }
