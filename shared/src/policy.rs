@@ -171,10 +171,11 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
         path: label.clone(),
         message,
     };
-    let text = std::fs::read_to_string(&file).map_err(|e| ModelError::Read {
-        path: label.clone(),
-        message: e.to_string(),
-    })?;
+    let text = crate::limits::read_text_bounded(&file, crate::limits::MAX_MODEL_FILE_BYTES)
+        .map_err(|e| ModelError::Read {
+            path: label.clone(),
+            message: e.to_string(),
+        })?;
     let header: Header =
         serde_json::from_str(&text).map_err(|e| invalid(format!("not a vcp model: {e}")))?;
     if header.format_version > MODEL_FORMAT_VERSION {
@@ -187,12 +188,12 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
         "rlvc" => {
             let saved: RlvcModelFile =
                 serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
-            saved.model.classifier.validate().map_err(invalid)?;
-            if saved.model.q.n_states() != saved.model.classifier.n_classes {
+            saved.model.validate().map_err(invalid)?;
+            if saved.n_actions != saved.model.q.n_actions() {
                 return Err(invalid(format!(
-                    "Q has {} classes but the classifier {}",
-                    saved.model.q.n_states(),
-                    saved.model.classifier.n_classes
+                    "n_actions is {} but Q has {} actions",
+                    saved.n_actions,
+                    saved.model.q.n_actions()
                 )));
             }
             Ok(Policy::Rlvc(saved.model))
@@ -200,6 +201,9 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
         "vapi" => {
             let saved: VapiModelFile =
                 serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            saved.features.validate().map_err(|(key, expected)| {
+                invalid(format!("`{key}` is invalid: expected {expected}"))
+            })?;
             if saved.forests.len() != saved.n_actions {
                 return Err(invalid(format!(
                     "{} forests for {} actions",
@@ -221,10 +225,11 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
                     )));
                 }
                 let path = folder.join(name);
-                let bytes = std::fs::read(&path).map_err(|e| ModelError::Read {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                })?;
+                let bytes = crate::limits::read_bounded(&path, crate::limits::MAX_MODEL_FILE_BYTES)
+                    .map_err(|e| ModelError::Read {
+                        path: path.display().to_string(),
+                        message: e.to_string(),
+                    })?;
                 forests.push(Some(Forest::from_bytes(&bytes).map_err(|e| {
                     ModelError::Invalid {
                         path: path.display().to_string(),

@@ -167,13 +167,47 @@ impl FiniteMdp {
 
 /// Tabular state-action values, with a mask of the actions available in each state.
 ///
-/// Greedy choices break ties towards the lowest action index, so runs are reproducible.
+/// Greedy choices break ties towards the lowest action index, so runs are reproducible. A table
+/// read from a file or the wire is checked to hold `n_states × n_actions` entries.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "QTableFields")]
 pub struct QTable {
     n_states: usize,
     n_actions: usize,
     values: Vec<f64>,
     available: Vec<bool>,
+}
+
+/// [`QTable`] as serialised, before its shape is checked.
+#[derive(Deserialize)]
+struct QTableFields {
+    n_states: usize,
+    n_actions: usize,
+    values: Vec<f64>,
+    available: Vec<bool>,
+}
+
+impl TryFrom<QTableFields> for QTable {
+    type Error = String;
+    fn try_from(q: QTableFields) -> Result<QTable, String> {
+        let entries = q.n_states.checked_mul(q.n_actions);
+        if entries != Some(q.values.len()) || entries != Some(q.available.len()) {
+            return Err(format!(
+                "a Q table of {} states × {} actions needs that many values and availabilities, \
+                 but has {} values and {} availabilities",
+                q.n_states,
+                q.n_actions,
+                q.values.len(),
+                q.available.len()
+            ));
+        }
+        Ok(QTable {
+            n_states: q.n_states,
+            n_actions: q.n_actions,
+            values: q.values,
+            available: q.available,
+        })
+    }
 }
 
 impl QTable {

@@ -137,6 +137,51 @@ pub struct RlvcModel {
 }
 
 impl RlvcModel {
+    /// Checks a model read from a file, shapes first (so no count from the file sizes an
+    /// allocation before the data behind it is seen): Q over at least one action and one row per
+    /// class, the feature settings, the classifier's structure, and every selected descriptor
+    /// of the length these settings extract.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.q.n_actions() == 0 {
+            return Err("Q has no action".into());
+        }
+        if self.q.n_states() != self.classifier.n_classes {
+            return Err(format!(
+                "Q has {} classes but the classifier {}",
+                self.q.n_states(),
+                self.classifier.n_classes
+            ));
+        }
+        self.features
+            .validate()
+            .map_err(|(key, expected)| format!("`{key}` is invalid: expected {expected}"))?;
+        let epsilon = self.classifier.epsilon;
+        if !(epsilon.is_finite() && epsilon > 0.0) {
+            return Err(format!(
+                "the classifier's epsilon is {epsilon}, not a positive distance"
+            ));
+        }
+        self.classifier.validate()?;
+        let dim = self.features.feature_dim();
+        for (i, feature) in self.classifier.features.iter().enumerate() {
+            if let Feature::Descriptor(d) = feature {
+                if d.len() != dim {
+                    return Err(format!(
+                        "feature {i} is a descriptor of {} floats, but these feature settings \
+                         extract {dim}",
+                        d.len()
+                    ));
+                }
+                if d.iter().any(|v| !v.is_finite()) {
+                    return Err(format!(
+                        "feature {i} has a value that is not a finite number"
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The action for a percept's features (lowest index among ties; 0 for an unknown class).
     pub fn act(&self, percept: &PerceptFeatures) -> usize {
         let class = self.classifier.classify(percept);

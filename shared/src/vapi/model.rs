@@ -101,6 +101,12 @@ impl VapiModel {
         if let Some(v) = featureless.iter().find(|v| !v.is_finite()) {
             return Err(format!("a featureless Q-value is {v}"));
         }
+        if !(1..=crate::trees::data::MAX_FEATURES).contains(&feature_dim) {
+            return Err(format!(
+                "feature_dim is {feature_dim}, not between 1 and {}",
+                crate::trees::data::MAX_FEATURES
+            ));
+        }
         let dim = feature_dim;
         for (a, forest) in forests.iter().enumerate() {
             let Some(forest) = forest else { continue };
