@@ -56,8 +56,8 @@ pub struct RunArgs {
     /// Output directory [default: runs/<job-name>-<UTC timestamp>]. Must be new or empty.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-    /// Worker threads for the job's tasks (0: one per core).
-    #[arg(long, default_value_t = 0)]
+    /// Worker threads for the job's tasks (0: one per core; at most 1024).
+    #[arg(long, default_value_t = 0, value_parser = thread_count)]
     pub threads: usize,
     /// Print no progress, only the final summary.
     #[arg(long, short)]
@@ -116,8 +116,8 @@ pub struct EvalArgs {
     /// Seed of the evaluation episodes (default: the job's seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Worker threads (0: one per core).
-    #[arg(long, default_value_t = 0)]
+    /// Worker threads (0: one per core; at most 1024).
+    #[arg(long, default_value_t = 0, value_parser = thread_count)]
     pub threads: usize,
     /// Print the report as JSON.
     #[arg(long)]
@@ -157,4 +157,22 @@ pub struct PredictArgs {
     /// Write the predictions here instead of standard output.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
+}
+
+/// `--threads`: a count up to [`vcp_shared::limits::MAX_THREADS`] (clap names the flag).
+pub fn thread_count(text: &str) -> Result<usize, String> {
+    let n: usize = text
+        .parse()
+        .map_err(|_| format!("a thread count, not {text:?}"))?;
+    check_threads(n)
+}
+
+/// A thread count up to [`vcp_shared::limits::MAX_THREADS`], or why not.
+pub fn check_threads(n: usize) -> Result<usize, String> {
+    vcp_shared::limits::at_most(
+        n,
+        vcp_shared::limits::MAX_THREADS,
+        "more threads than any machine's cores only cost memory",
+    )?;
+    Ok(n)
 }

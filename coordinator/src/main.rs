@@ -21,6 +21,12 @@ pub struct UsageError(pub String);
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
+    if !matches!(
+        args.command,
+        cli::Command::Coordinator(_) | cli::Command::Worker(_)
+    ) {
+        end_quietly_on_closed_stdout();
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -38,6 +44,19 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         }
+    }
+}
+
+/// `vcp tasks | head -1`: when the reader of stdout goes away, end as Unix tools do (killed by
+/// SIGPIPE, no message) instead of panicking in `println!`. Rust ignores SIGPIPE by default;
+/// sockets are unaffected (Rust writes to them with `MSG_NOSIGNAL`). The long-running
+/// coordinator and worker keep the default, as a closed terminal must not stop them.
+fn end_quietly_on_closed_stdout() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in `main`, before any thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

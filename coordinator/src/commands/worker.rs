@@ -13,9 +13,8 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     };
-    if threads > 1024 {
-        return Err(UsageError(format!("--threads must be at most 1024, got {threads}")).into());
-    }
+    crate::cli::check_threads(threads)
+        .map_err(|e| UsageError(format!("--threads (or the config's threads): expected {e}")))?;
     let name = args
         .name
         .or(config.name.clone())
