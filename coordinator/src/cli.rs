@@ -59,6 +59,10 @@ pub struct RunArgs {
     /// Worker threads for the job's tasks (0: one per core; at most 1024).
     #[arg(long, default_value_t = 0, value_parser = thread_count)]
     pub threads: usize,
+    /// Refuse a job whose estimated memory exceeds this many MiB [default: three quarters of
+    /// this machine's memory].
+    #[arg(long, value_name = "MIB")]
+    pub memory_mb: Option<u64>,
     /// Print no progress, only the final summary.
     #[arg(long, short)]
     pub quiet: bool,

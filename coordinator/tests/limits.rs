@@ -153,3 +153,20 @@ fn a_closed_stdout_ends_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_ne!(out.status.code(), Some(101), "{stderr}");
 }
+
+#[test]
+fn a_job_beyond_the_memory_budget_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    vcp()
+        .args(["run", "--quiet", "--memory-mb", "100", "--out"])
+        .arg(dir.path().join("out"))
+        .arg(example("navigation.toml"))
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("--memory-mb")
+                .and(predicate::str::contains("100 MiB"))
+                .and(predicate::str::contains("panicked").not()),
+        );
+    assert!(!dir.path().join("out").exists());
+}

@@ -8,6 +8,7 @@ use crate::env::{EvaluationParams, TaskSpec};
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
 use crate::vapi::VapiParams;
+use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -134,6 +135,32 @@ impl Job {
             Job::QLearning(_) => "q-learning",
             Job::Rlvc(_) => "rlvc",
             Job::Vapi(_) => "vapi",
+        }
+    }
+}
+
+impl Job {
+    /// An estimate of the memory the job needs at its peak, in bytes, from its counts alone:
+    /// what a machine's budget is checked against before the job starts. Q-learning keeps an
+    /// episode summary per training episode; RLVC and V-API keep every percept of their
+    /// database with its descriptors, which their tasks hold twice more (encoded, then
+    /// decoded). `None` when the counts do not bound it (`max_keypoints = 0` keeps every
+    /// keypoint an image has).
+    pub fn memory_estimate(&self) -> Option<u64> {
+        let database = |task: &TaskSpec, interactions: usize, features: &FeatureConfig| {
+            let (pixels, image) = task.percept_bytes();
+            let descriptors = match (image, features.max_keypoints) {
+                (false, _) => 0,
+                (true, 0) => return None,
+                (true, n) => n as u64 * features.feature_dim() as u64 * 4,
+            };
+            Some(interactions as u64 * (pixels + 3 * descriptors))
+        };
+        match self {
+            // EpisodeSummary, and its line of learning_curve.csv.
+            Job::QLearning(j) => Some(j.q_learning.episodes * 64),
+            Job::Rlvc(j) => database(&j.task, j.rlvc.interactions, &j.rlvc.features),
+            Job::Vapi(j) => database(&j.task, j.vapi.interactions, &j.vapi.features),
         }
     }
 }

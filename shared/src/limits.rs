@@ -112,6 +112,19 @@ pub fn check_interactions(
     at_most(max_episode_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| ("max_episode_steps", e))
 }
 
+/// The memory a job may take by default: three quarters of the machine's (`MemTotal` of
+/// `/proc/meminfo`), or 16 GiB where that cannot be read.
+pub fn default_memory_budget() -> u64 {
+    let total = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|text| {
+            let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+            let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+            Some(kib * 1024)
+        });
+    total.map_or(16 << 30, |bytes| bytes / 4 * 3)
+}
+
 /// `Ok` when `value ≤ max`; otherwise what a job file's key expects, naming the value, the bound
 /// and why it exists (the text after "expected" in a [`crate::job::JobError::Invalid`]).
 pub fn at_most<T: PartialOrd + std::fmt::Display>(

@@ -332,3 +332,53 @@ fn decompression_bombs_are_refused_from_their_header() {
         assert!(error.to_string().contains(name), "{error}");
     }
 }
+
+#[test]
+fn memory_estimates_scale_with_the_counts_and_every_example_fits_a_small_machine() {
+    let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    for entry in std::fs::read_dir(&examples).unwrap() {
+        let path = entry.unwrap().path();
+        let Ok(job) = vcp_shared::job::load_job(&path) else {
+            continue; // extra-trees and other kinds the coordinator crate reads
+        };
+        let estimate = job.memory_estimate().unwrap_or(0);
+        assert!(estimate < 8 << 30, "{}: {estimate}", path.display());
+    }
+    let small = parse_job(VISUAL, Path::new("v.toml"), Path::new(".")).unwrap();
+    let text = VISUAL.replace("interactions = 100", "interactions = 2000000");
+    let large = parse_job(&text, Path::new("v.toml"), Path::new(".")).unwrap();
+    let (small, large) = (
+        small.memory_estimate().unwrap(),
+        large.memory_estimate().unwrap(),
+    );
+    assert_eq!(large, small * 20_000);
+    // 2,000,000 rendered images of 1024² pixels: far beyond any machine's memory.
+    let huge = RLVC
+        .replace(
+            "[task.binary-gridworld]\nlayout = \"\"\"\n#####\n#S.G#\n#####\n\"\"\"",
+            "[task.car-on-the-hill]\nwidth = 1024\nheight = 1024",
+        )
+        .replace("interactions = 100", "interactions = 2000000");
+    let huge = parse_job(&huge, Path::new("car.toml"), Path::new(".")).unwrap();
+    assert!(huge.memory_estimate().unwrap() > 1 << 40);
+    let all = VISUAL.replace(
+        "interactions = 100",
+        "interactions = 100\n[rlvc.features]\nmax_keypoints = 0",
+    );
+    let all = parse_job(&all, Path::new("v.toml"), Path::new(".")).unwrap();
+    assert_eq!(all.memory_estimate(), None, "every keypoint: no bound");
+}
+
+const VISUAL: &str = r#"
+name = "views"
+kind = "rlvc"
+seed = 1
+
+[task.visual-gridworld]
+preset = "small"
+photo = "coffee"
+view = 64
+
+[rlvc]
+interactions = 100
+"#;

@@ -68,6 +68,24 @@ impl TaskSpec {
         .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))
     }
 
+    /// Bytes of one percept as a learner stores it, and whether it is an image: an RGB image's
+    /// pixels, a vector's floats (at most 64 code bits for the binary gridworld), an index. What
+    /// [`crate::job::Job::memory_estimate`] multiplies by the interactions.
+    pub fn percept_bytes(&self) -> (u64, bool) {
+        let rgb = |w: u32, h: u32| (u64::from(w) * u64::from(h) * 3, true);
+        match self {
+            TaskSpec::Gridworld(_) => (8, false),
+            TaskSpec::BinaryGridworld(p) => (4 * (64 + p.distractor_bits as u64), false),
+            TaskSpec::VisualGridworld(p) => rgb(p.view, p.view),
+            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => rgb(p.window, p.window),
+            TaskSpec::Campus(p) => rgb(p.view_width, p.view_height),
+            TaskSpec::CarOnTheHill(p) => match p.observation {
+                super::CarObservation::Image => rgb(p.width, p.height),
+                super::CarObservation::State => (8, false),
+            },
+        }
+    }
+
     /// The same task with episodes starting anywhere (every non-goal cell, place or point): what
     /// learners explore from, so that distant states are visited without a long random walk.
     /// Evaluation keeps the task's own start distribution.
