@@ -98,6 +98,22 @@ pub fn check_episodes(
     Ok(())
 }
 
+/// A side of an image a task shows: `min` to [`MAX_VIEW_SIDE`] pixels; `key` names it.
+pub fn check_view_side(
+    key: &'static str,
+    side: u32,
+    min: u32,
+) -> Result<(), (&'static str, String)> {
+    if (min..=MAX_VIEW_SIDE).contains(&side) {
+        Ok(())
+    } else {
+        Err((
+            key,
+            format!("a side between {min} and {MAX_VIEW_SIDE} pixels, not {side}"),
+        ))
+    }
+}
+
 /// Bounds an interaction database: its size and its episodes' step cap.
 pub fn check_interactions(
     interactions: usize,

@@ -36,7 +36,7 @@ pub fn predict(args: PredictArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let text = std::fs::read_to_string(&args.csv)
+    let text = vcp_shared::limits::read_text_bounded(&args.csv, vcp_shared::limits::MAX_CSV_BYTES)
         .map_err(|e| UsageError(format!("cannot read {}: {e}", args.csv.display())))?;
     let features = features_from_csv(&text, &columns.features)
         .map_err(|e| UsageError(format!("{}: {e}", args.csv.display())))?;

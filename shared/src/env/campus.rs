@@ -208,18 +208,8 @@ impl CampusParams {
                 return Err(("start", format!("names of places, but {s:?} is none")));
             }
         }
-        let max = crate::limits::MAX_VIEW_SIDE;
-        for (key, side) in [
-            ("view_width", self.view_width),
-            ("view_height", self.view_height),
-        ] {
-            if !(8..=max).contains(&side) {
-                return Err((
-                    key,
-                    format!("a view side between 8 and {max} pixels, not {side}"),
-                ));
-            }
-        }
+        crate::limits::check_view_side("view_width", self.view_width, 8)?;
+        crate::limits::check_view_side("view_height", self.view_height, 8)?;
         let links = self.links()?;
         let distances = distances_to(goal, &links);
         for &s in &self.starts(goal) {

@@ -134,12 +134,8 @@ impl Default for CarOnHillParams {
 impl CarOnHillParams {
     /// Checks ranges; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        let max = crate::limits::MAX_VIEW_SIDE;
-        for (key, side) in [("width", self.width), ("height", self.height)] {
-            if !(16..=max).contains(&side) {
-                return Err((key, format!("between 16 and {max} pixels, not {side}")));
-            }
-        }
+        crate::limits::check_view_side("width", self.width, 16)?;
+        crate::limits::check_view_side("height", self.height, 16)?;
         if let Some([p, s]) = self.start {
             let state = CarState {
                 position: p,

@@ -172,16 +172,7 @@ impl NavigationParams {
         if !(self.goal_reward.is_finite() && self.step_reward.is_finite()) {
             return Err(("goal_reward", "finite rewards".into()));
         }
-        if !(8..=crate::limits::MAX_VIEW_SIDE).contains(&self.window) {
-            return Err((
-                "window",
-                format!(
-                    "a window side between 8 and {} pixels, not {}",
-                    crate::limits::MAX_VIEW_SIDE,
-                    self.window
-                ),
-            ));
-        }
+        crate::limits::check_view_side("window", self.window, 8)?;
         if let Some([w, h]) = self.photo_size
             && !((16..=8192).contains(&w) && (16..=8192).contains(&h))
         {

@@ -109,16 +109,7 @@ impl VisualGridworldParams {
     /// Checks ranges, the layout and the photo's size; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         self.grid()?.validate()?;
-        if !(8..=crate::limits::MAX_VIEW_SIDE).contains(&self.view) {
-            return Err((
-                "view",
-                format!(
-                    "a view side between 8 and {} pixels, not {}",
-                    crate::limits::MAX_VIEW_SIDE,
-                    self.view
-                ),
-            ));
-        }
+        crate::limits::check_view_side("view", self.view, 8)?;
         let photo = self
             .photo
             .load()

@@ -204,11 +204,12 @@ impl Forest {
 
     /// Reads the model file at `path`.
     pub fn load(path: &Path) -> Result<Forest, FormatError> {
-        let bytes = std::fs::read(path).map_err(|source| FormatError::Io {
-            action: "read",
-            path: path.display().to_string(),
-            source,
-        })?;
+        let bytes = crate::limits::read_bounded(path, crate::limits::MAX_MODEL_FILE_BYTES)
+            .map_err(|source| FormatError::Io {
+                action: "read",
+                path: path.display().to_string(),
+                source,
+            })?;
         Forest::from_bytes(&bytes)
     }
 }
