@@ -8,6 +8,7 @@ use crate::env::{EvaluationParams, TaskSpec};
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
 use crate::vapi::VapiParams;
+use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -17,13 +18,13 @@ pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi"];
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {
-    /// The file could not be read.
-    #[error("cannot read job file {path}: {source}")]
+    /// The file could not be read (or is larger than [`crate::limits::MAX_JOB_FILE_BYTES`]).
+    #[error("cannot read job file {path}: {error}")]
     Read {
         /// The job file.
         path: PathBuf,
-        /// Why.
-        source: std::io::Error,
+        /// Why. Not a `source`: the message already says it, and would say it twice.
+        error: std::io::Error,
     },
     /// The TOML is malformed, has an unknown key or a value of the wrong type.
     #[error("job file {path} is invalid: {message}")]
@@ -148,6 +149,32 @@ impl Job {
     }
 }
 
+impl Job {
+    /// An estimate of the memory the job needs at its peak, in bytes, from its counts alone:
+    /// what a machine's budget is checked against before the job starts. Q-learning keeps an
+    /// episode summary per training episode; RLVC and V-API keep every percept of their
+    /// database with its descriptors, which their tasks hold twice more (encoded, then
+    /// decoded). `None` when the counts do not bound it (`max_keypoints = 0` keeps every
+    /// keypoint an image has).
+    pub fn memory_estimate(&self) -> Option<u64> {
+        let database = |task: &TaskSpec, interactions: usize, features: &FeatureConfig| {
+            let (pixels, image) = task.percept_bytes();
+            let descriptors = match (image, features.max_keypoints) {
+                (false, _) => 0,
+                (true, 0) => return None,
+                (true, n) => n as u64 * features.feature_dim() as u64 * 4,
+            };
+            Some(interactions as u64 * (pixels + 3 * descriptors))
+        };
+        match self {
+            // EpisodeSummary, and its line of learning_curve.csv.
+            Job::QLearning(j) => Some(j.q_learning.episodes * 64),
+            Job::Rlvc(j) => database(&j.task, j.rlvc.interactions, &j.rlvc.features),
+            Job::Vapi(j) => database(&j.task, j.vapi.interactions, &j.vapi.features),
+        }
+    }
+}
+
 #[derive(Deserialize)]
 struct Header {
     kind: Option<toml::Value>,
@@ -155,12 +182,19 @@ struct Header {
 
 /// Reads, parses and validates a job file; files it names are read relative to its folder.
 pub fn load_job(path: &Path) -> Result<Job, JobError> {
-    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     parse_job(&text, path, base)
+}
+
+/// Reads a job file's text, at most [`crate::limits::MAX_JOB_FILE_BYTES`] of it.
+pub fn read_job_text(path: &Path) -> Result<String, JobError> {
+    crate::limits::read_text_bounded(path, crate::limits::MAX_JOB_FILE_BYTES).map_err(|error| {
+        JobError::Read {
+            path: path.to_owned(),
+            error,
+        }
+    })
 }
 
 /// Parses and validates job text; `path` is only used in messages, `base` to resolve files.
@@ -289,10 +323,7 @@ struct TaskOnly {
 /// Reads only the `[task.*]` section of a job file (any kind), resolved and validated: what
 /// `vcp render` needs to show a task.
 pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
-    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let invalid = |key: String, expected: String| JobError::Invalid {
         path: path.to_owned(),

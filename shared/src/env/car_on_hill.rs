@@ -134,12 +134,8 @@ impl Default for CarOnHillParams {
 impl CarOnHillParams {
     /// Checks ranges; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        if !(16..=1024).contains(&self.width) {
-            return Err(("width", "between 16 and 1024 pixels".into()));
-        }
-        if !(16..=1024).contains(&self.height) {
-            return Err(("height", "between 16 and 1024 pixels".into()));
-        }
+        crate::limits::check_view_side("width", self.width, 16)?;
+        crate::limits::check_view_side("height", self.height, 16)?;
         if let Some([p, s]) = self.start {
             let state = CarState {
                 position: p,

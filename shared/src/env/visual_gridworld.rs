@@ -109,9 +109,7 @@ impl VisualGridworldParams {
     /// Checks ranges, the layout and the photo's size; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         self.grid()?.validate()?;
-        if !(8..=1024).contains(&self.view) {
-            return Err(("view", "a view side between 8 and 1024 pixels".into()));
-        }
+        crate::limits::check_view_side("view", self.view, 8)?;
         let photo = self
             .photo
             .load()
