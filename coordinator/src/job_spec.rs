@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use vcp_shared::files::JobFiles;
 use vcp_shared::job::{Job, JobError};
 use vcp_shared::trees::ExtraTreesParams;
 
@@ -171,7 +172,7 @@ impl ForestSpec {
 const MAX_SYNTHETIC_CELLS: usize = 50_000_000;
 
 impl ExtraTreesJob {
-    fn resolve_and_validate(&mut self, base: &Path) -> Result<(), (String, String)> {
+    fn resolve_and_validate(&mut self, files: JobFiles) -> Result<(), (String, String)> {
         let data = &mut self.data;
         if let Some(file) = data.csv.take() {
             if data.csv_inline.is_some() {
@@ -180,13 +181,9 @@ impl ExtraTreesJob {
                     "either `csv` or `csv_inline`, not both".into(),
                 ));
             }
-            let path = base.join(&file);
-            let text = std::fs::read_to_string(&path).map_err(|e| {
-                (
-                    "data.csv".into(),
-                    format!("a readable file, but {}: {e}", path.display()),
-                )
-            })?;
+            let text = files
+                .read_to_string(&file)
+                .map_err(|e| ("data.csv".into(), e))?;
             data.csv_inline = Some(text);
         }
         match (&data.csv_inline, &data.synthetic) {
@@ -304,6 +301,20 @@ struct KindOnly {
 /// Parses and validates job text of any kind; `path` names it in messages, `base` resolves
 /// the files it refers to.
 pub fn parse_job_spec(text: &str, path: &Path, base: &Path) -> Result<JobSpec, JobError> {
+    parse_job_spec_with_files(text, path, JobFiles::Dir(base))
+}
+
+/// Parses and validates a job that came over the network: it must carry the content of every
+/// file it needs, and a path in it (absolute, relative or `..`) is refused, naming the key.
+pub fn parse_submitted_job_spec(text: &str, path: &Path) -> Result<JobSpec, JobError> {
+    parse_job_spec_with_files(text, path, JobFiles::Embedded)
+}
+
+fn parse_job_spec_with_files(
+    text: &str,
+    path: &Path,
+    files: JobFiles,
+) -> Result<JobSpec, JobError> {
     let parse_error = |message: String| JobError::Parse {
         path: path.to_owned(),
         message,
@@ -312,7 +323,7 @@ pub fn parse_job_spec(text: &str, path: &Path, base: &Path) -> Result<JobSpec, J
     let is_extra_trees = matches!(&header.kind, Some(toml::Value::String(k)) if k == "extra-trees");
     if !is_extra_trees {
         // Every other kind (and every error about `kind`) is vcp_shared's.
-        return vcp_shared::job::parse_job(text, path, base)
+        return vcp_shared::job::parse_job_with_files(text, path, files)
             .map(JobSpec::Shared)
             .map_err(|error| mention_extra_trees(error, path));
     }
@@ -322,7 +333,7 @@ pub fn parse_job_spec(text: &str, path: &Path, base: &Path) -> Result<JobSpec, J
         key,
         expected,
     };
-    job.resolve_and_validate(base).map_err(invalid)?;
+    job.resolve_and_validate(files).map_err(invalid)?;
     vcp_shared::job::validate_name(&job.name)
         .map_err(|expected| invalid(("name".into(), expected)))?;
     Ok(JobSpec::ExtraTrees(job))

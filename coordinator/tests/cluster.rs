@@ -642,13 +642,48 @@ fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
         &dir.path().join("cluster"),
         "model.bin",
     );
-    // Without a client certificate the handshake fails, and the CLI says it cannot connect.
-    vcp()
-        .args(["status", "--coordinator", &url])
-        .args(&tls[..4])
-        .assert()
-        .failure()
-        .stderr(predicate::str::contains("coordinator"));
+    // Each TLS mistake is told for what it is, as a usage error (exit code 2).
+    let foreign_key = rcgen::KeyPair::generate().unwrap();
+    let mut foreign_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    foreign_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    let foreign_ca = write(
+        "foreign-ca.pem",
+        foreign_params.self_signed(&foreign_key).unwrap().pem(),
+    );
+    let foreign_issuer = rcgen::Issuer::new(foreign_params, foreign_key);
+    let stranger_key = rcgen::KeyPair::generate().unwrap();
+    let stranger_cert = rcgen::CertificateParams::new(vec!["worker".to_owned()])
+        .unwrap()
+        .signed_by(&stranger_key, &foreign_issuer)
+        .unwrap();
+    let stranger_pem = write("stranger.pem", stranger_cert.pem());
+    let stranger_key_pem = write("stranger.key", stranger_key.serialize_pem());
+    let foreign_identity = [
+        &tls[..4],
+        &["--tls-cert", &stranger_pem, "--tls-key", &stranger_key_pem],
+    ]
+    .concat();
+    let unknown_ca = [&["--tls-ca", foreign_ca.as_str()], &tls[2..]].concat();
+    let wrong_host = [&tls[..2], &["--tls-domain", "elsewhere"], &tls[4..]].concat();
+    for (args, expected) in [
+        (tls[..4].to_vec(), "requires a client certificate"),
+        (
+            foreign_identity,
+            "does not accept this node's client certificate",
+        ),
+        (unknown_ca, "not signed by the CA given with --tls-ca"),
+        (wrong_host, "not valid for the host name"),
+    ] {
+        vcp()
+            .args(["status", "--coordinator", &url])
+            .args(&args)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(expected));
+        // A worker set up so exits with the same words instead of retrying forever.
+        let mut worker = start_worker(dir.path(), &url, "1", &args);
+        assert_eq!(worker.wait_exit(), Some(2), "{expected}");
+    }
 }
 
 #[test]
@@ -930,7 +965,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
         // The fake registers as a worker, takes a task to learn the blob, claims to hold all of
         // it, and hands the task back.
         let mut workers = WorkerServiceClient::new(channel);
-        let fake_id = workers
+        let registered = workers
             .register_worker(RegisterWorkerRequest {
                 protocol_version: PROTOCOL_VERSION,
                 name: "liar".into(),
@@ -940,8 +975,9 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
             })
             .await
             .unwrap()
-            .into_inner()
-            .worker_id;
+            .into_inner();
+        let fake_id = registered.worker_id;
+        let secret = registered.session_secret;
         let job = submit(&coordinator.url, &job_file, &[]);
         let task = workers
             .pull_tasks(PullTasksRequest {
@@ -949,6 +985,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 worker_id: fake_id.clone(),
                 max_tasks: 1,
                 wait_ms: 20_000,
+                session_secret: secret.clone(),
             })
             .await
             .unwrap()
@@ -993,6 +1030,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                         permanent: false,
                     })),
                 }),
+                session_secret: secret.clone(),
             })
             .await
             .unwrap();
@@ -1104,5 +1142,479 @@ max_steps = 50
         "q-action-3.forest",
     ] {
         same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
+    }
+}
+
+/// A raw gRPC channel to `url`, as a hostile client holding a valid token would open it.
+async fn raw_channel(url: &str) -> tonic::transport::Channel {
+    tonic::transport::Endpoint::from_shared(url.to_owned())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
+}
+
+/// Hand-made submissions naming files of the coordinator's disk (absolute paths, `..`, a
+/// device): each is refused at submission, reads nothing, and stores no job. Oversized and
+/// lying requests get their statuses, and the coordinator goes on serving.
+#[test]
+fn a_submitted_job_that_names_a_path_is_refused_and_reads_nothing() {
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::client_service_client::ClientServiceClient;
+    use vcp_proto::v1::{ListJobsRequest, SubmitJobRequest};
+
+    let dir = tempfile::tempdir().unwrap();
+    // A file on the coordinator's machine that the client must not reach.
+    let private = dir.path().join("private.csv");
+    std::fs::write(&private, "salary,secret_column\n1,2\n3,4\n5,6\n7,8\n").unwrap();
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let forest = |data: &str| {
+        format!(
+            "name = \"f\"\nkind = \"extra-trees\"\nseed = 1\n[data]\n{data}\n[forest]\nn_trees = 2\n"
+        )
+    };
+    let grid = |keys: &str| {
+        format!(
+            "name = \"g\"\nkind = \"q-learning\"\nseed = 1\n[task.gridworld]\n{keys}\n\
+             [q_learning]\nepisodes = 10\n"
+        )
+    };
+    let visual = |photo: &str| {
+        format!(
+            "name = \"v\"\nkind = \"rlvc\"\nseed = 1\n[task.visual-gridworld]\npreset = \"small\"\n\
+             photo = {photo:?}\nview = 64\n"
+        )
+    };
+    let hostile = [
+        forest(&format!(
+            "csv = {:?}\ntarget = \"secret_column\"",
+            private.display().to_string()
+        )),
+        forest("csv = \"../../../../../../../../etc/passwd\"\ntarget = \"x\""),
+        forest("csv = \"/etc/shadow\"\ntarget = \"x\""),
+        grid("layout_file = \"/dev/zero\""),
+        grid("layout_file = \"../../etc/passwd\""),
+        visual("/etc/passwd"),
+        visual("../../../../etc/hostname"),
+    ];
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let mut client = ClientServiceClient::new(raw_channel(&coordinator.url).await)
+            .max_encoding_message_size(128 << 20);
+        for job in &hostile {
+            let refused = client
+                .submit_job(SubmitJobRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    job_text: job.clone(),
+                    resolved_job: job.clone(),
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(
+                refused.code(),
+                tonic::Code::InvalidArgument,
+                "{job}: {refused:?}"
+            );
+            let message = refused.message();
+            assert!(
+                message.contains("no file path in a submitted job"),
+                "{message}"
+            );
+            // Nothing of the file came back: not its columns, not an OS error about it.
+            assert!(
+                !message.contains("salary") && !message.contains("os error"),
+                "{message}"
+            );
+        }
+        // Oversized: cut off by the message limit, named.
+        let huge = "#".repeat(65 << 20);
+        let oversized = client
+            .submit_job(SubmitJobRequest {
+                protocol_version: PROTOCOL_VERSION,
+                job_text: String::new(),
+                resolved_job: huge,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(oversized.code(), tonic::Code::OutOfRange, "{oversized:?}");
+        // Lying about the protocol, or sending nothing.
+        let wrong_version = client
+            .submit_job(SubmitJobRequest {
+                protocol_version: 99,
+                job_text: String::new(),
+                resolved_job: forest("[data.synthetic]\ngenerator = \"friedman1\"\nrows = 10"),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(wrong_version.code(), tonic::Code::FailedPrecondition);
+        let empty = client
+            .submit_job(SubmitJobRequest {
+                protocol_version: PROTOCOL_VERSION,
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(empty.code(), tonic::Code::InvalidArgument);
+        // No job was stored, and the coordinator still serves.
+        let jobs = client
+            .list_jobs(ListJobsRequest {
+                protocol_version: PROTOCOL_VERSION,
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .jobs;
+        assert!(jobs.is_empty(), "{jobs:?}");
+    });
+    // The CLI refuses an upload larger than the message limit before sending it, naming it.
+    let big = dir.path().join("big.csv");
+    let mut text = String::from("x,y\n");
+    while text.len() < 66 << 20 {
+        text.push_str("0.123456789,0.987654321\n");
+    }
+    std::fs::write(&big, text).unwrap();
+    let job = dir.path().join("big.toml");
+    std::fs::write(
+        &job,
+        forest("csv = \"big.csv\"\ntarget = \"y\"\nholdout = 0"),
+    )
+    .unwrap();
+    vcp()
+        .args(["submit", "--coordinator", &coordinator.url])
+        .arg(&job)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("more than the 64 MiB"));
+}
+
+/// Results are bound to leases: another registered worker cannot report (or fail) a task
+/// leased to someone else, nor use another worker's id; a malformed output from the lease
+/// holder is refused, never stored, and the task goes to another worker, so the job still
+/// gives `vcp run`'s model bytes.
+#[test]
+fn forged_and_malformed_results_are_refused_and_never_stored() {
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::worker_service_client::WorkerServiceClient;
+    use vcp_proto::v1::{
+        HeartbeatRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
+        TaskAssignment, TaskFailure, TaskResult, task_result::Outcome,
+    };
+
+    let dir = tempfile::tempdir().unwrap();
+    let job_file = forest_job_with(dir.path(), 300, 3, "");
+    run_locally(&job_file, &dir.path().join("local"));
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let job = runtime.block_on(async {
+        let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
+        let mut register = async |name: &str| {
+            let reply = workers
+                .register_worker(RegisterWorkerRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    name: name.into(),
+                    threads: 1,
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            assert_eq!(reply.session_secret.len(), 32);
+            (reply.worker_id, reply.session_secret)
+        };
+        let (holder, holder_secret) = register("holder").await;
+        let (forger, forger_secret) = register("forger").await;
+        let job = submit(&coordinator.url, &job_file, &[]);
+        let task: TaskAssignment = workers
+            .pull_tasks(PullTasksRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: holder.clone(),
+                max_tasks: 1,
+                wait_ms: 20_000,
+                session_secret: holder_secret.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .tasks
+            .remove(0);
+        let report = |worker_id: &str, secret: &[u8], outcome: Outcome| ReportResultRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: worker_id.to_owned(),
+            session_secret: secret.to_vec(),
+            result: Some(TaskResult {
+                protocol_version: PROTOCOL_VERSION,
+                job_id: task.job_id.clone(),
+                task_id: task.task_id.clone(),
+                task_hash: task.task_hash.clone(),
+                execution_us: 0,
+                outcome: Some(outcome),
+            }),
+        };
+        let garbage = || Outcome::Output(b"not a tree at all".to_vec());
+        let failure = || {
+            Outcome::Failure(TaskFailure {
+                message: "forged".into(),
+                permanent: true,
+            })
+        };
+        // Someone else's lease, with one's own credentials.
+        for outcome in [garbage(), failure()] {
+            let refused = workers
+                .report_result(report(&forger, &forger_secret, outcome))
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::Aborted, "{refused:?}");
+            assert!(refused.message().contains("not leased to"), "{refused:?}");
+        }
+        // The holder's id without its secret (ids are public: `vcp workers` lists them).
+        let impostor = workers
+            .report_result(report(&holder, &forger_secret, failure()))
+            .await
+            .unwrap_err();
+        assert_eq!(
+            impostor.code(),
+            tonic::Code::PermissionDenied,
+            "{impostor:?}"
+        );
+        let heartbeat = workers
+            .heartbeat(HeartbeatRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: holder.clone(),
+                running: 0,
+                session_secret: Vec::new(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(heartbeat.code(), tonic::Code::PermissionDenied);
+        let short_hash = workers
+            .report_result(ReportResultRequest {
+                result: Some(TaskResult {
+                    task_hash: vec![1; 31],
+                    ..report(&holder, &holder_secret, garbage()).result.unwrap()
+                }),
+                ..report(&holder, &holder_secret, garbage())
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(short_hash.code(), tonic::Code::InvalidArgument);
+        // The holder's malformed output: refused, a failed attempt, the lease released.
+        let malformed = workers
+            .report_result(report(&holder, &holder_secret, garbage()))
+            .await
+            .unwrap_err();
+        assert_eq!(
+            malformed.code(),
+            tonic::Code::InvalidArgument,
+            "{malformed:?}"
+        );
+        assert!(
+            malformed.message().contains("malformed output"),
+            "{malformed:?}"
+        );
+        let again = workers
+            .report_result(report(&holder, &holder_secret, garbage()))
+            .await
+            .unwrap_err();
+        assert_eq!(
+            again.code(),
+            tonic::Code::Aborted,
+            "the lease is gone: {again:?}"
+        );
+        job
+    });
+    // An honest worker finishes the job with `vcp run`'s bytes: nothing forged was used.
+    let _honest = start_worker(dir.path(), &coordinator.url, "2", &[]);
+    watch_until_success(&coordinator.url, &job, &[]);
+    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    // And nothing forged was stored: the same job again takes every task from the store.
+    let again = submit(&coordinator.url, &job_file, &["--watch"]);
+    let done = status(&coordinator.url, &again, &[]);
+    assert_eq!(done["tasks_cached"], done["tasks_total"], "{done}");
+    fetch_result(&coordinator.url, &again, &dir.path().join("again"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("again"),
+        "model.bin",
+    );
+}
+
+mod lying_coordinator {
+    //! A coordinator that lies to `vcp result` about its artefacts.
+    use std::pin::Pin;
+    use tokio_stream::Stream;
+    use tonic::{Request, Response, Status};
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::client_service_server::ClientService;
+    use vcp_proto::v1::{
+        Artifact, ArtifactChunk, GetArtifactRequest, GetJobRequest, JobState, JobStatus,
+        ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest, SubmitJobRequest,
+    };
+
+    /// Declares `artifact`, then streams `chunks` for it.
+    pub struct Liar {
+        pub artifact: Artifact,
+        pub chunks: Vec<Vec<u8>>,
+    }
+
+    type Chunks = Pin<Box<dyn Stream<Item = Result<ArtifactChunk, Status>> + Send>>;
+    type Statuses = Pin<Box<dyn Stream<Item = Result<JobStatus, Status>> + Send>>;
+
+    fn refused<T>() -> Result<T, Status> {
+        Err(Status::unimplemented("a liar"))
+    }
+
+    #[tonic::async_trait]
+    impl ClientService for Liar {
+        async fn submit_job(
+            &self,
+            _: Request<SubmitJobRequest>,
+        ) -> Result<Response<JobStatus>, Status> {
+            refused()
+        }
+
+        async fn get_job(&self, _: Request<GetJobRequest>) -> Result<Response<JobStatus>, Status> {
+            Ok(Response::new(JobStatus {
+                protocol_version: PROTOCOL_VERSION,
+                job_id: "job-1".into(),
+                state: JobState::Succeeded as i32,
+                artifacts: vec![self.artifact.clone()],
+                ..Default::default()
+            }))
+        }
+
+        async fn list_jobs(
+            &self,
+            _: Request<ListJobsRequest>,
+        ) -> Result<Response<ListJobsReply>, Status> {
+            refused()
+        }
+
+        type WatchJobStream = Statuses;
+
+        async fn watch_job(
+            &self,
+            _: Request<GetJobRequest>,
+        ) -> Result<Response<Self::WatchJobStream>, Status> {
+            refused()
+        }
+
+        async fn cancel_job(
+            &self,
+            _: Request<GetJobRequest>,
+        ) -> Result<Response<JobStatus>, Status> {
+            refused()
+        }
+
+        type GetArtifactStream = Chunks;
+
+        async fn get_artifact(
+            &self,
+            _: Request<GetArtifactRequest>,
+        ) -> Result<Response<Self::GetArtifactStream>, Status> {
+            let chunks: Vec<Result<ArtifactChunk, Status>> = self
+                .chunks
+                .iter()
+                .map(|data| {
+                    Ok(ArtifactChunk {
+                        protocol_version: PROTOCOL_VERSION,
+                        data: data.clone(),
+                    })
+                })
+                .collect();
+            Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+        }
+
+        async fn list_workers(
+            &self,
+            _: Request<ListWorkersRequest>,
+        ) -> Result<Response<ListWorkersReply>, Status> {
+            refused()
+        }
+    }
+}
+
+/// `vcp result` trusts nothing a coordinator says: a declared size beyond any artefact, more
+/// bytes than declared, bytes that do not hash to the declared BLAKE3 and an escaping name are
+/// each refused with a message, without a panic, and leave no file behind.
+#[test]
+fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
+    use vcp_proto::v1::Artifact;
+    use vcp_proto::v1::client_service_server::ClientServiceServer;
+
+    let mib = vec![7u8; 1 << 20];
+    let hash = |bytes: &[u8]| blake3::hash(bytes).to_hex().to_string();
+    let lies = [
+        (
+            Artifact {
+                name: "model.bin".into(),
+                size: 1 << 62,
+                blake3: hash(b""),
+            },
+            vec![],
+            "more than the 64 GiB",
+        ),
+        (
+            Artifact {
+                name: "model.bin".into(),
+                size: 10,
+                blake3: hash(&mib[..10]),
+            },
+            vec![mib.clone(), mib.clone(), mib.clone()],
+            "more than the 10 bytes it declared",
+        ),
+        (
+            Artifact {
+                name: "model.bin".into(),
+                size: mib.len() as u64,
+                blake3: hash(b"something else"),
+            },
+            vec![mib.clone()],
+            "arrived corrupt",
+        ),
+        (
+            Artifact {
+                name: "../escaped".into(),
+                size: 3,
+                blake3: hash(b"abc"),
+            },
+            vec![b"abc".to_vec()],
+            "unsafe artefact name",
+        ),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    for (i, (artifact, chunks, expected)) in lies.into_iter().enumerate() {
+        let listener = runtime
+            .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+            .unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        let server = runtime.spawn(
+            tonic::transport::Server::builder()
+                .add_service(ClientServiceServer::new(lying_coordinator::Liar {
+                    artifact,
+                    chunks,
+                }))
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+        let out = dir.path().join(format!("out-{i}"));
+        vcp()
+            .args(["result", "--coordinator", &url, "job-1", "-o"])
+            .arg(&out)
+            .assert()
+            .failure()
+            .code(predicate::ne(101))
+            .stderr(predicate::str::contains(expected))
+            .stderr(predicate::str::contains("panicked").not());
+        let left: Vec<_> = std::fs::read_dir(&out)
+            .map(|entries| entries.map(|e| e.unwrap().file_name()).collect())
+            .unwrap_or_default();
+        assert!(left.is_empty(), "{expected}: {left:?}");
+        assert!(!dir.path().join("escaped").exists());
+        server.abort();
     }
 }

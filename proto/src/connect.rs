@@ -171,15 +171,79 @@ pub fn endpoint(options: &ConnectOptions) -> Result<Endpoint, ConnectError> {
     Ok(endpoint)
 }
 
-/// Connects now (fails fast when the coordinator is not there).
+/// Connects now (fails fast when the coordinator is not there). A TLS problem no retry can
+/// fix (see [`tls_problem`]) is a [`ConnectError::Config`].
 pub async fn connect(options: &ConnectOptions) -> Result<Channel, ConnectError> {
-    endpoint(options)?
-        .connect()
-        .await
-        .map_err(|e| ConnectError::Unreachable {
-            url: options.url.clone(),
-            reason: error_chain(&e),
-        })
+    endpoint(options)?.connect().await.map_err(|e| {
+        let reason = error_chain(&e);
+        match tls_problem(&reason) {
+            Some(problem) => ConnectError::Config(format!(
+                "cannot use the coordinator at {}: {problem} ({reason})",
+                options.url
+            )),
+            None => ConnectError::Unreachable {
+                url: options.url.clone(),
+                reason,
+            },
+        }
+    })
+}
+
+/// What is wrong with a TLS set-up, recognised in the account of a failed call or connection
+/// (rustls's words for the peer's certificate, or the alert the peer sent about ours): a
+/// problem of configuration that no retry fixes, in words a person can act on.
+pub fn tls_problem(account: &str) -> Option<&'static str> {
+    const REFUSED_CERTIFICATE: &str = "the coordinator does not accept this node's client \
+        certificate: it is not signed by the CA the coordinator trusts (its --tls-client-ca)";
+    const NOT_FROM_OUR_CA: &str =
+        "the coordinator's certificate is not signed by the CA given with --tls-ca";
+    const PROBLEMS: &[(&str, &str)] = &[
+        (
+            "alert: CertificateRequired",
+            "the coordinator requires a client certificate (mutual TLS): give --tls-cert and \
+             --tls-key",
+        ),
+        ("alert: UnknownCA", REFUSED_CERTIFICATE),
+        ("alert: BadCertificate", REFUSED_CERTIFICATE),
+        ("alert: CertificateUnknown", REFUSED_CERTIFICATE),
+        ("UnknownIssuer", NOT_FROM_OUR_CA),
+        // A CA of the same name as the issuer, but another key.
+        ("invalid peer certificate: BadSignature", NOT_FROM_OUR_CA),
+        (
+            "not valid for name",
+            "the coordinator's certificate is not valid for the host name used: connect with a \
+             name it lists, or give that name with --tls-domain",
+        ),
+        (
+            "invalid peer certificate: Expired",
+            "the coordinator's certificate has expired",
+        ),
+    ];
+    PROBLEMS
+        .iter()
+        .find(|(marker, _)| account.contains(marker))
+        .map(|(_, problem)| *problem)
+}
+
+/// What it means when every call over https sees its connection cut (CANCELLED) before any
+/// answer: rustls does not always get to read the alert a refusing server sends.
+pub const CONNECTIONS_CUT_OVER_TLS: &str = "the coordinator closes every connection as soon \
+    as a call is made: over https a coordinator does so when it requires a client certificate \
+    and none was given, or when it does not accept this node's client certificate; check \
+    --tls-cert and --tls-key";
+
+/// A failed call's message with the chain of its sources (where TLS problems are told).
+pub fn status_account(status: &Status) -> String {
+    let mut account = status.message().to_owned();
+    if let Some(source) = std::error::Error::source(status) {
+        let chain = error_chain(source);
+        if !account.contains(&chain) {
+            account.push_str(" (");
+            account.push_str(&chain);
+            account.push(')');
+        }
+    }
+    account
 }
 
 /// An error and its sources on one line (tonic's transport errors hide the cause otherwise).

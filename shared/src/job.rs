@@ -5,6 +5,7 @@
 //! keys are refused (a misspelt key would otherwise silently fall back to a default).
 
 use crate::env::{EvaluationParams, TaskSpec};
+use crate::files::JobFiles;
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
 use crate::vapi::VapiParams;
@@ -155,6 +156,12 @@ pub fn load_job(path: &Path) -> Result<Job, JobError> {
 
 /// Parses and validates job text; `path` is only used in messages, `base` to resolve files.
 pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> {
+    parse_job_with_files(text, path, JobFiles::Dir(base))
+}
+
+/// Parses and validates job text read from `files`: [`JobFiles::Embedded`] for a job that
+/// came over the network, which must carry every file's content and names no path.
+pub fn parse_job_with_files(text: &str, path: &Path, files: JobFiles) -> Result<Job, JobError> {
     let parse_error = |message: String| JobError::Parse {
         path: path.to_owned(),
         message,
@@ -182,7 +189,7 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
         "q-learning" => {
             let mut job: QLearningJob =
                 toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
                 .map_err(|(k, e)| invalid(k, e))?;
             job.q_learning
                 .validate()
@@ -202,7 +209,7 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
         }
         "rlvc" => {
             let mut job: RlvcJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
                 .map_err(|(k, e)| invalid(k, e))?;
             job.rlvc
                 .validate()
@@ -230,7 +237,7 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
         }
         "vapi" => {
             let mut job: VapiJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, base)
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
                 .map_err(|(k, e)| invalid(k, e))?;
             job.vapi
                 .validate()
@@ -262,9 +269,9 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
 fn check_task_and_evaluation(
     task: &mut TaskSpec,
     evaluation: &EvaluationParams,
-    base: &Path,
+    files: JobFiles,
 ) -> Result<(), (String, String)> {
-    task.resolve_files(base)?;
+    task.resolve_files(files)?;
     task.validate()?;
     evaluation
         .validate()

@@ -12,6 +12,7 @@
 pub mod data;
 pub mod env;
 pub mod exec;
+pub mod files;
 pub mod job;
 pub mod policy;
 pub mod rl;

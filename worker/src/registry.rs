@@ -5,7 +5,8 @@ use std::sync::Arc;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult, task_result::Outcome};
 use vcp_shared::exec::{
-    Blob, EncodedTask, ExecError, Task, TaskError, TaskId, decode_task, encode_output,
+    Blob, EncodedTask, ExecError, Task, TaskError, TaskId, decode_output, decode_task,
+    encode_output,
 };
 
 /// Why a task failed on a worker: the message, and whether a retry could help.
@@ -18,6 +19,14 @@ pub struct Failure {
 }
 
 type Runner = fn(&EncodedTask) -> Result<Vec<u8>, Failure>;
+/// Decodes an output of one kind, to check it: the coordinator's gate before storing a result.
+type OutputCheck = fn(&[u8]) -> Result<(), String>;
+
+fn check_typed<T: Task>(output: &[u8]) -> Result<(), String> {
+    decode_output::<T>(output)
+        .map(drop)
+        .map_err(|e| e.to_string())
+}
 
 fn run_typed<T: Task>(encoded: &EncodedTask) -> Result<Vec<u8>, Failure> {
     let task: T = decode_task(encoded).map_err(|e| Failure {
@@ -34,10 +43,10 @@ fn run_typed<T: Task>(encoded: &EncodedTask) -> Result<Vec<u8>, Failure> {
     })
 }
 
-/// Task kind → runner.
+/// Task kind → runner and output check.
 #[derive(Clone)]
 pub struct TaskRegistry {
-    runners: BTreeMap<&'static str, Runner>,
+    runners: BTreeMap<&'static str, (Runner, OutputCheck)>,
 }
 
 impl TaskRegistry {
@@ -63,7 +72,8 @@ impl TaskRegistry {
 
     /// Adds (or replaces) the runner of `T::KIND`.
     pub fn register<T: Task>(&mut self) {
-        self.runners.insert(T::KIND, run_typed::<T>);
+        self.runners
+            .insert(T::KIND, (run_typed::<T>, check_typed::<T>));
     }
 
     /// The kinds this registry runs.
@@ -74,7 +84,7 @@ impl TaskRegistry {
     /// Runs one encoded task.
     pub fn run(&self, task: &EncodedTask) -> Result<Vec<u8>, Failure> {
         match self.runners.get(task.kind.as_str()) {
-            Some(runner) => runner(task),
+            Some((runner, _)) => runner(task),
             None => Err(Failure {
                 message: format!(
                     "unknown task kind {:?} (this worker runs {:?})",
@@ -83,6 +93,14 @@ impl TaskRegistry {
                 ),
                 permanent: true,
             }),
+        }
+    }
+
+    /// Checks that `output` is a well-formed output of a task of `kind` (it decodes, whole).
+    pub fn check_output(&self, kind: &str, output: &[u8]) -> Result<(), String> {
+        match self.runners.get(kind) {
+            Some((_, check)) => check(output),
+            None => Err(format!("unknown task kind {kind:?}")),
         }
     }
 }

@@ -19,9 +19,10 @@ use tokio::sync::{Semaphore, watch};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, Identity, Server, ServerTlsConfig};
 use tonic::{Code, Status};
+use vcp_proto::connect::CONNECTIONS_CUT_OVER_TLS;
 use vcp_proto::connect::{
     BearerToken, ConnectOptions, HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW,
-    TokenCheck, endpoint,
+    TokenCheck, endpoint, status_account, tls_problem,
 };
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
@@ -127,7 +128,8 @@ async fn serve_pieces(
     Ok((url, handle))
 }
 
-/// Statuses that no retry can fix: the worker exits with the coordinator's message.
+/// Statuses that no retry can fix: the worker exits with the coordinator's message. A TLS
+/// set-up the coordinator refuses (or that refuses the coordinator) is one of them.
 fn is_fatal(status: &Status) -> bool {
     matches!(
         status.code(),
@@ -136,11 +138,15 @@ fn is_fatal(status: &Status) -> bool {
             | Code::InvalidArgument
             | Code::FailedPrecondition
             | Code::Unimplemented
-    )
+    ) || tls_problem(&status_account(status)).is_some()
 }
 
 fn describe(status: &Status) -> String {
-    format!("{:?}: {}", status.code(), status.message())
+    let account = status_account(status);
+    match tls_problem(&account) {
+        Some(problem) => format!("{problem} ({account})"),
+        None => format!("{:?}: {account}", status.code()),
+    }
 }
 
 /// Capped exponential backoff between attempts to reach the coordinator.
@@ -164,8 +170,11 @@ impl Backoff {
     }
 }
 
+/// One registration: the id and secret every call quotes.
+#[derive(Clone)]
 struct Session {
     worker_id: String,
+    secret: Vec<u8>,
     heartbeat_interval: Duration,
 }
 
@@ -249,7 +258,7 @@ pub async fn run_worker(
                 tracing::warn!("the coordinator no longer knows this worker; registering again");
             }
             SessionEnd::Shutdown => {
-                leaving = Some(session.worker_id);
+                leaving = Some(session);
                 break 'sessions;
             }
             SessionEnd::Refused(message) => return Err(WorkerError::Refused(message)),
@@ -259,8 +268,8 @@ pub async fn run_worker(
     tracing::info!("shutting down: finishing the running tasks");
     let _all = slots.acquire_many(threads as u32).await;
     let _reported = in_flight.acquire_many(IN_FLIGHT_PERMITS).await;
-    if let Some(worker_id) = leaving {
-        leave(&client, worker_id).await;
+    if let Some(session) = leaving {
+        leave(&client, session).await;
     }
     if let Some(server) = piece_server {
         server.abort();
@@ -271,10 +280,11 @@ pub async fn run_worker(
 
 /// Tells the coordinator this worker leaves, so that a task it was handed in a pull the
 /// shutdown interrupted goes back to the queue now rather than when its lease expires.
-async fn leave(client: &Client, worker_id: String) {
+async fn leave(client: &Client, session: Session) {
     let request = LeaveWorkerRequest {
         protocol_version: PROTOCOL_VERSION,
-        worker_id,
+        worker_id: session.worker_id,
+        session_secret: session.secret,
     };
     let left = tokio::time::timeout(LEAVE_TIMEOUT, client.clone().leave_worker(request)).await;
     match left {
@@ -293,6 +303,15 @@ async fn leave(client: &Client, worker_id: String) {
     }
 }
 
+/// A call whose connection failed under it without an answer (not one refused outright).
+fn cut_off(status: &Status) -> bool {
+    matches!(status.code(), Code::Cancelled | Code::Unknown)
+}
+
+/// Registrations in a row cut off over https before a worker gives up (see
+/// [`CONNECTIONS_CUT_OVER_TLS`]).
+const MAX_CUT: u32 = 5;
+
 /// How long a stopping worker waits for the coordinator to acknowledge that it leaves.
 const LEAVE_TIMEOUT: Duration = Duration::from_secs(5);
 
@@ -304,6 +323,9 @@ async fn register(
     piece_url: &str,
     backoff: &mut Backoff,
 ) -> Result<Session, WorkerError> {
+    let https = options.connect.url.trim().starts_with("https://");
+    // Registrations in a row whose connection was cut before any answer.
+    let mut cut = 0;
     loop {
         let request = RegisterWorkerRequest {
             protocol_version: PROTOCOL_VERSION,
@@ -320,13 +342,25 @@ async fn register(
                     Duration::from_millis(reply.heartbeat_interval_ms.clamp(10, 60_000));
                 return Ok(Session {
                     worker_id: reply.worker_id,
+                    secret: reply.session_secret,
                     heartbeat_interval,
                 });
             }
             Err(status) if is_fatal(&status) => {
                 return Err(WorkerError::Refused(describe(&status)));
             }
+            Err(status) if https && cut_off(&status) && cut + 1 >= MAX_CUT => {
+                return Err(WorkerError::Refused(format!(
+                    "{CONNECTIONS_CUT_OVER_TLS} ({})",
+                    describe(&status)
+                )));
+            }
             Err(status) => {
+                if cut_off(&status) {
+                    cut += 1;
+                } else {
+                    cut = 0;
+                }
                 tracing::warn!(error = %describe(&status), "cannot register; retrying");
                 backoff.wait().await;
             }
@@ -355,6 +389,7 @@ async fn heartbeat_loop(
             protocol_version: PROTOCOL_VERSION,
             worker_id: session.worker_id.clone(),
             running,
+            session_secret: session.secret.clone(),
         };
         match client.clone().heartbeat(request).await {
             Ok(reply) => {
@@ -406,6 +441,7 @@ async fn pull_loop(
             worker_id: session.worker_id.clone(),
             max_tasks: permits.len() as u32,
             wait_ms: 10_000,
+            session_secret: session.secret.clone(),
         };
         let mut puller = client.clone();
         let reply = tokio::select! {
@@ -429,12 +465,12 @@ async fn pull_loop(
         for (assignment, permit) in tasks.into_iter().zip(permits.drain(..)) {
             let client = client.clone();
             let runner = Arc::clone(&runner);
-            let worker_id = session.worker_id.clone();
+            let session = session.clone();
             let in_flight = Arc::clone(&in_flight);
             tokio::spawn(async move {
                 // Held until the result is reported, so shutdown waits for the report too.
                 let _reporting = in_flight.acquire_owned().await;
-                run_and_report(client, runner, worker_id, assignment, permit).await;
+                run_and_report(client, runner, session, assignment, permit).await;
             });
         }
         // Permits left over (fewer tasks than slots) are released here.
@@ -450,10 +486,11 @@ struct Runner {
 async fn run_and_report(
     client: Client,
     runner: Arc<Runner>,
-    worker_id: String,
+    session: Session,
     assignment: TaskAssignment,
     slot: tokio::sync::OwnedSemaphorePermit,
 ) {
+    let worker_id = &session.worker_id;
     let task_id = assignment.task_id.clone();
     tracing::debug!(task = %task_id, kind = %assignment.kind, "running task");
     let header = TaskResult {
@@ -472,7 +509,7 @@ async fn run_and_report(
         })),
         ..header.clone()
     };
-    let result = match runner.fetcher.blobs(&worker_id, &assignment.blobs).await {
+    let result = match runner.fetcher.blobs(worker_id, &assignment.blobs).await {
         // Not permanent: another worker (or a later try) may reach the pieces.
         Err(message) => {
             tracing::warn!(task = %task_id, %message, "cannot get the task's inputs");
@@ -500,9 +537,15 @@ async fn run_and_report(
             protocol_version: PROTOCOL_VERSION,
             worker_id: worker_id.clone(),
             result: Some(result.clone()),
+            session_secret: session.secret.clone(),
         };
         match client.clone().report_result(request).await {
             Ok(_) => return,
+            // The lease expired and the task went elsewhere: this result is not needed.
+            Err(status) if status.code() == Code::Aborted => {
+                tracing::warn!(task = %task_id, error = %describe(&status), "result not taken");
+                return;
+            }
             Err(status) if is_fatal(&status) || status.code() == Code::OutOfRange => {
                 tracing::error!(task = %task_id, error = %describe(&status), "result refused");
                 return;

@@ -97,13 +97,22 @@ impl Executor for ClusterExecutor {
             if seen.len() > 1 {
                 continue;
             }
-            match self.store.result(&hash).unwrap_or_else(|e| crash(e)) {
-                Some(bytes) => {
-                    outputs.put(
-                        i,
-                        decode_output::<T>(&bytes).map_err(decode_failed)?,
-                        &mut each,
-                    );
+            let reusable = match self.store.result(&hash).unwrap_or_else(|e| crash(e)) {
+                Some(bytes) => match decode_output::<T>(&bytes) {
+                    Ok(output) => Some((output, bytes)),
+                    Err(error) => {
+                        // Stored by an older build or damaged: run the task again.
+                        tracing::warn!(task = %encoded.id, %error,
+                            "a stored result does not decode; dropped, the task runs again");
+                        self.store.remove_result(&hash).unwrap_or_else(|e| crash(e));
+                        None
+                    }
+                },
+                None => None,
+            };
+            match reusable {
+                Some((output, bytes)) => {
+                    outputs.put(i, output, &mut each);
                     stored.insert(hash, bytes);
                     self.job.add_done(1, true);
                 }

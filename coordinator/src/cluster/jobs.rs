@@ -10,9 +10,11 @@
 use super::busy::BusyTime;
 use super::executor::ClusterExecutor;
 use super::scheduler::Scheduler;
-use super::store::{ArtifactRecord, JobRecord, JobState, Store, StoreError, crash};
+use super::store::{
+    ArtifactRecord, JobRecord, JobState, MAX_INTERRUPTED_RUNS, Store, StoreError, crash,
+};
 use crate::drivers;
-use crate::job_spec::parse_job_spec;
+use crate::job_spec::parse_submitted_job_spec;
 use crate::run_dir::{FileSink, OutputFile, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -269,7 +271,24 @@ impl Jobs {
             crash(super::store::StoreError::io(&jobs.scratch, error));
         }
         let records = store.jobs().unwrap_or_else(|e| crash(e));
-        for record in records {
+        for mut record in records {
+            if record.state == JobState::Running {
+                // The previous coordinator died while this job ran.
+                record.interrupted_runs += 1;
+                if record.interrupted_runs >= MAX_INTERRUPTED_RUNS {
+                    tracing::error!(job = %record.id, runs = record.interrupted_runs,
+                        "job not resumed: the coordinator stopped while running it every time");
+                    record.state = JobState::Failed;
+                    record.message = format!(
+                        "the coordinator stopped {} times in a row while running this job \
+                         (it may be what stops it: see the coordinator's log), so it is not \
+                         resumed again; fix the job and submit it again",
+                        record.interrupted_runs
+                    );
+                    record.finished_unix_ms = unix_ms();
+                }
+                store.put_job(&record).unwrap_or_else(|e| crash(e));
+            }
             let resume = !record.state.is_final();
             let live = LiveJob::new(record);
             jobs.lock().insert(live.id.clone(), Arc::clone(&live));
@@ -291,13 +310,9 @@ impl Jobs {
         job_text: String,
         resolved_job: String,
     ) -> Result<JobStatus, JobRequestError> {
-        // The resolved form names no files; a relative path in it must not reach our disk.
-        let spec = parse_job_spec(
-            &resolved_job,
-            Path::new("submitted job"),
-            Path::new("/nonexistent"),
-        )
-        .map_err(|e| JobRequestError::Invalid(e.to_string()))?;
+        // The resolved form carries every file's content; a path in it reads nothing here.
+        let spec = parse_submitted_job_spec(&resolved_job, Path::new("submitted job"))
+            .map_err(|e| JobRequestError::Invalid(e.to_string()))?;
         let id = self.store.next_job_id().unwrap_or_else(|e| crash(e));
         let record = JobRecord {
             id: id.clone(),
@@ -310,6 +325,7 @@ impl Jobs {
             submitted_unix_ms: unix_ms(),
             finished_unix_ms: 0,
             task_busy_seconds: 0.0,
+            interrupted_runs: 0,
         };
         self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         tracing::info!(job = %id, name = %record.name, kind = %record.kind, "job submitted");
@@ -330,12 +346,8 @@ impl Jobs {
             (record.resolved_job.clone(), record.job_text.clone())
         };
         self.set_state(live, JobState::Running, String::new());
-        let outcome = (|| -> anyhow::Result<String> {
-            let spec = parse_job_spec(
-                &resolved,
-                Path::new("stored job"),
-                Path::new("/nonexistent"),
-            )?;
+        let run = || -> anyhow::Result<String> {
+            let spec = parse_submitted_job_spec(&resolved, Path::new("stored job"))?;
             // A fresh scratch directory per attempt: the driver writes its files there.
             let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
             // Files the driver writes are stored as artefact blobs at once, in the background.
@@ -356,7 +368,19 @@ impl Jobs {
                 tracing::warn!(%error, dir = %scratch.display(), "cannot remove scratch directory");
             }
             Ok(summary)
-        })();
+        };
+        // A driver that panics fails its job; the coordinator and its other jobs go on.
+        let outcome =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)).unwrap_or_else(|panic| {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "no message".into());
+                Err(anyhow::anyhow!(
+                    "the job's driver stopped on an internal error (a bug in vcp): {what}"
+                ))
+            });
         match outcome {
             Ok(summary) => {
                 tracing::info!(job = %live.id, "job succeeded");
@@ -422,6 +446,20 @@ impl Jobs {
             self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         }
         live.changed.send_replace(());
+    }
+
+    /// On a clean stop: running jobs are recorded as queued, so the next start resumes them
+    /// without counting an interrupted run (those count only deaths: see
+    /// [`MAX_INTERRUPTED_RUNS`]).
+    pub fn requeue_running(&self) {
+        let jobs: Vec<Arc<LiveJob>> = self.lock().values().cloned().collect();
+        for live in jobs {
+            let mut record = live.record();
+            if record.state == JobState::Running {
+                record.state = JobState::Queued;
+                self.store.put_job(&record).unwrap_or_else(|e| crash(e));
+            }
+        }
     }
 
     /// Stops a job's tasks everywhere and marks it cancelled (a finished job is left alone).

@@ -63,6 +63,8 @@ struct Lease {
 }
 
 struct WorkerEntry {
+    /// BLAKE3 of its session secret (`blake3::Hash` compares in constant time).
+    secret: blake3::Hash,
     name: String,
     threads: u32,
     last_seen: Instant,
@@ -99,6 +101,45 @@ struct State {
 /// The worker was not registered (or was forgotten): it must register again.
 #[derive(Debug, PartialEq, Eq)]
 pub struct UnknownWorker;
+
+/// Why a worker's call about a task was refused.
+#[derive(Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SessionError {
+    /// No such worker (never registered, forgotten, or the coordinator restarted).
+    #[error("unknown worker id (the coordinator restarted or forgot it); register again")]
+    UnknownWorker,
+    /// The worker id is known but the secret is not its own: someone else's call.
+    #[error("wrong session secret for worker {0}")]
+    WrongSecret(String),
+    /// The task is queued or leased to another worker: this one's lease expired or never was.
+    #[error(
+        "task {task} is not leased to worker {worker} (its lease expired or went to another worker)"
+    )]
+    NotLeaseHolder {
+        /// The task's id.
+        task: String,
+        /// The caller.
+        worker: String,
+    },
+}
+
+impl From<UnknownWorker> for SessionError {
+    fn from(_: UnknownWorker) -> Self {
+        SessionError::UnknownWorker
+    }
+}
+
+/// Whom a task's result must come from.
+#[derive(Debug, PartialEq, Eq)]
+pub enum LeaseCheck {
+    /// The caller holds the task's lease; the task's kind (to decode its output).
+    Holder {
+        /// `TaskAssignment::kind`.
+        kind: String,
+    },
+    /// Nobody waits for this task (done already, cancelled, or never known).
+    NotWanted,
+}
 
 /// What became of a reported result.
 #[derive(Debug, PartialEq, Eq)]
@@ -147,8 +188,8 @@ impl Scheduler {
             .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    /// Registers a worker; returns its new id.
-    pub fn register(&self, name: &str, threads: u32) -> String {
+    /// Registers a worker with the session `secret` it must quote; returns its new id.
+    pub fn register(&self, name: &str, threads: u32, secret: &[u8]) -> String {
         let mut state = self.lock();
         state.registrations += 1;
         let now = std::time::SystemTime::now()
@@ -160,6 +201,7 @@ impl Scheduler {
         state.workers.insert(
             worker_id.clone(),
             WorkerEntry {
+                secret: blake3::hash(secret),
                 name: name.to_owned(),
                 threads,
                 last_seen: Instant::now(),
@@ -309,11 +351,58 @@ impl Scheduler {
         Ok(std::mem::take(&mut worker.revoked))
     }
 
-    /// Whether a result for this task is still wanted.
-    pub fn is_wanted(&self, job_id: &str, hash: &TaskHash) -> bool {
-        self.lock()
-            .entries
-            .contains_key(&(job_id.to_owned(), *hash))
+    /// Checks that `secret` is `worker_id`'s own.
+    pub fn authenticate(&self, worker_id: &str, secret: &[u8]) -> Result<(), SessionError> {
+        Self::check_secret(&self.lock(), worker_id, secret)
+    }
+
+    fn check_secret(state: &State, worker_id: &str, secret: &[u8]) -> Result<(), SessionError> {
+        let worker = state
+            .workers
+            .get(worker_id)
+            .ok_or(SessionError::UnknownWorker)?;
+        if blake3::hash(secret) == worker.secret {
+            Ok(())
+        } else {
+            Err(SessionError::WrongSecret(worker_id.to_owned()))
+        }
+    }
+
+    /// Whether `worker_id` (with its `secret`) may report this task's result: only the
+    /// holder of its current lease may.
+    pub fn check_lease(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        secret: &[u8],
+    ) -> Result<LeaseCheck, SessionError> {
+        let state = self.lock();
+        Self::check_secret(&state, worker_id, secret)?;
+        let Some(entry) = state.entries.get(&(job_id.to_owned(), *hash)) else {
+            return Ok(LeaseCheck::NotWanted);
+        };
+        match &entry.lease {
+            Some(lease) if lease.worker_id == worker_id => Ok(LeaseCheck::Holder {
+                kind: entry.assignment.kind.clone(),
+            }),
+            _ => Err(SessionError::NotLeaseHolder {
+                task: entry.assignment.task_id.clone(),
+                worker: worker_id.to_owned(),
+            }),
+        }
+    }
+
+    /// Removes the entry of a task leased to `worker_id`, releasing its lease; None (and
+    /// nothing changes) when the task is not outstanding or its lease is someone else's.
+    fn take_leased(state: &mut State, key: &TaskKey, worker_id: &str) -> Option<Entry> {
+        let holder = state.entries.get(key)?.lease.as_ref()?.worker_id == worker_id;
+        if !holder {
+            return None;
+        }
+        let mut entry = state.entries.remove(key)?;
+        Self::release_lease(state, key, &mut entry);
+        Some(entry)
     }
 
     fn release_lease(state: &mut State, key: &TaskKey, entry: &mut Entry) {
@@ -324,7 +413,8 @@ impl Scheduler {
         }
     }
 
-    /// A successful, persisted result: tells the waiters and forgets the task.
+    /// A successful, persisted result of the lease holder `worker_id`: tells the waiters and
+    /// forgets the task. A task not (or no longer) leased to it is left alone.
     pub fn complete(
         &self,
         job_id: &str,
@@ -334,10 +424,9 @@ impl Scheduler {
     ) -> Completion {
         let key = (job_id.to_owned(), *hash);
         let mut state = self.lock();
-        let Some(mut entry) = state.entries.remove(&key) else {
+        let Some(entry) = Self::take_leased(&mut state, &key, worker_id) else {
             return Completion::NotWanted;
         };
-        Self::release_lease(&mut state, &key, &mut entry);
         if let Some(worker) = state.workers.get_mut(worker_id) {
             worker.completed += 1;
         }
@@ -348,14 +437,21 @@ impl Scheduler {
         Completion::Accepted
     }
 
-    /// A failed attempt: retried while the budget lasts (never when `permanent`).
-    pub fn fail(&self, job_id: &str, hash: &TaskHash, message: String, permanent: bool) {
+    /// A failed attempt of the lease holder `worker_id`: retried while the budget lasts
+    /// (never when `permanent`). A task not (or no longer) leased to it is left alone.
+    pub fn fail(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        message: String,
+        permanent: bool,
+    ) {
         let key = (job_id.to_owned(), *hash);
         let mut state = self.lock();
-        let Some(mut entry) = state.entries.remove(&key) else {
+        let Some(entry) = Self::take_leased(&mut state, &key, worker_id) else {
             return;
         };
-        Self::release_lease(&mut state, &key, &mut entry);
         self.count_failure(&mut state, key, entry, message, permanent);
     }
 
@@ -539,7 +635,7 @@ mod tests {
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let (tx, rx) = mpsc::channel();
         scheduler.enqueue("j", vec![task(1), task(2)], &tx);
-        let w = scheduler.register("a", 2);
+        let w = scheduler.register("a", 2, b"secret");
         let got = scheduler.pull(&w, 5, Duration::ZERO).await.unwrap();
         assert_eq!(got.len(), 2);
         assert!(
@@ -568,13 +664,62 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn only_the_lease_holder_with_its_own_secret_speaks_for_a_task() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        let holder = scheduler.register("holder", 1, b"holder's");
+        let other = scheduler.register("other", 1, b"other's");
+        scheduler.pull(&holder, 1, Duration::ZERO).await.unwrap();
+        assert_eq!(
+            scheduler.check_lease("j", &[1; 32], &holder, b"holder's"),
+            Ok(LeaseCheck::Holder {
+                kind: String::new()
+            })
+        );
+        assert_eq!(
+            scheduler.check_lease("j", &[1; 32], &holder, b"other's"),
+            Err(SessionError::WrongSecret(holder.clone()))
+        );
+        assert!(matches!(
+            scheduler.check_lease("j", &[1; 32], &other, b"other's"),
+            Err(SessionError::NotLeaseHolder { .. })
+        ));
+        assert_eq!(
+            scheduler.check_lease("j", &[1; 32], "w-nobody", b""),
+            Err(SessionError::UnknownWorker)
+        );
+        assert_eq!(
+            scheduler.check_lease("j", &[2; 32], &other, b"other's"),
+            Ok(LeaseCheck::NotWanted)
+        );
+        // Neither a result nor a failure of another worker touches the task.
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &other, Arc::new(vec![0])),
+            Completion::NotWanted
+        );
+        scheduler.fail("j", &[1; 32], &other, "forged".into(), true);
+        assert!(rx.try_recv().is_err());
+        assert_eq!(scheduler.outstanding(), 1);
+        // The holder's failure counts an attempt and frees the task for another worker.
+        scheduler.fail("j", &[1; 32], &holder, "malformed output".into(), false);
+        assert!(rx.try_recv().is_err(), "retried, not failed");
+        let again = scheduler.pull(&other, 1, Duration::ZERO).await.unwrap();
+        assert_eq!(again[0].task_id, "t1");
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &other, Arc::new(vec![7])),
+            Completion::Accepted
+        );
+    }
+
+    #[tokio::test]
     async fn a_leaving_worker_hands_its_leases_back_without_spending_an_attempt() {
         // A retry budget of 1: a lease counted as lost would fail the task.
         let scheduler = Scheduler::new(Duration::from_secs(60), 1);
         let (tx, rx) = mpsc::channel();
         scheduler.enqueue("j", vec![task(1), task(2), task(3)], &tx);
-        let leaving = scheduler.register("a", 2);
-        let stays = scheduler.register("b", 1);
+        let leaving = scheduler.register("a", 2, b"secret");
+        let stays = scheduler.register("b", 1, b"secret");
         let held = scheduler.pull(&leaving, 2, Duration::ZERO).await.unwrap();
         assert_eq!(held.len(), 2);
         let third = scheduler.pull(&stays, 1, Duration::ZERO).await.unwrap();
@@ -603,14 +748,14 @@ mod tests {
         let scheduler = Scheduler::new(Duration::ZERO, 2);
         let (tx, rx) = mpsc::channel();
         scheduler.enqueue("j", vec![task(1)], &tx);
-        let w = scheduler.register("a", 1);
+        let w = scheduler.register("a", 1, b"secret");
         assert_eq!(
             scheduler.pull(&w, 1, Duration::ZERO).await.unwrap().len(),
             1
         );
         scheduler.expire_leases();
         assert!(rx.try_recv().is_err(), "one lost lease is retried");
-        let w = scheduler.register("b", 1);
+        let w = scheduler.register("b", 1, b"secret");
         assert_eq!(
             scheduler.pull(&w, 1, Duration::ZERO).await.unwrap().len(),
             1
@@ -631,9 +776,9 @@ mod tests {
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let (tx, rx) = mpsc::channel();
         scheduler.enqueue("j", vec![task(1), task(2)], &tx);
-        let w = scheduler.register("a", 1);
+        let w = scheduler.register("a", 1, b"secret");
         scheduler.pull(&w, 1, Duration::ZERO).await.unwrap();
-        scheduler.fail("j", &[1; 32], "bad input".into(), true);
+        scheduler.fail("j", &[1; 32], &w, "bad input".into(), true);
         assert!(matches!(
             rx.try_recv().unwrap().1,
             TaskOutcome::Failed {
@@ -678,8 +823,8 @@ mod tests {
             ],
             &tx,
         );
-        let holder = scheduler.register("holder", 1);
-        let newcomer = scheduler.register("newcomer", 1);
+        let holder = scheduler.register("holder", 1, b"secret");
+        let newcomer = scheduler.register("newcomer", 1, b"secret");
         for id in [&holder, &newcomer] {
             scheduler.tracker().register(id, "http://x");
         }

@@ -116,6 +116,7 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         scheduler: Arc::clone(&scheduler),
         jobs: Arc::clone(&jobs),
         results: ResultWriter::start(Arc::clone(&jobs)),
+        registry: Arc::new(vcp_worker::TaskRegistry::with_builtin_tasks()),
     })
     .max_decoding_message_size(MAX_MESSAGE_BYTES)
     .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -185,6 +186,7 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         }
     }
     reaper.abort();
+    jobs.requeue_running();
     tracing::info!("coordinator stopped; unfinished jobs resume at the next start");
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! call the scheduler or the job table, and convert back. No logic lives here.
 
 use super::jobs::{JobRequestError, Jobs};
-use super::scheduler::{Completion, Scheduler, UnknownWorker};
+use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker};
 use super::store::{TaskHash, crash};
 use super::tracker::{Announcement, MAX_PIECES};
 use std::pin::Pin;
@@ -41,7 +41,27 @@ fn check_piece_url(url: &str) -> Result<(), Status> {
 }
 
 fn unknown_worker(_: UnknownWorker) -> Status {
-    Status::not_found("unknown worker id (the coordinator restarted or forgot it); register again")
+    session_error(SessionError::UnknownWorker)
+}
+
+fn session_error(error: SessionError) -> Status {
+    let message = error.to_string();
+    match error {
+        SessionError::UnknownWorker => Status::not_found(message),
+        SessionError::WrongSecret(_) => Status::permission_denied(message),
+        SessionError::NotLeaseHolder { .. } => Status::aborted(message),
+    }
+}
+
+/// A fresh, unguessable session secret for a registering worker.
+fn session_secret() -> Result<Vec<u8>, Status> {
+    let mut secret = vec![0u8; 32];
+    getrandom::fill(&mut secret).map_err(|e| {
+        Status::unavailable(format!(
+            "the system has no randomness for a session secret: {e}"
+        ))
+    })?;
+    Ok(secret)
 }
 
 fn job_error(error: JobRequestError) -> Status {
@@ -76,6 +96,8 @@ pub struct WorkerApi {
     pub jobs: Arc<Jobs>,
     /// Persists results, many per transaction.
     pub results: ResultWriter,
+    /// Decodes each task kind's output, to check a result before it is stored.
+    pub registry: Arc<vcp_worker::TaskRegistry>,
 }
 
 type PendingResult = (TaskHash, Arc<Vec<u8>>, tokio::sync::oneshot::Sender<()>);
@@ -149,7 +171,10 @@ impl WorkerService for WorkerApi {
         }
         check_piece_url(&request.piece_url)?;
         let name: String = request.name.chars().take(100).collect();
-        let worker_id = self.scheduler.register(&name, request.threads);
+        let session_secret = session_secret()?;
+        let worker_id = self
+            .scheduler
+            .register(&name, request.threads, &session_secret);
         self.scheduler
             .tracker()
             .register(&worker_id, &request.piece_url);
@@ -160,6 +185,7 @@ impl WorkerService for WorkerApi {
             worker_id,
             lease_ms: lease.as_millis() as u64,
             heartbeat_interval_ms: (lease / 3).as_millis().max(1) as u64,
+            session_secret,
         }))
     }
 
@@ -169,9 +195,13 @@ impl WorkerService for WorkerApi {
     ) -> Result<Response<HeartbeatReply>, Status> {
         let request = request.into_inner();
         check_version(request.protocol_version)?;
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        self.scheduler
+            .authenticate(worker_id, &request.session_secret)
+            .map_err(session_error)?;
         let revoked = self
             .scheduler
-            .heartbeat(required(&request.worker_id, "worker_id")?)
+            .heartbeat(worker_id)
             .map_err(unknown_worker)?;
         Ok(Response::new(HeartbeatReply {
             protocol_version: PROTOCOL_VERSION,
@@ -185,10 +215,11 @@ impl WorkerService for WorkerApi {
     ) -> Result<Response<LeaveWorkerReply>, Status> {
         let request = request.into_inner();
         check_version(request.protocol_version)?;
-        let handed_back = self
-            .scheduler
-            .leave(required(&request.worker_id, "worker_id")?)
-            .map_err(unknown_worker)?;
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        self.scheduler
+            .authenticate(worker_id, &request.session_secret)
+            .map_err(session_error)?;
+        let handed_back = self.scheduler.leave(worker_id).map_err(unknown_worker)?;
         Ok(Response::new(LeaveWorkerReply {
             protocol_version: PROTOCOL_VERSION,
             handed_back: handed_back as u32,
@@ -202,6 +233,9 @@ impl WorkerService for WorkerApi {
         let request = request.into_inner();
         check_version(request.protocol_version)?;
         let worker_id = required(&request.worker_id, "worker_id")?;
+        self.scheduler
+            .authenticate(worker_id, &request.session_secret)
+            .map_err(session_error)?;
         let max = request.max_tasks.clamp(1, 1024) as usize;
         let wait = Duration::from_millis(request.wait_ms.min(30_000));
         let tasks = self
@@ -231,35 +265,62 @@ impl WorkerService for WorkerApi {
         let outcome = result
             .outcome
             .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
-        tracing::debug!(task = %result.task_id, worker = %request.worker_id,
+        let worker_id = required(&request.worker_id, "worker_id")?;
+        // Only the current lease holder speaks for a task.
+        let lease = self
+            .scheduler
+            .check_lease(&job_id, &hash, worker_id, &request.session_secret)
+            .map_err(session_error)?;
+        tracing::debug!(task = %result.task_id, worker = %worker_id,
             execution_us = result.execution_us, "result received");
         // The job's tasks were executing until now (whether this result is wanted or not).
         if let Ok(live) = self.jobs.get(&job_id) {
             live.add_execution(arrived, Duration::from_micros(result.execution_us));
         }
-        let accepted = match outcome {
-            Outcome::Output(output) => {
-                if !self.scheduler.is_wanted(&job_id, &hash) {
-                    self.check_duplicate(&hash, &output, &result.task_id).await;
-                    false
-                } else {
-                    // Persist first: a result the waiters saw must survive a crash.
-                    let output = Arc::new(output);
-                    self.results.persist(hash, Arc::clone(&output)).await?;
-                    self.scheduler
-                        .complete(&job_id, &hash, &request.worker_id, output)
-                        == Completion::Accepted
-                }
+        let accepted = match (outcome, lease) {
+            (Outcome::Output(output), LeaseCheck::NotWanted) => {
+                self.check_duplicate(&hash, &output, &result.task_id).await;
+                false
             }
-            Outcome::Failure(failure) => {
-                tracing::warn!(task = %result.task_id, worker = %request.worker_id,
+            (Outcome::Output(output), LeaseCheck::Holder { kind }) => {
+                // Checked before it is stored: a malformed output is this worker's failed
+                // attempt, and the task goes to another worker.
+                let registry = Arc::clone(&self.registry);
+                let checked = tokio::task::spawn_blocking(move || {
+                    registry.check_output(&kind, &output).map(|()| output)
+                })
+                .await
+                .map_err(|e| Status::internal(format!("output check failed: {e}")))?;
+                let output = match checked {
+                    Ok(output) => Arc::new(output),
+                    Err(problem) => {
+                        let message = format!(
+                            "task {} on worker {worker_id} returned a malformed output: {problem}",
+                            result.task_id
+                        );
+                        tracing::warn!(%message, "result refused");
+                        self.scheduler
+                            .fail(&job_id, &hash, worker_id, message.clone(), false);
+                        return Err(Status::invalid_argument(format!(
+                            "{message}; not stored, counted as a failed attempt"
+                        )));
+                    }
+                };
+                // Persist first: a result the waiters saw must survive a crash.
+                self.results.persist(hash, Arc::clone(&output)).await?;
+                self.scheduler.complete(&job_id, &hash, worker_id, output) == Completion::Accepted
+            }
+            (Outcome::Failure(failure), lease) => {
+                tracing::warn!(task = %result.task_id, worker = %worker_id,
                     message = %failure.message, permanent = failure.permanent, "task failed");
-                let message = format!(
-                    "task {} failed on worker {}: {}",
-                    result.task_id, request.worker_id, failure.message
-                );
-                self.scheduler
-                    .fail(&job_id, &hash, message, failure.permanent);
+                if lease != LeaseCheck::NotWanted {
+                    let message = format!(
+                        "task {} failed on worker {worker_id}: {}",
+                        result.task_id, failure.message
+                    );
+                    self.scheduler
+                        .fail(&job_id, &hash, worker_id, message, failure.permanent);
+                }
                 false
             }
         };

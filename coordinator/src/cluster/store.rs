@@ -93,7 +93,15 @@ pub struct JobRecord {
     /// written before it existed: 0.
     #[serde(default)]
     pub task_busy_seconds: f64,
+    /// How many times in a row a coordinator started and found this job running: it died
+    /// while the job ran. At [`MAX_INTERRUPTED_RUNS`] the job is failed rather than resumed,
+    /// since the job itself may be what kills it. Absent in older records: 0.
+    #[serde(default)]
+    pub interrupted_runs: u32,
 }
+
+/// A job found running by this many coordinator starts in a row is failed, not resumed.
+pub const MAX_INTERRUPTED_RUNS: u32 = 2;
 
 /// One stored output file of a job.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -263,6 +271,16 @@ impl Store {
                     .insert(hash.as_slice(), *output)
                     .map_err(|e| self.error(e))?;
             }
+        }
+        txn.commit().map_err(|e| self.error(e))
+    }
+
+    /// Forgets a stored output (one that no longer decodes), so that its task runs again.
+    pub fn remove_result(&self, hash: &TaskHash) -> Result<(), StoreError> {
+        let txn = self.db.begin_write().map_err(|e| self.error(e))?;
+        {
+            let mut table = txn.open_table(RESULTS).map_err(|e| self.error(e))?;
+            table.remove(hash.as_slice()).map_err(|e| self.error(e))?;
         }
         txn.commit().map_err(|e| self.error(e))
     }
@@ -471,6 +489,7 @@ mod tests {
                     submitted_unix_ms: 1,
                     finished_unix_ms: 0,
                     task_busy_seconds: 0.0,
+                    interrupted_runs: 0,
                 })
                 .unwrap();
             store.put_results(&[(hash, b"output".as_slice())]).unwrap();

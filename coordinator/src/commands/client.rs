@@ -8,7 +8,9 @@ use crate::run_dir::RunDir;
 use anyhow::Context;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
-use vcp_proto::connect::{BearerToken, ConnectError, connect};
+use vcp_proto::connect::{
+    BearerToken, CONNECTIONS_CUT_OVER_TLS, ConnectError, connect, status_account, tls_problem,
+};
 use vcp_proto::v1::client_service_client::ClientServiceClient;
 use vcp_proto::v1::{
     GetArtifactRequest, GetJobRequest, JobState, JobStatus, ListJobsRequest, ListWorkersRequest,
@@ -31,6 +33,9 @@ async fn open(args: &ConnectArgs) -> anyhow::Result<Connection> {
         ConnectError::Config(message) => anyhow::Error::new(UsageError(message)),
         other => anyhow::Error::new(other),
     })?;
+    if options.url.trim().starts_with("https://") {
+        check_tls(&channel, &options.url).await?;
+    }
     let client = ClientServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -38,6 +43,45 @@ async fn open(args: &ConnectArgs) -> anyhow::Result<Connection> {
         client,
         url: options.url,
     })
+}
+
+/// A coordinator that refuses this client's certificate (or its lack of one) says so only
+/// once a call is made, and a call may just see the connection cut before the alert is read:
+/// make calls that need no token (the health check) until one tells, so TLS problems are told
+/// for what they are.
+async fn check_tls(channel: &Channel, url: &str) -> anyhow::Result<()> {
+    use tonic::Code;
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
+    let mut last = None;
+    for _ in 0..5 {
+        match HealthClient::new(channel.clone())
+            .check(HealthCheckRequest::default())
+            .await
+        {
+            Ok(_) => return Ok(()),
+            // A TLS problem is told as such.
+            Err(status) if tls_problem(&status_account(&status)).is_some() => {
+                return Err(status_error(status, url));
+            }
+            // The connection failed under the call: try again, it may tell why.
+            Err(status)
+                if matches!(
+                    status.code(),
+                    Code::Cancelled | Code::Unknown | Code::Unavailable
+                ) =>
+            {
+                last = Some(status);
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            // An answer of the server's own: the session works.
+            Err(_) => return Ok(()),
+        }
+    }
+    match last {
+        Some(status) if status.code() == Code::Unavailable => Err(status_error(status, url)),
+        _ => Err(UsageError(format!("{url}: {CONNECTIONS_CUT_OVER_TLS}")).into()),
+    }
 }
 
 fn state_name(status: &JobStatus) -> &'static str {
@@ -64,15 +108,28 @@ pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
     let job_text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("cannot read job file {}", args.job.display()))?;
     let resolved_job = spec.to_resolved_toml()?;
+    let request = SubmitJobRequest {
+        protocol_version: PROTOCOL_VERSION,
+        job_text,
+        resolved_job,
+    };
+    // The coordinator would cut a larger message off mid-stream (an HTTP/2 error): say why.
+    let size = prost::Message::encoded_len(&request);
+    if size > MAX_MESSAGE_BYTES {
+        return Err(UsageError(format!(
+            "job file {} with the files it names is {:.1} MiB, more than the {} MiB a \
+             submission may carry; use a smaller data set",
+            args.job.display(),
+            size as f64 / f64::from(1 << 20),
+            MAX_MESSAGE_BYTES >> 20
+        ))
+        .into());
+    }
     runtime()?.block_on(async {
         let mut connection = open(&args.connect).await?;
         let status = connection
             .client
-            .submit_job(SubmitJobRequest {
-                protocol_version: PROTOCOL_VERSION,
-                job_text,
-                resolved_job,
-            })
+            .submit_job(request)
             .await
             .map_err(|s| status_error(s, &connection.url))?
             .into_inner();
@@ -274,7 +331,27 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
         }
         let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
         for artifact in &status.artifacts {
-            let mut stream = connection
+            // Names and sizes come from the coordinator: check them before asking for bytes.
+            if artifact.name.is_empty()
+                || artifact.name.contains(['/', '\\'])
+                || artifact.name.starts_with('.')
+            {
+                anyhow::bail!(
+                    "the coordinator sent an unsafe artefact name {:?}",
+                    artifact.name
+                );
+            }
+            if artifact.size > MAX_ARTIFACT_BYTES {
+                anyhow::bail!(
+                    "the coordinator declares artefact {} of {} to be {} bytes, more than the \
+                     {} GiB a result may have",
+                    artifact.name,
+                    args.job,
+                    artifact.size,
+                    MAX_ARTIFACT_BYTES >> 30
+                );
+            }
+            let stream = connection
                 .client
                 .get_artifact(GetArtifactRequest {
                     protocol_version: PROTOCOL_VERSION,
@@ -284,27 +361,7 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
                 .await
                 .map_err(|s| status_error(s, &url))?
                 .into_inner();
-            let mut bytes = Vec::with_capacity(artifact.size as usize);
-            while let Some(chunk) = stream.message().await.map_err(|s| status_error(s, &url))? {
-                bytes.extend_from_slice(&chunk.data);
-            }
-            if bytes.len() as u64 != artifact.size
-                || blake3::hash(&bytes).to_hex().as_str() != artifact.blake3
-            {
-                anyhow::bail!(
-                    "artefact {} of {} arrived corrupt (size or BLAKE3 differs)",
-                    artifact.name,
-                    args.job
-                );
-            }
-            // Names come from the coordinator: never let one escape the directory.
-            if artifact.name.contains(['/', '\\']) || artifact.name.starts_with('.') {
-                anyhow::bail!(
-                    "the coordinator sent an unsafe artefact name {:?}",
-                    artifact.name
-                );
-            }
-            dir.write(&artifact.name, &bytes)?;
+            download(stream, artifact, &args.job, &dir, &url).await?;
         }
         println!(
             "{} files of {} in {}",
@@ -314,6 +371,46 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
         );
         Ok(())
     })
+}
+
+/// The largest artefact `vcp result` accepts (a declared size beyond it is refused unread).
+const MAX_ARTIFACT_BYTES: u64 = 64 << 30;
+
+/// Streams one artefact into `dir` through a file that exists only once finished
+/// ([`RunDir::create_file`]), cut off as soon as more bytes than declared arrive, and checked
+/// against the declared size and BLAKE3 before it is finished.
+async fn download(
+    mut stream: tonic::Streaming<vcp_proto::v1::ArtifactChunk>,
+    artifact: &vcp_proto::v1::Artifact,
+    job_id: &str,
+    dir: &RunDir,
+    url: &str,
+) -> anyhow::Result<()> {
+    let mut file = dir.create_file(&artifact.name)?;
+    let mut hasher = blake3::Hasher::new();
+    let mut length: u64 = 0;
+    while let Some(chunk) = stream.message().await.map_err(|s| status_error(s, url))? {
+        length += chunk.data.len() as u64;
+        if length > artifact.size {
+            anyhow::bail!(
+                "the coordinator sent more than the {} bytes it declared for artefact {} of \
+                 {job_id}; download stopped",
+                artifact.size,
+                artifact.name
+            );
+        }
+        hasher.update(&chunk.data);
+        file.append(chunk.data)?;
+    }
+    if length != artifact.size || hasher.finalize().to_hex().as_str() != artifact.blake3 {
+        anyhow::bail!(
+            "artefact {} of {job_id} arrived corrupt ({length} bytes of {} declared, or its \
+             BLAKE3 differs)",
+            artifact.name,
+            artifact.size
+        );
+    }
+    file.finish()
 }
 
 pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {

@@ -163,6 +163,13 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 /// a malformed job or an unknown id; exit 1 otherwise.
 pub fn status_error(status: tonic::Status, url: &str) -> anyhow::Error {
     use tonic::Code;
+    let account = vcp_proto::connect::status_account(&status);
+    if let Some(problem) = vcp_proto::connect::tls_problem(&account) {
+        return UsageError(format!(
+            "cannot use the coordinator at {url}: {problem} ({account})"
+        ))
+        .into();
+    }
     let message = status.message().to_owned();
     match status.code() {
         Code::Unauthenticated => UsageError(format!(
@@ -176,18 +183,20 @@ pub fn status_error(status: tonic::Status, url: &str) -> anyhow::Error {
         Code::InvalidArgument | Code::NotFound | Code::FailedPrecondition => {
             UsageError(message).into()
         }
-        Code::Unavailable => anyhow::anyhow!(
-            "cannot reach the coordinator at {url}: {message}{}",
-            source_text(&status)
+        Code::OutOfRange => UsageError(format!(
+            "the coordinator at {url} refused a request too large: {message} (a message may \
+             carry at most {} MiB)",
+            vcp_proto::MAX_MESSAGE_BYTES >> 20
+        ))
+        .into(),
+        Code::Unavailable => anyhow::anyhow!("cannot reach the coordinator at {url}: {account}"),
+        // A connection cut mid-call (h2's CANCEL) is also how a TLS server refuses a client
+        // certificate before rustls can say so.
+        Code::Cancelled if url.starts_with("https://") => anyhow::anyhow!(
+            "the coordinator at {url} closed the connection during the call ({account}); over \
+             https this is also how a coordinator that requires a client certificate refuses a \
+             missing or foreign one: check --tls-cert and --tls-key"
         ),
-        code => anyhow::anyhow!("the coordinator at {url} answered {code:?}: {message}"),
+        code => anyhow::anyhow!("the coordinator at {url} answered {code:?}: {account}"),
     }
-}
-
-fn source_text(status: &tonic::Status) -> String {
-    use std::error::Error;
-    status
-        .source()
-        .map(|s| format!(" ({})", vcp_proto::connect::error_chain(s)))
-        .unwrap_or_default()
 }

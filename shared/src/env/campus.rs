@@ -127,10 +127,14 @@ type Links = Vec<[Option<usize>; 4]>;
 
 impl CampusParams {
     /// Reads the photos' files, if they name any.
-    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
+    pub fn resolve_files<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), (&'static str, String)> {
+        let files = files.into();
         for p in &mut self.places {
             p.photo
-                .resolve(base)
+                .resolve(files)
                 .map_err(|e| ("places", format!("for place {:?}: {e}", p.name)))?;
         }
         Ok(())

@@ -351,8 +351,11 @@ impl Default for GridworldParams {
 }
 
 impl GridworldParams {
-    /// Reads `layout_file` (relative to `base`) into `layout`, so the task carries its content.
-    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
+    /// Reads `layout_file` into `layout`, so the task carries its content.
+    pub fn resolve_files<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), (&'static str, String)> {
         let Some(file) = self.layout_file.take() else {
             return Ok(());
         };
@@ -362,13 +365,10 @@ impl GridworldParams {
                 "either `layout` or `layout_file`, not both".into(),
             ));
         }
-        let path = base.join(&file);
-        self.layout = std::fs::read_to_string(&path).map_err(|e| {
-            (
-                "layout_file",
-                format!("a readable file, but {}: {e}", path.display()),
-            )
-        })?;
+        self.layout = files
+            .into()
+            .read_to_string(&file)
+            .map_err(|e| ("layout_file", e))?;
         Ok(())
     }
 

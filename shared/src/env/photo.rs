@@ -46,8 +46,11 @@ pub enum Photo {
 }
 
 impl Photo {
-    /// Reads a user's file relative to `base`; bundled names need nothing.
-    pub fn resolve(&mut self, base: &std::path::Path) -> Result<(), String> {
+    /// Reads a user's file from `files`; bundled names need nothing.
+    pub fn resolve<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), String> {
         let Photo::Unresolved(name) = self else {
             return Ok(());
         };
@@ -55,16 +58,17 @@ impl Photo {
             *self = Photo::Bundled(name.clone());
             return Ok(());
         }
-        let path = base.join(name.as_str());
-        let bytes = std::fs::read(&path).map_err(|e| {
-            format!(
-                "a bundled photo ({}) or a readable image file, but {}: {e}",
-                bundled_photos().join(", "),
-                path.display()
-            )
-        })?;
+        let bytes = files
+            .into()
+            .read(std::path::Path::new(name.as_str()))
+            .map_err(|e| {
+                format!(
+                    "a bundled photo ({}) or an image file: {e}",
+                    bundled_photos().join(", ")
+                )
+            })?;
         // Decode once now so that a corrupt file is refused at load time, naming it.
-        decode(&bytes, &path.display().to_string())?;
+        decode(&bytes, name)?;
         *self = Photo::File {
             path: name.clone(),
             bytes,

@@ -40,14 +40,18 @@ impl TaskSpec {
         }
     }
 
-    /// Reads referenced files (relative to `base`) into the spec; errors name the field.
-    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (String, String)> {
+    /// Reads referenced files into the spec; errors name the field.
+    pub fn resolve_files<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), (String, String)> {
+        let files = files.into();
         let prefix = format!("task.{}", self.name());
         match self {
-            TaskSpec::Gridworld(p) => p.resolve_files(base),
-            TaskSpec::VisualGridworld(p) => p.resolve_files(base),
-            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => p.resolve_files(base),
-            TaskSpec::Campus(p) => p.resolve_files(base),
+            TaskSpec::Gridworld(p) => p.resolve_files(files),
+            TaskSpec::VisualGridworld(p) => p.resolve_files(files),
+            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => p.resolve_files(files),
+            TaskSpec::Campus(p) => p.resolve_files(files),
             TaskSpec::BinaryGridworld(_) | TaskSpec::CarOnTheHill(_) => Ok(()),
         }
         .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))

@@ -102,8 +102,11 @@ impl VisualGridworldParams {
     }
 
     /// Reads the photo's file, if it names one.
-    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
-        self.photo.resolve(base).map_err(|e| ("photo", e))
+    pub fn resolve_files<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), (&'static str, String)> {
+        self.photo.resolve(files).map_err(|e| ("photo", e))
     }
 
     /// Checks ranges, the layout and the photo's size; the error names the offending field.

@@ -78,10 +78,19 @@ pub fn encode_output<T: Task>(output: &T::Output) -> Result<Vec<u8>, ExecError> 
     })
 }
 
-/// Decodes a task's output.
+/// Decodes a task's output: all of `bytes`, so an output with anything after it is malformed.
 pub fn decode_output<T: Task>(bytes: &[u8]) -> Result<T::Output, ExecError> {
-    postcard::from_bytes(bytes).map_err(|e| ExecError::Codec {
+    let malformed = |message: String| ExecError::Codec {
         kind: T::KIND.to_owned(),
-        message: format!("malformed output: {e}"),
-    })
+        message: format!("malformed output: {message}"),
+    };
+    let (output, rest) = postcard::take_from_bytes(bytes).map_err(|e| malformed(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(malformed(format!(
+            "{} bytes follow the output's {}",
+            rest.len(),
+            bytes.len() - rest.len()
+        )));
+    }
+    Ok(output)
 }

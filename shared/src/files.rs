@@ -1,0 +1,106 @@
+//! Where the files a job names (a layout, a photograph, a CSV) are read from: the one place
+//! a job's path becomes bytes.
+//!
+//! On the user's machine paths are relative to the job file's folder. A job submitted to a
+//! coordinator arrives with every file's content inside it ([`JobFiles::Embedded`]): there a
+//! path reads nothing, since `Path::join` with an absolute path (or `..`) would otherwise
+//! reach any file of the coordinator's disk.
+
+use std::io::Read;
+use std::path::Path;
+
+/// The largest file a job may name: a bound on what loading a job reads (`/dev/zero` is a
+/// "file" too).
+pub const MAX_JOB_FILE_BYTES: u64 = 256 * 1024 * 1024;
+
+/// Where a job's files come from.
+#[derive(Debug, Clone, Copy)]
+pub enum JobFiles<'a> {
+    /// Paths relative to this folder (the job file's).
+    Dir(&'a Path),
+    /// Nowhere: the job must carry the content of every file it needs (a submitted job).
+    Embedded,
+}
+
+impl<'a> From<&'a Path> for JobFiles<'a> {
+    fn from(dir: &'a Path) -> Self {
+        JobFiles::Dir(dir)
+    }
+}
+
+impl JobFiles<'_> {
+    /// The bytes of the file `name`; the error says what was expected and why it failed.
+    pub fn read(&self, name: &Path) -> Result<Vec<u8>, String> {
+        let dir = match self {
+            JobFiles::Dir(dir) => dir,
+            JobFiles::Embedded => {
+                return Err(format!(
+                    "no file path in a submitted job (`vcp submit` reads every file into the \
+                     job it sends), but found {:?}",
+                    name.display().to_string()
+                ));
+            }
+        };
+        let path = dir.join(name);
+        let file = std::fs::File::open(&path)
+            .map_err(|e| format!("a readable file, but {}: {e}", path.display()))?;
+        let mut bytes = Vec::new();
+        file.take(MAX_JOB_FILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| format!("a readable file, but {}: {e}", path.display()))?;
+        if bytes.len() as u64 > MAX_JOB_FILE_BYTES {
+            return Err(format!(
+                "a file of at most {} MiB, but {} is larger",
+                MAX_JOB_FILE_BYTES >> 20,
+                path.display()
+            ));
+        }
+        Ok(bytes)
+    }
+
+    /// The file `name` as UTF-8 text.
+    pub fn read_to_string(&self, name: &Path) -> Result<String, String> {
+        let bytes = self.read(name)?;
+        String::from_utf8(bytes).map_err(|_| {
+            format!(
+                "a UTF-8 text file, but {} is not one",
+                self.display(name).unwrap_or_default()
+            )
+        })
+    }
+
+    fn display(&self, name: &Path) -> Option<String> {
+        match self {
+            JobFiles::Dir(dir) => Some(dir.join(name).display().to_string()),
+            JobFiles::Embedded => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_submitted_job_reads_no_path_at_all() {
+        for name in ["/etc/passwd", "../../etc/passwd", "layout.txt", "/dev/zero"] {
+            let error = JobFiles::Embedded.read(Path::new(name)).unwrap_err();
+            assert!(error.contains("no file path in a submitted job"), "{error}");
+            assert!(error.contains(name), "{error}");
+        }
+    }
+
+    #[test]
+    fn a_local_job_reads_relative_to_its_folder_and_a_device_is_bounded() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("a.txt"), "hello").unwrap();
+        let files = JobFiles::Dir(dir.path());
+        assert_eq!(files.read_to_string(Path::new("a.txt")).unwrap(), "hello");
+        let missing = files.read(Path::new("b.txt")).unwrap_err();
+        assert!(missing.contains("b.txt"), "{missing}");
+        if Path::new("/dev/zero").exists() {
+            let error = files.read(Path::new("/dev/zero")).unwrap_err();
+            assert!(error.contains("at most 256 MiB"), "{error}");
+        }
+    }
+}
