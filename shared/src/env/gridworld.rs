@@ -364,8 +364,11 @@ impl Default for GridworldParams {
 }
 
 impl GridworldParams {
-    /// Reads `layout_file` (relative to `base`) into `layout`, so the task carries its content.
-    pub fn resolve_files(&mut self, base: &std::path::Path) -> Result<(), (&'static str, String)> {
+    /// Reads `layout_file` into `layout`, so the task carries its content.
+    pub fn resolve_files<'a>(
+        &mut self,
+        files: impl Into<crate::files::JobFiles<'a>>,
+    ) -> Result<(), (&'static str, String)> {
         let Some(file) = self.layout_file.take() else {
             return Ok(());
         };
@@ -375,14 +378,10 @@ impl GridworldParams {
                 "either `layout` or `layout_file`, not both".into(),
             ));
         }
-        let path = base.join(&file);
-        self.layout = crate::limits::read_text_bounded(&path, crate::limits::MAX_LAYOUT_FILE_BYTES)
-            .map_err(|e| {
-                (
-                    "layout_file",
-                    format!("a readable file, but {}: {e}", path.display()),
-                )
-            })?;
+        self.layout = files
+            .into()
+            .read_to_string(&file, crate::limits::MAX_LAYOUT_FILE_BYTES)
+            .map_err(|e| ("layout_file", e))?;
         Ok(())
     }
 
