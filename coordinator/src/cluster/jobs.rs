@@ -541,3 +541,53 @@ impl Jobs {
         &self.store
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(id: &str, state: JobState, interrupted_runs: u32) -> JobRecord {
+        JobRecord {
+            id: id.into(),
+            name: "forest".into(),
+            kind: "extra-trees".into(),
+            job_text: String::new(),
+            resolved_job: String::new(),
+            state,
+            message: String::new(),
+            submitted_unix_ms: 1,
+            finished_unix_ms: 0,
+            task_busy_seconds: 0.0,
+            interrupted_runs,
+        }
+    }
+
+    #[test]
+    fn a_job_running_at_two_deaths_in_a_row_is_failed_not_resumed() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(Store::open(dir.path()).unwrap());
+        // Found running once before: this start is its second interrupted run.
+        store
+            .put_job(&record("job-1", JobState::Running, 1))
+            .unwrap();
+        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
+        let jobs = Jobs::start(Arc::clone(&store), scheduler, dir.path(), 16);
+        let status = jobs.status_of(&jobs.get("job-1").unwrap());
+        assert_eq!(status.state, v1::JobState::Failed as i32);
+        assert!(
+            status.message.contains("stopped 2 times in a row"),
+            "{}",
+            status.message
+        );
+        let stored = store.jobs().unwrap().remove(0);
+        assert_eq!(
+            (stored.state, stored.interrupted_runs),
+            (JobState::Failed, 2)
+        );
+        // A clean stop records running jobs as queued, so that start counts nothing.
+        let live = jobs.get("job-1").unwrap();
+        live.record().state = JobState::Running;
+        jobs.requeue_running();
+        assert_eq!(store.jobs().unwrap()[0].state, JobState::Queued);
+    }
+}
