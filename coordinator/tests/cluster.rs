@@ -1618,3 +1618,44 @@ fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
         server.abort();
     }
 }
+
+/// `vcp watch` ends when the coordinator goes away under it, with an error, rather than
+/// waiting forever for a job nobody runs.
+#[test]
+fn vcp_watch_ends_when_the_coordinator_goes_away() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut coordinator =
+        start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    // No worker: the job waits in the queue, and the watch with it.
+    let job = submit(&coordinator.url, &forest_job(dir.path(), 200, 4), &[]);
+    let mut watch = std::process::Command::new(vcp_path())
+        .args(["watch", "--coordinator", &coordinator.url, &job])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_until("the job's tasks being queued", || {
+        status(&coordinator.url, &job, &[])["tasks_total"]
+            .as_u64()
+            .unwrap_or(0)
+            > 0
+    });
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(watch.try_wait().unwrap().is_none(), "the watch waits");
+    coordinator.proc.kill();
+    let deadline = Instant::now() + TIMEOUT;
+    let code = loop {
+        if let Some(exit) = watch.try_wait().unwrap() {
+            break exit.code();
+        }
+        if Instant::now() > deadline {
+            let _ = watch.kill();
+            panic!("vcp watch did not end after the coordinator died");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(code, Some(1));
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut watch.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(stderr.contains("coordinator"), "{stderr}");
+}
