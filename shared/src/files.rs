@@ -69,7 +69,9 @@ mod tests {
     #[test]
     fn a_submitted_job_reads_no_path_at_all() {
         for name in ["/etc/passwd", "../../etc/passwd", "layout.txt", "/dev/zero"] {
-            let error = JobFiles::Embedded.read(Path::new(name), 1 << 20).unwrap_err();
+            let error = JobFiles::Embedded
+                .read(Path::new(name), 1 << 20)
+                .unwrap_err();
             assert!(error.contains("no file path in a submitted job"), "{error}");
             assert!(error.contains(name), "{error}");
         }
@@ -80,7 +82,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("a.txt"), "hello").unwrap();
         let files = JobFiles::Dir(dir.path());
-        assert_eq!(files.read_to_string(Path::new("a.txt"), 10).unwrap(), "hello");
+        assert_eq!(
+            files.read_to_string(Path::new("a.txt"), 10).unwrap(),
+            "hello"
+        );
         let missing = files.read(Path::new("b.txt"), 10).unwrap_err();
         assert!(missing.contains("b.txt"), "{missing}");
         if Path::new("/dev/zero").exists() {
