@@ -89,6 +89,10 @@ pub struct RenderArgs {
     /// Seed of the random walks.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also write every cell's view (`views/state-N.png`) and the grid's dynamics and optimal
+    /// moves (`views.json`): a visual gridworld as a whole, for baselines outside vcp.
+    #[arg(long)]
+    pub views: bool,
 }
 
 /// `vcp act`.

@@ -134,3 +134,79 @@ fn features_counts_and_draws_keypoints_and_names_bad_images() {
         .code(2)
         .stderr(predicate::str::contains("fake.png"));
 }
+
+#[test]
+fn render_views_writes_every_cell_with_its_moves_and_optimal_moves() {
+    // A corridor S . G: right is the only optimal move, a move into a wall stays put.
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("job.toml");
+    std::fs::write(
+        &job,
+        "name = \"x\"\nkind = \"rlvc\"\nseed = 1\n[task.visual-gridworld]\n\
+         layout = \"#####\\n#S.G#\\n#####\\n\"\nphoto = \"coffee\"\nview = 32\ngoal_reward = 2.0\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["render", "--views", "-o"])
+        .arg(&out)
+        .arg(&job)
+        .assert()
+        .success();
+    let table: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("views.json")).unwrap()).unwrap();
+    assert_eq!(table["task"], "visual-gridworld");
+    assert_eq!(table["goal_reward"], 2.0);
+    assert_eq!(
+        table["actions"],
+        serde_json::json!(["up", "right", "down", "left"])
+    );
+    let cells = table["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 3, "one entry per free cell");
+    let expected = [
+        // (start, goal, steps to goal, optimal moves, next state of up/right/down/left)
+        (true, false, 2, vec![1], [0, 1, 0, 0]),
+        (false, false, 1, vec![1], [1, 2, 1, 0]),
+        (false, true, 0, vec![], [2, 2, 2, 1]),
+    ];
+    for (state, (start, goal, steps, optimal, next)) in expected.into_iter().enumerate() {
+        let cell = &cells[state];
+        assert_eq!(cell["state"], state);
+        assert_eq!(
+            (cell["row"].clone(), cell["column"].clone()),
+            (1.into(), (state + 1).into())
+        );
+        assert_eq!(cell["start"], start, "state {state}");
+        assert_eq!(cell["goal"], goal, "state {state}");
+        assert_eq!(cell["steps_to_goal"], steps, "state {state}");
+        assert_eq!(
+            cell["optimal_actions"],
+            serde_json::json!(optimal),
+            "state {state}"
+        );
+        assert_eq!(cell["next"], serde_json::json!(next), "state {state}");
+        let view = image::open(out.join(cell["view"].as_str().unwrap())).unwrap();
+        assert_eq!((view.width(), view.height()), (32, 32));
+    }
+    // Neighbouring cells show different parts of the photograph.
+    let first = image::open(out.join("views/state-0.png")).unwrap();
+    let last = image::open(out.join("views/state-2.png")).unwrap();
+    assert_ne!(first.as_bytes(), last.as_bytes());
+}
+
+#[test]
+fn render_views_refuses_a_task_without_cells() {
+    let dir = tempfile::tempdir().unwrap();
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["render", "--views", "-o"])
+        .arg(dir.path().join("out"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/navigation.toml"))
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("--views needs a visual-gridworld task")
+                .and(predicate::str::contains("navigation")),
+        );
+}

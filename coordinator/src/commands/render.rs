@@ -3,19 +3,36 @@
 use crate::UsageError;
 use crate::cli::RenderArgs;
 use crate::run_dir::RunDir;
+use anyhow::Context as _;
 use std::fmt::Write as _;
-use vcp_shared::env::{Observation, render, sample_observations, task_pictures};
+use vcp_shared::env::{
+    Move, Observation, TaskSpec, VisualGridworldParams, render, sample_observations, task_pictures,
+};
 use vcp_shared::job::load_task;
 use vcp_shared::seed::Seed;
 
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
     let task = load_task(&args.job)?;
+    let views_of = match &task {
+        TaskSpec::VisualGridworld(params) if args.views => Some(params),
+        other if args.views => {
+            return Err(UsageError(format!(
+                "--views needs a visual-gridworld task, but this job's task is {}",
+                other.name()
+            ))
+            .into());
+        }
+        _ => None,
+    };
     let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
     let mut written = Vec::new();
     for (name, picture) in task_pictures(&task)? {
         let file = format!("{name}.png");
         render::save_png(&picture, &dir.path().join(&file))?;
         written.push(file);
+    }
+    if let Some(params) = views_of {
+        written.extend(write_views(params, &dir)?);
     }
     let samples = sample_observations(&task, args.episodes, args.steps, Seed::job(args.seed))?;
     let mut index = String::from("episode\tstep\ttrue state\tobservation\n");
@@ -46,4 +63,45 @@ pub fn render(args: RenderArgs) -> anyhow::Result<()> {
         samples.len()
     );
     Ok(())
+}
+
+/// `views.json` and `views/state-N.png`: every cell of a visual gridworld with its view, where
+/// each move leads, and the moves that start a shortest path, so that a learner outside vcp
+/// (the pixel baseline of `bench/generalisation`) sees and is judged on exactly vcp's task.
+fn write_views(params: &VisualGridworldParams, dir: &RunDir) -> anyhow::Result<Vec<String>> {
+    let env = params.build()?;
+    let layout = env.layout();
+    let starts = layout.starts();
+    std::fs::create_dir(dir.path().join("views"))?;
+    let mut cells = Vec::with_capacity(layout.n_states());
+    let mut written = Vec::with_capacity(layout.n_states() + 1);
+    for state in 0..layout.n_states() {
+        let file = format!("views/state-{state}.png");
+        let view = env.view_of(state).context("a cell without a view")?;
+        render::save_png(view, &dir.path().join(&file))?;
+        let (row, column) = layout.position(state);
+        cells.push(serde_json::json!({
+            "state": state,
+            "row": row,
+            "column": column,
+            "start": starts.contains(&state),
+            "goal": layout.is_goal(state),
+            "steps_to_goal": layout.distance(state),
+            "optimal_actions": layout.optimal_actions(state),
+            "next": Move::ALL.map(|m| layout.moved(state, m)),
+            "view": file,
+        }));
+        written.push(file);
+    }
+    let table = serde_json::json!({
+        "task": "visual-gridworld",
+        "actions": Move::ALL.map(|m| format!("{m:?}").to_lowercase()),
+        "goal_reward": params.goal_reward,
+        "step_reward": params.step_reward,
+        "slip": params.slip,
+        "cells": cells,
+    });
+    dir.write("views.json", &serde_json::to_vec_pretty(&table)?)?;
+    written.push("views.json".into());
+    Ok(written)
 }
