@@ -22,12 +22,8 @@ threads="${THREADS:-1 2}"
 repeat="${REPEAT:-2}"
 target="${CARGO_TARGET_DIR:-$repo/target}"
 
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import sklearn" 2>/dev/null; then
-    echo "setting up $venv with scikit-learn from PyPI" >&2
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --upgrade pip
-    "$venv/bin/pip" install --quiet scikit-learn numpy
-fi
+. "$here/../venv.sh"
+bench_venv "$venv" "sklearn, numpy" scikit-learn numpy
 sk_version="$("$venv/bin/python" -c 'import sklearn; print(sklearn.__version__)')"
 
 (cd "$repo" && CARGO_TARGET_DIR="$target" cargo build --quiet --release -p vcp-shared --example bench_trees)

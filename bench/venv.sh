@@ -1,0 +1,12 @@
+# Sourced by the benchmarks: `bench_venv DIR IMPORTS PACKAGES...` makes DIR a Python virtual
+# environment in which `import IMPORTS` works, installing PACKAGES from PyPI when it does not.
+bench_venv() {
+    local venv="$1" imports="$2"
+    shift 2
+    if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import $imports" 2>/dev/null; then
+        echo "setting up $venv with $* from PyPI" >&2
+        python3 -m venv "$venv"
+        "$venv/bin/pip" install --quiet --upgrade pip
+        "$venv/bin/pip" install --quiet "$@"
+    fi
+}
