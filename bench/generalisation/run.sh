@@ -7,6 +7,7 @@
 #   bench/generalisation/run.sh grid --photos kite,path --sizes 512 --layouts small --seeds 1
 #   bench/generalisation/run.sh navigation                 # 6 photos, seeds 1-3, RLVC and V-API
 #   bench/generalisation/run.sh grid --help                # every option
+#   bench/generalisation/run.sh table --results DIR        # the table of an interrupted run
 #
 # It sets up what it needs: a Python virtual environment with numpy, Pillow and scikit-learn
 # from PyPI (BENCH_VENV, default ~/.cache/vcp-bench/venv), the release build of vcp, and the

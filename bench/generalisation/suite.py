@@ -128,6 +128,25 @@ class Suite:
         self.rows.writeheader()
         self.records = []
 
+    @classmethod
+    def reread(cls, args):
+        """An earlier run, perhaps interrupted, from its results.tsv: to print its table again."""
+        suite = cls.__new__(cls)
+        suite.args = args
+        suite.results = Path(args.results)
+        try:
+            with open(suite.results / "results.tsv", newline="") as f:
+                suite.records = list(csv.DictReader(f, delimiter="\t"))
+        except OSError as e:
+            sys.exit(f"--results: {e}")
+        modes = {r["mode"] for r in suite.records}
+        if len(modes) != 1:
+            sys.exit(f"{suite.results / 'results.tsv'}: expected the runs of one mode, found {sorted(modes) or 'none'}")
+        args.mode = modes.pop()
+        args.learners = list(dict.fromkeys(r["learner"] for r in suite.records))
+        suite.tsv = open(os.devnull, "w")
+        return suite
+
     def record(self, **row):
         row = {k: row.get(k, "") for k in FIELDS}
         self.rows.writerow(row)
@@ -318,9 +337,10 @@ def listed(text):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("mode", choices=["grid", "navigation"])
-    parser.add_argument("--vcp", required=True, help="the vcp binary")
-    parser.add_argument("--cache", required=True, help="photos, packages and the runs' files")
+    parser.add_argument("mode", choices=["grid", "navigation", "table"],
+                        help="table: print the table of the run in --results again (from its results.tsv)")
+    parser.add_argument("--vcp", help="the vcp binary")
+    parser.add_argument("--cache", help="photos, packages and the runs' files")
     parser.add_argument("--results", help="where results.tsv and table.txt go [runs/<UTC>-<host>-<mode>]")
     parser.add_argument("--photos", type=listed, help="comma-separated names from photos.tsv [all; "
                         f"navigation: {','.join(NAVIGATION_PHOTOS)}]")
@@ -338,6 +358,14 @@ def main():
     for learner in args.learners:
         if learner not in ("rlvc", "vapi", "pixel"):
             parser.error(f"--learners: {learner!r} is not one of rlvc, vapi, pixel")
+    if args.mode == "table":
+        if not args.results:
+            parser.error("table needs --results DIR")
+        suite = Suite.reread(args)
+        suite.grid_table() if args.mode == "grid" else suite.navigation_table()
+        return
+    if not (args.vcp and args.cache):
+        parser.error(f"{args.mode} needs --vcp and --cache (run.sh passes them)")
     suite = Suite(args)
     suite.grid() if args.mode == "grid" else suite.navigation()
 
