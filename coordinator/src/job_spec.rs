@@ -11,6 +11,8 @@ use vcp_shared::job::{Job, JobError};
 use vcp_shared::trees::ExtraTreesParams;
 
 /// A parsed, validated job of any kind.
+// One per run, matched on by value in many places: a box would buy nothing but indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum JobSpec {
     /// A kind defined by `vcp_shared::job` (`q-learning`, ...).

@@ -7,6 +7,8 @@ use vcp_shared::policy::Policy;
 use vcp_shared::seed::Seed;
 use vcp_shared::vapi::{VapiParams, learn};
 
+mod common;
+
 fn task() -> VisualGridworldParams {
     VisualGridworldParams {
         preset: "small".into(),
@@ -26,9 +28,8 @@ fn params() -> VapiParams {
         selection_episodes: 20,
         ..VapiParams::default()
     };
+    // The default features (auto-calibrated DoG, dense fill-in, colour), at the examples' budget.
     params.features.max_keypoints = 60;
-    params.features.scale_space.upsample = true;
-    params.features.dog.contrast_threshold = 0.02;
     params
 }
 
@@ -87,4 +88,27 @@ fn vapi_gives_the_same_forests_on_any_thread_count() {
         postcard::to_stdvec(&run.model).unwrap()
     };
     assert_eq!(run(1), run(3));
+}
+
+#[test]
+fn vapi_solves_a_gridworld_of_plain_colour_squares() {
+    let task = VisualGridworldParams {
+        photo: common::colour_squares(32),
+        view: 32,
+        ..task()
+    };
+    let executor = LocalExecutor::new(2).unwrap();
+    let spec = TaskSpec::VisualGridworld(task.clone());
+    let run = learn(&spec, &params(), Seed(2), &executor, &mut |_| {}).unwrap();
+    let world = task.build().unwrap();
+    let layout = world.layout();
+    for s in (0..layout.n_states()).filter(|&s| !layout.is_goal(s)) {
+        let view = world.view_of(s).unwrap().clone();
+        let action = run.model.act_on(&Observation::Image(view)).unwrap();
+        assert!(
+            layout.optimal_actions(s).contains(&action),
+            "cell {:?}: action {action}",
+            layout.position(s)
+        );
+    }
 }

@@ -233,6 +233,7 @@ mod vision {
             half.sample(sx + ox as f32, sy + oy as f32)
         });
         let config = FeatureConfig {
+            detector: DetectorKind::Dog,
             max_keypoints: 0,
             ..FeatureConfig::default()
         };
@@ -513,7 +514,7 @@ mod vision {
         let other = FeatureGenerator::with_disk_cache(jet, dir.path())
             .features_of_gray(&image)
             .expect("features");
-        assert_eq!(other.dim, 5);
+        assert_eq!(other.dim, 5 + vision::colour::COLOUR_DIM);
     }
 
     fn walk(dir: &Path) -> Vec<PathBuf> {
@@ -584,7 +585,12 @@ mod vision {
     fn every_detector_and_descriptor_works_on_a_photograph() {
         let picture = vision::load(&asset("camera.png")).expect("asset");
         let small = GrayF32::from_fn(128, 128, |x, y| picture.gray.at(4 * x, 4 * y));
-        for detector in [DetectorKind::Dog, DetectorKind::Harris] {
+        for detector in [
+            DetectorKind::Auto,
+            DetectorKind::Dog,
+            DetectorKind::Harris,
+            DetectorKind::Dense,
+        ] {
             for descriptor in [DescriptorKind::Sift, DescriptorKind::Jet] {
                 let config = FeatureConfig {
                     detector,
@@ -598,10 +604,12 @@ mod vision {
                     "{detector:?}/{descriptor:?}: {} keypoints",
                     f.len()
                 );
-                assert_eq!(f.descriptors.len(), f.len() * descriptor.dim());
+                assert_eq!(f.dim, descriptor.dim() + vision::colour::COLOUR_DIM);
+                assert_eq!(f.descriptors.len(), f.len() * f.dim);
                 assert!(f.descriptors.iter().all(|v| v.is_finite()));
                 if descriptor == DescriptorKind::Sift {
-                    let norm: f32 = f.descriptor(0).iter().map(|v| v * v).sum::<f32>().sqrt();
+                    let grey = &f.descriptor(0)[..descriptor.dim()];
+                    let norm: f32 = grey.iter().map(|v| v * v).sum::<f32>().sqrt();
                     assert!((norm - 1.0).abs() < 1e-4);
                 }
             }
@@ -637,7 +645,7 @@ mod vision {
         let g = &picture.gray;
         let large = GrayF32::from_fn(200, 150, |x, y| g.at(2 * x + 50, 2 * y + 100));
         let small = GrayF32::from_fn(90, 120, |x, y| g.at(x + 300, y + 200));
-        for detector in [DetectorKind::Dog, DetectorKind::Harris] {
+        for detector in DETECTORS {
             let config = FeatureConfig {
                 detector,
                 max_keypoints: 0,
@@ -651,19 +659,197 @@ mod vision {
         }
     }
 
+    const DETECTORS: [DetectorKind; 4] = [
+        DetectorKind::Auto,
+        DetectorKind::Dog,
+        DetectorKind::Harris,
+        DetectorKind::Dense,
+    ];
+
     #[test]
     fn tiny_and_empty_images_have_no_features_and_do_not_panic() {
         for (w, h) in [(0, 0), (1, 1), (2, 7), (3, 3), (5, 4), (17, 9)] {
             let image = GrayF32::from_fn(w, h, |x, y| ((x + 2 * y) % 3) as f32 / 2.0);
-            for detector in [DetectorKind::Dog, DetectorKind::Harris] {
+            for detector in DETECTORS {
                 let config = FeatureConfig {
                     detector,
                     ..FeatureConfig::default()
                 };
                 let f = vision::extract(&image, &config);
                 assert_eq!(f.descriptors.len(), f.len() * f.dim, "{w}×{h} {detector:?}");
+                if w < vision::features::MIN_SIDE || h < vision::features::MIN_SIDE {
+                    assert!(f.is_empty(), "{w}×{h} {detector:?}");
+                }
             }
         }
+    }
+
+    fn plain(rgb: [u8; 3]) -> vision::Picture {
+        vision::Picture::from_dynamic(image::DynamicImage::ImageRgb8(image::RgbImage::from_pixel(
+            48,
+            48,
+            image::Rgb(rgb),
+        )))
+    }
+
+    /// Whether some descriptor of `a` is within ε of some descriptor of `b`.
+    fn shares_a_feature(a: &Features, b: &Features, epsilon: f32) -> bool {
+        (0..a.len()).any(|i| {
+            (0..b.len()).any(|j| within(a.descriptor(i), b.descriptor(j), epsilon * epsilon))
+        })
+    }
+
+    #[test]
+    fn plain_colour_views_get_grid_keypoints_whose_colour_tells_them_apart() {
+        let config = FeatureConfig::default();
+        let colours = [
+            [200, 40, 40],
+            [40, 160, 40],
+            [60, 60, 220],
+            [120, 120, 120],
+            [200, 200, 200],
+        ];
+        let features: Vec<Features> = colours
+            .iter()
+            .map(|&c| vision::extract_picture(&plain(c), &config))
+            .collect();
+        for (f, c) in features.iter().zip(colours) {
+            // No interest point on a flat image: every keypoint is a grid point.
+            assert!(
+                f.len() >= config.dense.fill_below,
+                "{c:?}: {} keypoints",
+                f.len()
+            );
+            assert!(
+                f.keypoints
+                    .iter()
+                    .all(|k| k.response == 0.0 && k.angle == 0.0)
+            );
+            assert_eq!(f.dim, 128 + vision::colour::COLOUR_DIM);
+        }
+        for i in 0..colours.len() {
+            // The same colour elsewhere is recognised …
+            let again = vision::extract_picture(&plain(colours[i]), &config);
+            assert!(shares_a_feature(&features[i], &again, config.epsilon()));
+            // … and no other colour is (two greys included: intensity counts too).
+            for j in 0..colours.len() {
+                if i != j {
+                    assert!(
+                        !shares_a_feature(&features[i], &features[j], config.epsilon()),
+                        "{:?} and {:?} share a feature",
+                        colours[i],
+                        colours[j]
+                    );
+                }
+            }
+        }
+        // Without colour, flat views all have the same (zero) descriptor.
+        let grey = FeatureConfig {
+            colour_weight: 0.0,
+            ..config
+        };
+        let a = vision::extract_picture(&plain(colours[0]), &grey);
+        let b = vision::extract_picture(&plain(colours[1]), &grey);
+        assert!(shares_a_feature(&a, &b, grey.epsilon()));
+    }
+
+    #[test]
+    fn the_dense_detector_alone_covers_the_image_upright() {
+        let picture = vision::load(&asset("camera.png")).expect("asset");
+        let config = FeatureConfig {
+            detector: DetectorKind::Dense,
+            max_keypoints: 0,
+            ..FeatureConfig::default()
+        };
+        let f = vision::extract_picture(&picture, &config);
+        let expected = vision::dense::grid(512, 512, &config.dense, 0);
+        assert_eq!(f.keypoints, expected);
+        assert!(f.keypoints.iter().all(|k| k.angle == 0.0));
+        // A textured photograph: the grid's SIFT parts are not empty.
+        assert!((0..f.len()).all(|i| f.descriptor(i)[..128].iter().any(|&v| v > 0.0)));
+    }
+
+    #[test]
+    fn a_sparse_view_is_filled_in_up_to_its_budget_and_a_rich_one_is_not() {
+        let picture = vision::load(&asset("camera.png")).expect("asset");
+        let rich = FeatureConfig {
+            detector: DetectorKind::Dog,
+            max_keypoints: 60,
+            ..FeatureConfig::default()
+        };
+        let f = vision::extract_picture(&picture, &rich);
+        assert!(
+            f.keypoints.iter().all(|k| k.response > 0.0),
+            "no grid point in a rich view"
+        );
+        // One blob: one or two DoG keypoints, then the grid up to the budget.
+        let blob = GrayF32::from_fn(64, 64, |x, y| {
+            let d2 = (x as f32 - 32.0).powi(2) + (y as f32 - 32.0).powi(2);
+            0.3 + 0.5 * (-d2 / 50.0).exp()
+        });
+        let sparse = vision::extract(&blob, &rich);
+        let detected = sparse.keypoints.iter().filter(|k| k.response > 0.0).count();
+        assert!(
+            detected >= 1 && detected < rich.dense.fill_below,
+            "{detected} detected"
+        );
+        assert_eq!(
+            sparse.len(),
+            detected + vision::dense::grid(64, 64, &rich.dense, 60 - detected).len()
+        );
+        let off = FeatureConfig {
+            dense: vision::dense::DenseParams {
+                fill_below: 0,
+                ..rich.dense
+            },
+            ..rich
+        };
+        assert_eq!(vision::extract(&blob, &off).len(), detected);
+    }
+
+    #[test]
+    fn auto_calibration_keeps_the_target_in_the_median_view_and_is_seeded() {
+        let picture = vision::load(&asset("coffee.png")).expect("asset");
+        let views: Vec<image::RgbImage> = (0..12)
+            .map(|i| {
+                image::imageops::crop_imm(&picture.rgb, 40 * i, 30 * (i % 5), 96, 96).to_image()
+            })
+            .collect();
+        let mut config = FeatureConfig {
+            max_keypoints: 40,
+            ..FeatureConfig::default()
+        };
+        config.auto.target_keypoints = 12;
+        let resolved = config.calibrated_on(&views, Seed(7));
+        assert_eq!(resolved.detector, DetectorKind::Dog);
+        let t = resolved.dog.contrast_threshold;
+        assert!(
+            (config.auto.min_contrast..=config.auto.max_contrast).contains(&t),
+            "{t}"
+        );
+        assert_eq!(
+            resolved,
+            config.calibrated_on(&views, Seed(7)),
+            "same seed, same threshold"
+        );
+        // All 12 views are sampled (fewer than `auto.sample`): at the threshold, the median
+        // view has the target number of DoG keypoints.
+        let mut counts: Vec<usize> = views
+            .iter()
+            .map(|v| {
+                let gray = vision::calibrate::gray_of(v);
+                let space = vision::scale_space::ScaleSpace::build(&gray, resolved.scale_space);
+                vision::dog::detect(&space, &resolved.dog).len()
+            })
+            .collect();
+        counts.sort();
+        assert!(
+            t > config.auto.min_contrast && t < config.auto.max_contrast,
+            "{t}"
+        );
+        assert!(counts[4] < 12 && counts[5] >= 12, "{counts:?} at {t}");
+        // A resolved configuration is left alone.
+        assert_eq!(resolved.calibrated_on(&views[..1], Seed(8)), resolved);
     }
 
     #[test]

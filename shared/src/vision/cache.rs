@@ -13,10 +13,10 @@ use std::sync::{Arc, Mutex};
 use serde::{Deserialize, Serialize};
 
 use super::error::VisionError;
-use super::features::{FeatureConfig, Features, Workspace, extract_with};
-use super::raster::{GrayF32, decode};
+use super::features::{FeatureConfig, Features, Workspace, extract_picture_with, extract_with};
+use super::raster::{GrayF32, Picture, decode};
 
-const ENTRY_VERSION: u32 = 1;
+const ENTRY_VERSION: u32 = 2;
 
 /// The content hash of an image: BLAKE3 of its encoded file bytes, or of its pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -106,18 +106,23 @@ impl FeatureGenerator {
             source,
         })?;
         let key = ContentHash::of_bytes(&bytes);
-        self.get_or_compute(key, || decode(&bytes, path).map(|p| p.gray))
+        self.get_or_compute(key, |config, workspace| {
+            let picture: Picture = decode(&bytes, path)?;
+            Ok(extract_picture_with(&picture, config, workspace))
+        })
     }
 
-    /// Features of an image already in memory (a rendered percept).
+    /// Features of a grey image already in memory (a rendered percept).
     pub fn features_of_gray(&self, image: &GrayF32) -> Result<Arc<Features>, VisionError> {
-        self.get_or_compute(ContentHash::of_gray(image), || Ok(image.clone()))
+        self.get_or_compute(ContentHash::of_gray(image), |config, workspace| {
+            Ok(extract_with(image, config, workspace))
+        })
     }
 
     fn get_or_compute(
         &self,
         key: ContentHash,
-        image: impl FnOnce() -> Result<GrayF32, VisionError>,
+        compute: impl FnOnce(&FeatureConfig, &mut Workspace) -> Result<Features, VisionError>,
     ) -> Result<Arc<Features>, VisionError> {
         if let Some(hit) = self.memory.lock().ok().and_then(|m| m.get(&key).cloned()) {
             return Ok(hit);
@@ -131,10 +136,11 @@ impl FeatureGenerator {
                     .ok()
                     .and_then(|mut w| w.pop())
                     .unwrap_or_default();
-                let computed = extract_with(&image()?, &self.config, &mut workspace);
+                let computed = compute(&self.config, &mut workspace);
                 if let Ok(mut idle) = self.workspaces.lock() {
                     idle.push(workspace);
                 }
+                let computed = computed?;
                 self.write_disk(&key, &computed)?;
                 computed
             }

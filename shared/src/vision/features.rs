@@ -3,11 +3,14 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::calibrate::AutoParams;
+use super::colour::{self, COLOUR_DIM, ColourSource};
+use super::dense::{self, DenseParams};
 use super::dog::{self, DogParams};
 use super::harris::{self, HarrisParams, HarrisWorkspace};
 use super::keypoint::{Keypoint, retain_strongest};
 use super::orientation::assign_orientations;
-use super::raster::GrayF32;
+use super::raster::{GrayF32, Picture};
 use super::scale_space::{ScaleSpace, ScaleSpaceParams};
 use super::{jet, sift};
 
@@ -15,10 +18,16 @@ use super::{jet, sift};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DetectorKind {
+    /// DoG at a contrast threshold calibrated on a sample of the task's own views
+    /// ([`super::calibrate`]), with the dense grid filling in sparse views. A learner resolves it
+    /// to `Dog` at the start of learning; an image extracted on its own is its own sample.
+    Auto,
     /// Difference-of-Gaussians extrema (SIFT's detector): scale-invariant.
     Dog,
     /// Harris corners at one scale, σ_I.
     Harris,
+    /// The dense grid alone ([`super::dense`]): upright keypoints at fixed places and scales.
+    Dense,
 }
 
 /// Which local descriptor describes each keypoint.
@@ -57,17 +66,21 @@ impl DescriptorKind {
 pub const SIFT_DEFAULT_EPSILON: f32 = 0.35;
 /// Default ε for jet descriptors (see [`DescriptorKind::default_epsilon`]).
 pub const JET_DEFAULT_EPSILON: f32 = 0.016;
+/// Default [`FeatureConfig::colour_weight`]: 2, so that 0.175 of one mean opponent channel
+/// alone is the default SIFT ε (0.35).
+pub const DEFAULT_COLOUR_WEIGHT: f32 = 2.0;
 
 /// The `[features]` section of a job file: everything that decides what features an image has.
 ///
 /// ```toml
 /// [features]
-/// detector = "dog"          # or "harris"
+/// detector = "auto"         # or "dog", "harris", "dense"
 /// descriptor = "sift"       # or "jet"
+/// colour_weight = 2.0       # colour moments appended with this weight; 0: grey only
 /// max_keypoints = 300       # strongest kept; 0 keeps all
 /// epsilon = 0.35            # presence threshold; omitted: the descriptor's default
-/// [features.dog]
-/// contrast_threshold = 0.04
+/// [features.dense]
+/// fill_below = 10           # grid points fill in views with fewer detected keypoints
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -86,6 +99,14 @@ pub struct FeatureConfig {
     pub dog: DogParams,
     /// Harris detector parameters.
     pub harris: HarrisParams,
+    /// The dense grid (`detector = "dense"`, and the fill-in of the other detectors).
+    pub dense: DenseParams,
+    /// How `detector = "auto"` calibrates its contrast threshold.
+    pub auto: AutoParams,
+    /// Weight of the colour moments ([`super::colour`]) appended to each descriptor (0: none).
+    /// At the default, a difference of 0.175 in one mean opponent channel alone (45 of 255 in
+    /// R − G) is as far as the default SIFT ε: colour tightens presence, it never loosens it.
+    pub colour_weight: f32,
     /// Appends each keypoint's place in the image, `(x / width, y / height)` times this weight,
     /// to its descriptor (0: descriptors alone). A descriptor says *what* a patch looks like;
     /// with its place, it also says *where* in the view it is, which tells neighbouring
@@ -98,13 +119,16 @@ pub struct FeatureConfig {
 impl Default for FeatureConfig {
     fn default() -> Self {
         FeatureConfig {
-            detector: DetectorKind::Dog,
+            detector: DetectorKind::Auto,
             descriptor: DescriptorKind::Sift,
             max_keypoints: 300,
             epsilon: None,
             scale_space: ScaleSpaceParams::default(),
             dog: DogParams::default(),
             harris: HarrisParams::default(),
+            dense: DenseParams::default(),
+            auto: AutoParams::default(),
+            colour_weight: DEFAULT_COLOUR_WEIGHT,
             position_weight: 0.0,
         }
     }
@@ -127,12 +151,22 @@ impl FeatureConfig {
         if !(self.position_weight.is_finite() && self.position_weight >= 0.0) {
             return Err(("features.position_weight", "a weight ≥ 0".into()));
         }
-        Ok(())
+        if !(self.colour_weight.is_finite() && self.colour_weight >= 0.0) {
+            return Err(("features.colour_weight", "a weight ≥ 0".into()));
+        }
+        self.dense.validate()?;
+        self.auto.validate()
     }
 
-    /// Floats per feature row: the descriptor's, plus 2 when positions are appended.
+    /// Floats per feature row: the descriptor's, plus 6 with colour, plus 2 with positions.
     pub fn feature_dim(&self) -> usize {
-        self.descriptor.dim() + if self.position_weight > 0.0 { 2 } else { 0 }
+        self.descriptor.dim()
+            + if self.colour_weight > 0.0 {
+                COLOUR_DIM
+            } else {
+                0
+            }
+            + if self.position_weight > 0.0 { 2 } else { 0 }
     }
 
     /// A stable digest of what decides the features, part of every cache key: changing any
@@ -181,10 +215,17 @@ impl Features {
 /// Images smaller than this on either side have no features (no 3×3 neighbourhood fits).
 pub const MIN_SIDE: usize = 3;
 
-/// Detects keypoints of `image` and describes them, as `config` says. Deterministic and
-/// single-threaded (parallelism belongs to the caller, over images).
+/// Detects keypoints of a grey `image` and describes them, as `config` says (colour moments, if
+/// configured, read the grey levels as R = G = B). Deterministic and single-threaded
+/// (parallelism belongs to the caller, over images).
 pub fn extract(image: &GrayF32, config: &FeatureConfig) -> Features {
     extract_with(image, config, &mut Workspace::default())
+}
+
+/// [`extract`] of a decoded picture: the detectors see its grey levels, the colour moments its
+/// colour.
+pub fn extract_picture(picture: &Picture, config: &FeatureConfig) -> Features {
+    extract_picture_with(picture, config, &mut Workspace::default())
 }
 
 /// The memory [`extract_with`] reuses from one image to the next: the pyramid, the DoG levels
@@ -202,12 +243,49 @@ pub fn extract_with(
     config: &FeatureConfig,
     workspace: &mut Workspace,
 ) -> Features {
+    extract_view(image, ColourSource::Gray(image), config, workspace)
+}
+
+/// [`extract_picture`], reusing `workspace`'s memory.
+pub fn extract_picture_with(
+    picture: &Picture,
+    config: &FeatureConfig,
+    workspace: &mut Workspace,
+) -> Features {
+    extract_view(
+        &picture.gray,
+        ColourSource::Rgb(&picture.rgb),
+        config,
+        workspace,
+    )
+}
+
+fn extract_view(
+    image: &GrayF32,
+    colour: ColourSource<'_>,
+    config: &FeatureConfig,
+    workspace: &mut Workspace,
+) -> Features {
+    if image.width < MIN_SIDE || image.height < MIN_SIDE {
+        return Features {
+            dim: config.feature_dim(),
+            ..Features::default()
+        };
+    }
+    // An unresolved `auto` (an image on its own, not a learner's task) calibrates on itself.
+    let config = &config.calibrated([image]);
     let params = match config.detector {
-        DetectorKind::Dog => config.scale_space,
-        // Descriptors only need the octave that holds σ_I at the image's own resolution.
+        DetectorKind::Dog | DetectorKind::Auto => config.scale_space,
+        // Descriptors only need the octave that holds the keypoints' σ at the image's own
+        // resolution.
         DetectorKind::Harris => ScaleSpaceParams {
             upsample: false,
             max_octaves: octaves_reaching(config.harris.sigma_i, &config.scale_space),
+            ..config.scale_space
+        },
+        DetectorKind::Dense => ScaleSpaceParams {
+            upsample: false,
+            max_octaves: octaves_reaching(config.dense.max_sigma(), &config.scale_space),
             ..config.scale_space
         },
     };
@@ -218,39 +296,64 @@ pub fn extract_with(
         }
         empty => empty.insert(ScaleSpace::build(image, params)),
     };
-    let mut keypoints = match config.detector {
-        DetectorKind::Dog => dog::detect_with(space, &config.dog, &mut workspace.dog),
+    let detected = match config.detector {
+        DetectorKind::Dog | DetectorKind::Auto => {
+            dog::detect_with(space, &config.dog, &mut workspace.dog)
+        }
         DetectorKind::Harris => harris::detect_with(image, &config.harris, &mut workspace.harris),
+        DetectorKind::Dense => Vec::new(),
     };
-    // Trim before orienting so that a few thousand weak points cost nothing, then once more
-    // because a point may have several orientations.
-    retain_strongest(&mut keypoints, config.max_keypoints);
-    let mut keypoints = assign_orientations(space, &keypoints);
-    retain_strongest(&mut keypoints, config.max_keypoints);
+    let mut keypoints = if detected.is_empty() {
+        detected
+    } else {
+        // Trim before orienting so that a few thousand weak points cost nothing, then once
+        // more because a point may have several orientations.
+        let mut detected = detected;
+        retain_strongest(&mut detected, config.max_keypoints);
+        let mut oriented = assign_orientations(space, &detected);
+        retain_strongest(&mut oriented, config.max_keypoints);
+        oriented
+    };
+    let fill = config.detector == DetectorKind::Dense || keypoints.len() < config.dense.fill_below;
+    if fill {
+        let budget = match config.max_keypoints {
+            0 => 0,
+            max => max.saturating_sub(keypoints.len()),
+        };
+        if config.max_keypoints == 0 || budget > 0 {
+            keypoints.extend(dense::grid(
+                image.width,
+                image.height,
+                &config.dense,
+                budget,
+            ));
+        }
+    }
     let descriptors = match config.descriptor {
         DescriptorKind::Sift => sift::describe(space, &keypoints),
         DescriptorKind::Jet => jet::describe(space, &keypoints),
     };
+    let colours = (config.colour_weight > 0.0)
+        .then(|| colour::describe(colour, &keypoints, config.colour_weight));
     let dim = config.descriptor.dim();
-    let descriptors = if config.position_weight > 0.0 {
-        let (w, h) = (image.width.max(1) as f32, image.height.max(1) as f32);
-        descriptors
-            .chunks_exact(dim)
-            .zip(&keypoints)
-            .flat_map(|(d, k)| {
-                d.iter().copied().chain([
-                    config.position_weight * k.x / w,
-                    config.position_weight * k.y / h,
-                ])
-            })
-            .collect()
-    } else {
-        descriptors
-    };
+    let (w, h) = (image.width.max(1) as f32, image.height.max(1) as f32);
+    let mut rows = Vec::with_capacity(keypoints.len() * config.feature_dim());
+    for (i, (d, k)) in descriptors.chunks_exact(dim).zip(&keypoints).enumerate() {
+        rows.extend_from_slice(d);
+        if let Some(c) = &colours {
+            rows.extend_from_slice(&c[i * COLOUR_DIM..(i + 1) * COLOUR_DIM]);
+        }
+        if config.position_weight > 0.0 {
+            rows.extend([
+                config.position_weight * k.x / w,
+                config.position_weight * k.y / h,
+            ]);
+        }
+    }
     Features {
         keypoints,
         dim: config.feature_dim(),
-        descriptors,
+        descriptors: rows,
     }
 }
 

@@ -3,9 +3,11 @@
 //!
 //! What RLVC, V-API and RLJC perceive. An image ([`raster`]) is smoothed into a Gaussian scale
 //! space ([`blur`], [`scale_space`]); interest points are found by the Harris corner detector
-//! ([`harris`]) or by difference-of-Gaussians extrema ([`dog`]) and given dominant orientations
-//! ([`orientation`]); each is described by a 128-d SIFT vector ([`sift`]) or by the five
-//! Gaussian-derivative invariants of its local jet ([`jet`]). [`features`] composes a detector
+//! ([`harris`]) or by difference-of-Gaussians extrema ([`dog`]) at a threshold [`calibrate`]
+//! can choose from the task's views, and given dominant orientations ([`orientation`]), or laid
+//! on a regular grid ([`dense`]); each is described by a 128-d SIFT vector ([`sift`]) or by the
+//! five Gaussian-derivative invariants of its local jet ([`jet`]), with the colour moments of
+//! its patch ([`colour`]) appended. [`features`] composes a detector
 //! with a descriptor as a job file configures it, [`cache`] computes each distinct image once,
 //! [`presence`] and [`index`] decide whether a feature is present in an image (RLVC's inner
 //! loop), and [`draw`] shows the keypoints.
@@ -14,7 +16,7 @@
 //! use vcp_shared::vision::{self, FeatureConfig};
 //! # fn main() -> Result<(), vision::VisionError> {
 //! let picture = vision::load(std::path::Path::new("assets/camera.png"))?;
-//! let features = vision::extract(&picture.gray, &FeatureConfig::default());
+//! let features = vision::extract_picture(&picture, &FeatureConfig::default());
 //! println!("{} keypoints", features.len());
 //! let mut drawn = picture.rgb.clone();
 //! vision::draw_keypoints(&mut drawn, &features.keypoints);
@@ -24,6 +26,9 @@
 
 pub mod blur;
 pub mod cache;
+pub mod calibrate;
+pub mod colour;
+pub mod dense;
 pub mod dog;
 pub mod draw;
 pub mod error;
@@ -42,7 +47,8 @@ pub use cache::{ContentHash, FeatureGenerator};
 pub use draw::{draw_keypoints, save_png};
 pub use error::VisionError;
 pub use features::{
-    DescriptorKind, DetectorKind, FeatureConfig, Features, Workspace, extract, extract_with,
+    DescriptorKind, DetectorKind, FeatureConfig, Features, Workspace, extract, extract_picture,
+    extract_picture_with, extract_with,
 };
 pub use index::PresenceIndex;
 pub use keypoint::Keypoint;
