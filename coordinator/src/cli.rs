@@ -136,8 +136,8 @@ pub struct FeaturesArgs {
     /// Write the image with its keypoints drawn (circles at their scale, a tick for orientation).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-    /// Interest point detector: "dog" or "harris".
-    #[arg(long, default_value = "dog")]
+    /// Interest point detector: "auto" (DoG calibrated on the image), "dog", "harris" or "dense".
+    #[arg(long, default_value = "auto")]
     pub detector: String,
     /// Local descriptor: "sift" or "jet".
     #[arg(long, default_value = "sift")]

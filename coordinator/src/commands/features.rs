@@ -2,7 +2,7 @@
 
 use crate::UsageError;
 use crate::cli::FeaturesArgs;
-use vcp_shared::vision::{FeatureConfig, draw_keypoints, extract, load, save_png};
+use vcp_shared::vision::{FeatureConfig, draw_keypoints, extract_picture, load, save_png};
 
 pub fn features(args: FeaturesArgs) -> anyhow::Result<()> {
     let mut table = toml::Table::new();
@@ -24,7 +24,7 @@ pub fn features(args: FeaturesArgs) -> anyhow::Result<()> {
         .try_into()
         .map_err(|e| UsageError(format!("invalid feature options: {e}")))?;
     let picture = load(&args.image).map_err(|e| UsageError(e.to_string()))?;
-    let features = extract(&picture.gray, &config);
+    let features = extract_picture(&picture, &config);
     println!(
         "{}: {} keypoints ({}×{}, {} {} descriptors of {} floats)",
         args.image.display(),

@@ -257,6 +257,28 @@ pub fn features_of(
     Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
 }
 
+/// The feature configuration a learner uses on `db`: `detector = "auto"` calibrated on a sample
+/// of its image percepts drawn by `seed` (any other detector as configured). Resolved once, on
+/// the first interactions, and recorded in the model.
+pub fn calibrated_features(
+    config: &FeatureConfig,
+    db: &InteractionDatabase,
+    seed: Seed,
+) -> FeatureConfig {
+    let images = db.percepts.iter().filter_map(|p| match p {
+        Observation::Image(img) => Some(img),
+        _ => None,
+    });
+    let resolved = config.calibrated_on(images, seed);
+    if resolved != *config {
+        tracing::info!(
+            contrast_threshold = resolved.dog.contrast_threshold,
+            "DoG contrast threshold calibrated on the task's views"
+        );
+    }
+    resolved
+}
+
 /// Candidate features from the percepts of one (class, action), at most `budget`: the bits that
 /// vary among them, or their descriptors with near-duplicates (within ε) merged.
 ///
@@ -376,6 +398,8 @@ pub fn learn(
     };
     let started = Instant::now();
     let epsilon = params.features.epsilon();
+    // `auto` features are resolved on the first database, below.
+    let mut feature_config = params.features;
     let mut classifier = PerceptClassifier::single_class(epsilon);
     let mut cache: HashMap<[u8; 32], Arc<PerceptFeatures>> = HashMap::new();
     let mut stages = Vec::new();
@@ -393,11 +417,11 @@ pub fn learn(
                 .then(|| RlvcModel {
                     classifier: classifier.clone(),
                     q: q.clone(),
-                    features: params.features,
+                    features: feature_config,
                 });
             let act = |o: &Observation| {
                 policy_model.as_ref().map_or(0, |m| {
-                    PerceptFeatures::of(o, &params.features).map_or(0, |f| m.act(&f))
+                    PerceptFeatures::of(o, &m.features).map_or(0, |f| m.act(&f))
                 })
             };
             let explorer = match &policy_model {
@@ -417,8 +441,11 @@ pub fn learn(
             )
             .map_err(failure)?;
             collected += db.interactions.len();
+            if stage == 0 {
+                feature_config = calibrated_features(&params.features, &db, seed.child("features"));
+            }
         }
-        let features = features_of(&db, &mut cache, &params.features, executor)?;
+        let features = features_of(&db, &mut cache, &feature_config, executor)?;
 
         // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
         let mapped = map_interactions(&db, &features, &classifier);
@@ -591,7 +618,7 @@ pub fn learn(
     }
     // The final Q must belong to the final classifier: re-solve if the last stage split.
     if classifier.n_classes != q.n_states() {
-        let features = features_of(&db, &mut cache, &params.features, executor)?;
+        let features = features_of(&db, &mut cache, &feature_config, executor)?;
         let mapped = map_interactions(&db, &features, &classifier);
         q = solve_mapped(&mapped, classifier.n_classes, n_actions, params.discount)?;
     }
@@ -599,7 +626,7 @@ pub fn learn(
         model: RlvcModel {
             classifier,
             q,
-            features: params.features,
+            features: feature_config,
         },
         stages,
         stopped,

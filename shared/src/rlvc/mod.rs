@@ -17,7 +17,8 @@ mod select;
 
 pub use classifier::{Node, PerceptClassifier};
 pub use learn::{
-    ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, features_of, learn,
+    ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
+    features_of, learn,
 };
 pub use percepts::{Feature, PerceptFeatures};
 pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};

@@ -2,7 +2,7 @@
 //! visual descriptors (image percepts), and the presence test D_S(s, f) over them.
 
 use crate::env::Observation;
-use crate::vision::{FeatureConfig, GrayF32, extract};
+use crate::vision::{FeatureConfig, Picture, extract_picture};
 use serde::{Deserialize, Serialize};
 
 /// The features of one percept.
@@ -38,9 +38,8 @@ impl PerceptFeatures {
                 Ok(PerceptFeatures::Bits(v.iter().map(|&x| x > 0.5).collect()))
             }
             Observation::Image(img) => {
-                let gray =
-                    GrayF32::from_luma8(&image::DynamicImage::ImageRgb8(img.clone()).to_luma8());
-                let features = extract(&gray, config);
+                let picture = Picture::from_dynamic(image::DynamicImage::ImageRgb8(img.clone()));
+                let features = extract_picture(&picture, config);
                 Ok(PerceptFeatures::Descriptors {
                     dim: features.dim,
                     rows: features.descriptors,

@@ -10,7 +10,7 @@ use crate::env::{
 };
 use crate::exec::{ExecError, Executor, Shared};
 use crate::policy::Policy;
-use crate::rlvc::{PerceptFeatures, features_of};
+use crate::rlvc::{PerceptFeatures, calibrated_features, features_of};
 use crate::seed::Seed;
 use crate::trees::{FeatureMatrix, Forest, ForestKind, LearningSet, TreeTask};
 use rayon::prelude::*;
@@ -231,6 +231,10 @@ pub fn learn(
     )
     .map_err(failure)?;
     let mut cache = HashMap::new();
+    let params = &VapiParams {
+        features: calibrated_features(&params.features, &db, seed.child("features")),
+        ..params.clone()
+    };
     let raw = raw_features_of(&db, params, &mut cache, executor)?;
     let dim = raw.iter().find(|r| !r.is_empty()).map_or(0, |r| r.dim);
     if let Some((p, r)) = raw
