@@ -19,10 +19,13 @@ use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
 use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn};
 use vcp_shared::seed::Seed;
+use vcp_shared::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
     job: &'a str,
+    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
+    feature_config: &'a FeatureConfig,
     kind: &'static str,
     seed: u64,
     task: &'static str,
@@ -95,6 +98,7 @@ pub fn run(
         write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
     let report = Report {
         job: &job.name,
+        feature_config: &run.model.features,
         kind: "rlvc",
         seed: job.seed,
         task: job.task.name(),

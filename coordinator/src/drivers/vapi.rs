@@ -20,10 +20,13 @@ use vcp_shared::job::VapiJob;
 use vcp_shared::policy::{Policy, VapiModelFile};
 use vcp_shared::seed::Seed;
 use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn};
+use vcp_shared::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
     job: &'a str,
+    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
+    feature_config: &'a FeatureConfig,
     kind: &'static str,
     seed: u64,
     task: &'static str,
@@ -117,6 +120,7 @@ pub fn run(
     dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
     let report = Report {
         job: &job.name,
+        feature_config: &run.model.features,
         kind: "vapi",
         seed: job.seed,
         task: job.task.name(),

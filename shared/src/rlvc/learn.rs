@@ -265,14 +265,19 @@ pub fn calibrated_features(
     db: &InteractionDatabase,
     seed: Seed,
 ) -> FeatureConfig {
-    let images = db.percepts.iter().filter_map(|p| match p {
-        Observation::Image(img) => Some(img),
-        _ => None,
-    });
-    let resolved = config.calibrated_on(images, seed);
+    let images: Vec<&image::RgbImage> = db
+        .percepts
+        .iter()
+        .filter_map(|p| match p {
+            Observation::Image(img) => Some(img),
+            _ => None,
+        })
+        .collect();
+    let resolved = config.calibrated_on(images.iter().copied(), seed);
     if resolved != *config {
         tracing::info!(
             contrast_threshold = resolved.dog.contrast_threshold,
+            sampled = images.len().min(config.auto.sample),
             "DoG contrast threshold calibrated on the task's views"
         );
     }

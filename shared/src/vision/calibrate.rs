@@ -130,16 +130,18 @@ impl FeatureConfig {
     }
 
     /// [`FeatureConfig::calibrated`] on `auto.sample` of `images` drawn by `seed` (all of them
-    /// when there are fewer). What a learner calls once, on its first interactions.
+    /// when there are fewer; unchanged when there are none). What a learner calls once, on its
+    /// first interactions.
     pub fn calibrated_on<'a>(
         &self,
         images: impl IntoIterator<Item = &'a RgbImage>,
         seed: Seed,
     ) -> FeatureConfig {
-        if self.detector != DetectorKind::Auto {
+        let mut pool: Vec<&RgbImage> = images.into_iter().collect();
+        // Without views (a task of vectors) there is nothing to calibrate on, nor to detect.
+        if self.detector != DetectorKind::Auto || pool.is_empty() {
             return *self;
         }
-        let mut pool: Vec<&RgbImage> = images.into_iter().collect();
         let take = self.auto.sample.min(pool.len());
         // A partial Fisher–Yates shuffle: the first `take` are a uniform sample.
         let mut rng = seed.rng();
