@@ -36,13 +36,32 @@ fn assets() -> PathBuf {
 }
 
 fn load(name: &str) -> GrayF32 {
+    load_picture(name).gray
+}
+
+fn load_picture(name: &str) -> vision::Picture {
     let path = assets().join(name);
     match vision::load(&path) {
-        Ok(p) => p.gray,
+        Ok(p) => p,
         Err(e) => {
             eprintln!("{e}");
             std::process::exit(2);
         }
+    }
+}
+
+/// The pipeline OpenCV's SIFT also computes: DoG and grey SIFT, nothing calibrated, filled in or
+/// appended.
+fn dog_sift(max_keypoints: usize) -> FeatureConfig {
+    FeatureConfig {
+        detector: vision::DetectorKind::Dog,
+        max_keypoints,
+        colour_weight: 0.0,
+        dense: vision::dense::DenseParams {
+            fill_below: 0,
+            ..Default::default()
+        },
+        ..FeatureConfig::default()
     }
 }
 
@@ -225,10 +244,7 @@ fn prepared_images() -> Vec<(String, GrayF32)> {
 
 fn bench_images(out: Option<&Path>) -> Vec<Row> {
     // One thread, as OpenCV is run: extract() never spawns, so this is the caller's thread.
-    let config = FeatureConfig {
-        max_keypoints: 0,
-        ..FeatureConfig::default()
-    };
+    let config = dog_sift(0);
     // cv2.cornerHarris(blockSize=3, ksize=3) integrates over a 3×3 box after 3×3 Sobel
     // derivatives: the Gaussian scales closest to that are σ_D = 0.7 and σ_I = 1.0.
     let harris_params = HarrisParams::default().sigma_d(0.7).sigma_i(1.0);
@@ -322,10 +338,7 @@ fn kornia_sift(_image: &GrayF32) -> Option<(f64, usize)> {
 
 /// Real SIFT descriptors of the photographs, the pool the synthetic images draw from.
 fn descriptor_pool() -> Vec<f32> {
-    let config = FeatureConfig {
-        max_keypoints: 0,
-        ..FeatureConfig::default()
-    };
+    let config = dog_sift(0);
     let mut pool = Vec::new();
     for (_, image) in prepared_images() {
         pool.extend(vision::extract(&image, &config).descriptors);
@@ -397,17 +410,23 @@ fn bench_presence() -> serde_json::Value {
 }
 
 /// The 5th percentile of nearest-neighbour distances between descriptors of *different*
-/// photographs: the calibration behind `DescriptorKind::default_epsilon`.
+/// photographs: the calibration behind `DescriptorKind::default_epsilon`, on grey descriptors,
+/// then with the default colour moments appended (what ε means once colour is part of a row).
 fn calibrate() {
-    for descriptor in [DescriptorKind::Sift, DescriptorKind::Jet] {
+    for (descriptor, colour_weight) in [
+        (DescriptorKind::Sift, 0.0),
+        (DescriptorKind::Jet, 0.0),
+        (DescriptorKind::Sift, FeatureConfig::default().colour_weight),
+        (DescriptorKind::Jet, FeatureConfig::default().colour_weight),
+    ] {
         let config = FeatureConfig {
             descriptor,
-            max_keypoints: 300,
-            ..FeatureConfig::default()
+            colour_weight,
+            ..dog_sift(300)
         };
         let per_image: Vec<Features> = ["camera.png", "coffee.png", "rocket.jpg"]
             .iter()
-            .map(|name| vision::extract(&load(name), &config))
+            .map(|name| vision::extract_picture(&load_picture(name), &config))
             .collect();
         let mut nearest = Vec::new();
         for (i, f) in per_image.iter().enumerate() {
@@ -433,7 +452,7 @@ fn calibrate() {
         nearest.sort_by(f32::total_cmp);
         let q = |p: f64| nearest[((nearest.len() - 1) as f64 * p) as usize];
         println!(
-            "{descriptor:?}: {} descriptors; NN distance to other photographs: p1 {:.4} p5 {:.4} p25 {:.4} median {:.4}",
+            "{descriptor:?} (colour weight {colour_weight}): {} descriptors; NN distance to other photographs: p1 {:.4} p5 {:.4} p25 {:.4} median {:.4}",
             nearest.len(),
             q(0.01),
             q(0.05),
