@@ -66,7 +66,7 @@ pub struct QLearningJob {
 }
 
 /// An RLVC job: `kind = "rlvc"`, learning a percept classifier and a policy from images or
-/// binary percepts.
+/// vector percepts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RlvcJob {
@@ -207,20 +207,15 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
             job.rlvc
                 .validate()
                 .map_err(|(key, expected)| invalid(format!("rlvc.{key}"), expected))?;
-            let perceivable = match &job.task {
-                TaskSpec::BinaryGridworld(_)
-                | TaskSpec::VisualGridworld(_)
-                | TaskSpec::Navigation(_)
-                | TaskSpec::Campus(_) => true,
-                TaskSpec::CarOnTheHill(p) => p.observation == crate::env::CarObservation::Image,
-                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_) => false,
-            };
-            if !perceivable {
+            if matches!(
+                job.task,
+                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
+            ) {
                 return Err(invalid(
                     "task".into(),
                     format!(
-                        "a task with discrete actions and image or binary percepts for RLVC; {} is not one \
-                         (gridworld: use q-learning; continuous-navigation: use rljc; car-on-the-hill: observation = \"image\")",
+                        "a task with discrete actions and image or vector percepts for RLVC; {} is not one \
+                         (gridworld: use q-learning; continuous-navigation: use rljc)",
                         job.task.name()
                     ),
                 ));

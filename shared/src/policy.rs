@@ -6,7 +6,7 @@ use crate::exec::TaskError;
 use crate::rlvc::{PerceptFeatures, RlvcModel};
 use crate::trees::Forest;
 use crate::vapi::VapiModel;
-use crate::vision::FeatureConfig;
+use crate::vision::{AppearanceConfig, FeatureConfig};
 use serde::{Deserialize, Serialize};
 
 /// A policy that maps observations to actions.
@@ -61,8 +61,9 @@ impl Policy {
     }
 }
 
-/// Version of the `model.json` format written by this build.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
+/// Version of the `model.json` format written by this build. Version 2 added the colour layout
+/// to image features: a version-1 file, which has none, is read with it switched off.
+pub const MODEL_FORMAT_VERSION: u32 = 2;
 
 /// Why a model file could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -185,8 +186,11 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
     }
     match header.kind.as_str() {
         "rlvc" => {
-            let saved: RlvcModelFile =
+            let mut saved: RlvcModelFile =
                 serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            if header.format_version < 2 {
+                saved.model.features.appearance = AppearanceConfig::off();
+            }
             saved.model.classifier.validate().map_err(invalid)?;
             if saved.model.q.n_states() != saved.model.classifier.n_classes {
                 return Err(invalid(format!(
@@ -198,8 +202,11 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             Ok(Policy::Rlvc(saved.model))
         }
         "vapi" => {
-            let saved: VapiModelFile =
+            let mut saved: VapiModelFile =
                 serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            if header.format_version < 2 {
+                saved.features.appearance = AppearanceConfig::off();
+            }
             if saved.forests.len() != saved.n_actions {
                 return Err(invalid(format!(
                     "{} forests for {} actions",

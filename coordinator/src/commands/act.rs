@@ -20,6 +20,13 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
             if args.verbose {
                 println!("visual class {class} of {}", model.classifier.n_classes);
                 println!("{} local features in the image", percept.descriptor_count());
+                let (tests, _) = model.classifier.path(&percept);
+                for (feature, hit) in tests {
+                    let asked =
+                        model.classifier.features[feature].explain(&percept, &model.features);
+                    let answer = if hit { "yes" } else { "no" };
+                    println!("test of feature {feature}: {asked}? {answer}");
+                }
                 if class < model.q.n_states() {
                     for (a, q) in model.q.row(class).iter().enumerate() {
                         let mark = if a == action { "  ← chosen" } else { "" };

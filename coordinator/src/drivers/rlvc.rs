@@ -13,7 +13,9 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::{EvaluationReport, Observation, evaluate_policy, render};
+use vcp_shared::env::{
+    CarObservation, EvaluationReport, Observation, TaskSpec, evaluate_policy, render,
+};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
@@ -34,6 +36,8 @@ struct Report<'a> {
     interactions: usize,
     learning_seconds: f64,
     evaluation: &'a EvaluationReport,
+    /// Car-on-the-hill (p, s) only: J, the mean discounted return over the 289 standard starts.
+    score: Option<f64>,
     evaluation_seconds: f64,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
     /// (optimal from every start cell when equal), the lattice points of a navigation map.
@@ -88,6 +92,15 @@ pub fn run(
         root.child("eval"),
     )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let score = match &job.task {
+        TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
+            p.score(&mut |o: &Observation| {
+                PerceptFeatures::of(o, &run.model.features).map(|f| run.model.act(&f))
+            })
+            .map_err(anyhow::Error::msg)?,
+        ),
+        _ => None,
+    };
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
@@ -105,6 +118,7 @@ pub fn run(
         interactions: run.interactions_collected,
         learning_seconds,
         evaluation: &evaluation,
+        score,
         evaluation_seconds,
         cells_with_optimal_action,
     };
@@ -129,7 +143,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}",
+         evaluation {} episodes: {}{}{}",
         job.name,
         job.seed,
         report.task,
@@ -142,6 +156,9 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         stop_hint(report.stopped),
         report.evaluation.episodes,
         report.evaluation.summary(),
+        report.score.map_or(String::new(), |score| format!(
+            "\nscore      J = {score:.4} over the 289 standard starts"
+        )),
         report
             .cells_with_optimal_action
             .map_or(String::new(), |count| optimal_actions_line(

@@ -1,5 +1,6 @@
-//! The percept classifier C_k: a binary tree of feature-presence tests whose leaves are the
-//! visual classes (thesis §4.3, Fig. 4.2).
+//! The percept classifier C_k: a binary tree of feature tests (presence of a bit or a
+//! descriptor, or a value below a threshold) whose leaves are the visual classes (thesis §4.3,
+//! Fig. 4.2).
 
 use super::percepts::{Feature, PerceptFeatures};
 use serde::{Deserialize, Serialize};
@@ -13,13 +14,13 @@ pub enum Node {
         /// Class index.
         class: usize,
     },
-    /// A presence test.
+    /// A feature test.
     Test {
         /// Index into [`PerceptClassifier::features`].
         feature: usize,
-        /// Child index when the feature is present.
+        /// Child index when the feature is present (a threshold test holds).
         present: usize,
-        /// Child index when it is absent.
+        /// Child index when it is absent (does not hold).
         absent: usize,
     },
 }
@@ -50,12 +51,19 @@ impl PerceptClassifier {
 
     /// The visual class of a percept.
     pub fn classify(&self, percept: &PerceptFeatures) -> usize {
+        self.path(percept).1
+    }
+
+    /// The tests a percept meets from the root, each `(feature index, present)`, and the
+    /// class it ends in: why the classifier put it there.
+    pub fn path(&self, percept: &PerceptFeatures) -> (Vec<(usize, bool)>, usize) {
         let eps2 = self.epsilon * self.epsilon;
+        let mut tests = Vec::new();
         let mut node = 0;
         // A tree built by `split` has no cycles; the bound guards a hand-edited file.
         for _ in 0..=self.nodes.len() {
             match self.nodes.get(node) {
-                Some(Node::Leaf { class }) => return *class,
+                Some(Node::Leaf { class }) => return (tests, *class),
                 Some(Node::Test {
                     feature,
                     present,
@@ -65,12 +73,13 @@ impl PerceptClassifier {
                         .features
                         .get(*feature)
                         .is_some_and(|f| percept.has(f, eps2));
+                    tests.push((*feature, hit));
                     node = if hit { *present } else { *absent };
                 }
-                None => return 0,
+                None => return (tests, 0),
             }
         }
-        0
+        (tests, 0)
     }
 
     /// Replaces the leaf of `class` by a test of `feature`: percepts without it keep `class`,
@@ -99,8 +108,13 @@ impl PerceptClassifier {
     }
 
     /// Checks the structure of a classifier read from a file: indices in range, every class
-    /// a leaf once, no node reachable twice.
+    /// a leaf once, no node reachable twice, every threshold a number.
     pub fn validate(&self) -> Result<(), String> {
+        for (i, feature) in self.features.iter().enumerate() {
+            feature
+                .validate()
+                .map_err(|e| format!("feature {i}: {e}"))?;
+        }
         let mut seen = vec![false; self.nodes.len()];
         let mut classes = vec![false; self.n_classes];
         let mut stack = vec![0usize];

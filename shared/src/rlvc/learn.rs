@@ -257,8 +257,9 @@ pub fn features_of(
     Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
 }
 
-/// Candidate features from the percepts of one (class, action), at most `budget`: the bits that
-/// vary among them, or their descriptors with near-duplicates (within ε) merged.
+/// Candidate features from the percepts of one (class, action): at most `budget` bits that vary
+/// among them or descriptors of theirs (near-duplicates within ε merged), then up to
+/// `thresholds_per_value` thresholds on each real value ([`threshold_candidates`]).
 ///
 /// Descriptors are taken from the percepts with the largest |residual| first: a feature that
 /// explains the spread of the residuals must be present in (or absent from) exactly those
@@ -269,11 +270,12 @@ fn candidates(
     weights: &[f64],
     epsilon: f32,
     budget: usize,
+    thresholds_per_value: usize,
     seed: Seed,
 ) -> Vec<Feature> {
     let eps2 = epsilon * epsilon;
-    match percepts.first() {
-        Some(PerceptFeatures::Bits(first)) => (0..first.len())
+    let mut chosen: Vec<Feature> = match percepts.first() {
+        Some(PerceptFeatures::Vector(first)) => (0..first.len())
             .filter(|&i| {
                 let set = percepts
                     .iter()
@@ -307,7 +309,7 @@ fn candidates(
                     }
                     let duplicate = chosen.iter().any(|c| match c {
                         Feature::Descriptor(d) => crate::vision::presence::within(d, row, eps2),
-                        Feature::Bit(_) => false,
+                        Feature::Bit(_) | Feature::Below { .. } => false,
                     });
                     if !duplicate {
                         chosen.push(Feature::Descriptor(row.to_vec()));
@@ -317,7 +319,65 @@ fn candidates(
             chosen
         }
         None => Vec::new(),
+    };
+    chosen.extend(threshold_candidates(percepts, thresholds_per_value));
+    chosen
+}
+
+/// Thresholds `[x_i < t]` on each real value `i` of `percepts` (a vector's non-binary
+/// components, an image's colour layout): the midpoints between consecutive distinct values
+/// observed, or, when there are more than `per_value` of them, the midpoints at `per_value`
+/// evenly spaced quantiles of those values. A value that is 0 or 1 everywhere is left to bit
+/// tests.
+pub(super) fn threshold_candidates(
+    percepts: &[&PerceptFeatures],
+    per_value: usize,
+) -> Vec<Feature> {
+    let n_values = percepts.iter().map(|p| p.values().len()).min().unwrap_or(0);
+    let mut out = Vec::new();
+    if per_value == 0 {
+        return out;
     }
+    for index in 0..n_values {
+        let mut values: Vec<f32> = percepts
+            .iter()
+            .map(|p| p.values()[index])
+            .filter(|x| x.is_finite())
+            .collect();
+        let is_bit = matches!(percepts.first(), Some(PerceptFeatures::Vector(_)))
+            && values.iter().all(|&x| x == 0.0 || x == 1.0);
+        if is_bit {
+            continue;
+        }
+        values.sort_by(f32::total_cmp);
+        values.dedup();
+        let m = values.len();
+        if m < 2 {
+            continue;
+        }
+        // Cut j separates values[..j] (below) from values[j..].
+        let cuts: Vec<usize> = if m - 1 <= per_value {
+            (1..m).collect()
+        } else {
+            let mut cuts: Vec<usize> = (1..=per_value)
+                .map(|k| ((k * m + per_value.div_ceil(2)) / (per_value + 1)).clamp(1, m - 1))
+                .collect();
+            cuts.dedup();
+            cuts
+        };
+        for j in cuts {
+            let (below, above) = (values[j - 1], values[j]);
+            let middle = ((f64::from(below) + f64::from(above)) / 2.0) as f32;
+            // Rounding may land the midpoint on `below`; `above` itself still separates them.
+            let threshold = if below < middle && middle <= above {
+                middle
+            } else {
+                above
+            };
+            out.push(Feature::Below { index, threshold });
+        }
+    }
+    out
 }
 
 /// The interactions of `db` mapped through the classifier: percepts become visual classes
@@ -480,6 +540,7 @@ pub fn learn(
                     &weights,
                     epsilon,
                     params.candidate_budget,
+                    params.thresholds_per_value,
                     seed.child("candidates").child(stage).child(c).child(a),
                 );
                 let percepts = Shared::new(Arc::new(percepts));

@@ -6,8 +6,10 @@
 //! and is split by the feature that best explains the spread, if a t-test finds it significant.
 //! [`learn`] repeats until no class is aliased or no significant feature remains.
 //!
-//! Features are bits of vector percepts (the binary gridworld) or local visual descriptors of
-//! image percepts ([`crate::vision`]). Candidate scoring runs as [`ScoreCandidates`] tasks
+//! Features are bits or real values of vector percepts (the binary gridworld, car-on-the-hill's
+//! (p, s)), or local visual descriptors and the global colour layout of image percepts
+//! ([`crate::vision`]): presence tests for bits and descriptors, thresholds `[x_i < t]` for
+//! real values. Candidate scoring runs as [`ScoreCandidates`] tasks
 //! through an [`crate::exec::Executor`], and feature extraction as [`ExtractFeatures`] tasks.
 
 mod classifier;
@@ -78,6 +80,9 @@ pub struct RlvcParams {
     pub alias_variance: f64,
     /// Most candidate features scored per (class, action), drawn at random, near-duplicates merged.
     pub candidate_budget: usize,
+    /// Threshold candidates `[x_i < t]` per real value (an image's colour layout, a vector
+    /// percept's components), at evenly spaced quantiles of the values observed; 0: none.
+    pub thresholds_per_value: usize,
     /// Candidates per scoring task.
     pub candidates_per_task: usize,
     /// The visual features of image percepts (`[rlvc.features]`).
@@ -101,6 +106,7 @@ impl Default for RlvcParams {
             min_samples: 5,
             alias_variance: 1e-12,
             candidate_budget: 500,
+            thresholds_per_value: 15,
             candidates_per_task: 100,
             features: FeatureConfig::default(),
         }
@@ -137,6 +143,9 @@ impl RlvcParams {
                 "candidate_budget",
                 "at least 1 (and candidates_per_task too)".into(),
             ));
+        }
+        if self.thresholds_per_value > 1000 {
+            return Err(("thresholds_per_value", "at most 1000".into()));
         }
         if self.max_classes < 1 {
             return Err(("max_classes", "at least 1".into()));

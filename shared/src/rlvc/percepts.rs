@@ -1,22 +1,27 @@
-//! What RLVC perceives of a percept: its binary features (bits of a vector percept) or its local
-//! visual descriptors (image percepts), and the presence test D_S(s, f) over them.
+//! What RLVC perceives of a percept: the components of a vector percept, or the local visual
+//! descriptors and the global colour layout of an image; and the tests D_S(s, f) over them —
+//! presence of a bit or of a descriptor, and thresholds `[x_i < t]` on real values (thesis
+//! §4.1.2, general perceptual features).
 
 use crate::env::Observation;
-use crate::vision::{FeatureConfig, GrayF32, extract};
+use crate::vision::{FeatureConfig, GrayF32, colour_layout, extract};
 use serde::{Deserialize, Serialize};
 
 /// The features of one percept.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum PerceptFeatures {
-    /// A binary vector (`value > 0.5` is a set bit): a feature is "bit i is set".
-    Bits(Vec<bool>),
-    /// Local descriptors, `rows.len() / dim` of them: a feature is present when one of them lies
-    /// within ε of it.
+    /// A vector percept's components: bit `i` is set when `x_i > 0.5`; thresholds test `x_i`.
+    Vector(Vec<f32>),
+    /// An image: local descriptors, `rows.len() / dim` of them (a descriptor feature is present
+    /// when one of them lies within ε of it), and its global colour layout.
     Descriptors {
         /// Floats per descriptor.
         dim: usize,
         /// Row-major descriptors.
         rows: Vec<f32>,
+        /// The view's colour layout ([`crate::vision::appearance`]; empty when off): what
+        /// threshold features test.
+        appearance: Vec<f32>,
     },
 }
 
@@ -28,15 +33,62 @@ pub enum Feature {
     Bit(usize),
     /// A visual feature: some descriptor of the image lies within ε of this one.
     Descriptor(Vec<f32>),
+    /// Real value `index` of the percept (a vector's component, an image's colour layout) is
+    /// below `threshold`.
+    Below {
+        /// Which value.
+        index: usize,
+        /// The threshold t of `[x_index < t]`.
+        threshold: f32,
+    },
+}
+
+impl Feature {
+    /// Checks what a hand-edited file can get wrong in a feature.
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            Feature::Below { threshold, .. } if !threshold.is_finite() => {
+                Err(format!("threshold {threshold} is not a finite number"))
+            }
+            Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => {
+                Err("a descriptor holds a value that is not a finite number".into())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// What this test asks of `percept`, with what the percept has, for explanations
+    /// (`vcp act -v`); `config` names an image's values.
+    pub fn explain(&self, percept: &PerceptFeatures, config: &FeatureConfig) -> String {
+        let value = |i: usize| {
+            percept
+                .values()
+                .get(i)
+                .map_or("none".to_string(), |x| format!("{x:.4}"))
+        };
+        match self {
+            Feature::Bit(i) => format!("bit {i} set (x_{i} = {})", value(*i)),
+            Feature::Descriptor(_) => format!(
+                "a descriptor within ε of the feature's, among the percept's {}",
+                percept.descriptor_count()
+            ),
+            Feature::Below { index, threshold } => {
+                let name = match percept {
+                    PerceptFeatures::Vector(_) => format!("x_{index}"),
+                    PerceptFeatures::Descriptors { .. } => config.appearance.describe(*index),
+                };
+                format!("{name} < {threshold:.4} (it is {})", value(*index))
+            }
+        }
+    }
 }
 
 impl PerceptFeatures {
-    /// The features of an observation: bits of a vector, descriptors of an image.
+    /// The features of an observation: a vector's components, an image's descriptors and colour
+    /// layout.
     pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<Self, String> {
         match observation {
-            Observation::Vector(v) => {
-                Ok(PerceptFeatures::Bits(v.iter().map(|&x| x > 0.5).collect()))
-            }
+            Observation::Vector(v) => Ok(PerceptFeatures::Vector(v.clone())),
             Observation::Image(img) => {
                 let gray =
                     GrayF32::from_luma8(&image::DynamicImage::ImageRgb8(img.clone()).to_luma8());
@@ -44,6 +96,7 @@ impl PerceptFeatures {
                 Ok(PerceptFeatures::Descriptors {
                     dim: features.dim,
                     rows: features.descriptors,
+                    appearance: colour_layout(img, &config.appearance),
                 })
             }
             Observation::Discrete(_) => Err(
@@ -56,23 +109,36 @@ impl PerceptFeatures {
     /// D_S(s, f): whether `feature` is present in this percept (squared threshold `eps2`).
     pub fn has(&self, feature: &Feature, eps2: f32) -> bool {
         match (self, feature) {
-            (PerceptFeatures::Bits(bits), Feature::Bit(i)) => {
-                bits.get(*i).copied().unwrap_or(false)
+            (PerceptFeatures::Vector(values), Feature::Bit(i)) => {
+                values.get(*i).is_some_and(|&x| x > 0.5)
             }
-            (PerceptFeatures::Descriptors { dim, rows }, Feature::Descriptor(d)) => {
+            (PerceptFeatures::Descriptors { dim, rows, .. }, Feature::Descriptor(d)) => {
                 *dim > 0
                     && *dim == d.len()
                     && crate::vision::presence::any_within(rows, *dim, d, eps2)
+            }
+            // A value the percept does not have (a file made for another task) is not below.
+            (_, Feature::Below { index, threshold }) => {
+                self.values().get(*index).is_some_and(|&x| x < *threshold)
             }
             _ => false,
         }
     }
 
-    /// Number of local descriptors (bits count as none).
+    /// The real values threshold features test: a vector's components, an image's colour
+    /// layout.
+    pub fn values(&self) -> &[f32] {
+        match self {
+            PerceptFeatures::Vector(values) => values,
+            PerceptFeatures::Descriptors { appearance, .. } => appearance,
+        }
+    }
+
+    /// Number of local descriptors (a vector's components count as none).
     pub fn descriptor_count(&self) -> usize {
         match self {
-            PerceptFeatures::Bits(_) => 0,
-            PerceptFeatures::Descriptors { dim, rows } => rows.len() / (*dim).max(1),
+            PerceptFeatures::Vector(_) => 0,
+            PerceptFeatures::Descriptors { dim, rows, .. } => rows.len() / (*dim).max(1),
         }
     }
 }

@@ -140,7 +140,7 @@ fn descriptor_index(percepts: &[Arc<PerceptFeatures>]) -> Option<crate::vision::
     let mut set = crate::vision::DescriptorSet::new(dim);
     for p in percepts {
         match p.as_ref() {
-            PerceptFeatures::Descriptors { dim: d, rows } if *d == dim || rows.is_empty() => {
+            PerceptFeatures::Descriptors { dim: d, rows, .. } if *d == dim || rows.is_empty() => {
                 set.push_image(rows).ok()?;
             }
             _ => return None,
@@ -189,8 +189,14 @@ impl Task for ScoreCandidates {
         let mut best: Option<CandidateScore> = None;
         let mut present_of = vec![false; self.percepts.len()];
         // Descriptor percepts: one k-d index over all their descriptors answers every candidate
-        // of the slice (several times faster than scanning each percept per candidate).
-        let index = descriptor_index(&self.percepts);
+        // of the slice (several times faster than scanning each percept per candidate). A slice
+        // of thresholds only needs none.
+        let index = self
+            .candidates
+            .iter()
+            .any(|c| matches!(c, Feature::Descriptor(_)))
+            .then(|| descriptor_index(&self.percepts))
+            .flatten();
         for (offset, candidate) in self.candidates.iter().enumerate() {
             match (&index, candidate) {
                 (Some(index), Feature::Descriptor(d)) => {

@@ -77,10 +77,10 @@ fn the_worked_corridor_example_splits_once_on_the_distinguishing_bit() {
     assert_eq!(model.classifier.n_classes, 2);
     let m = model
         .classifier
-        .classify(&PerceptFeatures::Bits(vec![true, true, true]));
+        .classify(&PerceptFeatures::Vector(vec![1.0, 1.0, 1.0]));
     let l = model
         .classifier
-        .classify(&PerceptFeatures::Bits(vec![true, false, true]));
+        .classify(&PerceptFeatures::Vector(vec![1.0, 0.0, 1.0]));
     assert_ne!(m, l);
     assert!((model.q.get(m, 1) - 1.0).abs() < 1e-9);
     assert!((model.q.get(l, 1) - 0.9).abs() < 1e-9);
@@ -187,7 +187,7 @@ fn on_the_binary_gridworld_only_informative_bits_are_selected_and_the_policy_is_
         let Observation::Vector(v) = &observation else {
             panic!()
         };
-        let bits = PerceptFeatures::Bits(v.iter().map(|&x| x > 0.5).collect());
+        let bits = PerceptFeatures::Vector(v.clone());
         let step = check.step(&Action::Discrete(run.model.act(&bits))).unwrap();
         steps += 1;
         if step.terminated {
@@ -245,7 +245,9 @@ fn classifiers_split_classify_and_reject_broken_files() {
     assert_eq!(new, 1);
     c.split(1, Feature::Bit(0)).unwrap();
     c.validate().unwrap();
-    let p = |bits: &[bool]| PerceptFeatures::Bits(bits.to_vec());
+    let p = |bits: &[bool]| {
+        PerceptFeatures::Vector(bits.iter().map(|&b| f32::from(u8::from(b))).collect())
+    };
     assert_eq!(c.classify(&p(&[false, false, false])), 0);
     assert_eq!(c.classify(&p(&[false, false, true])), 1);
     assert_eq!(c.classify(&p(&[true, false, true])), 2);
@@ -280,6 +282,7 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
                 rows: (0..n * dim)
                     .map(|_| rng.random_range(0.0..1.0f32))
                     .collect(),
+                appearance: Vec::new(),
             }
         })
         .collect();
@@ -338,4 +341,155 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
     }
     assert_eq!(Some((indexed.candidate, indexed.present.n)), expected);
     assert_eq!(indexed.gain, best_gain);
+}
+
+/// A line of 11 places seen as one real value, x = place / 10, with the goal at place 3: left
+/// of it the agent must move right, right of it left. The bit `x > 0.5` cannot tell place 2
+/// from place 4; a threshold `[x < t]` can. Episodes start anywhere but at the goal.
+struct Line {
+    place: usize,
+}
+
+impl Line {
+    const GOAL: usize = 3;
+    const LAST: usize = 10;
+
+    fn percept(&self) -> Observation {
+        Observation::Vector(vec![self.place as f32 / Self::LAST as f32])
+    }
+}
+
+impl Environment for Line {
+    fn observation_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0],
+            high: vec![1.0],
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        let place = seed.rng().random_range(0..Self::LAST);
+        self.place = if place >= Self::GOAL {
+            place + 1
+        } else {
+            place
+        };
+        self.percept()
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Action::Discrete(a) = action else {
+            return Err(EnvError::NotRunning);
+        };
+        self.place = match a {
+            0 => self.place.saturating_sub(1),
+            _ => (self.place + 1).min(Self::LAST),
+        };
+        let terminated = self.place == Self::GOAL;
+        Ok(Step {
+            observation: self.percept(),
+            reward: if terminated { 1.0 } else { 0.0 },
+            terminated,
+            truncated: false,
+        })
+    }
+}
+
+/// The places of the line whose greedy action moves away from the goal.
+fn wrong_places(model: &RlvcModel) -> Vec<usize> {
+    (0..=Line::LAST)
+        .filter(|&place| place != Line::GOAL)
+        .filter(|&place| {
+            let percept = PerceptFeatures::of(&Line { place }.percept(), &model.features).unwrap();
+            let toward = if place < Line::GOAL { 1 } else { 0 };
+            model.act(&percept) != toward
+        })
+        .collect()
+}
+
+#[test]
+fn thresholds_split_a_real_valued_percept_that_bits_cannot() {
+    let executor = LocalExecutor::new(2).unwrap();
+    let learn_with = |thresholds_per_value| {
+        let params = RlvcParams {
+            interactions: 1000,
+            thresholds_per_value,
+            ..RlvcParams::default()
+        };
+        learn(
+            &mut Line { place: 0 },
+            &params,
+            Seed(3),
+            &executor,
+            &mut |_| {},
+        )
+        .unwrap()
+    };
+    let bits_only = learn_with(0);
+    assert!(
+        !wrong_places(&bits_only.model).is_empty(),
+        "one bit cannot tell both sides of the goal apart below x = 0.5"
+    );
+    let run = learn_with(15);
+    assert_eq!(wrong_places(&run.model), Vec::<usize>::new());
+    assert!(
+        run.model
+            .classifier
+            .features
+            .iter()
+            .any(|f| matches!(f, Feature::Below { index: 0, .. }))
+    );
+    // The tests are readable in the classifier's JSON and survive it.
+    let json = serde_json::to_string(&run.model.classifier).unwrap();
+    assert!(
+        json.contains("\"below\":{\"index\":0,\"threshold\":"),
+        "{json}"
+    );
+    let back: PerceptClassifier = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, run.model.classifier);
+}
+
+#[test]
+fn threshold_candidates_are_midpoints_at_quantiles_and_files_with_bad_thresholds_are_refused() {
+    let percepts: Vec<PerceptFeatures> = (0..100)
+        .map(|i| PerceptFeatures::Vector(vec![i as f32, 1.0, (i % 2) as f32]))
+        .collect();
+    let refs: Vec<&PerceptFeatures> = percepts.iter().collect();
+    // Component 0 has 100 distinct values: 4 cuts at its quintiles; component 1 is constant and
+    // component 2 a bit: neither gets a threshold.
+    let found = super::learn::threshold_candidates(&refs, 4);
+    assert_eq!(
+        found,
+        [19.5, 39.5, 59.5, 79.5]
+            .map(|threshold| Feature::Below {
+                index: 0,
+                threshold
+            })
+            .to_vec()
+    );
+    // Few distinct values: every midpoint.
+    let few = super::learn::threshold_candidates(&refs[..3], 4);
+    assert_eq!(
+        few,
+        vec![
+            Feature::Below {
+                index: 0,
+                threshold: 0.5
+            },
+            Feature::Below {
+                index: 0,
+                threshold: 1.5
+            }
+        ]
+    );
+    let mut c = PerceptClassifier::single_class(0.3);
+    c.split(
+        0,
+        Feature::Below {
+            index: 0,
+            threshold: f32::NAN,
+        },
+    );
+    assert!(c.validate().unwrap_err().contains("threshold"));
 }

@@ -169,13 +169,10 @@ fn raw_features_of(
         .all(|p| matches!(p, Observation::Image(_)))
     {
         let features = features_of(db, cache, &params.features, executor)?;
-        return features
+        return Ok(features
             .iter()
-            .map(|f| {
-                RawFeatures::from_descriptors(f)
-                    .ok_or_else(|| failure("an image percept gave binary features"))
-            })
-            .collect();
+            .map(|f| RawFeatures::from_percept(f))
+            .collect());
     }
     db.percepts
         .iter()

@@ -17,18 +17,19 @@ pub struct RawFeatures {
 }
 
 impl RawFeatures {
-    /// The raw features of an observation: an image's local descriptors (by `config`), or a
-    /// state vector as its single feature (the non-visual mode).
+    /// The raw features of an observation: an image's local descriptors with its colour layout
+    /// (by `config`, see [`RawFeatures::from_percept`]), or a state vector as its single
+    /// feature (the non-visual mode).
     pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<RawFeatures, String> {
         match observation {
             Observation::Vector(v) => Ok(RawFeatures {
                 dim: v.len(),
                 rows: v.clone(),
             }),
-            Observation::Image(_) => match PerceptFeatures::of(observation, config)? {
-                PerceptFeatures::Descriptors { dim, rows } => Ok(RawFeatures { dim, rows }),
-                PerceptFeatures::Bits(_) => Err("an image gave binary features".into()),
-            },
+            Observation::Image(_) => Ok(Self::from_percept(&PerceptFeatures::of(
+                observation,
+                config,
+            )?)),
             Observation::Discrete(_) => Err(
                 "V-API perceives images or state vectors; this task gives a bare state index \
                  (use q-learning)"
@@ -37,14 +38,42 @@ impl RawFeatures {
         }
     }
 
-    /// From an RLVC percept's descriptors (images only; bits have no raw form here).
-    pub fn from_descriptors(features: &PerceptFeatures) -> Option<RawFeatures> {
+    /// From an RLVC percept's features. An image's colour layout is appended to each of its
+    /// descriptors, so that trees can split on the whole view's appearance as well as on a
+    /// patch's, and a view without any local feature has one row: zeros where a descriptor
+    /// would be, then its layout (no SIFT descriptor is all zeros, so trees can tell the two
+    /// kinds apart). A vector percept is its single feature.
+    pub fn from_percept(features: &PerceptFeatures) -> RawFeatures {
         match features {
-            PerceptFeatures::Descriptors { dim, rows } => Some(RawFeatures {
-                dim: *dim,
-                rows: rows.clone(),
-            }),
-            PerceptFeatures::Bits(_) => None,
+            PerceptFeatures::Vector(v) => RawFeatures {
+                dim: v.len(),
+                rows: v.clone(),
+            },
+            PerceptFeatures::Descriptors {
+                dim,
+                rows,
+                appearance,
+            } => {
+                if appearance.is_empty() {
+                    return RawFeatures {
+                        dim: *dim,
+                        rows: rows.clone(),
+                    };
+                }
+                let blank = vec![0.0; *dim];
+                let local: Vec<&[f32]> = if rows.is_empty() || *dim == 0 {
+                    vec![&blank]
+                } else {
+                    rows.chunks_exact(*dim).collect()
+                };
+                RawFeatures {
+                    dim: dim + appearance.len(),
+                    rows: local
+                        .into_iter()
+                        .flat_map(|row| row.iter().chain(appearance).copied())
+                        .collect(),
+                }
+            }
         }
     }
 

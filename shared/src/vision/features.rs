@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::appearance::AppearanceConfig;
 use super::dog::{self, DogParams};
 use super::harris::{self, HarrisParams, HarrisWorkspace};
 use super::keypoint::{Keypoint, retain_strongest};
@@ -68,6 +69,8 @@ pub const JET_DEFAULT_EPSILON: f32 = 0.016;
 /// epsilon = 0.35            # presence threshold; omitted: the descriptor's default
 /// [features.dog]
 /// contrast_threshold = 0.04
+/// [features.appearance]     # the view's global colour layout (on by default)
+/// grid = 4
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -93,6 +96,8 @@ pub struct FeatureConfig {
     /// windows). Trees ignore the scale of an attribute; for presence tests the weight trades
     /// place against appearance in the ε distance.
     pub position_weight: f32,
+    /// The view's global colour layout, beside its local descriptors ([`super::appearance`]).
+    pub appearance: AppearanceConfig,
 }
 
 impl Default for FeatureConfig {
@@ -106,6 +111,7 @@ impl Default for FeatureConfig {
             dog: DogParams::default(),
             harris: HarrisParams::default(),
             position_weight: 0.0,
+            appearance: AppearanceConfig::default(),
         }
     }
 }
@@ -127,7 +133,7 @@ impl FeatureConfig {
         if !(self.position_weight.is_finite() && self.position_weight >= 0.0) {
             return Err(("features.position_weight", "a weight ≥ 0".into()));
         }
-        Ok(())
+        self.appearance.validate()
     }
 
     /// Floats per feature row: the descriptor's, plus 2 when positions are appended.

@@ -8,7 +8,8 @@
 //! Gaussian-derivative invariants of its local jet ([`jet`]). [`features`] composes a detector
 //! with a descriptor as a job file configures it, [`cache`] computes each distinct image once,
 //! [`presence`] and [`index`] decide whether a feature is present in an image (RLVC's inner
-//! loop), and [`draw`] shows the keypoints.
+//! loop), and [`draw`] shows the keypoints. Beside the local features, [`appearance`] gives a
+//! view's global colour layout, a real-valued vector that sees every view.
 //!
 //! ```no_run
 //! use vcp_shared::vision::{self, FeatureConfig};
@@ -22,6 +23,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod appearance;
 pub mod blur;
 pub mod cache;
 pub mod dog;
@@ -38,6 +40,7 @@ pub mod raster;
 pub mod scale_space;
 pub mod sift;
 
+pub use appearance::{AppearanceConfig, ColourSpace, colour_layout};
 pub use cache::{ContentHash, FeatureGenerator};
 pub use draw::{draw_keypoints, save_png};
 pub use error::VisionError;
