@@ -22,8 +22,10 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
                 println!("{} local features in the image", percept.descriptor_count());
                 let (tests, _) = model.classifier.path(&percept);
                 for (feature, hit) in tests {
-                    let asked =
-                        model.classifier.features[feature].explain(&percept, &model.features);
+                    let asked = model.classifier.features.get(feature).map_or_else(
+                        || "a feature the model does not have".to_string(),
+                        |f| f.explain(&percept, &model.features),
+                    );
                     let answer = if hit { "yes" } else { "no" };
                     println!("test of feature {feature}: {asked}? {answer}");
                 }
