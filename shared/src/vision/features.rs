@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::calibrate::AutoParams;
 use super::colour::{self, COLOUR_DIM, ColourSource};
 use super::dense::{self, DenseParams};
+use super::appearance::AppearanceConfig;
 use super::dog::{self, DogParams};
 use super::harris::{self, HarrisParams, HarrisWorkspace};
 use super::keypoint::{Keypoint, retain_strongest};
@@ -81,6 +82,8 @@ pub const DEFAULT_COLOUR_WEIGHT: f32 = 2.0;
 /// epsilon = 0.35            # presence threshold; omitted: the descriptor's default
 /// [features.dense]
 /// fill_below = 10           # grid points fill in views with fewer detected keypoints
+/// [features.appearance]     # the view's global colour layout (on by default)
+/// grid = 4
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -114,6 +117,8 @@ pub struct FeatureConfig {
     /// windows). Trees ignore the scale of an attribute; for presence tests the weight trades
     /// place against appearance in the ε distance.
     pub position_weight: f32,
+    /// The view's global colour layout, beside its local descriptors ([`super::appearance`]).
+    pub appearance: AppearanceConfig,
 }
 
 impl Default for FeatureConfig {
@@ -130,6 +135,7 @@ impl Default for FeatureConfig {
             auto: AutoParams::default(),
             colour_weight: DEFAULT_COLOUR_WEIGHT,
             position_weight: 0.0,
+            appearance: AppearanceConfig::default(),
         }
     }
 }
@@ -238,7 +244,8 @@ impl FeatureConfig {
             return Err(("features.colour_weight", "a weight ≥ 0".into()));
         }
         self.dense.validate()?;
-        self.auto.validate()
+        self.auto.validate()?;
+        self.appearance.validate()
     }
 
     /// Floats per feature row: the descriptor's, plus 6 with colour, plus 2 with positions.
