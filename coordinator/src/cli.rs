@@ -48,6 +48,22 @@ pub enum Command {
     Workers(crate::cluster_cli::WorkersArgs),
 }
 
+impl Command {
+    /// Whether the command runs on this machine alone, opening no network connection.
+    pub fn is_local(&self) -> bool {
+        matches!(
+            self,
+            Command::Run(_)
+                | Command::Tasks(_)
+                | Command::Render(_)
+                | Command::Features(_)
+                | Command::Predict(_)
+                | Command::Act(_)
+                | Command::Eval(_)
+        )
+    }
+}
+
 /// `vcp run`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {

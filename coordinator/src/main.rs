@@ -21,10 +21,7 @@ pub struct UsageError(pub String);
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
-    if !matches!(
-        args.command,
-        cli::Command::Coordinator(_) | cli::Command::Worker(_)
-    ) {
+    if args.command.is_local() {
         end_quietly_on_closed_stdout();
     }
     tracing_subscriber::fmt()
@@ -48,9 +45,11 @@ fn main() -> ExitCode {
 }
 
 /// `vcp tasks | head -1`: when the reader of stdout goes away, end as Unix tools do (killed by
-/// SIGPIPE, no message) instead of panicking in `println!`. Rust ignores SIGPIPE by default;
-/// sockets are unaffected (Rust writes to them with `MSG_NOSIGNAL`). The long-running
-/// coordinator and worker keep the default, as a closed terminal must not stop them.
+/// SIGPIPE, no message) instead of panicking in `println!`. Rust ignores SIGPIPE by default.
+/// Only the commands that open no connection take the Unix default: a TLS peer that cuts a
+/// connection during its handshake (mutual TLS refusing a certificate) would otherwise kill the
+/// client before it can say why, and the long-running coordinator and worker must not stop
+/// with a closed terminal.
 fn end_quietly_on_closed_stdout() {
     #[cfg(unix)]
     // SAFETY: called first thing in `main`, before any thread exists; SIG_DFL is a valid

@@ -138,7 +138,7 @@ fn features_counts_and_draws_keypoints_and_names_bad_images() {
 #[test]
 fn render_warns_when_views_cannot_be_told_apart() {
     // A photograph whose left half is one flat colour: the cells cut from it show the same
-    // featureless image, and the start cell needs another move than its neighbour below.
+    // image, and the start cell needs another move than its neighbour below.
     let dir = tempfile::tempdir().unwrap();
     let photo = image::RgbImage::from_fn(256, 192, |x, y| {
         if x < 150 || (x % 13 < 3 && y % 11 < 3) {
@@ -165,7 +165,7 @@ fn render_warns_when_views_cannot_be_told_apart() {
         .assert()
         .success()
         .stderr(
-            predicate::str::contains("views have no local feature")
+            predicate::str::contains("identical-looking views")
                 .and(predicate::str::contains(
                     "no policy over these features is optimal",
                 ))
@@ -178,8 +178,7 @@ fn render_warns_when_views_cannot_be_told_apart() {
         .find(|l| l.starts_with("row 1, column 1\t"))
         .expect("the start cell is listed");
     let fields: Vec<&str> = start.split('\t').collect();
-    assert_eq!(fields[1], "0", "the flat start view has no local feature");
-    assert_ne!(fields[2], "-", "it looks like other cells");
+    assert_ne!(fields[2], "-", "the flat start view looks like other cells");
 }
 
 #[test]

@@ -5,6 +5,7 @@
 use crate::run_dir::RunDir;
 use vcp_shared::env::{TaskSpec, true_views};
 use vcp_shared::rlvc::{ViewCheck, check_views};
+use vcp_shared::seed::Seed;
 use vcp_shared::vision::FeatureConfig;
 
 /// The detail file the check writes.
@@ -20,7 +21,8 @@ pub fn check(
     let Some(views) = true_views(task)? else {
         return Ok(None);
     };
-    let check = check_views(&views, config).map_err(anyhow::Error::msg)?;
+    let check = check_views(&views, config, Seed::job(0).child("perception"))
+        .map_err(anyhow::Error::msg)?;
     dir.write(PERCEPTION_FILE, check.to_tsv(&views).as_bytes())?;
     let detail = dir.path().join(PERCEPTION_FILE);
     if let Some(line) = check.warning(&detail.display().to_string()) {

@@ -154,7 +154,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}{}",
+         evaluation {} episodes: {}{}{}{}",
         job.name,
         job.seed,
         report.task,

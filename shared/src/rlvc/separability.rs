@@ -9,6 +9,7 @@
 
 use super::PerceptFeatures;
 use crate::env::{Observation, TrueView};
+use crate::seed::Seed;
 use crate::vision::FeatureConfig;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -41,8 +42,15 @@ pub struct ViewCheck {
     pub group_of: Vec<Option<usize>>,
 }
 
-/// Computes the features of every view under `config` and compares them.
-pub fn check_views(views: &[TrueView], config: &FeatureConfig) -> Result<ViewCheck, String> {
+/// Computes the features of every view under `config` and compares them. `detector = "auto"`
+/// is calibrated on the views themselves (seeded by `seed`), as a learner calibrates it on its
+/// first interactions.
+pub fn check_views(
+    views: &[TrueView],
+    config: &FeatureConfig,
+    seed: Seed,
+) -> Result<ViewCheck, String> {
+    let config = &config.calibrated_on(views.iter().map(|v| &v.image), seed);
     let digests: Vec<(usize, blake3::Hash)> = views
         .par_iter()
         .map(|view| {
@@ -191,7 +199,7 @@ mod tests {
             view("c", textured(0), &[2]),
             view("d", textured(9), &[2, 3]),
         ];
-        let check = check_views(&views, &FeatureConfig::default()).unwrap();
+        let check = check_views(&views, &FeatureConfig::default(), Seed::job(1)).unwrap();
         assert_eq!(check.views, 4);
         assert!(check.featureless.is_empty(), "{:?}", check.feature_counts);
         assert_eq!(
@@ -218,7 +226,7 @@ mod tests {
             view("b", textured(0), &[1]),
             view("c", textured(4), &[3]),
         ];
-        let check = check_views(&views, &FeatureConfig::default()).unwrap();
+        let check = check_views(&views, &FeatureConfig::default(), Seed::job(1)).unwrap();
         assert_eq!(check.identical.len(), 1);
         assert!(check.identical[0].share_an_optimal_action);
         assert_eq!(check.warning("x"), None);
@@ -226,13 +234,17 @@ mod tests {
 
     #[test]
     fn flat_views_have_no_local_feature_and_look_alike() {
+        // Without the grid's fill-in or the colour layout, a flat view has no feature at all.
+        let mut config = FeatureConfig::default();
+        config.dense.fill_below = 0;
+        config.appearance = crate::vision::AppearanceConfig::off();
         let flat = |v: u8| RgbImage::from_pixel(64, 64, Rgb([v, v, v]));
         let views = vec![
             view("grey", flat(128), &[0]),
             view("white", flat(250), &[1]),
             view("dots", textured(0), &[1]),
         ];
-        let check = check_views(&views, &FeatureConfig::default()).unwrap();
+        let check = check_views(&views, &config, Seed::job(1)).unwrap();
         assert_eq!(
             check.featureless,
             vec!["grey".to_string(), "white".to_string()]

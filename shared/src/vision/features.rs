@@ -3,10 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::appearance::AppearanceConfig;
 use super::calibrate::AutoParams;
 use super::colour::{self, COLOUR_DIM, ColourSource};
 use super::dense::{self, DenseParams};
-use super::appearance::AppearanceConfig;
 use super::dog::{self, DogParams};
 use super::harris::{self, HarrisParams, HarrisWorkspace};
 use super::keypoint::{Keypoint, retain_strongest};
