@@ -1,6 +1,6 @@
 //! A visual gridworld whose cells are squares of plain colour, with no texture at all: no
-//! detector finds a keypoint, and some cells differ only in hue. The global colour layout is
-//! what tells them apart. RLVC (threshold tests) and V-API (trees over the layout) both learn
+//! detector finds a keypoint, and some cells differ only in hue. With the grid's fill-in and
+//! the colour moments switched off, the global colour layout alone is what tells them apart. RLVC (threshold tests) and V-API (trees over the layout) both learn
 //! an optimal policy, and the worker path gives the same models as the local executor.
 
 use image::{Rgb, RgbImage};
@@ -61,11 +61,20 @@ fn assert_optimal_everywhere(learner: &str, act: &dyn Fn(Observation) -> usize) 
     }
 }
 
+/// The default features without local ones on plain views: no grid fill-in, grey descriptors.
+fn layout_only() -> FeatureConfig {
+    let mut config = FeatureConfig::default();
+    config.dense.fill_below = 0;
+    config.colour_weight = 0.0;
+    config
+}
+
 fn rlvc(executor: &impl Executor) -> vcp_shared::rlvc::RlvcRun {
     let spec = TaskSpec::VisualGridworld(task()).with_exploring_starts();
     let mut env = spec.build().unwrap();
     let params = RlvcParams {
         interactions: 1000,
+        features: layout_only(),
         ..RlvcParams::default()
     };
     vcp_shared::rlvc::learn(env.as_mut(), &params, Seed(7), executor, &mut |_| {}).unwrap()
@@ -77,6 +86,7 @@ fn vapi(executor: &impl Executor) -> vcp_shared::vapi::VapiRun {
         trees: 10,
         backups: 5,
         selection_episodes: 10,
+        features: layout_only(),
         ..VapiParams::default()
     };
     let spec = TaskSpec::VisualGridworld(task());
@@ -87,8 +97,7 @@ fn vapi(executor: &impl Executor) -> vcp_shared::vapi::VapiRun {
 fn plain_colour_views_have_no_local_feature_but_a_colour_layout() {
     let world = task().build().unwrap();
     let view = world.view_of(0).unwrap().clone();
-    let percept =
-        PerceptFeatures::of(&Observation::Image(view), &FeatureConfig::default()).unwrap();
+    let percept = PerceptFeatures::of(&Observation::Image(view), &layout_only()).unwrap();
     assert_eq!(percept.descriptor_count(), 0);
     assert_eq!(percept.values().len(), 48);
 }
