@@ -56,10 +56,13 @@ def layouts():
     return found
 
 
-def job_text(example, seed, photo, layout=None):
-    """The example's job file with only its seed, photo and (given a text) layout replaced."""
+def job_text(example, seed, photo, layout=None, interactions=None):
+    """The example's job file with only its seed, photo, (given a text) layout and (given a
+    count) interaction budget replaced."""
     text = (EXAMPLES / example).read_text()
     replacements = [(r"^seed = .*$", f"seed = {seed}"), (r"^photo = .*$", f"photo = {json.dumps(str(photo))}")]
+    if interactions is not None:
+        replacements.append((r"^interactions = .*$", f"interactions = {interactions}"))
     if layout is not None:
         replacements.append((r"^preset = .*$", "layout = '''\n" + layout.strip("\n") + "\n'''"))
     for pattern, line in replacements:
@@ -232,7 +235,8 @@ class Suite:
                                 self.pixel_run(views, job_text(examples["rlvc"], seed, path, text), directory,
                                                seed, **key)
                             else:
-                                self.vcp_run(learner, job_text(examples[learner], seed, path, text), directory,
+                                self.vcp_run(learner, job_text(examples[learner], seed, path, text,
+                                                               self.args.interactions), directory,
                                              seed=seed, **key)
         self.grid_table()
 
@@ -348,10 +352,14 @@ def main():
     parser.add_argument("--layouts", type=listed, help=f"comma-separated [all: {','.join(layouts())}]")
     parser.add_argument("--seeds", type=lambda t: [int(s) for s in listed(t)], default=[1, 2, 3])
     parser.add_argument("--learners", type=listed, default=["rlvc", "vapi", "pixel"], help="rlvc,vapi,pixel")
-    parser.add_argument("--pixel-interactions", type=int, default=1000)
+    parser.add_argument("--interactions", type=int,
+                        help="every learner's interaction budget, the baseline's too [the examples' own; baseline 1000]")
+    parser.add_argument("--pixel-interactions", type=int, help="the baseline's alone [--interactions, or 1000]")
     parser.add_argument("--threads", type=int, default=1, help="vcp run --threads (0: one per core)")
     parser.add_argument("--timeout", type=float, help="seconds after which a run is stopped and counted failed")
     args = parser.parse_args()
+    if args.pixel_interactions is None:
+        args.pixel_interactions = args.interactions or 1000
     for size in args.sizes:
         if size not in SIZES:
             parser.error(f"--sizes: {size!r} is not one of {', '.join(SIZES)}")
