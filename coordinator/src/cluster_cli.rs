@@ -69,6 +69,10 @@ pub struct CoordinatorArgs {
     /// Attempts per task before its job fails with the worker's error [default: 4].
     #[arg(long, env = "VCP_RETRY_BUDGET", value_name = "N")]
     pub retry_budget: Option<u32>,
+    /// Refuse a submitted job whose estimated memory exceeds this many MiB (its driver runs
+    /// here) [default: three quarters of this machine's memory].
+    #[arg(long, env = "VCP_MEMORY_MB", value_name = "MIB")]
+    pub memory_mb: Option<u64>,
     /// A TOML config file with any of these settings.
     #[arg(long, env = "VCP_CONFIG", value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -100,6 +104,11 @@ pub struct WorkerArgs {
     /// Memory for cached blobs, in MiB; least recently used blobs are evicted [default: 1024].
     #[arg(long, env = "VCP_CACHE_MB", value_name = "MIB")]
     pub cache_mb: Option<u64>,
+    /// Memory for running tasks, in MiB: tasks run at once only while their estimates fit
+    /// together, and a task whose estimate alone exceeds it fails here (and is retried
+    /// elsewhere) [default: three quarters of this machine's memory].
+    #[arg(long, env = "VCP_MEMORY_MB", value_name = "MIB")]
+    pub memory_mb: Option<u64>,
 }
 
 /// `vcp submit`.

@@ -40,6 +40,30 @@ impl JobSpec {
         }
     }
 
+    /// Refuses a job whose memory estimate ([`Job::memory_estimate`]) exceeds `budget`: the one
+    /// check of `vcp run` and of a coordinator's `SubmitJob`, naming the estimate, what drives
+    /// it, the budget and its flag. Jobs without an estimate pass.
+    pub fn check_memory(&self, budget: &limits::MemoryBudget) -> Result<(), String> {
+        let JobSpec::Shared(job) = self else {
+            return Ok(());
+        };
+        let Some(estimate) = job.memory_estimate() else {
+            return Ok(());
+        };
+        if estimate.bytes <= budget.bytes {
+            return Ok(());
+        }
+        Err(format!(
+            "job {} needs about {} MiB by its counts ({}), more than {}: lower {}, or raise {}",
+            self.name(),
+            estimate.bytes >> 20,
+            estimate.drivers,
+            budget.describe(),
+            estimate.keys,
+            budget.flag
+        ))
+    }
+
     /// The job with every referenced file read into it, as TOML.
     pub fn to_resolved_toml(&self) -> anyhow::Result<String> {
         let text = match self {

@@ -514,6 +514,77 @@ fn a_malformed_job_is_refused_at_submit_with_the_error_shown() {
     assert_eq!(jobs, serde_json::json!([]), "nothing was submitted");
 }
 
+#[test]
+fn a_coordinator_refuses_a_job_beyond_its_memory_budget_with_the_estimate_and_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let coordinator = start_coordinator(
+        dir.path(),
+        &dir.path().join("data"),
+        "127.0.0.1:0",
+        &["--memory-mb", "8"],
+    );
+    // The small visual gridworld needs a few tens of MiB: more than 8.
+    vcp()
+        .args(["submit", "--coordinator", &coordinator.url])
+        .arg(example("visual-gridworld-small.toml"))
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("needs about")
+                .and(predicate::str::contains("budget of 8 MiB"))
+                .and(predicate::str::contains("vcp coordinator --memory-mb"))
+                .and(predicate::str::contains("rlvc.interactions = 1000"))
+                .and(predicate::str::contains("panicked").not()),
+        );
+    let listed = vcp()
+        .args(["status", "--json", "--coordinator", &coordinator.url])
+        .assert()
+        .success();
+    let jobs: serde_json::Value = serde_json::from_slice(&listed.get_output().stdout).unwrap();
+    assert_eq!(jobs, serde_json::json!([]), "nothing was submitted");
+}
+
+#[test]
+fn a_worker_refuses_a_task_beyond_its_memory_budget_and_the_job_fails_saying_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let coordinator = start_coordinator(
+        dir.path(),
+        &dir.path().join("data"),
+        "127.0.0.1:0",
+        &["--retry-budget", "2"],
+    );
+    // 20,000 rows × 11 columns: a learning set of about 900 kB, which a tree task holds
+    // encoded and decoded, beyond a budget of 1 MiB.
+    let job = submit(
+        &coordinator.url,
+        &forest_job_with(dir.path(), 20_000, 1, ""),
+        &[],
+    );
+    let mut worker = start_worker(
+        dir.path(),
+        &coordinator.url,
+        "1",
+        &["--memory-mb", "1"],
+    );
+    vcp()
+        .args(["watch", "--coordinator", &coordinator.url, &job])
+        .assert()
+        .code(1);
+    let after = status(&coordinator.url, &job, &[]);
+    assert_eq!(after["state"], "failed", "{after}");
+    let message = after["message"].as_str().unwrap();
+    for part in [
+        "needs about",
+        "budget of 1 MiB",
+        "vcp worker --memory-mb",
+        "failed 2 times",
+    ] {
+        assert!(message.contains(part), "{part:?} in {message}");
+    }
+    // Refusing the task did not stop the worker.
+    assert_eq!(worker.0.try_wait().unwrap(), None, "the worker exited");
+}
+
 /// The coordinator validates what reaches it too (a client need not be `vcp`), and refuses
 /// other protocol versions; health needs no token.
 #[test]

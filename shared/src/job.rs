@@ -6,6 +6,7 @@
 
 use crate::env::{EvaluationParams, TaskSpec};
 use crate::files::JobFiles;
+use crate::limits::human_size;
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
 use crate::vapi::VapiParams;
@@ -150,28 +151,113 @@ impl Job {
     }
 }
 
+/// A job's estimated peak memory, with what in the job drives it: what a machine's budget
+/// ([`crate::limits::MemoryBudget`]) is checked against before the job starts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    /// Bytes at the peak.
+    pub bytes: u64,
+    /// The counts that make it up, e.g. "20000 interactions of 20000 distinct percepts, each
+    /// 48 KiB of pixels and up to 60 descriptors of 128 floats (30 KiB)".
+    pub drivers: String,
+    /// The keys that lower it.
+    pub keys: String,
+}
+
+/// What every job's process holds whatever its counts: the binary, thread stacks, the
+/// allocator's arenas, the task's photograph and the evaluation (measured: 14 MiB for the
+/// smallest jobs, 25–27 MiB for the small visual gridworld, whose 16 percepts weigh nothing).
+const PROCESS_BYTES: u64 = 32 << 20;
+/// Memory per interaction beyond its percept: the transition, its class, residual and
+/// sample entry, and their copies in scoring and fitting tasks.
+const INTERACTION_BYTES: u64 = 1024;
+/// Copies of a distinct percept's descriptors at RLVC's peak: the feature cache, the scoring
+/// tasks' percept blobs (a percept is in the blob of every action it was seen with), their
+/// decoded copies and the presence index built from them.
+const RLVC_DESCRIPTOR_COPIES: u64 = 4;
+/// Copies at V-API's peak: the feature cache, the raw features, each action's training matrix
+/// (column-major), its learning-set blob and the blob's decoded copy.
+const VAPI_DESCRIPTOR_COPIES: u64 = 4;
+/// Percepts whose pixels are in flight to extraction tasks at once (`EXTRACTION_WAVE` of
+/// `rlvc::learn`), each held encoded and decoded.
+const EXTRACTION_WAVE_PERCEPTS: u64 = 2048 * 2;
+
 impl Job {
-    /// An estimate of the memory the job needs at its peak, in bytes, from its counts alone:
-    /// what a machine's budget is checked against before the job starts. Q-learning keeps an
-    /// episode summary per training episode; RLVC and V-API keep every percept of their
-    /// database with its descriptors, which their tasks hold twice more (encoded, then
-    /// decoded). `None` when the counts do not bound it (`max_keypoints = 0` keeps every
-    /// keypoint an image has).
-    pub fn memory_estimate(&self) -> Option<u64> {
-        let database = |task: &TaskSpec, interactions: usize, features: &FeatureConfig| {
+    /// An estimate of the memory the job needs at its peak, from its counts alone, and what
+    /// drives it. Q-learning keeps an episode summary per training episode; RLVC and V-API keep
+    /// every distinct percept of their database (at most the interactions, at most the task's
+    /// distinct views: [`TaskSpec::distinct_percepts`]) with its descriptors, which their tasks
+    /// hold several times more. Calibrated against the peak resident memory of `vcp run` on the
+    /// examples (`bench/memory/run.sh`). `None` when the counts do not bound it
+    /// (`max_keypoints = 0` keeps every keypoint an image has).
+    pub fn memory_estimate(&self) -> Option<MemoryEstimate> {
+        let database = |section: &str,
+                        task: &TaskSpec,
+                        interactions: usize,
+                        features: &FeatureConfig,
+                        copies: u64| {
+            let interactions = interactions as u64;
+            let distinct = task
+                .distinct_percepts()
+                .map_or(interactions, |views| views.min(interactions));
             let (pixels, image) = task.percept_bytes();
-            let descriptors = match (image, features.max_keypoints) {
-                (false, _) => 0,
+            let (descriptors, what) = match (image, features.max_keypoints) {
+                (false, _) => (pixels, human_size(pixels)),
                 (true, 0) => return None,
-                (true, n) => n as u64 * features.feature_dim() as u64 * 4,
+                (true, n) => {
+                    let dim = features.feature_dim() as u64;
+                    let bytes = n as u64 * dim * 4;
+                    let what = format!(
+                        "{} of pixels and up to {n} descriptors of {dim} floats ({})",
+                        human_size(pixels),
+                        human_size(bytes)
+                    );
+                    (bytes, what)
+                }
             };
-            Some(interactions as u64 * (pixels + 3 * descriptors))
+            let pixels = if image { pixels } else { 0 };
+            let bytes = PROCESS_BYTES
+                .saturating_add(distinct.saturating_mul(pixels + copies * descriptors))
+                .saturating_add(distinct.min(EXTRACTION_WAVE_PERCEPTS).saturating_mul(pixels))
+                .saturating_add(interactions.saturating_mul(INTERACTION_BYTES));
+            let keys = if image {
+                format!("{section}.interactions or {section}.features.max_keypoints")
+            } else {
+                format!("{section}.interactions")
+            };
+            Some(MemoryEstimate {
+                bytes,
+                drivers: format!(
+                    "{section}.interactions = {interactions} of {distinct} distinct percepts, \
+                     each {what}"
+                ),
+                keys,
+            })
         };
         match self {
             // EpisodeSummary, and its line of learning_curve.csv.
-            Job::QLearning(j) => Some(j.q_learning.episodes * 64),
-            Job::Rlvc(j) => database(&j.task, j.rlvc.interactions, &j.rlvc.features),
-            Job::Vapi(j) => database(&j.task, j.vapi.interactions, &j.vapi.features),
+            Job::QLearning(j) => Some(MemoryEstimate {
+                bytes: PROCESS_BYTES.saturating_add(j.q_learning.episodes.saturating_mul(64)),
+                drivers: format!(
+                    "q_learning.episodes = {}, each with its summary",
+                    j.q_learning.episodes
+                ),
+                keys: "q_learning.episodes".into(),
+            }),
+            Job::Rlvc(j) => database(
+                "rlvc",
+                &j.task,
+                j.rlvc.interactions,
+                &j.rlvc.features,
+                RLVC_DESCRIPTOR_COPIES,
+            ),
+            Job::Vapi(j) => database(
+                "vapi",
+                &j.task,
+                j.vapi.interactions,
+                &j.vapi.features,
+                VAPI_DESCRIPTOR_COPIES,
+            ),
         }
     }
 }

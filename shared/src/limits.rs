@@ -128,6 +128,67 @@ pub fn check_interactions(
     at_most(max_episode_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| ("max_episode_steps", e))
 }
 
+/// A machine's memory budget: what `vcp run`, a coordinator (`SubmitJob`) and a worker check a
+/// job's or a task's estimate against, and the flag that sets it (for messages).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemoryBudget {
+    /// Bytes.
+    pub bytes: u64,
+    /// The flag that sets it, e.g. `vcp run --memory-mb`.
+    pub flag: &'static str,
+}
+
+impl MemoryBudget {
+    /// `--memory-mb` of the command `flag` names: that many MiB, or [`default_memory_budget`];
+    /// 0 is refused (it would refuse every job).
+    pub fn from_flag(mb: Option<u64>, flag: &'static str) -> Result<MemoryBudget, String> {
+        let bytes = match mb {
+            None => default_memory_budget(),
+            Some(0) => return Err(format!("{flag} must be at least 1 (MiB)")),
+            Some(mb) => mb.saturating_mul(1 << 20),
+        };
+        Ok(MemoryBudget { bytes, flag })
+    }
+
+    /// How a refusal names the budget: its size and the flag that sets it.
+    pub fn describe(&self) -> String {
+        format!(
+            "the budget of {} MiB ({}, by default three quarters of the machine's memory)",
+            self.bytes >> 20,
+            self.flag
+        )
+    }
+}
+
+/// A fallible `Vec::with_capacity` for allocations sized from input (a blob's length, a
+/// learning set's rows): a failure is an error naming `what` and the size, not an abort of the
+/// process that would take every other task and job with it.
+pub fn try_vec_with_capacity<T>(n: usize, what: &str) -> Result<Vec<T>, String> {
+    let mut vec = Vec::new();
+    vec.try_reserve_exact(n).map_err(|_| {
+        format!(
+            "cannot allocate {} for {what}: the machine is out of memory",
+            human_size((n as u64).saturating_mul(std::mem::size_of::<T>() as u64))
+        )
+    })?;
+    Ok(vec)
+}
+
+/// A byte count for messages, rounded: "3.2 GiB", "48 MiB", "512 KiB".
+pub fn human_size(n: u64) -> String {
+    const KIB: f64 = 1024.0;
+    let n = n as f64;
+    if n >= KIB * KIB * KIB {
+        format!("{:.1} GiB", n / (KIB * KIB * KIB))
+    } else if n >= KIB * KIB {
+        format!("{:.0} MiB", n / (KIB * KIB))
+    } else if n >= KIB {
+        format!("{:.0} KiB", n / KIB)
+    } else {
+        format!("{n} bytes")
+    }
+}
+
 /// The memory a job may take by default: three quarters of the machine's (`MemTotal` of
 /// `/proc/meminfo`), or 16 GiB where that cannot be read.
 pub fn default_memory_budget() -> u64 {

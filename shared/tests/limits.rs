@@ -334,33 +334,52 @@ fn decompression_bombs_are_refused_from_their_header() {
 }
 
 #[test]
-fn memory_estimates_scale_with_the_counts_and_every_example_fits_a_small_machine() {
+fn memory_estimates_grow_with_the_counts_that_drive_them_and_every_example_fits_a_small_machine() {
     let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
     for entry in std::fs::read_dir(&examples).unwrap() {
         let path = entry.unwrap().path();
         let Ok(job) = vcp_shared::job::load_job(&path) else {
             continue; // extra-trees and other kinds the coordinator crate reads
         };
-        let estimate = job.memory_estimate().unwrap_or(0);
+        let estimate = job.memory_estimate().map_or(0, |e| e.bytes);
         assert!(estimate < 8 << 30, "{}: {estimate}", path.display());
     }
-    let small = parse_job(VISUAL, Path::new("v.toml"), Path::new(".")).unwrap();
-    let text = VISUAL.replace("interactions = 100", "interactions = 2000000");
-    let large = parse_job(&text, Path::new("v.toml"), Path::new(".")).unwrap();
-    let (small, large) = (
-        small.memory_estimate().unwrap(),
-        large.memory_estimate().unwrap(),
+    let estimate = |text: &str| {
+        parse_job(text, Path::new("v.toml"), Path::new("."))
+            .unwrap()
+            .memory_estimate()
+            .unwrap()
+    };
+    // A rendered car: every percept is new, so the percepts grow with the interactions.
+    let car = RLVC.replace(
+        "[task.binary-gridworld]\nlayout = \"\"\"\n#####\n#S.G#\n#####\n\"\"\"",
+        "[task.car-on-the-hill]\nwidth = 64\nheight = 64",
     );
-    assert_eq!(large, small * 20_000);
+    let (few, many) = (
+        estimate(&car),
+        estimate(&car.replace("interactions = 100", "interactions = 10000")),
+    );
+    assert!(many.bytes > few.bytes + 99 * (64 * 64 * 3 * 100), "{few:?} {many:?}");
+    assert!(many.drivers.contains("10000"), "{}", many.drivers);
+    assert!(many.keys.contains("rlvc.interactions"), "{}", many.keys);
+    // More keypoints kept per image: more descriptors per percept.
+    let more_keypoints = car.replace(
+        "interactions = 100",
+        "interactions = 10000\n[rlvc.features]\nmax_keypoints = 600",
+    );
+    assert!(estimate(&more_keypoints).bytes > many.bytes);
+    // The small visual gridworld has 16 views: a larger database holds no more percepts, and
+    // costs only its interactions.
+    let small = estimate(VISUAL);
+    let large = estimate(&VISUAL.replace("interactions = 100", "interactions = 100000"));
+    assert!(large.drivers.contains("16 distinct percepts"), "{}", large.drivers);
+    assert!(large.bytes > small.bytes);
+    assert!(large.bytes < small.bytes + 100_000 * 4096, "{small:?} {large:?}");
     // 2,000,000 rendered images of 1024² pixels: far beyond any machine's memory.
-    let huge = RLVC
-        .replace(
-            "[task.binary-gridworld]\nlayout = \"\"\"\n#####\n#S.G#\n#####\n\"\"\"",
-            "[task.car-on-the-hill]\nwidth = 1024\nheight = 1024",
-        )
+    let huge = car
+        .replace("width = 64\nheight = 64", "width = 1024\nheight = 1024")
         .replace("interactions = 100", "interactions = 2000000");
-    let huge = parse_job(&huge, Path::new("car.toml"), Path::new(".")).unwrap();
-    assert!(huge.memory_estimate().unwrap() > 1 << 40);
+    assert!(estimate(&huge).bytes > 1 << 40);
     let all = VISUAL.replace(
         "interactions = 100",
         "interactions = 100\n[rlvc.features]\nmax_keypoints = 0",

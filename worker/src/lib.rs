@@ -9,9 +9,11 @@
 //! - [`run_worker`]: the remote worker of `vcp worker`: registers with a coordinator, pulls
 //!   leased tasks, fetches the blobs they name, runs them and reports their results.
 //! - [`pieces`]: the piece service every node serves, and the worker's piece cache.
+//! - [`memory`]: the worker's memory budget, which every task's estimate is checked against.
 
 mod fetch;
 mod in_process;
+pub mod memory;
 pub mod pieces;
 mod registry;
 mod remote;

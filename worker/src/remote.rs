@@ -10,6 +10,7 @@
 //! started go back to the queue when their lease expires.
 
 use crate::fetch::Fetcher;
+use crate::memory::{MemoryGate, task_memory_estimate};
 use crate::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, PieceCache};
 use crate::registry::{TaskRegistry, run_assignment};
 use std::path::PathBuf;
@@ -31,6 +32,7 @@ use vcp_proto::v1::{
     ReportResultRequest, TaskAssignment, TaskFailure, TaskResult, task_result::Outcome,
 };
 use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use vcp_shared::limits::MemoryBudget;
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -51,6 +53,8 @@ pub struct WorkerOptions {
     pub cache_bytes: u64,
     /// A directory that keeps whole blobs across restarts.
     pub cache_dir: Option<PathBuf>,
+    /// Memory for running tasks (see [`crate::memory`]).
+    pub memory: MemoryBudget,
 }
 
 /// Why a worker stopped.
@@ -221,6 +225,7 @@ pub async fn run_worker(
         }
         None => (String::new(), None),
     };
+    let memory = Arc::new(MemoryGate::new(options.memory));
     let slots = Arc::new(Semaphore::new(threads));
     let in_flight = Arc::new(Semaphore::new(IN_FLIGHT_PERMITS as usize));
     let mut backoff = Backoff::new();
@@ -242,6 +247,7 @@ pub async fn run_worker(
             Arc::new(Runner {
                 registry: Arc::clone(&registry),
                 fetcher: Arc::clone(&fetcher),
+                memory: Arc::clone(&memory),
             }),
             Arc::clone(&slots),
             threads,
@@ -477,10 +483,11 @@ async fn pull_loop(
     }
 }
 
-/// What running an assignment needs: the task kinds, and the blobs' fetcher.
+/// What running an assignment needs: the task kinds, the blobs' fetcher and the memory budget.
 struct Runner {
     registry: Arc<TaskRegistry>,
     fetcher: Arc<Fetcher>,
+    memory: Arc<MemoryGate>,
 }
 
 async fn run_and_report(
@@ -515,16 +522,29 @@ async fn run_and_report(
             tracing::warn!(task = %task_id, %message, "cannot get the task's inputs");
             failure(format!("worker {worker_id}: {message}"))
         }
-        // Tasks are CPU-bound: never on the async runtime's threads.
         Ok(blobs) => {
-            let registry = Arc::clone(&runner.registry);
-            match tokio::task::spawn_blocking(move || run_assignment(&registry, &assignment, blobs))
-                .await
-            {
-                Ok(result) => result,
-                Err(panic) => {
-                    tracing::error!(task = %task_id, error = %panic, "task panicked");
-                    failure(format!("the task panicked on worker {worker_id}: {panic}"))
+            let needed = task_memory_estimate(assignment.payload.len(), &blobs);
+            match runner.memory.reserve(&task_id, needed).await {
+                // Not permanent either: a worker with a larger budget can run it.
+                Err(message) => {
+                    tracing::warn!(task = %task_id, %message, "task refused");
+                    failure(format!("worker {worker_id}: {message}"))
+                }
+                // Tasks are CPU-bound: never on the async runtime's threads.
+                Ok(reserved) => {
+                    let registry = Arc::clone(&runner.registry);
+                    let ran = tokio::task::spawn_blocking(move || {
+                        run_assignment(&registry, &assignment, blobs)
+                    })
+                    .await;
+                    drop(reserved);
+                    match ran {
+                        Ok(result) => result,
+                        Err(panic) => {
+                            tracing::error!(task = %task_id, error = %panic, "task panicked");
+                            failure(format!("the task panicked on worker {worker_id}: {panic}"))
+                        }
+                    }
                 }
             }
         }

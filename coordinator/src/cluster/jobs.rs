@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
+use vcp_shared::limits::MemoryBudget;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{self, JobStatus};
 
@@ -239,6 +240,8 @@ pub struct Jobs {
     jobs: Mutex<BTreeMap<String, Arc<LiveJob>>>,
     scratch: PathBuf,
     parallelism: usize,
+    /// Jobs whose memory estimate exceeds it are refused at submission.
+    memory: MemoryBudget,
 }
 
 fn unix_ms() -> u64 {
@@ -250,12 +253,14 @@ fn unix_ms() -> u64 {
 
 impl Jobs {
     /// Loads every stored job and resumes the unfinished ones. `parallelism` is the fixed batch
-    /// sizing hint handed to every driver.
+    /// sizing hint handed to every driver; `memory` the budget submitted jobs are checked
+    /// against (stored jobs were checked when they were submitted).
     pub fn start(
         store: Arc<Store>,
         scheduler: Arc<Scheduler>,
         data_dir: &Path,
         parallelism: usize,
+        memory: MemoryBudget,
     ) -> Arc<Jobs> {
         let jobs = Arc::new(Jobs {
             store: Arc::clone(&store),
@@ -263,6 +268,7 @@ impl Jobs {
             jobs: Mutex::new(BTreeMap::new()),
             scratch: data_dir.join("scratch"),
             parallelism,
+            memory,
         });
         // Scratch directories of drivers that died with the previous process: runs restart.
         if jobs.scratch.exists()
@@ -313,6 +319,9 @@ impl Jobs {
         // The resolved form carries every file's content; a path in it reads nothing here.
         let spec = parse_submitted_job_spec(&resolved_job, Path::new("submitted job"))
             .map_err(|e| JobRequestError::Invalid(e.to_string()))?;
+        // The driver runs in this process: a job beyond its memory is refused before it starts.
+        spec.check_memory(&self.memory)
+            .map_err(JobRequestError::Invalid)?;
         let id = self.store.next_job_id().unwrap_or_else(|e| crash(e));
         let record = JobRecord {
             id: id.clone(),
@@ -571,7 +580,11 @@ mod tests {
             .put_job(&record("job-1", JobState::Running, 1))
             .unwrap();
         let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
-        let jobs = Jobs::start(Arc::clone(&store), scheduler, dir.path(), 16);
+        let memory = MemoryBudget {
+            bytes: 1 << 30,
+            flag: "--memory-mb",
+        };
+        let jobs = Jobs::start(Arc::clone(&store), scheduler, dir.path(), 16, memory);
         let status = jobs.status_of(&jobs.get("job-1").unwrap());
         assert_eq!(status.state, v1::JobState::Failed as i32);
         assert!(

@@ -39,6 +39,8 @@ pub struct CoordinatorOptions {
     pub lease_time: Duration,
     /// Attempts per task before its job fails.
     pub retry_budget: u32,
+    /// Submitted jobs whose memory estimate exceeds it are refused (their drivers run here).
+    pub memory: vcp_shared::limits::MemoryBudget,
     /// The fixed batch-sizing hint of every job (see `ClusterExecutor::new`).
     pub parallelism: usize,
 }
@@ -96,6 +98,7 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         Arc::clone(&scheduler),
         &options.data_dir,
         options.parallelism,
+        options.memory,
     );
 
     let (health, health_service) = tonic_health::server::health_reporter();

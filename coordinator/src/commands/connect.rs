@@ -38,6 +38,8 @@ pub struct ConfigFile {
     pub lease_ms: Option<u64>,
     /// Coordinator: attempts per task.
     pub retry_budget: Option<u32>,
+    /// Coordinator: the memory budget of submitted jobs; worker: of running tasks (MiB).
+    pub memory_mb: Option<u64>,
     /// Worker: tasks at once.
     pub threads: Option<usize>,
     /// Worker: its name.

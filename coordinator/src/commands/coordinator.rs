@@ -34,6 +34,11 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     if retry_budget == 0 {
         return Err(UsageError("--retry-budget must be at least 1".into()).into());
     }
+    let memory = vcp_shared::limits::MemoryBudget::from_flag(
+        args.memory_mb.or(config.memory_mb),
+        "vcp coordinator --memory-mb",
+    )
+    .map_err(UsageError)?;
     let options = CoordinatorOptions {
         listen: args
             .listen
@@ -46,6 +51,7 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         tls_client_ca: args.tls_client_ca.or(config.tls_client_ca.clone()),
         lease_time: Duration::from_millis(lease_ms),
         retry_budget,
+        memory,
         parallelism: BATCH_PARALLELISM,
     };
     runtime()?.block_on(serve(options))

@@ -10,7 +10,9 @@ use vcp_worker::InProcessExecutor;
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let job = load_job_spec(&args.job)?;
-    check_memory(&job, args.memory_mb)?;
+    let budget = vcp_shared::limits::MemoryBudget::from_flag(args.memory_mb, "vcp run --memory-mb")
+        .map_err(UsageError)?;
+    job.check_memory(&budget).map_err(UsageError)?;
     let job_text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("cannot read job file {}", args.job.display()))?;
     let out = match &args.out {
@@ -26,29 +28,4 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     println!("{summary}");
     println!("outputs in {}", run_dir.path().display());
     Ok(())
-}
-
-/// Refuses a job whose estimate ([`vcp_shared::job::Job::memory_estimate`]) exceeds the budget.
-fn check_memory(job: &crate::job_spec::JobSpec, budget_mb: Option<u64>) -> Result<(), UsageError> {
-    let crate::job_spec::JobSpec::Shared(shared) = job else {
-        return Ok(());
-    };
-    let Some(estimate) = shared.memory_estimate() else {
-        return Ok(());
-    };
-    let budget = budget_mb.map_or_else(vcp_shared::limits::default_memory_budget, |mb| {
-        mb.saturating_mul(1 << 20)
-    });
-    if estimate <= budget {
-        return Ok(());
-    }
-    Err(UsageError(format!(
-        "job {} needs about {} MiB by its counts (interactions × each percept with its \
-         descriptors, or one summary per episode), more than the budget of {} MiB (--memory-mb, \
-         by default three quarters of this machine's memory): lower the interactions, episodes \
-         or max_keypoints, or raise --memory-mb",
-        job.name(),
-        estimate >> 20,
-        budget >> 20
-    )))
 }

@@ -30,6 +30,11 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
     if cache_mb == 0 {
         return Err(UsageError("--cache-mb must be at least 1".into()).into());
     }
+    let memory = vcp_shared::limits::MemoryBudget::from_flag(
+        args.memory_mb.or(config.memory_mb),
+        "vcp worker --memory-mb",
+    )
+    .map_err(UsageError)?;
     let options = WorkerOptions {
         connect,
         threads,
@@ -38,6 +43,7 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
         advertise: args.advertise.or(config.advertise.clone()),
         cache_bytes: cache_mb.saturating_mul(1 << 20),
         cache_dir: args.cache_dir.or(config.cache_dir.clone()),
+        memory,
     };
     runtime()?.block_on(async move {
         let (stop, stopped) = tokio::sync::watch::channel(false);

@@ -74,7 +74,7 @@ impl TaskSpec {
 
     /// Bytes of one percept as a learner stores it, and whether it is an image: an RGB image's
     /// pixels, a vector's floats (at most 64 code bits for the binary gridworld), an index. What
-    /// [`crate::job::Job::memory_estimate`] multiplies by the interactions.
+    /// [`crate::job::Job::memory_estimate`] multiplies by the distinct percepts.
     pub fn percept_bytes(&self) -> (u64, bool) {
         let rgb = |w: u32, h: u32| (u64::from(w) * u64::from(h) * 3, true);
         match self {
@@ -87,6 +87,22 @@ impl TaskSpec {
                 super::CarObservation::Image => rgb(p.width, p.height),
                 super::CarObservation::State => (8, false),
             },
+        }
+    }
+
+    /// How many distinct percepts the task can show, where that is finite and known from its
+    /// parameters: a visual gridworld's open cells, a campus's places × 4 headings. `None` for
+    /// continuous tasks, whose every percept is new. A database never holds more distinct
+    /// percepts than this, whatever its interactions.
+    pub fn distinct_percepts(&self) -> Option<u64> {
+        match self {
+            TaskSpec::Gridworld(_) => None,
+            TaskSpec::VisualGridworld(p) => p.open_cells(),
+            TaskSpec::Campus(p) => Some(p.places.len() as u64 * 4),
+            TaskSpec::BinaryGridworld(_)
+            | TaskSpec::Navigation(_)
+            | TaskSpec::ContinuousNavigation(_)
+            | TaskSpec::CarOnTheHill(_) => None,
         }
     }
 

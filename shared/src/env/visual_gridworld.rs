@@ -101,6 +101,13 @@ impl VisualGridworldParams {
         })
     }
 
+    /// Cells an agent can stand in (every character of the layout but walls): each has one
+    /// view, so a database of any size holds at most this many distinct percepts.
+    pub fn open_cells(&self) -> Option<u64> {
+        let text = self.layout_text().ok()?;
+        Some(text.chars().filter(|c| matches!(c, '.' | 'S' | 'G')).count() as u64)
+    }
+
     /// Reads the photo's file, if it names one.
     pub fn resolve_files<'a>(
         &mut self,
