@@ -174,6 +174,13 @@ pub fn try_vec_with_capacity<T>(n: usize, what: &str) -> Result<Vec<T>, String> 
     Ok(vec)
 }
 
+/// [`try_vec_with_capacity`] filled with `n` copies of `value` (a fallible `vec![value; n]`).
+pub fn try_filled_vec<T: Clone>(n: usize, value: T, what: &str) -> Result<Vec<T>, String> {
+    let mut vec = try_vec_with_capacity(n, what)?;
+    vec.resize(n, value);
+    Ok(vec)
+}
+
 /// A byte count for messages, rounded: "3.2 GiB", "48 MiB", "512 KiB".
 pub fn human_size(n: u64) -> String {
     const KIB: f64 = 1024.0;

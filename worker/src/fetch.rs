@@ -153,7 +153,7 @@ impl Fetcher {
             tracing::info!(blob = %id, bytes = manifest.total_len, "blob loaded from the cache directory");
             return Ok(done.blob);
         }
-        self.cache.start(manifest.clone());
+        self.cache.start(manifest.clone())?;
         let missing = self.cache.missing(&id).unwrap_or_default();
         let order = fetch_order(
             &missing,

@@ -17,6 +17,7 @@ use vcp_proto::v1::{
     BlobManifest, GetManifestReply, GetManifestRequest, GetPieceReply, GetPieceRequest,
 };
 use vcp_shared::exec::{Blob, BlobId, Manifest};
+use vcp_shared::limits::try_filled_vec;
 
 /// The largest request a piece server accepts (requests are an id and an index).
 pub const MAX_PIECE_REQUEST_BYTES: usize = 4096;
@@ -249,15 +250,24 @@ impl PieceCache {
         }
     }
 
-    /// Starts fetching a blob (nothing if it is known already).
-    pub fn start(&self, manifest: Manifest) {
+    /// Starts fetching a blob (nothing if it is known already). Its buffer is the size its
+    /// manifest declares (up to 4 GiB): a machine without the memory gets an error, not an abort.
+    pub fn start(&self, manifest: Manifest) -> Result<(), String> {
         let mut state = self.lock();
         let id = manifest.id();
-        state.slots.entry(id).or_insert_with(|| Slot::Partial {
-            buffer: vec![0; manifest.total_len as usize],
-            held: vec![false; manifest.pieces.len()],
-            manifest,
-        });
+        if !state.slots.contains_key(&id) {
+            let buffer = try_filled_vec(manifest.total_len as usize, 0, &format!("blob {id}"))?;
+            let held = vec![false; manifest.pieces.len()];
+            state.slots.insert(
+                id,
+                Slot::Partial {
+                    buffer,
+                    held,
+                    manifest,
+                },
+            );
+        }
+        Ok(())
     }
 
     /// Stores piece `index` of blob `id` after checking it against the manifest; returns the
@@ -486,7 +496,7 @@ mod tests {
         let source = blob(40_000, 3);
         let id = source.id();
         assert!(matches!(cache.piece(&id, 0), PieceLookup::UnknownBlob));
-        cache.start(source.manifest().clone());
+        cache.start(source.manifest().clone()).unwrap();
         assert_eq!(cache.missing(&id), Some(vec![0, 1, 2]));
         let mut bad = source.piece(1).unwrap().to_vec();
         bad[0] ^= 0xff;
@@ -519,7 +529,7 @@ mod tests {
         let blobs: Vec<Blob> = (1..=3).map(|s| blob(40_000, s)).collect();
         let mut evicted = Vec::new();
         for (n, b) in blobs.iter().enumerate() {
-            cache.start(b.manifest().clone());
+            cache.start(b.manifest().clone()).unwrap();
             for i in 0..3 {
                 if let Some(done) = cache
                     .put_piece(&b.id(), i, b.piece(i).unwrap().to_vec())

@@ -265,13 +265,22 @@ fn grow<C: Criterion>(
     let mut samples = root.rows;
     let n = samples.len();
     let local_rows = (local_bytes / (4 * n_features.max(1))).min(n);
+    // Sized from the learning set's rows: a task on a machine without the memory fails.
+    let scratch_samples =
+        crate::limits::try_filled_vec(n, 0u32, "a tree's sample indices").map_err(TreesError::OutOfMemory)?;
+    let leaf_of_row = if record_leaves {
+        crate::limits::try_filled_vec(features.n_rows(), 0, "a tree's leaf of each row")
+            .map_err(TreesError::OutOfMemory)?
+    } else {
+        Vec::new()
+    };
     let mut grower = Grower {
         params,
         frontier_depth,
         root_path: &root.path,
         criterion,
         splitter: RandomSplitter::new(n_features, n, k),
-        scratch_samples: vec![0u32; n],
+        scratch_samples,
         scratch_targets: targets.clone(),
         local_rows,
         local_values: Vec::new(),
@@ -280,11 +289,7 @@ fn grow<C: Criterion>(
         distributions: Vec::new(),
         links: Vec::new(),
         frontiers: Vec::new(),
-        leaf_of_row: if record_leaves {
-            vec![0; features.n_rows()]
-        } else {
-            Vec::new()
-        },
+        leaf_of_row,
     };
     let first = PendingNode {
         start: 0,

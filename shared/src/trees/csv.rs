@@ -127,7 +127,8 @@ fn number(line: usize, column: &str, cell: &str) -> Result<f64, CsvError> {
 /// Column-major `f32` features of the named columns of every row.
 fn feature_columns(table: &Table<'_>, columns: &[usize]) -> Result<FeatureMatrix, CsvError> {
     let n = table.rows.len();
-    let mut values = vec![0.0f32; n * columns.len()];
+    let mut values = crate::limits::try_filled_vec(n * columns.len(), 0.0f32, "the learning set")
+        .map_err(|message| CsvError { line: 1, message })?;
     for (f, &c) in columns.iter().enumerate() {
         for (r, (line, cells)) in table.rows.iter().enumerate() {
             values[f * n + r] = number(*line, table.header[c], cells[c])? as f32;

@@ -80,6 +80,10 @@ pub enum TreesError {
     /// A tree (received, read or assembled) is not a valid tree.
     #[error("malformed tree: {0}")]
     MalformedTree(String),
+    /// A buffer sized from the learning set could not be allocated: a machine with more
+    /// memory may succeed (a retry elsewhere, not the input's fault).
+    #[error("{0}")]
+    OutOfMemory(String),
     /// A regression call on a classification forest or the reverse.
     #[error("{0}")]
     WrongKind(&'static str),

@@ -105,7 +105,13 @@ impl ActionSamples {
             None
         } else {
             let n_rows = row_group.len();
-            let mut values = vec![0.0f32; n_rows * dim];
+            // The largest buffer of V-API: every descriptor of the action's percepts.
+            let mut values = crate::limits::try_filled_vec(
+                n_rows * dim,
+                0.0f32,
+                &format!("the training features of action {action}"),
+            )
+            .map_err(failure)?;
             let mut r = 0;
             for (p, _) in &groups {
                 for row in raw[*p as usize].iter() {
