@@ -560,12 +560,7 @@ fn a_worker_refuses_a_task_beyond_its_memory_budget_and_the_job_fails_saying_so(
         &forest_job_with(dir.path(), 20_000, 1, ""),
         &[],
     );
-    let mut worker = start_worker(
-        dir.path(),
-        &coordinator.url,
-        "1",
-        &["--memory-mb", "1"],
-    );
+    let mut worker = start_worker(dir.path(), &coordinator.url, "1", &["--memory-mb", "1"]);
     vcp()
         .args(["watch", "--coordinator", &coordinator.url, &job])
         .assert()

@@ -175,65 +175,34 @@ const INTERACTION_BYTES: u64 = 1024;
 /// tasks' percept blobs (a percept is in the blob of every action it was seen with), their
 /// decoded copies and the presence index built from them.
 const RLVC_DESCRIPTOR_COPIES: u64 = 4;
-/// Copies at V-API's peak: the feature cache, the raw features, each action's training matrix
-/// (column-major), its learning-set blob and the blob's decoded copy.
-const VAPI_DESCRIPTOR_COPIES: u64 = 4;
+/// Copies of a distinct percept's descriptors at V-API's peak: the feature cache and the raw
+/// features.
+const VAPI_PERCEPT_COPIES: u64 = 2;
+/// Copies per (percept, action) pair: each action's training matrix (column-major), its
+/// learning-set blob, the blob's decoded copy and the rows the trees predict.
+const VAPI_PAIR_COPIES: u64 = 4;
 /// Percepts whose pixels are in flight to extraction tasks at once (`EXTRACTION_WAVE` of
 /// `rlvc::learn`), each held encoded and decoded.
 const EXTRACTION_WAVE_PERCEPTS: u64 = 2048 * 2;
+/// The most actions a task with finite views has (a gridworld's four moves): a percept is in
+/// at most this many of V-API's per-action training sets.
+const MAX_FINITE_ACTIONS: u64 = 4;
+/// Memory per node of a V-API forest: the node and its leaf value, in the forest being fitted
+/// and in the one it replaces, and in the tree tasks' encoded and decoded outputs (fitted on
+/// `car-on-the-hill-state.toml`, whose 5.5 million nodes dominate its 688 MiB).
+const FOREST_NODE_BYTES: u64 = 112;
 
 impl Job {
     /// An estimate of the memory the job needs at its peak, from its counts alone, and what
     /// drives it. Q-learning keeps an episode summary per training episode; RLVC and V-API keep
     /// every distinct percept of their database (at most the interactions, at most the task's
     /// distinct views: [`TaskSpec::distinct_percepts`]) with its descriptors, which their tasks
-    /// hold several times more. Calibrated against the peak resident memory of `vcp run` on the
-    /// examples (`bench/memory/run.sh`). `None` when the counts do not bound it
-    /// (`max_keypoints = 0` keeps every keypoint an image has).
+    /// hold several times more; V-API also holds forests whose nodes grow with its training
+    /// rows (each percept's descriptors, per action it was seen with) and `trees` / `n_min`.
+    /// Calibrated against the peak resident memory of `vcp run` on the examples
+    /// (`bench/memory/run.sh`). `None` when the counts do not bound it (`max_keypoints = 0`
+    /// keeps every keypoint an image has).
     pub fn memory_estimate(&self) -> Option<MemoryEstimate> {
-        let database = |section: &str,
-                        task: &TaskSpec,
-                        interactions: usize,
-                        features: &FeatureConfig,
-                        copies: u64| {
-            let interactions = interactions as u64;
-            let distinct = task
-                .distinct_percepts()
-                .map_or(interactions, |views| views.min(interactions));
-            let (pixels, image) = task.percept_bytes();
-            let (descriptors, what) = match (image, features.max_keypoints) {
-                (false, _) => (pixels, human_size(pixels)),
-                (true, 0) => return None,
-                (true, n) => {
-                    let dim = features.feature_dim() as u64;
-                    let bytes = n as u64 * dim * 4;
-                    let what = format!(
-                        "{} of pixels and up to {n} descriptors of {dim} floats ({})",
-                        human_size(pixels),
-                        human_size(bytes)
-                    );
-                    (bytes, what)
-                }
-            };
-            let pixels = if image { pixels } else { 0 };
-            let bytes = PROCESS_BYTES
-                .saturating_add(distinct.saturating_mul(pixels + copies * descriptors))
-                .saturating_add(distinct.min(EXTRACTION_WAVE_PERCEPTS).saturating_mul(pixels))
-                .saturating_add(interactions.saturating_mul(INTERACTION_BYTES));
-            let keys = if image {
-                format!("{section}.interactions or {section}.features.max_keypoints")
-            } else {
-                format!("{section}.interactions")
-            };
-            Some(MemoryEstimate {
-                bytes,
-                drivers: format!(
-                    "{section}.interactions = {interactions} of {distinct} distinct percepts, \
-                     each {what}"
-                ),
-                keys,
-            })
-        };
         match self {
             // EpisodeSummary, and its line of learning_curve.csv.
             Job::QLearning(j) => Some(MemoryEstimate {
@@ -244,20 +213,127 @@ impl Job {
                 ),
                 keys: "q_learning.episodes".into(),
             }),
-            Job::Rlvc(j) => database(
-                "rlvc",
-                &j.task,
-                j.rlvc.interactions,
-                &j.rlvc.features,
-                RLVC_DESCRIPTOR_COPIES,
+            Job::Rlvc(j) => {
+                let db = Database::of(&j.task, j.rlvc.interactions, &j.rlvc.features)?;
+                Some(db.estimate("rlvc", RLVC_DESCRIPTOR_COPIES, 0, String::new()))
+            }
+            Job::Vapi(j) => {
+                let db = Database::of(&j.task, j.vapi.interactions, &j.vapi.features)?;
+                // Nodes per tree: about 4 × rows / n_min (leaves of n_min / 2 rows on average),
+                // but a (percept, action) pair's rows share their target, so a leaf need not
+                // split them: at most about 4 nodes per pair (the small visual gridworld's 64
+                // pairs: 59 nodes a tree).
+                let pairs = match j.task.distinct_percepts() {
+                    Some(views) => db.interactions.min(views * MAX_FINITE_ACTIONS),
+                    None => db.interactions,
+                };
+                let n_min = j.vapi.n_min.max(1) as u64;
+                let per_tree = pairs.saturating_mul(4) * db.rows_per_percept.min(n_min) / n_min;
+                let nodes = (j.vapi.trees as u64).saturating_mul(per_tree);
+                let training = pairs.saturating_mul(VAPI_PAIR_COPIES * db.features);
+                let forests = format!(
+                    ", {pairs} (percept, action) pairs to fit, and vapi.trees = {} of about {} \
+                     nodes each (n_min = {})",
+                    j.vapi.trees, per_tree, j.vapi.n_min
+                );
+                Some(db.estimate(
+                    "vapi",
+                    VAPI_PERCEPT_COPIES,
+                    training.saturating_add(nodes.saturating_mul(FOREST_NODE_BYTES)),
+                    forests,
+                ))
+            }
+        }
+    }
+}
+
+/// The counts of a learner's database that its memory grows with.
+struct Database {
+    interactions: u64,
+    /// Distinct percepts: at most the interactions, and at most the task's views.
+    distinct: u64,
+    /// Pixels of an image percept (0 for vectors).
+    pixels: u64,
+    /// Bytes of a percept's features: its descriptors, or the vector itself.
+    features: u64,
+    /// Rows a percept adds to a training set: its descriptors, or 1 for a vector.
+    rows_per_percept: u64,
+    /// What one percept is, for messages.
+    what: String,
+    image: bool,
+}
+
+impl Database {
+    /// `None` when the descriptors are not bounded (`max_keypoints = 0`).
+    fn of(task: &TaskSpec, interactions: usize, features: &FeatureConfig) -> Option<Database> {
+        let interactions = interactions as u64;
+        let distinct = task
+            .distinct_percepts()
+            .map_or(interactions, |views| views.min(interactions));
+        let (bytes, image) = task.percept_bytes();
+        if !image {
+            return Some(Database {
+                interactions,
+                distinct,
+                pixels: 0,
+                features: bytes,
+                rows_per_percept: 1,
+                what: human_size(bytes),
+                image,
+            });
+        }
+        let keypoints = match features.max_keypoints {
+            0 => return None,
+            n => n as u64,
+        };
+        let dim = features.feature_dim() as u64;
+        let descriptors = keypoints * dim * 4;
+        Some(Database {
+            interactions,
+            distinct,
+            pixels: bytes,
+            features: descriptors,
+            rows_per_percept: keypoints,
+            what: format!(
+                "{} of pixels and up to {keypoints} descriptors of {dim} floats ({})",
+                human_size(bytes),
+                human_size(descriptors)
             ),
-            Job::Vapi(j) => database(
-                "vapi",
-                &j.task,
-                j.vapi.interactions,
-                &j.vapi.features,
-                VAPI_DESCRIPTOR_COPIES,
+            image,
+        })
+    }
+
+    /// The estimate with `copies` of every percept's features and `extra` bytes (described by
+    /// `extra_drivers`) for the learner's own structures.
+    fn estimate(
+        &self,
+        section: &str,
+        copies: u64,
+        extra: u64,
+        extra_drivers: String,
+    ) -> MemoryEstimate {
+        let per_percept = self.pixels + copies * self.features;
+        let bytes = PROCESS_BYTES
+            .saturating_add(self.distinct.saturating_mul(per_percept))
+            .saturating_add(
+                self.distinct
+                    .min(EXTRACTION_WAVE_PERCEPTS)
+                    .saturating_mul(self.pixels),
+            )
+            .saturating_add(self.interactions.saturating_mul(INTERACTION_BYTES))
+            .saturating_add(extra);
+        let keys = if self.image {
+            format!("{section}.interactions or {section}.features.max_keypoints")
+        } else {
+            format!("{section}.interactions")
+        };
+        MemoryEstimate {
+            bytes,
+            drivers: format!(
+                "{section}.interactions = {} of {} distinct percepts, each {}{extra_drivers}",
+                self.interactions, self.distinct, self.what
             ),
+            keys,
         }
     }
 }

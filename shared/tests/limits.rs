@@ -359,7 +359,10 @@ fn memory_estimates_grow_with_the_counts_that_drive_them_and_every_example_fits_
         estimate(&car),
         estimate(&car.replace("interactions = 100", "interactions = 10000")),
     );
-    assert!(many.bytes > few.bytes + 99 * (64 * 64 * 3 * 100), "{few:?} {many:?}");
+    assert!(
+        many.bytes > few.bytes + 99 * (64 * 64 * 3 * 100),
+        "{few:?} {many:?}"
+    );
     assert!(many.drivers.contains("10000"), "{}", many.drivers);
     assert!(many.keys.contains("rlvc.interactions"), "{}", many.keys);
     // More keypoints kept per image: more descriptors per percept.
@@ -372,9 +375,16 @@ fn memory_estimates_grow_with_the_counts_that_drive_them_and_every_example_fits_
     // costs only its interactions.
     let small = estimate(VISUAL);
     let large = estimate(&VISUAL.replace("interactions = 100", "interactions = 100000"));
-    assert!(large.drivers.contains("16 distinct percepts"), "{}", large.drivers);
+    assert!(
+        large.drivers.contains("16 distinct percepts"),
+        "{}",
+        large.drivers
+    );
     assert!(large.bytes > small.bytes);
-    assert!(large.bytes < small.bytes + 100_000 * 4096, "{small:?} {large:?}");
+    assert!(
+        large.bytes < small.bytes + 100_000 * 4096,
+        "{small:?} {large:?}"
+    );
     // 2,000,000 rendered images of 1024² pixels: far beyond any machine's memory.
     let huge = car
         .replace("width = 64\nheight = 64", "width = 1024\nheight = 1024")

@@ -47,11 +47,7 @@ impl MemoryGate {
 
     /// Reserves `bytes` for task `task_id` until the permit is dropped, waiting while other
     /// tasks hold the budget; refuses at once a task that could never fit.
-    pub async fn reserve(
-        &self,
-        task_id: &str,
-        bytes: u64,
-    ) -> Result<OwnedSemaphorePermit, String> {
+    pub async fn reserve(&self, task_id: &str, bytes: u64) -> Result<OwnedSemaphorePermit, String> {
         let needed = mib(bytes);
         if needed > u64::from(self.total) {
             return Err(format!(

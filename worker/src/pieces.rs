@@ -255,17 +255,14 @@ impl PieceCache {
     pub fn start(&self, manifest: Manifest) -> Result<(), String> {
         let mut state = self.lock();
         let id = manifest.id();
-        if !state.slots.contains_key(&id) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = state.slots.entry(id) {
             let buffer = try_filled_vec(manifest.total_len as usize, 0, &format!("blob {id}"))?;
             let held = vec![false; manifest.pieces.len()];
-            state.slots.insert(
-                id,
-                Slot::Partial {
-                    buffer,
-                    held,
-                    manifest,
-                },
-            );
+            slot.insert(Slot::Partial {
+                buffer,
+                held,
+                manifest,
+            });
         }
         Ok(())
     }

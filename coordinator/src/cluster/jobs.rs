@@ -21,9 +21,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
-use vcp_shared::limits::MemoryBudget;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{self, JobStatus};
+use vcp_shared::limits::MemoryBudget;
 
 /// A job known to this coordinator process, with its live progress.
 pub struct LiveJob {

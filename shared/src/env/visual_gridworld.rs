@@ -105,7 +105,11 @@ impl VisualGridworldParams {
     /// view, so a database of any size holds at most this many distinct percepts.
     pub fn open_cells(&self) -> Option<u64> {
         let text = self.layout_text().ok()?;
-        Some(text.chars().filter(|c| matches!(c, '.' | 'S' | 'G')).count() as u64)
+        Some(
+            text.chars()
+                .filter(|c| matches!(c, '.' | 'S' | 'G'))
+                .count() as u64,
+        )
     }
 
     /// Reads the photo's file, if it names one.

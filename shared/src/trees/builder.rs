@@ -266,8 +266,8 @@ fn grow<C: Criterion>(
     let n = samples.len();
     let local_rows = (local_bytes / (4 * n_features.max(1))).min(n);
     // Sized from the learning set's rows: a task on a machine without the memory fails.
-    let scratch_samples =
-        crate::limits::try_filled_vec(n, 0u32, "a tree's sample indices").map_err(TreesError::OutOfMemory)?;
+    let scratch_samples = crate::limits::try_filled_vec(n, 0u32, "a tree's sample indices")
+        .map_err(TreesError::OutOfMemory)?;
     let leaf_of_row = if record_leaves {
         crate::limits::try_filled_vec(features.n_rows(), 0, "a tree's leaf of each row")
             .map_err(TreesError::OutOfMemory)?
