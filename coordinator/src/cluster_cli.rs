@@ -69,6 +69,11 @@ pub struct CoordinatorArgs {
     /// Attempts per task before its job fails with the worker's error [default: 4].
     #[arg(long, env = "VCP_RETRY_BUDGET", value_name = "N")]
     pub retry_budget: Option<u32>,
+    /// Fraction of tasks (0 to 1, chosen by task hash) run on a second, distinct worker; an
+    /// output is stored only once two workers returned the same bytes, and a worker outvoted
+    /// gets no more tasks. Costs about (1 + F) times the compute [default: 0].
+    #[arg(long, env = "VCP_VERIFY_FRACTION", value_name = "F")]
+    pub verify_fraction: Option<f64>,
     /// A TOML config file with any of these settings.
     #[arg(long, env = "VCP_CONFIG", value_name = "FILE")]
     pub config: Option<PathBuf>,

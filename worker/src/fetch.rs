@@ -11,6 +11,7 @@
 //! requested at once, so a transfer is not a sequence of round trips.
 
 use crate::pieces::{PieceCache, manifest_from_proto};
+use crate::remote::Session;
 use futures_util::StreamExt as _;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -92,19 +93,19 @@ impl Fetcher {
     /// The blobs named by `ids` (an assignment's `blobs`), in that order.
     pub(crate) async fn blobs(
         &self,
-        worker_id: &str,
+        session: &Session,
         ids: &[Vec<u8>],
     ) -> Result<Vec<Arc<Blob>>, String> {
         let mut blobs = Vec::with_capacity(ids.len());
         for raw in ids {
             let id = BlobId::from_slice(raw)
                 .ok_or_else(|| format!("a blob id of {} bytes (expected 32)", raw.len()))?;
-            blobs.push(self.blob(worker_id, id).await?);
+            blobs.push(self.blob(session, id).await?);
         }
         Ok(blobs)
     }
 
-    async fn blob(&self, worker_id: &str, id: BlobId) -> Result<Arc<Blob>, String> {
+    async fn blob(&self, session: &Session, id: BlobId) -> Result<Arc<Blob>, String> {
         if let Some(blob) = self.cache.get(&id) {
             return Ok(blob);
         }
@@ -113,7 +114,7 @@ impl Fetcher {
             Arc::clone(fetching.entry(id).or_default())
         };
         let _turn = gate.lock().await;
-        let fetched = self.fetch(worker_id, id).await;
+        let fetched = self.fetch(session, id).await;
         self.fetching
             .lock()
             .unwrap_or_else(|p| p.into_inner())
@@ -121,7 +122,7 @@ impl Fetcher {
         fetched.map_err(|e| format!("cannot get blob {id}: {e}"))
     }
 
-    async fn fetch(&self, worker_id: &str, id: BlobId) -> Result<Arc<Blob>, String> {
+    async fn fetch(&self, session: &Session, id: BlobId) -> Result<Arc<Blob>, String> {
         if let Some(blob) = self.cache.get(&id) {
             return Ok(blob); // fetched while we waited for our turn
         }
@@ -135,7 +136,7 @@ impl Fetcher {
                     None => self.manifest(id).await,
                 }
             },
-            self.locate(worker_id, id)
+            self.locate(session, id)
         );
         let manifest = manifest?;
         // The cache directory first: a restarted worker fetches nothing it had.
@@ -148,8 +149,8 @@ impl Fetcher {
         };
         if let Some(done) = on_disk {
             let all: Vec<u32> = (0..manifest.piece_count()).collect();
-            self.announce(worker_id, id, all, 0, 0, Vec::new()).await;
-            self.announce_evicted(worker_id, &done.evicted).await;
+            self.announce(session, id, all, 0, 0, Vec::new()).await;
+            self.announce_evicted(session, &done.evicted).await;
             tracing::info!(blob = %id, bytes = manifest.total_len, "blob loaded from the cache directory");
             return Ok(done.blob);
         }
@@ -159,7 +160,7 @@ impl Fetcher {
             &missing,
             located.as_ref(),
             manifest.piece_count(),
-            worker_id,
+            &session.worker_id,
         );
         // Up to PIECES_IN_FLIGHT requests at once (in fetch order), each piece stored as it
         // completes in that order and announced by a second loop, so announcements never hold
@@ -195,13 +196,13 @@ impl Fetcher {
         let announce = async {
             while let Some((held, from_peers, from_coordinator, corrupt)) = to_announce.recv().await
             {
-                self.announce(worker_id, id, held, from_peers, from_coordinator, corrupt)
+                self.announce(session, id, held, from_peers, from_coordinator, corrupt)
                     .await;
             }
         };
         let (fetched, ()) = tokio::join!(pump, announce);
         if let Some((done, total_len)) = fetched? {
-            self.announce_evicted(worker_id, &done.evicted).await;
+            self.announce_evicted(session, &done.evicted).await;
             let cache = Arc::clone(&self.cache);
             let blob = Arc::clone(&done.blob);
             let _ = tokio::task::spawn_blocking(move || cache.persist(&blob)).await;
@@ -279,11 +280,12 @@ impl Fetcher {
         manifest_from_proto(proto, &id)
     }
 
-    async fn locate(&self, worker_id: &str, id: BlobId) -> Option<LocatePiecesReply> {
+    async fn locate(&self, session: &Session, id: BlobId) -> Option<LocatePiecesReply> {
         let request = LocatePiecesRequest {
             protocol_version: PROTOCOL_VERSION,
-            worker_id: worker_id.to_owned(),
+            worker_id: session.worker_id.clone(),
             blob: id.0.to_vec(),
+            session_secret: session.secret.clone(),
         };
         match self.coordinator.clone().locate_pieces(request).await {
             Ok(reply) => Some(reply.into_inner()),
@@ -347,7 +349,7 @@ impl Fetcher {
 
     async fn announce(
         &self,
-        worker_id: &str,
+        session: &Session,
         id: BlobId,
         held: Vec<u32>,
         bytes_from_peers: u64,
@@ -356,24 +358,26 @@ impl Fetcher {
     ) {
         let request = AnnouncePiecesRequest {
             protocol_version: PROTOCOL_VERSION,
-            worker_id: worker_id.to_owned(),
+            worker_id: session.worker_id.clone(),
             blob: id.0.to_vec(),
             held,
             dropped: false,
             bytes_from_peers,
             bytes_from_coordinator,
             corrupt,
+            session_secret: session.secret.clone(),
         };
         self.send_announcement(request).await;
     }
 
-    async fn announce_evicted(&self, worker_id: &str, evicted: &[BlobId]) {
+    async fn announce_evicted(&self, session: &Session, evicted: &[BlobId]) {
         for id in evicted {
             let request = AnnouncePiecesRequest {
                 protocol_version: PROTOCOL_VERSION,
-                worker_id: worker_id.to_owned(),
+                worker_id: session.worker_id.clone(),
                 blob: id.0.to_vec(),
                 dropped: true,
+                session_secret: session.secret.clone(),
                 ..Default::default()
             };
             self.send_announcement(request).await;
@@ -381,9 +385,9 @@ impl Fetcher {
     }
 
     /// Tells the tracker about every whole blob in memory (after a new registration).
-    pub(crate) async fn announce_all(&self, worker_id: &str) {
+    pub(crate) async fn announce_all(&self, session: &Session) {
         for (id, count) in self.cache.complete_blobs() {
-            self.announce(worker_id, id, (0..count).collect(), 0, 0, Vec::new())
+            self.announce(session, id, (0..count).collect(), 0, 0, Vec::new())
                 .await;
         }
     }

@@ -172,9 +172,9 @@ impl Backoff {
 
 /// One registration: the id and secret every call quotes.
 #[derive(Clone)]
-struct Session {
-    worker_id: String,
-    secret: Vec<u8>,
+pub(crate) struct Session {
+    pub(crate) worker_id: String,
+    pub(crate) secret: Vec<u8>,
     heartbeat_interval: Duration,
 }
 
@@ -234,7 +234,7 @@ pub async fn run_worker(
         };
         tracing::info!(worker_id = %session.worker_id, "registered with the coordinator");
         // A new registration starts with no holdings on the tracker: tell it what we have.
-        fetcher.announce_all(&session.worker_id).await;
+        fetcher.announce_all(&session).await;
         let heartbeats = heartbeat_loop(client.clone(), &session, threads, Arc::clone(&slots));
         let pulls = pull_loop(
             client.clone(),
@@ -509,7 +509,7 @@ async fn run_and_report(
         })),
         ..header.clone()
     };
-    let result = match runner.fetcher.blobs(worker_id, &assignment.blobs).await {
+    let result = match runner.fetcher.blobs(&session, &assignment.blobs).await {
         // Not permanent: another worker (or a later try) may reach the pieces.
         Err(message) => {
             tracing::warn!(task = %task_id, %message, "cannot get the task's inputs");

@@ -13,6 +13,13 @@
 //! Data locality: a pull first takes, from the head of the queue, tasks whose blobs the worker
 //! holds whole (as the [`Tracker`] knows), then tasks in queue order. Which worker runs a task
 //! never changes its result, so this only saves transfers.
+//!
+//! Verification (`--verify-fraction`): a task chosen by its hash ([`chosen_for_verification`])
+//! collects [`Votes`]. Its first output is held, not stored, and the task is queued again for a
+//! worker that has not run it; as soon as two workers returned the same bytes, those are stored
+//! and every worker whose output differed is *contradicted*: it gets no more tasks, and the
+//! leases it holds go back to the queue. A verified task is never leased to a worker that has
+//! voted on it, so with too few live workers it waits (logged once until a worker registers).
 
 use super::store::TaskHash;
 use super::tracker::Tracker;
@@ -48,6 +55,25 @@ pub type Waiter = mpsc::Sender<(TaskHash, TaskOutcome)>;
 /// A task is identified by its job and content hash.
 type TaskKey = (String, TaskHash);
 
+/// Whether the task of `hash` is run twice to check its output, for a verify fraction of
+/// `fraction`: its hash's first 8 bytes, read as a fraction of 2^64, are below `fraction`. A
+/// function of the task alone, so a replayed job verifies the same tasks.
+pub fn chosen_for_verification(hash: &TaskHash, fraction: f64) -> bool {
+    if fraction <= 0.0 {
+        return false;
+    }
+    if fraction >= 1.0 {
+        return true;
+    }
+    let mut head = [0u8; 8];
+    head.copy_from_slice(&hash[..8]);
+    (u64::from_le_bytes(head) as f64) < fraction * 2f64.powi(64)
+}
+
+/// The outputs returned so far for a task chosen for verification: (worker id, output), one per
+/// worker, in arrival order. None of them is stored until two are equal.
+type Votes = Vec<(String, Arc<Vec<u8>>)>;
+
 struct Entry {
     assignment: Arc<TaskAssignment>,
     /// The blobs the task reads (for locality).
@@ -55,6 +81,22 @@ struct Entry {
     lease: Option<Lease>,
     failures: u32,
     waiters: Vec<Waiter>,
+    /// Some for a task chosen for verification.
+    votes: Option<Votes>,
+}
+
+impl Entry {
+    /// Whether `worker_id` may take this queued task: it is not leased, and (verified) the
+    /// worker has not returned an output for it yet.
+    fn open_to(&self, worker_id: &str) -> bool {
+        self.lease.is_none() && !self.voted(worker_id)
+    }
+
+    fn voted(&self, worker_id: &str) -> bool {
+        self.votes
+            .as_ref()
+            .is_some_and(|votes| votes.iter().any(|(voter, _)| voter == worker_id))
+    }
 }
 
 struct Lease {
@@ -71,6 +113,10 @@ struct WorkerEntry {
     leased: HashSet<TaskKey>,
     completed: u64,
     revoked: Vec<TaskHash>,
+    /// Verified tasks on which two other workers agreed on an output different from its own.
+    disagreements: u64,
+    /// The first such task's id: set, the worker gets no more tasks.
+    contradicted_on: Option<String>,
 }
 
 /// A worker as `vcp workers` shows it.
@@ -88,6 +134,8 @@ pub struct WorkerSnapshot {
     pub completed: u64,
     /// Since its last call.
     pub last_seen: Duration,
+    /// Verified tasks on which other workers contradicted its output.
+    pub disagreements: u64,
 }
 
 #[derive(Default)]
@@ -96,6 +144,9 @@ struct State {
     entries: HashMap<TaskKey, Entry>,
     workers: HashMap<String, WorkerEntry>,
     registrations: u64,
+    /// A verified task waits for a worker that has not run it (logged once, until the next
+    /// registration).
+    waiting_logged: bool,
 }
 
 /// The worker was not registered (or was forgotten): it must register again.
@@ -121,6 +172,18 @@ pub enum SessionError {
         /// The caller.
         worker: String,
     },
+    /// Two other workers agreed on an output of a verified task that differs from this
+    /// worker's: it gets no more tasks.
+    #[error(
+        "worker {worker} gets no more tasks: two other workers agreed on an output of task {task} \
+         that differs from its own (is this build or machine not deterministic, or altered?)"
+    )]
+    Contradicted {
+        /// The caller.
+        worker: String,
+        /// The first task it was contradicted on.
+        task: String,
+    },
 }
 
 impl From<UnknownWorker> for SessionError {
@@ -136,8 +199,27 @@ pub enum LeaseCheck {
     Holder {
         /// `TaskAssignment::kind`.
         kind: String,
+        /// The task is chosen for verification: its output goes to [`Scheduler::vote`].
+        verified: bool,
     },
     /// Nobody waits for this task (done already, cancelled, or never known).
+    NotWanted,
+}
+
+/// What became of a verified task's well-formed output ([`Scheduler::vote`]).
+#[derive(Debug, PartialEq, Eq)]
+pub enum Vote {
+    /// No other worker returned these bytes yet: held (not stored), and the task is queued
+    /// again for a worker that has not run it (or failed, when outputs disagreed more often
+    /// than the retry budget allows).
+    Held,
+    /// Another worker returned the same bytes: store them, then [`Scheduler::complete`]. The
+    /// workers whose outputs differed (now contradicted).
+    Agreed {
+        /// Their ids.
+        dissenters: Vec<String>,
+    },
+    /// Nobody waits for this task from this worker (its lease is gone).
     NotWanted,
 }
 
@@ -157,10 +239,12 @@ pub struct Scheduler {
     work_available: Notify,
     lease_time: Duration,
     retry_budget: u32,
+    verify_fraction: f64,
 }
 
 impl Scheduler {
     /// Leases last `lease_time` without a heartbeat; a task is tried `retry_budget` times.
+    /// No task is verified (see [`Scheduler::verifying`]).
     pub fn new(lease_time: Duration, retry_budget: u32) -> Self {
         Scheduler {
             state: Mutex::new(State::default()),
@@ -168,7 +252,15 @@ impl Scheduler {
             work_available: Notify::new(),
             lease_time,
             retry_budget: retry_budget.max(1),
+            verify_fraction: 0.0,
         }
+    }
+
+    /// Runs about `fraction` of the tasks (0 to 1, chosen by hash) on two distinct workers
+    /// and stores an output only once two workers returned it.
+    pub fn verifying(mut self, fraction: f64) -> Self {
+        self.verify_fraction = fraction;
+        self
     }
 
     /// How long a lease lasts.
@@ -192,6 +284,8 @@ impl Scheduler {
     pub fn register(&self, name: &str, threads: u32, secret: &[u8]) -> String {
         let mut state = self.lock();
         state.registrations += 1;
+        // A newcomer may be the distinct worker a verified task waits for.
+        state.waiting_logged = false;
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default()
@@ -208,6 +302,8 @@ impl Scheduler {
                 leased: HashSet::new(),
                 completed: 0,
                 revoked: Vec::new(),
+                disagreements: 0,
+                contradicted_on: None,
             },
         );
         worker_id
@@ -234,6 +330,8 @@ impl Scheduler {
                             lease: None,
                             failures: 0,
                             waiters: vec![waiter.clone()],
+                            votes: chosen_for_verification(&hash, self.verify_fraction)
+                                .then(Votes::new),
                         },
                     );
                     state.queue.push_back(key);
@@ -249,7 +347,7 @@ impl Scheduler {
         &self,
         worker_id: &str,
         max: usize,
-    ) -> Result<Vec<Arc<TaskAssignment>>, UnknownWorker> {
+    ) -> Result<Vec<Arc<TaskAssignment>>, SessionError> {
         // Asked before taking our lock: the two locks are never held together.
         let held = self.tracker.held_blobs(worker_id);
         let mut state = self.lock();
@@ -257,10 +355,19 @@ impl Scheduler {
             queue,
             entries,
             workers,
+            waiting_logged,
             ..
         } = &mut *state;
-        let worker = workers.get_mut(worker_id).ok_or(UnknownWorker)?;
+        let worker = workers
+            .get_mut(worker_id)
+            .ok_or(SessionError::UnknownWorker)?;
         worker.last_seen = Instant::now();
+        if let Some(task) = &worker.contradicted_on {
+            return Err(SessionError::Contradicted {
+                worker: worker_id.to_owned(),
+                task: task.clone(),
+            });
+        }
         let mut leased = Vec::new();
         let lease = |entry: &mut Entry| {
             entry.lease = Some(Lease {
@@ -277,7 +384,9 @@ impl Scheduler {
             scanned += 1;
             let local = match entries.get(&queue[i]) {
                 Some(entry) if entry.lease.is_none() => {
-                    !entry.blobs.is_empty() && entry.blobs.iter().all(|b| held.contains(b))
+                    entry.open_to(worker_id)
+                        && !entry.blobs.is_empty()
+                        && entry.blobs.iter().all(|b| held.contains(b))
                 }
                 // Dropped or leased: stale in the queue.
                 _ => {
@@ -295,17 +404,45 @@ impl Scheduler {
                 worker.leased.insert(key);
             }
         }
-        while leased.len() < max {
-            let Some(key) = queue.pop_front() else { break };
-            // Dropped (cancelled) or leased entries may linger in the queue: skip them.
-            let Some(entry) = entries.get_mut(&key) else {
-                continue;
-            };
-            if entry.lease.is_some() {
-                continue;
+        // Then queue order, past the verified tasks this worker has already run.
+        let mut ran_already = Vec::new();
+        let mut i = 0;
+        while leased.len() < max && i < queue.len() {
+            match entries.get_mut(&queue[i]) {
+                // Dropped (cancelled) or leased entries may linger in the queue: skip them.
+                None => {
+                    queue.remove(i);
+                }
+                Some(entry) if entry.lease.is_some() => {
+                    queue.remove(i);
+                }
+                Some(entry) if !entry.open_to(worker_id) => {
+                    if !*waiting_logged {
+                        ran_already.push(queue[i].clone());
+                    }
+                    i += 1;
+                }
+                Some(entry) => {
+                    leased.push(lease(entry));
+                    if let Some(key) = queue.remove(i) {
+                        worker.leased.insert(key);
+                    }
+                }
             }
-            leased.push(lease(entry));
-            worker.leased.insert(key);
+        }
+        // A verified task no live worker may take waits for a newcomer: say so once.
+        let stuck = ran_already.iter().find_map(|key| {
+            let entry = entries.get(key)?;
+            let open = workers
+                .iter()
+                .any(|(id, w)| w.contradicted_on.is_none() && !entry.voted(id));
+            (!open).then_some(entry)
+        });
+        if let Some(entry) = stuck {
+            *waiting_logged = true;
+            tracing::warn!(task = %entry.assignment.task_id, job = %entry.assignment.job_id,
+                "a task chosen for verification waits for another worker: every live worker has \
+                 run it already (verification needs distinct workers; start one more)");
         }
         Ok(leased)
     }
@@ -316,7 +453,7 @@ impl Scheduler {
         worker_id: &str,
         max: usize,
         wait: Duration,
-    ) -> Result<Vec<Arc<TaskAssignment>>, UnknownWorker> {
+    ) -> Result<Vec<Arc<TaskAssignment>>, SessionError> {
         let deadline = tokio::time::Instant::now() + wait;
         loop {
             // Register interest before looking, so an enqueue in between is not missed.
@@ -385,6 +522,7 @@ impl Scheduler {
         match &entry.lease {
             Some(lease) if lease.worker_id == worker_id => Ok(LeaseCheck::Holder {
                 kind: entry.assignment.kind.clone(),
+                verified: entry.votes.is_some(),
             }),
             _ => Err(SessionError::NotLeaseHolder {
                 task: entry.assignment.task_id.clone(),
@@ -435,6 +573,114 @@ impl Scheduler {
             let _ = waiter.send((*hash, TaskOutcome::Done(Arc::clone(&output))));
         }
         Completion::Accepted
+    }
+
+    /// A well-formed output of the lease holder `worker_id` for a task chosen for
+    /// verification. Held until another worker returns the same bytes; then
+    /// [`Vote::Agreed`], and the task stays leased to `worker_id` until the caller has stored
+    /// the output and called [`Scheduler::complete`]. Every outvoted worker is contradicted.
+    pub fn vote(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        output: Arc<Vec<u8>>,
+    ) -> Vote {
+        let key = (job_id.to_owned(), *hash);
+        let mut state = self.lock();
+        let Some(entry) = state.entries.get(&key) else {
+            return Vote::NotWanted;
+        };
+        if !entry
+            .lease
+            .as_ref()
+            .is_some_and(|lease| lease.worker_id == worker_id)
+        {
+            return Vote::NotWanted;
+        }
+        let Some(votes) = &entry.votes else {
+            // Not a verified task: nobody to agree with.
+            return Vote::Agreed {
+                dissenters: Vec::new(),
+            };
+        };
+        if votes.iter().any(|(_, earlier)| *earlier == output) {
+            let dissenters: Vec<String> = votes
+                .iter()
+                .filter(|(_, earlier)| *earlier != output)
+                .map(|(voter, _)| voter.clone())
+                .collect();
+            let task = entry.assignment.task_id.clone();
+            for dissenter in &dissenters {
+                Self::contradict(&mut state, dissenter, &task);
+            }
+            drop(state);
+            if !dissenters.is_empty() {
+                // Their leases went back to the queue.
+                self.work_available.notify_waiters();
+            }
+            return Vote::Agreed { dissenters };
+        }
+        let Some(mut entry) = Self::take_leased(&mut state, &key, worker_id) else {
+            return Vote::NotWanted;
+        };
+        if let Some(worker) = state.workers.get_mut(worker_id) {
+            worker.completed += 1;
+        }
+        let votes = entry.votes.get_or_insert_with(Votes::new);
+        votes.push((worker_id.to_owned(), output));
+        if votes.len() == 1 {
+            tracing::debug!(task = %entry.assignment.task_id, worker = %worker_id,
+                "output held until another worker returns the same bytes");
+            // First in the queue: the batch waits for it.
+            state.queue.push_front(key.clone());
+            state.entries.insert(key, entry);
+            drop(state);
+            self.work_available.notify_waiters();
+            return Vote::Held;
+        }
+        let voters: Vec<&str> = votes.iter().map(|(voter, _)| voter.as_str()).collect();
+        let message = format!(
+            "workers {} returned {} different outputs for task {}; none is stored",
+            voters.join(", "),
+            voters.len(),
+            entry.assignment.task_id
+        );
+        // Another worker decides (counted against the retry budget, so that workers that all
+        // disagree cannot keep a task going forever).
+        self.count_failure(&mut state, key, entry, message, false);
+        Vote::Held
+    }
+
+    /// Two workers outvoted `worker_id` on `task`: it gets no more tasks, and the tasks it
+    /// holds go back to the queue (its results for them will be refused).
+    fn contradict(state: &mut State, worker_id: &str, task: &str) {
+        let State {
+            queue,
+            entries,
+            workers,
+            ..
+        } = state;
+        let Some(worker) = workers.get_mut(worker_id) else {
+            tracing::warn!(%worker_id, %task, "a worker that has gone returned a wrong output");
+            return;
+        };
+        worker.disagreements += 1;
+        tracing::warn!(%worker_id, name = %worker.name, %task, disagreements = worker.disagreements,
+            "two other workers agreed on an output that differs from this worker's; it gets no more tasks");
+        worker.contradicted_on.get_or_insert_with(|| task.to_owned());
+        for key in std::mem::take(&mut worker.leased) {
+            if let Some(entry) = entries.get_mut(&key)
+                && entry
+                    .lease
+                    .as_ref()
+                    .is_some_and(|lease| lease.worker_id == worker_id)
+            {
+                entry.lease = None;
+                worker.revoked.push(key.1);
+                queue.push_front(key);
+            }
+        }
     }
 
     /// A failed attempt of the lease holder `worker_id`: retried while the budget lasts
@@ -603,6 +849,7 @@ impl Scheduler {
                 leased: w.leased.len() as u32,
                 completed: w.completed,
                 last_seen: now.duration_since(w.last_seen),
+                disagreements: w.disagreements,
             })
             .collect();
         workers.sort_by(|a, b| (&a.name, &a.worker_id).cmp(&(&b.name, &b.worker_id)));
@@ -659,7 +906,7 @@ mod tests {
         assert_eq!(scheduler.workers()[0].leased, 1);
         assert_eq!(
             scheduler.pull("nobody", 1, Duration::ZERO).await,
-            Err(UnknownWorker)
+            Err(SessionError::UnknownWorker)
         );
     }
 
@@ -674,7 +921,8 @@ mod tests {
         assert_eq!(
             scheduler.check_lease("j", &[1; 32], &holder, b"holder's"),
             Ok(LeaseCheck::Holder {
-                kind: String::new()
+                kind: String::new(),
+                verified: false,
             })
         );
         assert_eq!(

@@ -41,6 +41,9 @@ pub struct CoordinatorOptions {
     pub retry_budget: u32,
     /// The fixed batch-sizing hint of every job (see `ClusterExecutor::new`).
     pub parallelism: usize,
+    /// The fraction of tasks (0 to 1, chosen by hash) run on two distinct workers before their
+    /// output is stored.
+    pub verify_fraction: f64,
 }
 
 fn read_pem(what: &str, path: &PathBuf) -> anyhow::Result<Vec<u8>> {
@@ -56,7 +59,10 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         })
         .await??,
     );
-    let scheduler = Arc::new(Scheduler::new(options.lease_time, options.retry_budget));
+    let scheduler = Arc::new(
+        Scheduler::new(options.lease_time, options.retry_budget)
+            .verifying(options.verify_fraction),
+    );
     let listener = tokio::net::TcpListener::bind(&options.listen)
         .await
         .map_err(|e| crate::UsageError(format!("cannot listen on {}: {e}", options.listen)))?;
@@ -141,7 +147,8 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
             .and_then(|()| std::fs::rename(&partial, file))
             .with_context(|| format!("cannot write the address file {}", file.display()))?;
     }
-    tracing::info!(%address, tls, data_dir = %options.data_dir.display(), "coordinator listening");
+    tracing::info!(%address, tls, data_dir = %options.data_dir.display(),
+        verify_fraction = options.verify_fraction, "coordinator listening");
     eprintln!(
         "vcp coordinator listening on {}://{address}",
         if tls { "https" } else { "http" }

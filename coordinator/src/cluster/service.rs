@@ -2,7 +2,7 @@
 //! call the scheduler or the job table, and convert back. No logic lives here.
 
 use super::jobs::{JobRequestError, Jobs};
-use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker};
+use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker, Vote};
 use super::store::{TaskHash, crash};
 use super::tracker::{Announcement, MAX_PIECES};
 use std::pin::Pin;
@@ -48,7 +48,9 @@ fn session_error(error: SessionError) -> Status {
     let message = error.to_string();
     match error {
         SessionError::UnknownWorker => Status::not_found(message),
-        SessionError::WrongSecret(_) => Status::permission_denied(message),
+        SessionError::WrongSecret(_) | SessionError::Contradicted { .. } => {
+            Status::permission_denied(message)
+        }
         SessionError::NotLeaseHolder { .. } => Status::aborted(message),
     }
 }
@@ -242,7 +244,7 @@ impl WorkerService for WorkerApi {
             .scheduler
             .pull(worker_id, max, wait)
             .await
-            .map_err(unknown_worker)?;
+            .map_err(session_error)?;
         Ok(Response::new(PullTasksReply {
             protocol_version: PROTOCOL_VERSION,
             tasks: tasks.iter().map(|t| (**t).clone()).collect(),
@@ -282,7 +284,7 @@ impl WorkerService for WorkerApi {
                 self.check_duplicate(&hash, &output, &result.task_id).await;
                 false
             }
-            (Outcome::Output(output), LeaseCheck::Holder { kind }) => {
+            (Outcome::Output(output), LeaseCheck::Holder { kind, verified }) => {
                 // Checked before it is stored: a malformed output is this worker's failed
                 // attempt, and the task goes to another worker.
                 let registry = Arc::clone(&self.registry);
@@ -306,9 +308,13 @@ impl WorkerService for WorkerApi {
                         )));
                     }
                 };
-                // Persist first: a result the waiters saw must survive a crash.
-                self.results.persist(hash, Arc::clone(&output)).await?;
-                self.scheduler.complete(&job_id, &hash, worker_id, output) == Completion::Accepted
+                if verified {
+                    self.verified_output(&job_id, &hash, worker_id, output)
+                        .await?
+                } else {
+                    self.store_and_complete(&job_id, &hash, worker_id, output)
+                        .await?
+                }
             }
             (Outcome::Failure(failure), lease) => {
                 tracing::warn!(task = %result.task_id, worker = %worker_id,
@@ -337,6 +343,9 @@ impl WorkerService for WorkerApi {
         let request = request.into_inner();
         check_version(request.protocol_version)?;
         let worker_id = required(&request.worker_id, "worker_id")?;
+        self.scheduler
+            .authenticate(worker_id, &request.session_secret)
+            .map_err(session_error)?;
         let blob = blob_id_field(&request.blob, "blob")?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
@@ -367,6 +376,9 @@ impl WorkerService for WorkerApi {
         let request = request.into_inner();
         check_version(request.protocol_version)?;
         let worker_id = required(&request.worker_id, "worker_id")?;
+        self.scheduler
+            .authenticate(worker_id, &request.session_secret)
+            .map_err(session_error)?;
         let blob = blob_id_field(&request.blob, "blob")?;
         if request.held.len() > MAX_PIECES as usize || request.corrupt.len() > MAX_PIECES as usize {
             return Err(Status::out_of_range(format!(
@@ -403,6 +415,41 @@ impl WorkerService for WorkerApi {
 }
 
 impl WorkerApi {
+    /// Stores a task's checked output, then tells its waiters; whether it completed the task.
+    async fn store_and_complete(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        output: Arc<Vec<u8>>,
+    ) -> Result<bool, Status> {
+        // Persist first: a result the waiters saw must survive a crash.
+        self.results.persist(*hash, Arc::clone(&output)).await?;
+        Ok(self.scheduler.complete(job_id, hash, worker_id, output) == Completion::Accepted)
+    }
+
+    /// A checked output of a task chosen for verification: stored only once a second worker
+    /// returned the same bytes. Whether it was taken (held, or completing the task).
+    async fn verified_output(
+        &self,
+        job_id: &str,
+        hash: &TaskHash,
+        worker_id: &str,
+        output: Arc<Vec<u8>>,
+    ) -> Result<bool, Status> {
+        match self
+            .scheduler
+            .vote(job_id, hash, worker_id, Arc::clone(&output))
+        {
+            Vote::Held => Ok(true),
+            Vote::Agreed { .. } => {
+                self.store_and_complete(job_id, hash, worker_id, output)
+                    .await
+            }
+            Vote::NotWanted => Ok(false),
+        }
+    }
+
     /// A second result for a finished task: it must equal the first (tasks are pure), else a
     /// worker is broken, which is logged loudly; either way it is dropped.
     async fn check_duplicate(&self, hash: &TaskHash, output: &[u8], task_id: &str) {
@@ -602,6 +649,7 @@ impl ClientService for ClientApi {
                     piece_bytes_from_peers: pieces.from_peers,
                     piece_bytes_from_coordinator: pieces.from_coordinator,
                     corrupt_pieces_served: pieces.corrupt_served,
+                    disagreements: w.disagreements,
                 }
             })
             .collect();

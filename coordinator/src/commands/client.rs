@@ -437,6 +437,7 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
                         "piece_bytes_from_peers": w.piece_bytes_from_peers,
                         "piece_bytes_from_coordinator": w.piece_bytes_from_coordinator,
                         "corrupt_pieces_served": w.corrupt_pieces_served,
+                        "disagreements": w.disagreements,
                     })
                 })
                 .collect();
@@ -444,17 +445,18 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
             return Ok(());
         }
         println!(
-            "{:<16} {:<24} {:>7} {:>6} {:>9} {:>10}",
-            "WORKER", "NAME", "THREADS", "LEASED", "COMPLETED", "LAST SEEN"
+            "{:<16} {:<24} {:>7} {:>6} {:>9} {:>9} {:>10}",
+            "WORKER", "NAME", "THREADS", "LEASED", "COMPLETED", "DISAGREED", "LAST SEEN"
         );
         for w in &workers {
             println!(
-                "{:<16} {:<24} {:>7} {:>6} {:>9} {:>8.1} s",
+                "{:<16} {:<24} {:>7} {:>6} {:>9} {:>9} {:>8.1} s",
                 w.worker_id,
                 w.name,
                 w.threads,
                 w.leased,
                 w.completed,
+                w.disagreements,
                 w.last_seen_ms_ago as f64 / 1000.0
             );
         }

@@ -38,6 +38,8 @@ pub struct ConfigFile {
     pub lease_ms: Option<u64>,
     /// Coordinator: attempts per task.
     pub retry_budget: Option<u32>,
+    /// Coordinator: fraction of tasks verified on a second worker.
+    pub verify_fraction: Option<f64>,
     /// Worker: tasks at once.
     pub threads: Option<usize>,
     /// Worker: its name.

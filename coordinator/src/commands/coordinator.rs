@@ -34,6 +34,17 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     if retry_budget == 0 {
         return Err(UsageError("--retry-budget must be at least 1".into()).into());
     }
+    let verify_fraction = args
+        .verify_fraction
+        .or(config.verify_fraction)
+        .unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&verify_fraction) {
+        return Err(UsageError(format!(
+            "--verify-fraction must be between 0 and 1 (the fraction of tasks run on a second \
+             worker), got {verify_fraction}"
+        ))
+        .into());
+    }
     let options = CoordinatorOptions {
         listen: args
             .listen
@@ -47,6 +58,7 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         lease_time: Duration::from_millis(lease_ms),
         retry_budget,
         parallelism: BATCH_PARALLELISM,
+        verify_fraction,
     };
     runtime()?.block_on(serve(options))
 }
