@@ -67,7 +67,8 @@ pub fn chosen_for_verification(hash: &TaskHash, fraction: f64) -> bool {
     }
     let mut head = [0u8; 8];
     head.copy_from_slice(&hash[..8]);
-    (u64::from_le_bytes(head) as f64) < fraction * 2f64.powi(64)
+    // In integers, so that no hash is misplaced by rounding.
+    u64::from_le_bytes(head) < (fraction * 2f64.powi(64)) as u64
 }
 
 /// The outputs returned so far for a task chosen for verification: (worker id, output), one per
@@ -1044,6 +1045,201 @@ mod tests {
                 .unwrap()
                 .is_empty()
         );
+    }
+
+    #[test]
+    fn the_verified_tasks_are_chosen_by_hash_alone() {
+        let low = [0u8; 32];
+        let mut high = [0xff; 32];
+        assert!(!chosen_for_verification(&low, 0.0));
+        assert!(chosen_for_verification(&high, 1.0));
+        assert!(chosen_for_verification(&low, 0.5));
+        assert!(!chosen_for_verification(&high, 0.5));
+        high[7] = 0x7f; // just under a half
+        assert!(chosen_for_verification(&high, 0.5));
+        // About the fraction asked for, over many hashes.
+        let chosen = (0u32..4000)
+            .filter(|n| {
+                chosen_for_verification(blake3::hash(&n.to_le_bytes()).as_bytes(), 0.25)
+            })
+            .count();
+        assert!((800..1200).contains(&chosen), "{chosen} of 4000");
+    }
+
+    /// Pulls one task for `worker` and returns its id, or None when it gets nothing.
+    async fn pull_one(scheduler: &Scheduler, worker: &str) -> Option<String> {
+        let tasks = scheduler.pull(worker, 1, Duration::ZERO).await.unwrap();
+        tasks.first().map(|t| t.task_id.clone())
+    }
+
+    #[tokio::test]
+    async fn a_verified_output_is_held_until_a_second_worker_returns_the_same_bytes() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4).verifying(1.0);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        let a = scheduler.register("a", 1, b"a");
+        let b = scheduler.register("b", 1, b"b");
+        assert_eq!(pull_one(&scheduler, &a).await.as_deref(), Some("t1"));
+        assert!(matches!(
+            scheduler.check_lease("j", &[1; 32], &a, b"a"),
+            Ok(LeaseCheck::Holder { verified: true, .. })
+        ));
+        let output = Arc::new(vec![4, 2]);
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &a, Arc::clone(&output)),
+            Vote::Held
+        );
+        assert!(rx.try_recv().is_err(), "held, not done");
+        // Never to the same worker twice; to another one at once.
+        assert_eq!(pull_one(&scheduler, &a).await, None);
+        assert_eq!(pull_one(&scheduler, &b).await.as_deref(), Some("t1"));
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &b, Arc::new(vec![4, 2])),
+            Vote::Agreed {
+                dissenters: Vec::new()
+            }
+        );
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &b, output),
+            Completion::Accepted
+        );
+        assert!(matches!(rx.try_recv().unwrap().1, TaskOutcome::Done(o) if *o == [4, 2]));
+        let completed: Vec<u64> = scheduler.workers().iter().map(|w| w.completed).collect();
+        assert_eq!(completed, [1, 1], "both ran it");
+    }
+
+    #[tokio::test]
+    async fn a_third_worker_settles_a_disagreement_and_the_outvoted_worker_gets_no_more_tasks() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4).verifying(1.0);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1), task(2)], &tx);
+        let liar = scheduler.register("liar", 2, b"l");
+        let honest = scheduler.register("honest", 1, b"h");
+        let late = scheduler.register("late", 1, b"x");
+        // The liar holds both tasks; its forged output of t1 is held.
+        assert_eq!(
+            scheduler.pull(&liar, 2, Duration::ZERO).await.unwrap().len(),
+            2
+        );
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &liar, Arc::new(vec![6])),
+            Vote::Held
+        );
+        assert_eq!(pull_one(&scheduler, &honest).await.as_deref(), Some("t1"));
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &honest, Arc::new(vec![7])),
+            Vote::Held,
+            "two different outputs: neither is stored"
+        );
+        assert!(rx.try_recv().is_err());
+        assert_eq!(pull_one(&scheduler, &honest).await, None, "t1 waits for a third");
+        assert_eq!(pull_one(&scheduler, &late).await.as_deref(), Some("t1"));
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &late, Arc::new(vec![7])),
+            Vote::Agreed {
+                dissenters: vec![liar.clone()]
+            }
+        );
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &late, Arc::new(vec![7])),
+            Completion::Accepted
+        );
+        assert!(matches!(rx.try_recv().unwrap().1, TaskOutcome::Done(o) if *o == [7]));
+        // Outvoted: no more tasks, and t2, which it held, went back for the others.
+        assert!(matches!(
+            scheduler.pull(&liar, 1, Duration::ZERO).await,
+            Err(SessionError::Contradicted { task, .. }) if task == "t1"
+        ));
+        assert!(matches!(
+            scheduler.check_lease("j", &[2; 32], &liar, b"l"),
+            Err(SessionError::NotLeaseHolder { .. })
+        ));
+        assert_eq!(scheduler.heartbeat(&liar).unwrap(), vec![[2; 32]]);
+        assert_eq!(pull_one(&scheduler, &honest).await.as_deref(), Some("t2"));
+        let liar_row = scheduler
+            .workers()
+            .into_iter()
+            .find(|w| w.worker_id == liar)
+            .unwrap();
+        assert_eq!(liar_row.disagreements, 1);
+    }
+
+    #[tokio::test]
+    async fn a_verifier_that_leaves_hands_the_task_on_without_losing_the_held_output() {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4).verifying(1.0);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        let first = scheduler.register("first", 1, b"1");
+        let leaving = scheduler.register("leaving", 1, b"2");
+        let last = scheduler.register("last", 1, b"3");
+        pull_one(&scheduler, &first).await;
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &first, Arc::new(vec![1])),
+            Vote::Held
+        );
+        assert_eq!(pull_one(&scheduler, &leaving).await.as_deref(), Some("t1"));
+        assert_eq!(scheduler.leave(&leaving), Ok(1));
+        assert_eq!(pull_one(&scheduler, &first).await, None);
+        assert_eq!(pull_one(&scheduler, &last).await.as_deref(), Some("t1"));
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &last, Arc::new(vec![1])),
+            Vote::Agreed {
+                dissenters: Vec::new()
+            }
+        );
+        assert_eq!(
+            scheduler.complete("j", &[1; 32], &last, Arc::new(vec![1])),
+            Completion::Accepted
+        );
+        assert!(matches!(rx.try_recv().unwrap().1, TaskOutcome::Done(_)));
+    }
+
+    #[tokio::test]
+    async fn a_verifier_whose_lease_expires_hands_the_task_on_without_losing_the_held_output() {
+        let scheduler = Scheduler::new(Duration::ZERO, 4).verifying(1.0);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        let first = scheduler.register("first", 1, b"1");
+        let dies = scheduler.register("dies", 1, b"2");
+        pull_one(&scheduler, &first).await;
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &first, Arc::new(vec![1])),
+            Vote::Held
+        );
+        assert_eq!(pull_one(&scheduler, &dies).await.as_deref(), Some("t1"));
+        scheduler.expire_leases();
+        assert!(rx.try_recv().is_err(), "retried");
+        let next = scheduler.register("next", 1, b"3");
+        assert_eq!(pull_one(&scheduler, &next).await.as_deref(), Some("t1"));
+        assert_eq!(
+            scheduler.vote("j", &[1; 32], &next, Arc::new(vec![1])),
+            Vote::Agreed {
+                dissenters: Vec::new()
+            }
+        );
+    }
+
+    #[tokio::test]
+    async fn workers_that_never_agree_fail_the_task_when_the_budget_is_spent() {
+        let scheduler = Scheduler::new(Duration::ZERO, 2).verifying(1.0);
+        let (tx, rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![task(1)], &tx);
+        for n in 0..3u8 {
+            let worker = scheduler.register("w", 1, b"s");
+            assert_eq!(pull_one(&scheduler, &worker).await.as_deref(), Some("t1"));
+            assert_eq!(
+                scheduler.vote("j", &[1; 32], &worker, Arc::new(vec![n])),
+                Vote::Held
+            );
+        }
+        match rx.try_recv().unwrap().1 {
+            TaskOutcome::Failed { message, permanent } => {
+                assert!(!permanent);
+                assert!(message.contains("3 different outputs"), "{message}");
+            }
+            other => panic!("expected a failure, got {other:?}"),
+        }
+        assert_eq!(scheduler.outstanding(), 0);
     }
 
     #[tokio::test]
