@@ -82,6 +82,8 @@ struct Coordinator {
     proc: Proc,
     url: String,
     address: String,
+    /// Its stderr (RUST_LOG=info).
+    log: PathBuf,
 }
 
 /// Starts a coordinator on `listen` (port 0: any) over `data_dir`; waits for its address.
@@ -113,6 +115,7 @@ fn start_coordinator(dir: &Path, data_dir: &Path, listen: &str, extra: &[&str]) 
         proc,
         url: format!("http://{address}"),
         address,
+        log,
     }
 }
 
@@ -1011,6 +1014,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 worker_id: fake_id.clone(),
                 blob: blob.clone(),
                 held: (0..manifest.pieces.len() as u32).collect(),
+                session_secret: secret.clone(),
                 ..Default::default()
             })
             .await
@@ -1063,6 +1067,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 worker_id: fake_id.clone(),
                 blob: blob.clone(),
                 held: vec![manifest.pieces.len() as u32],
+                session_secret: secret.clone(),
                 ..Default::default()
             })
             .await
@@ -1073,6 +1078,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 protocol_version: PROTOCOL_VERSION,
                 worker_id: "w-nobody".into(),
                 blob: blob.clone(),
+                session_secret: Vec::new(),
             })
             .await
             .unwrap_err();
@@ -1658,4 +1664,274 @@ fn vcp_watch_ends_when_the_coordinator_goes_away() {
     let mut stderr = String::new();
     std::io::Read::read_to_string(&mut watch.stderr.take().unwrap(), &mut stderr).unwrap();
     assert!(stderr.contains("coordinator"), "{stderr}");
+}
+
+/// The piece tracker's calls are a worker's own: another registered worker (or anyone who read
+/// the id in `vcp workers`) cannot speak for it without its session secret.
+#[test]
+fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::worker_service_client::WorkerServiceClient;
+    use vcp_proto::v1::{
+        AnnouncePiecesRequest, CorruptPiece, LocatePiecesRequest, RegisterWorkerRequest,
+    };
+
+    let dir = tempfile::tempdir().unwrap();
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
+        let mut register = async |name: &str| {
+            let reply = workers
+                .register_worker(RegisterWorkerRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    name: name.into(),
+                    threads: 1,
+                    piece_url: "http://127.0.0.1:9".into(),
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            (reply.worker_id, reply.session_secret)
+        };
+        let (victim, victim_secret) = register("victim").await;
+        let (other, other_secret) = register("other").await;
+        let blob = vec![7; 32];
+        // As the victim, claiming bytes it never fetched and corrupt pieces from the other.
+        let announcement = |secret: &[u8]| AnnouncePiecesRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: victim.clone(),
+            blob: blob.clone(),
+            bytes_from_peers: 1000,
+            corrupt: vec![CorruptPiece {
+                worker_id: other.clone(),
+                index: 0,
+            }],
+            session_secret: secret.to_vec(),
+            ..Default::default()
+        };
+        for secret in [other_secret.clone(), Vec::new()] {
+            let refused = workers
+                .announce_pieces(announcement(&secret))
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
+            assert!(refused.message().contains("session secret"), "{refused:?}");
+            let refused = workers
+                .locate_pieces(LocatePiecesRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    worker_id: victim.clone(),
+                    blob: blob.clone(),
+                    session_secret: secret,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
+        }
+        // With its own secret, the victim is heard.
+        workers
+            .announce_pieces(announcement(&victim_secret))
+            .await
+            .unwrap();
+        let unknown_blob = workers
+            .locate_pieces(LocatePiecesRequest {
+                protocol_version: PROTOCOL_VERSION,
+                worker_id: other.clone(),
+                blob: vec![8; 32],
+                session_secret: other_secret.clone(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(unknown_blob.code(), tonic::Code::NotFound, "{unknown_blob:?}");
+        assert!(
+            unknown_blob.message().contains("nobody holds blob"),
+            "{unknown_blob:?}"
+        );
+    });
+    // Only the announcement with the right secret counted.
+    let workers = workers_by_name(&coordinator.url);
+    assert_eq!(count(&workers["victim"], "piece_bytes_from_peers"), 1000);
+    assert_eq!(count(&workers["other"], "corrupt_pieces_served"), 1);
+}
+
+/// The verified output of a task: what `vcp_worker` computes for it, or a panic naming why not.
+fn honest_output(registry: &vcp_worker::TaskRegistry, task: &vcp_proto::v1::TaskAssignment) -> Vec<u8> {
+    assert!(task.blobs.is_empty(), "{} reads a blob", task.task_id);
+    match vcp_worker::run_assignment(registry, task, Vec::new()).outcome {
+        Some(vcp_proto::v1::task_result::Outcome::Output(output)) => output,
+        other => panic!("task {} gave no output: {other:?}", task.task_id),
+    }
+}
+
+/// `--verify-fraction 1` against a liar: a raw client that registers, takes two tasks of one
+/// kind, runs both honestly and returns each one's output as the other's (well-formed, so
+/// only a second execution can tell). With one honest worker the two tasks wait for a third
+/// (the coordinator says so); with a second one, the honest outputs win, the liar is counted
+/// and refused further tasks, and the model is `vcp run`'s; nothing forged was stored.
+#[test]
+fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::worker_service_client::WorkerServiceClient;
+    use vcp_proto::v1::{
+        PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskResult,
+        task_result::Outcome,
+    };
+
+    let dir = tempfile::tempdir().unwrap();
+    let job_file = forest_job_with(dir.path(), 300, 4, "");
+    run_locally(&job_file, &dir.path().join("local"));
+    // Long leases: the liar, which sends no heartbeats, stays registered and listed.
+    let coordinator = start_coordinator(
+        dir.path(),
+        &dir.path().join("data"),
+        "127.0.0.1:0",
+        &["--verify-fraction", "1", "--lease-ms", "120000"],
+    );
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let mut workers =
+        runtime.block_on(async { WorkerServiceClient::new(raw_channel(&coordinator.url).await) });
+    let pull = |worker_id: &str, secret: &[u8], max_tasks: u32| PullTasksRequest {
+        protocol_version: PROTOCOL_VERSION,
+        worker_id: worker_id.to_owned(),
+        max_tasks,
+        wait_ms: 20_000,
+        session_secret: secret.to_vec(),
+    };
+    let (liar, liar_secret, job) = runtime.block_on(async {
+        let registered = workers
+            .register_worker(RegisterWorkerRequest {
+                protocol_version: PROTOCOL_VERSION,
+                name: "liar".into(),
+                threads: 2,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let (liar, secret) = (registered.worker_id, registered.session_secret);
+        let job = submit(&coordinator.url, &job_file, &[]);
+        let mut tasks = Vec::new();
+        while tasks.len() < 2 {
+            let max = 2 - tasks.len() as u32;
+            tasks.extend(
+                workers
+                    .pull_tasks(pull(&liar, &secret, max))
+                    .await
+                    .unwrap()
+                    .into_inner()
+                    .tasks,
+            );
+        }
+        assert_eq!(tasks[0].kind, tasks[1].kind);
+        let registry = vcp_worker::TaskRegistry::with_builtin_tasks();
+        let outputs: Vec<Vec<u8>> = tasks.iter().map(|t| honest_output(&registry, t)).collect();
+        assert_ne!(outputs[0], outputs[1], "a swap that changes something");
+        for (task, forged) in tasks.iter().zip(outputs.into_iter().rev()) {
+            let reply = workers
+                .report_result(ReportResultRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    worker_id: liar.clone(),
+                    session_secret: secret.clone(),
+                    result: Some(TaskResult {
+                        protocol_version: PROTOCOL_VERSION,
+                        job_id: task.job_id.clone(),
+                        task_id: task.task_id.clone(),
+                        task_hash: task.task_hash.clone(),
+                        execution_us: 0,
+                        outcome: Some(Outcome::Output(forged)),
+                    }),
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            assert!(reply.accepted, "well-formed: held for verification");
+        }
+        (liar, secret, job)
+    });
+
+    let _honest = start_worker(dir.path(), &coordinator.url, "1", &["--name", "honest"]);
+    wait_until("the coordinator to say a verified task waits for another worker", || {
+        std::fs::read_to_string(&coordinator.log)
+            .unwrap_or_default()
+            .contains("waits for another worker")
+    });
+    let _second = start_worker(dir.path(), &coordinator.url, "1", &["--name", "second"]);
+    watch_until_success(&coordinator.url, &job, &[]);
+    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    let listed = workers_by_name(&coordinator.url);
+    assert_eq!(count(&listed["liar"], "disagreements"), 2, "{listed:?}");
+    assert_eq!(count(&listed["honest"], "disagreements"), 0);
+    assert_eq!(count(&listed["second"], "disagreements"), 0);
+    // The liar gets no more tasks, and is told why.
+    let refused = runtime
+        .block_on(workers.pull_tasks(pull(&liar, &liar_secret, 1)))
+        .unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
+    assert!(refused.message().contains("no more tasks"), "{refused:?}");
+    // Nothing forged was stored: the same job again takes every task from the store.
+    let again = submit(&coordinator.url, &job_file, &["--watch"]);
+    let done = status(&coordinator.url, &again, &[]);
+    assert_eq!(done["tasks_cached"], done["tasks_total"], "{done}");
+    fetch_result(&coordinator.url, &again, &dir.path().join("again"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("again"),
+        "model.bin",
+    );
+}
+
+/// `--verify-fraction 1` with honest workers: every task runs on both, and the model is still
+/// `vcp run`'s.
+#[test]
+fn with_verification_two_honest_workers_give_the_model_bytes_of_vcp_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = forest_job(dir.path(), 300, 4);
+    run_locally(&job, &dir.path().join("local"));
+    let coordinator = start_coordinator(
+        dir.path(),
+        &dir.path().join("data"),
+        "127.0.0.1:0",
+        &["--verify-fraction", "1"],
+    );
+    let _workers: Vec<Proc> = ["a", "b"]
+        .iter()
+        .map(|name| start_worker(dir.path(), &coordinator.url, "1", &["--name", name]))
+        .collect();
+    let id = submit(&coordinator.url, &job, &["--watch"]);
+    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    // Each task ran on both workers, and they never disagreed.
+    let done = status(&coordinator.url, &id, &[]);
+    let tasks = done["tasks_total"].as_u64().unwrap();
+    let listed = workers_by_name(&coordinator.url);
+    for name in ["a", "b"] {
+        assert_eq!(count(&listed[name], "completed"), tasks, "{name}: {listed:?}");
+        assert_eq!(count(&listed[name], "disagreements"), 0);
+    }
+}
+
+/// A verify fraction outside 0..=1 is refused with the flag named.
+#[test]
+fn a_verify_fraction_outside_zero_to_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    for bad in ["1.5", "-0.1", "NaN"] {
+        let flag = format!("--verify-fraction={bad}");
+        vcp()
+            .args(["coordinator", "--listen", "127.0.0.1:0", "--data-dir"])
+            .arg(dir.path().join("data"))
+            .arg(&flag)
+            .assert()
+            .failure()
+            .stderr(predicate::str::contains("--verify-fraction must be between 0 and 1"));
+    }
 }
