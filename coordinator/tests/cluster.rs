@@ -1743,7 +1743,11 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
             })
             .await
             .unwrap_err();
-        assert_eq!(unknown_blob.code(), tonic::Code::NotFound, "{unknown_blob:?}");
+        assert_eq!(
+            unknown_blob.code(),
+            tonic::Code::NotFound,
+            "{unknown_blob:?}"
+        );
         assert!(
             unknown_blob.message().contains("nobody holds blob"),
             "{unknown_blob:?}"
@@ -1756,7 +1760,10 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
 }
 
 /// The verified output of a task: what `vcp_worker` computes for it, or a panic naming why not.
-fn honest_output(registry: &vcp_worker::TaskRegistry, task: &vcp_proto::v1::TaskAssignment) -> Vec<u8> {
+fn honest_output(
+    registry: &vcp_worker::TaskRegistry,
+    task: &vcp_proto::v1::TaskAssignment,
+) -> Vec<u8> {
     assert!(task.blobs.is_empty(), "{} reads a blob", task.task_id);
     match vcp_worker::run_assignment(registry, task, Vec::new()).outcome {
         Some(vcp_proto::v1::task_result::Outcome::Output(output)) => output,
@@ -1851,11 +1858,14 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     });
 
     let _honest = start_worker(dir.path(), &coordinator.url, "1", &["--name", "honest"]);
-    wait_until("the coordinator to say a verified task waits for another worker", || {
-        std::fs::read_to_string(&coordinator.log)
-            .unwrap_or_default()
-            .contains("waits for another worker")
-    });
+    wait_until(
+        "the coordinator to say a verified task waits for another worker",
+        || {
+            std::fs::read_to_string(&coordinator.log)
+                .unwrap_or_default()
+                .contains("waits for another worker")
+        },
+    );
     let _second = start_worker(dir.path(), &coordinator.url, "1", &["--name", "second"]);
     watch_until_success(&coordinator.url, &job, &[]);
     fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
@@ -1915,7 +1925,11 @@ fn with_verification_two_honest_workers_give_the_model_bytes_of_vcp_run() {
     let tasks = done["tasks_total"].as_u64().unwrap();
     let listed = workers_by_name(&coordinator.url);
     for name in ["a", "b"] {
-        assert_eq!(count(&listed[name], "completed"), tasks, "{name}: {listed:?}");
+        assert_eq!(
+            count(&listed[name], "completed"),
+            tasks,
+            "{name}: {listed:?}"
+        );
         assert_eq!(count(&listed[name], "disagreements"), 0);
     }
 }
@@ -1932,6 +1946,8 @@ fn a_verify_fraction_outside_zero_to_one_is_refused() {
             .arg(&flag)
             .assert()
             .failure()
-            .stderr(predicate::str::contains("--verify-fraction must be between 0 and 1"));
+            .stderr(predicate::str::contains(
+                "--verify-fraction must be between 0 and 1",
+            ));
     }
 }

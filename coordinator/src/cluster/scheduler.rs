@@ -669,7 +669,9 @@ impl Scheduler {
         worker.disagreements += 1;
         tracing::warn!(%worker_id, name = %worker.name, %task, disagreements = worker.disagreements,
             "two other workers agreed on an output that differs from this worker's; it gets no more tasks");
-        worker.contradicted_on.get_or_insert_with(|| task.to_owned());
+        worker
+            .contradicted_on
+            .get_or_insert_with(|| task.to_owned());
         for key in std::mem::take(&mut worker.leased) {
             if let Some(entry) = entries.get_mut(&key)
                 && entry
@@ -1059,9 +1061,7 @@ mod tests {
         assert!(chosen_for_verification(&high, 0.5));
         // About the fraction asked for, over many hashes.
         let chosen = (0u32..4000)
-            .filter(|n| {
-                chosen_for_verification(blake3::hash(&n.to_le_bytes()).as_bytes(), 0.25)
-            })
+            .filter(|n| chosen_for_verification(blake3::hash(&n.to_le_bytes()).as_bytes(), 0.25))
             .count();
         assert!((800..1200).contains(&chosen), "{chosen} of 4000");
     }
@@ -1118,7 +1118,11 @@ mod tests {
         let late = scheduler.register("late", 1, b"x");
         // The liar holds both tasks; its forged output of t1 is held.
         assert_eq!(
-            scheduler.pull(&liar, 2, Duration::ZERO).await.unwrap().len(),
+            scheduler
+                .pull(&liar, 2, Duration::ZERO)
+                .await
+                .unwrap()
+                .len(),
             2
         );
         assert_eq!(
@@ -1132,7 +1136,11 @@ mod tests {
             "two different outputs: neither is stored"
         );
         assert!(rx.try_recv().is_err());
-        assert_eq!(pull_one(&scheduler, &honest).await, None, "t1 waits for a third");
+        assert_eq!(
+            pull_one(&scheduler, &honest).await,
+            None,
+            "t1 waits for a third"
+        );
         assert_eq!(pull_one(&scheduler, &late).await.as_deref(), Some("t1"));
         assert_eq!(
             scheduler.vote("j", &[1; 32], &late, Arc::new(vec![7])),

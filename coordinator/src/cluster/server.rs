@@ -60,8 +60,7 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
         .await??,
     );
     let scheduler = Arc::new(
-        Scheduler::new(options.lease_time, options.retry_budget)
-            .verifying(options.verify_fraction),
+        Scheduler::new(options.lease_time, options.retry_budget).verifying(options.verify_fraction),
     );
     let listener = tokio::net::TcpListener::bind(&options.listen)
         .await
