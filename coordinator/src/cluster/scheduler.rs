@@ -592,10 +592,10 @@ impl Scheduler {
         let Some(entry) = state.entries.get(&key) else {
             return Vote::NotWanted;
         };
-        if !entry
+        if entry
             .lease
             .as_ref()
-            .is_some_and(|lease| lease.worker_id == worker_id)
+            .is_none_or(|lease| lease.worker_id != worker_id)
         {
             return Vote::NotWanted;
         }
