@@ -368,6 +368,13 @@ def campaign(cluster, vcp, work, tally):
         refuse("GetPiece of piece 2^32-1 of the task's blob", ["OUT_OF_RANGE", "index", "piece"], lambda: c.call(c.pieces.GetPiece, pb.GetPieceRequest(protocol_version=v, blob=blob, index=2**32 - 1)))
         refuse("AnnouncePieces of piece 2^32-1 of the task's blob", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, blob=blob, held=[2**32 - 1])))
         refuse("AnnouncePieces: B's piece 10^9 reported corrupt", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, blob=blob, corrupt=[pb.CorruptPiece(worker_id=b, index=10**9)])))
+        # Worker ids are public (ListWorkers): a call naming one must prove it is that worker.
+        refuse("AnnouncePieces as worker B by another client (no session secret in the call)",
+               ["secret", "PERMISSION_DENIED"],
+               lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=b, blob=blob, held=[0])))
+        refuse("LocatePieces as worker B by another client (no session secret in the call)",
+               ["secret", "PERMISSION_DENIED"],
+               lambda: c.call(c.workers.LocatePieces, pb.LocatePiecesRequest(protocol_version=v, worker_id=b, blob=blob)))
     else:
         print("[cluster] the task carries no blob: the known-blob piece cases are skipped", flush=True)
 

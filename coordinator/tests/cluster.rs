@@ -1455,9 +1455,10 @@ mod lying_coordinator {
         ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest, SubmitJobRequest,
     };
 
-    /// Declares `artifact`, then streams `chunks` for it.
+    /// Declares `artifact` (`listed` times over), then streams `chunks` for it.
     pub struct Liar {
         pub artifact: Artifact,
+        pub listed: usize,
         pub chunks: Vec<Vec<u8>>,
     }
 
@@ -1482,7 +1483,7 @@ mod lying_coordinator {
                 protocol_version: PROTOCOL_VERSION,
                 job_id: "job-1".into(),
                 state: JobState::Succeeded as i32,
-                artifacts: vec![self.artifact.clone()],
+                artifacts: vec![self.artifact.clone(); self.listed],
                 ..Default::default()
             }))
         }
@@ -1539,8 +1540,8 @@ mod lying_coordinator {
 }
 
 /// `vcp result` trusts nothing a coordinator says: a declared size beyond any artefact, more
-/// bytes than declared, bytes that do not hash to the declared BLAKE3 and an escaping name are
-/// each refused with a message, without a panic, and leave no file behind.
+/// bytes than declared, bytes that do not hash to the declared BLAKE3, an escaping name and a
+/// name listed twice are each refused with a message, without a panic, and leave no file behind.
 #[test]
 fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
     use vcp_proto::v1::Artifact;
@@ -1585,10 +1586,20 @@ fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
             vec![b"abc".to_vec()],
             "unsafe artefact name",
         ),
+        (
+            Artifact {
+                name: "model.bin".into(),
+                size: 3,
+                blake3: hash(b"abc"),
+            },
+            vec![b"abc".to_vec()],
+            "lists artefact model.bin twice",
+        ),
     ];
     let dir = tempfile::tempdir().unwrap();
     let runtime = tokio::runtime::Runtime::new().unwrap();
     for (i, (artifact, chunks, expected)) in lies.into_iter().enumerate() {
+        let listed = if expected.contains("twice") { 2 } else { 1 };
         let listener = runtime
             .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
             .unwrap();
@@ -1597,6 +1608,7 @@ fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
             tonic::transport::Server::builder()
                 .add_service(ClientServiceServer::new(lying_coordinator::Liar {
                     artifact,
+                    listed,
                     chunks,
                 }))
                 .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),

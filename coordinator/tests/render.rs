@@ -256,3 +256,38 @@ fn render_views_refuses_a_task_without_cells() {
                 .and(predicate::str::contains("navigation")),
         );
 }
+
+#[test]
+fn render_refuses_more_observations_than_it_would_write_sensibly() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["render", "--episodes", "1000000000000", "-o"])
+        .arg(dir.path().join("out"))
+        .arg(&job)
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("--episodes × --steps")
+                .and(predicate::str::contains("at most 100000")),
+        );
+    assert!(!dir.path().join("out").exists(), "nothing is written");
+}
+
+#[test]
+fn features_reads_an_image_path_with_its_bound() {
+    // A device is a path too: it must be refused after the image bound, not read without end.
+    if !Path::new("/dev/zero").exists() {
+        return;
+    }
+    Command::cargo_bin("vcp")
+        .unwrap()
+        .args(["features", "/dev/zero"])
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("/dev/zero")
+                .and(predicate::str::contains("larger than 256 MiB")),
+        );
+}

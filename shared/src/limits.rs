@@ -39,6 +39,8 @@ pub const MAX_SCALE_LEVELS: usize = 32;
 pub const MAX_ACTIONS: usize = 1_000_000;
 /// Worker threads of `vcp run` and `vcp worker`: more than any machine's cores.
 pub const MAX_THREADS: usize = 1024;
+/// Observations `vcp render` samples (episodes × steps): each one is an image file written.
+pub const MAX_RENDER_OBSERVATIONS: u64 = 100_000;
 /// Random distractor bits of the binary gridworld's percepts.
 pub const MAX_DISTRACTOR_BITS: usize = 1024;
 /// Cells of a gridworld layout: the exact solver and the tabular learner keep arrays per cell.

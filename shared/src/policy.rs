@@ -155,9 +155,54 @@ struct Header {
     format_version: u32,
 }
 
+/// A `q-learning` model: its Q table (a row of `n_actions` values per state) and greedy policy.
 #[derive(Deserialize)]
 struct TabularFile {
+    n_states: usize,
+    n_actions: usize,
+    q: Vec<Vec<f64>>,
     policy: Vec<Option<usize>>,
+}
+
+impl TabularFile {
+    /// The shapes the file declares against the data it holds, so that a damaged table is
+    /// refused on load rather than evaluated as if it were whole.
+    fn validate(&self) -> Result<(), String> {
+        if self.n_actions == 0 || self.n_actions > crate::limits::MAX_ACTIONS {
+            return Err(format!(
+                "n_actions is {}, expected 1 to {}",
+                self.n_actions,
+                crate::limits::MAX_ACTIONS
+            ));
+        }
+        if self.q.len() != self.n_states || self.policy.len() != self.n_states {
+            return Err(format!(
+                "n_states is {} but q has {} rows and policy {} entries",
+                self.n_states,
+                self.q.len(),
+                self.policy.len()
+            ));
+        }
+        if let Some(state) = self.q.iter().position(|row| row.len() != self.n_actions) {
+            return Err(format!(
+                "q row {state} has {} values for {} actions",
+                self.q[state].len(),
+                self.n_actions
+            ));
+        }
+        if let Some(state) = self
+            .policy
+            .iter()
+            .position(|action| action.is_some_and(|a| a >= self.n_actions))
+        {
+            return Err(format!(
+                "policy of state {state} is action {}, but there are {} actions",
+                self.policy[state].unwrap_or_default(),
+                self.n_actions
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Reads a `model.json` (or the `model.json` inside a run directory) of any learner.
@@ -256,6 +301,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
         "q-learning" => {
             let saved: TabularFile =
                 serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            saved.validate().map_err(invalid)?;
             Ok(Policy::Tabular(TabularPolicy {
                 actions: saved.policy,
             }))

@@ -330,6 +330,13 @@ fn decompression_bombs_are_refused_from_their_header() {
             "{name}: {error}"
         );
         assert!(error.to_string().contains(name), "{error}");
+        // The refusal says which bound the image breaks.
+        assert!(
+            error
+                .to_string()
+                .contains("16384 pixels a side and at most 64 Mpx"),
+            "{error}"
+        );
     }
 }
 

@@ -194,3 +194,46 @@ proptest::proptest! {
         }
     }
 }
+
+/// A valid `q-learning` model file, as `vcp run` writes it: 2 states, 4 actions.
+fn tabular_model() -> Value {
+    json!({
+        "kind": "q-learning",
+        "format_version": 1,
+        "n_states": 2,
+        "n_actions": 4,
+        "q": [[0.0, 0.5, 0.1, 0.0], [1.0, 0.0, 0.0, 0.0]],
+        "policy": [1, null],
+    })
+}
+
+#[test]
+fn tabular_shapes_and_ranges_are_checked() {
+    let model = tabular_model();
+    assert!(matches!(load(&model), Ok(Policy::Tabular(_))));
+    let cases = [
+        ("/q", json!([[0.0, 0.5, 0.1, 0.0]]), "q has 1 rows"),
+        (
+            "/q/1",
+            json!([1.0, 0.0, 0.0]),
+            "q row 1 has 3 values for 4 actions",
+        ),
+        (
+            "/n_states",
+            json!(1_000_000_000_000u64),
+            "n_states is 1000000000000",
+        ),
+        ("/n_actions", json!(0), "n_actions is 0"),
+        (
+            "/n_actions",
+            json!(1u64 << 40),
+            "n_actions is 1099511627776",
+        ),
+        ("/policy/0", json!(7), "policy of state 0 is action 7"),
+        ("/q/0/0", json!("NaN"), "expected f64"),
+    ];
+    for (at, by, expected) in cases {
+        let message = load(&with(&model, at, by)).unwrap_err();
+        assert!(message.contains(expected), "{at}: {message}");
+    }
+}

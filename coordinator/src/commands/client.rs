@@ -329,9 +329,9 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
             ))
             .into());
         }
-        let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
+        // Names and sizes come from the coordinator: check them all before asking for bytes.
+        let mut names = std::collections::HashSet::new();
         for artifact in &status.artifacts {
-            // Names and sizes come from the coordinator: check them before asking for bytes.
             if artifact.name.is_empty()
                 || artifact.name.contains(['/', '\\'])
                 || artifact.name.starts_with('.')
@@ -351,6 +351,16 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
                     MAX_ARTIFACT_BYTES >> 30
                 );
             }
+            if !names.insert(artifact.name.as_str()) {
+                anyhow::bail!(
+                    "the coordinator lists artefact {} twice for {}",
+                    artifact.name,
+                    args.job
+                );
+            }
+        }
+        let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
+        for artifact in &status.artifacts {
             let stream = connection
                 .client
                 .get_artifact(GetArtifactRequest {

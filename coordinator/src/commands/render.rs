@@ -13,6 +13,13 @@ use vcp_shared::job::{Job, load_job, load_task};
 use vcp_shared::seed::Seed;
 
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
+    let observations = (args.episodes as u64).saturating_mul(args.steps as u64);
+    vcp_shared::limits::at_most(
+        observations,
+        vcp_shared::limits::MAX_RENDER_OBSERVATIONS,
+        "each observation is an image file written",
+    )
+    .map_err(|e| UsageError(format!("--episodes × --steps: {e}")))?;
     let task = load_task(&args.job)?;
     let views_of = match &task {
         TaskSpec::VisualGridworld(params) if args.views => Some(params),

@@ -23,7 +23,12 @@ pub enum VisionError {
         reason: String,
     },
     /// The image decoded but has no pixels, or more than vcp will process.
-    #[error("image {path} has unusable dimensions {width}x{height}")]
+    #[error(
+        "image {path} has unusable dimensions {width}x{height}: vcp decodes images of 1 to \
+         {side} pixels a side and at most {mpx} Mpx",
+        side = crate::limits::MAX_IMAGE_SIDE,
+        mpx = crate::limits::MAX_IMAGE_PIXELS >> 20
+    )]
     Dimensions {
         /// The offending image.
         path: PathBuf,

@@ -128,10 +128,13 @@ impl Picture {
 /// Loads a PNG or JPEG file. The error names `path` whether it is missing, truncated, of another
 /// format, or absurdly large.
 pub fn load(path: &Path) -> Result<Picture, VisionError> {
-    let bytes = std::fs::read(path).map_err(|source| VisionError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    // Bounded: a path the user gives may be a device such as /dev/zero.
+    let bytes = crate::limits::read_bounded(path, crate::limits::MAX_IMAGE_FILE_BYTES).map_err(
+        |source| VisionError::Read {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
     decode(&bytes, path)
 }
 
