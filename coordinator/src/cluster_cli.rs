@@ -73,6 +73,11 @@ pub struct CoordinatorArgs {
     /// here) [default: three quarters of this machine's memory].
     #[arg(long, env = "VCP_MEMORY_MB", value_name = "MIB")]
     pub memory_mb: Option<u64>,
+    /// Fraction of tasks (0 to 1, chosen by task hash) run on a second, distinct worker; an
+    /// output is stored only once two workers returned the same bytes, and a worker outvoted
+    /// gets no more tasks. Costs about (1 + F) times the compute [default: 0].
+    #[arg(long, env = "VCP_VERIFY_FRACTION", value_name = "F")]
+    pub verify_fraction: Option<f64>,
     /// A TOML config file with any of these settings.
     #[arg(long, env = "VCP_CONFIG", value_name = "FILE")]
     pub config: Option<PathBuf>,

@@ -39,6 +39,17 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         "vcp coordinator --memory-mb",
     )
     .map_err(UsageError)?;
+    let verify_fraction = args
+        .verify_fraction
+        .or(config.verify_fraction)
+        .unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&verify_fraction) {
+        return Err(UsageError(format!(
+            "--verify-fraction must be between 0 and 1 (the fraction of tasks run on a second \
+             worker), got {verify_fraction}"
+        ))
+        .into());
+    }
     let options = CoordinatorOptions {
         listen: args
             .listen
@@ -53,6 +64,7 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         retry_budget,
         memory,
         parallelism: BATCH_PARALLELISM,
+        verify_fraction,
     };
     runtime()?.block_on(serve(options))
 }
