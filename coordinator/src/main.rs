@@ -3,21 +3,9 @@
 //! `main` parses the command line, runs the command and maps failures to exit codes: 2 for a
 //! user's bad input (job files, flags, paths), 1 for anything else.
 
-mod cli;
-mod cluster;
-mod cluster_cli;
-mod commands;
-mod drivers;
-mod job_spec;
-mod run_dir;
-
 use clap::Parser;
 use std::process::ExitCode;
-
-/// A failure caused by what the user gave us (exit code 2).
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct UsageError(pub String);
+use vcp_coordinator::{UsageError, cli, commands};
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();

@@ -9,12 +9,13 @@
 
 use super::busy::BusyTime;
 use super::executor::ClusterExecutor;
+use super::requests::Submission;
 use super::scheduler::Scheduler;
 use super::store::{
     ArtifactRecord, JobRecord, JobState, MAX_INTERRUPTED_RUNS, Store, StoreError, crash,
 };
 use crate::drivers;
-use crate::job_spec::parse_submitted_job_spec;
+use crate::job_spec::{JobSpec, parse_submitted_job_spec};
 use crate::run_dir::{FileSink, OutputFile, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -224,12 +225,21 @@ impl OutputFile for StoredFile {
 /// What can go wrong with a client's request about jobs.
 #[derive(Debug, thiserror::Error)]
 pub enum JobRequestError {
-    /// The job text is not a valid job.
-    #[error("{0}")]
-    Invalid(String),
     /// No job has this id.
     #[error("no job {0:?} on this coordinator")]
     NotFound(String),
+}
+
+/// What runs a job: it hands its tasks to the executor and writes its files to the run
+/// directory, and returns the run's summary. [`drivers::run_job`], the code `vcp run` runs.
+type Driver = fn(&JobSpec, &ClusterExecutor, &RunDir) -> anyhow::Result<String>;
+
+fn run_without_progress(
+    spec: &JobSpec,
+    executor: &ClusterExecutor,
+    run_dir: &RunDir,
+) -> anyhow::Result<String> {
+    drivers::run_job(spec, executor, run_dir, false)
 }
 
 /// Every job of this coordinator.
@@ -239,6 +249,7 @@ pub struct Jobs {
     jobs: Mutex<BTreeMap<String, Arc<LiveJob>>>,
     scratch: PathBuf,
     parallelism: usize,
+    driver: Driver,
 }
 
 fn unix_ms() -> u64 {
@@ -257,12 +268,30 @@ impl Jobs {
         data_dir: &Path,
         parallelism: usize,
     ) -> Arc<Jobs> {
+        Self::start_with(
+            store,
+            scheduler,
+            data_dir,
+            parallelism,
+            run_without_progress,
+        )
+    }
+
+    /// [`Jobs::start`] with another driver (a test's).
+    fn start_with(
+        store: Arc<Store>,
+        scheduler: Arc<Scheduler>,
+        data_dir: &Path,
+        parallelism: usize,
+        driver: Driver,
+    ) -> Arc<Jobs> {
         let jobs = Arc::new(Jobs {
             store: Arc::clone(&store),
             scheduler,
             jobs: Mutex::new(BTreeMap::new()),
             scratch: data_dir.join("scratch"),
             parallelism,
+            driver,
         });
         // Scratch directories of drivers that died with the previous process: runs restart.
         if jobs.scratch.exists()
@@ -304,15 +333,13 @@ impl Jobs {
         self.jobs.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Validates and stores a job, then starts it.
-    pub fn submit(
-        self: &Arc<Self>,
-        job_text: String,
-        resolved_job: String,
-    ) -> Result<JobStatus, JobRequestError> {
-        // The resolved form carries every file's content; a path in it reads nothing here.
-        let spec = parse_submitted_job_spec(&resolved_job, Path::new("submitted job"))
-            .map_err(|e| JobRequestError::Invalid(e.to_string()))?;
+    /// Stores a validated job, then starts it.
+    pub fn submit(self: &Arc<Self>, submission: Submission) -> JobStatus {
+        let Submission {
+            job_text,
+            resolved_job,
+            spec,
+        } = submission;
         let id = self.store.next_job_id().unwrap_or_else(|e| crash(e));
         let record = JobRecord {
             id: id.clone(),
@@ -332,7 +359,7 @@ impl Jobs {
         let live = LiveJob::new(record);
         self.lock().insert(id.clone(), Arc::clone(&live));
         Arc::clone(self).spawn_driver(Arc::clone(&live));
-        Ok(self.status_of(&live))
+        self.status_of(&live)
     }
 
     fn spawn_driver(self: Arc<Self>, live: Arc<LiveJob>) {
@@ -360,7 +387,7 @@ impl Jobs {
                 Arc::clone(&self.store),
                 self.parallelism,
             );
-            let summary = drivers::run_job(&spec, &executor, &run_dir, false)?;
+            let summary = (self.driver)(&spec, &executor, &run_dir)?;
             tracing::debug!(job = %live.id, "driver done; storing artefacts");
             self.store_artifacts(&live.id, &scratch, &writer);
             // The files are in the store now; the scratch copy is not needed.
@@ -544,7 +571,9 @@ impl Jobs {
 
 #[cfg(test)]
 mod tests {
+    use super::super::service::ClientApi;
     use super::*;
+    use vcp_proto::v1::client_service_server::ClientService;
 
     fn record(id: &str, state: JobState, interrupted_runs: u32) -> JobRecord {
         JobRecord {
@@ -589,5 +618,90 @@ mod tests {
         live.record().state = JobState::Running;
         jobs.requeue_running();
         assert_eq!(store.jobs().unwrap()[0].state, JobState::Queued);
+    }
+
+    /// A driver with a bug for the job named `boom`: it indexes past the end of a table (a
+    /// genuine out-of-bounds panic, not an error it returns). Any other job writes a file and
+    /// succeeds.
+    fn buggy_on_boom(
+        spec: &JobSpec,
+        _: &ClusterExecutor,
+        run_dir: &RunDir,
+    ) -> anyhow::Result<String> {
+        let q_values = [0.0f64; 3];
+        let action = std::hint::black_box(spec.name().len() + 3);
+        if spec.name() == "boom" {
+            return Ok(format!("value {}", q_values[action]));
+        }
+        run_dir.write("summary.txt", spec.name().as_bytes())?;
+        Ok(format!("{} ran", spec.name()))
+    }
+
+    fn extra_trees_job(name: &str) -> v1::SubmitJobRequest {
+        let text = format!(
+            "name = \"{name}\"\nkind = \"extra-trees\"\nseed = 3\n\n\
+             [data.synthetic]\ngenerator = \"friedman1\"\nrows = 50\n"
+        );
+        v1::SubmitJobRequest {
+            protocol_version: PROTOCOL_VERSION,
+            job_text: text.clone(),
+            resolved_job: text,
+        }
+    }
+
+    /// Submits `request` through the client service and waits for the job to end.
+    async fn run_to_the_end(client: &ClientApi, request: v1::SubmitJobRequest) -> JobStatus {
+        let submitted = client
+            .submit_job(tonic::Request::new(request))
+            .await
+            .unwrap()
+            .into_inner();
+        let live = client.jobs.get(&submitted.job_id).unwrap();
+        let mut changes = live.subscribe();
+        loop {
+            let status = client
+                .get_job(tonic::Request::new(v1::GetJobRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    job_id: submitted.job_id.clone(),
+                }))
+                .await
+                .unwrap()
+                .into_inner();
+            if live.record().state.is_final() {
+                return status;
+            }
+            changes.changed().await.unwrap();
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_driver_that_panics_fails_its_job_and_the_coordinator_runs_the_next() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(Store::open(dir.path()).unwrap());
+        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
+        let jobs = Jobs::start_with(store, Arc::clone(&scheduler), dir.path(), 16, buggy_on_boom);
+        let client = ClientApi { jobs, scheduler };
+
+        let failed = run_to_the_end(&client, extra_trees_job("boom")).await;
+        assert_eq!(failed.state, v1::JobState::Failed as i32, "{failed:?}");
+        assert!(
+            failed.message.contains("a bug in vcp")
+                && failed
+                    .message
+                    .contains("index out of bounds: the len is 3 but the index is 7"),
+            "{}",
+            failed.message
+        );
+        assert!(failed.artifacts.is_empty());
+
+        let next = run_to_the_end(&client, extra_trees_job("fine")).await;
+        assert_eq!(next.state, v1::JobState::Succeeded as i32, "{next:?}");
+        assert_eq!(next.message, "fine ran");
+        let names: Vec<&str> = next.artifacts.iter().map(|a| a.name.as_str()).collect();
+        assert_eq!(names, ["job.toml", "summary.txt"]);
+        // The failed job is still there, failed, for whoever asks.
+        let listed = client.jobs.all();
+        assert_eq!(listed.len(), 2);
+        assert_eq!(listed[0].state, v1::JobState::Failed as i32);
     }
 }

@@ -6,11 +6,12 @@
 //! - [`executor`]: `ClusterExecutor`, the `Executor` the drivers run with on a coordinator;
 //! - [`jobs`]: submission, the driver threads, progress, cancellation, resumption;
 //! - [`busy`]: how long a job had a task executing on a worker;
-//! - [`service`]: the gRPC handlers; [`server`]: start-up, token check, TLS, health.
+//! - [`requests`]: the checks each request passes first; [`service`]: the gRPC handlers; [`server`]: start-up, token check, TLS, health.
 
 pub mod busy;
 pub mod executor;
 pub mod jobs;
+pub mod requests;
 pub mod scheduler;
 pub mod server;
 pub mod service;

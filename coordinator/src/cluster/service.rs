@@ -2,6 +2,7 @@
 //! call the scheduler or the job table, and convert back. No logic lives here.
 
 use super::jobs::{JobRequestError, Jobs};
+use super::requests::{self, required};
 use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker};
 use super::store::{TaskHash, crash};
 use super::tracker::{Announcement, MAX_PIECES};
@@ -23,22 +24,6 @@ use vcp_proto::v1::{
     RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
 use vcp_worker::pieces::{blob_id_field, check_version};
-
-/// Refuses a piece URL that is not one (empty: the worker serves no pieces).
-fn check_piece_url(url: &str) -> Result<(), Status> {
-    let scheme_ok = url.starts_with("http://") || url.starts_with("https://");
-    if url.is_empty()
-        || (scheme_ok
-            && url.len() <= 512
-            && tonic::transport::Endpoint::from_shared(url.to_owned()).is_ok())
-    {
-        Ok(())
-    } else {
-        Err(Status::invalid_argument(format!(
-            "`piece_url` {url:?} is not an http:// or https:// URL of at most 512 bytes"
-        )))
-    }
-}
 
 fn unknown_worker(_: UnknownWorker) -> Status {
     session_error(SessionError::UnknownWorker)
@@ -66,26 +51,8 @@ fn session_secret() -> Result<Vec<u8>, Status> {
 
 fn job_error(error: JobRequestError) -> Status {
     match error {
-        JobRequestError::Invalid(message) => Status::invalid_argument(message),
         JobRequestError::NotFound(_) => Status::not_found(error.to_string()),
     }
-}
-
-fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
-    if value.is_empty() {
-        Err(Status::invalid_argument(format!("`{field}` is required")))
-    } else {
-        Ok(value)
-    }
-}
-
-fn parse_hash(bytes: &[u8]) -> Result<TaskHash, Status> {
-    TaskHash::try_from(bytes).map_err(|_| {
-        Status::invalid_argument(format!(
-            "`result.task_hash` must be 32 bytes, got {}",
-            bytes.len()
-        ))
-    })
 }
 
 /// The worker service.
@@ -161,16 +128,8 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<RegisterWorkerRequest>,
     ) -> Result<Response<RegisterWorkerReply>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        if !(1..=1024).contains(&request.threads) {
-            return Err(Status::invalid_argument(format!(
-                "`threads` must be between 1 and 1024, got {}",
-                request.threads
-            )));
-        }
-        check_piece_url(&request.piece_url)?;
-        let name: String = request.name.chars().take(100).collect();
+        let request = requests::register_worker(request.into_inner())?;
+        let name = request.name;
         let session_secret = session_secret()?;
         let worker_id = self
             .scheduler
@@ -193,11 +152,10 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<HeartbeatRequest>,
     ) -> Result<Response<HeartbeatReply>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let session = requests::heartbeat(request.into_inner())?;
+        let worker_id = session.worker_id.as_str();
         self.scheduler
-            .authenticate(worker_id, &request.session_secret)
+            .authenticate(worker_id, &session.secret)
             .map_err(session_error)?;
         let revoked = self
             .scheduler
@@ -213,11 +171,10 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<LeaveWorkerRequest>,
     ) -> Result<Response<LeaveWorkerReply>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let session = requests::leave_worker(request.into_inner())?;
+        let worker_id = session.worker_id.as_str();
         self.scheduler
-            .authenticate(worker_id, &request.session_secret)
+            .authenticate(worker_id, &session.secret)
             .map_err(session_error)?;
         let handed_back = self.scheduler.leave(worker_id).map_err(unknown_worker)?;
         Ok(Response::new(LeaveWorkerReply {
@@ -230,17 +187,14 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<PullTasksRequest>,
     ) -> Result<Response<PullTasksReply>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let pull = requests::pull_tasks(request.into_inner())?;
+        let worker_id = pull.session.worker_id.as_str();
         self.scheduler
-            .authenticate(worker_id, &request.session_secret)
+            .authenticate(worker_id, &pull.session.secret)
             .map_err(session_error)?;
-        let max = request.max_tasks.clamp(1, 1024) as usize;
-        let wait = Duration::from_millis(request.wait_ms.min(30_000));
         let tasks = self
             .scheduler
-            .pull(worker_id, max, wait)
+            .pull(worker_id, pull.max_tasks, pull.wait)
             .await
             .map_err(unknown_worker)?;
         Ok(Response::new(PullTasksReply {
@@ -254,28 +208,19 @@ impl WorkerService for WorkerApi {
         request: Request<ReportResultRequest>,
     ) -> Result<Response<ReportResultReply>, Status> {
         let arrived = std::time::Instant::now();
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let result = request
-            .result
-            .ok_or_else(|| Status::invalid_argument("`result` is required"))?;
-        check_version(result.protocol_version)?;
-        let hash = parse_hash(&result.task_hash)?;
-        let job_id = required(&result.job_id, "result.job_id")?.to_owned();
-        let outcome = result
-            .outcome
-            .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let result = requests::report_result(request.into_inner())?;
+        let (job_id, hash, outcome) = (result.job_id, result.hash, result.outcome);
+        let worker_id = result.session.worker_id.as_str();
         // Only the current lease holder speaks for a task.
         let lease = self
             .scheduler
-            .check_lease(&job_id, &hash, worker_id, &request.session_secret)
+            .check_lease(&job_id, &hash, worker_id, &result.session.secret)
             .map_err(session_error)?;
         tracing::debug!(task = %result.task_id, worker = %worker_id,
-            execution_us = result.execution_us, "result received");
+            execution_us = result.execution.as_micros() as u64, "result received");
         // The job's tasks were executing until now (whether this result is wanted or not).
         if let Ok(live) = self.jobs.get(&job_id) {
-            live.add_execution(arrived, Duration::from_micros(result.execution_us));
+            live.add_execution(arrived, result.execution);
         }
         let accepted = match (outcome, lease) {
             (Outcome::Output(output), LeaseCheck::NotWanted) => {
@@ -444,16 +389,13 @@ impl ClientService for ClientApi {
         request: Request<SubmitJobRequest>,
     ) -> Result<Response<JobStatus>, Status> {
         let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        required(&request.resolved_job, "resolved_job")?;
         let jobs = Arc::clone(&self.jobs);
         // Parsing and persisting block: keep them off the async threads.
         let status = tokio::task::spawn_blocking(move || {
-            jobs.submit(request.job_text, request.resolved_job)
+            requests::submit_job(request).map(|submission| jobs.submit(submission))
         })
         .await
-        .map_err(|e| Status::internal(format!("submission task failed: {e}")))?
-        .map_err(job_error)?;
+        .map_err(|e| Status::internal(format!("submission task failed: {e}")))??;
         Ok(Response::new(status))
     }
 
@@ -461,12 +403,8 @@ impl ClientService for ClientApi {
         &self,
         request: Request<GetJobRequest>,
     ) -> Result<Response<JobStatus>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let live = self
-            .jobs
-            .get(required(&request.job_id, "job_id")?)
-            .map_err(job_error)?;
+        let job_id = requests::job_id(request.into_inner())?;
+        let live = self.jobs.get(&job_id).map_err(job_error)?;
         Ok(Response::new(self.jobs.status_of(&live)))
     }
 
@@ -474,7 +412,7 @@ impl ClientService for ClientApi {
         &self,
         request: Request<ListJobsRequest>,
     ) -> Result<Response<ListJobsReply>, Status> {
-        check_version(request.into_inner().protocol_version)?;
+        requests::list_jobs(request.into_inner())?;
         Ok(Response::new(ListJobsReply {
             protocol_version: PROTOCOL_VERSION,
             jobs: self.jobs.all(),
@@ -487,12 +425,8 @@ impl ClientService for ClientApi {
         &self,
         request: Request<GetJobRequest>,
     ) -> Result<Response<Self::WatchJobStream>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let live = self
-            .jobs
-            .get(required(&request.job_id, "job_id")?)
-            .map_err(job_error)?;
+        let job_id = requests::job_id(request.into_inner())?;
+        let live = self.jobs.get(&job_id).map_err(job_error)?;
         let mut changes = live.subscribe();
         let jobs = Arc::clone(&self.jobs);
         let (tx, rx) = tokio::sync::mpsc::channel(16);
@@ -528,12 +462,8 @@ impl ClientService for ClientApi {
         &self,
         request: Request<GetJobRequest>,
     ) -> Result<Response<JobStatus>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let status = self
-            .jobs
-            .cancel(required(&request.job_id, "job_id")?)
-            .map_err(job_error)?;
+        let job_id = requests::job_id(request.into_inner())?;
+        let status = self.jobs.cancel(&job_id).map_err(job_error)?;
         Ok(Response::new(status))
     }
 
@@ -543,10 +473,7 @@ impl ClientService for ClientApi {
         &self,
         request: Request<GetArtifactRequest>,
     ) -> Result<Response<Self::GetArtifactStream>, Status> {
-        let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let job_id = required(&request.job_id, "job_id")?.to_owned();
-        let name = required(&request.name, "name")?.to_owned();
+        let requests::ArtifactName { job_id, name } = requests::get_artifact(request.into_inner())?;
         let jobs = Arc::clone(&self.jobs);
         let bytes = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, Status> {
             jobs.get(&job_id).map_err(job_error)?;
@@ -582,7 +509,7 @@ impl ClientService for ClientApi {
         &self,
         request: Request<ListWorkersRequest>,
     ) -> Result<Response<ListWorkersReply>, Status> {
-        check_version(request.into_inner().protocol_version)?;
+        requests::list_workers(request.into_inner())?;
         let tracker = self.scheduler.tracker();
         let workers = self
             .scheduler

@@ -1,0 +1,291 @@
+//! The checks a client's or a worker's request passes before the coordinator acts on it, as
+//! pure functions of the decoded message: each returns what the handler needs, or the `Status`
+//! the caller gets, naming the field that was wrong. [`check_encoded`] is the whole edge (the
+//! bytes off the wire, the protobuf decoding, the check) for the fuzz targets and the property
+//! tests. The piece RPCs (LocatePieces, AnnouncePieces, the piece service) check their requests
+//! in their handlers.
+
+use super::store::TaskHash;
+use crate::job_spec::{JobSpec, parse_submitted_job_spec};
+use prost::Message;
+use std::path::Path;
+use std::time::Duration;
+use tonic::Status;
+use vcp_proto::v1::task_result::Outcome;
+use vcp_proto::v1::{
+    GetArtifactRequest, GetJobRequest, HeartbeatRequest, LeaveWorkerRequest, ListJobsRequest,
+    ListWorkersRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
+    SubmitJobRequest,
+};
+use vcp_worker::pieces::check_version;
+
+/// The longest worker name kept; a longer one is cut, not refused.
+const MAX_WORKER_NAME_CHARS: usize = 100;
+/// The most tasks a worker may run at once.
+const MAX_WORKER_THREADS: u32 = 1024;
+/// The longest a PullTasks call waits for work.
+const MAX_PULL_WAIT: Duration = Duration::from_secs(30);
+
+/// Refuses an empty `field`.
+pub fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
+    if value.is_empty() {
+        Err(Status::invalid_argument(format!("`{field}` is required")))
+    } else {
+        Ok(value)
+    }
+}
+
+/// Refuses a piece URL that is not one (empty: the worker serves no pieces).
+fn check_piece_url(url: &str) -> Result<(), Status> {
+    let scheme_ok = url.starts_with("http://") || url.starts_with("https://");
+    if url.is_empty()
+        || (scheme_ok
+            && url.len() <= 512
+            && tonic::transport::Endpoint::from_shared(url.to_owned()).is_ok())
+    {
+        Ok(())
+    } else {
+        Err(Status::invalid_argument(format!(
+            "`piece_url` {url:?} is not an http:// or https:// URL of at most 512 bytes"
+        )))
+    }
+}
+
+/// A registering worker.
+#[derive(Debug)]
+pub struct Registration {
+    /// Its name, cut to [`MAX_WORKER_NAME_CHARS`].
+    pub name: String,
+    /// How many tasks it runs at once.
+    pub threads: u32,
+    /// Where it serves pieces (empty: nowhere).
+    pub piece_url: String,
+}
+
+/// RegisterWorker.
+pub fn register_worker(request: RegisterWorkerRequest) -> Result<Registration, Status> {
+    check_version(request.protocol_version)?;
+    if !(1..=MAX_WORKER_THREADS).contains(&request.threads) {
+        return Err(Status::invalid_argument(format!(
+            "`threads` must be between 1 and {MAX_WORKER_THREADS}, got {}",
+            request.threads
+        )));
+    }
+    check_piece_url(&request.piece_url)?;
+    Ok(Registration {
+        name: request.name.chars().take(MAX_WORKER_NAME_CHARS).collect(),
+        threads: request.threads,
+        piece_url: request.piece_url,
+    })
+}
+
+/// A registered worker's credentials, quoted in each of its calls (checked by the scheduler).
+#[derive(Debug)]
+pub struct WorkerSession {
+    /// The id RegisterWorker gave it.
+    pub worker_id: String,
+    /// The session secret RegisterWorker gave it.
+    pub secret: Vec<u8>,
+}
+
+fn session(worker_id: String, secret: Vec<u8>) -> Result<WorkerSession, Status> {
+    required(&worker_id, "worker_id")?;
+    Ok(WorkerSession { worker_id, secret })
+}
+
+/// Heartbeat.
+pub fn heartbeat(request: HeartbeatRequest) -> Result<WorkerSession, Status> {
+    check_version(request.protocol_version)?;
+    session(request.worker_id, request.session_secret)
+}
+
+/// LeaveWorker.
+pub fn leave_worker(request: LeaveWorkerRequest) -> Result<WorkerSession, Status> {
+    check_version(request.protocol_version)?;
+    session(request.worker_id, request.session_secret)
+}
+
+/// A worker asking for tasks.
+#[derive(Debug)]
+pub struct Pull {
+    /// Who asks.
+    pub session: WorkerSession,
+    /// At most this many tasks (the request's count, brought into 1 to [`MAX_WORKER_THREADS`]).
+    pub max_tasks: usize,
+    /// How long to wait for work (at most [`MAX_PULL_WAIT`]).
+    pub wait: Duration,
+}
+
+/// PullTasks.
+pub fn pull_tasks(request: PullTasksRequest) -> Result<Pull, Status> {
+    check_version(request.protocol_version)?;
+    Ok(Pull {
+        session: session(request.worker_id, request.session_secret)?,
+        max_tasks: request.max_tasks.clamp(1, MAX_WORKER_THREADS) as usize,
+        wait: Duration::from_millis(request.wait_ms).min(MAX_PULL_WAIT),
+    })
+}
+
+/// A worker's result of one task.
+#[derive(Debug)]
+pub struct Report {
+    /// Who reports.
+    pub session: WorkerSession,
+    /// The task's job.
+    pub job_id: String,
+    /// The task's id, for messages.
+    pub task_id: String,
+    /// The task's hash, its identity.
+    pub hash: TaskHash,
+    /// How long the worker executed the task.
+    pub execution: Duration,
+    /// The output or the failure.
+    pub outcome: Outcome,
+}
+
+/// ReportResult.
+pub fn report_result(request: ReportResultRequest) -> Result<Report, Status> {
+    check_version(request.protocol_version)?;
+    let result = request
+        .result
+        .ok_or_else(|| Status::invalid_argument("`result` is required"))?;
+    check_version(result.protocol_version)?;
+    let hash = TaskHash::try_from(result.task_hash.as_slice()).map_err(|_| {
+        Status::invalid_argument(format!(
+            "`result.task_hash` must be 32 bytes, got {}",
+            result.task_hash.len()
+        ))
+    })?;
+    required(&result.job_id, "result.job_id")?;
+    let outcome = result
+        .outcome
+        .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
+    Ok(Report {
+        session: session(request.worker_id, request.session_secret)?,
+        job_id: result.job_id,
+        task_id: result.task_id,
+        hash,
+        execution: Duration::from_micros(result.execution_us),
+        outcome,
+    })
+}
+
+/// A job to run, parsed and validated.
+#[derive(Debug)]
+pub struct Submission {
+    /// The job file as its user wrote it (kept as the job's `job.toml`).
+    pub job_text: String,
+    /// The job with every file it names read into it: what is stored and run.
+    pub resolved_job: String,
+    /// `resolved_job`, parsed.
+    pub spec: JobSpec,
+}
+
+/// SubmitJob: the resolved job is parsed and validated as `vcp run` does a job file, except
+/// that it must carry every file it needs (it names no path of the coordinator's machine).
+/// Parsing takes a while for a large job: call it off the async threads.
+pub fn submit_job(request: SubmitJobRequest) -> Result<Submission, Status> {
+    check_version(request.protocol_version)?;
+    required(&request.resolved_job, "resolved_job")?;
+    // The resolved form carries every file's content; a path in it reads nothing here.
+    let spec = parse_submitted_job_spec(&request.resolved_job, Path::new("submitted job"))
+        .map_err(|e| Status::invalid_argument(e.to_string()))?;
+    Ok(Submission {
+        job_text: request.job_text,
+        resolved_job: request.resolved_job,
+        spec,
+    })
+}
+
+/// GetJob, WatchJob and CancelJob: the job's id.
+pub fn job_id(request: GetJobRequest) -> Result<String, Status> {
+    check_version(request.protocol_version)?;
+    required(&request.job_id, "job_id")?;
+    Ok(request.job_id)
+}
+
+/// ListJobs.
+pub fn list_jobs(request: ListJobsRequest) -> Result<(), Status> {
+    check_version(request.protocol_version)
+}
+
+/// ListWorkers.
+pub fn list_workers(request: ListWorkersRequest) -> Result<(), Status> {
+    check_version(request.protocol_version)
+}
+
+/// Which artefact of which job a client wants.
+#[derive(Debug)]
+pub struct ArtifactName {
+    /// The job.
+    pub job_id: String,
+    /// The artefact's file name.
+    pub name: String,
+}
+
+/// GetArtifact.
+pub fn get_artifact(request: GetArtifactRequest) -> Result<ArtifactName, Status> {
+    check_version(request.protocol_version)?;
+    required(&request.job_id, "job_id")?;
+    required(&request.name, "name")?;
+    Ok(ArtifactName {
+        job_id: request.job_id,
+        name: request.name,
+    })
+}
+
+/// The RPCs whose requests [`check_encoded`] decodes and checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rpc {
+    RegisterWorker,
+    Heartbeat,
+    LeaveWorker,
+    PullTasks,
+    ReportResult,
+    SubmitJob,
+    GetJob,
+    WatchJob,
+    CancelJob,
+    ListJobs,
+    GetArtifact,
+    ListWorkers,
+}
+
+impl Rpc {
+    /// Every one of them.
+    pub const ALL: [Rpc; 12] = [
+        Rpc::RegisterWorker,
+        Rpc::Heartbeat,
+        Rpc::LeaveWorker,
+        Rpc::PullTasks,
+        Rpc::ReportResult,
+        Rpc::SubmitJob,
+        Rpc::GetJob,
+        Rpc::WatchJob,
+        Rpc::CancelJob,
+        Rpc::ListJobs,
+        Rpc::GetArtifact,
+        Rpc::ListWorkers,
+    ];
+}
+
+fn decode<M: Message + Default>(rpc: Rpc, bytes: &[u8]) -> Result<M, Status> {
+    M::decode(bytes).map_err(|e| Status::invalid_argument(format!("not a {rpc:?} request: {e}")))
+}
+
+/// Decodes `bytes` as `rpc`'s request message and checks it as its handler does before acting;
+/// nothing is looked up or changed.
+pub fn check_encoded(rpc: Rpc, bytes: &[u8]) -> Result<(), Status> {
+    match rpc {
+        Rpc::RegisterWorker => register_worker(decode(rpc, bytes)?).map(drop),
+        Rpc::Heartbeat => heartbeat(decode(rpc, bytes)?).map(drop),
+        Rpc::LeaveWorker => leave_worker(decode(rpc, bytes)?).map(drop),
+        Rpc::PullTasks => pull_tasks(decode(rpc, bytes)?).map(drop),
+        Rpc::ReportResult => report_result(decode(rpc, bytes)?).map(drop),
+        Rpc::SubmitJob => submit_job(decode(rpc, bytes)?).map(drop),
+        Rpc::GetJob | Rpc::WatchJob | Rpc::CancelJob => job_id(decode(rpc, bytes)?).map(drop),
+        Rpc::ListJobs => list_jobs(decode(rpc, bytes)?),
+        Rpc::GetArtifact => get_artifact(decode(rpc, bytes)?).map(drop),
+        Rpc::ListWorkers => list_workers(decode(rpc, bytes)?),
+    }
+}
