@@ -2,6 +2,7 @@
 //! `model.json` can get wrong is an error naming the file, never a panic later in `vcp act`.
 
 mod mutate;
+mod seeds;
 
 use serde_json::{Value, json};
 use std::path::Path;
@@ -69,11 +70,22 @@ fn with(model: &Value, at: &str, by: Value) -> Value {
     changed
 }
 
+/// Valid models load (and are seeds of the `model_file` fuzz target).
 #[test]
-fn valid_models_load() {
+fn valid_models_load_the_fuzz_seeds() {
     assert!(matches!(load(&rlvc_model()), Ok(Policy::Rlvc(_))));
     assert!(matches!(load(&vapi_model()), Ok(Policy::Vapi(_))));
     assert!(Path::new(env!("CARGO_MANIFEST_DIR")).exists());
+    seeds::write(
+        "model_file",
+        "rlvc.json",
+        rlvc_model().to_string().as_bytes(),
+    );
+    seeds::write(
+        "model_file",
+        "vapi.json",
+        vapi_model().to_string().as_bytes(),
+    );
 }
 
 #[test]

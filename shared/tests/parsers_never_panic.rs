@@ -4,6 +4,7 @@
 //! the same properties for longer. The mutations are shared with `model_files.rs`.
 
 mod mutate;
+mod seeds;
 use mutate::{apply, config, edit};
 
 use proptest::prelude::*;
@@ -35,6 +36,40 @@ const CSV_SEEDS: &[&str] = &[
     "a, b ,target\n1,2,0.5\n3,4,1.5\r\n\n5,6,2.5\n",
     "target,x1,x2,x3\n1,0,0,0\n2,1,1,1\n3,1e3,-2,0.25\n",
 ];
+
+/// The mutations start from valid inputs: the example job files are accepted (but for one of a
+/// kind this build does not run yet, refused for its `kind`) and so are the CSV seeds; all are
+/// seeds of the `job_file` and `csv` fuzz targets.
+#[test]
+fn the_fuzz_seeds_are_accepted() {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(examples())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    let mut accepted = 0;
+    for (path, text) in files.iter().zip(job_seeds()) {
+        let name = path.file_name().unwrap().to_str().unwrap();
+        match parse_job(&text, path, &examples()) {
+            Ok(_) => accepted += 1,
+            Err(e) => assert!(e.to_string().contains("`kind` is invalid"), "{name}: {e}"),
+        }
+        seeds::write("job_file", name, text.as_bytes());
+    }
+    assert!(accepted + 1 >= files.len(), "{accepted} of {files:?}");
+    for (i, (csv, target, classification)) in [
+        (CSV_SEEDS[0], "label", true),
+        (CSV_SEEDS[1], "target", false),
+        (CSV_SEEDS[2], "target", false),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        learning_set_from_csv(csv, target, classification).unwrap_or_else(|e| panic!("{csv}: {e}"));
+        seeds::write("csv", &format!("seed-{i}.csv"), csv.as_bytes());
+    }
+}
 
 proptest! {
     #![proptest_config(config())]

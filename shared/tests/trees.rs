@@ -1,5 +1,7 @@
 //! Extra-Trees: determinism across threads and subtrees, exact fits, and the model format.
 
+mod seeds;
+
 use std::sync::Arc;
 
 use rand::RngExt;
@@ -56,6 +58,26 @@ fn params(n_trees: usize, k: Option<usize>, n_min: usize) -> ExtraTreesParams {
 fn fit(threads: usize, data: &Arc<LearningSet>, p: &ExtraTreesParams, seed: u64) -> Forest {
     let executor = LocalExecutor::new(threads).unwrap();
     fit_forest(&executor, Arc::clone(data), p, Seed::job(seed)).unwrap()
+}
+
+/// A forest file reads back to the same forest; small ones of each kind are seeds of the
+/// `model_file` fuzz target, without their checksum (the target appends it, so that the fuzzer
+/// reaches the trees behind it).
+#[test]
+fn small_forests_read_back_from_their_bytes_the_fuzz_seeds() {
+    for (name, data) in [
+        ("regression", regression_set(24, 3, 1)),
+        ("classification", classification_set(24, 3, 2)),
+    ] {
+        let bytes = fit(1, &Arc::new(data), &params(2, None, 6), 5).to_bytes();
+        let read = Forest::from_bytes(&bytes).unwrap();
+        assert_eq!(read.to_bytes(), bytes);
+        seeds::write(
+            "model_file",
+            &format!("{name}.trees"),
+            &bytes[..bytes.len() - 32],
+        );
+    }
 }
 
 #[test]

@@ -1,6 +1,8 @@
 //! Behaviour of `vcp_shared::vision` on synthetic scenes (exact ground truth) and on the
 //! photographs in `assets/`.
 
+mod seeds;
+
 // One module, so that `cargo test -p vcp-shared vision` selects these tests by name.
 mod vision {
     use std::f32::consts::PI;
@@ -453,6 +455,53 @@ mod vision {
         let rocket = vision::load(&asset("rocket.jpg")).expect("rocket.jpg decodes");
         assert_eq!((rocket.rgb.width(), rocket.rgb.height()), (640, 427));
         assert!(rocket.gray.pixels.iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+
+    /// Small PNG (grey, colour, with alpha) and JPEG images decode to their size; they are the
+    /// seeds of the `image` fuzz target.
+    #[test]
+    fn small_images_decode_the_fuzz_seeds() {
+        let rgb =
+            image::RgbImage::from_fn(12, 8, |x, y| image::Rgb([x as u8 * 20, y as u8 * 30, 90]));
+        let images = [
+            (
+                "grey.png",
+                image::DynamicImage::ImageLuma8(
+                    image::DynamicImage::ImageRgb8(rgb.clone()).to_luma8(),
+                ),
+                image::ImageFormat::Png,
+            ),
+            (
+                "colour.png",
+                image::DynamicImage::ImageRgb8(rgb.clone()),
+                image::ImageFormat::Png,
+            ),
+            (
+                "alpha.png",
+                image::DynamicImage::ImageRgba8(
+                    image::DynamicImage::ImageRgb8(rgb.clone()).to_rgba8(),
+                ),
+                image::ImageFormat::Png,
+            ),
+            (
+                "colour.jpg",
+                image::DynamicImage::ImageRgb8(rgb),
+                image::ImageFormat::Jpeg,
+            ),
+        ];
+        for (name, picture, format) in images {
+            let mut bytes = Vec::new();
+            picture
+                .write_to(&mut std::io::Cursor::new(&mut bytes), format)
+                .unwrap();
+            let decoded = vision::decode(&bytes, Path::new(name)).unwrap();
+            assert_eq!(
+                (decoded.rgb.width(), decoded.rgb.height()),
+                (12, 8),
+                "{name}"
+            );
+            super::seeds::write("image", name, &bytes);
+        }
     }
 
     #[test]
