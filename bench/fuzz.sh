@@ -5,7 +5,8 @@
 #    requests: CASES cases per property (default 20000) from SEED (default: the time), stopped
 #    after MINUTES (default 10). A failure prints the minimal input proptest found; rerun it
 #    with the same SEED. The tests that check the valid inputs also write them to fuzz/corpus/,
-#    the fuzz targets' seeds.
+#    the fuzz targets' seeds. They build in the test profile (already optimised), so the
+#    suite's build serves.
 # 2. When cargo-fuzz and a nightly toolchain are installed, each cargo-fuzz target of fuzz/ for
 #    FUZZ_SECONDS (default 120), from SEED: the runs executed and whether it found a crash (a
 #    panic, an input slower than 60 s, or more than 2 GiB of memory). A crash makes the script
@@ -20,11 +21,11 @@ corpus=$PWD/fuzz/corpus
 echo "seed $seed, ${CASES:-20000} cases per property"
 VCP_FUZZ_CASES=${CASES:-20000} VCP_FUZZ_SEED=$seed VCP_FUZZ_CORPUS=$corpus \
   timeout "$(( ${MINUTES:-10} * 60 ))" \
-  cargo test --release -p vcp-shared --test parsers_never_panic --test model_files \
+  cargo test -p vcp-shared --test parsers_never_panic --test model_files \
     --test trees --test vision -- --nocapture mutated fuzz_seeds
 VCP_FUZZ_CASES=${CASES:-20000} VCP_FUZZ_SEED=$seed VCP_FUZZ_CORPUS=$corpus \
   timeout "$(( ${MINUTES:-10} * 60 ))" \
-  cargo test --release -p vcp-coordinator --test requests_never_panic -- --nocapture
+  cargo test -p vcp-coordinator --test requests_never_panic -- --nocapture
 
 if ! cargo +nightly fuzz --version >/dev/null 2>&1; then
   echo "no cargo-fuzz or no nightly toolchain: only the property tests ran" \
@@ -40,11 +41,11 @@ for target in $targets; do
   mkdir -p "$corpus/$target" "fuzz/artifacts/$target"
   log=fuzz/artifacts/$target/last-run.log
   status=0
-  cargo +nightly fuzz run --sanitizer "$sanitizer" "$target" -- \
+  cargo +nightly fuzz run --sanitizer "$sanitizer" "$target" "$corpus/$target" -- \
     -max_total_time="$seconds" -seed="$seed" -timeout=60 -rss_limit_mb=2048 \
     -print_final_stats=1 >"$log" 2>&1 || status=$?
   runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
-  artefact=$(sed -n 's/.*Test unit written to \([^ ]*\).*/\1/p' "$log" | tail -1)
+  artefact=$(sed -n 's/.*Test unit written to \([^ ]*\)$/\1/p' "$log" | head -1)
   if [ "$status" -eq 0 ]; then
     echo "$target: ${runs:-?} runs in ${seconds} s, no crash"
   else
