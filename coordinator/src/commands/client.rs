@@ -329,9 +329,9 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
             ))
             .into());
         }
-        let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
+        // Names and sizes come from the coordinator: check them all before asking for bytes.
+        let mut names = std::collections::HashSet::new();
         for artifact in &status.artifacts {
-            // Names and sizes come from the coordinator: check them before asking for bytes.
             if artifact.name.is_empty()
                 || artifact.name.contains(['/', '\\'])
                 || artifact.name.starts_with('.')
@@ -351,6 +351,16 @@ pub fn result(args: ResultArgs) -> anyhow::Result<()> {
                     MAX_ARTIFACT_BYTES >> 30
                 );
             }
+            if !names.insert(artifact.name.as_str()) {
+                anyhow::bail!(
+                    "the coordinator lists artefact {} twice for {}",
+                    artifact.name,
+                    args.job
+                );
+            }
+        }
+        let dir = RunDir::create(&args.out).map_err(|e| UsageError(e.to_string()))?;
+        for artifact in &status.artifacts {
             let stream = connection
                 .client
                 .get_artifact(GetArtifactRequest {
@@ -437,6 +447,7 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
                         "piece_bytes_from_peers": w.piece_bytes_from_peers,
                         "piece_bytes_from_coordinator": w.piece_bytes_from_coordinator,
                         "corrupt_pieces_served": w.corrupt_pieces_served,
+                        "disagreements": w.disagreements,
                     })
                 })
                 .collect();
@@ -444,17 +455,18 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
             return Ok(());
         }
         println!(
-            "{:<16} {:<24} {:>7} {:>6} {:>9} {:>10}",
-            "WORKER", "NAME", "THREADS", "LEASED", "COMPLETED", "LAST SEEN"
+            "{:<16} {:<24} {:>7} {:>6} {:>9} {:>9} {:>10}",
+            "WORKER", "NAME", "THREADS", "LEASED", "COMPLETED", "DISAGREED", "LAST SEEN"
         );
         for w in &workers {
             println!(
-                "{:<16} {:<24} {:>7} {:>6} {:>9} {:>8.1} s",
+                "{:<16} {:<24} {:>7} {:>6} {:>9} {:>9} {:>8.1} s",
                 w.worker_id,
                 w.name,
                 w.threads,
                 w.leased,
                 w.completed,
+                w.disagreements,
                 w.last_seen_ms_ago as f64 / 1000.0
             );
         }
