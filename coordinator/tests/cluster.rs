@@ -1039,7 +1039,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 protocol_version: PROTOCOL_VERSION,
                 name: "liar".into(),
                 threads: 1,
-                task_kinds: Vec::new(),
+                task_kinds: builtin_task_kinds(),
                 piece_url: fake_url,
             })
             .await
@@ -1385,6 +1385,7 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
                     protocol_version: PROTOCOL_VERSION,
                     name: name.into(),
                     threads: 1,
+                    task_kinds: builtin_task_kinds(),
                     ..Default::default()
                 })
                 .await
@@ -1766,6 +1767,7 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
                     name: name.into(),
                     threads: 1,
                     piece_url: "http://127.0.0.1:9".into(),
+                    task_kinds: builtin_task_kinds(),
                     ..Default::default()
                 })
                 .await
@@ -1889,6 +1891,7 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
                 protocol_version: PROTOCOL_VERSION,
                 name: "liar".into(),
                 threads: 2,
+                task_kinds: builtin_task_kinds(),
                 ..Default::default()
             })
             .await
@@ -2028,4 +2031,12 @@ fn a_verify_fraction_outside_zero_to_one_is_refused() {
                 "--verify-fraction must be between 0 and 1",
             ));
     }
+}
+
+/// Every task kind a real worker declares at registration.
+fn builtin_task_kinds() -> Vec<String> {
+    vcp_worker::TaskRegistry::with_builtin_tasks()
+        .kinds()
+        .map(str::to_owned)
+        .collect()
 }

@@ -19,12 +19,22 @@ use vcp_proto::v1::{
 };
 use vcp_worker::pieces::check_version;
 
-/// The longest worker name kept; a longer one is cut, not refused.
-const MAX_WORKER_NAME_CHARS: usize = 100;
+/// The longest worker name (a host name has at most 253 bytes).
+const MAX_WORKER_NAME_BYTES: usize = 255;
 /// The most tasks a worker may run at once.
 const MAX_WORKER_THREADS: u32 = 1024;
 /// The longest a PullTasks call waits for work.
 const MAX_PULL_WAIT: Duration = Duration::from_secs(30);
+/// The most task kinds a worker may declare, and the longest kind name.
+const MAX_TASK_KINDS: usize = 64;
+const MAX_TASK_KIND_BYTES: usize = 128;
+/// The longest job id and artefact name looked up (the coordinator's own are far shorter).
+const MAX_JOB_ID_BYTES: usize = 128;
+const MAX_ARTIFACT_NAME_BYTES: usize = 1024;
+/// The longest error message echoed back. A message goes back in a gRPC header, and one that
+/// quotes a huge input would exceed the client's header limit and arrive as a transport error
+/// instead of the message.
+const MAX_ECHOED_MESSAGE_BYTES: usize = 4096;
 
 /// Refuses an empty `field`.
 pub fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
@@ -33,6 +43,30 @@ pub fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
     } else {
         Ok(value)
     }
+}
+
+/// Refuses an empty `field`, or one longer than `max` bytes (without quoting it back).
+fn bounded<'a>(value: &'a str, field: &str, max: usize) -> Result<&'a str, Status> {
+    required(value, field)?;
+    if value.len() > max {
+        return Err(Status::invalid_argument(format!(
+            "`{field}` is {} bytes long, more than the {max} it may have",
+            value.len()
+        )));
+    }
+    Ok(value)
+}
+
+/// `message` cut to [`MAX_ECHOED_MESSAGE_BYTES`] at a character boundary, saying how much went.
+fn shortened(message: String) -> String {
+    if message.len() <= MAX_ECHOED_MESSAGE_BYTES {
+        return message;
+    }
+    let mut end = MAX_ECHOED_MESSAGE_BYTES;
+    while !message.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} more bytes cut)", &message[..end], message.len() - end)
 }
 
 /// Refuses a piece URL that is not one (empty: the worker serves no pieces).
@@ -54,7 +88,7 @@ fn check_piece_url(url: &str) -> Result<(), Status> {
 /// A registering worker.
 #[derive(Debug)]
 pub struct Registration {
-    /// Its name, cut to [`MAX_WORKER_NAME_CHARS`].
+    /// Its name, at most [`MAX_WORKER_NAME_BYTES`] long.
     pub name: String,
     /// How many tasks it runs at once.
     pub threads: u32,
@@ -72,8 +106,29 @@ pub fn register_worker(request: RegisterWorkerRequest) -> Result<Registration, S
         )));
     }
     check_piece_url(&request.piece_url)?;
+    if request.name.len() > MAX_WORKER_NAME_BYTES {
+        return Err(Status::invalid_argument(format!(
+            "`name` is {} bytes long, more than the {MAX_WORKER_NAME_BYTES} a worker name may have",
+            request.name.len()
+        )));
+    }
+    // The worker's registry lists what it can run: none means it can run no task at all.
+    if request.task_kinds.is_empty() {
+        return Err(Status::invalid_argument(
+            "`task_kinds` is empty: a worker must declare the task kinds it can run",
+        ));
+    }
+    if request.task_kinds.len() > MAX_TASK_KINDS {
+        return Err(Status::invalid_argument(format!(
+            "`task_kinds` has {} entries, more than the {MAX_TASK_KINDS} a worker may declare",
+            request.task_kinds.len()
+        )));
+    }
+    for kind in &request.task_kinds {
+        bounded(kind, "task_kinds", MAX_TASK_KIND_BYTES)?;
+    }
     Ok(Registration {
-        name: request.name.chars().take(MAX_WORKER_NAME_CHARS).collect(),
+        name: request.name,
         threads: request.threads,
         piece_url: request.piece_url,
     })
@@ -189,7 +244,7 @@ pub fn submit_job(request: SubmitJobRequest) -> Result<Submission, Status> {
     required(&request.resolved_job, "resolved_job")?;
     // The resolved form carries every file's content; a path in it reads nothing here.
     let spec = parse_submitted_job_spec(&request.resolved_job, Path::new("submitted job"))
-        .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        .map_err(|e| Status::invalid_argument(shortened(e.to_string())))?;
     Ok(Submission {
         job_text: request.job_text,
         resolved_job: request.resolved_job,
@@ -200,7 +255,7 @@ pub fn submit_job(request: SubmitJobRequest) -> Result<Submission, Status> {
 /// GetJob, WatchJob and CancelJob: the job's id.
 pub fn job_id(request: GetJobRequest) -> Result<String, Status> {
     check_version(request.protocol_version)?;
-    required(&request.job_id, "job_id")?;
+    bounded(&request.job_id, "job_id", MAX_JOB_ID_BYTES)?;
     Ok(request.job_id)
 }
 
@@ -226,8 +281,8 @@ pub struct ArtifactName {
 /// GetArtifact.
 pub fn get_artifact(request: GetArtifactRequest) -> Result<ArtifactName, Status> {
     check_version(request.protocol_version)?;
-    required(&request.job_id, "job_id")?;
-    required(&request.name, "name")?;
+    bounded(&request.job_id, "job_id", MAX_JOB_ID_BYTES)?;
+    bounded(&request.name, "name", MAX_ARTIFACT_NAME_BYTES)?;
     Ok(ArtifactName {
         job_id: request.job_id,
         name: request.name,
@@ -287,5 +342,57 @@ pub fn check_encoded(rpc: Rpc, bytes: &[u8]) -> Result<(), Status> {
         Rpc::ListJobs => list_jobs(decode(rpc, bytes)?),
         Rpc::GetArtifact => get_artifact(decode(rpc, bytes)?).map(drop),
         Rpc::ListWorkers => list_workers(decode(rpc, bytes)?),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vcp_proto::PROTOCOL_VERSION;
+
+    fn registration(name: String, task_kinds: Vec<String>) -> RegisterWorkerRequest {
+        RegisterWorkerRequest {
+            protocol_version: PROTOCOL_VERSION,
+            name,
+            threads: 1,
+            task_kinds,
+            piece_url: String::new(),
+        }
+    }
+
+    #[test]
+    fn a_worker_that_declares_no_task_kind_or_a_huge_name_is_refused() {
+        let kinds = vec!["extra-trees-tree".to_owned()];
+        assert!(register_worker(registration("host".into(), kinds.clone())).is_ok());
+        let none = register_worker(registration("host".into(), Vec::new())).unwrap_err();
+        assert!(none.message().contains("`task_kinds` is empty"), "{none:?}");
+        let huge = register_worker(registration("n".repeat(1 << 20), kinds)).unwrap_err();
+        assert!(huge.message().contains("`name` is 1048576 bytes"), "{huge:?}");
+    }
+
+    #[test]
+    fn a_huge_job_id_or_job_file_is_refused_without_quoting_it_back() {
+        let id = "j".repeat(100_000);
+        let refused = job_id(GetJobRequest {
+            protocol_version: PROTOCOL_VERSION,
+            job_id: id,
+        })
+        .unwrap_err();
+        assert!(refused.message().contains("`job_id` is 100000 bytes long"));
+        assert!(refused.message().len() < 200, "{}", refused.message());
+
+        // A parse error quoting a 30 KB line stays short enough for a gRPC header.
+        let text = format!("name = \"x\"\nkind = \"rlvc\"\nseed = {}\n", "9".repeat(30_000));
+        let refused = submit_job(SubmitJobRequest {
+            protocol_version: PROTOCOL_VERSION,
+            job_text: text.clone(),
+            resolved_job: text,
+        })
+        .unwrap_err();
+        assert!(
+            refused.message().len() <= MAX_ECHOED_MESSAGE_BYTES + 64,
+            "{} bytes",
+            refused.message().len()
+        );
     }
 }
