@@ -19,6 +19,7 @@ fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
     let params = EvaluationParams {
         episodes: 20,
         max_steps: 30,
+        ..EvaluationParams::default()
     };
     EvalEpisodes::batch(
         &spec,

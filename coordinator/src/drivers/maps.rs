@@ -17,16 +17,27 @@ pub struct Reading {
     pub value: f64,
 }
 
+/// What [`write_maps`] drew.
+pub struct Maps {
+    /// [places whose greedy action is optimal, places].
+    pub optimal: [usize; 2],
+    /// The picture written to `policy.png`.
+    pub policy: RgbImage,
+}
+
+/// What the colours of a learned `value.png` mean.
+pub const VALUE_UNIT: &str = "max over actions of Q: expected discounted return";
+
 /// Writes `policy.png`, `value.png` and (when the readings have classes) `classes.png` for
-/// grid and navigation tasks, and returns [places whose greedy action is optimal, places]: the
-/// non-goal cells of a grid, or the points of the maps' 20×20 lattice outside a navigation
-/// goal (a figure far less noisy than evaluation episodes, where one trap can cost 50 steps).
-/// Other tasks get no maps.
+/// grid and navigation tasks, and returns with the policy picture [places whose greedy action
+/// is optimal, places]: the non-goal cells of a grid, or the points of the maps' 20×20 lattice
+/// outside a navigation goal (a figure far less noisy than evaluation episodes, where one trap
+/// can cost 50 steps). Other tasks get no maps.
 pub fn write_maps(
     dir: &RunDir,
     task: &TaskSpec,
     read: &dyn Fn(&RgbImage) -> anyhow::Result<Reading>,
-) -> anyhow::Result<Option<[usize; 2]>> {
+) -> anyhow::Result<Option<Maps>> {
     match task {
         TaskSpec::VisualGridworld(p) => {
             const CELL: u32 = 48;
@@ -40,19 +51,19 @@ pub fn write_maps(
             let views = |s: usize| env.view_of(s).cloned();
             let background = render::grid_background(layout, CELL, Some(&views));
             let policy: Vec<Option<usize>> = readings.iter().map(|r| r.action).collect();
-            render::save_png(
-                &render::grid_policy_map(layout, &policy, &background, CELL)?,
-                &dir.path().join("policy.png"),
-            )?;
+            let policy_map = render::grid_policy_map(layout, &policy, &background, CELL)?;
+            render::save_png(&policy_map, &dir.path().join("policy.png"))?;
             let values: Vec<f64> = readings.iter().map(|r| r.value).collect();
             render::save_png(
-                &render::grid_value_map(layout, &values, CELL),
+                &render::grid_value_map(layout, &values, CELL, VALUE_UNIT)?,
                 &dir.path().join("value.png"),
             )?;
             if readings.iter().all(|r| r.class.is_some()) {
                 let mut class_map = render::grid_background(layout, CELL, None);
+                let mut ids = Vec::with_capacity(readings.len());
                 for (s, reading) in readings.iter().enumerate() {
-                    let colour = class_colour(reading.class.unwrap_or(0));
+                    let class = reading.class.unwrap_or(0);
+                    let colour = class_colour(class);
                     let (row, column) = layout.position(s);
                     for dy in 1..CELL {
                         for dx in 1..CELL {
@@ -63,8 +74,19 @@ pub fn write_maps(
                             );
                         }
                     }
+                    ids.push(class_id_label(
+                        class,
+                        (column as u32 * CELL + CELL / 2) as i32,
+                        (row as u32 * CELL + CELL / 2 + 4) as i32,
+                        16,
+                    ));
                 }
-                render::save_png(&class_map, &dir.path().join("classes.png"))?;
+                let marked = render::mark_grid_ends(&class_map, layout, CELL)?;
+                let labelled = render::with_caption(
+                    &render::draw_labels(&marked, &ids)?,
+                    &[CLASSES_CAPTION.into(), render::ENDS_CAPTION.into()],
+                )?;
+                render::save_png(&labelled, &dir.path().join("classes.png"))?;
             }
             let cells: Vec<usize> = (0..layout.n_states())
                 .filter(|&s| !layout.is_goal(s))
@@ -73,7 +95,10 @@ pub fn write_maps(
                 .iter()
                 .filter(|&&s| policy[s].is_some_and(|a| layout.optimal_actions(s).contains(&a)))
                 .count();
-            Ok(Some([optimal, cells.len()]))
+            Ok(Some(Maps {
+                optimal: [optimal, cells.len()],
+                policy: policy_map,
+            }))
         }
         TaskSpec::Navigation(p) => {
             let env = p.build(NavigationActions::Moves)?;
@@ -113,14 +138,32 @@ pub fn write_maps(
                     readings.push(reading);
                 }
             }
-            let policy_map = render::draw_arrows(&photo, &good_arrows, Rgb([40, 90, 255]))?;
-            render::save_png(
-                &render::draw_arrows(&policy_map, &bad_arrows, Rgb([230, 20, 20]))?,
-                &dir.path().join("policy.png"),
+            let mark = |picture: &RgbImage| render::mark_region_ends(picture, &p.goal, p.start);
+            let ends_caption = render::navigation_starts_caption(p.start);
+            let good = render::draw_arrows(&photo, &good_arrows, Rgb([40, 90, 255]))?;
+            let policy_map = render::with_caption(
+                &mark(&render::draw_arrows(&good, &bad_arrows, Rgb([230, 20, 20]))?)?,
+                &[
+                    "blue: an optimal move, red: not optimal".into(),
+                    ends_caption.clone(),
+                ],
             )?;
-            let values: Vec<f64> = readings.iter().map(|r| r.value).collect();
+            render::save_png(&policy_map, &dir.path().join("policy.png"))?;
+            // Inside the goal the episode has ended: no value there is a verdict.
+            let values: Vec<f64> = readings
+                .iter()
+                .enumerate()
+                .map(|(k, r)| {
+                    let (x, y) = lattice_point(k, n);
+                    if p.goal.contains(x, y) { f64::NAN } else { r.value }
+                })
+                .collect();
+            let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
             render::save_png(
-                &render::heat_overlay(&photo, &values, n, n, 0.6),
+                &render::with_caption(
+                    &render::with_colour_bar(&value_map, render::finite_range(&values), VALUE_UNIT)?,
+                    &[format!("{ends_caption} (terminal: not on the scale)")],
+                )?,
                 &dir.path().join("value.png"),
             )?;
             if readings.iter().all(|r| r.class.is_some()) {
@@ -133,9 +176,33 @@ pub fn write_maps(
                         pixel[k] = ((u16::from(pixel[k]) + 2 * u16::from(colour[k])) / 3) as u8;
                     }
                 }
-                render::save_png(&class_map, &dir.path().join("classes.png"))?;
+                // Ids only where a lattice cell is wide enough to hold one legibly.
+                let cell = photo.width().min(photo.height()) / n as u32;
+                let ids: Vec<render::Label> = if cell >= 18 {
+                    (0..readings.len())
+                        .map(|k| {
+                            let (x, y) = lattice_point(k, n);
+                            class_id_label(
+                                readings[k].class.unwrap_or(0),
+                                (x * w) as i32,
+                                (y * h) as i32,
+                                (cell / 2).clamp(9, 14),
+                            )
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                let labelled = render::with_caption(
+                    &mark(&render::draw_labels(&class_map, &ids)?)?,
+                    &[CLASSES_CAPTION.into(), ends_caption],
+                )?;
+                render::save_png(&labelled, &dir.path().join("classes.png"))?;
             }
-            Ok(Some([optimal, places]))
+            Ok(Some(Maps {
+                optimal: [optimal, places],
+                policy: policy_map,
+            }))
         }
         _ => Ok(None),
     }
@@ -149,6 +216,27 @@ pub fn optimal_actions_line(task: &TaskSpec, [good, all]: [usize; 2]) -> String 
              optimal move"
         ),
         _ => format!("\ncells      {good} of {all} non-goal cells take an optimal action"),
+    }
+}
+
+/// What the numbers of `classes.png` are.
+const CLASSES_CAPTION: &str = "each colour and number: the visual class the view falls in";
+
+/// The centre (x, y), as fractions of the picture's sides, of point `k` of an n × n lattice.
+fn lattice_point(k: usize, n: usize) -> (f64, f64) {
+    let (i, j) = (k / n, k % n);
+    ((j as f64 + 0.5) / n as f64, (i as f64 + 0.5) / n as f64)
+}
+
+/// A class id written at (x, y) on a white box, so it reads over any colour.
+fn class_id_label(class: usize, x: i32, y: i32, size: u32) -> render::Label {
+    render::Label {
+        x,
+        y,
+        text: class.to_string(),
+        size,
+        colour: Rgb([0, 0, 0]),
+        background: Some(Rgb([255, 255, 255])),
     }
 }
 

@@ -3,6 +3,7 @@
 pub mod extra_trees;
 pub mod maps;
 pub mod perception;
+pub mod pictures;
 pub mod q_learning;
 pub mod rlvc;
 pub mod vapi;

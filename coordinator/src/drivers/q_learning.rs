@@ -3,13 +3,15 @@
 //!
 //! Outputs: `model.json` (Q-table and greedy policy), `q_table.csv`, `policy.txt` and
 //! `policy.png` (the policy as arrows over the layout), `value.png` (a heat map of max Q),
-//! `learning_curve.csv` and `.png`, `report.json` and `report.txt`.
+//! `learning_curve.csv` and `.png` (steps, return and ε per training episode), `summary.png`,
+//! `report.json` and `report.txt`.
 
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
+use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
     EvaluationReport, GridLayout, TabularPolicy, TaskSpec, evaluate_policy, render,
 };
@@ -165,7 +167,7 @@ pub fn run(
         layout.render_policy(&policy.actions)
     );
     dir.write("report.txt", text.as_bytes())?;
-    write_maps(dir, &layout, &run.q, &policy, &run.episodes)?;
+    write_maps(dir, &job.task, &layout, &run.q, &policy, &run.episodes)?;
     Ok(summary)
 }
 
@@ -221,10 +223,12 @@ fn learning_curve_csv(episodes: &[EpisodeSummary]) -> String {
     out
 }
 
-/// `policy.png` (arrows over the grid), `value.png` (max_a Q as a heat map) and
-/// `learning_curve.png` (return and steps, averaged over windows of episodes).
+/// `policy.png` (arrows over the grid), `value.png` (max_a Q as a heat map),
+/// `learning_curve.png` (steps, return and ε, averaged over windows of episodes) and
+/// `summary.png`.
 fn write_maps(
     dir: &RunDir,
+    task: &TaskSpec,
     layout: &GridLayout,
     q: &QTable,
     policy: &TabularPolicy,
@@ -236,7 +240,7 @@ fn write_maps(
     render::save_png(&policy_map, &dir.path().join("policy.png"))?;
     let values: Vec<f64> = (0..q.n_states()).map(|s| q.max(s)).collect();
     render::save_png(
-        &render::grid_value_map(layout, &values, CELL),
+        &render::grid_value_map(layout, &values, CELL, super::maps::VALUE_UNIT)?,
         &dir.path().join("value.png"),
     )?;
     let window = (episodes.len() / 100).max(1);
@@ -249,21 +253,27 @@ fn write_maps(
             })
             .collect()
     };
-    let curve = render::learning_curve(
-        "Q-learning",
-        "training episode",
-        &format!("mean over {window} episodes"),
-        &[
-            render::Series {
-                label: "steps per episode".into(),
-                points: averaged(&|e| e.steps as f64),
-            },
-            render::Series {
-                label: "return × 100".into(),
-                points: averaged(&|e| e.total_reward * 100.0),
-            },
-        ],
-    )?;
+    let mean_over = if window == 1 {
+        "each episode".to_owned()
+    } else {
+        format!("mean over {window} episodes")
+    };
+    let chart = Chart {
+        title: format!("Q-learning training ({mean_over})"),
+        x: Axis::count("training episode"),
+        left: Axis::real("steps per episode"),
+        left_series: vec![Series::line("steps", averaged(&|e| e.steps as f64))],
+        right: Some((
+            Axis::real("return per episode; exploration ε"),
+            vec![
+                Series::line("return", averaged(&|e| e.total_reward)),
+                Series::line("ε", averaged(&|e| e.epsilon)),
+            ],
+        )),
+    };
+    let (w, h) = super::pictures::PANEL;
+    let curve = render::charts(&[chart], w, h)?;
     render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
+    super::pictures::write_summary(dir, task, Some(&policy_map), &curve)?;
     Ok(())
 }

@@ -2,9 +2,10 @@
 //! the task's optimum, and draw what it learned.
 //!
 //! Outputs: `model.json` (selected features with their descriptors, the classifier tree, Q over
-//! the visual classes), `stages.csv`, `learning_curve.png` (classes, aliased classes and features
-//! per stage), `report.json`, `report.txt`, and for grid and navigation tasks `classes.png`
-//! (visual classes over the grid or photograph), `policy.png` and `value.png`.
+//! the visual classes), `stages.csv`, `learning_curve.png` (each stage's policy evaluated, and
+//! classes, aliased classes and features per stage), `summary.png`, `report.json`, `report.txt`,
+//! and for grid and navigation tasks `classes.png` (visual classes over the grid or
+//! photograph), `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use crate::run_dir::RunDir;
@@ -13,14 +14,17 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
+use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
-    CarObservation, EvaluationReport, Observation, TaskSpec, evaluate_policy, render,
+    CarObservation, EpisodeOutcome, EvaluationReport, Observation, TaskSpec, evaluate_policy,
+    render,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_shared::rlvc::ViewCheck;
-use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn};
+use vcp_shared::rlvc::{Refresh, ViewCheck};
+
+use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
 use vcp_shared::seed::Seed;
 use vcp_shared::vision::FeatureConfig;
 
@@ -35,6 +39,9 @@ struct Report<'a> {
     classes: usize,
     features: usize,
     stages: &'a [StageReport],
+    /// The policy of every stage (C_k, Q_k) on the job's evaluation episodes, when
+    /// `[evaluation] during_learning`; the last one is `evaluation`.
+    stage_evaluations: &'a [EvaluationReport],
     /// Why refinement ended.
     stopped: &'a StopReason,
     interactions: usize,
@@ -75,17 +82,36 @@ pub fn run(
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
     let bar = super::progress_bar(job.rlvc.max_stages as u64 + 1, progress, "rlvc");
-    let run = learn(
+    // Every stage's policy is evaluated on the final evaluation's episodes (same seed), so the
+    // curve's last point is the reported evaluation and is not run twice.
+    let mut stage_evaluations = Vec::new();
+    let mut last_stage: Option<(RlvcModel, Vec<EpisodeOutcome>)> = None;
+    let run = learn_observed(
         env.as_mut(),
         &job.rlvc,
         root.child("rlvc"),
         executor,
-        &mut |s: &StageReport| {
+        &mut |s: &StageReport, model: &RlvcModel| {
+            let mut evaluated = String::new();
+            if job.evaluation.during_learning {
+                let outcomes = evaluate_policy(
+                    executor,
+                    &job.task,
+                    &Policy::Rlvc(model.clone()),
+                    &job.evaluation,
+                    root.child("eval"),
+                )?;
+                let report = EvaluationReport::from_outcomes(&outcomes);
+                evaluated = format!(", success {:.0}%", report.success_rate * 100.0);
+                stage_evaluations.push(report);
+                last_stage = Some((model.clone(), outcomes));
+            }
             bar.set_message(format!(
-                "stage {}: {} classes, {} aliased, {} features, {:.1} s",
+                "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
                 s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
             ));
             bar.inc(1);
+            Ok(())
         },
     )?;
     bar.finish_and_clear();
@@ -93,13 +119,16 @@ pub fn run(
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
-    let outcomes = evaluate_policy(
-        executor,
-        &job.task,
-        &policy,
-        &job.evaluation,
-        root.child("eval"),
-    )?;
+    let outcomes = match last_stage {
+        Some((model, outcomes)) if model == run.model => outcomes,
+        _ => evaluate_policy(
+            executor,
+            &job.task,
+            &policy,
+            &job.evaluation,
+            root.child("eval"),
+        )?,
+    };
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
@@ -113,8 +142,8 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let cells_with_optimal_action =
-        write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
     let report = Report {
         job: &job.name,
         feature_config: &run.model.features,
@@ -124,6 +153,7 @@ pub fn run(
         classes: run.model.classifier.n_classes,
         features: run.model.classifier.features.len(),
         stages: &run.stages,
+        stage_evaluations: &stage_evaluations,
         stopped: &run.stopped,
         interactions: run.interactions_collected,
         learning_seconds,
@@ -143,8 +173,12 @@ pub fn run(
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
     let summary = summary_text(job, &report);
     dir.write("report.txt", format!("{summary}\n").as_bytes())?;
-    dir.write("stages.csv", stages_csv(&run.stages).as_bytes())?;
-    write_learning_curve(dir, &run.stages)?;
+    dir.write(
+        "stages.csv",
+        stages_csv(&run.stages, &stage_evaluations).as_bytes(),
+    )?;
+    let curve = write_learning_curve(dir, job, &run.stages, &stage_evaluations)?;
+    super::pictures::write_summary(dir, &job.task, maps.as_ref().map(|m| &m.policy), &curve)?;
     Ok(summary)
 }
 
@@ -192,14 +226,17 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
     }
 }
 
-fn stages_csv(stages: &[StageReport]) -> String {
+fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
     let mut out = String::from(
-        "stage,classes,aliased,splits,features,interactions,percepts,candidates,elapsed_seconds\n",
+        "stage,classes,aliased,splits,features,interactions,percepts,candidates,elapsed_seconds,\
+         evaluation_success,evaluation_mean_steps,evaluation_optimal_steps\n",
     );
-    for s in stages {
+    let blank_or = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    for (k, s) in stages.iter().enumerate() {
+        let evaluation = evaluations.get(k);
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             s.stage,
             s.classes,
             s.aliased,
@@ -208,32 +245,89 @@ fn stages_csv(stages: &[StageReport]) -> String {
             s.interactions,
             s.percepts,
             s.candidates,
-            s.elapsed_seconds
+            s.elapsed_seconds,
+            blank_or(evaluation.map(|e| e.success_rate)),
+            blank_or(evaluation.and_then(|e| e.mean_steps)),
+            blank_or(evaluation.and_then(|e| e.mean_optimal_steps)),
         );
     }
     out
 }
 
-fn write_learning_curve(dir: &RunDir, stages: &[StageReport]) -> anyhow::Result<()> {
-    let series = |label: &str, f: &dyn Fn(&StageReport) -> usize| render::Series {
-        label: label.into(),
-        points: stages
-            .iter()
-            .map(|s| (s.stage as f64, f(s) as f64))
-            .collect(),
+/// `learning_curve.png`: the evaluation of every stage's policy (when evaluated) against the
+/// interactions collected so far (against the stage when all were collected at once), above
+/// the classes, aliased classes and features of every stage. Returns the evaluation panel (or
+/// the counts, without one) for `summary.png`.
+fn write_learning_curve(
+    dir: &RunDir,
+    job: &RlvcJob,
+    stages: &[StageReport],
+    evaluations: &[EvaluationReport],
+) -> anyhow::Result<RgbImage> {
+    let collected_once = job.rlvc.refresh == Refresh::Once;
+    let mut collected = 0u64;
+    let xs: Vec<f64> = stages
+        .iter()
+        .map(|s| {
+            if s.stage == 0 || !collected_once {
+                collected += s.interactions as u64;
+            }
+            if collected_once {
+                s.stage as f64
+            } else {
+                collected as f64
+            }
+        })
+        .collect();
+    let x_axis = if collected_once {
+        Axis::count(format!(
+            "stage ({} interactions, all collected before stage 0)",
+            stages.first().map_or(0, |s| s.interactions)
+        ))
+    } else {
+        Axis::count("interactions collected (fresh ones every stage)")
     };
-    let curve = render::learning_curve(
-        "RLVC refinement",
-        "stage",
-        "count",
-        &[
+    let mut panels = Vec::new();
+    if !evaluations.is_empty() {
+        let points: Vec<(f64, &EvaluationReport)> = xs.iter().copied().zip(evaluations).collect();
+        panels.push(super::pictures::evaluation_chart(
+            format!(
+                "RLVC: each stage's policy on {} evaluation episodes",
+                job.evaluation.episodes
+            ),
+            x_axis.clone(),
+            &points,
+        ));
+    }
+    let series = |label: &str, f: &dyn Fn(&StageReport) -> usize| {
+        Series::line(
+            label,
+            stages
+                .iter()
+                .zip(&xs)
+                .map(|(s, &x)| (x, f(s) as f64))
+                .collect(),
+        )
+    };
+    let counts_title = if evaluations.is_empty() {
+        "RLVC refinement (no per-stage evaluation: [evaluation] during_learning = false)".to_owned()
+    } else {
+        "RLVC refinement".to_owned()
+    };
+    panels.push(Chart {
+        title: counts_title,
+        x: x_axis,
+        left: Axis::count("count"),
+        left_series: vec![
             series("visual classes", &|s| s.classes),
             series("aliased classes", &|s| s.aliased),
             series("features selected", &|s| s.features),
         ],
-    )?;
-    render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
-    Ok(())
+        right: None,
+    });
+    let (w, h) = super::pictures::PANEL;
+    render::save_png(&render::charts(&panels, w, h)?, &dir.path().join("learning_curve.png"))?;
+    Ok(render::charts(&panels[..1], w, h)?)
 }
 
 /// What the model makes of one view: its visual class, greedy action and value.

@@ -2,9 +2,9 @@
 //! (thesis ch. 6), evaluated against the task's optimum.
 //!
 //! Outputs: `model.json` with one `q-action-N.forest` per action (the compact Extra-Trees
-//! format), `iterations.csv`, `learning_curve.png` (policy change and selection success per
-//! iteration), `report.json`, `report.txt`, and for grid and navigation tasks `policy.png` and
-//! `value.png`.
+//! format), `iterations.csv`, `learning_curve.png` (each iteration's policy evaluated, policy
+//! change and selection success per iteration), `summary.png`, `report.json`, `report.txt`, and
+//! for grid and navigation tasks `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use crate::run_dir::RunDir;
@@ -12,15 +12,17 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
+use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
-    CarObservation, EvaluationReport, Observation, Space, TaskSpec, evaluate_policy, render,
+    CarObservation, EpisodeOutcome, EvaluationReport, Observation, Space, TaskSpec,
+    evaluate_policy, render,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::VapiJob;
 use vcp_shared::policy::{Policy, VapiModelFile};
 use vcp_shared::rlvc::ViewCheck;
 use vcp_shared::seed::Seed;
-use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn};
+use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn_observed};
 use vcp_shared::vision::FeatureConfig;
 
 #[derive(Serialize)]
@@ -36,6 +38,9 @@ struct Report<'a> {
     percepts: usize,
     samples_per_action: &'a [usize],
     iterations: &'a [IterationReport],
+    /// The policy of every iteration on the job's evaluation episodes, when `[evaluation]
+    /// during_learning`; the best iteration's is `evaluation`.
+    iteration_evaluations: &'a [EvaluationReport],
     best_iteration: usize,
     nodes: usize,
     learning_seconds: f64,
@@ -71,36 +76,59 @@ pub fn run(
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
     let bar = super::progress_bar(job.vapi.iterations as u64, progress, "vapi");
-    let run = learn(
+    // Every iteration's policy is evaluated on the final evaluation's episodes (same seed), so
+    // the best iteration's evaluation is the reported one and is not run twice.
+    let mut iteration_outcomes: Vec<Vec<EpisodeOutcome>> = Vec::new();
+    let run = learn_observed(
         &job.task,
         &job.vapi,
         root.child("vapi"),
         executor,
-        &mut |it: &IterationReport| {
+        &mut |it: &IterationReport, model: &VapiModel| {
             let selection = it.selection.as_ref().map_or(String::new(), |s| {
                 format!(", selection success {:.0}%", s.success_rate * 100.0)
             });
+            let mut evaluated = String::new();
+            if job.evaluation.during_learning {
+                let outcomes = evaluate_policy(
+                    executor,
+                    &job.task,
+                    &Policy::Vapi(model.clone()),
+                    &job.evaluation,
+                    root.child("eval"),
+                )?;
+                let report = EvaluationReport::from_outcomes(&outcomes);
+                evaluated = format!(", evaluation success {:.0}%", report.success_rate * 100.0);
+                iteration_outcomes.push(outcomes);
+            }
             bar.set_message(format!(
-                "iteration {}: policy changed on {:.1}% of percepts{selection}, {:.1} s",
+                "iteration {}: policy changed on {:.1}% of percepts{selection}{evaluated}, {:.1} s",
                 it.iteration,
                 it.changed_fraction * 100.0,
                 it.elapsed_seconds
             ));
             bar.inc(1);
+            Ok(())
         },
     )?;
     bar.finish_and_clear();
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
-    let policy = Policy::Vapi(run.model.clone());
-    let outcomes = evaluate_policy(
-        executor,
-        &job.task,
-        &policy,
-        &job.evaluation,
-        root.child("eval"),
-    )?;
+    let iteration_evaluations: Vec<EvaluationReport> = iteration_outcomes
+        .iter()
+        .map(|o| EvaluationReport::from_outcomes(o))
+        .collect();
+    let outcomes = match iteration_outcomes.into_iter().nth(run.best_iteration) {
+        Some(outcomes) => outcomes,
+        None => evaluate_policy(
+            executor,
+            &job.task,
+            &Policy::Vapi(run.model.clone()),
+            &job.evaluation,
+            root.child("eval"),
+        )?,
+    };
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
@@ -112,8 +140,8 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let cells_with_optimal_action =
-        write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
     let (model_file, forest_files) = VapiModelFile::of(&run.model);
     anyhow::ensure!(
         model_file.n_actions == n_actions,
@@ -135,6 +163,7 @@ pub fn run(
         percepts: run.percepts,
         samples_per_action: &run.samples_per_action,
         iterations: &run.iterations,
+        iteration_evaluations: &iteration_evaluations,
         best_iteration: run.best_iteration,
         nodes: run
             .model
@@ -154,8 +183,12 @@ pub fn run(
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
     let summary = summary_text(job, &report);
     dir.write("report.txt", format!("{summary}\n").as_bytes())?;
-    dir.write("iterations.csv", iterations_csv(&run.iterations).as_bytes())?;
-    write_learning_curve(dir, &run.iterations)?;
+    dir.write(
+        "iterations.csv",
+        iterations_csv(&run.iterations, &iteration_evaluations).as_bytes(),
+    )?;
+    let curve = write_learning_curve(dir, job, &run, &iteration_evaluations)?;
+    super::pictures::write_summary(dir, &job.task, maps.as_ref().map(|m| &m.policy), &curve)?;
     Ok(summary)
 }
 
@@ -210,48 +243,79 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
     text
 }
 
-fn iterations_csv(iterations: &[IterationReport]) -> String {
+fn iterations_csv(iterations: &[IterationReport], evaluations: &[EvaluationReport]) -> String {
     let mut out = String::from(
-        "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,selection_score,elapsed_seconds\n",
+        "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,selection_score,elapsed_seconds,\
+         evaluation_success,evaluation_mean_steps,evaluation_optimal_steps\n",
     );
-    for it in iterations {
-        let (success, steps) = it
-            .selection
-            .as_ref()
-            .map_or((String::new(), String::new()), |s| {
-                (
-                    s.success_rate.to_string(),
-                    s.mean_steps.map_or(String::new(), |m| m.to_string()),
-                )
-            });
+    let blank_or = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    for (k, it) in iterations.iter().enumerate() {
+        let evaluation = evaluations.get(k);
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             it.iteration,
             it.backups,
             it.changed_percepts,
             it.changed_fraction,
-            success,
-            steps,
-            it.selection_score.map_or(String::new(), |s| s.to_string()),
-            it.elapsed_seconds
+            blank_or(it.selection.as_ref().map(|s| s.success_rate)),
+            blank_or(it.selection.as_ref().and_then(|s| s.mean_steps)),
+            blank_or(it.selection_score),
+            it.elapsed_seconds,
+            blank_or(evaluation.map(|e| e.success_rate)),
+            blank_or(evaluation.and_then(|e| e.mean_steps)),
+            blank_or(evaluation.and_then(|e| e.mean_optimal_steps)),
         );
     }
     out
 }
 
-fn write_learning_curve(dir: &RunDir, iterations: &[IterationReport]) -> anyhow::Result<()> {
-    let mut series = vec![render::Series {
-        label: "policy changed (% of percepts)".into(),
-        points: iterations
+/// `learning_curve.png`: the evaluation of every iteration's policy (when evaluated), above the
+/// share of percepts whose greedy action changed and the selection episodes' success. Returns
+/// the evaluation panel (or the other, without one) for `summary.png`.
+fn write_learning_curve(
+    dir: &RunDir,
+    job: &VapiJob,
+    run: &vcp_shared::vapi::VapiRun,
+    evaluations: &[EvaluationReport],
+) -> anyhow::Result<RgbImage> {
+    let iterations = &run.iterations;
+    let x_axis = Axis::count(format!(
+        "iteration ({} interactions collected once{})",
+        run.interactions,
+        if run.selection_steps > 0 {
+            format!(", + {} selection steps in all", run.selection_steps)
+        } else {
+            String::new()
+        }
+    ));
+    let mut panels = Vec::new();
+    if !evaluations.is_empty() {
+        let points: Vec<(f64, &EvaluationReport)> = iterations
+            .iter()
+            .map(|it| it.iteration as f64)
+            .zip(evaluations)
+            .collect();
+        panels.push(super::pictures::evaluation_chart(
+            format!(
+                "V-API: each iteration's policy on {} evaluation episodes",
+                job.evaluation.episodes
+            ),
+            x_axis.clone(),
+            &points,
+        ));
+    }
+    let mut series = vec![Series::line(
+        "policy changed (% of percepts)",
+        iterations
             .iter()
             .map(|it| (it.iteration as f64, it.changed_fraction * 100.0))
             .collect(),
-    }];
+    )];
     if iterations.iter().all(|it| it.selection.is_some()) {
-        series.push(render::Series {
-            label: "selection success (%)".into(),
-            points: iterations
+        series.push(Series::line(
+            "selection success (%)",
+            iterations
                 .iter()
                 .filter_map(|it| {
                     it.selection
@@ -259,9 +323,22 @@ fn write_learning_curve(dir: &RunDir, iterations: &[IterationReport]) -> anyhow:
                         .map(|s| (it.iteration as f64, s.success_rate * 100.0))
                 })
                 .collect(),
-        });
+        ));
     }
-    let curve = render::learning_curve("V-API iterations", "iteration", "%", &series)?;
-    render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
-    Ok(())
+    let title = if evaluations.is_empty() {
+        "V-API iterations (no per-iteration evaluation: [evaluation] during_learning = false)"
+            .to_owned()
+    } else {
+        "V-API iterations".to_owned()
+    };
+    panels.push(Chart {
+        title,
+        x: x_axis,
+        left: Axis::percent("%"),
+        left_series: series,
+        right: None,
+    });
+    let (w, h) = super::pictures::PANEL;
+    render::save_png(&render::charts(&panels, w, h)?, &dir.path().join("learning_curve.png"))?;
+    Ok(render::charts(&panels[..1], w, h)?)
 }

@@ -18,6 +18,10 @@ pub struct EvaluationParams {
     pub episodes: u64,
     /// Step cap of an episode (an episode that reaches it counts as a failure).
     pub max_steps: usize,
+    /// RLVC and V-API: also evaluate the policy of every stage (iteration), with the same
+    /// episodes, for the learning curve. It costs one evaluation per stage and changes no
+    /// model byte.
+    pub during_learning: bool,
 }
 
 impl Default for EvaluationParams {
@@ -25,6 +29,7 @@ impl Default for EvaluationParams {
         EvaluationParams {
             episodes: 100,
             max_steps: 200,
+            during_learning: true,
         }
     }
 }

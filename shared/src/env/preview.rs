@@ -142,6 +142,9 @@ pub fn task_pictures(spec: &TaskSpec) -> Result<Vec<(String, RgbImage)>, EnvErro
     Ok(pictures)
 }
 
+/// The unit of the reference value maps.
+const REFERENCE_UNIT: &str = "−(optimal steps to the goal)";
+
 fn grid_pictures(
     layout: &super::GridLayout,
     views: Option<&dyn Fn(usize) -> Option<RgbImage>>,
@@ -161,9 +164,12 @@ fn grid_pictures(
     ));
     out.push((
         "reference_value".into(),
-        render::grid_value_map(layout, &values, CELL),
+        render::grid_value_map(layout, &values, CELL, REFERENCE_UNIT)?,
     ));
-    out.push(("task".into(), background));
+    out.push((
+        "task".into(),
+        render::mark_grid_ends(&background, layout, CELL)?,
+    ));
     Ok(())
 }
 
@@ -204,14 +210,20 @@ fn navigation_pictures(
             });
         }
     }
+    let start = env.params().start;
+    let mark = |picture: &RgbImage| render::mark_region_ends(picture, &goal, start);
     out.push((
         "reference_policy".into(),
-        render::draw_arrows(&task, &arrows, Rgb([230, 20, 20]))?,
+        mark(&render::draw_arrows(&task, &arrows, Rgb([230, 20, 20]))?)?,
     ));
+    let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
     out.push((
         "reference_value".into(),
-        render::heat_overlay(&photo, &values, n, n, 0.6),
+        render::with_caption(
+            &render::with_colour_bar(&value_map, render::finite_range(&values), REFERENCE_UNIT)?,
+            &[render::navigation_starts_caption(start)],
+        )?,
     ));
-    out.push(("task".into(), task));
+    out.push(("task".into(), mark(&task)?));
     Ok(())
 }

@@ -155,6 +155,7 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
     let eval = EvaluationParams {
         episodes: 60,
         max_steps: 100,
+        ..EvaluationParams::default()
     };
     let run = |parts, threads| {
         let tasks = EvalEpisodes::batch(
@@ -192,6 +193,7 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
         &EvaluationParams {
             episodes: 5,
             max_steps: 20,
+            ..EvaluationParams::default()
         },
         Seed(2),
         2,

@@ -500,6 +500,23 @@ pub fn learn(
     executor: &impl Executor,
     on_stage: &mut dyn FnMut(&StageReport),
 ) -> Result<RlvcRun, ExecError> {
+    learn_observed(env, params, seed, executor, &mut |report, _| {
+        on_stage(report);
+        Ok(())
+    })
+}
+
+/// [`learn`], handing the observer each stage's model as well: the classifier C_k the stage
+/// started from and Q_k over its classes (what the policy of stage k is). The observer may run
+/// tasks of its own (an evaluation); it draws no randomness from learning, so the learned
+/// model is the same with any observer. The last stage's model is the one returned.
+pub fn learn_observed(
+    env: &mut dyn Environment,
+    params: &RlvcParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_stage: &mut dyn FnMut(&StageReport, &RlvcModel) -> Result<(), ExecError>,
+) -> Result<RlvcRun, ExecError> {
     params
         .validate()
         .map_err(|(key, expected)| failure(format!("rlvc.{key}: expected {expected}")))?;
@@ -669,6 +686,11 @@ pub fn learn(
                 best[*c] = Some((score, *pool));
             }
         }
+        let stage_model = RlvcModel {
+            classifier: classifier.clone(),
+            q: q.clone(),
+            features: feature_config,
+        };
         let mut splits = 0;
         let mut most_significant: Option<(f64, usize)> = None;
         for (c, found) in best.iter().enumerate() {
@@ -708,7 +730,7 @@ pub fn learn(
             candidates: candidates_scored,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
-        on_stage(&report);
+        on_stage(&report, &stage_model)?;
         stages.push(report);
         if splits == 0 {
             stopped = if aliased.is_empty() {

@@ -21,7 +21,7 @@ mod separability;
 pub use classifier::{Node, PerceptClassifier};
 pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
-    features_of, learn,
+    features_of, learn, learn_observed,
 };
 pub use percepts::{Feature, PerceptFeatures};
 pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};

@@ -200,6 +200,22 @@ pub fn learn(
     executor: &impl Executor,
     on_iteration: &mut dyn FnMut(&IterationReport),
 ) -> Result<VapiRun, ExecError> {
+    learn_observed(task, params, seed, executor, &mut |report, _| {
+        on_iteration(report);
+        Ok(())
+    })
+}
+
+/// [`learn`], handing the observer each iteration's approximator Q_{k+1} as well (the greedy
+/// policy π_{k+1}). The observer may run tasks of its own (an evaluation); it draws no
+/// randomness from learning, so the learned model is the same with any observer.
+pub fn learn_observed(
+    task: &TaskSpec,
+    params: &VapiParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_iteration: &mut dyn FnMut(&IterationReport, &VapiModel) -> Result<(), ExecError>,
+) -> Result<VapiRun, ExecError> {
     params
         .validate()
         .map_err(|(key, expected)| failure(format!("vapi.{key}: expected {expected}")))?;
@@ -402,6 +418,7 @@ pub fn learn(
                 &EvaluationParams {
                     episodes: params.selection_episodes,
                     max_steps: params.selection_max_steps,
+                    ..EvaluationParams::default()
                 },
                 seed.child("selection"),
             )?;
@@ -415,10 +432,6 @@ pub fn learn(
         };
         let key = selection.as_ref().map_or(0.0, |(_, score)| *score);
         let (selection, selection_score) = selection.unzip();
-        // Ties go to the later policy: it has seen more improvement steps.
-        if best.as_ref().is_none_or(|(_, _, b)| key >= *b) {
-            best = Some((q_next, k, key));
-        }
         let report = IterationReport {
             iteration: k,
             backups: params.backups,
@@ -435,8 +448,12 @@ pub fn learn(
             elapsed_seconds = report.elapsed_seconds,
             "V-API iteration"
         );
-        on_iteration(&report);
+        on_iteration(&report, &q_next)?;
         iterations.push(report);
+        // Ties go to the later policy: it has seen more improvement steps.
+        if best.as_ref().is_none_or(|(_, _, b)| key >= *b) {
+            best = Some((q_next, k, key));
+        }
         q_table_k = q_table_next;
         policy_k = Some(policy_next);
         if changed == 0 {

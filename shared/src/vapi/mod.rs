@@ -18,7 +18,7 @@
 mod learn;
 mod model;
 
-pub use learn::{IterationReport, VapiRun, learn};
+pub use learn::{IterationReport, VapiRun, learn, learn_observed};
 pub use model::{RawFeatures, VapiModel};
 
 use crate::trees::ExtraTreesParams;
