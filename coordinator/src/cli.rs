@@ -130,10 +130,11 @@ pub struct ActArgs {
 /// `vcp eval`.
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// The model: a run directory or its `model.json`.
-    pub model: PathBuf,
-    /// The job file whose task (and `[evaluation]` section) to evaluate on.
-    pub job: PathBuf,
+    /// One or more models (run directories or their `model.json`), then the job file whose
+    /// task and `[evaluation]` section to evaluate them on: `vcp eval runs/x-*/ job.toml`
+    /// evaluates every run the pattern matches.
+    #[arg(required = true, num_args = 2.., value_name = "MODEL... JOB.toml")]
+    pub paths: Vec<PathBuf>,
     /// Episodes (default: the job's `[evaluation] episodes`).
     #[arg(long)]
     pub episodes: Option<u64>,
@@ -147,7 +148,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub json: bool,
     /// Also write every episode's outcome to this CSV file (episode, success, steps, optimal
-    /// steps, return): where the mean hides a few long episodes, this shows them.
+    /// steps, return): where the mean hides a few long episodes, this shows them. One model only.
     #[arg(long, value_name = "FILE")]
     pub outcomes: Option<PathBuf>,
 }

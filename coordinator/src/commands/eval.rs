@@ -1,8 +1,8 @@
-//! `vcp eval MODEL JOB.toml`: re-evaluate a learned model on a job's task.
+//! `vcp eval MODEL... JOB.toml`: re-evaluate learned models on a job's task.
 
 use crate::UsageError;
 use crate::cli::EvalArgs;
-use vcp_shared::env::{EvaluationParams, EvaluationReport, evaluate_policy};
+use vcp_shared::env::{EpisodeOutcome, EvaluationParams, EvaluationReport, evaluate_policy};
 use vcp_shared::policy::load_model;
 use vcp_shared::seed::Seed;
 use vcp_worker::InProcessExecutor;
@@ -15,16 +15,49 @@ struct EvalSection {
 }
 
 pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    let policy = load_model(&args.model).map_err(|e| UsageError(e.to_string()))?;
-    let task = vcp_shared::job::load_task(&args.job)?;
-    let text = std::fs::read_to_string(&args.job)?;
+    let Some((job, models)) = args.paths.split_last() else {
+        return Err(UsageError("vcp eval needs a model and a job file".into()).into());
+    };
+    if models.is_empty() {
+        return Err(UsageError(format!(
+            "vcp eval needs a model before the job file {}",
+            job.display()
+        ))
+        .into());
+    }
+    if models.len() > 1 && args.outcomes.is_some() {
+        return Err(UsageError(format!(
+            "--outcomes writes the episodes of one model, but {} were given",
+            models.len()
+        ))
+        .into());
+    }
+    if !job.is_file() {
+        return Err(UsageError(format!(
+            "the last argument of vcp eval is the job file, but {} is not a file{}",
+            job.display(),
+            if job.is_dir() {
+                " (a run directory? put the job file after the models)"
+            } else {
+                ""
+            }
+        ))
+        .into());
+    }
+    // Every model is read before any is evaluated, so a bad path fails at once.
+    let policies = models
+        .iter()
+        .map(|m| load_model(m).map_err(|e| UsageError(e.to_string())))
+        .collect::<Result<Vec<_>, _>>()?;
+    let task = vcp_shared::job::load_task(job)?;
+    let text = std::fs::read_to_string(job)?;
     let section: EvalSection = toml::from_str(&text)
-        .map_err(|e| UsageError(format!("job file {} is invalid: {e}", args.job.display())))?;
+        .map_err(|e| UsageError(format!("job file {} is invalid: {e}", job.display())))?;
     let mut params: EvaluationParams = match section.evaluation {
         Some(value) => value.try_into().map_err(|e| {
             UsageError(format!(
                 "job file {}: [evaluation] is invalid: {e}",
-                args.job.display()
+                job.display()
             ))
         })?,
         None => EvaluationParams::default(),
@@ -37,32 +70,57 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         .map_err(|(key, expected)| UsageError(format!("evaluation.{key}: expected {expected}")))?;
     let seed = Seed::job(args.seed.or(section.seed).unwrap_or(0)).child("eval");
     let executor = InProcessExecutor::new("eval", args.threads)?;
-    let outcomes = evaluate_policy(&executor, &task, &policy, &params, seed)?;
-    let report = EvaluationReport::from_outcomes(&outcomes);
-    if let Some(path) = &args.outcomes {
-        let mut csv = String::from("episode,success,steps,optimal_steps,return\n");
-        for o in &outcomes {
-            csv.push_str(&format!(
-                "{},{},{},{},{}\n",
-                o.episode,
-                o.success,
-                o.steps,
-                o.optimal_steps.map_or(String::new(), |s| s.to_string()),
-                o.total_reward
-            ));
+    let mut reports = Vec::with_capacity(policies.len());
+    for (model, policy) in models.iter().zip(&policies) {
+        let outcomes = evaluate_policy(&executor, &task, policy, &params, seed)?;
+        if let Some(path) = &args.outcomes {
+            write_outcomes(path, &outcomes)?;
         }
-        std::fs::write(path, csv)
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+        let report = EvaluationReport::from_outcomes(&outcomes);
+        if !args.json {
+            let line = format!(
+                "{} episodes on {}: {}",
+                report.episodes,
+                task.name(),
+                report.summary()
+            );
+            if models.len() > 1 {
+                println!("{}: {line}", model.display());
+            } else {
+                println!("{line}");
+            }
+        }
+        reports.push(report);
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "{} episodes on {}: {}",
-            report.episodes,
-            task.name(),
-            report.summary()
-        );
+        match reports.as_slice() {
+            [one] => println!("{}", serde_json::to_string_pretty(one)?),
+            several => {
+                let listed: Vec<serde_json::Value> = models
+                    .iter()
+                    .zip(several)
+                    .map(|(model, report)| {
+                        serde_json::json!({ "model": model.display().to_string(), "report": report })
+                    })
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&listed)?);
+            }
+        }
     }
     Ok(())
+}
+
+fn write_outcomes(path: &std::path::Path, outcomes: &[EpisodeOutcome]) -> anyhow::Result<()> {
+    let mut csv = String::from("episode,success,steps,optimal_steps,return\n");
+    for o in outcomes {
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            o.episode,
+            o.success,
+            o.steps,
+            o.optimal_steps.map_or(String::new(), |s| s.to_string()),
+            o.total_reward
+        ));
+    }
+    std::fs::write(path, csv).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
 }

@@ -142,7 +142,11 @@ pub fn write_maps(
             let ends_caption = render::navigation_starts_caption(p.start);
             let good = render::draw_arrows(&photo, &good_arrows, Rgb([40, 90, 255]))?;
             let policy_map = render::with_caption(
-                &mark(&render::draw_arrows(&good, &bad_arrows, Rgb([230, 20, 20]))?)?,
+                &mark(&render::draw_arrows(
+                    &good,
+                    &bad_arrows,
+                    Rgb([230, 20, 20]),
+                )?)?,
                 &[
                     "blue: an optimal move, red: not optimal".into(),
                     ends_caption.clone(),
@@ -155,13 +159,21 @@ pub fn write_maps(
                 .enumerate()
                 .map(|(k, r)| {
                     let (x, y) = lattice_point(k, n);
-                    if p.goal.contains(x, y) { f64::NAN } else { r.value }
+                    if p.goal.contains(x, y) {
+                        f64::NAN
+                    } else {
+                        r.value
+                    }
                 })
                 .collect();
             let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
             render::save_png(
                 &render::with_caption(
-                    &render::with_colour_bar(&value_map, render::finite_range(&values), VALUE_UNIT)?,
+                    &render::with_colour_bar(
+                        &value_map,
+                        render::finite_range(&values),
+                        VALUE_UNIT,
+                    )?,
                     &[format!("{ends_caption} (terminal: not on the scale)")],
                 )?,
                 &dir.path().join("value.png"),

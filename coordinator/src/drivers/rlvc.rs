@@ -326,7 +326,10 @@ fn write_learning_curve(
         right: None,
     });
     let (w, h) = super::pictures::PANEL;
-    render::save_png(&render::charts(&panels, w, h)?, &dir.path().join("learning_curve.png"))?;
+    render::save_png(
+        &render::charts(&panels, w, h)?,
+        &dir.path().join("learning_curve.png"),
+    )?;
     Ok(render::charts(&panels[..1], w, h)?)
 }
 

@@ -379,7 +379,10 @@ fn data_range(points: &[(f64, f64)], x: &Axis, y: &Axis) -> ((f64, f64), (f64, f
         f64::INFINITY,
         f64::NEG_INFINITY,
     );
-    for &(px, py) in points.iter().filter(|(a, b)| a.is_finite() && b.is_finite()) {
+    for &(px, py) in points
+        .iter()
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+    {
         (x0, x1, y0, y1) = (x0.min(px), x1.max(px), y0.min(py), y1.max(py));
     }
     if let Some((lo, hi)) = x.covers {
@@ -455,7 +458,8 @@ fn draw_chart<DB: DrawingBackend>(
     chart: &Chart,
 ) -> Result<(), RenderError> {
     const LEGEND_ROW: u32 = 26;
-    let (area, legend_area) = panel.split_vertically(panel.dim_in_pixel().1.saturating_sub(LEGEND_ROW));
+    let (area, legend_area) =
+        panel.split_vertically(panel.dim_in_pixel().1.saturating_sub(LEGEND_ROW));
     let mut legend_entries: Vec<(String, ShapeStyle, bool)> = Vec::new();
     let left_points: Vec<(f64, f64)> = chart
         .left_series
@@ -523,7 +527,12 @@ fn draw_chart<DB: DrawingBackend>(
         .map_err(draw_error("a chart's series"))?;
         if !series.dashed && series.points.len() <= MAX_DOTTED_POINTS {
             context
-                .draw_series(series.points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .draw_series(
+                    series
+                        .points
+                        .iter()
+                        .map(|&p| Circle::new(p, 3, colour.filled())),
+                )
                 .map_err(draw_error("a chart's points"))?;
         }
         legend_entries.push((series.label.clone(), style, series.dashed));
@@ -541,11 +550,18 @@ fn draw_chart<DB: DrawingBackend>(
         if !series.dashed && series.points.len() <= MAX_DOTTED_POINTS {
             context
                 .draw_secondary_series(
-                    series.points.iter().map(|&p| Circle::new(p, 3, colour.filled())),
+                    series
+                        .points
+                        .iter()
+                        .map(|&p| Circle::new(p, 3, colour.filled())),
                 )
                 .map_err(draw_error("a chart's points"))?;
         }
-        legend_entries.push((format!("{} (right axis)", series.label), style, series.dashed));
+        legend_entries.push((
+            format!("{} (right axis)", series.label),
+            style,
+            series.dashed,
+        ));
     }
     draw_legend_row(&legend_area, &legend_entries)
 }
@@ -694,7 +710,12 @@ pub fn mark_grid_ends(
         };
         let (row, column) = layout.position(s);
         let (x0, y0) = (column as u32 * cell, row as u32 * cell);
-        frame(&mut marked, (x0 + 1, y0 + 1, x0 + cell, y0 + cell), 3, colour);
+        frame(
+            &mut marked,
+            (x0 + 1, y0 + 1, x0 + cell, y0 + cell),
+            3,
+            colour,
+        );
         labels.push(Label {
             x: (x0 + 12) as i32,
             y: (y0 + 12) as i32,
@@ -719,7 +740,12 @@ pub fn mark_region_ends(
     let px = |u: f64, side: f64| (u.clamp(0.0, 1.0) * side).round() as u32;
     frame(
         &mut marked,
-        (px(goal.x0, w), px(goal.y0, h), px(goal.x1, w), px(goal.y1, h)),
+        (
+            px(goal.x0, w),
+            px(goal.y0, h),
+            px(goal.x1, w),
+            px(goal.y1, h),
+        ),
         3,
         GOAL_COLOUR,
     );
@@ -810,7 +836,11 @@ pub fn with_colour_bar(
             .color(&BLACK)
             .pos(Pos::new(HPos::Left, VPos::Center));
         let ticks: Vec<(u32, f64)> = if hi > lo {
-            vec![(top, hi), ((top + bottom) / 2, (lo + hi) / 2.0), (bottom - 1, lo)]
+            vec![
+                (top, hi),
+                ((top + bottom) / 2, (lo + hi) / 2.0),
+                (bottom - 1, lo),
+            ]
         } else {
             vec![((top + bottom) / 2, lo)]
         };
@@ -929,7 +959,11 @@ mod tests {
         let count = Axis::count("stage");
         assert_eq!(tick_label(&count, 2.0), "2");
         assert_eq!(tick_label(&count, 200.0), "200");
-        assert_eq!(tick_label(&count, 2.5), "", "no tick label between whole numbers");
+        assert_eq!(
+            tick_label(&count, 2.5),
+            "",
+            "no tick label between whole numbers"
+        );
         assert!(tick_count(&count, (0.0, 3.0)) <= 4);
         let real = Axis::real("value");
         assert_eq!(tick_label(&real, 0.25), "0.25");
@@ -942,10 +976,19 @@ mod tests {
         const CELL: u32 = 40;
         // The goal's value (0) is the lowest: drawn on the scale, it would be the darkest cell.
         let values: Vec<f64> = (0..layout.n_states())
-            .map(|s| if layout.is_goal(s) { 0.0 } else { 0.5 + s as f64 })
+            .map(|s| {
+                if layout.is_goal(s) {
+                    0.0
+                } else {
+                    0.5 + s as f64
+                }
+            })
             .collect();
         let map = grid_value_map(&layout, &values, CELL, "max Q").unwrap();
-        assert!(map.width() > layout.width() as u32 * CELL, "a colour bar on the right");
+        assert!(
+            map.width() > layout.width() as u32 * CELL,
+            "a colour bar on the right"
+        );
         let goal = (0..layout.n_states()).find(|&s| layout.is_goal(s)).unwrap();
         let start = layout.starts()[0];
         let inside = |s: usize, dx: u32, dy: u32| {
