@@ -10,6 +10,12 @@ fn examples() -> Vec<PathBuf> {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        // Extra-Trees jobs learn from a table: they have no task to render.
+        .filter(|p| {
+            !std::fs::read_to_string(p)
+                .unwrap()
+                .contains("kind = \"extra-trees\"")
+        })
         .collect();
     files.sort();
     files
