@@ -1768,7 +1768,6 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
                     threads: 1,
                     piece_url: "http://127.0.0.1:9".into(),
                     task_kinds: builtin_task_kinds(),
-                    ..Default::default()
                 })
                 .await
                 .unwrap()

@@ -66,7 +66,11 @@ fn shortened(message: String) -> String {
     while !message.is_char_boundary(end) {
         end -= 1;
     }
-    format!("{}… ({} more bytes cut)", &message[..end], message.len() - end)
+    format!(
+        "{}… ({} more bytes cut)",
+        &message[..end],
+        message.len() - end
+    )
 }
 
 /// Refuses a piece URL that is not one (empty: the worker serves no pieces).
@@ -367,7 +371,10 @@ mod tests {
         let none = register_worker(registration("host".into(), Vec::new())).unwrap_err();
         assert!(none.message().contains("`task_kinds` is empty"), "{none:?}");
         let huge = register_worker(registration("n".repeat(1 << 20), kinds)).unwrap_err();
-        assert!(huge.message().contains("`name` is 1048576 bytes"), "{huge:?}");
+        assert!(
+            huge.message().contains("`name` is 1048576 bytes"),
+            "{huge:?}"
+        );
     }
 
     #[test]
@@ -382,7 +389,10 @@ mod tests {
         assert!(refused.message().len() < 200, "{}", refused.message());
 
         // A parse error quoting a 30 KB line stays short enough for a gRPC header.
-        let text = format!("name = \"x\"\nkind = \"rlvc\"\nseed = {}\n", "9".repeat(30_000));
+        let text = format!(
+            "name = \"x\"\nkind = \"rlvc\"\nseed = {}\n",
+            "9".repeat(30_000)
+        );
         let refused = submit_job(SubmitJobRequest {
             protocol_version: PROTOCOL_VERSION,
             job_text: text.clone(),
