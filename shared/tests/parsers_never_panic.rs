@@ -37,8 +37,9 @@ const CSV_SEEDS: &[&str] = &[
     "target,x1,x2,x3\n1,0,0,0\n2,1,1,1\n3,1e3,-2,0.25\n",
 ];
 
-/// The mutations start from valid inputs: the example job files are accepted (but for one of a
-/// kind this build does not run yet, refused for its `kind`) and so are the CSV seeds; all are
+/// The mutations start from valid inputs: the example job files are accepted (but for those of
+/// a kind this parser does not run — Extra-Trees jobs, which the `vcp` binary reads, and a kind
+/// this build does not have yet — refused for their `kind`) and so are the CSV seeds; all are
 /// seeds of the `job_file` and `csv` fuzz targets.
 #[test]
 fn the_fuzz_seeds_are_accepted() {
@@ -48,16 +49,26 @@ fn the_fuzz_seeds_are_accepted() {
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
     files.sort();
-    let mut accepted = 0;
     for (path, text) in files.iter().zip(job_seeds()) {
         let name = path.file_name().unwrap().to_str().unwrap();
+        let kind = text
+            .lines()
+            .find_map(|line| line.strip_prefix("kind = "))
+            .unwrap_or_default()
+            .trim_matches('"');
         match parse_job(&text, path, &examples()) {
-            Ok(_) => accepted += 1,
-            Err(e) => assert!(e.to_string().contains("`kind` is invalid"), "{name}: {e}"),
+            Ok(_) => assert!(
+                !matches!(kind, "extra-trees" | "rljc"),
+                "{name} was accepted"
+            ),
+            Err(e) => assert!(
+                matches!(kind, "extra-trees" | "rljc")
+                    && e.to_string().contains("`kind` is invalid"),
+                "{name}: {e}"
+            ),
         }
         seeds::write("job_file", name, text.as_bytes());
     }
-    assert!(accepted + 1 >= files.len(), "{accepted} of {files:?}");
     for (i, (csv, target, classification)) in [
         (CSV_SEEDS[0], "label", true),
         (CSV_SEEDS[1], "target", false),

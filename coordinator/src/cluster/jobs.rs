@@ -667,8 +667,19 @@ mod tests {
         }
     }
 
-    /// Submits `request` through the client service and waits for the job to end.
+    /// Submits `request` through the client service and waits for the job to end. A job whose
+    /// driver's panic went uncaught would never end: the wait gives up after two minutes (a
+    /// guard against a hung suite, not a timing check).
     async fn run_to_the_end(client: &ClientApi, request: v1::SubmitJobRequest) -> JobStatus {
+        tokio::time::timeout(
+            std::time::Duration::from_secs(120),
+            wait_for_the_end(client, request),
+        )
+        .await
+        .expect("the job never ended: was its driver's panic caught?")
+    }
+
+    async fn wait_for_the_end(client: &ClientApi, request: v1::SubmitJobRequest) -> JobStatus {
         let submitted = client
             .submit_job(tonic::Request::new(request))
             .await
