@@ -1,5 +1,6 @@
 //! The command line, as clap parses it. Doc comments here are the `--help` texts.
 
+use crate::job_spec::JobOverride;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -69,6 +70,8 @@ impl Command {
 pub struct RunArgs {
     /// The job file (TOML). See examples/ for one per kind.
     pub job: PathBuf,
+    #[command(flatten)]
+    pub overrides: JobOverrideArgs,
     /// Output directory [default: runs/<job-name>-<UTC timestamp>]. Must be new or empty.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
@@ -82,6 +85,28 @@ pub struct RunArgs {
     /// Print no progress, only the final summary.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// Changes to a job file's keys from the command line (`vcp run`, `vcp submit`).
+#[derive(Debug, clap::Args)]
+pub struct JobOverrideArgs {
+    /// The job's root seed instead of the file's `seed` (applied after every --set).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(i64).range(0..))]
+    pub seed: Option<i64>,
+    /// Set a key of the job file, the value typed as TOML types it (repeatable, applied in
+    /// order, checked like the file's own keys): --set rlvc.interactions=2000
+    /// --set task.visual-gridworld.photo=kite.png (a value that is not TOML is a string).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = JobOverride::parse)]
+    pub set: Vec<JobOverride>,
+}
+
+impl JobOverrideArgs {
+    /// Every override, in the order they apply.
+    pub fn overrides(&self) -> Vec<JobOverride> {
+        let mut all = self.set.clone();
+        all.extend(self.seed.map(JobOverride::seed));
+        all
+    }
 }
 
 /// `vcp tasks`.

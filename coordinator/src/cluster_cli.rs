@@ -112,6 +112,8 @@ pub struct WorkerArgs {
 pub struct SubmitArgs {
     /// The job file (TOML); files it names are read here and sent with it.
     pub job: PathBuf,
+    #[command(flatten)]
+    pub overrides: crate::cli::JobOverrideArgs,
     /// Follow the job until it finishes (exit code 0 only if it succeeds).
     #[arg(long)]
     pub watch: bool,

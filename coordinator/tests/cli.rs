@@ -152,3 +152,89 @@ fn an_earlier_run_is_never_overwritten() {
         "precious"
     );
 }
+
+#[test]
+fn seed_and_set_change_the_job_a_run_learns_and_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    vcp()
+        .args(["run", "--quiet", "--seed", "7"])
+        .args([
+            "--set",
+            "q_learning.episodes=300",
+            "--set",
+            "evaluation.episodes=20",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .success();
+    let curve = std::fs::read_to_string(out.join("learning_curve.csv")).unwrap();
+    assert_eq!(curve.lines().count(), 301, "one line per training episode");
+    // job.toml holds the job as run, so the run can be repeated from its directory alone.
+    let kept: toml::Table = std::fs::read_to_string(out.join("job.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(kept["seed"].as_integer(), Some(7));
+    assert_eq!(kept["q_learning"]["episodes"].as_integer(), Some(300));
+    assert_eq!(kept["q_learning"]["discount"].as_float(), Some(0.95));
+    let again = dir.path().join("again");
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(&again)
+        .arg(out.join("job.toml"))
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::read(out.join("model.json")).unwrap(),
+        std::fs::read(again.join("model.json")).unwrap(),
+        "the kept job.toml does not give the same model"
+    );
+}
+
+#[test]
+fn a_bad_override_is_refused_with_exit_code_2_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let refused = |set: &str, says: &[&str]| {
+        let assert = vcp()
+            .args(["run", "--quiet", "--set", set, "--out"])
+            .arg(dir.path().join("out"))
+            .arg(example("gridworld-q-learning.toml"))
+            .assert()
+            .code(2);
+        let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+        for word in says {
+            assert!(
+                stderr.contains(word),
+                "--set {set}: {word:?} not in {stderr}"
+            );
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    };
+    refused(
+        "q_learning.episode=5",
+        &["gridworld-q-learning.toml", "episode"],
+    );
+    refused("q_learning.episodes=many", &["q_learning.episodes", "many"]);
+    refused("q_learning.discount=2", &["`q_learning.discount`"]);
+    refused("seed.low=1", &["`seed`", "an integer"]);
+    refused("no-equals-sign", &["--set", "KEY=VALUE"]);
+    assert!(
+        !dir.path().join("out").exists(),
+        "nothing is written for a refused job"
+    );
+}
+
+#[test]
+fn submit_checks_its_overrides_before_connecting() {
+    // Nothing listens on port 9: the refusal must come from the job, not the network.
+    vcp()
+        .args(["submit", "--coordinator", "http://127.0.0.1:9"])
+        .args(["--set", "q_learning.epsilon_finale=0.1"])
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("epsilon_finale"));
+}

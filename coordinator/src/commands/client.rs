@@ -3,9 +3,8 @@
 use super::connect::{connect_options, runtime, status_error};
 use crate::UsageError;
 use crate::cluster_cli::{ConnectArgs, JobArgs, ResultArgs, StatusArgs, SubmitArgs, WorkersArgs};
-use crate::job_spec::load_job_spec;
+use crate::job_spec::{LoadedJob, load_job_with_overrides};
 use crate::run_dir::RunDir;
-use anyhow::Context;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use vcp_proto::connect::{
@@ -104,9 +103,10 @@ fn job_request(job_id: &str) -> GetJobRequest {
 
 pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
     // Refused here, with the file's name and the key, before anything is sent.
-    let spec = load_job_spec(&args.job)?;
-    let job_text = std::fs::read_to_string(&args.job)
-        .with_context(|| format!("cannot read job file {}", args.job.display()))?;
+    let LoadedJob {
+        spec,
+        text: job_text,
+    } = load_job_with_overrides(&args.job, &args.overrides.overrides())?;
     let resolved_job = spec.to_resolved_toml()?;
     let request = SubmitJobRequest {
         protocol_version: PROTOCOL_VERSION,

@@ -3,16 +3,16 @@
 use crate::UsageError;
 use crate::cli::RunArgs;
 use crate::drivers;
-use crate::job_spec::load_job_spec;
+use crate::job_spec::{LoadedJob, load_job_with_overrides};
 use crate::run_dir::RunDir;
-use anyhow::Context;
 use vcp_worker::InProcessExecutor;
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let job = load_job_spec(&args.job)?;
+    let LoadedJob {
+        spec: job,
+        text: job_text,
+    } = load_job_with_overrides(&args.job, &args.overrides.overrides())?;
     check_memory(&job, args.memory_mb)?;
-    let job_text = std::fs::read_to_string(&args.job)
-        .with_context(|| format!("cannot read job file {}", args.job.display()))?;
     let out = match &args.out {
         Some(dir) => dir.clone(),
         None => RunDir::default_path(job.name()),
