@@ -5,6 +5,7 @@
 //! checksummed), `report.json` and `report.txt` (sizes, training score, test score when the
 //! data has a test set).
 
+use super::progress::{Counted, Progress};
 use crate::job_spec::{ExtraTreesJob, SyntheticSpec};
 use crate::run_dir::RunDir;
 use anyhow::Context;
@@ -122,6 +123,7 @@ fn fit_write_and_score(
     params: &ExtraTreesParams,
     forest_seed: Seed,
     dir: &RunDir,
+    progress: &Progress,
 ) -> anyhow::Result<Fitted> {
     let kind = ForestKind::of(learning_set.targets());
     let (mut encoder, header) = ModelEncoder::new(kind, learning_set.n_features(), params.n_trees)?;
@@ -140,6 +142,7 @@ fn fit_write_and_score(
         params,
         forest_seed,
         |scored| {
+            progress.tick();
             if failure.is_some() {
                 return;
             }
@@ -177,7 +180,12 @@ fn fit_write_and_score(
 }
 
 /// Runs the job; returns the summary printed at the end.
-pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyhow::Result<String> {
+pub fn run(
+    job: &ExtraTreesJob,
+    executor: &impl Executor,
+    dir: &RunDir,
+    progress: bool,
+) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
     // PLUMBING: the learning set (and a test set for generated data).
     let (learning_set, test_set, data) = match (&job.data.csv_inline, &job.data.synthetic) {
@@ -226,23 +234,34 @@ pub fn run(job: &ExtraTreesJob, executor: &impl Executor, dir: &RunDir) -> anyho
     let started = Instant::now();
     let fitted = if job.forest.split_depth == 0 {
         // ALGORITHM: one task per tree; each tree is written and scored as it arrives.
-        fit_write_and_score(
+        let bar = Progress::exact(params.n_trees as u64, progress, "forest", "trees");
+        let fitted = fit_write_and_score(
             executor,
             &learning_set,
             test_set.as_ref(),
             &params,
             forest_seed,
             dir,
-        )?
+            &bar,
+        )?;
+        bar.finish(String::new());
+        fitted
     } else {
-        // ALGORITHM: tree tops, then subtrees; scored here once the forest is whole.
+        // ALGORITHM: tree tops, then subtrees; scored here once the forest is whole. How many
+        // subtrees there are is known only once the tops are grown: count tasks as they end.
+        let bar = Progress::open(progress, "forest", "tasks (tree tops, then subtrees)");
+        let counted = Counted {
+            inner: executor,
+            progress: &bar,
+        };
         let forest = fit_forest_by_subtrees(
-            executor,
+            &counted,
             learning_set.clone(),
             &params,
             forest_seed,
             job.forest.split_depth,
         )?;
+        bar.finish(String::new());
         let model = forest.to_bytes();
         dir.write("model.bin", &model)?;
         Fitted {

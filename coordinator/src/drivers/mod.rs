@@ -3,6 +3,7 @@
 pub mod extra_trees;
 pub mod maps;
 pub mod perception;
+pub mod progress;
 pub mod q_learning;
 pub mod rlvc;
 pub mod vapi;
@@ -24,23 +25,8 @@ pub fn run_job(
         JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, progress),
         JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, progress),
         JobSpec::Shared(Job::Vapi(job)) => vapi::run(job, executor, dir, progress),
-        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir),
+        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir, progress),
     }
-}
-
-/// A progress bar on stderr when attached to a terminal and not silenced.
-pub fn progress_bar(len: u64, enabled: bool, what: &str) -> indicatif::ProgressBar {
-    if !enabled {
-        return indicatif::ProgressBar::hidden();
-    }
-    let bar = indicatif::ProgressBar::new(len);
-    let style = indicatif::ProgressStyle::with_template(
-        "{prefix:>10} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
-    )
-    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-    bar.set_style(style);
-    bar.set_prefix(what.to_owned());
-    bar
 }
 
 /// Peak resident memory of this process (Linux `VmHWM`), in MiB; `None` elsewhere.

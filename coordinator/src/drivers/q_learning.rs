@@ -5,6 +5,7 @@
 //! `policy.png` (the policy as arrows over the layout), `value.png` (a heat map of max Q),
 //! `learning_curve.csv` and `.png`, `report.json` and `report.txt`.
 
+use super::progress::Progress;
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use serde::Serialize;
@@ -66,7 +67,7 @@ pub fn run(
 
     // ALGORITHM: learn Q online, then evaluate the greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = super::progress_bar(job.q_learning.episodes, progress, "training");
+    let bar = Progress::exact(job.q_learning.episodes, progress, "training", "episodes");
     let mut recent = std::collections::VecDeque::new();
     let run = q_learning(
         &mut env,
@@ -78,22 +79,22 @@ pub fn run(
                 recent.pop_front();
             }
             let rate = recent.iter().filter(|&&t| t).count() as f64 / recent.len() as f64;
-            bar.set_message(format!(
+            bar.step(format!(
                 "ε {:.2}, reached goal in {:.0}% of the last {}",
                 e.epsilon,
                 rate * 100.0,
                 recent.len()
             ));
-            bar.inc(1);
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish(String::new());
     let training_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
     let policy = TabularPolicy {
         actions: run.q.greedy_policy(),
     };
+    let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
     let outcomes = evaluate_policy(
         executor,
         &job.task,
@@ -101,6 +102,7 @@ pub fn run(
         &job.evaluation,
         root.child("eval"),
     )?;
+    evaluating.clear();
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let exact = value_iteration(
         &env.to_mdp(job.q_learning.discount)?,

@@ -7,6 +7,7 @@
 //! (visual classes over the grid or photograph), `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::progress::Progress;
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::RgbImage;
@@ -74,25 +75,26 @@ pub fn run(
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = super::progress_bar(job.rlvc.max_stages as u64 + 1, progress, "rlvc");
+    // Stages 0 to max_stages; RLVC stops earlier once no split is left to make.
+    let bar = Progress::at_most(job.rlvc.max_stages as u64 + 1, progress, "rlvc", "stages");
     let run = learn(
         env.as_mut(),
         &job.rlvc,
         root.child("rlvc"),
         executor,
         &mut |s: &StageReport| {
-            bar.set_message(format!(
+            bar.step(format!(
                 "stage {}: {} classes, {} aliased, {} features, {:.1} s",
                 s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
             ));
-            bar.inc(1);
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish(format!("stopped: {}", run.stopped));
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
+    let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
     let outcomes = evaluate_policy(
         executor,
         &job.task,
@@ -100,6 +102,7 @@ pub fn run(
         &job.evaluation,
         root.child("eval"),
     )?;
+    evaluating.clear();
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(

@@ -7,6 +7,7 @@
 //! `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::progress::Progress;
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
@@ -70,7 +71,8 @@ pub fn run(
 
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = super::progress_bar(job.vapi.iterations as u64, progress, "vapi");
+    // V-API stops before `iterations` once an iteration changes the policy nowhere.
+    let bar = Progress::at_most(job.vapi.iterations as u64, progress, "vapi", "iterations");
     let run = learn(
         &job.task,
         &job.vapi,
@@ -80,20 +82,24 @@ pub fn run(
             let selection = it.selection.as_ref().map_or(String::new(), |s| {
                 format!(", selection success {:.0}%", s.success_rate * 100.0)
             });
-            bar.set_message(format!(
+            bar.step(format!(
                 "iteration {}: policy changed on {:.1}% of percepts{selection}, {:.1} s",
                 it.iteration,
                 it.changed_fraction * 100.0,
                 it.elapsed_seconds
             ));
-            bar.inc(1);
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish(if run.iterations.len() < job.vapi.iterations {
+        "stopped: the policy no longer changes".to_owned()
+    } else {
+        "stopped: iteration cap (iterations)".to_owned()
+    });
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
     let policy = Policy::Vapi(run.model.clone());
+    let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
     let outcomes = evaluate_policy(
         executor,
         &job.task,
@@ -101,6 +107,7 @@ pub fn run(
         &job.evaluation,
         root.child("eval"),
     )?;
+    evaluating.clear();
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
