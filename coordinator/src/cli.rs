@@ -47,6 +47,10 @@ pub enum Command {
     Result(crate::cluster_cli::ResultArgs),
     /// List the workers of a coordinator with their load and last heartbeat.
     Workers(crate::cluster_cli::WorkersArgs),
+    /// Print shell completions, e.g. `vcp completions bash > ~/.local/share/bash-completion/completions/vcp`.
+    Completions(CompletionsArgs),
+    /// Print vcp's manual page (roff), or write one page per command with --out.
+    Man(ManArgs),
 }
 
 impl Command {
@@ -61,6 +65,8 @@ impl Command {
                 | Command::Predict(_)
                 | Command::Act(_)
                 | Command::Eval(_)
+                | Command::Completions(_)
+                | Command::Man(_)
         )
     }
 }
@@ -107,6 +113,23 @@ impl JobOverrideArgs {
         all.extend(self.seed.map(JobOverride::seed));
         all
     }
+}
+
+/// `vcp completions`.
+#[derive(Debug, clap::Args)]
+pub struct CompletionsArgs {
+    /// The shell to complete vcp's commands and flags in.
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
+}
+
+/// `vcp man`.
+#[derive(Debug, clap::Args)]
+pub struct ManArgs {
+    /// Write vcp.1 and one page per command (vcp-run.1, …) to this directory (created if
+    /// missing; pages already there are replaced), e.g. ~/.local/share/man/man1.
+    #[arg(long, short)]
+    pub out: Option<std::path::PathBuf>,
 }
 
 /// `vcp tasks`.

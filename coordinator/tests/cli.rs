@@ -238,3 +238,42 @@ fn submit_checks_its_overrides_before_connecting() {
         .code(2)
         .stderr(predicate::str::contains("epsilon_finale"));
 }
+
+#[test]
+fn completions_cover_every_shell_and_name_the_commands_and_flags() {
+    for shell in ["bash", "zsh", "fish", "elvish", "powershell"] {
+        let out = vcp().args(["completions", shell]).assert().success();
+        let script = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+        // fish spells a flag `-l seed`, the others `--seed`.
+        for word in ["submit", "seed", "memory-mb", "advertise"] {
+            assert!(script.contains(word), "{shell} completions lack {word}");
+        }
+    }
+    vcp().args(["completions", "tcsh"]).assert().code(2);
+}
+
+#[test]
+fn man_prints_a_roff_page_and_writes_one_per_command() {
+    let out = vcp().arg("man").assert().success();
+    let page = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+    assert!(page.contains(".TH vcp 1"), "{page}");
+    assert!(page.contains("completions"), "the page lists the commands");
+    let dir = tempfile::tempdir().unwrap();
+    let man1 = dir.path().join("man1");
+    vcp().args(["man", "--out"]).arg(&man1).assert().success();
+    let run = std::fs::read_to_string(man1.join("vcp-run.1")).unwrap();
+    assert!(
+        run.contains(".TH vcp-run 1") && run.contains("seed"),
+        "{run}"
+    );
+    assert!(man1.join("vcp-submit.1").is_file());
+}
+
+#[test]
+fn errors_carry_no_colour_codes_when_stderr_is_not_a_terminal() {
+    vcp()
+        .args(["run", "no/such/job.toml"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::starts_with("error: ").and(predicate::str::contains("\x1b").not()));
+}

@@ -6,6 +6,7 @@ mod connect;
 mod coordinator;
 mod eval;
 mod features;
+mod manual;
 mod predict;
 mod render;
 mod run;
@@ -32,5 +33,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Cancel(args) => client::cancel(args),
         Command::Result(args) => client::result(args),
         Command::Workers(args) => client::workers(args),
+        Command::Completions(args) => manual::completions(args),
+        Command::Man(args) => manual::man(args),
     }
 }
