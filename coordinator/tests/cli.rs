@@ -40,6 +40,16 @@ fn tasks_lists_the_gridworld_and_its_parameters() {
     let out = vcp().args(["tasks", "--json"]).assert().success();
     let parsed: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
     assert_eq!(parsed[0]["name"], "gridworld");
+    // Defaults are JSON values of the key's type, null when unset.
+    let default = |key: &str| {
+        let params = parsed[0]["params"].as_array().unwrap();
+        let param = params.iter().find(|p| p["name"] == key).unwrap();
+        param["default"].clone()
+    };
+    assert_eq!(default("goal_reward"), serde_json::json!(1.0));
+    assert_eq!(default("start_anywhere"), serde_json::json!(false));
+    assert_eq!(default("layout"), serde_json::json!(""));
+    assert_eq!(default("layout_file"), serde_json::Value::Null);
 }
 
 #[test]

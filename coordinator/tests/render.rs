@@ -36,6 +36,17 @@ fn every_example_renders_its_task() {
             1 + 3,
             "{name}: a header and three samples"
         );
+        // Plain columns a spreadsheet or `cut` reads: a value per field, no Rust debug text.
+        let header: Vec<&str> = index.lines().next().unwrap().split('\t').collect();
+        assert_eq!(header[..2], ["episode", "step"], "{name}");
+        if name == "visual-gridworld-small" {
+            let columns = ["row", "column", "image", "width", "height"];
+            assert_eq!(header[2..], columns, "{name}");
+        }
+        for line in index.lines() {
+            assert_eq!(line.split('\t').count(), header.len(), "{name}: {line}");
+            assert!(!line.contains(['{', '[', '(', ' ']), "{name}: {line}");
+        }
         let pngs = std::fs::read_dir(&out)
             .unwrap()
             .filter(|e| {

@@ -7,10 +7,29 @@ use crate::run_dir::RunDir;
 use anyhow::Context as _;
 use std::fmt::Write as _;
 use vcp_shared::env::{
-    Move, Observation, TaskSpec, VisualGridworldParams, render, sample_observations, task_pictures,
+    Move, Observation, TaskSpec, TrueState, VisualGridworldParams, render, sample_observations,
+    task_pictures,
 };
 use vcp_shared::job::{Job, load_job, load_task};
 use vcp_shared::seed::Seed;
+
+/// A true state as `observations.tsv` columns: their names and values.
+fn state_columns(state: &TrueState) -> ([&'static str; 2], [String; 2]) {
+    match *state {
+        TrueState::Cell { row, column } => {
+            (["row", "column"], [row, column].map(|v| v.to_string()))
+        }
+        TrueState::Position { x, y } => (["x", "y"], [x, y].map(|v| v.to_string())),
+        TrueState::Car { position, speed } => (
+            ["position", "speed"],
+            [position, speed].map(|v| v.to_string()),
+        ),
+        TrueState::Pose { place, heading } => (
+            ["place", "heading"],
+            [place, heading].map(|v| v.to_string()),
+        ),
+    }
+}
 
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
     let observations = (args.episodes as u64).saturating_mul(args.steps as u64);
@@ -43,22 +62,42 @@ pub fn render(args: RenderArgs) -> anyhow::Result<()> {
         written.extend(write_views(params, &dir)?);
     }
     let samples = sample_observations(&task, args.episodes, args.steps, Seed::job(args.seed))?;
-    let mut index = String::from("episode\tstep\ttrue state\tobservation\n");
-    for sample in &samples {
-        let shown = match &sample.observation {
+    let mut index = String::new();
+    for (n, sample) in samples.iter().enumerate() {
+        let (state_names, state) = state_columns(&sample.true_state);
+        let (observation_names, observation) = match &sample.observation {
             Observation::Image(img) => {
                 let file = format!("observation-{}-{}.png", sample.episode, sample.step);
                 render::save_png(img, &dir.path().join(&file))?;
                 written.push(file.clone());
-                format!("{file} ({}×{})", img.width(), img.height())
+                let names = ["image", "width", "height"].map(String::from).to_vec();
+                (
+                    names,
+                    vec![file, img.width().to_string(), img.height().to_string()],
+                )
             }
-            Observation::Vector(v) => format!("{v:?}"),
-            Observation::Discrete(i) => format!("state {i}"),
+            Observation::Vector(v) => (
+                (0..v.len()).map(|i| format!("percept_{i}")).collect(),
+                v.iter().map(|x| x.to_string()).collect(),
+            ),
+            Observation::Discrete(i) => (vec!["observation".to_owned()], vec![i.to_string()]),
         };
+        // One task, one kind of state and of observation: the first row names the columns.
+        if n == 0 {
+            let _ = writeln!(
+                index,
+                "episode\tstep\t{}\t{}",
+                state_names.join("\t"),
+                observation_names.join("\t")
+            );
+        }
         let _ = writeln!(
             index,
-            "{}\t{}\t{:?}\t{shown}",
-            sample.episode, sample.step, sample.true_state
+            "{}\t{}\t{}\t{}",
+            sample.episode,
+            sample.step,
+            state.join("\t"),
+            observation.join("\t")
         );
     }
     dir.write("observations.tsv", index.as_bytes())?;

@@ -19,7 +19,7 @@ pub fn tasks(args: TasksArgs) -> anyhow::Result<()> {
         );
         let width = task.params.iter().map(|p| p.name.len()).max().unwrap_or(0);
         for p in &task.params {
-            println!("    {:width$}  {:<22} {}", p.name, p.default, p.doc);
+            println!("    {:width$}  {:<22} {}", p.name, p.default_text(), p.doc);
         }
         println!();
     }

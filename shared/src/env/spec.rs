@@ -127,10 +127,23 @@ impl TaskSpec {
 pub struct ParamInfo {
     /// Key in the job file.
     pub name: &'static str,
-    /// Default value, as TOML (`(unset)` for optional keys).
-    pub default: String,
+    /// Default value (`None` for optional keys, unset by default): a JSON value in
+    /// `vcp tasks --json`.
+    pub default: Option<toml::Value>,
     /// What it means.
     pub doc: &'static str,
+}
+
+impl ParamInfo {
+    /// The default as `vcp tasks` prints it: TOML, shortened where it would not fit a line.
+    pub fn default_text(&self) -> String {
+        match &self.default {
+            Some(toml::Value::String(s)) if s.contains('\n') => "(multi-line text)".into(),
+            Some(toml::Value::Array(a)) if a.len() > 4 => format!("({} entries)", a.len()),
+            Some(v) => v.to_string(),
+            None => "(unset)".into(),
+        }
+    }
 }
 
 /// A built-in task, as `vcp tasks` lists it.
@@ -157,12 +170,7 @@ fn params<T: Serialize + Default>(docs: &[(&'static str, &'static str)]) -> Vec<
     docs.iter()
         .map(|&(name, doc)| ParamInfo {
             name,
-            default: match defaults.get(name) {
-                Some(toml::Value::String(s)) if s.contains('\n') => "(multi-line text)".into(),
-                Some(toml::Value::Array(a)) if a.len() > 4 => format!("({} entries)", a.len()),
-                Some(v) => v.to_string(),
-                None => "(unset)".into(),
-            },
+            default: defaults.get(name).cloned(),
             doc,
         })
         .collect()
