@@ -32,10 +32,14 @@ spec:
     metadata:
       labels: {app: vcp, role: coordinator}
     spec:
-      securityContext: {runAsNonRoot: true, runAsUser: 999, fsGroup: 999}
+      # The UID/GID the image pins (deploy/Dockerfile, VCP_UID); fsGroup makes the volume its.
+      securityContext: {runAsNonRoot: true, runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}
       containers:
         - name: coordinator
-          image: vcp:latest          # built from deploy/Dockerfile; push it to your registry
+          # Built from deploy/Dockerfile and pushed to your registry under this tag (prefix it
+          # with the registry's name); a fixed tag, so IfNotPresent never runs a stale image.
+          image: vcp:0.1.0
+          imagePullPolicy: IfNotPresent
           args: ["coordinator", "--listen", "0.0.0.0:7878", "--data-dir", "/data",
                  "--token-file", "/etc/vcp/token"]
           env:
@@ -77,23 +81,35 @@ spec:
     metadata:
       labels: {app: vcp, role: worker}
     spec:
-      securityContext: {runAsNonRoot: true, runAsUser: 999}
+      securityContext: {runAsNonRoot: true, runAsUser: 10001, runAsGroup: 10001}
       terminationGracePeriodSeconds: 300   # SIGTERM: finish and report the running tasks
       containers:
         - name: worker
-          image: vcp:latest
+          image: vcp:0.1.0
+          imagePullPolicy: IfNotPresent
+          # Each worker serves its cached pieces to the others on 7879, at its pod's address.
           args: ["worker", "--coordinator", "http://vcp-coordinator:7878",
-                 "--token-file", "/etc/vcp/token"]
+                 "--token-file", "/etc/vcp/token",
+                 "--listen", "0.0.0.0:7879", "--advertise", "http://$(POD_IP):7879",
+                 "--cache-dir", "/var/lib/vcp/cache"]
+          ports:
+            - {name: pieces, containerPort: 7879}
           env:
             - {name: RUST_LOG, value: info}
+            - name: POD_IP
+              valueFrom:
+                fieldRef: {fieldPath: status.podIP}
             # One task per requested core.
             - name: VCP_THREADS
               valueFrom:
                 resourceFieldRef: {resource: requests.cpu, divisor: "1"}
           volumeMounts:
             - {name: token, mountPath: /etc/vcp, readOnly: true}
+            - {name: cache, mountPath: /var/lib/vcp/cache}
           resources:
             requests: {cpu: "2", memory: 2Gi}
       volumes:
         - name: token
           secret: {secretName: vcp-token}
+        - name: cache
+          emptyDir: {}

@@ -3,7 +3,8 @@
 # node (one task per allocated core), then the job, its result, and a clean stop.
 #   sbatch --nodes=4 --cpus-per-task=16 deploy/slurm/vcp-cluster.sbatch examples/gridworld-q-learning.toml
 # Needs `vcp` on PATH on every node and a shared directory for $VCP_STATE (the token and the
-# coordinator's address); the coordinator's data stays on the first node's local disk.
+# coordinator's address); the coordinator's data stays on the first node's local disk. Workers
+# serve their cached pieces to each other on port $VCP_WORKER_PORT (default 7879) of their node.
 #SBATCH --job-name=vcp
 #SBATCH --ntasks-per-node=1
 #SBATCH --time=04:00:00
@@ -27,7 +28,15 @@ for _ in $(seq 600); do [ -s "$state/address" ] && break; sleep 0.1; done
 port=$(cut -d: -f2 < "$state/address")
 export VCP_COORDINATOR="http://${head_node}:${port}"
 
-srun --ntasks-per-node=1 --overlap vcp worker --threads "${SLURM_CPUS_PER_TASK:-0}" &
+# Slurm 22.05+ no longer passes sbatch's --cpus-per-task on to srun: give it again, or every
+# worker is confined to one core.
+cpus=()
+if [ -n "${SLURM_CPUS_PER_TASK:-}" ]; then cpus=(--cpus-per-task="$SLURM_CPUS_PER_TASK"); fi
+worker_port=${VCP_WORKER_PORT:-7879}
+# Each worker listens on its node and advertises that node's name, so workers share pieces.
+srun --ntasks-per-node=1 "${cpus[@]}" --overlap bash -c \
+  'exec vcp worker --threads "${SLURM_CPUS_PER_TASK:-0}" --listen "0.0.0.0:$1" --advertise "http://$(hostname):$1"' \
+  vcp-worker "$worker_port" &
 workers_pid=$!
 
 status=0

@@ -195,8 +195,9 @@ pub async fn connect(options: &ConnectOptions) -> Result<Channel, ConnectError> 
 pub fn tls_problem(account: &str) -> Option<&'static str> {
     const REFUSED_CERTIFICATE: &str = "the coordinator does not accept this node's client \
         certificate: it is not signed by the CA the coordinator trusts (its --tls-client-ca)";
-    const NOT_FROM_OUR_CA: &str =
-        "the coordinator's certificate is not signed by the CA given with --tls-ca";
+    const NOT_FROM_OUR_CA: &str = "the coordinator's certificate is not signed by the CA given \
+        with --tls-ca (without --tls-ca: by none of the public CAs compiled into vcp, so give \
+        the CA of a private certificate with --tls-ca)";
     const PROBLEMS: &[(&str, &str)] = &[
         (
             "alert: CertificateRequired",
