@@ -17,8 +17,10 @@ RUN mkdir -p shared/src worker/src coordinator/src \
  && echo 'fn main() {}' > coordinator/src/main.rs \
  && cargo build --release --locked -p vcp-coordinator \
  && rm -r shared/src worker/src coordinator/src
-# Then vcp itself. The stubs' fingerprints are newer than the copied sources: touch the sources
-# so cargo rebuilds the workspace's own crates (and only them).
+# Then vcp itself, with the bundled photographs and font it compiles in (assets/). The stubs'
+# fingerprints are newer than the copied sources: touch the sources so cargo rebuilds the
+# workspace's own crates (and only them).
+COPY assets assets
 COPY shared shared
 COPY worker worker
 COPY coordinator coordinator

@@ -42,6 +42,14 @@ def dockerfile_facts():
     created = set()
     for line in re.findall(r"mkdir -p ([^&\n]+)", text):
         created.update(line.split())
+    # Files the crates compile in (include_bytes!, include_str!) must be in the build stage.
+    copied = {src.rstrip("/") for src in re.findall(r"^COPY (?!--from)(\S+)", text, re.M)}
+    for source in sorted(ROOT.glob("*/src/**/*.rs")):
+        for included in re.findall(r'include_(?:bytes|str)!\("([^"]+)"\)', source.read_text()):
+            top = (source.parent / included).resolve().relative_to(ROOT).parts[0]
+            if top not in copied and "." not in copied:
+                problem("Dockerfile", f"{source.relative_to(ROOT)} compiles in {included}, "
+                        f"but {top}/ is not copied into the build")
     return (int(uid.group(1)) if uid else None), created
 
 
