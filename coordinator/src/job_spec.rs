@@ -345,7 +345,7 @@ impl JobOverride {
             Ok(mut parsed) if parsed.len() == 1 => parsed.remove("value"),
             _ => None,
         }
-        .unwrap_or_else(|| toml::Value::String(value_text.to_owned()));
+        .unwrap_or_else(|| toml::Value::String(value_text.trim().to_owned()));
         Ok(JobOverride { key, value })
     }
 
@@ -550,6 +550,10 @@ n_trees = 4
         let photo = set("task.visual-gridworld.photo=kite.png");
         assert_eq!(photo.key, ["task", "visual-gridworld", "photo"]);
         assert_eq!(photo.value, toml::Value::String("kite.png".into()));
+        assert_eq!(
+            set("name = my run").value,
+            toml::Value::String("my run".into())
+        );
         // A quoted part of a key may hold a dot, as in the file.
         assert_eq!(set("a.\"b.c\"=1").key, ["a", "b.c"]);
         // A value cannot smuggle in a second key: it is taken as a string.
