@@ -69,6 +69,10 @@ pub struct CoordinatorArgs {
     /// Attempts per task before its job fails with the worker's error [default: 4].
     #[arg(long, env = "VCP_RETRY_BUDGET", value_name = "N")]
     pub retry_budget: Option<u32>,
+    /// Refuse a submitted job whose estimated memory exceeds this many MiB (its driver runs
+    /// here) [default: three quarters of this machine's memory].
+    #[arg(long, env = "VCP_MEMORY_MB", value_name = "MIB")]
+    pub memory_mb: Option<u64>,
     /// Fraction of tasks (0 to 1, chosen by task hash) run on a second, distinct worker; an
     /// output is stored only once two workers returned the same bytes, and a worker outvoted
     /// gets no more tasks. Costs about (1 + F) times the compute [default: 0].
@@ -105,6 +109,11 @@ pub struct WorkerArgs {
     /// Memory for cached blobs, in MiB; least recently used blobs are evicted [default: 1024].
     #[arg(long, env = "VCP_CACHE_MB", value_name = "MIB")]
     pub cache_mb: Option<u64>,
+    /// Memory for running tasks, in MiB: tasks run at once only while their estimates fit
+    /// together, and a task whose estimate alone exceeds it fails here (and is retried
+    /// elsewhere) [default: three quarters of this machine's memory].
+    #[arg(long, env = "VCP_MEMORY_MB", value_name = "MIB")]
+    pub memory_mb: Option<u64>,
 }
 
 /// `vcp submit`.
