@@ -1,5 +1,6 @@
 //! The command line, as clap parses it. Doc comments here are the `--help` texts.
 
+use crate::job_spec::JobOverride;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -46,6 +47,10 @@ pub enum Command {
     Result(crate::cluster_cli::ResultArgs),
     /// List the workers of a coordinator with their load and last heartbeat.
     Workers(crate::cluster_cli::WorkersArgs),
+    /// Print shell completions, e.g. `vcp completions bash > ~/.local/share/bash-completion/completions/vcp`.
+    Completions(CompletionsArgs),
+    /// Print vcp's manual page (roff), or write one page per command with --out.
+    Man(ManArgs),
 }
 
 impl Command {
@@ -60,6 +65,8 @@ impl Command {
                 | Command::Predict(_)
                 | Command::Act(_)
                 | Command::Eval(_)
+                | Command::Completions(_)
+                | Command::Man(_)
         )
     }
 }
@@ -69,6 +76,8 @@ impl Command {
 pub struct RunArgs {
     /// The job file (TOML). See examples/ for one per kind.
     pub job: PathBuf,
+    #[command(flatten)]
+    pub overrides: JobOverrideArgs,
     /// Output directory [default: runs/<job-name>-<UTC timestamp>]. Must be new or empty.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
@@ -82,6 +91,45 @@ pub struct RunArgs {
     /// Print no progress, only the final summary.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// Changes to a job file's keys from the command line (`vcp run`, `vcp submit`).
+#[derive(Debug, clap::Args)]
+pub struct JobOverrideArgs {
+    /// The job's root seed instead of the file's `seed` (applied after every --set).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(i64).range(0..))]
+    pub seed: Option<i64>,
+    /// Set a key of the job file, the value typed as TOML types it (repeatable, applied in
+    /// order, checked like the file's own keys): --set rlvc.interactions=2000
+    /// --set task.visual-gridworld.photo=kite.png (a value that is not TOML is a string).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = JobOverride::parse)]
+    pub set: Vec<JobOverride>,
+}
+
+impl JobOverrideArgs {
+    /// Every override, in the order they apply.
+    pub fn overrides(&self) -> Vec<JobOverride> {
+        let mut all = self.set.clone();
+        all.extend(self.seed.map(JobOverride::seed));
+        all
+    }
+}
+
+/// `vcp completions`.
+#[derive(Debug, clap::Args)]
+pub struct CompletionsArgs {
+    /// The shell to complete vcp's commands and flags in.
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
+}
+
+/// `vcp man`.
+#[derive(Debug, clap::Args)]
+pub struct ManArgs {
+    /// Write vcp.1 and one page per command (vcp-run.1, …) to this directory (created if
+    /// missing; pages already there are replaced), e.g. ~/.local/share/man/man1.
+    #[arg(long, short)]
+    pub out: Option<std::path::PathBuf>,
 }
 
 /// `vcp tasks`.

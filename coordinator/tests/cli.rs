@@ -40,6 +40,16 @@ fn tasks_lists_the_gridworld_and_its_parameters() {
     let out = vcp().args(["tasks", "--json"]).assert().success();
     let parsed: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
     assert_eq!(parsed[0]["name"], "gridworld");
+    // Defaults are JSON values of the key's type, null when unset.
+    let default = |key: &str| {
+        let params = parsed[0]["params"].as_array().unwrap();
+        let param = params.iter().find(|p| p["name"] == key).unwrap();
+        param["default"].clone()
+    };
+    assert_eq!(default("goal_reward"), serde_json::json!(1.0));
+    assert_eq!(default("start_anywhere"), serde_json::json!(false));
+    assert_eq!(default("layout"), serde_json::json!(""));
+    assert_eq!(default("layout_file"), serde_json::Value::Null);
 }
 
 #[test]
@@ -151,4 +161,129 @@ fn an_earlier_run_is_never_overwritten() {
         std::fs::read_to_string(out.join("model.json")).unwrap(),
         "precious"
     );
+}
+
+#[test]
+fn seed_and_set_change_the_job_a_run_learns_and_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    vcp()
+        .args(["run", "--quiet", "--seed", "7"])
+        .args([
+            "--set",
+            "q_learning.episodes=300",
+            "--set",
+            "evaluation.episodes=20",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .success();
+    let curve = std::fs::read_to_string(out.join("learning_curve.csv")).unwrap();
+    assert_eq!(curve.lines().count(), 301, "one line per training episode");
+    // job.toml holds the job as run, so the run can be repeated from its directory alone.
+    let kept: toml::Table = std::fs::read_to_string(out.join("job.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(kept["seed"].as_integer(), Some(7));
+    assert_eq!(kept["q_learning"]["episodes"].as_integer(), Some(300));
+    assert_eq!(kept["q_learning"]["discount"].as_float(), Some(0.95));
+    let again = dir.path().join("again");
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(&again)
+        .arg(out.join("job.toml"))
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::read(out.join("model.json")).unwrap(),
+        std::fs::read(again.join("model.json")).unwrap(),
+        "the kept job.toml does not give the same model"
+    );
+}
+
+#[test]
+fn a_bad_override_is_refused_with_exit_code_2_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let refused = |set: &str, says: &[&str]| {
+        let assert = vcp()
+            .args(["run", "--quiet", "--set", set, "--out"])
+            .arg(dir.path().join("out"))
+            .arg(example("gridworld-q-learning.toml"))
+            .assert()
+            .code(2);
+        let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+        for word in says {
+            assert!(
+                stderr.contains(word),
+                "--set {set}: {word:?} not in {stderr}"
+            );
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    };
+    refused(
+        "q_learning.episode=5",
+        &["gridworld-q-learning.toml", "episode"],
+    );
+    refused("q_learning.episodes=many", &["q_learning.episodes", "many"]);
+    refused("q_learning.discount=2", &["`q_learning.discount`"]);
+    refused("seed.low=1", &["`seed`", "an integer"]);
+    refused("no-equals-sign", &["--set", "KEY=VALUE"]);
+    assert!(
+        !dir.path().join("out").exists(),
+        "nothing is written for a refused job"
+    );
+}
+
+#[test]
+fn submit_checks_its_overrides_before_connecting() {
+    // Nothing listens on port 9: the refusal must come from the job, not the network.
+    vcp()
+        .args(["submit", "--coordinator", "http://127.0.0.1:9"])
+        .args(["--set", "q_learning.epsilon_finale=0.1"])
+        .arg(example("gridworld-q-learning.toml"))
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("epsilon_finale"));
+}
+
+#[test]
+fn completions_cover_every_shell_and_name_the_commands_and_flags() {
+    for shell in ["bash", "zsh", "fish", "elvish", "powershell"] {
+        let out = vcp().args(["completions", shell]).assert().success();
+        let script = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+        // fish spells a flag `-l seed`, the others `--seed`.
+        for word in ["submit", "seed", "memory-mb", "advertise"] {
+            assert!(script.contains(word), "{shell} completions lack {word}");
+        }
+    }
+    vcp().args(["completions", "tcsh"]).assert().code(2);
+}
+
+#[test]
+fn man_prints_a_roff_page_and_writes_one_per_command() {
+    let out = vcp().arg("man").assert().success();
+    let page = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+    assert!(page.contains(".TH vcp 1"), "{page}");
+    assert!(page.contains("completions"), "the page lists the commands");
+    let dir = tempfile::tempdir().unwrap();
+    let man1 = dir.path().join("man1");
+    vcp().args(["man", "--out"]).arg(&man1).assert().success();
+    let run = std::fs::read_to_string(man1.join("vcp-run.1")).unwrap();
+    assert!(
+        run.contains(".TH vcp-run 1") && run.contains("seed"),
+        "{run}"
+    );
+    assert!(man1.join("vcp-submit.1").is_file());
+}
+
+#[test]
+fn errors_carry_no_colour_codes_when_stderr_is_not_a_terminal() {
+    vcp()
+        .args(["run", "no/such/job.toml"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::starts_with("error: ").and(predicate::str::contains("\x1b").not()));
 }

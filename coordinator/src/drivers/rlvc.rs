@@ -8,6 +8,7 @@
 //! photograph), `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::progress::Progress;
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::RgbImage;
@@ -81,7 +82,8 @@ pub fn run(
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = super::progress_bar(job.rlvc.max_stages as u64 + 1, progress, "rlvc");
+    // Stages 0 to max_stages; RLVC stops earlier once no split is left to make.
+    let bar = Progress::at_most(job.rlvc.max_stages as u64 + 1, progress, "rlvc", "stages");
     // Every stage's policy is evaluated on the final evaluation's episodes (same seed), so the
     // curve's last point is the reported evaluation and is not run twice.
     let mut stage_evaluations = Vec::new();
@@ -106,28 +108,32 @@ pub fn run(
                 stage_evaluations.push(report);
                 last_stage = Some((model.clone(), outcomes));
             }
-            bar.set_message(format!(
+            bar.step(format!(
                 "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
                 s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
             ));
-            bar.inc(1);
             Ok(())
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish(format!("stopped: {}", run.stopped));
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
     let outcomes = match last_stage {
         Some((model, outcomes)) if model == run.model => outcomes,
-        _ => evaluate_policy(
-            executor,
-            &job.task,
-            &policy,
-            &job.evaluation,
-            root.child("eval"),
-        )?,
+        _ => {
+            let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
+            let outcomes = evaluate_policy(
+                executor,
+                &job.task,
+                &policy,
+                &job.evaluation,
+                root.child("eval"),
+            )?;
+            evaluating.clear();
+            outcomes
+        }
     };
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {

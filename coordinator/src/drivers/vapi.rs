@@ -7,6 +7,7 @@
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::progress::Progress;
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
@@ -75,7 +76,8 @@ pub fn run(
 
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = super::progress_bar(job.vapi.iterations as u64, progress, "vapi");
+    // V-API stops before `iterations` once an iteration changes the policy nowhere.
+    let bar = Progress::at_most(job.vapi.iterations as u64, progress, "vapi", "iterations");
     // Every iteration's policy is evaluated on the final evaluation's episodes (same seed), so
     // the best iteration's evaluation is the reported one and is not run twice.
     let mut iteration_outcomes: Vec<Vec<EpisodeOutcome>> = Vec::new();
@@ -101,17 +103,20 @@ pub fn run(
                 evaluated = format!(", evaluation success {:.0}%", report.success_rate * 100.0);
                 iteration_outcomes.push(outcomes);
             }
-            bar.set_message(format!(
+            bar.step(format!(
                 "iteration {}: policy changed on {:.1}% of percepts{selection}{evaluated}, {:.1} s",
                 it.iteration,
                 it.changed_fraction * 100.0,
                 it.elapsed_seconds
             ));
-            bar.inc(1);
             Ok(())
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish(if run.iterations.len() < job.vapi.iterations {
+        "stopped: the policy no longer changes".to_owned()
+    } else {
+        "stopped: iteration cap (iterations)".to_owned()
+    });
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
@@ -121,13 +126,18 @@ pub fn run(
         .collect();
     let outcomes = match iteration_outcomes.into_iter().nth(run.best_iteration) {
         Some(outcomes) => outcomes,
-        None => evaluate_policy(
-            executor,
-            &job.task,
-            &Policy::Vapi(run.model.clone()),
-            &job.evaluation,
-            root.child("eval"),
-        )?,
+        None => {
+            let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
+            let outcomes = evaluate_policy(
+                executor,
+                &job.task,
+                &Policy::Vapi(run.model.clone()),
+                &job.evaluation,
+                root.child("eval"),
+            )?;
+            evaluating.clear();
+            outcomes
+        }
     };
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
