@@ -11,11 +11,14 @@ must equal `vcp run`'s.
 import base64
 import concurrent.futures
 import os
+import re
 import struct
 import subprocess
+import sys
 import time
 import uuid
 import zlib
+from pathlib import Path
 
 import grpc
 import vcp_pb2 as pb
@@ -24,7 +27,16 @@ import vcp_pb2_grpc as rpc
 from probe import Case, Outcome
 from local_campaign import ET_JOB, good_csv, run_cli, write
 
-PROTOCOL = 4
+def protocol_version():
+    """The wire protocol version vcp speaks, read from the crate that defines it."""
+    text = (Path(__file__).resolve().parents[2] / "proto" / "src" / "lib.rs").read_text()
+    found = re.search(r"pub const PROTOCOL_VERSION: u32 = (\d+);", text)
+    if not found:
+        sys.exit("proto/src/lib.rs: no `pub const PROTOCOL_VERSION: u32 = N;` line")
+    return int(found.group(1))
+
+
+PROTOCOL = protocol_version()
 TOKEN = "probe-token-" + uuid.uuid4().hex
 CALL_TIMEOUT_S = 40
 KINDS = [
@@ -295,14 +307,14 @@ def campaign(cluster, vcp, work, tally):
     impostor_calls = [
         ("Heartbeat", lambda w, s: c.call(c.workers.Heartbeat, pb.HeartbeatRequest(protocol_version=v, worker_id=w, session_secret=s))),
         ("PullTasks", lambda w, s: c.call(c.workers.PullTasks, pb.PullTasksRequest(protocol_version=v, worker_id=w, session_secret=s, max_tasks=1, wait_ms=100))),
-        ("LocatePieces", lambda w, s: c.call(c.workers.LocatePieces, pb.LocatePiecesRequest(protocol_version=v, worker_id=w, blob=b"\0" * 32))),
-        ("AnnouncePieces", lambda w, s: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=w, blob=b"\0" * 32, held=[0]))),
+        ("LocatePieces", lambda w, s: c.call(c.workers.LocatePieces, pb.LocatePiecesRequest(protocol_version=v, worker_id=w, session_secret=s, blob=b"\0" * 32))),
+        ("AnnouncePieces", lambda w, s: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=w, session_secret=s, blob=b"\0" * 32, held=[0]))),
         ("LeaveWorker", lambda w, s: c.call(c.workers.LeaveWorker, pb.LeaveWorkerRequest(protocol_version=v, worker_id=w, session_secret=s))),
         ("ReportResult", lambda w, s: c.call(c.workers.ReportResult, pb.ReportResultRequest(protocol_version=v, worker_id=w, session_secret=s, result=pb.TaskResult(protocol_version=v, job_id=real_job, task_id="t", output=b"x", task_hash=b"\0" * 32)))),
     ]
     for name, call in impostor_calls:
         refuse(f"{name} of an unregistered worker id", ["worker", "NOT_FOUND", "register"], lambda: call("worker-999", bad_secret))
-        if name in ("Heartbeat", "PullTasks", "LeaveWorker", "ReportResult"):
+        if name in ("Heartbeat", "PullTasks", "LocatePieces", "AnnouncePieces", "LeaveWorker", "ReportResult"):
             refuse(f"{name} of worker A with a wrong session secret", ["secret", "PERMISSION_DENIED"], lambda: call(a, bad_secret))
             refuse(f"{name} of worker A with an empty session secret", ["secret", "PERMISSION_DENIED"], lambda: call(a, b""))
             refuse(f"{name} of worker A with worker B's secret", ["secret", "PERMISSION_DENIED"], lambda: call(a, b_secret))
@@ -361,13 +373,13 @@ def campaign(cluster, vcp, work, tally):
     refuse("GetManifest of an empty blob hash", ["blob", "32"], lambda: c.call(c.pieces.GetManifest, pb.GetManifestRequest(protocol_version=v)))
     refuse("GetPiece of an unknown blob", ["NOT_FOUND", "blob"], lambda: c.call(c.pieces.GetPiece, pb.GetPieceRequest(protocol_version=v, blob=os.urandom(32), index=0)))
     refuse("GetPiece of a 64-byte blob hash", ["blob", "32"], lambda: c.call(c.pieces.GetPiece, pb.GetPieceRequest(protocol_version=v, blob=b"\0" * 64, index=0)))
-    refuse("LocatePieces of a 3-byte blob hash", ["blob", "32"], lambda: c.call(c.workers.LocatePieces, pb.LocatePiecesRequest(protocol_version=v, worker_id=a, blob=b"abc")))
-    refuse("AnnouncePieces of a 3-byte blob hash", ["blob", "32"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, blob=b"abc")))
+    refuse("LocatePieces of a 3-byte blob hash", ["blob", "32"], lambda: c.call(c.workers.LocatePieces, pb.LocatePiecesRequest(protocol_version=v, worker_id=a, session_secret=a_secret, blob=b"abc")))
+    refuse("AnnouncePieces of a 3-byte blob hash", ["blob", "32"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, session_secret=a_secret, blob=b"abc")))
     if blob is not None:
         accept("GetManifest of the task's blob", lambda: c.call(c.pieces.GetManifest, pb.GetManifestRequest(protocol_version=v, blob=blob)))
         refuse("GetPiece of piece 2^32-1 of the task's blob", ["OUT_OF_RANGE", "index", "piece"], lambda: c.call(c.pieces.GetPiece, pb.GetPieceRequest(protocol_version=v, blob=blob, index=2**32 - 1)))
-        refuse("AnnouncePieces of piece 2^32-1 of the task's blob", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, blob=blob, held=[2**32 - 1])))
-        refuse("AnnouncePieces: B's piece 10^9 reported corrupt", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, blob=blob, corrupt=[pb.CorruptPiece(worker_id=b, index=10**9)])))
+        refuse("AnnouncePieces of piece 2^32-1 of the task's blob", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, session_secret=a_secret, blob=blob, held=[2**32 - 1])))
+        refuse("AnnouncePieces: B's piece 10^9 reported corrupt", ["index", "piece", "range"], lambda: c.call(c.workers.AnnouncePieces, pb.AnnouncePiecesRequest(protocol_version=v, worker_id=a, session_secret=a_secret, blob=blob, corrupt=[pb.CorruptPiece(worker_id=b, index=10**9)])))
         # Worker ids are public (ListWorkers): a call naming one must prove it is that worker.
         refuse("AnnouncePieces as worker B by another client (no session secret in the call)",
                ["secret", "PERMISSION_DENIED"],

@@ -147,6 +147,9 @@ def example_mutations(repo, work, vcp):
     """Every (section, key, mutation) of the examples, once, run through `vcp run`."""
     seen = set()
     examples = sorted(f for f in os.listdir(os.path.join(repo, "examples")) if f.endswith(".toml"))
+    # The mutated jobs sit in mut/: the files the examples name (examples/data/) go beside them.
+    shutil.copytree(os.path.join(repo, "examples", "data"), os.path.join(work, "mut", "data"),
+                    dirs_exist_ok=True)
     for name in examples:
         if name == "continuous-navigation.toml":
             continue  # a kind this version refuses: covered by a case of its own

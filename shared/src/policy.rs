@@ -205,6 +205,18 @@ impl TabularFile {
     }
 }
 
+/// Parses JSON text into `T`; an error names the key it is about (`q[3]: invalid type …`).
+fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
+    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(text)).map_err(|e| {
+        let path = e.path().to_string();
+        if path == "." {
+            e.into_inner().to_string()
+        } else {
+            format!("`{path}`: {}", e.into_inner())
+        }
+    })
+}
+
 /// Reads a `model.json` (or the `model.json` inside a run directory) of any learner.
 pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
     let file = if path.is_dir() {
@@ -222,8 +234,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             path: label.clone(),
             message: e.to_string(),
         })?;
-    let header: Header =
-        serde_json::from_str(&text).map_err(|e| invalid(format!("not a vcp model: {e}")))?;
+    let header: Header = parse_json(&text).map_err(|e| invalid(format!("not a vcp model: {e}")))?;
     if header.format_version > MODEL_FORMAT_VERSION {
         return Err(invalid(format!(
             "format version {} is newer than this build reads ({MODEL_FORMAT_VERSION}); upgrade vcp",
@@ -232,8 +243,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
     }
     match header.kind.as_str() {
         "rlvc" => {
-            let mut saved: RlvcModelFile =
-                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            let mut saved: RlvcModelFile = parse_json(&text).map_err(invalid)?;
             if header.format_version < 2 {
                 saved.model.features.appearance = AppearanceConfig::off();
             }
@@ -248,8 +258,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             Ok(Policy::Rlvc(saved.model))
         }
         "vapi" => {
-            let mut saved: VapiModelFile =
-                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            let mut saved: VapiModelFile = parse_json(&text).map_err(invalid)?;
             if header.format_version < 2 {
                 saved.features.appearance = AppearanceConfig::off();
             }
@@ -299,8 +308,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             Ok(Policy::Vapi(model))
         }
         "q-learning" => {
-            let saved: TabularFile =
-                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            let saved: TabularFile = parse_json(&text).map_err(invalid)?;
             saved.validate().map_err(invalid)?;
             Ok(Policy::Tabular(TabularPolicy {
                 actions: saved.policy,

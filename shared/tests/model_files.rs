@@ -249,3 +249,13 @@ fn tabular_shapes_and_ranges_are_checked() {
         assert!(message.contains(expected), "{at}: {message}");
     }
 }
+
+/// A value of the wrong type is refused naming its key, not only a line and column.
+#[test]
+fn a_badly_typed_value_is_refused_naming_its_key() {
+    let model = rlvc_model();
+    let message = load(&with(&model, "/format_version", json!(-1))).unwrap_err();
+    assert!(message.contains("`format_version`"), "{message}");
+    let message = load(&with(&model, "/model/q/n_actions", json!("four"))).unwrap_err();
+    assert!(message.contains("`model.q.n_actions`"), "{message}");
+}
