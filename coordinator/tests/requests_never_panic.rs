@@ -15,8 +15,9 @@ use vcp_coordinator::job_spec::load_job_spec;
 use vcp_proto::PROTOCOL_VERSION as V;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::{
-    GetArtifactRequest, GetJobRequest, HeartbeatRequest, LeaveWorkerRequest, ListJobsRequest,
-    ListWorkersRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
+    AnnouncePiecesRequest, CorruptPiece, GetArtifactRequest, GetJobRequest, GetManifestRequest,
+    GetPieceRequest, HeartbeatRequest, LeaveWorkerRequest, ListJobsRequest, ListWorkersRequest,
+    LocatePiecesRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
     SubmitJobRequest, TaskFailure, TaskResult,
 };
 
@@ -138,6 +139,49 @@ fn valid_requests() -> Vec<(Rpc, Vec<u8>)> {
             Rpc::ListWorkers,
             ListWorkersRequest {
                 protocol_version: V,
+            }
+            .encode_to_vec(),
+        ),
+        (
+            Rpc::LocatePieces,
+            LocatePiecesRequest {
+                protocol_version: V,
+                worker_id: "worker-1".into(),
+                blob: vec![9; 32],
+                session_secret: vec![7; 32],
+            }
+            .encode_to_vec(),
+        ),
+        (
+            Rpc::AnnouncePieces,
+            AnnouncePiecesRequest {
+                protocol_version: V,
+                worker_id: "worker-1".into(),
+                blob: vec![9; 32],
+                held: vec![0, 1, 2],
+                corrupt: vec![CorruptPiece {
+                    worker_id: "worker-2".into(),
+                    index: 3,
+                }],
+                session_secret: vec![7; 32],
+                ..Default::default()
+            }
+            .encode_to_vec(),
+        ),
+        (
+            Rpc::GetManifest,
+            GetManifestRequest {
+                protocol_version: V,
+                blob: vec![9; 32],
+            }
+            .encode_to_vec(),
+        ),
+        (
+            Rpc::GetPiece,
+            GetPieceRequest {
+                protocol_version: V,
+                blob: vec![9; 32],
+                index: 4,
             }
             .encode_to_vec(),
         ),

@@ -2,8 +2,7 @@
 //! pure functions of the decoded message: each returns what the handler needs, or the `Status`
 //! the caller gets, naming the field that was wrong. [`check_encoded`] is the whole edge (the
 //! bytes off the wire, the protobuf decoding, the check) for the fuzz targets and the property
-//! tests. The piece RPCs (LocatePieces, AnnouncePieces, the piece service) check their requests
-//! in their handlers.
+//! tests, every request message the coordinator accepts included, the piece RPCs' too.
 
 use super::store::TaskHash;
 use crate::job_spec::{JobSpec, parse_submitted_job_spec};
@@ -13,11 +12,15 @@ use std::time::Duration;
 use tonic::Status;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::{
+    AnnouncePiecesRequest, GetManifestRequest, GetPieceRequest, LocatePiecesRequest,
+};
+use vcp_proto::v1::{
     GetArtifactRequest, GetJobRequest, HeartbeatRequest, LeaveWorkerRequest, ListJobsRequest,
     ListWorkersRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
     SubmitJobRequest,
 };
-use vcp_worker::pieces::check_version;
+use vcp_shared::exec::BlobId;
+use vcp_worker::pieces::{blob_id_field, check_version};
 
 /// The longest worker name (a host name has at most 253 bytes).
 const MAX_WORKER_NAME_BYTES: usize = 255;
@@ -293,6 +296,36 @@ pub fn get_artifact(request: GetArtifactRequest) -> Result<ArtifactName, Status>
     })
 }
 
+/// LocatePieces: who asks, and for which blob.
+pub fn locate_pieces(request: LocatePiecesRequest) -> Result<(WorkerSession, BlobId), Status> {
+    check_version(request.protocol_version)?;
+    let session = session(request.worker_id, request.session_secret)?;
+    let blob = blob_id_field(&request.blob, "blob")?;
+    Ok((session, blob))
+}
+
+/// AnnouncePieces: who announces, for which blob; the pieces stay in the request.
+pub fn announce_pieces(
+    request: &AnnouncePiecesRequest,
+    max_pieces: usize,
+) -> Result<(WorkerSession, BlobId), Status> {
+    check_version(request.protocol_version)?;
+    let session = session(request.worker_id.clone(), request.session_secret.clone())?;
+    let blob = blob_id_field(&request.blob, "blob")?;
+    if request.held.len() > max_pieces || request.corrupt.len() > max_pieces {
+        return Err(Status::out_of_range(format!(
+            "at most {max_pieces} pieces per announcement"
+        )));
+    }
+    Ok((session, blob))
+}
+
+/// GetManifest and GetPiece of the coordinator's piece service: the blob asked for.
+fn piece_service_blob(protocol_version: u32, blob: &[u8]) -> Result<BlobId, Status> {
+    check_version(protocol_version)?;
+    blob_id_field(blob, "blob")
+}
+
 /// The RPCs whose requests [`check_encoded`] decodes and checks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rpc {
@@ -308,11 +341,15 @@ pub enum Rpc {
     ListJobs,
     GetArtifact,
     ListWorkers,
+    LocatePieces,
+    AnnouncePieces,
+    GetManifest,
+    GetPiece,
 }
 
 impl Rpc {
     /// Every one of them.
-    pub const ALL: [Rpc; 12] = [
+    pub const ALL: [Rpc; 16] = [
         Rpc::RegisterWorker,
         Rpc::Heartbeat,
         Rpc::LeaveWorker,
@@ -325,6 +362,10 @@ impl Rpc {
         Rpc::ListJobs,
         Rpc::GetArtifact,
         Rpc::ListWorkers,
+        Rpc::LocatePieces,
+        Rpc::AnnouncePieces,
+        Rpc::GetManifest,
+        Rpc::GetPiece,
     ];
 }
 
@@ -346,6 +387,19 @@ pub fn check_encoded(rpc: Rpc, bytes: &[u8]) -> Result<(), Status> {
         Rpc::ListJobs => list_jobs(decode(rpc, bytes)?),
         Rpc::GetArtifact => get_artifact(decode(rpc, bytes)?).map(drop),
         Rpc::ListWorkers => list_workers(decode(rpc, bytes)?),
+        Rpc::LocatePieces => locate_pieces(decode(rpc, bytes)?).map(drop),
+        Rpc::AnnouncePieces => {
+            let request: AnnouncePiecesRequest = decode(rpc, bytes)?;
+            announce_pieces(&request, super::tracker::MAX_PIECES as usize).map(drop)
+        }
+        Rpc::GetManifest => {
+            let request: GetManifestRequest = decode(rpc, bytes)?;
+            piece_service_blob(request.protocol_version, &request.blob).map(drop)
+        }
+        Rpc::GetPiece => {
+            let request: GetPieceRequest = decode(rpc, bytes)?;
+            piece_service_blob(request.protocol_version, &request.blob).map(drop)
+        }
     }
 }
 

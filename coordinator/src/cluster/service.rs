@@ -2,7 +2,7 @@
 //! call the scheduler or the job table, and convert back. No logic lives here.
 
 use super::jobs::{JobRequestError, Jobs};
-use super::requests::{self, required};
+use super::requests;
 use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker, Vote};
 use super::store::{TaskHash, crash};
 use super::tracker::{Announcement, MAX_PIECES};
@@ -23,7 +23,6 @@ use vcp_proto::v1::{
     LocatePiecesRequest, Peer, PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
     RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
-use vcp_worker::pieces::{blob_id_field, check_version};
 
 fn unknown_worker(_: UnknownWorker) -> Status {
     session_error(SessionError::UnknownWorker)
@@ -287,12 +286,11 @@ impl WorkerService for WorkerApi {
         request: Request<LocatePiecesRequest>,
     ) -> Result<Response<LocatePiecesReply>, Status> {
         let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let (session, blob) = requests::locate_pieces(request)?;
+        let worker_id = session.worker_id.as_str();
         self.scheduler
-            .authenticate(worker_id, &request.session_secret)
+            .authenticate(worker_id, &session.secret)
             .map_err(session_error)?;
-        let blob = blob_id_field(&request.blob, "blob")?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
@@ -320,17 +318,11 @@ impl WorkerService for WorkerApi {
         request: Request<AnnouncePiecesRequest>,
     ) -> Result<Response<AnnouncePiecesReply>, Status> {
         let request = request.into_inner();
-        check_version(request.protocol_version)?;
-        let worker_id = required(&request.worker_id, "worker_id")?;
+        let (session, blob) = requests::announce_pieces(&request, MAX_PIECES as usize)?;
+        let worker_id = session.worker_id.as_str();
         self.scheduler
-            .authenticate(worker_id, &request.session_secret)
+            .authenticate(worker_id, &session.secret)
             .map_err(session_error)?;
-        let blob = blob_id_field(&request.blob, "blob")?;
-        if request.held.len() > MAX_PIECES as usize || request.corrupt.len() > MAX_PIECES as usize {
-            return Err(Status::out_of_range(format!(
-                "at most {MAX_PIECES} pieces per announcement"
-            )));
-        }
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
