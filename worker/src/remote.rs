@@ -188,7 +188,7 @@ pub async fn run_worker(
     options: WorkerOptions,
     mut shutdown: watch::Receiver<bool>,
 ) -> Result<(), WorkerError> {
-    let threads = options.threads.clamp(1, 1024);
+    let threads = options.threads.clamp(1, vcp_shared::limits::MAX_THREADS);
     let registry = Arc::new(TaskRegistry::with_builtin_tasks());
     let token = BearerToken::new(options.connect.token.as_deref())
         .map_err(|e| WorkerError::Config(e.to_string()))?;

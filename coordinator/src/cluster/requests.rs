@@ -24,8 +24,8 @@ use vcp_worker::pieces::{blob_id_field, check_version};
 
 /// The longest worker name (a host name has at most 253 bytes).
 const MAX_WORKER_NAME_BYTES: usize = 255;
-/// The most tasks a worker may run at once.
-const MAX_WORKER_THREADS: u32 = 1024;
+/// The most tasks a worker may run at once: the bound of `vcp worker --threads`.
+const MAX_WORKER_THREADS: u32 = vcp_shared::limits::MAX_THREADS as u32;
 /// The longest a PullTasks call waits for work.
 const MAX_PULL_WAIT: Duration = Duration::from_secs(30);
 /// The most task kinds a worker may declare, and the longest kind name.
@@ -305,10 +305,8 @@ pub fn locate_pieces(request: LocatePiecesRequest) -> Result<(WorkerSession, Blo
 }
 
 /// AnnouncePieces: who announces, for which blob; the pieces stay in the request.
-pub fn announce_pieces(
-    request: &AnnouncePiecesRequest,
-    max_pieces: usize,
-) -> Result<(WorkerSession, BlobId), Status> {
+pub fn announce_pieces(request: &AnnouncePiecesRequest) -> Result<(WorkerSession, BlobId), Status> {
+    let max_pieces = super::tracker::MAX_PIECES as usize;
     check_version(request.protocol_version)?;
     let session = session(request.worker_id.clone(), request.session_secret.clone())?;
     let blob = blob_id_field(&request.blob, "blob")?;
@@ -390,7 +388,7 @@ pub fn check_encoded(rpc: Rpc, bytes: &[u8]) -> Result<(), Status> {
         Rpc::LocatePieces => locate_pieces(decode(rpc, bytes)?).map(drop),
         Rpc::AnnouncePieces => {
             let request: AnnouncePiecesRequest = decode(rpc, bytes)?;
-            announce_pieces(&request, super::tracker::MAX_PIECES as usize).map(drop)
+            announce_pieces(&request).map(drop)
         }
         Rpc::GetManifest => {
             let request: GetManifestRequest = decode(rpc, bytes)?;

@@ -5,7 +5,7 @@ use super::jobs::{JobRequestError, Jobs};
 use super::requests;
 use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker, Vote};
 use super::store::{TaskHash, crash};
-use super::tracker::{Announcement, MAX_PIECES};
+use super::tracker::Announcement;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
@@ -318,7 +318,7 @@ impl WorkerService for WorkerApi {
         request: Request<AnnouncePiecesRequest>,
     ) -> Result<Response<AnnouncePiecesReply>, Status> {
         let request = request.into_inner();
-        let (session, blob) = requests::announce_pieces(&request, MAX_PIECES as usize)?;
+        let (session, blob) = requests::announce_pieces(&request)?;
         let worker_id = session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &session.secret)
