@@ -9,6 +9,18 @@ use vcp_shared::env::{EvaluationReport, TaskSpec, task_pictures};
 /// Width and height of one panel of `learning_curve.png`.
 pub const PANEL: (u32, u32) = (860, 420);
 
+/// Writes `learning_curve.png` (the panels stacked) and returns its first panel alone, the
+/// curve `summary.png` shows.
+pub fn save_learning_curve(dir: &RunDir, panels: &[Chart]) -> anyhow::Result<RgbImage> {
+    let (w, h) = PANEL;
+    let all = render::charts(panels, w, h)?;
+    render::save_png(&all, &dir.path().join("learning_curve.png"))?;
+    if panels.len() == 1 {
+        return Ok(all);
+    }
+    Ok(render::charts(&panels[..1], w, h)?)
+}
+
 /// The panel of evaluation success (left axis, %) and mean steps of the successful episodes
 /// against the optimum from the same starts (right axis), one point per (x, evaluation).
 pub fn evaluation_chart(title: String, x: Axis, points: &[(f64, &EvaluationReport)]) -> Chart {

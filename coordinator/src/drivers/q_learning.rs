@@ -273,9 +273,7 @@ fn write_maps(
             ],
         )),
     };
-    let (w, h) = super::pictures::PANEL;
-    let curve = render::charts(&[chart], w, h)?;
-    render::save_png(&curve, &dir.path().join("learning_curve.png"))?;
+    let curve = super::pictures::save_learning_curve(dir, &[chart])?;
     super::pictures::write_summary(dir, task, Some(&policy_map), &curve)?;
     Ok(())
 }

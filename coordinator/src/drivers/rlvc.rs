@@ -18,7 +18,6 @@ use std::time::Instant;
 use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
     CarObservation, EpisodeOutcome, EvaluationReport, Observation, TaskSpec, evaluate_policy,
-    render,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
@@ -331,12 +330,7 @@ fn write_learning_curve(
         ],
         right: None,
     });
-    let (w, h) = super::pictures::PANEL;
-    render::save_png(
-        &render::charts(&panels, w, h)?,
-        &dir.path().join("learning_curve.png"),
-    )?;
-    Ok(render::charts(&panels[..1], w, h)?)
+    super::pictures::save_learning_curve(dir, &panels)
 }
 
 /// What the model makes of one view: its visual class, greedy action and value.

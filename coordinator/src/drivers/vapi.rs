@@ -15,8 +15,7 @@ use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
-    CarObservation, EpisodeOutcome, EvaluationReport, Observation, Space, TaskSpec,
-    evaluate_policy, render,
+    CarObservation, EpisodeOutcome, EvaluationReport, Observation, Space, TaskSpec, evaluate_policy,
 };
 use vcp_shared::exec::Executor;
 use vcp_shared::job::VapiJob;
@@ -348,10 +347,5 @@ fn write_learning_curve(
         left_series: series,
         right: None,
     });
-    let (w, h) = super::pictures::PANEL;
-    render::save_png(
-        &render::charts(&panels, w, h)?,
-        &dir.path().join("learning_curve.png"),
-    )?;
-    Ok(render::charts(&panels[..1], w, h)?)
+    super::pictures::save_learning_curve(dir, &panels)
 }
