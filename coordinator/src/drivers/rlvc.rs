@@ -225,7 +225,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
 fn stop_hint(stopped: &StopReason) -> &'static str {
     match stopped {
         StopReason::NoSignificantFeature { .. } => {
-            "; more interactions (or longer episodes) give the t-test more samples"
+            "; more interactions (or longer episodes) give the significance test more samples"
         }
         StopReason::StageCap | StopReason::ClassCap | StopReason::NoAliasedClass => "",
     }

@@ -81,10 +81,26 @@ impl InteractionDatabase {
     }
 }
 
+/// How a job explores while collecting (`exploration` in `[rlvc]` and `[vapi]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExplorationKind {
+    /// Uniformly random actions.
+    Uniform,
+    /// From each view, the action tried fewest times from it so far, ties broken at random
+    /// (balanced wandering). A batch then covers every (view, action) pair of the views it
+    /// reaches sooner than uniform draws do; where views never repeat, it is uniform.
+    Balanced,
+    /// ε-greedy on the current policy, from RLVC's second database on (the first is uniform).
+    EpsilonGreedy,
+}
+
 /// How actions are chosen while collecting.
 pub enum Explorer<'a> {
     /// Uniformly random actions.
     Uniform,
+    /// The least-tried action from the current view, ties at random.
+    Balanced,
     /// With probability `epsilon` a random action, otherwise `policy`'s.
     EpsilonGreedy {
         /// Exploration rate.
@@ -92,6 +108,40 @@ pub enum Explorer<'a> {
         /// The current policy.
         policy: &'a dyn Fn(&Observation) -> usize,
     },
+}
+
+/// How many times each (percept, action) pair of a database was tried.
+struct Tries {
+    n_actions: usize,
+    counts: Vec<u32>,
+}
+
+impl Tries {
+    fn of(db: &InteractionDatabase, n_actions: usize) -> Self {
+        let mut tries = Tries {
+            n_actions,
+            counts: Vec::new(),
+        };
+        for it in &db.interactions {
+            tries.add(it.percept, it.action);
+        }
+        tries
+    }
+
+    /// The counts of `percept`'s actions (zeros for a percept not seen yet).
+    fn row(&mut self, percept: PerceptId) -> &[u32] {
+        let start = percept as usize * self.n_actions;
+        if self.counts.len() < start + self.n_actions {
+            self.counts.resize(start + self.n_actions, 0);
+        }
+        &self.counts[start..start + self.n_actions]
+    }
+
+    fn add(&mut self, percept: PerceptId, action: usize) {
+        let start = percept as usize * self.n_actions;
+        self.row(percept);
+        self.counts[start + action] = self.counts[start + action].saturating_add(1);
+    }
 }
 
 /// Collects `n` interactions from `env` (discrete actions), resetting after a terminal state or
@@ -112,6 +162,7 @@ pub fn collect(
         return Err("the action space is empty".into());
     }
     let mut rng = seed.child("explore").rng();
+    let mut tries = Tries::of(db, n_actions);
     let mut collected = 0;
     while collected < n {
         let episode = db.episodes;
@@ -123,8 +174,15 @@ pub fn collect(
                 Explorer::EpsilonGreedy { epsilon, policy } if !rng.random_bool(*epsilon) => {
                     policy(&observation).min(n_actions - 1)
                 }
+                Explorer::Balanced => {
+                    let row = tries.row(percept);
+                    let fewest = row.iter().copied().min().unwrap_or(0);
+                    let least: Vec<usize> = (0..n_actions).filter(|&a| row[a] == fewest).collect();
+                    least[rng.random_range(0..least.len())]
+                }
                 _ => rng.random_range(0..n_actions),
             };
+            tries.add(percept, action);
             let step = env
                 .step(&Action::Discrete(action))
                 .map_err(|e| format!("episode {episode}: {e}"))?;
@@ -151,4 +209,99 @@ pub fn collect(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{Gridworld, GridworldParams};
+
+    fn tries_per_percept(db: &InteractionDatabase, n_actions: usize) -> Vec<Vec<u32>> {
+        let mut counts = vec![vec![0u32; n_actions]; db.percepts.len()];
+        for it in &db.interactions {
+            counts[it.percept as usize][it.action] += 1;
+        }
+        counts
+    }
+
+    fn gridworld() -> Gridworld {
+        GridworldParams {
+            layout: "#######\n#S....#\n#.##..#\n#....G#\n#######\n".into(),
+            start_anywhere: true,
+            ..Default::default()
+        }
+        .build()
+        .unwrap()
+    }
+
+    #[test]
+    fn balanced_exploration_tries_every_action_of_a_view_before_repeating_one() {
+        let mut db = InteractionDatabase::default();
+        collect(
+            &mut gridworld(),
+            400,
+            20,
+            &Explorer::Balanced,
+            Seed(7),
+            &mut db,
+        )
+        .unwrap();
+        let counts = tries_per_percept(&db, 4);
+        for (percept, row) in counts.iter().enumerate() {
+            let (fewest, most) = (row.iter().min().unwrap(), row.iter().max().unwrap());
+            // The goal is entered, never left: it has no tries at all.
+            assert!(most - fewest <= 1, "percept {percept}: tries {row:?}");
+        }
+        // Uniform draws from the same seed leave some pair of a visited view untried or
+        // unbalanced: balanced wandering is what makes the difference.
+        let mut uniform = InteractionDatabase::default();
+        collect(
+            &mut gridworld(),
+            400,
+            20,
+            &Explorer::Uniform,
+            Seed(7),
+            &mut uniform,
+        )
+        .unwrap();
+        let spread = tries_per_percept(&uniform, 4)
+            .iter()
+            .map(|row| row.iter().max().unwrap() - row.iter().min().unwrap())
+            .max()
+            .unwrap();
+        assert!(spread > 1, "uniform tries are as balanced as balanced ones");
+    }
+
+    #[test]
+    fn balanced_exploration_continues_the_balance_of_a_database_it_extends() {
+        let mut db = InteractionDatabase::default();
+        collect(
+            &mut gridworld(),
+            150,
+            20,
+            &Explorer::Uniform,
+            Seed(3),
+            &mut db,
+        )
+        .unwrap();
+        collect(
+            &mut gridworld(),
+            400,
+            20,
+            &Explorer::Balanced,
+            Seed(4),
+            &mut db,
+        )
+        .unwrap();
+        let counts = tries_per_percept(&db, 4);
+        // 550 tries over the 13 non-goal cells: every action of every cell is tried, and the
+        // uniform start's imbalance is evened out to within one try where the walk allowed.
+        assert!(
+            counts
+                .iter()
+                .filter(|row| row.iter().any(|&c| c > 0))
+                .all(|row| row.iter().all(|&c| c > 0)),
+            "{counts:?}"
+        );
+    }
 }

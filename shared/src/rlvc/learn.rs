@@ -2,7 +2,7 @@
 
 use super::classifier::PerceptClassifier;
 use super::percepts::{Feature, PerceptFeatures};
-use super::select::{CandidateScore, Moments, ScoreCandidates, better, p_value};
+use super::select::{CandidateScore, Moments, ScoreCandidates, better};
 use super::{ExplorationKind, Refresh, RlvcParams};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Observation, Space};
@@ -199,7 +199,7 @@ impl RlvcModel {
 pub enum StopReason {
     /// No class is aliased: the residuals of every (class, action) are within `alias_variance`.
     NoAliasedClass,
-    /// Aliased classes remain, but no class's best candidate passed the t-test.
+    /// Aliased classes remain, but no class's best candidate passed the significance test.
     NoSignificantFeature {
         /// Classes still aliased.
         aliased: usize,
@@ -556,6 +556,7 @@ pub fn learn_observed(
                     epsilon: params.epsilon,
                     policy: &act,
                 },
+                None if params.exploration == ExplorationKind::Balanced => Explorer::Balanced,
                 None => Explorer::Uniform,
             };
             collect(
@@ -597,64 +598,85 @@ pub fn learn_observed(
             })
             .collect();
         let mut tasks = Vec::new();
-        let mut owners = Vec::new(); // (class, action, candidate list index) of each task
+        let mut owners = Vec::new(); // (class, action if one, candidate list index) of each task
         let mut pools: Vec<Vec<Feature>> = Vec::new();
         let refine = stage < params.max_stages && n_classes < params.max_classes;
+        // The scoring units: one per (class, action) for the thesis's t-tests, one per class
+        // (its actions as groups) for the F-test.
+        let mut units: Vec<(usize, Option<usize>)> = Vec::new();
         for &c in aliased.iter().filter(|_| refine) {
-            for a in 0..n_actions {
-                let samples = &by_pair[c * n_actions + a];
-                if samples.len() < 2 * params.min_samples {
-                    continue;
-                }
-                let mut local: HashMap<PerceptId, u32> = HashMap::new();
-                let mut distinct: Vec<PerceptId> = Vec::new();
-                let sample_pairs: Vec<(u32, f64)> = samples
-                    .iter()
-                    .map(|&t| {
-                        let p = db.interactions[t].percept;
-                        let id = *local.entry(p).or_insert_with(|| {
-                            distinct.push(p);
-                            (distinct.len() - 1) as u32
-                        });
-                        (id, residuals[t])
-                    })
-                    .collect();
-                let percepts: Vec<Arc<PerceptFeatures>> = distinct
-                    .iter()
-                    .map(|&p| Arc::clone(&features[p as usize]))
-                    .collect();
-                let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
-                let mut weights = vec![0.0f64; percepts.len()];
-                for &(local_id, residual) in &sample_pairs {
-                    let w = &mut weights[local_id as usize];
-                    *w = w.max(residual.abs());
-                }
-                let pool = candidates(
-                    &refs,
-                    &weights,
-                    epsilon,
-                    params.candidate_budget,
-                    params.thresholds_per_value,
-                    seed.child("candidates").child(stage).child(c).child(a),
-                );
-                let percepts = Shared::new(Arc::new(percepts));
-                let sample_pairs = Shared::new(Arc::new(sample_pairs));
-                for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
-                    tasks.push(ScoreCandidates {
-                        stage,
-                        class: c,
-                        action: a,
-                        percepts: percepts.clone(),
-                        samples: sample_pairs.clone(),
-                        candidates: chunk.to_vec(),
-                        first_candidate: chunk_index * params.candidates_per_task,
-                        epsilon,
-                        min_samples: params.min_samples,
-                    });
-                    owners.push((c, a, pools.len()));
-                }
-                pools.push(pool);
+            if params.test.per_class() {
+                units.push((c, None));
+            } else {
+                units.extend((0..n_actions).map(|a| (c, Some(a))));
             }
+        }
+        for (c, action) in units {
+            let samples: Vec<(usize, u32)> = match action {
+                Some(a) => by_pair[c * n_actions + a].iter().map(|&t| (t, 0)).collect(),
+                None => (0..n_actions)
+                    .flat_map(|a| {
+                        by_pair[c * n_actions + a]
+                            .iter()
+                            .map(move |&t| (t, a as u32))
+                    })
+                    .collect(),
+            };
+            if samples.len() < 2 * params.min_samples {
+                continue;
+            }
+            let mut local: HashMap<PerceptId, u32> = HashMap::new();
+            let mut distinct: Vec<PerceptId> = Vec::new();
+            let sample_triples: Vec<(u32, u32, f64)> = samples
+                .iter()
+                .map(|&(t, group)| {
+                    let p = db.interactions[t].percept;
+                    let id = *local.entry(p).or_insert_with(|| {
+                        distinct.push(p);
+                        (distinct.len() - 1) as u32
+                    });
+                    (id, group, residuals[t])
+                })
+                .collect();
+            let percepts: Vec<Arc<PerceptFeatures>> = distinct
+                .iter()
+                .map(|&p| Arc::clone(&features[p as usize]))
+                .collect();
+            let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
+            let mut weights = vec![0.0f64; percepts.len()];
+            for &(local_id, _, residual) in &sample_triples {
+                let w = &mut weights[local_id as usize];
+                *w = w.max(residual.abs());
+            }
+            let candidate_seed = seed.child("candidates").child(stage).child(c);
+            let pool = candidates(
+                &refs,
+                &weights,
+                epsilon,
+                params.candidate_budget,
+                params.thresholds_per_value,
+                match action {
+                    Some(a) => candidate_seed.child(a),
+                    None => candidate_seed,
+                },
+            );
+            let percepts = Shared::new(Arc::new(percepts));
+            let sample_triples = Shared::new(Arc::new(sample_triples));
+            for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
+                tasks.push(ScoreCandidates {
+                    stage,
+                    class: c,
+                    action,
+                    percepts: percepts.clone(),
+                    samples: sample_triples.clone(),
+                    candidates: chunk.to_vec(),
+                    first_candidate: chunk_index * params.candidates_per_task,
+                    epsilon,
+                    min_samples: params.min_samples,
+                });
+                owners.push((c, action, pools.len()));
+            }
+            pools.push(pool);
         }
         let candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
         let scores = executor.run(tasks)?;
@@ -666,9 +688,9 @@ pub fn learn_observed(
             tracing::trace!(
                 stage,
                 class = c,
-                action = a,
+                action = ?a,
                 gain = score.gain,
-                p = p_value(score.present, score.absent, params.test),
+                p = params.test.p_value(&score),
                 present = score.present.n,
                 present_mean = score.present.mean,
                 absent = score.absent.n,
@@ -698,7 +720,7 @@ pub fn learn_observed(
             if classifier.n_classes >= params.max_classes {
                 break;
             }
-            let p = p_value(score.present, score.absent, params.test);
+            let p = params.test.p_value(score);
             tracing::debug!(
                 stage,
                 class = c,

@@ -3,7 +3,7 @@
 //! A percept classifier (a tree of feature-presence tests, [`PerceptClassifier`]) turns percepts
 //! into visual classes; the interactions mapped through it give a finite MDP, estimated by
 //! frequencies and solved by value iteration; a class whose Bellman residuals spread is aliased
-//! and is split by the feature that best explains the spread, if a t-test finds it significant.
+//! and is split by the feature that best explains the spread, if a significance test finds it significant.
 //! [`learn`] repeats until no class is aliased or no significant feature remains.
 //!
 //! Features are bits or real values of vector percepts (the binary gridworld, car-on-the-hill's
@@ -24,9 +24,13 @@ pub use learn::{
     features_of, learn, learn_observed,
 };
 pub use percepts::{Feature, PerceptFeatures};
-pub use select::{CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, p_value};
+pub use select::{
+    CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, f_test_p_value,
+    t_test_p_value,
+};
 pub use separability::{IdenticalViews, ViewCheck, check_views};
 
+pub use crate::data::ExplorationKind;
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
@@ -40,16 +44,6 @@ pub enum Refresh {
     EachStage,
 }
 
-/// How interactions are explored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ExplorationKind {
-    /// Uniformly random actions.
-    Uniform,
-    /// ε-greedy on the current policy (from the second database on).
-    EpsilonGreedy,
-}
-
 /// `[rlvc]` in a job file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -60,7 +54,7 @@ pub struct RlvcParams {
     pub max_episode_steps: usize,
     /// `"once"` or `"each-stage"`.
     pub refresh: Refresh,
-    /// `"uniform"` or `"epsilon-greedy"`.
+    /// `"balanced"` (the default), `"uniform"` or `"epsilon-greedy"`.
     pub exploration: ExplorationKind,
     /// ε of ε-greedy exploration.
     pub epsilon: f64,
@@ -73,9 +67,10 @@ pub struct RlvcParams {
     pub max_stages: usize,
     /// Stop refining once there are this many visual classes.
     pub max_classes: usize,
-    /// Significance level α of the t-test.
+    /// Significance level α of the significance test.
     pub alpha: f64,
-    /// `"welch"` or `"student"`.
+    /// `"f-test"` (one test per class, its actions pooled), `"welch"` or `"student"` (a t-test
+    /// per (class, action), as the thesis).
     pub test: SignificanceTest,
     /// Fewest samples of a (class, action) to test it, and of each side of a split.
     pub min_samples: usize,
@@ -98,14 +93,14 @@ impl Default for RlvcParams {
             interactions: 5000,
             max_episode_steps: 20,
             refresh: Refresh::Once,
-            exploration: ExplorationKind::Uniform,
+            exploration: ExplorationKind::Balanced,
             epsilon: 0.1,
             exploring_starts: true,
             discount: 0.9,
             max_stages: 50,
             max_classes: 500,
             alpha: 0.05,
-            test: SignificanceTest::Welch,
+            test: SignificanceTest::FTest,
             min_samples: 5,
             alias_variance: 1e-12,
             candidate_budget: 500,

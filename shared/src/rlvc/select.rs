@@ -3,23 +3,48 @@
 //! A visual class is aliased when, for some action, the Bellman residuals of its interactions
 //! spread (their mean is always 0 at the estimated MDP's fixed point, so spread is the signal).
 //! A candidate feature is scored by how much it reduces the variance of those residuals when it
-//! splits them into "present" and "absent"; the best one is accepted only if a two-sample t-test
-//! finds the two groups' means different at level α.
+//! splits them into "present" and "absent"; the best one is accepted only if a significance test
+//! finds the two sides different at level α.
+//!
+//! The thesis scores and tests each (class, action) on its own, with a two-sample t-test
+//! (`"welch"`, `"student"`). The default, `"f-test"`, scores and tests a class once, over the
+//! residuals of all its actions: the samples are grouped by action, the gain is the variance
+//! the split explains within each action, and an F-test of that side-within-action effect
+//! decides. It pools every action's samples, so a class whose cells were each tried a few times
+//! per move can still be split (measured in bench/generalisation).
 
 use super::percepts::{Feature, PerceptFeatures};
 use crate::exec::{Shared, Task, TaskError, TaskId};
 use serde::{Deserialize, Serialize};
-use statrs::distribution::{ContinuousCDF, StudentsT};
+use statrs::distribution::{ContinuousCDF, FisherSnedecor, StudentsT};
 use std::sync::Arc;
 
-/// Which two-sample t-test decides significance.
+/// Which test decides significance, and over which samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SignificanceTest {
-    /// Welch's test: unequal variances (the default; safer when one side is much noisier).
+    /// One F-test per class over all its actions' residuals, grouped by action (the default).
+    FTest,
+    /// Welch's two-sample t-test per (class, action), as the thesis (unequal variances).
     Welch,
-    /// Student's test with pooled variance.
+    /// Student's two-sample t-test per (class, action), with pooled variance.
     Student,
+}
+
+impl SignificanceTest {
+    /// Candidates are scored over a whole class (all actions at once) rather than per action.
+    pub fn per_class(self) -> bool {
+        self == SignificanceTest::FTest
+    }
+
+    /// The p-value of a candidate's split under this test.
+    pub fn p_value(self, score: &CandidateScore) -> f64 {
+        match self {
+            SignificanceTest::FTest => f_test_p_value(&score.by_group),
+            SignificanceTest::Welch => t_test_p_value(score.present, score.absent, false),
+            SignificanceTest::Student => t_test_p_value(score.present, score.absent, true),
+        }
+    }
 }
 
 /// Mean, unbiased variance and count of a sample.
@@ -56,20 +81,21 @@ impl Moments {
     }
 }
 
-/// The two-sided p-value that two samples have equal means.
-pub fn p_value(a: Moments, b: Moments, test: SignificanceTest) -> f64 {
+/// The two-sided p-value that two samples have equal means: Welch's t-test, or Student's with
+/// `pooled_variance`.
+pub fn t_test_p_value(a: Moments, b: Moments, pooled_variance: bool) -> f64 {
     if a.n < 2 || b.n < 2 {
         return 1.0;
     }
     let (n1, n2) = (a.n as f64, b.n as f64);
-    let (se2, df) = match test {
-        SignificanceTest::Welch => {
+    let (se2, df) = match pooled_variance {
+        false => {
             let (u1, u2) = (a.variance / n1, b.variance / n2);
             let se2 = u1 + u2;
             let df = se2 * se2 / (u1 * u1 / (n1 - 1.0) + u2 * u2 / (n2 - 1.0));
             (se2, df)
         }
-        SignificanceTest::Student => {
+        true => {
             let pooled = ((n1 - 1.0) * a.variance + (n2 - 1.0) * b.variance) / (n1 + n2 - 2.0);
             (pooled * (1.0 / n1 + 1.0 / n2), n1 + n2 - 2.0)
         }
@@ -92,17 +118,62 @@ pub fn p_value(a: Moments, b: Moments, test: SignificanceTest) -> f64 {
     }
 }
 
+/// The p-value of an F-test that a split explains part of the residuals within groups: the
+/// between-sides sum of squares of every group with both sides non-empty (one degree of freedom
+/// each), against the within-side sum of squares of all groups.
+pub fn f_test_p_value(by_group: &[[Moments; 2]]) -> f64 {
+    let (mut between, mut within) = (0.0f64, 0.0f64);
+    let (mut df_between, mut n, mut sides) = (0usize, 0usize, 0usize);
+    let mut scale = 1.0f64;
+    for [present, absent] in by_group {
+        for side in [present, absent] {
+            if side.n > 0 {
+                n += side.n;
+                sides += 1;
+                within += (side.n - 1) as f64 * side.variance;
+                scale = scale.max(side.mean.abs());
+            }
+        }
+        if present.n > 0 && absent.n > 0 {
+            let (n1, n2) = (present.n as f64, absent.n as f64);
+            let difference = present.mean - absent.mean;
+            between += n1 * n2 / (n1 + n2) * difference * difference;
+            df_between += 1;
+        }
+    }
+    if df_between == 0 {
+        return 1.0;
+    }
+    let df_within = n - sides;
+    if df_within == 0 || within <= f64::EPSILON * scale * scale * n as f64 {
+        // Every side is constant: any difference between sides is a certain split.
+        return if between > 1e-24 * scale * scale {
+            0.0
+        } else {
+            1.0
+        };
+    }
+    let f = (between / df_between as f64) / (within / df_within as f64);
+    match FisherSnedecor::new(df_between as f64, df_within as f64) {
+        Ok(dist) => (1.0 - dist.cdf(f)).clamp(0.0, 1.0),
+        Err(_) => 1.0,
+    }
+}
+
 /// The best candidate of a slice, with what the significance test needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CandidateScore {
-    /// Index of the candidate in the full candidate list of its (class, action).
+    /// Index of the candidate in the full candidate list of its (class, action) or class.
     pub candidate: usize,
-    /// Variance reduction: Var(Δ) − (n⁺/n)·Var⁺ − (n⁻/n)·Var⁻ (population variances).
+    /// Variance reduction within groups: Σ_g (n_g/n)·[Var_g(Δ) − (n⁺_g/n_g)·Var⁺_g −
+    /// (n⁻_g/n_g)·Var⁻_g] (population variances; with one group, the thesis's gain).
     pub gain: f64,
-    /// Residuals of the samples where it is present.
+    /// Residuals of the samples where it is present (all groups).
     pub present: Moments,
-    /// Residuals of the samples where it is absent.
+    /// Residuals of the samples where it is absent (all groups).
     pub absent: Moments,
+    /// Per group (action), the residuals where it is present and where it is absent.
+    pub by_group: Vec<[Moments; 2]>,
 }
 
 /// Scores a slice of candidate features for one (class, action): a task, so the cluster can
@@ -113,13 +184,15 @@ pub struct ScoreCandidates {
     pub stage: usize,
     /// The class being refined.
     pub class: usize,
-    /// The action whose residuals are split.
-    pub action: usize,
+    /// The action whose residuals are split; `None` when all of the class's actions are, each
+    /// sample's group being its action.
+    pub action: Option<usize>,
     /// The distinct percepts of the samples: shared by every slice of the (class, action), so
     /// a cluster ships them once as a blob rather than once per slice.
     pub percepts: Shared<Vec<Arc<PerceptFeatures>>>,
-    /// Each sample: (index into `percepts`, Bellman residual).
-    pub samples: Shared<Vec<(u32, f64)>>,
+    /// Each sample: (index into `percepts`, group, Bellman residual). The gain is the variance
+    /// explained within groups; with one (class, action), every sample is in group 0.
+    pub samples: Shared<Vec<(u32, u32, f64)>>,
     /// The candidates of this slice.
     pub candidates: Vec<Feature>,
     /// Index of `candidates[0]` in the full list.
@@ -159,26 +232,52 @@ impl Task for ScoreCandidates {
     type Output = Option<CandidateScore>;
 
     fn id(&self) -> TaskId {
-        TaskId(format!(
-            "rlvc/stage-{}/class-{}/action-{}/candidates-{}",
-            self.stage, self.class, self.action, self.first_candidate
-        ))
+        match self.action {
+            Some(action) => TaskId(format!(
+                "rlvc/stage-{}/class-{}/action-{}/candidates-{}",
+                self.stage, self.class, action, self.first_candidate
+            )),
+            None => TaskId(format!(
+                "rlvc/stage-{}/class-{}/candidates-{}",
+                self.stage, self.class, self.first_candidate
+            )),
+        }
     }
 
     fn run(&self) -> Result<Option<CandidateScore>, TaskError> {
-        if let Some(&(bad, _)) = self
+        if let Some(&(bad, _, _)) = self
             .samples
             .iter()
-            .find(|(p, _)| *p as usize >= self.percepts.len())
+            .find(|(p, _, _)| *p as usize >= self.percepts.len())
         {
             return Err(TaskError::InvalidInput(format!(
                 "sample refers to percept {bad} of {}",
                 self.percepts.len()
             )));
         }
+        let groups = self
+            .samples
+            .iter()
+            .map(|s| s.1 as usize + 1)
+            .max()
+            .unwrap_or(0);
+        if groups > crate::limits::MAX_ACTIONS {
+            return Err(TaskError::InvalidInput(format!(
+                "sample group {} exceeds the {} actions a task may have",
+                groups - 1,
+                crate::limits::MAX_ACTIONS
+            )));
+        }
         let eps2 = self.epsilon * self.epsilon;
         let n = self.samples.len() as f64;
-        let total = Moments::of(self.samples.iter().map(|s| s.1));
+        let mut buffers: Vec<[Vec<f64>; 2]> = vec![[Vec::new(), Vec::new()]; groups];
+        for &(_, g, residual) in self.samples.iter() {
+            buffers[g as usize][0].push(residual);
+        }
+        let totals: Vec<Moments> = buffers
+            .iter()
+            .map(|b| Moments::of(b[0].iter().copied()))
+            .collect();
         let population = |m: Moments| {
             if m.n > 1 {
                 m.variance * (m.n - 1) as f64 / m.n as f64
@@ -213,28 +312,50 @@ impl Task for ScoreCandidates {
                     }
                 }
             }
-            let with = self
-                .samples
-                .iter()
-                .filter(|s| present_of[s.0 as usize])
-                .map(|s| s.1);
-            let without = self
-                .samples
-                .iter()
-                .filter(|s| !present_of[s.0 as usize])
-                .map(|s| s.1);
-            let (present, absent) = (Moments::of(with), Moments::of(without));
-            if present.n < self.min_samples || absent.n < self.min_samples {
+            // One pass sorts the residuals by (group, side), in sample order.
+            for sides in buffers.iter_mut() {
+                sides[0].clear();
+                sides[1].clear();
+            }
+            for &(p, g, residual) in self.samples.iter() {
+                let side = usize::from(!present_of[p as usize]);
+                buffers[g as usize][side].push(residual);
+            }
+            let count = |side: usize| buffers.iter().map(|b| b[side].len()).sum::<usize>();
+            if count(0) < self.min_samples || count(1) < self.min_samples {
                 continue;
             }
-            let gain = population(total)
-                - (present.n as f64 / n) * population(present)
-                - (absent.n as f64 / n) * population(absent);
+            let by_group: Vec<[Moments; 2]> = buffers
+                .iter()
+                .map(|[with, without]| {
+                    [
+                        Moments::of(with.iter().copied()),
+                        Moments::of(without.iter().copied()),
+                    ]
+                })
+                .collect();
+            let side_total = |side: usize| match by_group.as_slice() {
+                [only] => only[side],
+                _ => Moments::of(buffers.iter().flat_map(|b| b[side].iter().copied())),
+            };
+            let (present, absent) = (side_total(0), side_total(1));
+            let mut gain = 0.0;
+            for (total, [with, without]) in totals.iter().zip(&by_group) {
+                if total.n > 0 {
+                    // With one group, n_g/n is exactly 1: the thesis's gain, bit for bit.
+                    let m = total.n as f64;
+                    gain += (m / n)
+                        * (population(*total)
+                            - (with.n as f64 / m) * population(*with)
+                            - (without.n as f64 / m) * population(*without));
+                }
+            }
             let score = CandidateScore {
                 candidate: self.first_candidate + offset,
                 gain,
                 present,
                 absent,
+                by_group,
             };
             if best.as_ref().is_none_or(|b| better(&score, b)) {
                 best = Some(score);

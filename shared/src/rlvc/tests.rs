@@ -222,20 +222,102 @@ fn welch_and_student_p_values_match_the_textbook() {
     let a = Moments::of([1.0, 2.0, 3.0, 4.0, 5.0].into_iter());
     let b = Moments::of([6.0, 7.0, 8.0, 9.0, 10.0].into_iter());
     // Equal variances 2.5, t = −5, df = 8: p = 0.001052.
-    for test in [SignificanceTest::Welch, SignificanceTest::Student] {
-        let p = p_value(a, b, test);
-        assert!((p - 0.001052).abs() < 2e-5, "{test:?}: {p}");
+    for pooled_variance in [false, true] {
+        let p = t_test_p_value(a, b, pooled_variance);
+        assert!((p - 0.001052).abs() < 2e-5, "pooled {pooled_variance}: {p}");
     }
     let same = Moments::of([1.0, 2.0, 3.0].into_iter());
-    assert!(p_value(same, same, SignificanceTest::Welch) > 0.99);
+    assert!(t_test_p_value(same, same, false) > 0.99);
     let zero_a = Moments::of([1.0, 1.0, 1.0].into_iter());
     let zero_b = Moments::of([0.0, 0.0, 0.0].into_iter());
     assert_eq!(
-        p_value(zero_a, zero_b, SignificanceTest::Welch),
+        t_test_p_value(zero_a, zero_b, false),
         0.0,
         "constant, different means"
     );
-    assert_eq!(p_value(zero_a, zero_a, SignificanceTest::Welch), 1.0);
+    assert_eq!(t_test_p_value(zero_a, zero_a, false), 1.0);
+}
+
+#[test]
+fn the_per_class_f_test_matches_the_textbook() {
+    let m = |v: &[f64]| Moments::of(v.iter().copied());
+    // One group: F(1, df) is Student's t squared, so the p-values agree.
+    let (a, b) = (
+        m(&[1.0, 2.0, 3.0, 4.0, 5.0]),
+        m(&[6.0, 7.0, 8.0, 9.0, 10.0]),
+    );
+    let p = f_test_p_value(&[[a, b]]);
+    assert!((p - t_test_p_value(a, b, true)).abs() < 1e-9, "{p}");
+    // Two groups (actions), side within group: F = 7.9154 on (2, 6) df, p = 0.015960
+    // (scipy.stats.f.sf).
+    let groups = [
+        [m(&[1.0, 2.0, 3.0]), m(&[4.0, 5.0, 6.0])],
+        [m(&[0.0, 1.0]), m(&[0.5, 1.5, 2.5])],
+    ];
+    let p = f_test_p_value(&groups);
+    assert!((p - 0.015960).abs() < 1e-5, "{p}");
+    // A group with one side empty adds within-side spread and degrees of freedom, no effect:
+    // tight, it makes the same effect more significant; spread, less.
+    let tight = f_test_p_value(&[groups[0], groups[1], [m(&[1.0, 1.1]), m(&[])]]);
+    let spread = f_test_p_value(&[groups[0], groups[1], [m(&[0.0, 3.0]), m(&[])]]);
+    assert!(tight < p && p < spread, "{tight} < {p} < {spread}");
+    // No group holds both sides: nothing to test.
+    assert_eq!(f_test_p_value(&[[m(&[1.0, 2.0]), m(&[])]]), 1.0);
+    // Constant sides: a difference is certain, none is none.
+    let (ones, zeros) = (m(&[1.0, 1.0]), m(&[0.0, 0.0, 0.0]));
+    assert_eq!(f_test_p_value(&[[ones, zeros], [zeros, zeros]]), 0.0);
+    assert_eq!(f_test_p_value(&[[ones, ones], [zeros, zeros]]), 1.0);
+}
+
+#[test]
+fn a_per_class_task_splits_what_no_single_action_has_samples_for() {
+    // Four actions, each tried 6 times from a class of two views: no action has the 2 × 5
+    // samples a per-action test needs, but the class has 24. The view that is present
+    // (percept 1) is worth 1 more under every action.
+    let percepts: Vec<std::sync::Arc<PerceptFeatures>> = [0.0f32, 1.0]
+        .iter()
+        .map(|&x| std::sync::Arc::new(PerceptFeatures::Vector(vec![x])))
+        .collect();
+    let samples: Vec<(u32, u32, f64)> = (0..4u32)
+        .flat_map(|action| {
+            (0..6u32).map(move |i| {
+                let percept = i % 2;
+                let noise = f64::from(i) * 0.01 - f64::from(action) * 0.02;
+                (percept, action, f64::from(percept) + noise)
+            })
+        })
+        .collect();
+    let task = |action: Option<usize>, samples: Vec<(u32, u32, f64)>| ScoreCandidates {
+        stage: 0,
+        class: 0,
+        action,
+        percepts: std::sync::Arc::new(percepts.clone()).into(),
+        samples: std::sync::Arc::new(samples).into(),
+        candidates: vec![Feature::Below {
+            index: 0,
+            threshold: 0.5,
+        }],
+        first_candidate: 0,
+        epsilon: 0.0,
+        min_samples: 5,
+    };
+    let pooled = crate::exec::Task::run(&task(None, samples.clone()))
+        .unwrap()
+        .expect("the class's 24 samples split 12 / 12");
+    assert_eq!((pooled.present.n, pooled.absent.n), (12, 12));
+    assert_eq!(pooled.by_group.len(), 4);
+    let p = SignificanceTest::FTest.p_value(&pooled);
+    assert!(p < 1e-6, "{p}");
+    // One action alone: 3 samples per side, below min_samples.
+    let one_action: Vec<(u32, u32, f64)> = samples
+        .iter()
+        .filter(|s| s.1 == 2)
+        .map(|&(p, _, r)| (p, 0, r))
+        .collect();
+    assert_eq!(
+        crate::exec::Task::run(&task(Some(2), one_action)).unwrap(),
+        None
+    );
 }
 
 #[test]
@@ -289,14 +371,14 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
     let candidates: Vec<Feature> = (0..60)
         .map(|_| Feature::Descriptor((0..dim).map(|_| rng.random_range(0.0..1.0f32)).collect()))
         .collect();
-    let samples: Vec<(u32, f64)> = (0..200)
-        .map(|_| (rng.random_range(0..40u32), rng.random_range(-1.0..1.0)))
+    let samples: Vec<(u32, u32, f64)> = (0..200)
+        .map(|_| (rng.random_range(0..40u32), 0, rng.random_range(-1.0..1.0)))
         .collect();
     let epsilon = 0.9;
     let task = ScoreCandidates {
         stage: 0,
         class: 0,
-        action: 0,
+        action: Some(0),
         percepts: std::sync::Arc::new(
             percepts
                 .iter()
@@ -317,7 +399,7 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
     // The same best split, found by testing every percept directly.
     let mut expected: Option<(usize, usize)> = None; // (candidate, present count)
     let mut best_gain = f64::NEG_INFINITY;
-    let total = Moments::of(samples.iter().map(|s| s.1));
+    let total = Moments::of(samples.iter().map(|s| s.2));
     let pop = |m: Moments| {
         if m.n > 1 {
             m.variance * (m.n - 1) as f64 / m.n as f64
@@ -326,9 +408,9 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
         }
     };
     for (i, c) in candidates.iter().enumerate() {
-        let present = |s: &&(u32, f64)| percepts[s.0 as usize].has(c, epsilon * epsilon);
-        let with = Moments::of(samples.iter().filter(present).map(|s| s.1));
-        let without = Moments::of(samples.iter().filter(|s| !present(s)).map(|s| s.1));
+        let present = |s: &&(u32, u32, f64)| percepts[s.0 as usize].has(c, epsilon * epsilon);
+        let with = Moments::of(samples.iter().filter(present).map(|s| s.2));
+        let without = Moments::of(samples.iter().filter(|s| !present(s)).map(|s| s.2));
         if with.n < 3 || without.n < 3 {
             continue;
         }

@@ -3,7 +3,7 @@
 
 use super::VapiParams;
 use super::model::{RawFeatures, VapiModel, greedy};
-use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
+use crate::data::{ExplorationKind, Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{
     EpisodeOutcome, EvaluationParams, EvaluationReport, Observation, Space, TaskSpec,
     evaluate_policy,
@@ -244,7 +244,10 @@ pub fn learn_observed(
         env.as_mut(),
         params.interactions,
         params.max_episode_steps,
-        &Explorer::Uniform,
+        &match params.exploration {
+            ExplorationKind::Uniform => Explorer::Uniform,
+            _ => Explorer::Balanced,
+        },
         seed.child("collect"),
         &mut db,
     )

@@ -21,6 +21,7 @@ mod model;
 pub use learn::{IterationReport, VapiRun, learn, learn_observed};
 pub use model::{RawFeatures, VapiModel};
 
+use crate::data::ExplorationKind;
 use crate::trees::ExtraTreesParams;
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
@@ -29,8 +30,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VapiParams {
-    /// Interactions in the batch, collected once by uniformly random exploration.
+    /// Interactions in the batch, collected once before any policy exists.
     pub interactions: usize,
+    /// `"balanced"` (the default: from each view, the action tried fewest times from it) or
+    /// `"uniform"`.
+    pub exploration: ExplorationKind,
     /// Step cap of an exploration episode (a truncation).
     pub max_episode_steps: usize,
     /// Explore from every state (any cell, place or point) rather than the task's starts; the
@@ -66,6 +70,7 @@ impl Default for VapiParams {
     fn default() -> Self {
         VapiParams {
             interactions: 2000,
+            exploration: ExplorationKind::Balanced,
             max_episode_steps: 20,
             exploring_starts: true,
             discount: 0.9,
@@ -98,6 +103,13 @@ impl VapiParams {
         }
         if self.iterations == 0 {
             return Err(("iterations", "at least 1".into()));
+        }
+        if self.exploration == ExplorationKind::EpsilonGreedy {
+            return Err((
+                "exploration",
+                "\"balanced\" or \"uniform\" (V-API collects its batch before any policy exists)"
+                    .into(),
+            ));
         }
         if self.backups == 0 {
             return Err(("backups", "at least 1".into()));
