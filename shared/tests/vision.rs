@@ -708,12 +708,39 @@ mod vision {
         }
     }
 
-    const DETECTORS: [DetectorKind; 4] = [
+    const DETECTORS: [DetectorKind; 5] = [
         DetectorKind::Auto,
         DetectorKind::Dog,
         DetectorKind::Harris,
         DetectorKind::Dense,
+        DetectorKind::None,
     ];
+
+    #[test]
+    fn detector_none_keeps_the_colour_layout_alone_and_needs_it() {
+        use vcp_shared::env::Observation;
+        use vcp_shared::rlvc::PerceptFeatures;
+        let picture = vision::load(&asset("camera.png")).expect("asset");
+        let config = FeatureConfig {
+            detector: DetectorKind::None,
+            ..FeatureConfig::default()
+        };
+        config.validate().expect("none with the layout on is valid");
+        assert!(vision::extract_picture(&picture, &config).is_empty());
+        let percept =
+            PerceptFeatures::of(&Observation::Image(picture.rgb.clone()), &config).unwrap();
+        assert_eq!(percept.descriptor_count(), 0);
+        let layout = vision::colour_layout(&picture.rgb, &config.appearance);
+        assert_eq!(percept.values(), layout.as_slice());
+        assert!(!layout.is_empty());
+        let blind = FeatureConfig {
+            appearance: vision::AppearanceConfig::off(),
+            ..config
+        };
+        let (key, why) = blind.validate().unwrap_err();
+        assert_eq!(key, "features.detector");
+        assert!(why.contains("appearance"), "{why}");
+    }
 
     #[test]
     fn tiny_and_empty_images_have_no_features_and_do_not_panic() {

@@ -35,7 +35,7 @@ pub fn check(
 pub fn summary_line(check: &ViewCheck) -> String {
     let conflicting = check.conflicting().count();
     format!(
-        "perception {} views, {} without local features; identical views: {} groups, \
+        "perception {} views, {} without any feature; identical views: {} groups, \
          {conflicting} of them needing different actions",
         check.views,
         check.featureless.len(),

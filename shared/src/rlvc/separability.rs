@@ -30,7 +30,7 @@ pub struct IdenticalViews {
 pub struct ViewCheck {
     /// Views checked.
     pub views: usize,
-    /// States whose view has no local feature.
+    /// States whose view has no feature at all: no local feature and no colour layout.
     pub featureless: Vec<String>,
     /// Groups of two or more states with identical features.
     pub identical: Vec<IdenticalViews>,
@@ -51,18 +51,20 @@ pub fn check_views(
     seed: Seed,
 ) -> Result<ViewCheck, String> {
     let config = &config.calibrated_on(views.iter().map(|v| &v.image), seed);
-    let digests: Vec<(usize, blake3::Hash)> = views
+    let digests: Vec<(usize, bool, blake3::Hash)> = views
         .par_iter()
         .map(|view| {
             let features = PerceptFeatures::of(&Observation::Image(view.image.clone()), config)?;
             let bytes = postcard::to_stdvec(&features)
                 .map_err(|e| format!("cannot encode the features of {}: {e}", view.label))?;
-            Ok((features.descriptor_count(), blake3::hash(&bytes)))
+            // The colour layout is a feature too: a flat view is not blind with it.
+            let blind = features.descriptor_count() == 0 && features.values().is_empty();
+            Ok((features.descriptor_count(), blind, blake3::hash(&bytes)))
         })
         .collect::<Result<_, String>>()?;
 
     let mut members: HashMap<blake3::Hash, Vec<usize>> = HashMap::new();
-    for (i, (_, digest)) in digests.iter().enumerate() {
+    for (i, (_, _, digest)) in digests.iter().enumerate() {
         members.entry(*digest).or_default().push(i);
     }
     // Groups in the order of their first state, so the report reads in the task's order.
@@ -92,11 +94,11 @@ pub fn check_views(
         featureless: digests
             .iter()
             .zip(views)
-            .filter(|((count, _), _)| *count == 0)
+            .filter(|((_, blind, _), _)| *blind)
             .map(|(_, view)| view.label.clone())
             .collect(),
         identical,
-        feature_counts: digests.iter().map(|(count, _)| *count).collect(),
+        feature_counts: digests.iter().map(|(count, _, _)| *count).collect(),
         group_of,
     })
 }
@@ -120,7 +122,7 @@ impl ViewCheck {
         if !self.featureless.is_empty() {
             let _ = write!(
                 line,
-                "{} of {} views have no local feature",
+                "{} of {} views have no feature",
                 self.featureless.len(),
                 self.views
             );
@@ -251,7 +253,7 @@ mod tests {
         );
         let warning = check.warning("x").unwrap();
         assert!(
-            warning.starts_with("warning: 2 of 3 views have no local feature"),
+            warning.starts_with("warning: 2 of 3 views have no feature"),
             "{warning}"
         );
     }

@@ -29,6 +29,10 @@ pub enum DetectorKind {
     Harris,
     /// The dense grid alone ([`super::dense`]): upright keypoints at fixed places and scales.
     Dense,
+    /// No local feature: a view is its global colour layout alone (`[features.appearance]`
+    /// must be enabled). Cheap, and enough where the whole view tells places apart (navigation
+    /// windows, whose local patches repeat across the photograph).
+    None,
 }
 
 /// Which local descriptor describes each keypoint.
@@ -149,6 +153,14 @@ impl FeatureConfig {
 
     /// Checks the values a job file can get wrong; the error names the field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.detector == DetectorKind::None && !self.appearance.enabled {
+            return Err((
+                "features.detector",
+                "a detector, since `\"none\"` leaves only the colour layout and \
+                 [features.appearance] is disabled"
+                    .into(),
+            ));
+        }
         if let Some(eps) = self.epsilon
             && !(eps.is_finite() && eps > 0.0)
         {
@@ -362,10 +374,16 @@ fn extract_view(
             ..Features::default()
         };
     }
+    if config.detector == DetectorKind::None {
+        return Features {
+            dim: config.feature_dim(),
+            ..Features::default()
+        };
+    }
     // An unresolved `auto` (an image on its own, not a learner's task) calibrates on itself.
     let config = &config.calibrated([image]);
     let params = match config.detector {
-        DetectorKind::Dog | DetectorKind::Auto => config.scale_space,
+        DetectorKind::Dog | DetectorKind::Auto | DetectorKind::None => config.scale_space,
         // Descriptors only need the octave that holds the keypoints' σ at the image's own
         // resolution.
         DetectorKind::Harris => ScaleSpaceParams {
@@ -391,7 +409,7 @@ fn extract_view(
             dog::detect_with(space, &config.dog, &mut workspace.dog)
         }
         DetectorKind::Harris => harris::detect_with(image, &config.harris, &mut workspace.harris),
-        DetectorKind::Dense => Vec::new(),
+        DetectorKind::Dense | DetectorKind::None => Vec::new(),
     };
     let mut keypoints = if detected.is_empty() {
         detected
