@@ -21,6 +21,8 @@ pub enum Command {
     Run(RunArgs),
     /// List the built-in tasks and their parameters.
     Tasks(TasksArgs),
+    /// List every key of a job kind's file: its type, default and meaning.
+    Keys(KeysArgs),
     /// Write sample observations and maps of a job's task, to check what the agent will see.
     Render(RenderArgs),
     /// Detect an image's local features: print the keypoint count, draw them with -o.
@@ -60,6 +62,7 @@ impl Command {
             self,
             Command::Run(_)
                 | Command::Tasks(_)
+                | Command::Keys(_)
                 | Command::Render(_)
                 | Command::Features(_)
                 | Command::Predict(_)
@@ -135,6 +138,17 @@ pub struct ManArgs {
 /// `vcp tasks`.
 #[derive(Debug, clap::Args)]
 pub struct TasksArgs {
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `vcp keys`.
+#[derive(Debug, clap::Args)]
+pub struct KeysArgs {
+    /// The job kind, as in `kind = "..."` [default: every kind].
+    #[arg(value_parser = clap::builder::PossibleValuesParser::new(crate::job_keys::job_kinds()))]
+    pub kind: Option<String>,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,

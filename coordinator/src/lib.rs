@@ -7,6 +7,7 @@ pub mod cluster;
 pub mod cluster_cli;
 pub mod commands;
 pub mod drivers;
+pub mod job_keys;
 pub mod job_spec;
 pub mod run_dir;
 

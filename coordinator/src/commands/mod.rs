@@ -6,6 +6,7 @@ mod connect;
 mod coordinator;
 mod eval;
 mod features;
+mod keys;
 mod manual;
 mod predict;
 mod render;
@@ -20,6 +21,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => run::run(args),
         Command::Tasks(args) => tasks::tasks(args),
+        Command::Keys(args) => keys::keys(args),
         Command::Render(args) => render::render(args),
         Command::Features(args) => features::features(args),
         Command::Predict(args) => predict::predict(args),
