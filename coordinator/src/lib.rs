@@ -10,6 +10,7 @@ pub mod drivers;
 pub mod job_keys;
 pub mod job_spec;
 pub mod run_dir;
+pub mod terminal;
 
 /// A failure caused by what the user gave us (exit code 2).
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@
 
 use clap::Parser;
 use std::process::ExitCode;
+use vcp_coordinator::terminal::{colour_on_stderr, error_label};
 use vcp_coordinator::{UsageError, cli, commands};
 
 fn main() -> ExitCode {
@@ -18,6 +19,8 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
+        // Log lines (the coordinator's and workers' warnings) are coloured as errors are.
+        .with_ansi(colour_on_stderr())
         .init();
     match commands::dispatch(args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -47,46 +50,8 @@ fn end_quietly_on_closed_stdout() {
     }
 }
 
-/// Colour on stderr only where a person reads it: a terminal, and no `NO_COLOR` (no-color.org).
-fn colour_on_stderr() -> bool {
-    use std::io::IsTerminal;
-    wants_colour(
-        std::io::stderr().is_terminal(),
-        std::env::var_os("NO_COLOR"),
-    )
-}
-
-fn wants_colour(terminal: bool, no_color: Option<std::ffi::OsString>) -> bool {
-    terminal && no_color.is_none_or(|value| value.is_empty())
-}
-
-/// `error:`, in bold red when `colour`.
-fn error_label(colour: bool) -> &'static str {
-    if colour {
-        "\x1b[1;31merror:\x1b[0m"
-    } else {
-        "error:"
-    }
-}
-
 fn is_usage_error(error: &anyhow::Error) -> bool {
     error
         .chain()
         .any(|cause| cause.is::<UsageError>() || cause.is::<vcp_shared::job::JobError>())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn errors_are_coloured_on_a_terminal_unless_no_color_is_set() {
-        assert!(wants_colour(true, None));
-        // NO_COLOR set to anything but the empty string turns colour off.
-        assert!(!wants_colour(true, Some("1".into())));
-        assert!(wants_colour(true, Some("".into())));
-        assert!(!wants_colour(false, None));
-        assert_eq!(error_label(false), "error:");
-        assert!(error_label(true).starts_with('\x1b') && error_label(true).contains("error:"));
-    }
 }

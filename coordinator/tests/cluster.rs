@@ -2039,3 +2039,16 @@ fn builtin_task_kinds() -> Vec<String> {
         .map(str::to_owned)
         .collect()
 }
+
+#[test]
+fn log_warnings_carry_no_colour_codes_when_stderr_is_not_a_terminal() {
+    // Without a token the coordinator warns before it listens; its stderr is a file here.
+    let dir = tempfile::tempdir().unwrap();
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let log = std::fs::read_to_string(&coordinator.log).unwrap();
+    assert!(
+        log.contains("WARN") && log.contains("no token configured"),
+        "{log}"
+    );
+    assert!(!log.contains('\x1b'), "escape codes in a log file: {log:?}");
+}

@@ -182,7 +182,11 @@ fn render_warns_when_views_cannot_be_told_apart() {
         .assert()
         .success()
         .stderr(
-            predicate::str::contains("identical-looking views")
+            // One label, plain: stderr is not a terminal here.
+            predicate::str::starts_with("warning: ")
+                .and(predicate::str::contains("warning:").count(1))
+                .and(predicate::str::contains("\x1b").not())
+                .and(predicate::str::contains("identical-looking views"))
                 .and(predicate::str::contains(
                     "no policy over these features is optimal",
                 ))

@@ -461,7 +461,8 @@ fn artifact_key(job_id: &str, name: &str) -> String {
 /// what was committed.
 pub fn crash(error: StoreError) -> ! {
     tracing::error!(%error, "persistence failed; stopping the coordinator");
-    eprintln!("error: {error}; the coordinator stops (restart it to resume)");
+    let label = crate::terminal::error_label(crate::terminal::colour_on_stderr());
+    eprintln!("{label} {error}; the coordinator stops (restart it to resume)");
     std::process::exit(1)
 }
 

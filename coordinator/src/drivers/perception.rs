@@ -26,7 +26,7 @@ pub fn check(
     dir.write(PERCEPTION_FILE, check.to_tsv(&views).as_bytes())?;
     let detail = dir.path().join(PERCEPTION_FILE);
     if let Some(line) = check.warning(&detail.display().to_string()) {
-        eprintln!("{line}");
+        crate::terminal::warn(&line);
     }
     Ok(Some(check))
 }
