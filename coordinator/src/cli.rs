@@ -42,7 +42,7 @@ pub enum Command {
     /// Show jobs on a coordinator (a table, or --json).
     Status(crate::cluster_cli::StatusArgs),
     /// Follow a job until it finishes.
-    Watch(crate::cluster_cli::JobArgs),
+    Watch(crate::cluster_cli::WatchArgs),
     /// Cancel a job: its tasks stop everywhere.
     Cancel(crate::cluster_cli::JobArgs),
     /// Download a finished job's files (model, report, plots) to a directory.

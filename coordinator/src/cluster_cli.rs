@@ -142,7 +142,20 @@ pub struct StatusArgs {
     pub connect: ConnectArgs,
 }
 
-/// `vcp watch` and `vcp cancel`.
+/// `vcp watch`.
+#[derive(Debug, clap::Args)]
+pub struct WatchArgs {
+    /// The job's id, as `vcp submit` printed it (e.g. job-3).
+    pub job: String,
+    /// Print each status as one line of JSON (as `vcp status --json` gives it) instead of a
+    /// progress bar.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub connect: ConnectArgs,
+}
+
+/// `vcp cancel`.
 #[derive(Debug, clap::Args)]
 pub struct JobArgs {
     /// The job's id, as `vcp submit` printed it (e.g. job-3).

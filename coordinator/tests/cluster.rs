@@ -2052,3 +2052,61 @@ fn log_warnings_carry_no_colour_codes_when_stderr_is_not_a_terminal() {
     );
     assert!(!log.contains('\x1b'), "escape codes in a log file: {log:?}");
 }
+
+#[test]
+fn watch_counts_the_jobs_planned_work_from_the_first_status() {
+    // V-API plans 10 iterations and stops after 3 here, the policy stable; every iteration
+    // queues new tasks, so the tasks queued so far would be a total that grows.
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("watched.toml");
+    std::fs::write(
+        &job,
+        "name = \"watched\"\nkind = \"vapi\"\nseed = 4\n[task.binary-gridworld]\n\
+         distractor_bits = 0\n[vapi]\ninteractions = 300\niterations = 10\ntrees = 5\n\
+         selection_episodes = 0\n[evaluation]\nepisodes = 10\n",
+    )
+    .unwrap();
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let _worker = start_worker(dir.path(), &coordinator.url, "2", &[]);
+    let id = submit(&coordinator.url, &job, &[]);
+    let watched = vcp()
+        .args(["watch", &id, "--json", "--coordinator", &coordinator.url])
+        .assert()
+        .success();
+    let statuses: Vec<serde_json::Value> = String::from_utf8(watched.get_output().stdout.clone())
+        .unwrap()
+        .lines()
+        .map(|line| serde_json::from_str(line).unwrap())
+        .collect();
+    let last = statuses.last().expect("at least one status");
+    assert_eq!(last["state"], "succeeded", "{last}");
+    // Once learning is over, the total is the count reached (an early stop), as `vcp run`
+    // ends its line; until then, the plan. (That the first status already has it is
+    // `jobs::tests::a_submitted_job_reports_its_plan_before_its_driver_starts`.)
+    let iterations = last["progress"]["done"].as_u64().unwrap();
+    assert!(iterations < 10, "V-API was to stop early here: {last}");
+    let mut done = 0;
+    let mut stopped = false;
+    for status in &statuses {
+        let progress = &status["progress"];
+        assert_eq!(progress["unit"], "iterations", "{status}");
+        let now = progress["done"].as_u64().unwrap();
+        assert!(now >= done, "the count went back from {done}: {status}");
+        done = now;
+        if progress["total"] != 10 {
+            stopped = true;
+        }
+        if stopped {
+            assert_eq!(progress["total"], iterations, "{status}");
+            assert_eq!(progress["at_most"], false);
+        } else {
+            assert_eq!(progress["total"], 10, "the plan, from the start: {status}");
+            assert_eq!(progress["at_most"], true);
+        }
+    }
+    let report = last["message"].as_str().unwrap();
+    assert!(
+        report.contains(&format!("{iterations} iterations")),
+        "{report}"
+    );
+}

@@ -15,6 +15,7 @@ use super::store::{
     ArtifactRecord, JobRecord, JobState, MAX_INTERRUPTED_RUNS, Store, StoreError, crash,
 };
 use crate::drivers;
+use crate::drivers::progress::{Counts, Observer, Plan, Reporting, Total};
 use crate::job_spec::{JobSpec, parse_submitted_job_spec};
 use crate::run_dir::{FileSink, OutputFile, RunDir};
 use std::collections::BTreeMap;
@@ -34,14 +35,24 @@ pub struct LiveJob {
     tasks_total: AtomicU64,
     tasks_done: AtomicU64,
     tasks_cached: AtomicU64,
+    /// The driver's own count: the job's plan at first, then as the driver reports it.
+    progress: Mutex<Option<(Plan, Counts)>>,
     /// When this process's tasks of the job were executing on workers.
     busy: Mutex<BusyTime>,
     changed: watch::Sender<()>,
 }
 
 impl LiveJob {
-    fn new(record: JobRecord) -> Arc<Self> {
+    /// `plan`: what the job's driver counts (`None` for a job whose file no longer parses).
+    fn new(record: JobRecord, plan: Option<Plan>) -> Arc<Self> {
         Arc::new(LiveJob {
+            progress: Mutex::new(plan.map(|plan| {
+                let counts = Counts {
+                    done: 0,
+                    total: plan.total,
+                };
+                (plan, counts)
+            })),
             id: record.id.clone(),
             cancelled: AtomicBool::new(record.state == JobState::Cancelled),
             record: Mutex::new(record),
@@ -80,6 +91,25 @@ impl LiveJob {
             self.tasks_cached.fetch_add(n, Ordering::SeqCst);
         }
         self.changed.send_replace(());
+    }
+
+    /// The driver's counts changed.
+    fn set_counts(&self, counts: Counts) {
+        if let Some((_, current)) = self
+            .progress
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_mut()
+        {
+            *current = counts;
+        }
+        self.changed.send_replace(());
+    }
+
+    /// What [`Reporting`] tells the job's driver to report to: this job's status.
+    fn observer(self: &Arc<Self>) -> Observer {
+        let live = Arc::clone(self);
+        Arc::new(move |counts| live.set_counts(counts))
     }
 
     /// A result of one of the job's tasks arrived at `arrived`, after the worker executed the
@@ -234,16 +264,16 @@ pub enum JobRequestError {
     Refused(String),
 }
 
-/// What runs a job: it hands its tasks to the executor and writes its files to the run
-/// directory, and returns the run's summary. [`drivers::run_job`], the code `vcp run` runs.
-type Driver = fn(&JobSpec, &ClusterExecutor, &RunDir) -> anyhow::Result<String>;
+/// What runs a job: it hands its tasks to the executor, writes its files to the run
+/// directory, reports its count, and returns the run's summary. [`drivers::run_job`], the
+/// code `vcp run` runs.
+type Driver = fn(&JobSpec, &ClusterExecutor, &RunDir, &Reporting) -> anyhow::Result<String>;
 
-fn run_without_progress(
-    spec: &JobSpec,
-    executor: &ClusterExecutor,
-    run_dir: &RunDir,
-) -> anyhow::Result<String> {
-    drivers::run_job(spec, executor, run_dir, false)
+/// A stored job's plan, from its resolved file.
+fn plan_of(record: &JobRecord) -> Option<Plan> {
+    parse_submitted_job_spec(&record.resolved_job, Path::new("stored job"))
+        .ok()
+        .map(|spec| drivers::plan(&spec))
 }
 
 /// Every job of this coordinator.
@@ -282,7 +312,7 @@ impl Jobs {
             data_dir,
             parallelism,
             memory,
-            run_without_progress,
+            drivers::run_job,
         )
     }
 
@@ -330,7 +360,9 @@ impl Jobs {
                 store.put_job(&record).unwrap_or_else(|e| crash(e));
             }
             let resume = !record.state.is_final();
-            let live = LiveJob::new(record);
+            // A finished job's count is not kept: its status says how it ended.
+            let plan = if resume { plan_of(&record) } else { None };
+            let live = LiveJob::new(record, plan);
             jobs.lock().insert(live.id.clone(), Arc::clone(&live));
             if resume {
                 tracing::info!(job = %live.id, "resuming unfinished job");
@@ -370,10 +402,12 @@ impl Jobs {
         };
         self.store.put_job(&record).unwrap_or_else(|e| crash(e));
         tracing::info!(job = %id, name = %record.name, kind = %record.kind, "job submitted");
-        let live = LiveJob::new(record);
+        let live = LiveJob::new(record, Some(drivers::plan(&spec)));
         self.lock().insert(id.clone(), Arc::clone(&live));
+        // The status before the driver starts: queued, its plan's count at 0.
+        let status = self.status_of(&live);
         Arc::clone(self).spawn_driver(Arc::clone(&live));
-        Ok(self.status_of(&live))
+        Ok(status)
     }
 
     fn spawn_driver(self: Arc<Self>, live: Arc<LiveJob>) {
@@ -401,7 +435,12 @@ impl Jobs {
                 Arc::clone(&self.store),
                 self.parallelism,
             );
-            let summary = (self.driver)(&spec, &executor, &run_dir)?;
+            // No line on the coordinator's terminal: the count goes to the job's status.
+            let reporting = Reporting {
+                terminal: false,
+                observer: Some(live.observer()),
+            };
+            let summary = (self.driver)(&spec, &executor, &run_dir, &reporting)?;
             tracing::debug!(job = %live.id, "driver done; storing artefacts");
             self.store_artifacts(&live.id, &scratch, &writer);
             // The files are in the store now; the scratch copy is not needed.
@@ -560,7 +599,23 @@ impl Jobs {
             JobState::Failed => v1::JobState::Failed,
             JobState::Cancelled => v1::JobState::Cancelled,
         };
+        let progress = *live.progress.lock().unwrap_or_else(|p| p.into_inner());
+        let (progress_unit, progress_done, progress_total, progress_at_most) = match progress {
+            Some((plan, counts)) => {
+                let (total, at_most) = match counts.total {
+                    Total::Exact(n) => (n, false),
+                    Total::AtMost(n) => (n, true),
+                    Total::Unknown => (0, false),
+                };
+                (plan.unit.to_owned(), counts.done, total, at_most)
+            }
+            None => (String::new(), 0, 0, false),
+        };
         JobStatus {
+            progress_unit,
+            progress_done,
+            progress_total,
+            progress_at_most,
             task_busy_seconds: live.task_busy_seconds(&record),
             protocol_version: PROTOCOL_VERSION,
             job_id: record.id,
@@ -645,6 +700,7 @@ mod tests {
         spec: &JobSpec,
         _: &ClusterExecutor,
         run_dir: &RunDir,
+        _: &Reporting,
     ) -> anyhow::Result<String> {
         let q_values = [0.0f64; 3];
         let action = std::hint::black_box(spec.name().len() + 3);
@@ -701,6 +757,38 @@ mod tests {
             }
             changes.changed().await.unwrap();
         }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_submitted_job_reports_its_plan_before_its_driver_starts() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(Store::open(dir.path()).unwrap());
+        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
+        let memory = MemoryBudget {
+            bytes: 1 << 30,
+            flag: "--memory-mb",
+        };
+        let jobs = Jobs::start_with(store, Arc::clone(&scheduler), dir.path(), 16, memory, {
+            buggy_on_boom
+        });
+        let client = ClientApi { jobs, scheduler };
+        // The forest's 50 trees (the default), before any tree task is queued.
+        let status = client
+            .submit_job(tonic::Request::new(extra_trees_job("fine")))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status.state, v1::JobState::Queued as i32);
+        assert_eq!(status.tasks_total, 0);
+        assert_eq!(
+            (
+                status.progress_unit.as_str(),
+                status.progress_done,
+                status.progress_total,
+                status.progress_at_most
+            ),
+            ("trees", 0, 50, false)
+        );
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -2,7 +2,9 @@
 
 use super::connect::{connect_options, runtime, status_error};
 use crate::UsageError;
-use crate::cluster_cli::{ConnectArgs, JobArgs, ResultArgs, StatusArgs, SubmitArgs, WorkersArgs};
+use crate::cluster_cli::{
+    ConnectArgs, JobArgs, ResultArgs, StatusArgs, SubmitArgs, WatchArgs, WorkersArgs,
+};
 use crate::job_spec::{LoadedJob, load_job_with_overrides};
 use crate::run_dir::RunDir;
 use tonic::service::interceptor::InterceptedService;
@@ -135,36 +137,77 @@ pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
             .into_inner();
         println!("{}", status.job_id);
         if args.watch {
-            follow(&mut connection, &status.job_id).await
+            follow(&mut connection, &status.job_id, false).await
         } else {
             Ok(())
         }
     })
 }
 
-pub fn watch(args: JobArgs) -> anyhow::Result<()> {
+pub fn watch(args: WatchArgs) -> anyhow::Result<()> {
     runtime()?.block_on(async {
         let mut connection = open(&args.connect).await?;
-        follow(&mut connection, &args.job).await
+        follow(&mut connection, &args.job, args.json).await
     })
 }
 
-/// Shows a job's progress until it finishes; an error unless it succeeded.
-async fn follow(connection: &mut Connection, job_id: &str) -> anyhow::Result<()> {
+/// What `vcp watch`'s bar shows of a status.
+#[derive(Debug, Clone, PartialEq)]
+struct BarShape {
+    position: u64,
+    /// `None`: no total known, a count.
+    length: Option<u64>,
+    /// The counts part of the bar's template (`{msg}` names what is counted).
+    counts: &'static str,
+    message: String,
+}
+
+/// The driver's count against the job's planned total, as `vcp run` shows it (a total that
+/// stays put, which only an early stop lowers); from a coordinator that reports no plan, the
+/// tasks handed out so far.
+fn bar_shape(status: &JobStatus) -> BarShape {
+    let tasks = format!(
+        "{}/{} tasks, {} from earlier runs",
+        status.tasks_done, status.tasks_total, status.tasks_cached
+    );
+    let state = state_name(status);
+    if status.progress_unit.is_empty() {
+        return BarShape {
+            position: status.tasks_done,
+            length: Some(status.tasks_total),
+            counts: "{bar:30} {pos}/{len} {msg}",
+            message: format!("tasks, {state} ({} from earlier runs)", status.tasks_cached),
+        };
+    }
+    let message = format!("{}, {state} ({tasks})", status.progress_unit);
+    let (length, counts) = match (status.progress_total, status.progress_at_most) {
+        (0, _) => (None, "{spinner} {pos} {msg}"),
+        (total, false) => (Some(total), "{bar:30} {pos}/{len} {msg}"),
+        (total, true) => (Some(total), "{bar:30} {pos} of at most {len} {msg}"),
+    };
+    BarShape {
+        position: status.progress_done,
+        length,
+        counts,
+        message,
+    }
+}
+
+/// Shows a job's progress until it finishes (`json`: one line of JSON per status); an error
+/// unless it succeeded.
+async fn follow(connection: &mut Connection, job_id: &str, json: bool) -> anyhow::Result<()> {
     let mut stream = connection
         .client
         .watch_job(job_request(job_id))
         .await
         .map_err(|s| status_error(s, &connection.url))?
         .into_inner();
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix:>10} [{elapsed_precise}] {bar:30} {pos}/{len} tasks {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = indicatif::ProgressBar::no_length();
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     bar.set_prefix(job_id.to_owned());
+    let mut counts = "";
     let mut last_state = "";
     let mut last = None;
     while let Some(status) = stream
@@ -172,14 +215,27 @@ async fn follow(connection: &mut Connection, job_id: &str) -> anyhow::Result<()>
         .await
         .map_err(|s| status_error(s, &connection.url))?
     {
-        bar.set_length(status.tasks_total);
-        bar.set_position(status.tasks_done);
-        bar.set_message(format!(
-            "{} ({} from earlier runs)",
-            state_name(&status),
-            status.tasks_cached
-        ));
-        if state_name(&status) != last_state {
+        if json {
+            println!("{}", serde_json::to_string(&status_json(&status))?);
+        }
+        let shape = bar_shape(&status);
+        if shape.counts != counts {
+            counts = shape.counts;
+            // The templates are ours and fixed; indicatif's default style is only a fallback.
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(&format!(
+                    "{{prefix:>10}} [{{elapsed_precise}}] {counts}"
+                ))
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+        }
+        match shape.length {
+            Some(length) => bar.set_length(length),
+            None => bar.unset_length(),
+        }
+        bar.set_position(shape.position);
+        bar.set_message(shape.message);
+        if !json && state_name(&status) != last_state {
             last_state = state_name(&status);
             bar.suspend(|| eprintln!("{job_id}: {last_state}"));
         }
@@ -191,7 +247,10 @@ async fn follow(connection: &mut Connection, job_id: &str) -> anyhow::Result<()>
     };
     match JobState::try_from(status.state) {
         Ok(JobState::Succeeded) => {
-            println!("{}", status.message);
+            // With --json, the last line already carries the summary.
+            if !json {
+                println!("{}", status.message);
+            }
             Ok(())
         }
         Ok(JobState::Failed) => anyhow::bail!("job {job_id} failed: {}", status.message),
@@ -230,6 +289,12 @@ fn status_json(status: &JobStatus) -> serde_json::Value {
         "wall_seconds": wall_seconds,
         "task_busy_seconds": status.task_busy_seconds,
         "outside_tasks_fraction": outside_tasks_fraction,
+        "progress": (!status.progress_unit.is_empty()).then(|| serde_json::json!({
+            "done": status.progress_done,
+            "total": (status.progress_total > 0).then_some(status.progress_total),
+            "at_most": status.progress_at_most,
+            "unit": status.progress_unit,
+        })),
         "artifacts": status.artifacts.iter().map(|a| serde_json::json!({
             "name": a.name, "size": a.size, "blake3": a.blake3,
         })).collect::<Vec<_>>(),
@@ -477,4 +542,68 @@ pub fn workers(args: WorkersArgs) -> anyhow::Result<()> {
         );
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A V-API job's statuses as a coordinator sends them: 10 iterations planned, the tasks
+    /// queued so far growing with every iteration, and a stop after 4.
+    fn vapi_status(done: u64, total: u64, tasks_total: u64, state: JobState) -> JobStatus {
+        JobStatus {
+            state: state as i32,
+            progress_unit: "iterations".into(),
+            progress_done: done,
+            progress_total: total,
+            progress_at_most: true,
+            tasks_total,
+            tasks_done: tasks_total,
+            ..JobStatus::default()
+        }
+    }
+
+    #[test]
+    fn the_watch_bar_counts_the_planned_work_not_the_tasks_queued_so_far() {
+        let statuses = [
+            vapi_status(0, 10, 0, JobState::Queued),
+            vapi_status(0, 10, 12, JobState::Running),
+            vapi_status(1, 10, 40, JobState::Running),
+            vapi_status(3, 10, 95, JobState::Running),
+            // Stopped early: the total becomes the count reached.
+            vapi_status(4, 4, 130, JobState::Succeeded),
+        ];
+        let shapes: Vec<BarShape> = statuses.iter().map(bar_shape).collect();
+        let lengths: Vec<Option<u64>> = shapes.iter().map(|s| s.length).collect();
+        assert_eq!(lengths, [Some(10), Some(10), Some(10), Some(10), Some(4)]);
+        let positions: Vec<u64> = shapes.iter().map(|s| s.position).collect();
+        assert_eq!(positions, [0, 0, 1, 3, 4]);
+        assert!(shapes.iter().all(|s| s.counts.contains("of at most")));
+        assert_eq!(
+            shapes[2].message,
+            "iterations, running (40/40 tasks, 0 from earlier runs)"
+        );
+    }
+
+    #[test]
+    fn a_count_without_a_planned_total_has_no_length() {
+        let status = JobStatus {
+            state: JobState::Running as i32,
+            progress_unit: "tasks (tree tops, then subtrees)".into(),
+            progress_done: 7,
+            ..JobStatus::default()
+        };
+        let shape = bar_shape(&status);
+        assert_eq!((shape.position, shape.length), (7, None));
+        // A coordinator that reports no plan: the tasks, as before.
+        let old = JobStatus {
+            tasks_done: 3,
+            tasks_total: 5,
+            ..JobStatus::default()
+        };
+        assert_eq!(
+            (bar_shape(&old).position, bar_shape(&old).length),
+            (3, Some(5))
+        );
+    }
 }

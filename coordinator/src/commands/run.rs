@@ -23,8 +23,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     run_dir.write("job.toml", job_text.as_bytes())?;
     // In-process workers: every task goes through the same encoding a cluster worker decodes.
     let executor = InProcessExecutor::new(job.name(), args.threads)?;
-    let progress = !args.quiet;
-    let summary = drivers::run_job(&job, &executor, &run_dir, progress)?;
+    let reporting = drivers::progress::Reporting::terminal(!args.quiet);
+    let summary = drivers::run_job(&job, &executor, &run_dir, &reporting)?;
     println!("{summary}");
     println!("outputs in {}", run_dir.path().display());
     Ok(())

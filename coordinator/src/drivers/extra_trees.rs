@@ -5,7 +5,7 @@
 //! checksummed), `report.json` and `report.txt` (sizes, training score, test score when the
 //! data has a test set).
 
-use super::progress::{Counted, Progress};
+use super::progress::{Counted, Plan, Progress, Reporting, Total};
 use crate::job_spec::{ExtraTreesJob, SyntheticSpec};
 use crate::run_dir::RunDir;
 use anyhow::Context;
@@ -179,12 +179,30 @@ fn fit_write_and_score(
     })
 }
 
+/// What the driver counts: the trees, or, fitted by subtrees, its tasks (tree tops, then
+/// subtrees), whose number is known only once the tops are grown.
+pub fn plan(job: &ExtraTreesJob) -> Plan {
+    if job.forest.split_depth == 0 {
+        Plan {
+            what: "forest",
+            unit: "trees",
+            total: Total::Exact(job.forest.n_trees as u64),
+        }
+    } else {
+        Plan {
+            what: "forest",
+            unit: "tasks (tree tops, then subtrees)",
+            total: Total::Unknown,
+        }
+    }
+}
+
 /// Runs the job; returns the summary printed at the end.
 pub fn run(
     job: &ExtraTreesJob,
     executor: &impl Executor,
     dir: &RunDir,
-    progress: bool,
+    reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
     // PLUMBING: the learning set (and a test set for generated data).
@@ -234,7 +252,7 @@ pub fn run(
     let started = Instant::now();
     let fitted = if job.forest.split_depth == 0 {
         // ALGORITHM: one task per tree; each tree is written and scored as it arrives.
-        let bar = Progress::exact(params.n_trees as u64, progress, "forest", "trees");
+        let bar = Progress::planned(&plan(job), reporting);
         let fitted = fit_write_and_score(
             executor,
             &learning_set,
@@ -249,7 +267,7 @@ pub fn run(
     } else {
         // ALGORITHM: tree tops, then subtrees; scored here once the forest is whole. How many
         // subtrees there are is known only once the tops are grown: count tasks as they end.
-        let bar = Progress::open(progress, "forest", "tasks (tree tops, then subtrees)");
+        let bar = Progress::planned(&plan(job), reporting);
         let counted = Counted {
             inner: executor,
             progress: &bar,

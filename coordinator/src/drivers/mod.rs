@@ -11,22 +11,34 @@ pub mod vapi;
 
 use crate::job_spec::JobSpec;
 use crate::run_dir::RunDir;
+use progress::{Plan, Reporting};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::Job;
 
 /// Runs `job`'s driver with `executor`, writing its outputs to `dir`; returns the summary.
-/// `vcp run` and the coordinator both come through here.
+/// `vcp run` and the coordinator both come through here; `reporting` says where its
+/// progress goes.
 pub fn run_job(
     job: &JobSpec,
     executor: &impl Executor,
     dir: &RunDir,
-    progress: bool,
+    reporting: &Reporting,
 ) -> anyhow::Result<String> {
     match job {
-        JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, progress),
-        JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, progress),
-        JobSpec::Shared(Job::Vapi(job)) => vapi::run(job, executor, dir, progress),
-        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir, progress),
+        JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, reporting),
+        JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, reporting),
+        JobSpec::Shared(Job::Vapi(job)) => vapi::run(job, executor, dir, reporting),
+        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir, reporting),
+    }
+}
+
+/// What `job`'s driver counts and how many there will be: known before it starts.
+pub fn plan(job: &JobSpec) -> Plan {
+    match job {
+        JobSpec::Shared(Job::QLearning(q)) => q_learning::plan(q),
+        JobSpec::Shared(Job::Rlvc(job)) => rlvc::plan(job),
+        JobSpec::Shared(Job::Vapi(job)) => vapi::plan(job),
+        JobSpec::ExtraTrees(job) => extra_trees::plan(job),
     }
 }
 

@@ -1,9 +1,68 @@
-//! The progress line of `vcp run` (stderr, shown on a terminal only): what a driver counts,
-//! with a total only where the job knows it in advance.
+//! A driver's progress: the line of `vcp run` (stderr, shown on a terminal only) and the counts
+//! a coordinator reports to `vcp watch`. What a driver counts, and its total where the job
+//! knows it in advance, is the job's [`Plan`]: known before the driver starts, so a follower's
+//! total is right from the first status and does not grow as the job queues work.
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::sync::Arc;
 use std::time::Duration;
 use vcp_shared::exec::{ExecError, Executor, Task};
+
+/// What a job's driver counts: Q-learning's episodes, RLVC's stages, V-API's iterations, a
+/// forest's trees (or, fitted by subtrees, its tasks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Plan {
+    /// The line's name ("rlvc", "forest").
+    pub what: &'static str,
+    /// What is counted ("stages", "trees").
+    pub unit: &'static str,
+    /// How many there will be.
+    pub total: Total,
+}
+
+/// How many steps a [`Plan`] has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Total {
+    /// Exactly this many (Q-learning's episodes, a forest's trees).
+    Exact(u64),
+    /// At most this many: the learner may stop earlier (RLVC stages, V-API iterations stop
+    /// once nothing is left to refine or the policy is stable).
+    AtMost(u64),
+    /// Not known in advance (the tasks of a forest fitted by subtrees).
+    Unknown,
+}
+
+/// A driver's counts as they change, for whoever follows the job from elsewhere.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Counts {
+    /// Steps done.
+    pub done: u64,
+    /// The plan's total; once the driver has finished, the steps it took.
+    pub total: Total,
+}
+
+/// Receives a driver's [`Counts`] after every step and at its end.
+pub type Observer = Arc<dyn Fn(Counts) + Send + Sync>;
+
+/// Where a driver's progress goes: the terminal's line (`vcp run` without `--quiet`), an
+/// observer (a coordinator's job status), both or neither.
+#[derive(Clone, Default)]
+pub struct Reporting {
+    /// Draw the line on stderr.
+    pub terminal: bool,
+    /// Told every change of the driver's main count.
+    pub observer: Option<Observer>,
+}
+
+impl Reporting {
+    /// The line on the terminal, or nothing.
+    pub fn terminal(terminal: bool) -> Reporting {
+        Reporting {
+            terminal,
+            observer: None,
+        }
+    }
+}
 
 /// A driver's progress: a bar with an ETA over a known total, a bar over an upper bound, or a
 /// spinner with the count when the total is unknown.
@@ -11,9 +70,36 @@ pub struct Progress {
     bar: ProgressBar,
     /// What is counted ("stages", "trees"), for the finished line.
     unit: String,
+    /// The total as planned.
+    total: Total,
+    observer: Option<Observer>,
 }
 
 impl Progress {
+    /// The driver's main count, as its job planned it: a bar, a bar over a bound, or a count.
+    pub fn planned(plan: &Plan, reporting: &Reporting) -> Progress {
+        let mut progress = match plan.total {
+            Total::Exact(total) => Progress::exact(total, reporting.terminal, plan.what, plan.unit),
+            Total::AtMost(bound) => {
+                Progress::at_most(bound, reporting.terminal, plan.what, plan.unit)
+            }
+            Total::Unknown => Progress::open(reporting.terminal, plan.what, plan.unit),
+        };
+        progress.total = plan.total;
+        progress.observer = reporting.observer.clone();
+        progress.report(plan.total);
+        progress
+    }
+
+    fn report(&self, total: Total) {
+        if let Some(observer) = &self.observer {
+            observer(Counts {
+                done: self.bar.position(),
+                total,
+            });
+        }
+    }
+
     /// `total` steps, known in advance (Q-learning episodes, the trees of a forest): a bar
     /// with an ETA.
     pub fn exact(total: u64, enabled: bool, what: &str, unit: &str) -> Progress {
@@ -74,6 +160,9 @@ impl Progress {
         let progress = Progress {
             bar,
             unit: unit.to_owned(),
+            // Set, with the observer, by `planned`: the only constructor that reports.
+            total: Total::Unknown,
+            observer: None,
         };
         if enabled {
             progress.set_counts(counts);
@@ -99,12 +188,13 @@ impl Progress {
     /// One step done; `message` says where the job is.
     pub fn step(&self, message: String) {
         self.bar.set_message(message);
-        self.bar.inc(1);
+        self.tick();
     }
 
     /// One step done, with nothing more to say.
     pub fn tick(&self) {
         self.bar.inc(1);
+        self.report(self.total);
     }
 
     /// Ends the line at the real count (an early stop makes it the total), left on screen
@@ -113,6 +203,7 @@ impl Progress {
         self.set_counts("{bar:30} {pos} UNIT  {msg}");
         self.bar.set_length(self.bar.position());
         self.bar.finish_with_message(message);
+        self.report(Total::Exact(self.bar.position()));
     }
 
     /// Takes the line off the screen (the work it named is done; its result is printed next).
@@ -148,6 +239,38 @@ impl<E: Executor> Executor for Counted<'_, E> {
 mod tests {
     use super::*;
     use vcp_shared::exec::{LocalExecutor, TaskError, TaskId};
+
+    #[test]
+    fn an_observer_sees_the_planned_total_from_the_start_and_the_real_count_at_the_end() {
+        let seen = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let log = Arc::clone(&seen);
+        let reporting = Reporting {
+            terminal: false,
+            observer: Some(Arc::new(move |counts| log.lock().unwrap().push(counts))),
+        };
+        // RLVC with max_stages = 50 that stops after 3 stages.
+        let plan = Plan {
+            what: "rlvc",
+            unit: "stages",
+            total: Total::AtMost(51),
+        };
+        let stages = Progress::planned(&plan, &reporting);
+        for stage in 0..3 {
+            stages.step(format!("stage {stage}"));
+        }
+        stages.finish("stopped: no class is aliased".into());
+        let at = |done, total| Counts { done, total };
+        assert_eq!(
+            *seen.lock().unwrap(),
+            [
+                at(0, Total::AtMost(51)),
+                at(1, Total::AtMost(51)),
+                at(2, Total::AtMost(51)),
+                at(3, Total::AtMost(51)),
+                at(3, Total::Exact(3)),
+            ]
+        );
+    }
 
     #[test]
     fn a_bar_over_an_upper_bound_ends_at_the_real_count() {

@@ -6,7 +6,7 @@
 //! `learning_curve.csv` and `.png` (steps, return and ε per training episode), `summary.png`,
 //! `report.json` and `report.txt`.
 
-use super::progress::Progress;
+use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use serde::Serialize;
@@ -53,12 +53,21 @@ struct Report<'a> {
     evaluation_seconds: f64,
 }
 
+/// What the driver counts: the training episodes.
+pub fn plan(job: &QLearningJob) -> Plan {
+    Plan {
+        what: "training",
+        unit: "episodes",
+        total: Total::Exact(job.q_learning.episodes),
+    }
+}
+
 /// Runs the job; returns the one-paragraph summary printed at the end.
 pub fn run(
     job: &QLearningJob,
     executor: &impl Executor,
     dir: &RunDir,
-    progress: bool,
+    reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
     let TaskSpec::Gridworld(grid) = &job.task else {
@@ -69,7 +78,7 @@ pub fn run(
 
     // ALGORITHM: learn Q online, then evaluate the greedy policy as a batch of tasks.
     let started = Instant::now();
-    let bar = Progress::exact(job.q_learning.episodes, progress, "training", "episodes");
+    let bar = Progress::planned(&plan(job), reporting);
     let mut recent = std::collections::VecDeque::new();
     let run = q_learning(
         &mut env,
@@ -96,7 +105,7 @@ pub fn run(
     let policy = TabularPolicy {
         actions: run.q.greedy_policy(),
     };
-    let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
+    let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
     let outcomes = evaluate_policy(
         executor,
         &job.task,

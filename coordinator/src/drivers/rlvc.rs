@@ -8,7 +8,7 @@
 //! photograph), `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
-use super::progress::Progress;
+use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::RgbImage;
@@ -57,12 +57,21 @@ struct Report<'a> {
     perception: Option<&'a ViewCheck>,
 }
 
+/// What the driver counts: stages 0 to `max_stages`, fewer once no split is left to make.
+pub fn plan(job: &RlvcJob) -> Plan {
+    Plan {
+        what: "rlvc",
+        unit: "stages",
+        total: Total::AtMost(job.rlvc.max_stages as u64 + 1),
+    }
+}
+
 /// Runs the job; returns the summary printed at the end.
 pub fn run(
     job: &RlvcJob,
     executor: &impl Executor,
     dir: &RunDir,
-    progress: bool,
+    reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
     let training_task = if job.rlvc.exploring_starts {
@@ -81,8 +90,7 @@ pub fn run(
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    // Stages 0 to max_stages; RLVC stops earlier once no split is left to make.
-    let bar = Progress::at_most(job.rlvc.max_stages as u64 + 1, progress, "rlvc", "stages");
+    let bar = Progress::planned(&plan(job), reporting);
     // Every stage's policy is evaluated on the final evaluation's episodes (same seed), so the
     // curve's last point is the reported evaluation and is not run twice.
     let mut stage_evaluations = Vec::new();
@@ -122,7 +130,7 @@ pub fn run(
     let outcomes = match last_stage {
         Some((model, outcomes)) if model == run.model => outcomes,
         _ => {
-            let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
+            let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
             let outcomes = evaluate_policy(
                 executor,
                 &job.task,

@@ -7,7 +7,7 @@
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
 use super::maps::{Reading, optimal_actions_line, write_maps};
-use super::progress::Progress;
+use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
@@ -57,12 +57,22 @@ struct Report<'a> {
     peak_memory_mib: Option<f64>,
 }
 
+/// What the driver counts: policy iterations, fewer once an iteration changes the policy
+/// nowhere.
+pub fn plan(job: &VapiJob) -> Plan {
+    Plan {
+        what: "vapi",
+        unit: "iterations",
+        total: Total::AtMost(job.vapi.iterations as u64),
+    }
+}
+
 /// Runs the job; returns the summary printed at the end.
 pub fn run(
     job: &VapiJob,
     executor: &impl Executor,
     dir: &RunDir,
-    progress: bool,
+    reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
     let n_actions = match job.task.build()?.action_space() {
@@ -75,8 +85,7 @@ pub fn run(
 
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
-    // V-API stops before `iterations` once an iteration changes the policy nowhere.
-    let bar = Progress::at_most(job.vapi.iterations as u64, progress, "vapi", "iterations");
+    let bar = Progress::planned(&plan(job), reporting);
     // Every iteration's policy is evaluated on the final evaluation's episodes (same seed), so
     // the best iteration's evaluation is the reported one and is not run twice.
     let mut iteration_outcomes: Vec<Vec<EpisodeOutcome>> = Vec::new();
@@ -126,7 +135,7 @@ pub fn run(
     let outcomes = match iteration_outcomes.into_iter().nth(run.best_iteration) {
         Some(outcomes) => outcomes,
         None => {
-            let evaluating = Progress::evaluating(progress, job.evaluation.episodes);
+            let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
             let outcomes = evaluate_policy(
                 executor,
                 &job.task,
