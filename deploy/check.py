@@ -6,7 +6,8 @@
   locally built image in a registry;
 - the UID Kubernetes runs as is the one the Dockerfile pins;
 - the volume the coordinator's data is mounted on is a directory the image creates;
-- every worker serves pieces to its peers (--listen with --advertise);
+- every worker serves pieces to its peers (--listen; with --advertise, or on every interface,
+  where the worker advertises its own address towards the coordinator);
 - a systemd service writes only where ProtectSystem=strict lets it;
 - Slurm's srun of the workers passes --cpus-per-task;
 - with a `vcp` binary (argument 1), every flag of every vcp command line is one that command has.
@@ -172,8 +173,8 @@ def check_systemd(commands):
                     problem(where, f"writes {target}, read-only under ProtectSystem=strict")
         if argv[0] == "worker":
             has = set(flags_of(argv)) | {f"--{k[11:].lower()}" for k in env if k.startswith("VCP_WORKER_")}
-            if not {"--listen", "--advertise"} <= has:
-                problem(where, "the worker serves no pieces (--listen with --advertise)")
+            if "--listen" not in has:
+                problem(where, "the worker serves no pieces (no --listen)")
 
 
 def check_slurm():
@@ -189,8 +190,8 @@ def check_slurm():
     for line in workers:
         if "--cpus-per-task" not in line and "cpus[@]" not in line:
             problem(where, "srun of the workers does not pass --cpus-per-task")
-        if "--listen" not in line or "--advertise" not in line:
-            problem(where, "the workers serve no pieces (--listen with --advertise)")
+        if "--listen" not in line:
+            problem(where, "the workers serve no pieces (no --listen)")
 
 
 def check_flags(vcp, commands):
@@ -211,8 +212,12 @@ def check_flags(vcp, commands):
                 problem(where, f"`vcp {command}` has no flag {flag}")
         if command == "worker":
             flags = set(flags_of(argv))
-            if not {"--listen", "--advertise"} <= flags and not where.startswith("systemd"):
-                problem(where, "the worker serves no pieces (--listen with --advertise)")
+            if "--listen" not in flags and not where.startswith("systemd"):
+                problem(where, "the worker serves no pieces (no --listen)")
+            if "--listen" in argv and "--advertise" not in flags and not where.startswith("systemd"):
+                listen = argv[argv.index("--listen") + 1]
+                if not listen.startswith("0.0.0.0:"):
+                    problem(where, f"--listen {listen} without --advertise: peers cannot reach it")
 
 
 def main():

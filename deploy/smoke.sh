@@ -33,14 +33,15 @@ for _ in $(seq 100); do [ -s "$work/address" ] && break; sleep 0.1; done
 [ -s "$work/address" ] || { cat "$work/coordinator.log" >&2; echo "the coordinator did not start" >&2; exit 1; }
 export VCP_COORDINATOR="http://$(cat "$work/address")"
 
-# compose: worker ... --listen 0.0.0.0:7879 --advertise http://<its address>:7879 --cache-dir ...
-# (two on one machine: two ports).
+# compose: worker ... --listen 0.0.0.0:7879 --cache-dir ... and no --advertise: each worker
+# advertises its own address towards the coordinator, 127.0.0.1 here (two on one machine:
+# two ports).
 urls=()
 for n in 1 2; do
   port=$(free_port)
   urls+=("http://127.0.0.1:$port")
   RUST_LOG=info "$vcp" worker --coordinator "$VCP_COORDINATOR" --token-file "$work/token" \
-    --listen "0.0.0.0:$port" --advertise "http://127.0.0.1:$port" \
+    --listen "0.0.0.0:$port" \
     --cache-dir "$work/cache-$n" --threads 1 --name "worker-$n" 2>"$work/worker-$n.log" &
   pids+=($!)
 done

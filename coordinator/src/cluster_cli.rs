@@ -95,11 +95,12 @@ pub struct WorkerArgs {
     #[arg(long, env = "VCP_WORKER_NAME")]
     pub name: Option<String>,
     /// Serve this worker's cached pieces to other workers on this address, e.g.
-    /// 127.0.0.1:0 (any free port) or 0.0.0.0:7879 with --advertise [default: serve none].
+    /// 127.0.0.1:0 (any free port) or 0.0.0.0:7879 (every interface) [default: serve none].
     #[arg(long, env = "VCP_WORKER_LISTEN", value_name = "HOST:PORT")]
     pub listen: Option<String>,
-    /// The URL other workers reach this worker's piece service at
-    /// [default: http:// (https:// with --tls-cert) and the bound address].
+    /// The URL other workers reach this worker's piece service at [default: http://
+    /// (https:// with --tls-cert) and the bound address; on every interface, this machine's
+    /// address towards the coordinator].
     #[arg(long, env = "VCP_WORKER_ADVERTISE", value_name = "URL")]
     pub advertise: Option<String>,
     /// Also keep whole blobs (task inputs such as learning sets) in this directory, so a

@@ -44,16 +44,13 @@ services:
 
   worker:
     <<: *image
-    # Each replica serves its cached pieces to the others on 7879, advertised at its own
-    # address on the compose network (`hostname -i`), so a learning set is fetched from the
-    # coordinator about once, not once per worker.
-    entrypoint: ["/bin/sh", "-c"]
-    command:
-      - >-
-        exec vcp worker --coordinator http://coordinator:7878
-        --token-file /run/secrets/vcp-token
-        --listen 0.0.0.0:7879 --advertise "http://$$(hostname -i | cut -d' ' -f1):7879"
-        --cache-dir /var/lib/vcp/cache
+    # Each replica serves its cached pieces to the others on 7879, so a learning set is fetched
+    # from the coordinator about once, not once per worker. Listening on every interface with
+    # no --advertise, a worker advertises its own address towards the coordinator: here its
+    # address on the compose network, which differs per replica (no shell or tool needed).
+    command: ["worker", "--coordinator", "http://coordinator:7878",
+              "--token-file", "/run/secrets/vcp-token",
+              "--listen", "0.0.0.0:7879", "--cache-dir", "/var/lib/vcp/cache"]
     environment:
       RUST_LOG: info
     secrets: [vcp-token]

@@ -73,6 +73,36 @@ const IN_FLIGHT_PERMITS: u32 = 1 << 20;
 
 type Client = WorkerServiceClient<InterceptedService<Channel, BearerToken>>;
 
+/// The address this machine reaches the coordinator at `url` from: on the network it shares
+/// with the coordinator (a compose network, a cluster's LAN), the one other workers reach it
+/// at. A UDP socket "connected" to the coordinator asks the kernel for the route; no packet is
+/// sent. Errors say why there is none.
+async fn address_towards(url: &str) -> Result<std::net::IpAddr, String> {
+    let authority = url
+        .split_once("://")
+        .map_or(url, |(_, rest)| rest)
+        .split('/')
+        .next()
+        .unwrap_or_default();
+    let coordinator = tokio::net::lookup_host(authority)
+        .await
+        .map_err(|e| format!("the coordinator's address {authority} does not resolve ({e})"))?
+        .next()
+        .ok_or_else(|| format!("the coordinator's address {authority} resolves to nothing"))?;
+    let unspecified: std::net::SocketAddr = if coordinator.is_ipv4() {
+        (std::net::Ipv4Addr::UNSPECIFIED, 0).into()
+    } else {
+        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+    };
+    let route = std::net::UdpSocket::bind(unspecified)
+        .and_then(|socket| {
+            socket.connect(coordinator)?;
+            socket.local_addr()
+        })
+        .map_err(|e| format!("no route to the coordinator at {coordinator} ({e})"))?;
+    Ok(route.ip())
+}
+
 /// Starts the piece service on `listen`; returns the URL to advertise.
 async fn serve_pieces(
     options: &WorkerOptions,
@@ -86,14 +116,24 @@ async fn serve_pieces(
         .local_addr()
         .map_err(|e| WorkerError::Config(format!("cannot listen on {listen}: {e}")))?;
     let tls = options.connect.tls_identity.is_some();
+    let scheme = if tls { "https" } else { "http" };
     let url = match &options.advertise {
         Some(url) => url.clone(),
         None if address.ip().is_unspecified() => {
-            return Err(WorkerError::Config(format!(
-                "--listen {listen} binds every interface: give --advertise URL, the address other workers reach this one at"
-            )));
+            let ip = address_towards(&options.connect.url).await.map_err(|why| {
+                WorkerError::Config(format!(
+                    "--listen {listen} binds every interface, and {why}: give --advertise URL, \
+                     the address other workers reach this one at"
+                ))
+            })?;
+            let url = format!(
+                "{scheme}://{}",
+                std::net::SocketAddr::new(ip, address.port())
+            );
+            tracing::info!(%url, "advertising the piece service at this worker's address towards the coordinator");
+            url
         }
-        None => format!("{}://{address}", if tls { "https" } else { "http" }),
+        None => format!("{scheme}://{address}"),
     };
     let mut server = Server::builder()
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
@@ -575,5 +615,20 @@ async fn run_and_report(
                 backoff.wait().await;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod address_tests {
+    use super::address_towards;
+
+    #[tokio::test]
+    async fn the_advertised_address_is_the_one_towards_the_coordinator() {
+        let loopback = address_towards("http://127.0.0.1:7878").await.unwrap();
+        assert_eq!(loopback, std::net::Ipv4Addr::LOCALHOST);
+        let error = address_towards("http://no-such-host.invalid:7878")
+            .await
+            .unwrap_err();
+        assert!(error.contains("no-such-host.invalid:7878"), "{error}");
     }
 }
