@@ -7,8 +7,10 @@ pub mod cluster;
 pub mod cluster_cli;
 pub mod commands;
 pub mod drivers;
+pub mod job_keys;
 pub mod job_spec;
 pub mod run_dir;
+pub mod terminal;
 
 /// A failure caused by what the user gave us (exit code 2).
 #[derive(Debug, thiserror::Error)]
