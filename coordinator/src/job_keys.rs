@@ -132,8 +132,8 @@ const RLVC: &[KeyDoc] = &[
     ),
     key(
         "exploration",
-        "\"balanced\" | \"uniform\" | \"epsilon-greedy\"",
-        "how exploration chooses actions: the least-tried of the view, uniform, or ε-greedy",
+        "\"uniform\" | \"balanced\" | \"epsilon-greedy\"",
+        "how exploration chooses actions: uniform, the least-tried of the view, or ε-greedy",
     ),
     key("epsilon", "float", "ε of ε-greedy exploration"),
     key(
@@ -163,8 +163,8 @@ const RLVC: &[KeyDoc] = &[
     ),
     key(
         "test",
-        "\"f-test\" | \"welch\" | \"student\"",
-        "one F-test per class over all its actions, or a t-test per (class, action)",
+        "\"welch\" | \"student\" | \"f-test\"",
+        "a t-test per (class, action), or one F-test per class over all its actions",
     ),
     key(
         "min_samples",
@@ -201,8 +201,8 @@ const VAPI: &[KeyDoc] = &[
     ),
     key(
         "exploration",
-        "\"balanced\" | \"uniform\"",
-        "how the batch chooses actions: the least-tried of the view, or uniform",
+        "\"uniform\" | \"balanced\"",
+        "how the batch chooses actions: uniform, or the least-tried of the view",
     ),
     key(
         "max_episode_steps",

@@ -89,7 +89,9 @@ pub enum ExplorationKind {
     Uniform,
     /// From each view, the action tried fewest times from it so far, ties broken at random
     /// (balanced wandering). A batch then covers every (view, action) pair of the views it
-    /// reaches sooner than uniform draws do; where views never repeat, it is uniform.
+    /// reaches sooner than uniform draws do; where views never repeat, it is uniform. Where
+    /// momentum matters (car-on-the-hill, whose rendered views repeat), alternating actions
+    /// keeps the walk near its start: it suits grid-like tasks.
     Balanced,
     /// ε-greedy on the current policy, from RLVC's second database on (the first is uniform).
     EpsilonGreedy,

@@ -54,7 +54,7 @@ pub struct RlvcParams {
     pub max_episode_steps: usize,
     /// `"once"` or `"each-stage"`.
     pub refresh: Refresh,
-    /// `"balanced"` (the default), `"uniform"` or `"epsilon-greedy"`.
+    /// `"uniform"` (the default), `"balanced"` or `"epsilon-greedy"`.
     pub exploration: ExplorationKind,
     /// ε of ε-greedy exploration.
     pub epsilon: f64,
@@ -69,8 +69,8 @@ pub struct RlvcParams {
     pub max_classes: usize,
     /// Significance level α of the significance test.
     pub alpha: f64,
-    /// `"f-test"` (one test per class, its actions pooled), `"welch"` or `"student"` (a t-test
-    /// per (class, action), as the thesis).
+    /// `"welch"` (the default) or `"student"`: a t-test per (class, action), as the thesis;
+    /// `"f-test"`: one test per class, its actions pooled.
     pub test: SignificanceTest,
     /// Fewest samples of a (class, action) to test it, and of each side of a split.
     pub min_samples: usize,
@@ -93,14 +93,14 @@ impl Default for RlvcParams {
             interactions: 5000,
             max_episode_steps: 20,
             refresh: Refresh::Once,
-            exploration: ExplorationKind::Balanced,
+            exploration: ExplorationKind::Uniform,
             epsilon: 0.1,
             exploring_starts: true,
             discount: 0.9,
             max_stages: 50,
             max_classes: 500,
             alpha: 0.05,
-            test: SignificanceTest::FTest,
+            test: SignificanceTest::Welch,
             min_samples: 5,
             alias_variance: 1e-12,
             candidate_budget: 500,

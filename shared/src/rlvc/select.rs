@@ -7,11 +7,13 @@
 //! finds the two sides different at level α.
 //!
 //! The thesis scores and tests each (class, action) on its own, with a two-sample t-test
-//! (`"welch"`, `"student"`). The default, `"f-test"`, scores and tests a class once, over the
+//! (`"welch"`, the default, or `"student"`). `"f-test"` scores and tests a class once, over the
 //! residuals of all its actions: the samples are grouped by action, the gain is the variance
 //! the split explains within each action, and an F-test of that side-within-action effect
 //! decides. It pools every action's samples, so a class whose cells were each tried a few times
-//! per move can still be split (measured in bench/generalisation).
+//! per move can still be split: the visual gridworld examples use it. With many samples per
+//! class (navigation), it accepts more splits than the t-test and overfits (both measured in
+//! bench/generalisation and recorded in the README).
 
 use super::percepts::{Feature, PerceptFeatures};
 use crate::exec::{Shared, Task, TaskError, TaskId};
@@ -23,9 +25,10 @@ use std::sync::Arc;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SignificanceTest {
-    /// One F-test per class over all its actions' residuals, grouped by action (the default).
+    /// One F-test per class over all its actions' residuals, grouped by action.
     FTest,
-    /// Welch's two-sample t-test per (class, action), as the thesis (unequal variances).
+    /// Welch's two-sample t-test per (class, action), as the thesis (unequal variances; the
+    /// default).
     Welch,
     /// Student's two-sample t-test per (class, action), with pooled variance.
     Student,

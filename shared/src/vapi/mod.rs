@@ -32,8 +32,8 @@ use serde::{Deserialize, Serialize};
 pub struct VapiParams {
     /// Interactions in the batch, collected once before any policy exists.
     pub interactions: usize,
-    /// `"balanced"` (the default: from each view, the action tried fewest times from it) or
-    /// `"uniform"`.
+    /// `"uniform"` (the default) or `"balanced"` (from each view, the action tried fewest times
+    /// from it).
     pub exploration: ExplorationKind,
     /// Step cap of an exploration episode (a truncation).
     pub max_episode_steps: usize,
@@ -70,7 +70,7 @@ impl Default for VapiParams {
     fn default() -> Self {
         VapiParams {
             interactions: 2000,
-            exploration: ExplorationKind::Balanced,
+            exploration: ExplorationKind::Uniform,
             max_episode_steps: 20,
             exploring_starts: true,
             discount: 0.9,
