@@ -3,18 +3,31 @@
 
 use vcp_shared::env::{BinaryGridworldParams, Photo, TaskSpec, VisualGridworldParams};
 use vcp_shared::exec::LocalExecutor;
-use vcp_shared::rlvc::{RlvcParams, learn};
+use vcp_shared::rlvc::{ExplorationKind, RlvcParams, SignificanceTest, learn};
 use vcp_shared::seed::Seed;
 use vcp_shared::vision::DetectorKind;
 use vcp_worker::InProcessExecutor;
 
 #[test]
 fn rlvc_gives_the_same_model_through_the_worker_path() {
-    let params = RlvcParams {
-        interactions: 2000,
-        candidates_per_task: 3,
-        ..RlvcParams::default()
-    };
+    for (test, exploration) in [
+        (SignificanceTest::Welch, ExplorationKind::Uniform),
+        // One scoring task per class (its actions as groups), from balanced draws.
+        (SignificanceTest::FTest, ExplorationKind::Balanced),
+    ] {
+        let params = RlvcParams {
+            interactions: 2000,
+            candidates_per_task: 3,
+            test,
+            exploration,
+            ..RlvcParams::default()
+        };
+        same_model_through_the_worker_path(&params);
+    }
+}
+
+fn same_model_through_the_worker_path(params: &RlvcParams) {
+    let params = params.clone();
     let task = BinaryGridworldParams::default();
     let mut env = task.build().unwrap();
     let local = learn(

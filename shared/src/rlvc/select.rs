@@ -175,7 +175,8 @@ pub struct CandidateScore {
     pub present: Moments,
     /// Residuals of the samples where it is absent (all groups).
     pub absent: Moments,
-    /// Per group (action), the residuals where it is present and where it is absent.
+    /// Per group (action) holding samples, in ascending order, the residuals where it is present
+    /// and where it is absent.
     pub by_group: Vec<[Moments; 2]>,
 }
 
@@ -258,24 +259,21 @@ impl Task for ScoreCandidates {
                 self.percepts.len()
             )));
         }
-        let groups = self
+        // The groups that hold samples, in ascending order, and each sample's index among them
+        // (group ids come from the wire: only the groups present cost memory).
+        let mut group_ids: Vec<u32> = self.samples.iter().map(|s| s.1).collect();
+        group_ids.sort_unstable();
+        group_ids.dedup();
+        let slot_of: Vec<usize> = self
             .samples
             .iter()
-            .map(|s| s.1 as usize + 1)
-            .max()
-            .unwrap_or(0);
-        if groups > crate::limits::MAX_ACTIONS {
-            return Err(TaskError::InvalidInput(format!(
-                "sample group {} exceeds the {} actions a task may have",
-                groups - 1,
-                crate::limits::MAX_ACTIONS
-            )));
-        }
+            .map(|s| group_ids.partition_point(|&g| g < s.1))
+            .collect();
         let eps2 = self.epsilon * self.epsilon;
         let n = self.samples.len() as f64;
-        let mut buffers: Vec<[Vec<f64>; 2]> = vec![[Vec::new(), Vec::new()]; groups];
-        for &(_, g, residual) in self.samples.iter() {
-            buffers[g as usize][0].push(residual);
+        let mut buffers: Vec<[Vec<f64>; 2]> = vec![[Vec::new(), Vec::new()]; group_ids.len()];
+        for (&(_, _, residual), &slot) in self.samples.iter().zip(&slot_of) {
+            buffers[slot][0].push(residual);
         }
         let totals: Vec<Moments> = buffers
             .iter()
@@ -320,9 +318,9 @@ impl Task for ScoreCandidates {
                 sides[0].clear();
                 sides[1].clear();
             }
-            for &(p, g, residual) in self.samples.iter() {
+            for (&(p, _, residual), &slot) in self.samples.iter().zip(&slot_of) {
                 let side = usize::from(!present_of[p as usize]);
-                buffers[g as usize][side].push(residual);
+                buffers[slot][side].push(residual);
             }
             let count = |side: usize| buffers.iter().map(|b| b[side].len()).sum::<usize>();
             if count(0) < self.min_samples || count(1) < self.min_samples {
