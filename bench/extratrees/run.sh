@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Extra-Trees benchmark: vcp against scikit-learn's ExtraTreesRegressor, side by side, on the
-# same rows (issue 3). Not a test: run it by hand on a quiet machine.
+# same rows. Not a test: run it by hand on a quiet machine.
 #
 #   bench/extratrees/run.sh            # all workloads, 1 and 2 threads
 #   WORKLOADS="carhill" THREADS="1" REPEAT=1 bench/extratrees/run.sh

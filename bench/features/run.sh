@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Side-by-side benchmark of vcp's visual features against OpenCV (issue 4), not a test.
+# Side-by-side benchmark of vcp's visual features against OpenCV, not a test.
 #
 # Sets up its own Python virtual environment with opencv-python-headless, builds and runs
 # `shared/examples/bench_vision.rs` (which prepares the images, times vcp and writes vcp.json),
@@ -7,7 +7,7 @@
 #
 # Usage: bench/features/run.sh [WORK_DIR]   (default: /tmp/vcp-bench-vision)
 # Environment: VENV (default /tmp/vcp-bench-venv), CARGO_TARGET_DIR as usual,
-# FEATURES=bench-kornia to add kornia-imgproc's SIFT (issue 4, point 7) to the table, and
+# FEATURES=bench-kornia to add kornia-imgproc's SIFT (a ready-made Rust SIFT) to the table, and
 # IMAGEPROC=0 to skip the blur/gradient comparison with imageproc (bench/features/imageproc-cmp,
 # a separate crate so that imageproc never enters the project's own dependencies).
 set -euo pipefail
@@ -33,6 +33,6 @@ echo "== vcp vs OpenCV (same images, same repeatability protocol) =="
 
 if [ "${IMAGEPROC:-1}" != 0 ]; then
     echo
-    echo "== vcp vs imageproc: Gaussian blur and gradients (issue 4, point 7) =="
+    echo "== vcp vs imageproc: Gaussian blur and gradients =="
     (cd "$here/imageproc-cmp" && CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target}" cargo run --quiet --release)
 fi

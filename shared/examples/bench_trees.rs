@@ -15,7 +15,7 @@ use vcp_shared::exec::LocalExecutor;
 use vcp_shared::seed::{Rng, Seed};
 use vcp_shared::trees::{ExtraTreesParams, FeatureMatrix, LearningSet, fit_forest, r_squared};
 
-/// One benchmark configuration of issue 3.
+/// One benchmark configuration: a data generator and the forest's parameters.
 struct Workload {
     name: &'static str,
     n_train: usize,
@@ -105,7 +105,7 @@ fn generate(w: &Workload, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
             }
         }
         _ => {
-            // peers.md Appendix A: y = sin(6·x₀) + x₁·x₂ + 0.1·N(0, 1).
+            // A smooth low-dimensional target: y = sin(6·x₀) + x₁·x₂ + 0.1·N(0, 1).
             for (row, target) in x.chunks_exact_mut(d).zip(&mut y) {
                 row.iter_mut().for_each(|v| *v = rng.random::<f32>());
                 let a = |i: usize| f64::from(row[i]);

@@ -298,7 +298,7 @@ fn bench_images(out: Option<&Path>) -> Vec<Row> {
 }
 
 /// kornia-imgproc's SIFT (OpenCV's defaults, 2× first octave, reused workspace) on a one-thread
-/// rayon pool: the ready-made crate point 7 of issue 4 asks to try first.
+/// rayon pool: the ready-made crate a user would try before writing SIFT.
 #[cfg(feature = "bench-kornia")]
 fn kornia_sift(image: &GrayF32) -> Option<(f64, usize)> {
     use kornia_imgproc::features::{
