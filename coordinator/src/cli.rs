@@ -76,9 +76,12 @@ impl Command {
 pub struct RunArgs {
     /// The job file (TOML). See examples/ for one per kind.
     pub job: PathBuf,
+    /// `--set` and `--seed`.
     #[command(flatten)]
     pub overrides: JobOverrideArgs,
     /// Output directory [default: runs/<job-name>-<UTC timestamp>]. Must be new or empty.
+    // The doc comment is the --help text, placeholders and all; rustdoc would read them as tags.
+    #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, short)]
     pub out: Option<PathBuf>,
     /// Worker threads for the job's tasks (0: one per core; at most 1024).

@@ -86,6 +86,7 @@ pub struct CoordinatorArgs {
 /// `vcp worker`.
 #[derive(Debug, clap::Args)]
 pub struct WorkerArgs {
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
     /// Tasks run at once (0: one per core) [default: 0].
@@ -121,11 +122,13 @@ pub struct WorkerArgs {
 pub struct SubmitArgs {
     /// The job file (TOML); files it names are read here and sent with it.
     pub job: PathBuf,
+    /// `--set` and `--seed`.
     #[command(flatten)]
     pub overrides: crate::cli::JobOverrideArgs,
     /// Follow the job until it finishes (exit code 0 only if it succeeds).
     #[arg(long)]
     pub watch: bool,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }
@@ -138,6 +141,7 @@ pub struct StatusArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }
@@ -147,6 +151,7 @@ pub struct StatusArgs {
 pub struct JobArgs {
     /// The job's id, as `vcp submit` printed it (e.g. job-3).
     pub job: String,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }
@@ -159,6 +164,7 @@ pub struct ResultArgs {
     /// Directory to write the job's files to (new or empty).
     #[arg(long, short)]
     pub out: PathBuf,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }
@@ -169,6 +175,7 @@ pub struct WorkersArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }

@@ -1,13 +1,13 @@
 //! vcp's core library: everything vcp computes, with no networking.
 //!
 //! One home per concept of the thesis "Closed-Loop Learning of Visual Control Policies":
-//! [`rl`] (finite MDPs, value and policy iteration, Q-learning), [`env`] (the Gymnasium-shaped
-//! environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`] (visual features),
-//! [`rlvc`] (Reinforcement Learning of Visual Classes), [`vapi`] (Visual Approximate Policy
-//! Iteration), [`data`] (interaction databases),
-//! [`policy`] (learned policies of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation), [`job`] (typed job
-//! files) and [`limits`] (the bounds on every count and size they may ask for).
-#![deny(missing_docs)]
+//! [`rl`] (finite MDPs, value and policy iteration, Q-learning), [`env`](mod@env) (the
+//! Gymnasium-shaped environment trait and built-in tasks), [`trees`] (Extra-Trees), [`vision`]
+//! (visual features), [`rlvc`] (Reinforcement Learning of Visual Classes), [`vapi`] (Visual
+//! Approximate Policy Iteration), [`data`] (interaction databases), [`policy`] (learned policies
+//! of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation),
+//! [`job`] (typed job files) and [`limits`] (the bounds on every count and size they may ask
+//! for).
 
 pub mod data;
 pub mod env;

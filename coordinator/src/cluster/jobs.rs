@@ -112,7 +112,7 @@ impl LiveJob {
             .as_secs_f64()
     }
 
-    /// Subscribes to changes (each change: call [`Jobs::status`] again).
+    /// Subscribes to changes (each change: call [`Jobs::status_of`] again).
     pub fn subscribe(&self) -> watch::Receiver<()> {
         self.changed.subscribe()
     }

@@ -95,7 +95,7 @@ fn check_piece_url(url: &str) -> Result<(), Status> {
 /// A registering worker.
 #[derive(Debug)]
 pub struct Registration {
-    /// Its name, at most [`MAX_WORKER_NAME_BYTES`] long.
+    /// Its name, at most `MAX_WORKER_NAME_BYTES` (255) long.
     pub name: String,
     /// How many tasks it runs at once.
     pub threads: u32,
@@ -172,9 +172,9 @@ pub fn leave_worker(request: LeaveWorkerRequest) -> Result<WorkerSession, Status
 pub struct Pull {
     /// Who asks.
     pub session: WorkerSession,
-    /// At most this many tasks (the request's count, brought into 1 to [`MAX_WORKER_THREADS`]).
+    /// At most this many tasks (the request's count, brought into 1 to `MAX_WORKER_THREADS`).
     pub max_tasks: usize,
-    /// How long to wait for work (at most [`MAX_PULL_WAIT`]).
+    /// How long to wait for work (at most `MAX_PULL_WAIT`, 30 s).
     pub wait: Duration,
 }
 
@@ -327,21 +327,37 @@ fn piece_service_blob(protocol_version: u32, blob: &[u8]) -> Result<BlobId, Stat
 /// The RPCs whose requests [`check_encoded`] decodes and checks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rpc {
+    /// A worker joins (WorkerService).
     RegisterWorker,
+    /// A worker renews its leases (WorkerService).
     Heartbeat,
+    /// A stopping worker hands its tasks back (WorkerService).
     LeaveWorker,
+    /// A worker long-polls for tasks (WorkerService).
     PullTasks,
+    /// A worker reports a task's output or failure (WorkerService).
     ReportResult,
+    /// A client submits a job (ClientService).
     SubmitJob,
+    /// A client asks for a job's status (ClientService).
     GetJob,
+    /// A client follows a job's status (ClientService).
     WatchJob,
+    /// A client cancels a job (ClientService).
     CancelJob,
+    /// A client lists the jobs (ClientService).
     ListJobs,
+    /// A client downloads one of a job's files (ClientService).
     GetArtifact,
+    /// A client lists the workers (ClientService).
     ListWorkers,
+    /// A worker asks who holds a blob's pieces (the tracker).
     LocatePieces,
+    /// A worker says which pieces it holds (the tracker).
     AnnouncePieces,
+    /// A worker asks for a blob's manifest (the piece service).
     GetManifest,
+    /// A worker fetches one piece of a blob (the piece service).
     GetPiece,
 }
 

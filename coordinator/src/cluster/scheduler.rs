@@ -15,7 +15,7 @@
 //! never changes its result, so this only saves transfers.
 //!
 //! Verification (`--verify-fraction`): a task chosen by its hash ([`chosen_for_verification`])
-//! collects [`Votes`]. Its first output is held, not stored, and the task is queued again for a
+//! collects votes. Its first output is held, not stored, and the task is queued again for a
 //! worker that has not run it; as soon as two workers returned the same bytes, those are stored
 //! and every worker whose output differed is *contradicted*: it gets no more tasks, and the
 //! leases it holds go back to the queue. A verified task is never leased to a worker that has

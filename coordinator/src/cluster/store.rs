@@ -358,7 +358,7 @@ impl Store {
     /// writing each as it comes; `None` ends the blob. Returns `Ok(None)`, and keeps nothing,
     /// if the sender goes away before sending `None` (a file its writer abandoned).
     ///
-    /// The data is synced every [`SYNC_EVERY`] bytes on the way, so the final fsync (before
+    /// The data is synced every `SYNC_EVERY` (32 MiB) on the way, so the final fsync (before
     /// the rename that makes the blob exist) has little left to flush.
     pub fn put_blob_pieces(
         &self,

@@ -1,9 +1,9 @@
 //! The tracker: the blobs the coordinator serves, and which worker holds which of their pieces.
 //!
-//! - A running batch *publishes* the blobs its tasks name ([`Tracker::publish`]); the
-//!   coordinator serves their pieces (it is every blob's first seed) until the last batch that
-//!   names a blob ends. Nothing here is persisted: a restarted coordinator's replayed drivers
-//!   publish the same blobs again (same bytes, same ids).
+//! - A running batch *publishes* the blobs its tasks name ([`Tracker::publication`],
+//!   [`Publication::add`]); the coordinator serves their pieces (it is every blob's first
+//!   seed) until the last batch that names a blob ends. Nothing here is persisted: a restarted
+//!   coordinator's replayed drivers publish the same blobs again (same bytes, same ids).
 //! - Workers announce the pieces they hold, which they fetched from whom, and pieces a peer
 //!   served corrupt (that peer is no longer given out for that piece). [`Tracker::locate`] tells
 //!   a worker who holds each piece of a blob; the scheduler asks [`Tracker::held_blobs`] to hand

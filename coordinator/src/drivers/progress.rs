@@ -123,7 +123,9 @@ impl Progress {
 
 /// An executor that counts every task's output on a [`Progress`] as it arrives.
 pub struct Counted<'a, E> {
+    /// The executor that runs the tasks.
     pub inner: &'a E,
+    /// Counts one per output.
     pub progress: &'a Progress,
 }
 

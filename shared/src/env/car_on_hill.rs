@@ -179,7 +179,8 @@ pub const SCORE_DISCOUNT: f64 = 0.95;
 pub const SCORE_HORIZON: usize = 100;
 
 impl CarOnHillParams {
-    /// J of the policy `act` (see [`SCORE_DISCOUNT`]): the fitted-Q literature's figure of merit.
+    /// J of the policy `act` (discount `SCORE_DISCOUNT`, horizon `SCORE_HORIZON`): the fitted-Q
+    /// literature's figure of merit.
     pub fn score(
         &self,
         act: &mut dyn FnMut(&Observation) -> Result<usize, String>,

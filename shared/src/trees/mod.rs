@@ -10,8 +10,8 @@
 //!   permutation of the sample indices, partitioned in place; the splitter draws `K` attributes
 //!   and one uniform cut-point each; the criterion scores cuts (relative variance reduction or
 //!   normalised information gain).
-//! - [`Tree`] and [`Forest`] hold the result and predict; [`format`] reads and writes the model
-//!   file; [`csv`] reads learning sets from CSV files.
+//! - [`Tree`] and [`Forest`] hold the result and predict; [`format`](mod@format) reads and
+//!   writes the model file; [`csv`] reads learning sets from CSV files.
 //! - [`TreeTask`], [`TreeTopTask`] and [`SubtreeTask`] are the [`crate::exec::Task`]s that
 //!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoredTreeTask`]
 //!   (a tree and the leaves its rows reach) is what [`fit_forest_scored`] hands out, so that
