@@ -1,11 +1,18 @@
 //! Leased tasks: the queue workers pull from, the leases heartbeats renew, retries, and who
 //! waits for which result.
 //!
-//! Invariants (checked by the tests below):
-//! - a task is in `entries` until it is finished, failed for good or dropped; it is in `queue`
-//!   at most once, and only while it holds no lease;
-//! - a leased task is listed in its worker's `leased` set, and only there;
-//! - a task's waiters are told exactly once: done, failed or cancelled.
+//! Invariants ([`Scheduler::check_invariants`] states them; a property test checks them after
+//! every event of random sequences of enqueues, pulls, results, failures, votes, heartbeats,
+//! departures, lease expiries and cancellations):
+//! - a task is in `entries` until it is finished, failed for good or dropped; meanwhile it is
+//!   either in `queue` (once) or leased, never both and never neither;
+//! - a leased task's worker is registered, not contradicted, and lists the task in its
+//!   `leased` set; a worker's `leased` set holds only tasks leased to it;
+//! - a task has spent fewer attempts than the retry budget, has someone waiting for it, and
+//!   carries votes only if it is chosen for verification, at most one per worker and none from
+//!   the worker that holds its lease;
+//! - a task's waiters are told exactly once: done, failed or cancelled (the property test
+//!   counts what each waiter hears).
 //!
 //! The state sits behind one `std::sync::Mutex` held for microseconds (no I/O under it); the
 //! async handlers and the blocking job threads both use it.
@@ -741,7 +748,11 @@ impl Scheduler {
     /// workers silent for three lease times. Called every quarter lease, so a task is back in
     /// the queue within 1.25 lease times of its worker's last heartbeat.
     pub fn expire_leases(&self) {
-        let now = Instant::now();
+        self.expire_leases_at(Instant::now());
+    }
+
+    /// [`Scheduler::expire_leases`] as if the time were `now`.
+    fn expire_leases_at(&self, now: Instant) {
         let mut state = self.lock();
         let expired: Vec<TaskKey> = state
             .entries
@@ -864,7 +875,126 @@ impl Scheduler {
     pub fn outstanding(&self) -> usize {
         self.lock().entries.len()
     }
+
+    /// Whether the task of `hash` in `job_id` is queued or leased.
+    #[cfg(test)]
+    fn is_outstanding(&self, job_id: &str, hash: &TaskHash) -> bool {
+        self.lock()
+            .entries
+            .contains_key(&(job_id.to_owned(), *hash))
+    }
+
+    /// Checks the invariants listed at the top of this module (all but the waiters' being
+    /// told once, which only their channels show); the first one broken is the error.
+    pub fn check_invariants(&self) -> Result<(), BrokenInvariant> {
+        let state = self.lock();
+        let broken = |what: String| Err(BrokenInvariant(what));
+        let name = |key: &TaskKey| match state.entries.get(key) {
+            Some(entry) => format!("task {} of job {}", entry.assignment.task_id, key.0),
+            None => format!("a task of job {}", key.0),
+        };
+        let mut queued = HashSet::with_capacity(state.queue.len());
+        for key in &state.queue {
+            if !queued.insert(key) {
+                return broken(format!("{} is queued twice", name(key)));
+            }
+            match state.entries.get(key) {
+                None => return broken(format!("{} is queued but not outstanding", name(key))),
+                Some(entry) if entry.lease.is_some() => {
+                    return broken(format!("{} is queued and leased", name(key)));
+                }
+                Some(_) => {}
+            }
+        }
+        for (key, entry) in &state.entries {
+            match &entry.lease {
+                None if !queued.contains(key) => {
+                    return broken(format!("{} is neither queued nor leased", name(key)));
+                }
+                None => {}
+                Some(lease) => {
+                    let Some(worker) = state.workers.get(&lease.worker_id) else {
+                        return broken(format!(
+                            "{} is leased to {}, which is not registered",
+                            name(key),
+                            lease.worker_id
+                        ));
+                    };
+                    if !worker.leased.contains(key) {
+                        return broken(format!(
+                            "{} is leased to {}, whose leased set lacks it",
+                            name(key),
+                            lease.worker_id
+                        ));
+                    }
+                    if worker.contradicted_on.is_some() {
+                        return broken(format!(
+                            "{} is leased to {}, which was contradicted",
+                            name(key),
+                            lease.worker_id
+                        ));
+                    }
+                    if entry.voted(&lease.worker_id) {
+                        return broken(format!(
+                            "{} is leased to {}, which has voted on it already",
+                            name(key),
+                            lease.worker_id
+                        ));
+                    }
+                }
+            }
+            if entry.failures >= self.retry_budget {
+                return broken(format!(
+                    "{} is outstanding after {} attempts, with a budget of {}",
+                    name(key),
+                    entry.failures,
+                    self.retry_budget
+                ));
+            }
+            if entry.waiters.is_empty() {
+                return broken(format!("nobody waits for {}", name(key)));
+            }
+            if let Some(votes) = &entry.votes {
+                if !chosen_for_verification(&key.1, self.verify_fraction) {
+                    return broken(format!(
+                        "{} carries votes but is not chosen for verification",
+                        name(key)
+                    ));
+                }
+                let voters: HashSet<&str> = votes.iter().map(|(voter, _)| voter.as_str()).collect();
+                if voters.len() != votes.len() {
+                    return broken(format!("a worker voted twice on {}", name(key)));
+                }
+            } else if chosen_for_verification(&key.1, self.verify_fraction) {
+                return broken(format!(
+                    "{} is chosen for verification but carries no votes",
+                    name(key)
+                ));
+            }
+        }
+        for (worker_id, worker) in &state.workers {
+            for key in &worker.leased {
+                let holder = state
+                    .entries
+                    .get(key)
+                    .and_then(|entry| entry.lease.as_ref())
+                    .map(|lease| lease.worker_id.as_str());
+                if holder != Some(worker_id.as_str()) {
+                    return broken(format!(
+                        "worker {worker_id} lists {} as leased, but it is not leased to it",
+                        name(key)
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
 }
+
+/// A scheduler invariant that does not hold: what is wrong, naming the task or worker.
+#[derive(Debug, PartialEq, Eq, thiserror::Error)]
+#[error("scheduler invariant broken: {0}")]
+pub struct BrokenInvariant(pub String);
 
 #[cfg(test)]
 mod tests {
@@ -1310,5 +1440,295 @@ mod tests {
             ids(scheduler.pull(&holder, 5, Duration::ZERO).await.unwrap()),
             vec!["t4"]
         );
+    }
+
+    /// Random event sequences against the scheduler: after every event its invariants hold,
+    /// and every waiter has heard at most once about each of its tasks, and nothing about a
+    /// task still outstanding.
+    mod invariants {
+        use super::*;
+        use crate::cluster::tracker::Announcement;
+        use proptest::prelude::*;
+        use vcp_shared::exec::Blob;
+
+        const LEASE: Duration = Duration::from_secs(60);
+        const JOBS: [&str; 2] = ["j0", "j1"];
+        /// Spread out, so that a verify fraction of 0.5 chooses some tasks and not others.
+        const HASH_BYTES: [u8; 6] = [0, 40, 80, 120, 160, 200];
+
+        #[derive(Debug, Clone)]
+        enum Event {
+            Enqueue {
+                job: usize,
+                tasks: Vec<usize>,
+            },
+            Register,
+            Pull {
+                worker: usize,
+                max: usize,
+            },
+            Heartbeat {
+                worker: usize,
+            },
+            Complete {
+                job: usize,
+                task: usize,
+                worker: usize,
+            },
+            Fail {
+                job: usize,
+                task: usize,
+                worker: usize,
+                permanent: bool,
+            },
+            Vote {
+                job: usize,
+                task: usize,
+                worker: usize,
+                output: u8,
+            },
+            Leave {
+                worker: usize,
+            },
+            /// Holds the blob of the tasks with this parity whole (for locality).
+            Hold {
+                worker: usize,
+                blob: usize,
+            },
+            /// Expires leases as if this many quarter leases had passed.
+            Expire {
+                quarters: u32,
+            },
+            Cancel {
+                job: usize,
+            },
+        }
+
+        fn event() -> impl Strategy<Value = Event> {
+            let job = 0..JOBS.len();
+            let task = 0..HASH_BYTES.len();
+            let worker = 0..6usize;
+            prop_oneof![
+                (job.clone(), prop::collection::btree_set(task.clone(), 1..4)).prop_map(
+                    |(job, tasks)| Event::Enqueue {
+                        job,
+                        tasks: tasks.into_iter().collect()
+                    }
+                ),
+                Just(Event::Register),
+                (worker.clone(), 1..4usize).prop_map(|(worker, max)| Event::Pull { worker, max }),
+                worker
+                    .clone()
+                    .prop_map(|worker| Event::Heartbeat { worker }),
+                (job.clone(), task.clone(), worker.clone())
+                    .prop_map(|(job, task, worker)| Event::Complete { job, task, worker }),
+                (job.clone(), task.clone(), worker.clone(), any::<bool>()).prop_map(
+                    |(job, task, worker, permanent)| Event::Fail {
+                        job,
+                        task,
+                        worker,
+                        permanent
+                    }
+                ),
+                (job.clone(), task.clone(), worker.clone(), 0..2u8).prop_map(
+                    |(job, task, worker, output)| Event::Vote {
+                        job,
+                        task,
+                        worker,
+                        output
+                    }
+                ),
+                worker.clone().prop_map(|worker| Event::Leave { worker }),
+                (worker, 0..2usize).prop_map(|(worker, blob)| Event::Hold { worker, blob }),
+                prop_oneof![Just(0u32), Just(2), Just(6), Just(16)]
+                    .prop_map(|quarters| Event::Expire { quarters }),
+                job.prop_map(|job| Event::Cancel { job }),
+            ]
+        }
+
+        fn hash(task: usize) -> TaskHash {
+            [HASH_BYTES[task]; 32]
+        }
+
+        /// One enqueue's channel and what it has heard, per task.
+        struct Listener {
+            job: usize,
+            tasks: Vec<TaskHash>,
+            rx: mpsc::Receiver<(TaskHash, TaskOutcome)>,
+            heard: HashMap<TaskHash, usize>,
+        }
+
+        fn run(events: Vec<Event>, verify_fraction: f64, budget: u32) -> Result<(), TestCaseError> {
+            let scheduler = Scheduler::new(LEASE, budget).verifying(verify_fraction);
+            let blobs: Vec<Arc<Blob>> = (1..=2u8)
+                .map(|n| Arc::new(Blob::with_piece_len(vec![n; 40_000], 16 * 1024)))
+                .collect();
+            let mut publication = scheduler.tracker().publication();
+            for blob in &blobs {
+                publication.add(blob);
+            }
+            // Every id ever registered: calls of departed or forgotten workers are events too.
+            let mut workers: Vec<String> = Vec::new();
+            let mut listeners: Vec<Listener> = Vec::new();
+            let worker_at =
+                |workers: &[String], i: usize| workers.get(i % workers.len().max(1)).cloned();
+            for (step, event) in events.into_iter().enumerate() {
+                match event.clone() {
+                    Event::Enqueue { job, tasks } => {
+                        let (tx, rx) = mpsc::channel();
+                        let hashes = tasks.iter().map(|&t| hash(t)).collect();
+                        let tasks = tasks
+                            .iter()
+                            .map(|&t| {
+                                let assignment = TaskAssignment {
+                                    task_id: format!("t{t}"),
+                                    job_id: JOBS[job].to_owned(),
+                                    blobs: vec![blobs[t % 2].id().0.to_vec()],
+                                    ..Default::default()
+                                };
+                                (hash(t), assignment)
+                            })
+                            .collect();
+                        scheduler.enqueue(JOBS[job], tasks, &tx);
+                        listeners.push(Listener {
+                            job,
+                            tasks: hashes,
+                            rx,
+                            heard: HashMap::new(),
+                        });
+                    }
+                    Event::Register => {
+                        let id = scheduler.register("w", 2, b"secret");
+                        scheduler.tracker().register(&id, "");
+                        workers.push(id);
+                    }
+                    Event::Pull { worker, max } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            let _ = scheduler.try_lease(&id, max);
+                        }
+                    }
+                    Event::Heartbeat { worker } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            let _ = scheduler.heartbeat(&id);
+                        }
+                    }
+                    Event::Complete { job, task, worker } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            scheduler.complete(JOBS[job], &hash(task), &id, Arc::new(vec![9]));
+                        }
+                    }
+                    Event::Fail {
+                        job,
+                        task,
+                        worker,
+                        permanent,
+                    } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            scheduler.fail(JOBS[job], &hash(task), &id, "failed".into(), permanent);
+                        }
+                    }
+                    Event::Vote {
+                        job,
+                        task,
+                        worker,
+                        output,
+                    } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            let vote =
+                                scheduler.vote(JOBS[job], &hash(task), &id, Arc::new(vec![output]));
+                            // As the service does: an agreed output is stored, then completes.
+                            if let Vote::Agreed { .. } = vote {
+                                scheduler.complete(
+                                    JOBS[job],
+                                    &hash(task),
+                                    &id,
+                                    Arc::new(vec![output]),
+                                );
+                            }
+                        }
+                    }
+                    Event::Leave { worker } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            let _ = scheduler.leave(&id);
+                        }
+                    }
+                    Event::Hold { worker, blob } => {
+                        if let Some(id) = worker_at(&workers, worker) {
+                            let blob = &blobs[blob];
+                            let _ = scheduler.tracker().announce(
+                                &id,
+                                Announcement {
+                                    blob: blob.id(),
+                                    held: (0..blob.manifest().piece_count()).collect(),
+                                    dropped: false,
+                                    from_peers: 0,
+                                    from_coordinator: 0,
+                                    corrupt: Vec::new(),
+                                },
+                            );
+                        }
+                    }
+                    Event::Expire { quarters } => {
+                        scheduler.expire_leases_at(Instant::now() + LEASE * quarters / 4);
+                    }
+                    Event::Cancel { job } => scheduler.cancel_job(JOBS[job]),
+                }
+                if let Err(broken) = scheduler.check_invariants() {
+                    return Err(TestCaseError::fail(format!(
+                        "after event {step} ({event:?}): {broken}"
+                    )));
+                }
+                for listener in &mut listeners {
+                    while let Ok((hash, _)) = listener.rx.try_recv() {
+                        *listener.heard.entry(hash).or_default() += 1;
+                    }
+                    let job = JOBS[listener.job];
+                    for task in &listener.tasks {
+                        match listener.heard.get(task).copied().unwrap_or(0) {
+                            // Not told yet: the task must still be outstanding, not lost.
+                            0 => prop_assert!(
+                                scheduler.is_outstanding(job, task),
+                                "after event {step} ({event:?}): task {} of {job} is gone, but \
+                                 its waiter was never told",
+                                task[0]
+                            ),
+                            1 => {}
+                            times => prop_assert!(
+                                false,
+                                "after event {step} ({event:?}): the waiter of task {} of {job} \
+                                 was told {times} times",
+                                task[0]
+                            ),
+                        }
+                    }
+                    prop_assert!(
+                        listener
+                            .heard
+                            .keys()
+                            .all(|hash| listener.tasks.contains(hash)),
+                        "after event {step} ({event:?}): a waiter heard of a task it never queued"
+                    );
+                }
+            }
+            Ok(())
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig {
+                cases: 128,
+                rng_seed: proptest::test_runner::RngSeed::Fixed(21),
+                failure_persistence: None,
+                ..ProptestConfig::default()
+            })]
+
+            #[test]
+            fn every_event_keeps_the_scheduler_invariants(
+                events in prop::collection::vec(event(), 1..60),
+                verify_fraction in prop_oneof![Just(0.0), Just(0.5), Just(1.0)],
+                budget in 1..4u32,
+            ) {
+                run(events, verify_fraction, budget)?;
+            }
+        }
     }
 }
