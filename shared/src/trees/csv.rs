@@ -1,9 +1,12 @@
 //! Learning sets from CSV text: a header row naming the columns, then one row per sample.
 //!
-//! Cells are separated by commas and trimmed; quoting is not supported (the files are
-//! numeric). Every error names the line (1 = the header) so a user can fix the file.
+//! The text is read by the `csv` crate (RFC 4180: a field in double quotes may hold commas,
+//! line breaks and doubled quotes); cells are trimmed and blank lines skipped. Every error names
+//! the line (1 = the header; a row's first line when a quoted cell spans several) so a user can
+//! fix the file.
 
 use super::data::{FeatureMatrix, LearningSet};
+use csv::StringRecord;
 
 /// A CSV file that cannot be turned into a learning set.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -26,13 +29,35 @@ pub struct CsvLearningSet {
     pub learning_set: LearningSet,
 }
 
-struct Table<'a> {
-    header: Vec<&'a str>,
+struct Table {
+    header: Vec<String>,
     /// (line number, cells) of each data row.
-    rows: Vec<(usize, Vec<&'a str>)>,
+    rows: Vec<(usize, StringRecord)>,
 }
 
-fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
+/// The records of `text` with the line each starts on, blank lines left out.
+fn records(text: &str) -> impl Iterator<Item = Result<(usize, StringRecord), CsvError>> + '_ {
+    let reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        // Rows of the wrong length get our own message, naming both lengths.
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    reader.into_records().filter_map(|record| {
+        let line = |position: Option<&csv::Position>| position.map_or(1, |p| p.line() as usize);
+        match record {
+            // A line of white space only is one empty cell once trimmed: blank, like an empty one.
+            Ok(record) if record.len() == 1 && record[0].is_empty() => None,
+            Ok(record) => Some(Ok((line(record.position()), record))),
+            Err(e) => Some(Err(CsvError {
+                line: line(e.position()),
+                message: format!("not readable as CSV: {e}"),
+            })),
+        }
+    })
+}
+
+fn parse_table(text: &str) -> Result<Table, CsvError> {
     use crate::limits::{MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_LEARNING_SET_CELLS, human_bytes};
     if text.len() as u64 > MAX_CSV_BYTES {
         return Err(CsvError {
@@ -44,16 +69,11 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
             ),
         });
     }
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
-        .filter(|(_, l)| !l.trim().is_empty());
-    let (header_line, header) = lines.next().ok_or_else(|| CsvError {
+    let mut lines = records(text);
+    let (header_line, header) = lines.next().transpose()?.ok_or_else(|| CsvError {
         line: 1,
         message: "the file is empty (a header row is needed)".into(),
     })?;
-    let header: Vec<&str> = header.split(',').map(str::trim).collect();
     if header.len() > MAX_CSV_COLUMNS {
         return Err(CsvError {
             line: header_line,
@@ -63,6 +83,7 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
             ),
         });
     }
+    let header: Vec<String> = header.iter().map(str::to_owned).collect();
     let mut names = std::collections::HashSet::with_capacity(header.len());
     for (i, name) in header.iter().enumerate() {
         if name.is_empty() {
@@ -71,7 +92,7 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
                 message: format!("column {} of the header has no name", i + 1),
             });
         }
-        if !names.insert(*name) {
+        if !names.insert(name.as_str()) {
             return Err(CsvError {
                 line: header_line,
                 message: format!("column name '{name}' appears twice"),
@@ -81,7 +102,8 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
     // Rows × columns is the learning set's size: refuse it before it is all in memory.
     let max_rows = MAX_LEARNING_SET_CELLS / header.len();
     let mut rows = Vec::new();
-    for (line, text) in lines {
+    for record in lines {
+        let (line, cells) = record?;
         if rows.len() == max_rows {
             return Err(CsvError {
                 line,
@@ -92,7 +114,6 @@ fn parse_table(text: &str) -> Result<Table<'_>, CsvError> {
                 ),
             });
         }
-        let cells: Vec<&str> = text.split(',').map(str::trim).collect();
         if cells.len() != header.len() {
             return Err(CsvError {
                 line,
@@ -125,13 +146,13 @@ fn number(line: usize, column: &str, cell: &str) -> Result<f64, CsvError> {
 }
 
 /// Column-major `f32` features of the named columns of every row.
-fn feature_columns(table: &Table<'_>, columns: &[usize]) -> Result<FeatureMatrix, CsvError> {
+fn feature_columns(table: &Table, columns: &[usize]) -> Result<FeatureMatrix, CsvError> {
     let n = table.rows.len();
     let mut values = crate::limits::try_filled_vec(n * columns.len(), 0.0f32, "the learning set")
         .map_err(|message| CsvError { line: 1, message })?;
     for (f, &c) in columns.iter().enumerate() {
         for (r, (line, cells)) in table.rows.iter().enumerate() {
-            values[f * n + r] = number(*line, table.header[c], cells[c])? as f32;
+            values[f * n + r] = number(*line, &table.header[c], &cells[c])? as f32;
         }
     }
     FeatureMatrix::from_columns(n, columns.len(), values).map_err(|e| CsvError {
@@ -151,7 +172,7 @@ pub fn learning_set_from_csv(
     let target_column = table
         .header
         .iter()
-        .position(|&name| name == target)
+        .position(|name| name == target)
         .ok_or_else(|| CsvError {
             line: 1,
             message: format!("no column named '{target}' (the target) in the header"),
@@ -160,10 +181,7 @@ pub fn learning_set_from_csv(
         .filter(|&c| c != target_column)
         .collect();
     let features = feature_columns(&table, &columns)?;
-    let feature_names = columns
-        .iter()
-        .map(|&c| table.header[c].to_owned())
-        .collect();
+    let feature_names = columns.iter().map(|&c| table.header[c].clone()).collect();
     let invalid = |e: super::TreesError| CsvError {
         line: 1,
         message: e.to_string(),
@@ -181,7 +199,7 @@ pub fn learning_set_from_csv(
             .iter()
             .map(|(_, cells)| {
                 class_names
-                    .binary_search_by(|name| name.as_str().cmp(cells[target_column]))
+                    .binary_search_by(|name| name.as_str().cmp(&cells[target_column]))
                     .unwrap_or_default() as u32
             })
             .collect();
@@ -196,7 +214,7 @@ pub fn learning_set_from_csv(
         let y = table
             .rows
             .iter()
-            .map(|(line, cells)| number(*line, target, cells[target_column]))
+            .map(|(line, cells)| number(*line, target, &cells[target_column]))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(CsvLearningSet {
             feature_names,
@@ -263,5 +281,24 @@ mod tests {
         assert!(missing.to_string().contains("'y'"), "{missing}");
         let features = features_from_csv("b,a\n1,2\n", &["a".into(), "b".into()]).unwrap();
         assert_eq!(features.column(0), [2.0]);
+    }
+
+    #[test]
+    fn quoted_cells_hold_commas_quotes_and_line_breaks() {
+        let text = "\"petal, width\",species\n0.2,\"setosa, \"\"wild\"\"\"\n\
+                    \" 1.3 \",\"versi\ncolor\"\n1.8,virginica\n";
+        let read = learning_set_from_csv(text, "species", true).unwrap();
+        assert_eq!(read.feature_names, ["petal, width"]);
+        assert_eq!(read.learning_set.features().column(0), [0.2, 1.3, 1.8]);
+        assert_eq!(
+            read.class_names,
+            ["setosa, \"wild\"", "versi\ncolor", "virginica"]
+        );
+        // A quoted cell spanning two lines: the next row's errors name its own line.
+        let bad = learning_set_from_csv("a,y\n\"1\n\",2\nx,3\n", "y", false).unwrap_err();
+        assert_eq!((bad.line, bad.message.contains("'x'")), (4, true), "{bad}");
+        // A quoted header name is the name, not the quotes.
+        let features = features_from_csv("\"a\",b\n5,6\n", &["a".into()]).unwrap();
+        assert_eq!(features.column(0), [5.0]);
     }
 }
