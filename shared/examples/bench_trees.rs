@@ -12,8 +12,10 @@ use std::time::Instant;
 
 use rand::RngExt;
 use vcp_shared::exec::LocalExecutor;
-use vcp_shared::seed::{Rng, Seed};
-use vcp_shared::trees::{ExtraTreesParams, FeatureMatrix, LearningSet, fit_forest, r_squared};
+use vcp_shared::seed::{Rng, Seed, standard_normal};
+use vcp_shared::trees::{
+    ExtraTreesParams, FeatureMatrix, LearningSet, fit_forest, friedman1_row, r_squared,
+};
 
 /// One benchmark configuration: a data generator and the forest's parameters.
 struct Workload {
@@ -54,13 +56,6 @@ const WORKLOADS: [Workload; 3] = [
 
 const N_TEST: usize = 10_000;
 
-fn gaussian(rng: &mut Rng) -> f64 {
-    // Box–Muller; 1 − u keeps the logarithm finite.
-    let u: f64 = 1.0 - rng.random::<f64>();
-    let v: f64 = rng.random();
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-}
-
 /// Row-major features and targets of `n` rows of workload `w`.
 fn generate(w: &Workload, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
     let d = w.n_features;
@@ -69,13 +64,7 @@ fn generate(w: &Workload, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
     match w.name {
         "friedman1" => {
             for (row, target) in x.chunks_exact_mut(d).zip(&mut y) {
-                row.iter_mut().for_each(|v| *v = rng.random::<f32>());
-                let a = |i: usize| f64::from(row[i]);
-                *target = 10.0 * (std::f64::consts::PI * a(0) * a(1)).sin()
-                    + 20.0 * (a(2) - 0.5).powi(2)
-                    + 10.0 * a(3)
-                    + 5.0 * a(4)
-                    + gaussian(rng);
+                *target = friedman1_row(rng, row, 1.0).expect("friedman1 has 10 attributes");
             }
         }
         "descriptors" => {
@@ -86,22 +75,24 @@ fn generate(w: &Workload, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
                 .map(|_| {
                     (0..d)
                         .map(|_| {
-                            let v = gaussian(&mut prototype_rng) as f32;
+                            let v = standard_normal(&mut prototype_rng) as f32;
                             if v > 0.3 { v } else { 0.0 }
                         })
                         .collect()
                 })
                 .collect();
-            let values: Vec<f64> = (0..32).map(|_| gaussian(&mut prototype_rng)).collect();
+            let values: Vec<f64> = (0..32)
+                .map(|_| standard_normal(&mut prototype_rng))
+                .collect();
             for (row, target) in x.chunks_exact_mut(d).zip(&mut y) {
                 let word = rng.random_range(0..32usize);
                 for (v, &p) in row.iter_mut().zip(&prototypes[word]) {
-                    *v = (p + 0.25 * gaussian(rng) as f32).max(0.0);
+                    *v = (p + 0.25 * standard_normal(rng) as f32).max(0.0);
                 }
                 *target = values[word]
                     + (2.0 * f64::from(row[0])).sin()
                     + 0.5 * f64::from(row[1])
-                    + 0.1 * gaussian(rng);
+                    + 0.1 * standard_normal(rng);
             }
         }
         _ => {
@@ -109,7 +100,7 @@ fn generate(w: &Workload, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
             for (row, target) in x.chunks_exact_mut(d).zip(&mut y) {
                 row.iter_mut().for_each(|v| *v = rng.random::<f32>());
                 let a = |i: usize| f64::from(row[i]);
-                *target = (6.0 * a(0)).sin() + a(1) * a(2) + 0.1 * gaussian(rng);
+                *target = (6.0 * a(0)).sin() + a(1) * a(2) + 0.1 * standard_normal(rng);
             }
         }
     }

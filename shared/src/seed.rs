@@ -14,8 +14,8 @@
 //! An RNG is `Xoshiro256PlusPlus::seed_from_u64(seed)` (SplitMix64 expansion), both fixed by
 //! their published definitions.
 
-use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 /// The pseudo-random generator every vcp computation uses.
@@ -98,10 +98,18 @@ impl Seed {
     }
 }
 
+/// One standard normal draw by Box–Muller from two uniform draws of `rng` (1 − u keeps the
+/// logarithm finite). Navigation's motion noise and generated learning sets use it: changing
+/// its draws or arithmetic changes their models' bytes.
+pub fn standard_normal(rng: &mut Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::RngExt;
 
     #[test]
     fn derivation_is_pinned() {
@@ -111,6 +119,23 @@ mod tests {
         assert_eq!(s, Seed(14_303_011_331_184_955_214));
         assert_eq!(s.rng().random::<u64>(), 11_947_409_374_316_599_459);
         assert_eq!(s, Seed::job(42).path(["eval"]).child(7u64));
+    }
+
+    #[test]
+    fn standard_normal_draws_are_pinned() {
+        // Part of the bytes of navigation models and generated learning sets.
+        let mut rng = Seed::job(42).rng();
+        let draws: Vec<u64> = (0..3)
+            .map(|_| standard_normal(&mut rng).to_bits())
+            .collect();
+        assert_eq!(
+            draws,
+            [
+                13828473730061329790,
+                13829369523532040934,
+                13832855682397830682
+            ]
+        );
     }
 
     #[test]

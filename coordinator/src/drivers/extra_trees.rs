@@ -16,8 +16,8 @@ use std::time::Instant;
 use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
-    ExtraTreesParams, FeatureMatrix, ForestKind, ForestScore, LearningSet, ModelEncoder,
-    fit_forest_by_subtrees, fit_forest_scored, learning_set_from_csv,
+    ExtraTreesParams, ForestKind, ForestScore, LearningSet, ModelEncoder, fit_forest_by_subtrees,
+    fit_forest_scored, learning_set_from_csv,
 };
 
 #[derive(Serialize)]
@@ -42,29 +42,12 @@ struct Report<'a> {
 
 /// Friedman #1 with `rows` rows drawn from `seed`.
 fn friedman1(spec: &SyntheticSpec, rows: usize, seed: Seed) -> anyhow::Result<LearningSet> {
-    let mut rng = seed.rng();
-    let p = spec.features;
-    let mut columns = vec![0f32; rows * p];
-    let mut y = Vec::with_capacity(rows);
-    for row in 0..rows {
-        for feature in 0..p {
-            columns[feature * rows + row] = rng.random::<f32>();
-        }
-        let x = |f: usize| f64::from(columns[f * rows + row]);
-        // Box–Muller: one standard normal from two uniforms in (0, 1].
-        let u1 = 1.0 - rng.random::<f64>();
-        let u2 = rng.random::<f64>();
-        let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        y.push(
-            10.0 * (std::f64::consts::PI * x(0) * x(1)).sin()
-                + 20.0 * (x(2) - 0.5).powi(2)
-                + 10.0 * x(3)
-                + 5.0 * x(4)
-                + spec.noise * normal,
-        );
-    }
-    let features = FeatureMatrix::from_columns(rows, p, columns)?;
-    Ok(LearningSet::regression(features, y)?)
+    Ok(vcp_shared::trees::friedman1(
+        rows,
+        spec.features,
+        spec.noise,
+        seed,
+    )?)
 }
 
 /// The columns of a CSV-trained model: `columns.json` beside `model.bin`.

@@ -15,7 +15,7 @@
 use super::{
     Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
 };
-use crate::seed::{Rng, Seed};
+use crate::seed::{Rng, Seed, standard_normal};
 use image::RgbImage;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -321,13 +321,6 @@ pub struct Navigation {
     reached_goal: bool,
 }
 
-/// One standard normal draw (Box–Muller).
-fn gaussian(rng: &mut Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
-}
-
 impl Navigation {
     /// The photograph.
     pub fn photo(&self) -> &RgbImage {
@@ -458,8 +451,8 @@ impl Environment for Navigation {
         let sigma = self.params.noise;
         let (nx, ny) = if sigma > 0.0 {
             (
-                gaussian(&mut self.rng) * sigma,
-                gaussian(&mut self.rng) * sigma,
+                standard_normal(&mut self.rng) * sigma,
+                standard_normal(&mut self.rng) * sigma,
             )
         } else {
             (0.0, 0.0)

@@ -11,7 +11,8 @@
 //!   and one uniform cut-point each; the criterion scores cuts (relative variance reduction or
 //!   normalised information gain).
 //! - [`Tree`] and [`Forest`] hold the result and predict; [`format`](mod@format) reads and
-//!   writes the model file; [`csv`] reads learning sets from CSV files.
+//!   writes the model file; [`csv`] reads learning sets from CSV files, and [`synthetic`]
+//!   generates them (Friedman #1).
 //! - [`TreeTask`], [`TreeTopTask`] and [`SubtreeTask`] are the [`crate::exec::Task`]s that
 //!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoredTreeTask`]
 //!   (a tree and the leaves its rows reach) is what [`fit_forest_scored`] hands out, so that
@@ -51,6 +52,7 @@ pub mod format;
 mod params;
 mod partition;
 mod splitter;
+pub mod synthetic;
 mod task;
 mod tree;
 
@@ -63,6 +65,7 @@ pub use forest::{
 };
 pub use format::{FormatError, ModelEncoder};
 pub use params::ExtraTreesParams;
+pub use synthetic::{friedman1, friedman1_row};
 pub use task::{ScoredTree, ScoredTreeTask, SubtreeTask, TreeTask, TreeTopTask};
 pub use tree::{Node, NodePath, PathStep, Side, Tree, TreeTop};
 
