@@ -1,18 +1,10 @@
 //! The `vcp` command as a user runs it.
 
-use assert_cmd::Command;
+mod common;
+
+use common::{example, vcp};
 use predicates::prelude::*;
-use std::path::{Path, PathBuf};
-
-fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
-}
-
-fn example(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples")
-        .join(name)
-}
+use std::path::Path;
 
 fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()

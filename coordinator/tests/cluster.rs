@@ -2,7 +2,10 @@
 //! all the `vcp` binary. Ports are chosen by the kernel (`--listen 127.0.0.1:0`) and read from
 //! `--address-file`; every wait polls with a bounded timeout; every child is killed on drop.
 
+mod common;
+
 use assert_cmd::Command;
+use common::example;
 use predicates::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
@@ -16,7 +19,7 @@ fn vcp_path() -> PathBuf {
 
 /// A client command with a bounded run time.
 fn vcp() -> Command {
-    let mut command = Command::new(vcp_path());
+    let mut command = common::vcp();
     command
         .timeout(TIMEOUT)
         .env_remove("VCP_TOKEN")
@@ -168,12 +171,6 @@ n_trees = {trees}
     )
     .unwrap();
     path
-}
-
-fn example(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples")
-        .join(name)
 }
 
 fn run_locally(job: &Path, out: &Path) {

@@ -1,11 +1,9 @@
 //! An `extra-trees` job on a user's CSV, scored on held-out rows, then `vcp predict`.
 
-use assert_cmd::Command;
-use predicates::prelude::*;
+mod common;
 
-fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
-}
+use common::vcp;
+use predicates::prelude::*;
 
 /// Row i of the data: attributes a, b and an ignored c; y = 3·a − 2·b; size "big" when y > 0.
 fn row(i: usize) -> (f64, f64, f64, f64, &'static str) {

@@ -1,9 +1,9 @@
 //! The learning curve's per-stage (per-iteration) evaluation: it is the reported evaluation at
 //! its last (best) point, it is written to the CSV and the report, and it changes no model byte.
 
-fn vcp() -> assert_cmd::Command {
-    assert_cmd::Command::cargo_bin("vcp").unwrap()
-}
+mod common;
+
+use common::vcp;
 
 /// Runs `job_text` (a job file written into a fresh directory) and returns its run directory.
 fn run(dir: &std::path::Path, name: &str, job_text: &str) -> std::path::PathBuf {

@@ -1,19 +1,11 @@
 //! What `vcp` does with input beyond its bounds or broken: a refusal with exit code 2 that
 //! names the file, the key and the bound; never a panic, an abort or a run without end.
 
-use assert_cmd::Command;
+mod common;
+
+use common::{example, vcp};
 use predicates::prelude::*;
-use std::path::{Path, PathBuf};
-
-fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
-}
-
-fn example(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples")
-        .join(name)
-}
+use std::path::Path;
 
 /// Writes `text` as `name` in `dir` and runs `vcp run` on it, expecting a refusal.
 fn refused(dir: &Path, name: &str, text: &str) -> assert_cmd::assert::Assert {

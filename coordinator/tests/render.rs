@@ -1,6 +1,8 @@
 //! `vcp render` and `vcp tasks` on every bundled example: what a user checks before learning.
 
-use assert_cmd::Command;
+mod common;
+
+use common::vcp;
 use predicates::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -29,8 +31,7 @@ fn every_example_renders_its_task() {
     for job in files {
         let name = job.file_stem().unwrap().to_string_lossy().to_string();
         let out = dir.path().join(&name);
-        Command::cargo_bin("vcp")
-            .unwrap()
+        vcp()
             .args(["render", "--episodes", "1", "--steps", "2", "-o"])
             .arg(&out)
             .arg(&job)
@@ -82,8 +83,7 @@ fn render_refuses_a_missing_photo_naming_it() {
         "name = \"x\"\nkind = \"rlvc\"\nseed = 1\n[task.navigation]\nphoto = \"holiday.jpg\"\n",
     )
     .unwrap();
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["render", "-o"])
         .arg(dir.path().join("out"))
         .arg(&job)
@@ -97,11 +97,7 @@ fn render_refuses_a_missing_photo_naming_it() {
 
 #[test]
 fn tasks_lists_every_thesis_task() {
-    let out = Command::cargo_bin("vcp")
-        .unwrap()
-        .args(["tasks", "--json"])
-        .assert()
-        .success();
+    let out = vcp().args(["tasks", "--json"]).assert().success();
     let tasks: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
     let names: Vec<&str> = tasks
         .as_array()
@@ -130,8 +126,7 @@ fn features_counts_and_draws_keypoints_and_names_bad_images() {
     let dir = tempfile::tempdir().unwrap();
     let photo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/chelsea.png");
     let out = dir.path().join("drawn.png");
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["features", "--max-keypoints", "50", "-o"])
         .arg(&out)
         .arg(&photo)
@@ -143,8 +138,7 @@ fn features_counts_and_draws_keypoints_and_names_bad_images() {
     assert_eq!(drawn.dimensions(), original.dimensions());
     assert_ne!(drawn, original, "keypoints must be drawn");
     std::fs::write(dir.path().join("fake.png"), b"not a png").unwrap();
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .arg("features")
         .arg(dir.path().join("fake.png"))
         .assert()
@@ -174,8 +168,7 @@ fn render_warns_when_views_cannot_be_told_apart() {
     )
     .unwrap();
     let out = dir.path().join("out");
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["render", "--episodes", "1", "--steps", "1", "-o"])
         .arg(&out)
         .arg(&job)
@@ -210,8 +203,7 @@ fn render_views_writes_every_cell_with_its_moves_and_optimal_moves() {
     )
     .unwrap();
     let out = dir.path().join("out");
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["render", "--views", "-o"])
         .arg(&out)
         .arg(&job)
@@ -261,8 +253,7 @@ fn render_views_writes_every_cell_with_its_moves_and_optimal_moves() {
 #[test]
 fn render_views_refuses_a_task_without_cells() {
     let dir = tempfile::tempdir().unwrap();
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["render", "--views", "-o"])
         .arg(dir.path().join("out"))
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/navigation.toml"))
@@ -278,8 +269,7 @@ fn render_views_refuses_a_task_without_cells() {
 fn render_refuses_more_observations_than_it_would_write_sensibly() {
     let dir = tempfile::tempdir().unwrap();
     let job = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["render", "--episodes", "1000000000000", "-o"])
         .arg(dir.path().join("out"))
         .arg(&job)
@@ -298,8 +288,7 @@ fn features_reads_an_image_path_with_its_bound() {
     if !Path::new("/dev/zero").exists() {
         return;
     }
-    Command::cargo_bin("vcp")
-        .unwrap()
+    vcp()
         .args(["features", "/dev/zero"])
         .assert()
         .code(2)

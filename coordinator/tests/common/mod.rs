@@ -1,9 +1,21 @@
-//! What the tests of learners on a user's own photograph share.
+//! What the `vcp` command's integration tests share: the built binary, the bundled examples,
+//! and a user's own photograph and layout for the learners' tests.
+// Each test file is its own crate and uses a part of this module.
+#![allow(dead_code)]
 
 use assert_cmd::Command;
+use std::path::{Path, PathBuf};
 
+/// The `vcp` binary cargo built for these tests.
 pub fn vcp() -> Command {
-    Command::cargo_bin("vcp").unwrap()
+    Command::new(env!("CARGO_BIN_EXE_vcp"))
+}
+
+/// A bundled example job file, by file name.
+pub fn example(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples")
+        .join(name)
 }
 
 /// A photograph of one's own, 320×200: smooth colour gradients with a grid of dark dots.
