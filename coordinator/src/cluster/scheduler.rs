@@ -1197,6 +1197,25 @@ mod tests {
     }
 
     /// Pulls one task for `worker` and returns its id, or None when it gets nothing.
+    /// `worker` tells the tracker it holds every piece of `blob`.
+    fn holds_whole(
+        scheduler: &Scheduler,
+        worker: &str,
+        blob: &vcp_shared::exec::Blob,
+    ) -> Result<(), String> {
+        scheduler.tracker().announce(
+            worker,
+            super::super::tracker::Announcement {
+                blob: blob.id(),
+                held: (0..blob.manifest().piece_count()).collect(),
+                dropped: false,
+                from_peers: 0,
+                from_coordinator: 0,
+                corrupt: Vec::new(),
+            },
+        )
+    }
+
     async fn pull_one(scheduler: &Scheduler, worker: &str) -> Option<String> {
         let tasks = scheduler.pull(worker, 1, Duration::ZERO).await.unwrap();
         tasks.first().map(|t| t.task_id.clone())
@@ -1382,7 +1401,6 @@ mod tests {
 
     #[tokio::test]
     async fn a_worker_is_handed_the_tasks_whose_blobs_it_holds_first() {
-        use super::super::tracker::Announcement;
         use vcp_shared::exec::Blob;
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let blob = Arc::new(Blob::new(vec![5; 100_000]));
@@ -1410,20 +1428,7 @@ mod tests {
         for id in [&holder, &newcomer] {
             scheduler.tracker().register(id, "http://x");
         }
-        scheduler
-            .tracker()
-            .announce(
-                &holder,
-                Announcement {
-                    blob: blob.id(),
-                    held: (0..blob.manifest().piece_count()).collect(),
-                    dropped: false,
-                    from_peers: 0,
-                    from_coordinator: 0,
-                    corrupt: Vec::new(),
-                },
-            )
-            .unwrap();
+        holds_whole(&scheduler, &holder, &blob).unwrap();
         let ids = |tasks: Vec<Arc<TaskAssignment>>| -> Vec<String> {
             tasks.iter().map(|t| t.task_id.clone()).collect()
         };
@@ -1447,7 +1452,6 @@ mod tests {
     /// task still outstanding.
     mod invariants {
         use super::*;
-        use crate::cluster::tracker::Announcement;
         use proptest::prelude::*;
         use vcp_shared::exec::Blob;
 
@@ -1654,18 +1658,8 @@ mod tests {
                     }
                     Event::Hold { worker, blob } => {
                         if let Some(id) = worker_at(&workers, worker) {
-                            let blob = &blobs[blob];
-                            let _ = scheduler.tracker().announce(
-                                &id,
-                                Announcement {
-                                    blob: blob.id(),
-                                    held: (0..blob.manifest().piece_count()).collect(),
-                                    dropped: false,
-                                    from_peers: 0,
-                                    from_coordinator: 0,
-                                    corrupt: Vec::new(),
-                                },
-                            );
+                            // A forgotten worker's announcement is refused: an event too.
+                            let _ = holds_whole(&scheduler, &id, &blobs[blob]);
                         }
                     }
                     Event::Expire { quarters } => {
