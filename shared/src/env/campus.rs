@@ -386,15 +386,7 @@ impl Environment for Campus {
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
-        let a = match action {
-            Action::Discrete(a) if *a < 3 => *a,
-            _ => {
-                return Err(EnvError::InvalidAction {
-                    action: action.clone(),
-                    space: self.action_space(),
-                });
-            }
-        };
+        let a = self.action_space().discrete_index(action)?;
         if !self.running {
             return Err(EnvError::NotRunning);
         }
@@ -404,16 +396,12 @@ impl Environment for Campus {
             self.running = false;
             self.reached_goal = true;
         }
-        Ok(Step {
-            observation: self.observe(),
-            reward: if terminated {
-                self.params.goal_reward
-            } else {
-                self.params.step_reward
-            },
+        Ok(Step::towards_goal(
+            self.observe(),
             terminated,
-            truncated: false,
-        })
+            self.params.goal_reward,
+            self.params.step_reward,
+        ))
     }
 }
 

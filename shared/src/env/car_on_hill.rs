@@ -398,15 +398,7 @@ impl Environment for CarOnHill {
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
-        let force = match action {
-            Action::Discrete(a) if *a < 2 => FORCES[*a],
-            _ => {
-                return Err(EnvError::InvalidAction {
-                    action: action.clone(),
-                    space: self.action_space(),
-                });
-            }
-        };
+        let force = FORCES[self.action_space().discrete_index(action)?];
         if !self.running {
             return Err(EnvError::NotRunning);
         }

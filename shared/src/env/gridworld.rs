@@ -511,15 +511,7 @@ impl Environment for Gridworld {
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
-        let a = match action {
-            Action::Discrete(a) if *a < 4 => *a,
-            _ => {
-                return Err(EnvError::InvalidAction {
-                    action: action.clone(),
-                    space: self.action_space(),
-                });
-            }
-        };
+        let a = self.action_space().discrete_index(action)?;
         if !self.running {
             return Err(EnvError::NotRunning);
         }
@@ -533,16 +525,12 @@ impl Environment for Gridworld {
             self.running = false;
             self.reached_goal = true;
         }
-        Ok(Step {
-            observation: Observation::Discrete(self.state),
-            reward: if terminated {
-                self.params.goal_reward
-            } else {
-                self.params.step_reward
-            },
+        Ok(Step::towards_goal(
+            Observation::Discrete(self.state),
             terminated,
-            truncated: false,
-        })
+            self.params.goal_reward,
+            self.params.step_reward,
+        ))
     }
 }
 

@@ -62,6 +62,17 @@ pub enum Space {
 }
 
 impl Space {
+    /// The index a discrete `action` names in this space, or why it is not in it.
+    pub fn discrete_index(&self, action: &Action) -> Result<usize, EnvError> {
+        match (self, action) {
+            (Space::Discrete(n), Action::Discrete(a)) if a < n => Ok(*a),
+            _ => Err(EnvError::InvalidAction {
+                action: action.clone(),
+                space: self.clone(),
+            }),
+        }
+    }
+
     /// Whether `observation` belongs to this space.
     pub fn contains(&self, observation: &Observation) -> bool {
         match (self, observation) {
@@ -125,6 +136,25 @@ pub struct Step {
     pub terminated: bool,
     /// An outside limit (a step cap) ended the episode.
     pub truncated: bool,
+}
+
+impl Step {
+    /// A step of a task whose terminal states are its goals: `goal_reward` when the goal was
+    /// `reached` (which ends the episode), `step_reward` otherwise. Never truncated: step caps
+    /// are [`TimeLimit`]'s.
+    pub fn towards_goal(
+        observation: Observation,
+        reached: bool,
+        goal_reward: f64,
+        step_reward: f64,
+    ) -> Step {
+        Step {
+            observation,
+            reward: if reached { goal_reward } else { step_reward },
+            terminated: reached,
+            truncated: false,
+        }
+    }
 }
 
 /// Errors raised by environments.

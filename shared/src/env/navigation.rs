@@ -464,16 +464,12 @@ impl Environment for Navigation {
             self.running = false;
             self.reached_goal = true;
         }
-        Ok(Step {
-            observation: Observation::Image(self.view_at(self.x, self.y)),
-            reward: if terminated {
-                self.params.goal_reward
-            } else {
-                self.params.step_reward
-            },
+        Ok(Step::towards_goal(
+            Observation::Image(self.view_at(self.x, self.y)),
             terminated,
-            truncated: false,
-        })
+            self.params.goal_reward,
+            self.params.step_reward,
+        ))
     }
 }
 
