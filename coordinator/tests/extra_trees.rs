@@ -4,6 +4,22 @@ mod common;
 
 use common::vcp;
 use predicates::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Writes `job_text` as `job.toml` in `dir` and runs it into `dir/run`, which must succeed;
+/// returns that directory and the run's outcome.
+fn run_job(dir: &Path, job_text: &str) -> (PathBuf, assert_cmd::assert::Assert) {
+    let job = dir.join("job.toml");
+    std::fs::write(&job, job_text).unwrap();
+    let out = dir.join("run");
+    let run = vcp()
+        .args(["run", "-q", "-o"])
+        .arg(&out)
+        .arg(&job)
+        .assert()
+        .success();
+    (out, run)
+}
 
 /// Row i of the data: attributes a, b and an ignored c; y = 3·a − 2·b; size "big" when y > 0.
 fn row(i: usize) -> (f64, f64, f64, f64, &'static str) {
@@ -48,20 +64,11 @@ fn a_csv_job_reports_a_held_out_score_and_predicts_new_rows() {
     )
     .unwrap();
     std::fs::write(dir.path().join("new.csv"), csv(5, &["c", "b", "a"])).unwrap();
-    let job = dir.path().join("job.toml");
-    std::fs::write(
-        &job,
+    let (out, run) = run_job(
+        dir.path(),
         "name = \"linear\"\nkind = \"extra-trees\"\nseed = 4\n[data]\ncsv = \"train.csv\"\ntarget = \"y\"\nholdout = 0.25\n[forest]\nn_trees = 20\n",
-    )
-    .unwrap();
-    let out = dir.path().join("run");
-    vcp()
-        .args(["run", "-q", "-o"])
-        .arg(&out)
-        .arg(&job)
-        .assert()
-        .success()
-        .stdout(predicate::str::contains("150 rows held out"));
+    );
+    run.stdout(predicate::str::contains("150 rows held out"));
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["rows"], 450);
@@ -111,19 +118,10 @@ fn a_classification_csv_predicts_class_names() {
     )
     .unwrap();
     std::fs::write(dir.path().join("new.csv"), "a,b,c\n0.9,0.1,0\n0.1,0.9,0\n").unwrap();
-    let job = dir.path().join("job.toml");
-    std::fs::write(
-        &job,
+    let (out, _) = run_job(
+        dir.path(),
         "name = \"sizes\"\nkind = \"extra-trees\"\nseed = 1\n[data]\ncsv = \"train.csv\"\ntarget = \"size\"\nclassification = true\n[forest]\nn_trees = 20\n",
-    )
-    .unwrap();
-    let out = dir.path().join("run");
-    vcp()
-        .args(["run", "-q", "-o"])
-        .arg(&out)
-        .arg(&job)
-        .assert()
-        .success();
+    );
     vcp()
         .arg("predict")
         .arg(out.join("model.bin"))
