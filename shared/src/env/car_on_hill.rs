@@ -179,7 +179,8 @@ pub const SCORE_DISCOUNT: f64 = 0.95;
 pub const SCORE_HORIZON: usize = 100;
 
 impl CarOnHillParams {
-    /// J of the policy `act` (see [`SCORE_DISCOUNT`]): the fitted-Q literature's figure of merit.
+    /// J of the policy `act` (discount `SCORE_DISCOUNT`, horizon `SCORE_HORIZON`): the fitted-Q
+    /// literature's figure of merit.
     pub fn score(
         &self,
         act: &mut dyn FnMut(&Observation) -> Result<usize, String>,
@@ -397,15 +398,7 @@ impl Environment for CarOnHill {
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
-        let force = match action {
-            Action::Discrete(a) if *a < 2 => FORCES[*a],
-            _ => {
-                return Err(EnvError::InvalidAction {
-                    action: action.clone(),
-                    space: self.action_space(),
-                });
-            }
-        };
+        let force = FORCES[self.action_space().discrete_index(action)?];
         if !self.running {
             return Err(EnvError::NotRunning);
         }
