@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The generalisation suite (issue 16): RLVC and V-API with the examples' settings on photographs
+# The generalisation suite: RLVC and V-API with the examples' settings on photographs
 # and layouts no example uses, side by side with a pixel-FQI baseline (scikit-learn Extra-Trees
 # on 16×16 RGB thumbnails). A benchmark, not a test: a full run takes hours.
 #

@@ -1,5 +1,5 @@
 //! Visual features: scale space, interest points, local descriptors and presence tests
-//! (thesis ch. 3 and Def. 4.3; `shared/reference/algorithms.md` §2).
+//! (thesis ch. 3 and Def. 4.3).
 //!
 //! What RLVC, V-API and RLJC perceive. An image ([`raster`]) is smoothed into a Gaussian scale
 //! space ([`blur`], [`scale_space`]); interest points are found by the Harris corner detector
