@@ -156,6 +156,7 @@ pub struct WatchArgs {
     /// progress bar.
     #[arg(long)]
     pub json: bool,
+    /// Where the coordinator is and how to reach it.
     #[command(flatten)]
     pub connect: ConnectArgs,
 }
