@@ -50,8 +50,14 @@ fn end_quietly_on_closed_stdout() {
     }
 }
 
+/// Bad input: a usage error, a job file refused, or a learner's parameter or task refused at
+/// learning time (a task's reward that is not a number shows only once it is collected).
 fn is_usage_error(error: &anyhow::Error) -> bool {
-    error
-        .chain()
-        .any(|cause| cause.is::<UsageError>() || cause.is::<vcp_shared::job::JobError>())
+    error.chain().any(|cause| {
+        cause.is::<UsageError>()
+            || cause.is::<vcp_shared::job::JobError>()
+            || cause
+                .downcast_ref::<vcp_shared::learn_error::LearnError>()
+                .is_some_and(|learn| learn.is_bad_input())
+    })
 }

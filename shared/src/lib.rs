@@ -14,6 +14,7 @@ pub mod env;
 pub mod exec;
 pub mod files;
 pub mod job;
+pub mod learn_error;
 pub mod limits;
 pub mod policy;
 pub mod rl;

@@ -19,7 +19,8 @@ pub use qlearning::{
 };
 pub use solve::{Solution, SolveOptions, policy_evaluation, policy_iteration, value_iteration};
 
-/// Errors of the RL core: malformed models, bad interaction data, non-convergence.
+/// Errors of the RL core: malformed models, bad interaction data, non-convergence. (The
+/// learning loops' own errors are [`crate::learn_error::LearnError`].)
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RlError {
     /// A model or parameter is malformed.
@@ -43,9 +44,6 @@ pub enum RlError {
         /// Sup-norm of the last change.
         change: f64,
     },
-    /// The environment does not fit the learner (e.g. continuous observations for a table).
-    #[error("environment unsuitable: {0}")]
-    Environment(String),
 }
 
 #[cfg(test)]

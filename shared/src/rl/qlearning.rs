@@ -1,8 +1,8 @@
 //! Q-learning with ε-greedy exploration and a step-size schedule (thesis §2.4.2).
 
-use super::RlError;
 use super::mdp::QTable;
 use crate::env::{Action, Environment, Observation, Space};
+use crate::learn_error::LearnError;
 use crate::seed::Seed;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -162,13 +162,13 @@ pub struct QLearningRun {
     pub visits: Vec<u64>,
 }
 
-fn discrete(observation: &Observation, n: usize) -> Result<usize, RlError> {
+fn discrete(observation: &Observation, n: usize) -> Result<usize, LearnError> {
     match observation {
         Observation::Discrete(s) if *s < n => Ok(*s),
-        Observation::Discrete(s) => Err(RlError::Environment(format!(
+        Observation::Discrete(s) => Err(LearnError::Environment(format!(
             "observation {s} is outside the declared {n} states"
         ))),
-        _ => Err(RlError::Environment(
+        _ => Err(LearnError::Environment(
             "tabular Q-learning needs discrete observations".into(),
         )),
     }
@@ -181,19 +181,19 @@ pub fn q_learning<E: Environment>(
     params: &QLearningParams,
     seed: Seed,
     on_episode: &mut dyn FnMut(&EpisodeSummary),
-) -> Result<QLearningRun, RlError> {
-    params.validate().map_err(|(key, expected)| {
-        RlError::InvalidMdp(format!("q_learning.{key}: expected {expected}"))
-    })?;
+) -> Result<QLearningRun, LearnError> {
+    params
+        .validate()
+        .map_err(|invalid| LearnError::parameter("q_learning", invalid))?;
     let (Space::Discrete(n_states), Space::Discrete(n_actions)) =
         (env.observation_space(), env.action_space())
     else {
-        return Err(RlError::Environment(
+        return Err(LearnError::Environment(
             "tabular Q-learning needs discrete observation and action spaces".into(),
         ));
     };
     if n_actions == 0 {
-        return Err(RlError::Environment("the action space is empty".into()));
+        return Err(LearnError::Environment("the action space is empty".into()));
     }
     let mut q = QTable::new(n_states, n_actions, params.initial_q);
     let mut visits = vec![0u64; n_states * n_actions];
@@ -214,9 +214,9 @@ pub fn q_learning<E: Environment>(
             };
             let step = env
                 .step(&Action::Discrete(action))
-                .map_err(|e| RlError::Environment(e.to_string()))?;
+                .map_err(|e| LearnError::Environment(e.to_string()))?;
             if !step.reward.is_finite() {
-                return Err(RlError::Environment(format!(
+                return Err(LearnError::Environment(format!(
                     "episode {episode} step {steps}: reward is {}",
                     step.reward
                 )));

@@ -293,3 +293,30 @@ fn q_learning_is_deterministic_for_a_seed() {
     assert_eq!(run(5), run(5));
     assert_ne!(run(5).q, run(6).q);
 }
+
+#[test]
+fn q_learning_refuses_a_parameter_by_its_dotted_key() {
+    let mut env = GridworldParams {
+        layout: MAZE.into(),
+        ..GridworldParams::default()
+    }
+    .build()
+    .unwrap();
+    let learner = QLearningParams {
+        discount: 1.5,
+        ..QLearningParams::default()
+    };
+    let error = q_learning(&mut env, &learner, Seed(5), &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(
+            &error,
+            crate::learn_error::LearnError::InvalidParameter { key, .. }
+                if key == "q_learning.discount"
+        ),
+        "{error:?}"
+    );
+    assert_eq!(
+        error.to_string(),
+        "`q_learning.discount` is invalid: expected a number in [0, 1)"
+    );
+}

@@ -7,6 +7,7 @@ use super::{ExplorationKind, Refresh, RlvcParams};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Observation, Space};
 use crate::exec::{ExecError, Executor, Shared, Task, TaskError, TaskId};
+use crate::learn_error::LearnError;
 use crate::rl::{
     Interaction, QTable, SolveOptions, UnvisitedPairs, bellman_residuals, estimate_mdp,
     value_iteration,
@@ -253,11 +254,6 @@ pub struct RlvcRun {
     pub interactions_collected: usize,
 }
 
-/// Errors of the RLVC loop.
-fn failure(message: impl Into<String>) -> ExecError {
-    ExecError::Unavailable(message.into())
-}
-
 /// Percepts whose pixels are copied into extraction tasks at a time: the copies of one wave
 /// only, rather than of the whole database (20,000 navigation views are 1 GB of pixels).
 const EXTRACTION_WAVE: usize = 2048;
@@ -270,7 +266,7 @@ pub fn features_of(
     cache: &mut HashMap<[u8; 32], Arc<PerceptFeatures>>,
     config: &FeatureConfig,
     executor: &impl Executor,
-) -> Result<Vec<Arc<PerceptFeatures>>, ExecError> {
+) -> Result<Vec<Arc<PerceptFeatures>>, LearnError> {
     let missing: Vec<usize> = (0..db.percepts.len())
         .filter(|&i| !cache.contains_key(&db.hashes[i]))
         .collect();
@@ -285,7 +281,7 @@ pub fn features_of(
                 .iter()
                 .map(|&i| PerceptData::of(&db.percepts[i]))
                 .collect::<Result<Vec<_>, _>>()
-                .map_err(failure)?;
+                .map_err(LearnError::Environment)?;
             tasks.push(ExtractFeatures {
                 first: chunk[0],
                 percepts,
@@ -478,7 +474,8 @@ fn solve_mapped(
     n_classes: usize,
     n_actions: usize,
     discount: f64,
-) -> Result<QTable, ExecError> {
+) -> Result<QTable, LearnError> {
+    let model = |e: crate::rl::RlError| LearnError::Model(e.to_string());
     let estimated = estimate_mdp(
         n_classes,
         n_actions,
@@ -486,9 +483,9 @@ fn solve_mapped(
         mapped,
         UnvisitedPairs::Unavailable,
     )
-    .map_err(|e| failure(e.to_string()))?;
+    .map_err(model)?;
     Ok(value_iteration(&estimated.mdp, SolveOptions::default())
-        .map_err(|e| failure(e.to_string()))?
+        .map_err(model)?
         .q)
 }
 
@@ -499,7 +496,7 @@ pub fn learn(
     seed: Seed,
     executor: &impl Executor,
     on_stage: &mut dyn FnMut(&StageReport),
-) -> Result<RlvcRun, ExecError> {
+) -> Result<RlvcRun, LearnError> {
     learn_observed(env, params, seed, executor, &mut |report, _| {
         on_stage(report);
         Ok(())
@@ -516,12 +513,14 @@ pub fn learn_observed(
     seed: Seed,
     executor: &impl Executor,
     on_stage: &mut dyn FnMut(&StageReport, &RlvcModel) -> Result<(), ExecError>,
-) -> Result<RlvcRun, ExecError> {
+) -> Result<RlvcRun, LearnError> {
     params
         .validate()
-        .map_err(|(key, expected)| failure(format!("rlvc.{key}: expected {expected}")))?;
+        .map_err(|invalid| LearnError::parameter("rlvc", invalid))?;
     let Space::Discrete(n_actions) = env.action_space() else {
-        return Err(failure("RLVC needs a discrete action space"));
+        return Err(LearnError::Environment(
+            "RLVC needs a discrete action space".into(),
+        ));
     };
     let started = Instant::now();
     let epsilon = params.features.epsilon();
@@ -567,7 +566,7 @@ pub fn learn_observed(
                 seed.child("collect").child(stage),
                 &mut db,
             )
-            .map_err(failure)?;
+            .map_err(LearnError::Environment)?;
             collected += db.interactions.len();
             if stage == 0 {
                 feature_config = calibrated_features(&params.features, &db, seed.child("features"));
@@ -579,8 +578,8 @@ pub fn learn_observed(
         let mapped = map_interactions(&db, &features, &classifier);
         let n_classes = classifier.n_classes;
         q = solve_mapped(&mapped, n_classes, n_actions, params.discount)?;
-        let residuals =
-            bellman_residuals(&q, params.discount, &mapped).map_err(|e| failure(e.to_string()))?;
+        let residuals = bellman_residuals(&q, params.discount, &mapped)
+            .map_err(|e| LearnError::Model(e.to_string()))?;
 
         // ALGORITHM: Algorithm 4.2 per (class, action), then candidate scoring (Algorithm 4.3).
         let mut by_pair: Vec<Vec<usize>> = vec![Vec::new(); n_classes * n_actions];

@@ -575,3 +575,61 @@ fn threshold_candidates_are_midpoints_at_quantiles_and_files_with_bad_thresholds
     );
     assert!(c.validate().unwrap_err().contains("threshold"));
 }
+
+/// The corridor, but its goal pays a reward that is not a number.
+struct NanCorridor(Corridor);
+
+impl Environment for NanCorridor {
+    fn observation_space(&self) -> Space {
+        self.0.observation_space()
+    }
+    fn action_space(&self) -> Space {
+        self.0.action_space()
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.0.reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let step = self.0.step(action)?;
+        Ok(Step {
+            reward: if step.terminated {
+                f64::NAN
+            } else {
+                step.reward
+            },
+            ..step
+        })
+    }
+}
+
+#[test]
+fn a_task_paying_a_nan_reward_is_refused_as_the_tasks_fault() {
+    let mut env = NanCorridor(Corridor { cell: 0 });
+    let executor = LocalExecutor::new(1).unwrap();
+    let error = learn(&mut env, &small_params(), Seed(1), &executor, &mut |_| {}).unwrap_err();
+    let crate::learn_error::LearnError::Environment(message) = &error else {
+        panic!("not an environment error: {error:?}");
+    };
+    assert!(message.contains("reward NaN"), "{message}");
+    assert!(error.is_bad_input());
+    assert!(!error.to_string().contains("unavailable"), "{error}");
+}
+
+#[test]
+fn a_parameter_refused_at_learn_time_names_its_dotted_key() {
+    let mut env = Corridor { cell: 0 };
+    let params = RlvcParams {
+        discount: 1.5,
+        ..small_params()
+    };
+    let executor = LocalExecutor::new(1).unwrap();
+    let error = learn(&mut env, &params, Seed(1), &executor, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(
+            &error,
+            crate::learn_error::LearnError::InvalidParameter { key, .. } if key == "rlvc.discount"
+        ),
+        "{error:?}"
+    );
+    assert!(!error.to_string().contains("unavailable"), "{error}");
+}

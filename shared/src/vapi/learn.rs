@@ -9,6 +9,7 @@ use crate::env::{
     evaluate_policy,
 };
 use crate::exec::{ExecError, Executor, Shared};
+use crate::learn_error::LearnError;
 use crate::policy::Policy;
 use crate::rlvc::{PerceptFeatures, calibrated_features, features_of};
 use crate::seed::Seed;
@@ -57,10 +58,6 @@ pub struct VapiRun {
     pub samples_per_action: Vec<usize>,
 }
 
-fn failure(message: impl Into<String>) -> ExecError {
-    ExecError::Unavailable(message.into())
-}
-
 /// The training rows of one action: the features of every distinct percept the action was
 /// taken from, each carrying the mean target of that percept's interactions with the action.
 ///
@@ -84,7 +81,7 @@ impl ActionSamples {
         raw: &[RawFeatures],
         action: usize,
         dim: usize,
-    ) -> Result<ActionSamples, ExecError> {
+    ) -> Result<ActionSamples, LearnError> {
         let mut by_percept: std::collections::BTreeMap<PerceptId, Vec<usize>> = Default::default();
         for (t, it) in db.interactions.iter().enumerate() {
             if it.action == action {
@@ -111,7 +108,7 @@ impl ActionSamples {
                 0.0f32,
                 &format!("the training features of action {action}"),
             )
-            .map_err(failure)?;
+            .map_err(LearnError::OutOfMemory)?;
             let mut r = 0;
             for (p, _) in &groups {
                 for row in raw[*p as usize].iter() {
@@ -122,8 +119,9 @@ impl ActionSamples {
                 }
             }
             Some(
-                FeatureMatrix::from_columns(n_rows, dim, values)
-                    .map_err(|e| failure(format!("training features of action {action}: {e}")))?,
+                FeatureMatrix::from_columns(n_rows, dim, values).map_err(|e| {
+                    LearnError::Model(format!("training features of action {action}: {e}"))
+                })?,
             )
         };
         Ok(ActionSamples {
@@ -140,10 +138,10 @@ fn predict(
     model: &VapiModel,
     raw: &[RawFeatures],
     pairs: &[(PerceptId, usize)],
-) -> Result<Vec<f64>, ExecError> {
+) -> Result<Vec<f64>, LearnError> {
     pairs
         .par_iter()
-        .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(failure))
+        .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(LearnError::Model))
         .collect()
 }
 
@@ -153,7 +151,7 @@ fn greedy_table(
     model: &VapiModel,
     raw: &[RawFeatures],
     n_actions: usize,
-) -> Result<(Vec<usize>, Vec<f64>), ExecError> {
+) -> Result<(Vec<usize>, Vec<f64>), LearnError> {
     let pairs: Vec<(PerceptId, usize)> = (0..raw.len() as PerceptId)
         .flat_map(|p| (0..n_actions).map(move |a| (p, a)))
         .collect();
@@ -168,7 +166,7 @@ fn raw_features_of(
     params: &VapiParams,
     cache: &mut HashMap<[u8; 32], std::sync::Arc<PerceptFeatures>>,
     executor: &impl Executor,
-) -> Result<Vec<RawFeatures>, ExecError> {
+) -> Result<Vec<RawFeatures>, LearnError> {
     if db
         .percepts
         .iter()
@@ -182,7 +180,7 @@ fn raw_features_of(
     }
     db.percepts
         .iter()
-        .map(|p| RawFeatures::of(p, &params.features).map_err(failure))
+        .map(|p| RawFeatures::of(p, &params.features).map_err(LearnError::Environment))
         .collect()
 }
 
@@ -205,7 +203,7 @@ pub fn learn(
     seed: Seed,
     executor: &impl Executor,
     on_iteration: &mut dyn FnMut(&IterationReport),
-) -> Result<VapiRun, ExecError> {
+) -> Result<VapiRun, LearnError> {
     learn_observed(task, params, seed, executor, &mut |report, _| {
         on_iteration(report);
         Ok(())
@@ -221,10 +219,10 @@ pub fn learn_observed(
     seed: Seed,
     executor: &impl Executor,
     on_iteration: &mut dyn FnMut(&IterationReport, &VapiModel) -> Result<(), ExecError>,
-) -> Result<VapiRun, ExecError> {
+) -> Result<VapiRun, LearnError> {
     params
         .validate()
-        .map_err(|(key, expected)| failure(format!("vapi.{key}: expected {expected}")))?;
+        .map_err(|invalid| LearnError::parameter("vapi", invalid))?;
     let training_task = if params.exploring_starts {
         task.with_exploring_starts()
     } else {
@@ -232,9 +230,11 @@ pub fn learn_observed(
     };
     let mut env = training_task
         .build()
-        .map_err(|e| failure(format!("cannot build the task: {e}")))?;
+        .map_err(|e| LearnError::Environment(format!("it cannot be built: {e}")))?;
     let Space::Discrete(n_actions) = env.action_space() else {
-        return Err(failure("V-API needs a discrete action space"));
+        return Err(LearnError::Environment(
+            "V-API needs a discrete action space".into(),
+        ));
     };
     let started = Instant::now();
 
@@ -251,7 +251,7 @@ pub fn learn_observed(
         seed.child("collect"),
         &mut db,
     )
-    .map_err(failure)?;
+    .map_err(LearnError::Environment)?;
     let mut cache = HashMap::new();
     let params = &VapiParams {
         features: calibrated_features(&params.features, &db, seed.child("features")),
@@ -264,7 +264,7 @@ pub fn learn_observed(
         .enumerate()
         .find(|(_, r)| !r.is_empty() && r.dim != dim)
     {
-        return Err(failure(format!(
+        return Err(LearnError::Environment(format!(
             "percept {p} has features of {} floats, others of {dim}",
             r.dim
         )));
@@ -368,8 +368,9 @@ pub fn learn_observed(
                     .collect();
                 // Shared: the trees of one forest encode and ship their learning set once.
                 let learning_set = Shared::new(Arc::new(
-                    LearningSet::regression(matrix.clone(), y)
-                        .map_err(|e| failure(format!("training set of action {a}: {e}")))?,
+                    LearningSet::regression(matrix.clone(), y).map_err(|e| {
+                        LearnError::Model(format!("training set of action {a}: {e}"))
+                    })?,
                 ));
                 let forest_seed = seed
                     .child("iteration")
@@ -396,15 +397,17 @@ pub fn learn_observed(
                             dim,
                             trees.by_ref().take(params.trees).collect(),
                         )
-                        .map_err(|e| failure(e.to_string()))
+                        .map_err(|e| LearnError::Model(e.to_string()))
                     })
                     .transpose()
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            q_hat =
-                Some(VapiModel::new(params.features, dim, forests, featureless).map_err(failure)?);
+            q_hat = Some(
+                VapiModel::new(params.features, dim, forests, featureless)
+                    .map_err(LearnError::Model)?,
+            );
         }
-        let q_next = q_hat.ok_or_else(|| failure("no backup ran"))?;
+        let q_next = q_hat.ok_or_else(|| LearnError::Model("no backup ran".into()))?;
 
         // ALGORITHM: the policy-change test (6.2) on every distinct percept of the batch.
         let (policy_next, q_table_next) = greedy_table(&q_next, &raw, n_actions)?;
@@ -469,7 +472,8 @@ pub fn learn_observed(
             break;
         }
     }
-    let (model, best_iteration, _) = best.ok_or_else(|| failure("no iteration ran"))?;
+    let (model, best_iteration, _) =
+        best.ok_or_else(|| LearnError::Model("no iteration ran".into()))?;
     Ok(VapiRun {
         model,
         best_iteration,

@@ -150,3 +150,24 @@ fn parameters_out_of_range_name_the_field() {
     };
     assert_eq!(bad.validate().unwrap_err().0, "k");
 }
+
+#[test]
+fn a_parameter_refused_at_learn_time_names_its_dotted_key_not_the_executor() {
+    let task = TaskSpec::CarOnTheHill(CarOnHillParams {
+        observation: CarObservation::State,
+        ..CarOnHillParams::default()
+    });
+    let params = VapiParams {
+        discount: 1.5,
+        ..VapiParams::default()
+    };
+    let executor = LocalExecutor::new(1).unwrap();
+    let error = learn(&task, &params, Seed(4), &executor, &mut |_| {}).unwrap_err();
+    let crate::learn_error::LearnError::InvalidParameter { key, expected } = &error else {
+        panic!("not a parameter error: {error:?}");
+    };
+    assert_eq!(key, "vapi.discount");
+    assert_eq!(expected, "a number in [0, 1)");
+    assert!(error.is_bad_input());
+    assert!(!error.to_string().contains("unavailable"), "{error}");
+}
