@@ -128,6 +128,27 @@ fn a_misspelt_key_is_refused_with_exit_code_2_naming_it() {
 }
 
 #[test]
+fn a_task_refused_at_learning_time_is_exit_code_2_not_an_executor_failure() {
+    // A campus step reward that is not a number passes the job file's checks; RLVC meets it
+    // at its first step.
+    let dir = tempfile::tempdir().unwrap();
+    vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(dir.path().join("out"))
+        .arg(example("campus.toml"))
+        .args(["--set", "task.campus.step_reward=nan"])
+        .args(["--set", "rlvc.interactions=50"])
+        .assert()
+        .code(2)
+        .stderr(
+            predicate::str::contains("the task cannot be learned from")
+                .and(predicate::str::contains("reward NaN"))
+                .and(predicate::str::contains("unavailable").not())
+                .and(predicate::str::contains("panicked").not()),
+        );
+}
+
+#[test]
 fn a_missing_job_file_is_exit_code_2() {
     vcp()
         .args(["run", "no/such/job.toml"])
