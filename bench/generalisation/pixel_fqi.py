@@ -3,9 +3,10 @@ Extra-Trees on 16×16 RGB thumbnails of a visual gridworld's views.
 
 It learns on exactly the task vcp learns on: `vcp render JOB --views -o DIR` writes every cell's
 view, where each move leads and the moves that start a shortest path (DIR/views.json), and this
-script reads nothing else. Interactions are uniformly random moves in episodes of at most
-`--episode-steps` steps from a uniformly drawn non-goal cell (exploring starts), as vcp's
-learners collect theirs. Prints one JSON line: cells whose greedy move starts a shortest path,
+script reads nothing else. Interactions are uniformly random moves (or, with `--exploration
+balanced`, the move tried fewest times from the cell, ties at random, as vcp's `exploration =
+"balanced"`) in episodes of at most `--episode-steps` steps from a uniformly drawn non-goal cell
+(exploring starts), as vcp's learners collect theirs. Prints one JSON line: cells whose greedy move starts a shortest path,
 success from the start cells, interactions, seconds.
 
     python pixel_fqi.py DIR --seed 1 [--interactions 1000] [--discount 0.9] [--iterations 100]
@@ -34,16 +35,22 @@ def thumbnails(directory, cells):
     return np.stack(rows)
 
 
-def collect(task, n, episode_steps, rng):
+def collect(task, n, episode_steps, rng, balanced=False):
     """`n` random interactions as (state, action, reward, next state, terminal) arrays."""
     cells = task["cells"]
     starts = [c["state"] for c in cells if not c["goal"]]
     n_actions = len(task["actions"])
+    tries = np.zeros((len(cells), n_actions), dtype=np.int64)
     batch = []
     while len(batch) < n:
         state = starts[rng.integers(len(starts))]
         for _ in range(episode_steps):
-            action = int(rng.integers(n_actions))
+            if balanced:
+                least = np.flatnonzero(tries[state] == tries[state].min())
+                action = int(least[rng.integers(len(least))])
+            else:
+                action = int(rng.integers(n_actions))
+            tries[state, action] += 1
             moved = int(rng.integers(n_actions)) if rng.random() < task["slip"] else action
             following = cells[state]["next"][moved]
             goal = cells[following]["goal"]
@@ -112,6 +119,7 @@ def main():
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--interactions", type=int, default=1000)
     parser.add_argument("--episode-steps", type=int, default=20)
+    parser.add_argument("--exploration", choices=["uniform", "balanced"], default="uniform")
     parser.add_argument("--discount", type=float, default=0.9)
     parser.add_argument("--iterations", type=int, default=100, help="most backups")
     parser.add_argument("--trees", type=int, default=50)
@@ -130,7 +138,8 @@ def main():
     started = time.perf_counter()
     rng = np.random.default_rng(args.seed)
     x = thumbnails(args.views, task["cells"])
-    batch = collect(task, args.interactions, args.episode_steps, rng)
+    batch = collect(task, args.interactions, args.episode_steps, rng,
+                    balanced=args.exploration == "balanced")
     n_actions = len(task["actions"])
     q, backups = fitted_q(x, batch, n_actions, args.discount, args.iterations, args.seed, args.trees)
     learning_seconds = time.perf_counter() - started

@@ -187,6 +187,7 @@ class Suite:
         directory.mkdir(parents=True, exist_ok=True)
         command = [sys.executable, str(HERE / "pixel_fqi.py"), str(views), "--seed", str(seed),
                    "--interactions", str(self.args.pixel_interactions),
+                   "--exploration", self.args.pixel_exploration,
                    "--episode-steps", str(job["rlvc"]["max_episode_steps"]),
                    "--discount", str(job["rlvc"]["discount"]),
                    "--episodes", str(job["evaluation"]["episodes"]),
@@ -355,6 +356,8 @@ def main():
     parser.add_argument("--interactions", type=int,
                         help="every learner's interaction budget, the baseline's too [the examples' own; baseline 1000]")
     parser.add_argument("--pixel-interactions", type=int, help="the baseline's alone [--interactions, or 1000]")
+    parser.add_argument("--pixel-exploration", choices=["uniform", "balanced"], default="uniform",
+                        help="the baseline's draws: uniform, or balanced as vcp's exploration = \"balanced\" [uniform]")
     parser.add_argument("--threads", type=int, default=1, help="vcp run --threads (0: one per core)")
     parser.add_argument("--timeout", type=float, help="seconds after which a run is stopped and counted failed")
     args = parser.parse_args()
