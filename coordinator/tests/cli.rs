@@ -128,24 +128,28 @@ fn a_misspelt_key_is_refused_with_exit_code_2_naming_it() {
 }
 
 #[test]
-fn a_task_refused_at_learning_time_is_exit_code_2_not_an_executor_failure() {
-    // A campus step reward that is not a number passes the job file's checks; RLVC meets it
-    // at its first step.
+fn a_reward_that_is_not_a_number_is_refused_with_the_job_file_and_exit_code_2() {
+    // Every task checks its rewards when the job file is read; a task that returned NaN anyway
+    // would be refused at learning time as the task's fault (`LearnError::Environment`, tested
+    // in the shared crate), also with exit code 2.
     let dir = tempfile::tempdir().unwrap();
     vcp()
         .args(["run", "--quiet", "--out"])
         .arg(dir.path().join("out"))
         .arg(example("campus.toml"))
         .args(["--set", "task.campus.step_reward=nan"])
-        .args(["--set", "rlvc.interactions=50"])
         .assert()
         .code(2)
         .stderr(
-            predicate::str::contains("the task cannot be learned from")
-                .and(predicate::str::contains("reward NaN"))
+            predicate::str::contains("step_reward")
+                .and(predicate::str::contains("a finite number"))
                 .and(predicate::str::contains("unavailable").not())
                 .and(predicate::str::contains("panicked").not()),
         );
+    assert!(
+        !dir.path().join("out").exists(),
+        "nothing is written for a refused job"
+    );
 }
 
 #[test]

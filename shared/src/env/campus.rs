@@ -179,6 +179,12 @@ impl CampusParams {
 
     /// Checks the graph, names and sizes; the error names the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if !self.goal_reward.is_finite() {
+            return Err(("goal_reward", "a finite number".into()));
+        }
+        if !self.step_reward.is_finite() {
+            return Err(("step_reward", "a finite number".into()));
+        }
         if self.places.len() < 2 {
             return Err(("places", "at least two places".into()));
         }
