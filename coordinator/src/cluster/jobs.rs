@@ -792,7 +792,7 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_job_whose_task_the_learner_refuses_fails_with_the_learners_message() {
+    async fn a_job_whose_learner_refuses_fails_with_the_learners_message() {
         let dir = tempfile::tempdir().unwrap();
         let store = Arc::new(Store::open(dir.path()).unwrap());
         let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
@@ -800,32 +800,42 @@ mod tests {
             bytes: 1 << 30,
             flag: "--memory-mb",
         };
-        let client = ClientApi {
-            jobs: Jobs::start(store, Arc::clone(&scheduler), dir.path(), 16, memory),
-            scheduler,
-        };
-        // The bundled campus, its photographs built in, with a step reward that is not a
-        // number: the job file's checks pass it, RLVC refuses it at its first step (before
-        // any task needs a worker).
-        let campus = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/campus.toml");
-        let text = std::fs::read_to_string(campus)
-            .unwrap()
-            .replace("[task.campus]\n", "[task.campus]\nstep_reward = nan\n")
-            .replace("interactions = 4000", "interactions = 50");
-        let failed = run_to_the_end(
-            &client,
-            v1::SubmitJobRequest {
-                protocol_version: PROTOCOL_VERSION,
-                job_text: text.clone(),
-                resolved_job: text,
-            },
-        )
-        .await;
+        // Job files are checked before a driver runs, so this driver hands the real RLVC loop
+        // a parameter the file would have refused: the loop's own error must reach the job.
+        fn refused_by_the_learner(
+            _: &JobSpec,
+            executor: &ClusterExecutor,
+            _: &RunDir,
+            _: &Reporting,
+        ) -> anyhow::Result<String> {
+            let params = vcp_shared::rlvc::RlvcParams {
+                discount: 1.5,
+                ..Default::default()
+            };
+            let mut env = vcp_shared::env::BinaryGridworldParams::default().build()?;
+            vcp_shared::rlvc::learn(
+                &mut env,
+                &params,
+                vcp_shared::seed::Seed(1),
+                executor,
+                &mut |_| {},
+            )?;
+            Ok("learned".into())
+        }
+        let jobs = Jobs::start_with(
+            store,
+            Arc::clone(&scheduler),
+            dir.path(),
+            16,
+            memory,
+            refused_by_the_learner,
+        );
+        let client = ClientApi { jobs, scheduler };
+        let failed = run_to_the_end(&client, extra_trees_job("refused")).await;
         assert_eq!(failed.state, v1::JobState::Failed as i32, "{failed:?}");
         assert!(
-            failed.message.contains(
-                "the task cannot be learned from: episode 0: the task returned reward NaN"
-            ) && !failed.message.contains("unavailable"),
+            failed.message.contains("`rlvc.discount` is invalid")
+                && !failed.message.contains("unavailable"),
             "{}",
             failed.message
         );
