@@ -711,6 +711,18 @@ mod tests {
         Ok(format!("{} ran", spec.name()))
     }
 
+    /// A coordinator's client API over a fresh store in `dir`, whose jobs run `driver`.
+    fn client_with(dir: &std::path::Path, driver: Driver) -> ClientApi {
+        let store = Arc::new(Store::open(dir).unwrap());
+        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
+        let memory = MemoryBudget {
+            bytes: 1 << 30,
+            flag: "--memory-mb",
+        };
+        let jobs = Jobs::start_with(store, Arc::clone(&scheduler), dir, 16, memory, driver);
+        ClientApi { jobs, scheduler }
+    }
+
     fn extra_trees_job(name: &str) -> v1::SubmitJobRequest {
         let text = format!(
             "name = \"{name}\"\nkind = \"extra-trees\"\nseed = 3\n\n\
@@ -762,16 +774,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_submitted_job_reports_its_plan_before_its_driver_starts() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Arc::new(Store::open(dir.path()).unwrap());
-        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
-        let memory = MemoryBudget {
-            bytes: 1 << 30,
-            flag: "--memory-mb",
-        };
-        let jobs = Jobs::start_with(store, Arc::clone(&scheduler), dir.path(), 16, memory, {
-            buggy_on_boom
-        });
-        let client = ClientApi { jobs, scheduler };
+        let client = client_with(dir.path(), buggy_on_boom);
         // The forest's 50 trees (the default), before any tree task is queued.
         let status = client
             .submit_job(tonic::Request::new(extra_trees_job("fine")))
@@ -794,12 +797,6 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_job_whose_learner_refuses_fails_with_the_learners_message() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Arc::new(Store::open(dir.path()).unwrap());
-        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
-        let memory = MemoryBudget {
-            bytes: 1 << 30,
-            flag: "--memory-mb",
-        };
         // Job files are checked before a driver runs, so this driver hands the real RLVC loop
         // a parameter the file would have refused: the loop's own error must reach the job.
         fn refused_by_the_learner(
@@ -822,15 +819,7 @@ mod tests {
             )?;
             Ok("learned".into())
         }
-        let jobs = Jobs::start_with(
-            store,
-            Arc::clone(&scheduler),
-            dir.path(),
-            16,
-            memory,
-            refused_by_the_learner,
-        );
-        let client = ClientApi { jobs, scheduler };
+        let client = client_with(dir.path(), refused_by_the_learner);
         let failed = run_to_the_end(&client, extra_trees_job("refused")).await;
         assert_eq!(failed.state, v1::JobState::Failed as i32, "{failed:?}");
         assert!(
@@ -844,21 +833,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_driver_that_panics_fails_its_job_and_the_coordinator_runs_the_next() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Arc::new(Store::open(dir.path()).unwrap());
-        let scheduler = Arc::new(Scheduler::new(std::time::Duration::from_secs(60), 4));
-        let memory = MemoryBudget {
-            bytes: 1 << 30,
-            flag: "--memory-mb",
-        };
-        let jobs = Jobs::start_with(
-            store,
-            Arc::clone(&scheduler),
-            dir.path(),
-            16,
-            memory,
-            buggy_on_boom,
-        );
-        let client = ClientApi { jobs, scheduler };
+        let client = client_with(dir.path(), buggy_on_boom);
 
         let failed = run_to_the_end(&client, extra_trees_job("boom")).await;
         assert_eq!(failed.state, v1::JobState::Failed as i32, "{failed:?}");
