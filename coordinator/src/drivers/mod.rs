@@ -1,5 +1,6 @@
 //! Job drivers: run one kind of job's learning loop with an executor and write its outputs.
 
+pub mod evaluation;
 pub mod extra_trees;
 pub mod maps;
 pub mod perception;

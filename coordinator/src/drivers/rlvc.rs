@@ -7,6 +7,7 @@
 //! and for grid and navigation tasks `classes.png` (visual classes over the grid or
 //! photograph), `policy.png` and `value.png`.
 
+use super::evaluation::{self, Evaluator};
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
@@ -16,9 +17,7 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_shared::env::render::{Axis, Chart, Series};
-use vcp_shared::env::{
-    CarObservation, EpisodeOutcome, EvaluationReport, Observation, TaskSpec, evaluate_policy,
-};
+use vcp_shared::env::{CarObservation, EvaluationReport, Observation, TaskSpec};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
@@ -91,29 +90,19 @@ pub fn run(
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
     let bar = Progress::planned(&plan(job), reporting);
-    // Every stage's policy is evaluated on the final evaluation's episodes (same seed), so the
-    // curve's last point is the reported evaluation and is not run twice.
-    let mut stage_evaluations = Vec::new();
-    let mut last_stage: Option<(RlvcModel, Vec<EpisodeOutcome>)> = None;
+    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
+    // The model of the last stage evaluated on the way: the final evaluation reuses its
+    // outcomes when the final model is the same.
+    let mut last_evaluated: Option<RlvcModel> = None;
     let run = learn_observed(
         env.as_mut(),
         &job.rlvc,
         root.child("rlvc"),
         executor,
         &mut |s: &StageReport, model: &RlvcModel| {
-            let mut evaluated = String::new();
+            let evaluated = evaluator.on_the_way(|| Policy::Rlvc(model.clone()), "success")?;
             if job.evaluation.during_learning {
-                let outcomes = evaluate_policy(
-                    executor,
-                    &job.task,
-                    &Policy::Rlvc(model.clone()),
-                    &job.evaluation,
-                    root.child("eval"),
-                )?;
-                let report = EvaluationReport::from_outcomes(&outcomes);
-                evaluated = format!(", success {:.0}%", report.success_rate * 100.0);
-                stage_evaluations.push(report);
-                last_stage = Some((model.clone(), outcomes));
+                last_evaluated = Some(model.clone());
             }
             bar.step(format!(
                 "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
@@ -127,21 +116,10 @@ pub fn run(
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
-    let outcomes = match last_stage {
-        Some((model, outcomes)) if model == run.model => outcomes,
-        _ => {
-            let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
-            let outcomes = evaluate_policy(
-                executor,
-                &job.task,
-                &policy,
-                &job.evaluation,
-                root.child("eval"),
-            )?;
-            evaluating.clear();
-            outcomes
-        }
-    };
+    let stage_evaluations = evaluator.reports_on_the_way();
+    let already =
+        (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
+    let outcomes = evaluator.final_outcomes(already, &policy, reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
@@ -240,16 +218,15 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
 }
 
 fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
-    let mut out = String::from(
+    let mut out = format!(
         "stage,classes,aliased,splits,features,interactions,percepts,candidates,elapsed_seconds,\
-         evaluation_success,evaluation_mean_steps,evaluation_optimal_steps\n",
+         {}\n",
+        evaluation::CSV_COLUMNS
     );
-    let blank_or = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for (k, s) in stages.iter().enumerate() {
-        let evaluation = evaluations.get(k);
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{}",
             s.stage,
             s.classes,
             s.aliased,
@@ -259,9 +236,7 @@ fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> Strin
             s.percepts,
             s.candidates,
             s.elapsed_seconds,
-            blank_or(evaluation.map(|e| e.success_rate)),
-            blank_or(evaluation.and_then(|e| e.mean_steps)),
-            blank_or(evaluation.and_then(|e| e.mean_optimal_steps)),
+            evaluation::csv_cells(evaluations.get(k)),
         );
     }
     out

@@ -6,6 +6,7 @@
 //! change and selection success per iteration), `summary.png`, `report.json`, `report.txt`, and
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
+use super::evaluation::{self, Evaluator, csv_cell};
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
@@ -14,9 +15,7 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_shared::env::render::{Axis, Chart, Series};
-use vcp_shared::env::{
-    CarObservation, EpisodeOutcome, EvaluationReport, Observation, Space, TaskSpec, evaluate_policy,
-};
+use vcp_shared::env::{CarObservation, EvaluationReport, Observation, Space, TaskSpec};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::VapiJob;
 use vcp_shared::policy::{Policy, VapiModelFile};
@@ -86,9 +85,7 @@ pub fn run(
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
     let started = Instant::now();
     let bar = Progress::planned(&plan(job), reporting);
-    // Every iteration's policy is evaluated on the final evaluation's episodes (same seed), so
-    // the best iteration's evaluation is the reported one and is not run twice.
-    let mut iteration_outcomes: Vec<Vec<EpisodeOutcome>> = Vec::new();
+    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
     let run = learn_observed(
         &job.task,
         &job.vapi,
@@ -98,19 +95,8 @@ pub fn run(
             let selection = it.selection.as_ref().map_or(String::new(), |s| {
                 format!(", selection success {:.0}%", s.success_rate * 100.0)
             });
-            let mut evaluated = String::new();
-            if job.evaluation.during_learning {
-                let outcomes = evaluate_policy(
-                    executor,
-                    &job.task,
-                    &Policy::Vapi(model.clone()),
-                    &job.evaluation,
-                    root.child("eval"),
-                )?;
-                let report = EvaluationReport::from_outcomes(&outcomes);
-                evaluated = format!(", evaluation success {:.0}%", report.success_rate * 100.0);
-                iteration_outcomes.push(outcomes);
-            }
+            let evaluated =
+                evaluator.on_the_way(|| Policy::Vapi(model.clone()), "evaluation success")?;
             bar.step(format!(
                 "iteration {}: policy changed on {:.1}% of percepts{selection}{evaluated}, {:.1} s",
                 it.iteration,
@@ -128,25 +114,12 @@ pub fn run(
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
-    let iteration_evaluations: Vec<EvaluationReport> = iteration_outcomes
-        .iter()
-        .map(|o| EvaluationReport::from_outcomes(o))
-        .collect();
-    let outcomes = match iteration_outcomes.into_iter().nth(run.best_iteration) {
-        Some(outcomes) => outcomes,
-        None => {
-            let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
-            let outcomes = evaluate_policy(
-                executor,
-                &job.task,
-                &Policy::Vapi(run.model.clone()),
-                &job.evaluation,
-                root.child("eval"),
-            )?;
-            evaluating.clear();
-            outcomes
-        }
-    };
+    let iteration_evaluations = evaluator.reports_on_the_way();
+    let outcomes = evaluator.final_outcomes(
+        Some(run.best_iteration),
+        &Policy::Vapi(run.model.clone()),
+        reporting.terminal,
+    )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
@@ -262,27 +235,24 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
 }
 
 fn iterations_csv(iterations: &[IterationReport], evaluations: &[EvaluationReport]) -> String {
-    let mut out = String::from(
+    let mut out = format!(
         "iteration,backups,changed_percepts,changed_fraction,selection_success,selection_mean_steps,selection_score,elapsed_seconds,\
-         evaluation_success,evaluation_mean_steps,evaluation_optimal_steps\n",
+         {}\n",
+        evaluation::CSV_COLUMNS
     );
-    let blank_or = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for (k, it) in iterations.iter().enumerate() {
-        let evaluation = evaluations.get(k);
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{}",
             it.iteration,
             it.backups,
             it.changed_percepts,
             it.changed_fraction,
-            blank_or(it.selection.as_ref().map(|s| s.success_rate)),
-            blank_or(it.selection.as_ref().and_then(|s| s.mean_steps)),
-            blank_or(it.selection_score),
+            csv_cell(it.selection.as_ref().map(|s| s.success_rate)),
+            csv_cell(it.selection.as_ref().and_then(|s| s.mean_steps)),
+            csv_cell(it.selection_score),
             it.elapsed_seconds,
-            blank_or(evaluation.map(|e| e.success_rate)),
-            blank_or(evaluation.and_then(|e| e.mean_steps)),
-            blank_or(evaluation.and_then(|e| e.mean_optimal_steps)),
+            evaluation::csv_cells(evaluations.get(k)),
         );
     }
     out
