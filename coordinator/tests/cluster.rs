@@ -90,6 +90,11 @@ struct Coordinator {
 }
 
 /// Starts a coordinator on `listen` (port 0: any) over `data_dir`; waits for its address.
+/// A coordinator on a free loopback port, keeping its data in `dir/data`.
+fn coordinator_in(dir: &Path, extra: &[&str]) -> Coordinator {
+    start_coordinator(dir, &dir.join("data"), "127.0.0.1:0", extra)
+}
+
 fn start_coordinator(dir: &Path, data_dir: &Path, listen: &str, extra: &[&str]) -> Coordinator {
     let address_file = dir.join(format!("address-{}", rand_suffix()));
     let mut args = vec![
@@ -197,6 +202,30 @@ fn submit(url: &str, job: &Path, extra: &[&str]) -> String {
         .to_owned()
 }
 
+/// `vcp submit` of `job` must fail with exit code 2, an error that says every one of `says`
+/// (and no panic), and nothing submitted.
+fn refused_at_submit(url: &str, job: &Path, says: &[&str]) {
+    let refused = vcp()
+        .args(["submit", "--coordinator", url])
+        .arg(job)
+        .assert()
+        .code(2);
+    let error = String::from_utf8_lossy(&refused.get_output().stderr).into_owned();
+    for phrase in says {
+        assert!(
+            error.contains(phrase),
+            "the error must say {phrase:?}: {error}"
+        );
+    }
+    assert!(!error.contains("panicked"), "{error}");
+    let listed = vcp()
+        .args(["status", "--json", "--coordinator", url])
+        .assert()
+        .success();
+    let jobs: serde_json::Value = serde_json::from_slice(&listed.get_output().stdout).unwrap();
+    assert_eq!(jobs, serde_json::json!([]), "nothing was submitted");
+}
+
 fn status(url: &str, job: &str, extra: &[&str]) -> serde_json::Value {
     let output = vcp()
         .args(["status", "--json", "--coordinator", url, job])
@@ -267,7 +296,7 @@ fn three_workers_give_the_model_bytes_of_vcp_run() {
     run_locally(&trees, &dir.path().join("local-trees"));
     run_locally(&grid, &dir.path().join("local-grid"));
 
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let _workers: Vec<Proc> = (0..3)
         .map(|_| {
             start_worker(
@@ -364,12 +393,7 @@ fn a_worker_killed_mid_job_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let forest = forest_job(dir.path(), 1500, 40);
     run_locally(&forest, &dir.path().join("local"));
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--lease-ms", "300"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--lease-ms", "300"]);
     // The victim works alone at first, so the job cannot finish without the others; it serves
     // its pieces, so the survivors are told to fetch from a dead peer first.
     let listen = ["--listen", "127.0.0.1:0"];
@@ -449,12 +473,7 @@ fn a_wrong_token_is_refused_for_workers_and_clients() {
     let dir = tempfile::tempdir().unwrap();
     let token_file = dir.path().join("token");
     std::fs::write(&token_file, "right-token\n").unwrap();
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--token-file", token_file.to_str().unwrap()],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--token-file", token_file.to_str().unwrap()]);
     let mut worker = start_worker(dir.path(), &coordinator.url, "1", &["--token", "wrong"]);
     assert_eq!(
         worker.wait_exit(),
@@ -490,69 +509,36 @@ fn a_wrong_token_is_refused_for_workers_and_clients() {
 #[test]
 fn a_malformed_job_is_refused_at_submit_with_the_error_shown() {
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let text = std::fs::read_to_string(forest_job(dir.path(), 100, 2))
         .unwrap()
         .replace("n_trees", "n_treez");
     let job = dir.path().join("typo.toml");
     std::fs::write(&job, text).unwrap();
-    vcp()
-        .args(["submit", "--coordinator", &coordinator.url])
-        .arg(&job)
-        .assert()
-        .code(2)
-        .stderr(
-            predicate::str::contains("typo.toml")
-                .and(predicate::str::contains("n_treez"))
-                .and(predicate::str::contains("panicked").not()),
-        );
-    let listed = vcp()
-        .args(["status", "--json", "--coordinator", &coordinator.url])
-        .assert()
-        .success();
-    let jobs: serde_json::Value = serde_json::from_slice(&listed.get_output().stdout).unwrap();
-    assert_eq!(jobs, serde_json::json!([]), "nothing was submitted");
+    refused_at_submit(&coordinator.url, &job, &["typo.toml", "n_treez"]);
 }
 
 #[test]
 fn a_coordinator_refuses_a_job_beyond_its_memory_budget_with_the_estimate_and_the_flag() {
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--memory-mb", "8"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--memory-mb", "8"]);
     // The small visual gridworld needs a few tens of MiB: more than 8.
-    vcp()
-        .args(["submit", "--coordinator", &coordinator.url])
-        .arg(example("visual-gridworld-small.toml"))
-        .assert()
-        .code(2)
-        .stderr(
-            predicate::str::contains("needs about")
-                .and(predicate::str::contains("budget of 8 MiB"))
-                .and(predicate::str::contains("vcp coordinator --memory-mb"))
-                .and(predicate::str::contains("rlvc.interactions = 1000"))
-                .and(predicate::str::contains("panicked").not()),
-        );
-    let listed = vcp()
-        .args(["status", "--json", "--coordinator", &coordinator.url])
-        .assert()
-        .success();
-    let jobs: serde_json::Value = serde_json::from_slice(&listed.get_output().stdout).unwrap();
-    assert_eq!(jobs, serde_json::json!([]), "nothing was submitted");
+    refused_at_submit(
+        &coordinator.url,
+        &example("visual-gridworld-small.toml"),
+        &[
+            "needs about",
+            "budget of 8 MiB",
+            "vcp coordinator --memory-mb",
+            "rlvc.interactions = 1000",
+        ],
+    );
 }
 
 #[test]
 fn a_worker_refuses_a_task_beyond_its_memory_budget_and_the_job_fails_saying_so() {
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--retry-budget", "2"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--retry-budget", "2"]);
     // 20,000 rows × 11 columns: a learning set of about 900 kB, which a tree task holds
     // encoded and decoded, beyond a budget of 1 MiB.
     let job = submit(
@@ -587,12 +573,7 @@ fn the_coordinator_refuses_bad_requests_with_clear_statuses() {
     use vcp_proto::v1::client_service_client::ClientServiceClient;
     use vcp_proto::v1::{GetJobRequest, SubmitJobRequest};
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--token", "t"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--token", "t"]);
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
         let channel = tonic::transport::Endpoint::from_shared(coordinator.url.clone())
@@ -644,6 +625,25 @@ fn the_coordinator_refuses_bad_requests_with_clear_statuses() {
     });
 }
 
+/// A new certificate authority: its certificate (PEM) and what signs with it.
+fn certificate_authority() -> (String, rcgen::Issuer<'static, rcgen::KeyPair>) {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    let pem = params.self_signed(&key).unwrap().pem();
+    (pem, rcgen::Issuer::new(params, key))
+}
+
+/// A certificate for `name` signed by `issuer`, and its key, both PEM.
+fn signed_certificate(issuer: &rcgen::Issuer<'_, rcgen::KeyPair>, name: &str) -> (String, String) {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let certificate = rcgen::CertificateParams::new(vec![name.to_owned()])
+        .unwrap()
+        .signed_by(&key, issuer)
+        .unwrap();
+    (certificate.pem(), key.serialize_pem())
+}
+
 #[test]
 fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
     let dir = tempfile::tempdir().unwrap();
@@ -653,31 +653,17 @@ fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
         path.to_str().unwrap().to_owned()
     };
     // A CA, a server certificate for "localhost" and a client certificate, both signed by it.
-    let ca_key = rcgen::KeyPair::generate().unwrap();
-    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
-    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
-    let ca_cert = ca_params.self_signed(&ca_key).unwrap();
-    let issuer = rcgen::Issuer::new(ca_params, ca_key);
-    let server_key = rcgen::KeyPair::generate().unwrap();
-    let server_cert = rcgen::CertificateParams::new(vec!["localhost".to_owned()])
-        .unwrap()
-        .signed_by(&server_key, &issuer)
-        .unwrap();
-    let client_key = rcgen::KeyPair::generate().unwrap();
-    let client_cert = rcgen::CertificateParams::new(vec!["worker".to_owned()])
-        .unwrap()
-        .signed_by(&client_key, &issuer)
-        .unwrap();
-    let ca = write("ca.pem", ca_cert.pem());
-    let server_pem = write("server.pem", server_cert.pem());
-    let server_key_pem = write("server.key", server_key.serialize_pem());
-    let client_pem = write("client.pem", client_cert.pem());
-    let client_key_pem = write("client.key", client_key.serialize_pem());
+    let (ca_pem, issuer) = certificate_authority();
+    let ca = write("ca.pem", ca_pem);
+    let (server_cert, server_key) = signed_certificate(&issuer, "localhost");
+    let server_pem = write("server.pem", server_cert);
+    let server_key_pem = write("server.key", server_key);
+    let (client_cert, client_key) = signed_certificate(&issuer, "worker");
+    let client_pem = write("client.pem", client_cert);
+    let client_key_pem = write("client.key", client_key);
 
-    let coordinator = start_coordinator(
+    let coordinator = coordinator_in(
         dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
         &[
             "--tls-cert",
             &server_pem,
@@ -709,21 +695,11 @@ fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
         "model.bin",
     );
     // Each TLS mistake is told for what it is, as a usage error (exit code 2).
-    let foreign_key = rcgen::KeyPair::generate().unwrap();
-    let mut foreign_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
-    foreign_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
-    let foreign_ca = write(
-        "foreign-ca.pem",
-        foreign_params.self_signed(&foreign_key).unwrap().pem(),
-    );
-    let foreign_issuer = rcgen::Issuer::new(foreign_params, foreign_key);
-    let stranger_key = rcgen::KeyPair::generate().unwrap();
-    let stranger_cert = rcgen::CertificateParams::new(vec!["worker".to_owned()])
-        .unwrap()
-        .signed_by(&stranger_key, &foreign_issuer)
-        .unwrap();
-    let stranger_pem = write("stranger.pem", stranger_cert.pem());
-    let stranger_key_pem = write("stranger.key", stranger_key.serialize_pem());
+    let (foreign_ca_pem, foreign_issuer) = certificate_authority();
+    let foreign_ca = write("foreign-ca.pem", foreign_ca_pem);
+    let (stranger_cert, stranger_key) = signed_certificate(&foreign_issuer, "worker");
+    let stranger_pem = write("stranger.pem", stranger_cert);
+    let stranger_key_pem = write("stranger.key", stranger_key);
     let foreign_identity = [
         &tls[..4],
         &["--tls-cert", &stranger_pem, "--tls-key", &stranger_key_pem],
@@ -755,7 +731,7 @@ fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
 #[test]
 fn a_cancelled_job_stops_and_stays_cancelled() {
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     // No worker yet: the job's tasks wait in the queue.
     let job = submit(&coordinator.url, &forest_job(dir.path(), 200, 8), &[]);
     wait_until("the job's tasks being queued", || {
@@ -795,12 +771,7 @@ fn a_worker_stopped_with_sigterm_finishes_its_task_and_exits_cleanly() {
     let forest = forest_job(dir.path(), 1500, 40);
     run_locally(&forest, &dir.path().join("local"));
     // A short lease: a task handed out in a pull that the stop interrupted comes back soon.
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--lease-ms", "500"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--lease-ms", "500"]);
     let mut stopping = start_worker(dir.path(), &coordinator.url, "1", &[]);
     let job = submit(&coordinator.url, &forest, &[]);
     wait_until("a first finished task", || {
@@ -883,7 +854,7 @@ fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
     // Same seed and data, more trees: new tasks over the same learning set.
     let second = forest_job_with(dir.path(), 2000, 10, "split_depth = 2\nmax_depth = 4");
     run_locally(&second, &dir.path().join("local"));
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let listen = ["--listen", "127.0.0.1:0"];
     let _seed = start_worker(
         dir.path(),
@@ -1007,7 +978,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
     let dir = tempfile::tempdir().unwrap();
     let job_file = blob_forest_job(dir.path(), 6);
     run_locally(&job_file, &dir.path().join("local"));
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let served = Arc::new(AtomicU64::new(0));
     let (fake_id, job) = runtime.block_on(async {
@@ -1236,7 +1207,7 @@ fn a_submitted_job_that_names_a_path_is_refused_and_reads_nothing() {
     // A file on the coordinator's machine that the client must not reach.
     let private = dir.path().join("private.csv");
     std::fs::write(&private, "salary,secret_column\n1,2\n3,4\n5,6\n7,8\n").unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let forest = |data: &str| {
         format!(
             "name = \"f\"\nkind = \"extra-trees\"\nseed = 1\n[data]\n{data}\n[forest]\nn_trees = 2\n"
@@ -1372,7 +1343,7 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
     let dir = tempfile::tempdir().unwrap();
     let job_file = forest_job_with(dir.path(), 300, 3, "");
     run_locally(&job_file, &dir.path().join("local"));
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let job = runtime.block_on(async {
         let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
@@ -1706,8 +1677,7 @@ fn vcp_result_trusts_no_size_hash_or_name_a_coordinator_declares() {
 #[test]
 fn vcp_watch_ends_when_the_coordinator_goes_away() {
     let dir = tempfile::tempdir().unwrap();
-    let mut coordinator =
-        start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let mut coordinator = coordinator_in(dir.path(), &[]);
     // No worker: the job waits in the queue, and the watch with it.
     let job = submit(&coordinator.url, &forest_job(dir.path(), 200, 4), &[]);
     let mut watch = std::process::Command::new(vcp_path())
@@ -1753,7 +1723,7 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
     };
 
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
         let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
@@ -1865,10 +1835,8 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     let job_file = forest_job_with(dir.path(), 300, 4, "");
     run_locally(&job_file, &dir.path().join("local"));
     // Long leases: the liar, which sends no heartbeats, stays registered and listed.
-    let coordinator = start_coordinator(
+    let coordinator = coordinator_in(
         dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
         &["--verify-fraction", "1", "--lease-ms", "120000"],
     );
     let runtime = tokio::runtime::Runtime::new().unwrap();
@@ -1980,12 +1948,7 @@ fn with_verification_two_honest_workers_give_the_model_bytes_of_vcp_run() {
     let dir = tempfile::tempdir().unwrap();
     let job = forest_job(dir.path(), 300, 4);
     run_locally(&job, &dir.path().join("local"));
-    let coordinator = start_coordinator(
-        dir.path(),
-        &dir.path().join("data"),
-        "127.0.0.1:0",
-        &["--verify-fraction", "1"],
-    );
+    let coordinator = coordinator_in(dir.path(), &["--verify-fraction", "1"]);
     let _workers: Vec<Proc> = ["a", "b"]
         .iter()
         .map(|name| start_worker(dir.path(), &coordinator.url, "1", &["--name", name]))
@@ -2041,7 +2004,7 @@ fn builtin_task_kinds() -> Vec<String> {
 fn log_warnings_carry_no_colour_codes_when_stderr_is_not_a_terminal() {
     // Without a token the coordinator warns before it listens; its stderr is a file here.
     let dir = tempfile::tempdir().unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let log = std::fs::read_to_string(&coordinator.log).unwrap();
     assert!(
         log.contains("WARN") && log.contains("no token configured"),
@@ -2063,7 +2026,7 @@ fn watch_counts_the_jobs_planned_work_from_the_first_status() {
          selection_episodes = 0\n[evaluation]\nepisodes = 10\n",
     )
     .unwrap();
-    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let coordinator = coordinator_in(dir.path(), &[]);
     let _worker = start_worker(dir.path(), &coordinator.url, "2", &[]);
     let id = submit(&coordinator.url, &job, &[]);
     let watched = vcp()
