@@ -1,6 +1,6 @@
 //! RLVC on the small visual gridworld: the learned policy is optimal from every cell.
 
-use vcp_shared::env::{Observation, Photo, TaskSpec, VisualGridworldParams};
+use vcp_shared::env::{Photo, TaskSpec, VisualGridworldParams};
 use vcp_shared::exec::LocalExecutor;
 use vcp_shared::rlvc::{PerceptFeatures, RlvcParams, learn};
 use vcp_shared::seed::Seed;
@@ -41,23 +41,17 @@ fn rlvc_learns_the_optimal_policy_of_the_small_visual_gridworld() {
     )
     .unwrap();
     let model = &run.model;
-    let world = task().build().unwrap();
-    let layout = world.layout();
-    for s in 0..layout.n_states() {
-        if layout.is_goal(s) {
-            continue;
-        }
-        let view = world.view_of(s).unwrap().clone();
-        let percept = PerceptFeatures::of(&Observation::Image(view), &model.features).unwrap();
-        let action = model.act(&percept);
-        assert!(
-            layout.optimal_actions(s).contains(&action),
-            "cell {:?}: action {action} is not on a shortest path ({} classes, {} features)",
-            layout.position(s),
-            model.classifier.n_classes,
-            model.classifier.features.len()
-        );
-    }
+    common::assert_optimal_everywhere(
+        &task(),
+        |view| model.act(&PerceptFeatures::of(&view, &model.features).unwrap()),
+        || {
+            format!(
+                "{} classes, {} features",
+                model.classifier.n_classes,
+                model.classifier.features.len()
+            )
+        },
+    );
     // The classifier is readable JSON listing its features' descriptors and its tree.
     let json = serde_json::to_value(&model.classifier).unwrap();
     assert!(
@@ -85,21 +79,16 @@ fn rlvc_solves_a_gridworld_of_plain_colour_squares() {
         .unwrap();
     let executor = LocalExecutor::new(2).unwrap();
     let run = learn(env.as_mut(), &params(), Seed(2), &executor, &mut |_| {}).unwrap();
-    let world = task.build().unwrap();
-    let layout = world.layout();
-    for s in (0..layout.n_states()).filter(|&s| !layout.is_goal(s)) {
-        let view = world.view_of(s).unwrap().clone();
-        let percept = PerceptFeatures::of(&Observation::Image(view), &run.model.features).unwrap();
-        assert!(
-            percept.descriptor_count() > 0,
-            "the grid fills every flat view"
-        );
-        let action = run.model.act(&percept);
-        assert!(
-            layout.optimal_actions(s).contains(&action),
-            "cell {:?}: action {action} ({} classes)",
-            layout.position(s),
-            run.model.classifier.n_classes
-        );
-    }
+    common::assert_optimal_everywhere(
+        &task,
+        |view| {
+            let percept = PerceptFeatures::of(&view, &run.model.features).unwrap();
+            assert!(
+                percept.descriptor_count() > 0,
+                "the grid fills every flat view"
+            );
+            run.model.act(&percept)
+        },
+        || format!("{} classes", run.model.classifier.n_classes),
+    );
 }

@@ -1,7 +1,7 @@
 //! V-API on the small visual gridworld: the learned policy is optimal from every cell, and the
 //! same forests come out on any thread count.
 
-use vcp_shared::env::{Observation, Photo, TaskSpec, VisualGridworldParams};
+use vcp_shared::env::{Photo, TaskSpec, VisualGridworldParams};
 use vcp_shared::exec::LocalExecutor;
 use vcp_shared::policy::Policy;
 use vcp_shared::seed::Seed;
@@ -46,24 +46,14 @@ fn vapi_learns_the_optimal_policy_of_the_small_visual_gridworld() {
     )
     .unwrap();
     let model = &run.model;
-    let world = task().build().unwrap();
-    let layout = world.layout();
-    for s in 0..layout.n_states() {
-        if layout.is_goal(s) {
-            continue;
-        }
-        let view = world.view_of(s).unwrap().clone();
-        let action = model.act_on(&Observation::Image(view)).unwrap();
-        assert!(
-            layout.optimal_actions(s).contains(&action),
-            "cell {:?}: action {action} is not on a shortest path (iterations {:?})",
-            layout.position(s),
-            run.iterations
-                .iter()
-                .map(|i| i.changed_percepts)
-                .collect::<Vec<_>>()
-        );
-    }
+    common::assert_optimal_everywhere(
+        &task(),
+        |view| model.act_on(&view).unwrap(),
+        || {
+            let changed: Vec<_> = run.iterations.iter().map(|i| i.changed_percepts).collect();
+            format!("changed percepts per iteration {changed:?}")
+        },
+    );
     // Policy iteration ended because the policy stopped changing, not at the cap.
     assert_eq!(run.iterations.last().unwrap().changed_percepts, 0);
     // The model survives its wire form (what evaluation tasks carry to workers).
@@ -100,15 +90,9 @@ fn vapi_solves_a_gridworld_of_plain_colour_squares() {
     let executor = LocalExecutor::new(2).unwrap();
     let spec = TaskSpec::VisualGridworld(task.clone());
     let run = learn(&spec, &params(), Seed(2), &executor, &mut |_| {}).unwrap();
-    let world = task.build().unwrap();
-    let layout = world.layout();
-    for s in (0..layout.n_states()).filter(|&s| !layout.is_goal(s)) {
-        let view = world.view_of(s).unwrap().clone();
-        let action = run.model.act_on(&Observation::Image(view)).unwrap();
-        assert!(
-            layout.optimal_actions(s).contains(&action),
-            "cell {:?}: action {action}",
-            layout.position(s)
-        );
-    }
+    common::assert_optimal_everywhere(
+        &task,
+        |view| run.model.act_on(&view).unwrap(),
+        || "plain colour squares".to_owned(),
+    );
 }

@@ -29,19 +29,9 @@ fn task() -> VisualGridworldParams {
             Rgb([40, level + 90, 120])
         };
     }
-    let mut bytes = Vec::new();
-    photo
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .unwrap();
     VisualGridworldParams {
         preset: "small".into(),
-        photo: Photo::File {
-            path: "plain-colours.png".into(),
-            bytes,
-        },
+        photo: Photo::of_image("plain-colours.png", &photo),
         view: VIEW,
         ..VisualGridworldParams::default()
     }

@@ -5,8 +5,7 @@
 //! is 1"; a good percept classifier uses only the informative bits.
 
 use super::{
-    Action, EnvError, Environment, Evaluable, GridLayout, Gridworld, GridworldParams, Observation,
-    Space, Step, TrueState,
+    Action, EnvError, Environment, GridLayout, Gridworld, GridworldParams, Observation, Space, Step,
 };
 use crate::seed::{Rng, Seed};
 use rand::RngExt;
@@ -156,14 +155,4 @@ impl Environment for BinaryGridworld {
     }
 }
 
-impl Evaluable for BinaryGridworld {
-    fn true_state(&self) -> TrueState {
-        self.grid.true_state()
-    }
-    fn optimal_steps_to_go(&self) -> Option<f64> {
-        self.grid.optimal_steps_to_go()
-    }
-    fn succeeded(&self) -> bool {
-        self.grid.succeeded()
-    }
-}
+super::gridworld::evaluable_as_its_grid!(BinaryGridworld);

@@ -62,18 +62,7 @@ impl CarState {
         for _ in 0..substeps {
             // Classical Runge–Kutta: the ODE solution to ~1e-9, unlike Euler's ~1e-2 drift
             // over a second, so the task is the continuous system and not its discretisation.
-            let (k1p, k1s) = (s, acceleration(p, s));
-            let (k2p, k2s) = (
-                s + h / 2.0 * k1s,
-                acceleration(p + h / 2.0 * k1p, s + h / 2.0 * k1s),
-            );
-            let (k3p, k3s) = (
-                s + h / 2.0 * k2s,
-                acceleration(p + h / 2.0 * k2p, s + h / 2.0 * k2s),
-            );
-            let (k4p, k4s) = (s + h * k3s, acceleration(p + h * k3p, s + h * k3s));
-            p += h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
-            s += h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
+            (p, s) = runge_kutta_step(p, s, h, &acceleration);
         }
         CarState {
             position: p,
@@ -430,4 +419,28 @@ impl Evaluable for CarOnHill {
     fn succeeded(&self) -> bool {
         self.reached_goal
     }
+}
+
+/// One classical Runge–Kutta step of length `h` of the car's position `p` and speed `s`, whose
+/// acceleration at (p, s) is `acceleration(p, s)`.
+pub(crate) fn runge_kutta_step(
+    p: f64,
+    s: f64,
+    h: f64,
+    acceleration: &impl Fn(f64, f64) -> f64,
+) -> (f64, f64) {
+    let (k1p, k1s) = (s, acceleration(p, s));
+    let (k2p, k2s) = (
+        s + h / 2.0 * k1s,
+        acceleration(p + h / 2.0 * k1p, s + h / 2.0 * k1s),
+    );
+    let (k3p, k3s) = (
+        s + h / 2.0 * k2s,
+        acceleration(p + h / 2.0 * k2p, s + h / 2.0 * k2s),
+    );
+    let (k4p, k4s) = (s + h * k3s, acceleration(p + h * k3p, s + h * k3s));
+    (
+        p + h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p),
+        s + h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s),
+    )
 }

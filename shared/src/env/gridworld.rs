@@ -555,3 +555,22 @@ impl Evaluable for Gridworld {
         self.reached_goal
     }
 }
+
+/// [`Evaluable`] for a task that is a [`Gridworld`] (its field `grid`) seen another way: its
+/// true state, distance to go and success are the grid's.
+macro_rules! evaluable_as_its_grid {
+    ($task:ty) => {
+        impl super::Evaluable for $task {
+            fn true_state(&self) -> super::TrueState {
+                self.grid.true_state()
+            }
+            fn optimal_steps_to_go(&self) -> Option<f64> {
+                self.grid.optimal_steps_to_go()
+            }
+            fn succeeded(&self) -> bool {
+                self.grid.succeeded()
+            }
+        }
+    };
+}
+pub(super) use evaluable_as_its_grid;

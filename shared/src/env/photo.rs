@@ -103,6 +103,22 @@ impl Photo {
             ))),
         }
     }
+
+    /// A photograph given as pixels rather than read from a file: `image` encoded as PNG,
+    /// named `path` in messages.
+    pub fn of_image(path: &str, image: &RgbImage) -> Photo {
+        let mut bytes = Vec::new();
+        image
+            .write_to(
+                &mut std::io::Cursor::new(&mut bytes),
+                image::ImageFormat::Png,
+            )
+            .expect("PNG encoding into memory cannot fail for an RGB image");
+        Photo::File {
+            path: path.to_owned(),
+            bytes,
+        }
+    }
 }
 
 fn decode(bytes: &[u8], label: &str) -> Result<RgbImage, String> {

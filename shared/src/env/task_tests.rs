@@ -239,7 +239,7 @@ fn a_resampled_photo_is_the_world_the_agent_sees() {
     assert_eq!(err.0, "window");
 }
 
-/// Car-on-the-hill integrated independently: classical Runge–Kutta with a 0.1 ms step.
+/// Car-on-the-hill's dynamics written again independently, integrated with a 0.1 ms step.
 fn rk4_decision(p: f64, s: f64, u: f64) -> (f64, f64) {
     let accel = |p: f64, s: f64| {
         let (d1, d2) = if p < 0.0 {
@@ -253,18 +253,7 @@ fn rk4_decision(p: f64, s: f64, u: f64) -> (f64, f64) {
     let (mut p, mut s) = (p, s);
     let h = 1e-4;
     for _ in 0..1000 {
-        let (k1p, k1s) = (s, accel(p, s));
-        let (k2p, k2s) = (
-            s + h / 2.0 * k1s,
-            accel(p + h / 2.0 * k1p, s + h / 2.0 * k1s),
-        );
-        let (k3p, k3s) = (
-            s + h / 2.0 * k2s,
-            accel(p + h / 2.0 * k2p, s + h / 2.0 * k2s),
-        );
-        let (k4p, k4s) = (s + h * k3s, accel(p + h * k3p, s + h * k3s));
-        p += h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
-        s += h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
+        (p, s) = super::car_on_hill::runge_kutta_step(p, s, h, &accel);
     }
     (p, s)
 }

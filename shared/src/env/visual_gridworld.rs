@@ -6,8 +6,8 @@
 //! partly, as neighbouring places do in the world. Dynamics and rewards are the gridworld's.
 
 use super::{
-    Action, EnvError, Environment, Evaluable, GridLayout, Gridworld, GridworldParams, Observation,
-    Photo, Space, Step, TrueState, crop,
+    Action, EnvError, Environment, GridLayout, Gridworld, GridworldParams, Observation, Photo,
+    Space, Step, crop,
 };
 use crate::seed::Seed;
 use image::RgbImage;
@@ -240,14 +240,4 @@ impl Environment for VisualGridworld {
     }
 }
 
-impl Evaluable for VisualGridworld {
-    fn true_state(&self) -> TrueState {
-        self.grid.true_state()
-    }
-    fn optimal_steps_to_go(&self) -> Option<f64> {
-        self.grid.optimal_steps_to_go()
-    }
-    fn succeeded(&self) -> bool {
-        self.grid.succeeded()
-    }
-}
+super::gridworld::evaluable_as_its_grid!(VisualGridworld);

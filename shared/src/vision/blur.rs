@@ -137,11 +137,18 @@ pub(super) fn blur_row_of<'a>(
     let pairs = &pairs[..r];
     let centre = &row(y)[..w];
     vertical_sum(kernel, centre, pairs, &mut padded[r..r + w]);
+    reflect_margins(padded, r, w);
+    horizontal_sum(kernel, padded, dst);
+}
+
+/// Fills the `r` cells on each side of `padded[r..r + w]` with its mirror images, so the
+/// horizontal pass reads past the row's ends as the vertical pass does past the image's.
+#[inline(always)]
+fn reflect_margins(padded: &mut [f32], r: usize, w: usize) {
     for j in 0..r {
         padded[j] = padded[r + reflect(j as isize - r as isize, w)];
         padded[r + w + j] = padded[r + reflect((w + j) as isize, w)];
     }
-    horizontal_sum(kernel, padded, dst);
 }
 
 /// The largest kernel radius [`blur_row_of`] keeps its row slices on the stack for (σ ≤ 8).
@@ -259,10 +266,7 @@ fn blur_row_long<'a>(
             *d += k * (a + b);
         }
     }
-    for j in 0..r {
-        padded[j] = padded[r + reflect(j as isize - r as isize, w)];
-        padded[r + w + j] = padded[r + reflect((w + j) as isize, w)];
-    }
+    reflect_margins(padded, r, w);
     for (d, &c) in dst.iter_mut().zip(&padded[r..r + w]) {
         *d = kernel[0] * c;
     }

@@ -159,12 +159,7 @@ impl PresenceIndex {
         candidates: &[f32],
         epsilon: f32,
     ) -> Result<Vec<Bitset>, VisionError> {
-        if self.dim == 0 || !candidates.len().is_multiple_of(self.dim) {
-            return Err(VisionError::DimensionMismatch {
-                expected: self.dim,
-                got: candidates.len(),
-            });
-        }
+        super::presence::check_candidate_rows(self.dim, candidates)?;
         candidates
             .par_chunks_exact(self.dim)
             .map(|c| self.presence(c, epsilon))

@@ -108,12 +108,7 @@ impl DescriptorSet {
         candidates: &[f32],
         epsilon: f32,
     ) -> Result<Vec<Bitset>, VisionError> {
-        if self.dim == 0 || !candidates.len().is_multiple_of(self.dim) {
-            return Err(VisionError::DimensionMismatch {
-                expected: self.dim,
-                got: candidates.len(),
-            });
-        }
+        check_candidate_rows(self.dim, candidates)?;
         let order = self.block_order();
         let eps2 = epsilon * epsilon;
         let tiles: Vec<Vec<Bitset>> = candidates
@@ -350,6 +345,18 @@ impl Bitset {
             .zip(&other.words)
             .all(|(a, b)| a & !b == 0)
     }
+}
+
+/// Refuses a candidate list that is not whole rows of `dim` values (or descriptors of no
+/// dimension), naming both lengths.
+pub(super) fn check_candidate_rows(dim: usize, candidates: &[f32]) -> Result<(), VisionError> {
+    if dim == 0 || !candidates.len().is_multiple_of(dim) {
+        return Err(VisionError::DimensionMismatch {
+            expected: dim,
+            got: candidates.len(),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,6 +1,8 @@
-//! Scenes shared by the learners' visual tests.
+//! Scenes and checks shared by the learners' visual tests.
+// Each test file is its own crate and uses a part of this module.
+#![allow(dead_code)]
 
-use vcp_shared::env::Photo;
+use vcp_shared::env::{Observation, Photo, VisualGridworldParams};
 
 /// A photograph of plain colour squares, one per cell of the small layout (7 × 6 cells of
 /// `view` pixels): no texture anywhere, so no view has an interest point.
@@ -11,15 +13,25 @@ pub fn colour_squares(view: u32) -> Photo {
         let cell = (y / view * 7 + x / view) as usize;
         image::Rgb([level(cell), level(cell / 3), level(cell / 9)])
     });
-    let mut bytes = Vec::new();
-    photo
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .unwrap();
-    Photo::File {
-        path: "colour-squares.png".into(),
-        bytes,
+    Photo::of_image("colour-squares.png", &photo)
+}
+
+/// Asserts that `act` chooses a shortest-path move from the view of every non-goal cell of
+/// `task`; `about` says what learned it, for the message.
+pub fn assert_optimal_everywhere(
+    task: &VisualGridworldParams,
+    act: impl Fn(Observation) -> usize,
+    about: impl Fn() -> String,
+) {
+    let world = task.build().unwrap();
+    let layout = world.layout();
+    for s in (0..layout.n_states()).filter(|&s| !layout.is_goal(s)) {
+        let action = act(Observation::Image(world.view_of(s).unwrap().clone()));
+        assert!(
+            layout.optimal_actions(s).contains(&action),
+            "cell {:?}: action {action} is not on a shortest path ({})",
+            layout.position(s),
+            about()
+        );
     }
 }
