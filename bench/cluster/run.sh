@@ -60,7 +60,6 @@ cpu_seconds() { awk -v hz="$(getconf CLK_TCK)" '{printf "%.3f", ($14 + $15) / hz
 fit_seconds() { awk -F'[:,]' '/"fit_seconds"/ {gsub(/ /, "", $2); print $2}' "$1/report.json"; }
 
 # Best of $repeat, to keep the VM's noise out.
-best=""
 embedded_runs=()
 embedded_fits=()
 embedded_cpus=()
@@ -117,28 +116,17 @@ cluster_run() { # workers, threads per worker, label
     kill "${worker_pids[@]}" "$coordinator" 2>/dev/null || true
     wait "${worker_pids[@]}" "$coordinator" 2>/dev/null || true
   done
-  best=$(printf '%s\n' "${times[@]}" | sort -g | head -n 1)
-  best_fit=$(printf '%s\n' "${fits[@]}" | sort -g | head -n 1)
-  best_cpu=$(printf '%s\n' "${cpus[@]}" | sort -g | head -n 1)
-  best_busy=$(printf '%s\n' "${busies[@]}" | sort -g | tail -n 1)
-  best_outside=$(printf '%s\n' "${outsides[@]}" | sort -g | head -n 1)
-  all_outside=$(printf '%s\n' "${outsides[@]}" | awk '{printf "%s%.1f%%", (NR > 1 ? " " : ""), 100 * $1}')
+  # The best of each figure, as $label, ${label}_fit, …; every run's outside share as ${label}_all.
+  printf -v "$label" '%s' "$(printf '%s\n' "${times[@]}" | sort -g | head -n 1)"
+  printf -v "${label}_fit" '%s' "$(printf '%s\n' "${fits[@]}" | sort -g | head -n 1)"
+  printf -v "${label}_cpu" '%s' "$(printf '%s\n' "${cpus[@]}" | sort -g | head -n 1)"
+  printf -v "${label}_busy" '%s' "$(printf '%s\n' "${busies[@]}" | sort -g | tail -n 1)"
+  printf -v "${label}_outside" '%s' "$(printf '%s\n' "${outsides[@]}" | sort -g | head -n 1)"
+  printf -v "${label}_all" '%s' "$(printf '%s\n' "${outsides[@]}" | awk '{printf "%s%.1f%%", (NR > 1 ? " " : ""), 100 * $1}')"
 }
 
 cluster_run 1 "$threads" one
-one=$best
-one_fit=$best_fit
-one_cpu=$best_cpu
-one_busy=$best_busy
-one_outside=$best_outside
-one_all=$all_outside
 cluster_run 2 $(( threads > 1 ? threads / 2 : 1 )) two
-two=$best
-two_fit=$best_fit
-two_cpu=$best_cpu
-two_busy=$best_busy
-two_outside=$best_outside
-two_all=$all_outside
 
 trees=${TREES:-64}
 echo "vcp cluster bench: extra-trees, friedman1 ${ROWS:-100000} rows x 10, $trees trees (one task each), $threads threads in total, best of $repeat"

@@ -25,7 +25,7 @@ import vcp_pb2 as pb
 import vcp_pb2_grpc as rpc
 
 from probe import Case, Outcome
-from local_campaign import ET_JOB, good_csv, run_cli, write
+from local_campaign import ET_JOB, Q_TEMPLATE, good_csv, run_cli, write
 
 def protocol_version():
     """The wire protocol version vcp speaks, read from the crate that defines it."""
@@ -156,18 +156,6 @@ interactions = 200
 episodes = 2
 """
 
-Q_RESOLVED = """name = "probe-q"
-kind = "q-learning"
-seed = 3
-[task.gridworld]
-{layout}
-[q_learning]
-episodes = 30
-max_steps = 50
-[evaluation]
-episodes = 5
-max_steps = 20
-"""
 
 
 def run(vcp, repo, work, tally):
@@ -256,9 +244,9 @@ def campaign(cluster, vcp, work, tally):
         ("csv = sentinel.txt (in the data dir)", et_with_csv("sentinel.txt"), ["path", "csv"]),
         ("csv = /dev/zero", et_with_csv("/dev/zero"), ["path", "csv"]),
         ("csv = /etc/passwd", et_with_csv("/etc/passwd"), ["path", "csv"]),
-        ("layout_file = absolute path of the sentinel", Q_RESOLVED.format(layout=f'layout_file = "{outside}"'), ["path", "layout"]),
-        ("layout_file = ../../sentinel.txt", Q_RESOLVED.format(layout='layout_file = "../../sentinel.txt"'), ["path", "layout"]),
-        ("layout_file = /dev/zero", Q_RESOLVED.format(layout='layout_file = "/dev/zero"'), ["path", "layout"]),
+        ("layout_file = absolute path of the sentinel", Q_TEMPLATE.format(layout=f'layout_file = "{outside}"'), ["path", "layout"]),
+        ("layout_file = ../../sentinel.txt", Q_TEMPLATE.format(layout='layout_file = "../../sentinel.txt"'), ["path", "layout"]),
+        ("layout_file = /dev/zero", Q_TEMPLATE.format(layout='layout_file = "/dev/zero"'), ["path", "layout"]),
         ("photo = absolute path of the sentinel", RLVC_RESOLVED.format(photo=f'photo = "{beside}"'), ["path", "photo"]),
         ("photo = ../sentinel.txt", RLVC_RESOLVED.format(photo='photo = "../sentinel.txt"'), ["path", "photo"]),
         ("photo = /dev/zero", RLVC_RESOLVED.format(photo='photo = "/dev/zero"'), ["path", "photo"]),
@@ -269,22 +257,22 @@ def campaign(cluster, vcp, work, tally):
         ("malformed TOML", 'name = "x\n', ["TOML", "line"]),
         ("empty resolved job", "", ["resolved_job", "kind", "missing"]),
         ("binary resolved job", "\x00\x01\x02", ["TOML", "line"]),
-        ("unknown kind", Q_RESOLVED.format(layout='layout = "S.G"').replace('"q-learning"', '"evil"'), ["kind"]),
-        ("[q_learning] episodes = 10^15", Q_RESOLVED.format(layout='layout = "S.G"').replace("episodes = 30", "episodes = 1000000000000000"), ["episodes"]),
-        ("[q_learning] discount = nan", Q_RESOLVED.format(layout='layout = "S.G"').replace("max_steps = 50", "max_steps = 50\ndiscount = nan"), ["discount"]),
+        ("unknown kind", Q_TEMPLATE.format(layout='layout = "S.G"').replace('"q-learning"', '"evil"'), ["kind"]),
+        ("[q_learning] episodes = 10^15", Q_TEMPLATE.format(layout='layout = "S.G"').replace("episodes = 30", "episodes = 1000000000000000"), ["episodes"]),
+        ("[q_learning] discount = nan", Q_TEMPLATE.format(layout='layout = "S.G"').replace("max_steps = 50", "max_steps = 50\ndiscount = nan"), ["discount"]),
         ("[forest] n_trees = 10^9", et_with_csv("x").replace('csv = "x"', 'csv_inline = "a,y\\n' + "1,2\\n" * 20 + '"').replace("n_trees = 4", "n_trees = 1000000000"), ["n_trees", "trees"]),
         ("csv_inline ragged", et_with_csv("x").replace('csv = "x"', 'csv_inline = "a,b,y\\n1,2,3\\n4,5\\n"'), ["line", "row", "csv"]),
         ("csv_inline with a NaN", et_with_csv("x").replace('csv = "x"', 'csv_inline = "a,y\\n1,2\\nnan,4\\n"'), ["nan", "line", "row"]),
         ("csv and csv_inline both", et_with_csv("data.csv").replace('target = "y"', 'target = "y"\ncsv_inline = "a,y\\n1,2\\n"'), ["csv", "both"]),
-        ("name = ../../escape", Q_RESOLVED.format(layout='layout = "S.G"').replace('"probe-q"', '"../../escape"'), ["name"]),
-        ("layout of 2,000,000 cells inline", Q_RESOLVED.format(layout='layout = "S' + "." * 1999998 + 'G"'), ["cells", "layout"]),
-        ("a 70 MiB resolved job (over the message bound)", Q_RESOLVED.format(layout='layout = "S.G"') + "# " + "x" * (70 << 20) + "\n", ["larger", "size", "limit", "message", "exceeds", "RESOURCE_EXHAUSTED", "OUT_OF_RANGE"]),
-        ("10,000-deep nested array", Q_RESOLVED.format(layout='layout = "S.G"') + "deep = " + "[" * 10000 + "]" * 10000 + "\n", ["deep", "TOML", "recursion", "nest"]),
+        ("name = ../../escape", Q_TEMPLATE.format(layout='layout = "S.G"').replace('"probe-q"', '"../../escape"'), ["name"]),
+        ("layout of 2,000,000 cells inline", Q_TEMPLATE.format(layout='layout = "S' + "." * 1999998 + 'G"'), ["cells", "layout"]),
+        ("a 70 MiB resolved job (over the message bound)", Q_TEMPLATE.format(layout='layout = "S.G"') + "# " + "x" * (70 << 20) + "\n", ["larger", "size", "limit", "message", "exceeds", "RESOURCE_EXHAUSTED", "OUT_OF_RANGE"]),
+        ("10,000-deep nested array", Q_TEMPLATE.format(layout='layout = "S.G"') + "deep = " + "[" * 10000 + "]" * 10000 + "\n", ["deep", "TOML", "recursion", "nest"]),
     ]
     for description, text, keywords in hostile_jobs:
         refuse("SubmitJob: " + description, keywords, submit(text))
     probe(Case("SubmitJob: job_text empty, resolved job valid (job_text is informational)", "either", ["job_text"]),
-          submit(Q_RESOLVED.format(layout='layout = """\n#####\n#S.G#\n#####\n"""'), job_text=""))
+          submit(Q_TEMPLATE.format(layout='layout = """\n#####\n#S.G#\n#####\n"""'), job_text=""))
 
     # --- worker registration and calls of unknown or impostor workers -----------------------
     def register(name, threads=1, kinds=KINDS, url=""):

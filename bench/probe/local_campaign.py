@@ -171,15 +171,13 @@ def example_mutations(repo, work, vcp):
 # The campaign
 # ---------------------------------------------------------------------------------------------
 
-Q_JOB = """name = "probe-q"
+# A small Q-learning job whose layout is given by `{layout}`: inline here, a file in the
+# cluster campaign.
+Q_TEMPLATE = """name = "probe-q"
 kind = "q-learning"
 seed = 3
 [task.gridworld]
-layout = \"\"\"
-#######
-#S...G#
-#######
-\"\"\"
+{layout}
 [q_learning]
 episodes = 30
 max_steps = 50
@@ -187,6 +185,8 @@ max_steps = 50
 episodes = 5
 max_steps = 20
 """
+
+Q_JOB = Q_TEMPLATE.format(layout='layout = """\n#######\n#S...G#\n#######\n"""')
 
 ET_JOB = """name = "probe-et"
 kind = "extra-trees"

@@ -140,6 +140,13 @@ fn repeatability(a: &[Keypoint], b: &[Keypoint], w: usize, h: usize) -> f32 {
 /// time leaves out the time other processes hold the core, which wall time would add at random.
 #[cfg(target_os = "linux")]
 fn thread_ns(_origin: Instant) -> u128 {
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    cpu_clock_ns(CLOCK_THREAD_CPUTIME_ID).expect("clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed")
+}
+
+/// The CPU time of a Linux clock (`clock_gettime`), in nanoseconds; `None` if the call fails.
+#[cfg(target_os = "linux")]
+fn cpu_clock_ns(clock: i32) -> Option<u128> {
     #[repr(C)]
     struct Timespec {
         seconds: i64,
@@ -148,15 +155,13 @@ fn thread_ns(_origin: Instant) -> u128 {
     unsafe extern "C" {
         fn clock_gettime(clock: i32, time: *mut Timespec) -> i32;
     }
-    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
     let mut t = Timespec {
         seconds: 0,
         nanoseconds: 0,
     };
     // SAFETY: `t` is a valid, writable timespec for the duration of the call.
-    let status = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    assert_eq!(status, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
-    (t.seconds as u128) * 1_000_000_000 + t.nanoseconds as u128
+    let status = unsafe { clock_gettime(clock, &mut t) };
+    (status == 0).then_some((t.seconds as u128) * 1_000_000_000 + t.nanoseconds as u128)
 }
 
 #[cfg(not(target_os = "linux"))]
@@ -169,22 +174,8 @@ fn thread_ns(origin: Instant) -> u128 {
 /// show.
 #[cfg(target_os = "linux")]
 fn process_cpu_s() -> Option<f64> {
-    #[repr(C)]
-    struct Timespec {
-        seconds: i64,
-        nanoseconds: i64,
-    }
-    unsafe extern "C" {
-        fn clock_gettime(clock: i32, time: *mut Timespec) -> i32;
-    }
     const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
-    let mut t = Timespec {
-        seconds: 0,
-        nanoseconds: 0,
-    };
-    // SAFETY: `t` is a valid, writable timespec for the duration of the call.
-    let status = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut t) };
-    (status == 0).then_some(t.seconds as f64 + t.nanoseconds as f64 * 1e-9)
+    cpu_clock_ns(CLOCK_PROCESS_CPUTIME_ID).map(|ns| ns as f64 * 1e-9)
 }
 
 #[cfg(not(target_os = "linux"))]

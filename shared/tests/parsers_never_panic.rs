@@ -16,8 +16,8 @@ fn examples() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples")
 }
 
-/// Every example job file, the seeds of the job mutations.
-fn job_seeds() -> Vec<String> {
+/// The example job files, sorted.
+fn example_files() -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(examples())
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -26,6 +26,11 @@ fn job_seeds() -> Vec<String> {
     files.sort();
     assert!(files.len() >= 10, "{files:?}");
     files
+}
+
+/// Every example job file, the seeds of the job mutations.
+fn job_seeds() -> Vec<String> {
+    example_files()
         .iter()
         .map(|p| std::fs::read_to_string(p).unwrap())
         .collect()
@@ -43,13 +48,7 @@ const CSV_SEEDS: &[&str] = &[
 /// seeds of the `job_file` and `csv` fuzz targets.
 #[test]
 fn the_fuzz_seeds_are_accepted() {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(examples())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    files.sort();
-    for (path, text) in files.iter().zip(job_seeds()) {
+    for (path, text) in example_files().iter().zip(job_seeds()) {
         let name = path.file_name().unwrap().to_str().unwrap();
         let kind = text
             .lines()
