@@ -14,15 +14,12 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-repo="$(cd "$here/../.." && pwd)"
-venv="${BENCH_VENV:-$HOME/.cache/vcp-bench/venv}"
 data="${BENCH_DATA:-/tmp/vcp-trees-bench}"
 workloads="${WORKLOADS:-friedman1 descriptors carhill}"
 threads="${THREADS:-1 2}"
 repeat="${REPEAT:-2}"
-target="${CARGO_TARGET_DIR:-$repo/target}"
 
-. "$here/../venv.sh"
+. "$here/../venv.sh" venv
 bench_venv "$venv" "sklearn, numpy" scikit-learn numpy
 sk_version="$("$venv/bin/python" -c 'import sklearn; print(sklearn.__version__)')"
 

@@ -17,12 +17,9 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-repo="$(cd "$here/../.." && pwd)"
-venv="${BENCH_VENV:-$HOME/.cache/vcp-bench/venv}"
 cache="${BENCH_CACHE:-$HOME/.cache/vcp-bench/generalisation}"
-target="${CARGO_TARGET_DIR:-$repo/target}"
 
-. "$here/../venv.sh"
+. "$here/../venv.sh" venv
 bench_venv "$venv" "sklearn, numpy, PIL" scikit-learn numpy pillow
 
 (cd "$repo" && CARGO_TARGET_DIR="$target" cargo build --quiet --release -p vcp-coordinator)

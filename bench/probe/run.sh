@@ -16,11 +16,8 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-repo="$(cd "$here/../.." && pwd)"
-venv="${BENCH_VENV:-$HOME/.cache/vcp-bench/probe-venv}"
-target="${CARGO_TARGET_DIR:-$repo/target}"
 
-. "$here/../venv.sh"
+. "$here/../venv.sh" probe-venv
 bench_venv "$venv" "grpc, grpc_tools, blake3" grpcio grpcio-tools blake3
 
 if [ -z "${VCP:-}" ]; then
