@@ -12,6 +12,7 @@
 //! real values. Candidate scoring runs as [`ScoreCandidates`] tasks
 //! through an [`crate::exec::Executor`], and feature extraction as [`ExtractFeatures`] tasks.
 
+pub mod bdd;
 mod classifier;
 mod learn;
 mod percepts;
