@@ -191,6 +191,16 @@ const RLVC: &[KeyDoc] = &[
         "integer",
         "candidates per scoring task",
     ),
+    key(
+        "compaction",
+        "bool",
+        "merge the classes whose Q agree after every stage (a decision-diagram classifier)",
+    ),
+    key(
+        "merge_tolerance",
+        "float",
+        "compaction merges classes whose Q differ by at most this for every action",
+    ),
 ];
 
 const VAPI: &[KeyDoc] = &[

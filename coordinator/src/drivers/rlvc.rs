@@ -1,9 +1,10 @@
 //! The `rlvc` job: learn a percept classifier and a policy (thesis ch. 4), evaluate it against
 //! the task's optimum, and draw what it learned.
 //!
-//! Outputs: `model.json` (selected features with their descriptors, the classifier tree, Q over
-//! the visual classes), `stages.csv`, `learning_curve.png` (each stage's policy evaluated, and
-//! classes, aliased classes and features per stage), `summary.png`, `report.json`, `report.txt`,
+//! Outputs: `model.json` (selected features with their descriptors, the classifier tree — a
+//! decision diagram with `compaction` — and Q over the visual classes), `stages.csv`,
+//! `learning_curve.png` (each stage's policy evaluated, and classes before and after merging,
+//! aliased classes and features per stage), `summary.png`, `report.json`, `report.txt`,
 //! and for grid and navigation tasks `classes.png` (visual classes over the grid or
 //! photograph), `policy.png` and `value.png`.
 
@@ -219,16 +220,17 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
 
 fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
     let mut out = format!(
-        "stage,classes,aliased,splits,features,interactions,percepts,candidates,elapsed_seconds,\
-         {}\n",
+        "stage,classes,classes_before_merge,aliased,splits,features,interactions,percepts,\
+         candidates,elapsed_seconds,{}\n",
         evaluation::CSV_COLUMNS
     );
     for (k, s) in stages.iter().enumerate() {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             s.stage,
             s.classes,
+            s.classes_before_merge,
             s.aliased,
             s.splits,
             s.features,
@@ -306,11 +308,20 @@ fn write_learning_curve(
         title: counts_title,
         x: x_axis,
         left: Axis::count("count"),
-        left_series: vec![
-            series("visual classes", &|s| s.classes),
-            series("aliased classes", &|s| s.aliased),
-            series("features selected", &|s| s.features),
-        ],
+        left_series: if job.rlvc.compaction {
+            vec![
+                series("visual classes before merging", &|s| s.classes_before_merge),
+                series("visual classes after merging", &|s| s.classes),
+                series("aliased classes", &|s| s.aliased),
+                series("features selected", &|s| s.features),
+            ]
+        } else {
+            vec![
+                series("visual classes", &|s| s.classes),
+                series("aliased classes", &|s| s.aliased),
+                series("features selected", &|s| s.features),
+            ]
+        },
         right: None,
     });
     super::pictures::save_learning_curve(dir, &panels)

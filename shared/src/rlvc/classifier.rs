@@ -1,9 +1,13 @@
 //! The percept classifier C_k: a binary tree of feature tests (presence of a bit or a
 //! descriptor, or a value below a threshold) whose leaves are the visual classes (thesis §4.3,
-//! Fig. 4.2).
+//! Fig. 4.2). With compaction (thesis §5.1), the same nodes form a reduced ordered decision
+//! diagram instead ([`super::bdd`]): features are tested in the order they were selected,
+//! subgraphs are shared, and a class may be a union of tree leaves.
 
+use super::bdd::{Diagram, Ref};
 use super::percepts::{Feature, PerceptFeatures};
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 
 /// A node of the classifier tree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -60,7 +64,7 @@ impl PerceptClassifier {
         let eps2 = self.epsilon * self.epsilon;
         let mut tests = Vec::new();
         let mut node = 0;
-        // A tree built by `split` has no cycles; the bound guards a hand-edited file.
+        // Valid nodes have no cycle; the bound guards a hand-edited file.
         for _ in 0..=self.nodes.len() {
             match self.nodes.get(node) {
                 Some(Node::Leaf { class }) => return (tests, *class),
@@ -107,24 +111,119 @@ impl PerceptClassifier {
         Some(new_class)
     }
 
-    /// Checks the structure of a classifier read from a file: indices in range, every class
-    /// a leaf once, no node reachable twice, every threshold a number.
+    /// Algorithm 5.1 on the classifier as a decision diagram: `class` becomes `class ∧ ¬x`
+    /// and the new class, returned, `class ∧ x`, where x is the presence of `feature`; every
+    /// other class keeps its percepts. The nodes become the reduced ordered diagram of the
+    /// result, so a feature already selected is tested once on any path.
+    pub fn split_ordered(&mut self, class: usize, feature: Feature) -> usize {
+        let var = match self.features.iter().position(|f| *f == feature) {
+            Some(i) => i,
+            None => {
+                self.features.push(feature);
+                self.features.len() - 1
+            }
+        };
+        let new_class = self.n_classes as u32;
+        let (mut diagram, root) = self.to_diagram();
+        let with_new = diagram.map_leaves(root, &|c| if c == class as u32 { new_class } else { c });
+        let split = diagram.select(var as u32, with_new, root);
+        self.n_classes += 1;
+        self.set_diagram(&diagram, split);
+        new_class as usize
+    }
+
+    /// Algorithm 5.2's merge: class `c` becomes class `group[c]` (groups numbered from 0
+    /// without gaps), and features no class depends on any more are dropped.
+    pub fn merge(&mut self, group: &[usize]) {
+        debug_assert_eq!(group.len(), self.n_classes);
+        let (mut diagram, root) = self.to_diagram();
+        let merged = diagram.map_leaves(root, &|c| group[c as usize] as u32);
+        self.n_classes = group.iter().max().map_or(1, |&g| g + 1);
+        self.set_diagram(&diagram, merged);
+    }
+
+    /// The classifier as a reduced ordered decision diagram over its feature indices, with
+    /// class ids at the leaves: the same classification, whatever order the tree tests in.
+    pub fn to_diagram(&self) -> (Diagram, Ref) {
+        fn build(
+            c: &PerceptClassifier,
+            node: usize,
+            diagram: &mut Diagram,
+            memo: &mut HashMap<usize, Ref>,
+        ) -> Ref {
+            if let Some(&done) = memo.get(&node) {
+                return done;
+            }
+            let result = match c.nodes.get(node) {
+                Some(Node::Test {
+                    feature,
+                    present,
+                    absent,
+                }) => {
+                    let hi = build(c, *present, diagram, memo);
+                    let lo = build(c, *absent, diagram, memo);
+                    diagram.select(*feature as u32, hi, lo)
+                }
+                Some(Node::Leaf { class }) => diagram.leaf(*class as u32),
+                // What `path` gives a node that does not exist (only in a damaged file).
+                None => diagram.leaf(0),
+            };
+            memo.insert(node, result);
+            result
+        }
+        let mut diagram = Diagram::new();
+        let root = build(self, 0, &mut diagram, &mut HashMap::new());
+        (diagram, root)
+    }
+
+    /// Makes the nodes those of `root` in `diagram`, root first and every child after its
+    /// parents, keeping only the features the diagram tests (renumbered in their order, which
+    /// keeps the diagram ordered).
+    fn set_diagram(&mut self, diagram: &Diagram, root: Ref) {
+        let support = diagram.support(root);
+        let renumber: HashMap<u32, usize> =
+            support.iter().enumerate().map(|(k, &v)| (v, k)).collect();
+        self.features = support
+            .iter()
+            .map(|&v| self.features[v as usize].clone())
+            .collect();
+        // Exported children first: reversed, the root is node 0 and children come later.
+        let stored = diagram.export(root);
+        let last = stored.len() - 1;
+        self.nodes = stored
+            .iter()
+            .rev()
+            .map(|node| match *node {
+                super::bdd::DiagramNode::Leaf { value } => Node::Leaf {
+                    class: value as usize,
+                },
+                super::bdd::DiagramNode::Test { var, lo, hi } => Node::Test {
+                    feature: renumber[&var],
+                    present: last - hi,
+                    absent: last - lo,
+                },
+            })
+            .collect();
+    }
+
+    /// Checks the structure of a classifier read from a file: indices in range, every child
+    /// after its parents (a tree, or a diagram sharing subgraphs; never a cycle), every node
+    /// reachable, every class reached, every threshold a number.
     pub fn validate(&self) -> Result<(), String> {
         for (i, feature) in self.features.iter().enumerate() {
             feature
                 .validate()
                 .map_err(|e| format!("feature {i}: {e}"))?;
         }
-        let mut seen = vec![false; self.nodes.len()];
+        if self.nodes.is_empty() {
+            return Err("the classifier has no node".into());
+        }
+        let mut reached = vec![false; self.nodes.len()];
+        reached[0] = true;
         let mut classes = vec![false; self.n_classes];
-        let mut stack = vec![0usize];
-        while let Some(i) = stack.pop() {
-            let node = self
-                .nodes
-                .get(i)
-                .ok_or(format!("node {i} does not exist"))?;
-            if std::mem::replace(&mut seen[i], true) {
-                return Err(format!("node {i} is reachable twice"));
+        for (i, node) in self.nodes.iter().enumerate() {
+            if !reached[i] {
+                return Err(format!("node {i} is not reachable from the root"));
             }
             match node {
                 Node::Leaf { class } => {
@@ -143,8 +242,14 @@ impl PerceptClassifier {
                             "node {i} tests feature {feature}, which does not exist"
                         ));
                     }
-                    stack.push(*present);
-                    stack.push(*absent);
+                    for &child in [present, absent] {
+                        if child <= i || child >= self.nodes.len() {
+                            return Err(format!(
+                                "node {i} points at node {child}, which is not a later node"
+                            ));
+                        }
+                        reached[child] = true;
+                    }
                 }
             }
         }

@@ -108,8 +108,10 @@ impl Task for ExtractFeatures {
 pub struct StageReport {
     /// Stage index k.
     pub stage: usize,
-    /// Visual classes before the stage's splits.
+    /// Visual classes before the stage's splits (after its merges).
     pub classes: usize,
+    /// Visual classes before the stage's merges (`compaction`; `classes` without it).
+    pub classes_before_merge: usize,
     /// Classes found aliased.
     pub aliased: usize,
     /// Classes split (significant features found).
@@ -469,6 +471,38 @@ fn map_interactions(
 }
 
 /// Q of the MDP over visual classes estimated from `mapped` (never-tried pairs unavailable).
+/// Algorithm 5.2's groups: classes whose Q(class, a) agree within `tolerance` for every
+/// action. Closeness is not transitive, so classes are swept in order of their value, each
+/// joining the group of the first class it is close to there. Groups are numbered in the order
+/// of their smallest class; `None` when no two classes merge.
+fn equivalent_classes(q: &QTable, tolerance: f64) -> Option<Vec<usize>> {
+    let n = q.n_states();
+    let row = |c: usize| (0..q.n_actions()).map(move |a| q.get(c, a));
+    let value = |c: usize| row(c).fold(f64::NEG_INFINITY, f64::max);
+    let mut by_value: Vec<usize> = (0..n).collect();
+    by_value.sort_by(|&a, &b| value(a).total_cmp(&value(b)).then(a.cmp(&b)));
+    let mut leader = vec![0usize; n];
+    let mut current = by_value[0];
+    for &c in &by_value {
+        let close = row(c)
+            .zip(row(current))
+            .all(|(x, y)| (x - y).abs() <= tolerance);
+        if !close {
+            current = c;
+        }
+        leader[c] = current;
+    }
+    let mut number: HashMap<usize, usize> = HashMap::new();
+    let group: Vec<usize> = leader
+        .iter()
+        .map(|l| {
+            let next = number.len();
+            *number.entry(*l).or_insert(next)
+        })
+        .collect();
+    (number.len() < n).then_some(group)
+}
+
 fn solve_mapped(
     mapped: &[Interaction],
     n_classes: usize,
@@ -575,9 +609,18 @@ pub fn learn_observed(
         let features = features_of(&db, &mut cache, &feature_config, executor)?;
 
         // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
-        let mapped = map_interactions(&db, &features, &classifier);
+        let mut mapped = map_interactions(&db, &features, &classifier);
+        let classes_before_merge = classifier.n_classes;
+        q = solve_mapped(&mapped, classifier.n_classes, n_actions, params.discount)?;
+        // ALGORITHM: Algorithm 5.2, merging the classes whose Q agree, then M_k again.
+        if params.compaction
+            && let Some(groups) = equivalent_classes(&q, params.merge_tolerance)
+        {
+            classifier.merge(&groups);
+            mapped = map_interactions(&db, &features, &classifier);
+            q = solve_mapped(&mapped, classifier.n_classes, n_actions, params.discount)?;
+        }
         let n_classes = classifier.n_classes;
-        q = solve_mapped(&mapped, n_classes, n_actions, params.discount)?;
         let residuals = bellman_residuals(&q, params.discount, &mapped)
             .map_err(|e| LearnError::Model(e.to_string()))?;
 
@@ -735,7 +778,10 @@ pub fn learn_observed(
             }
             if p < params.alpha {
                 let feature = pools[*pool][score.candidate].clone();
-                if classifier.split(c, feature).is_some() {
+                if params.compaction {
+                    classifier.split_ordered(c, feature);
+                    splits += 1;
+                } else if classifier.split(c, feature).is_some() {
                     splits += 1;
                 }
             }
@@ -743,6 +789,7 @@ pub fn learn_observed(
         let report = StageReport {
             stage,
             classes: n_classes,
+            classes_before_merge,
             aliased: aliased.len(),
             splits,
             features: classifier.features.len(),

@@ -84,6 +84,13 @@ pub struct RlvcParams {
     pub thresholds_per_value: usize,
     /// Candidates per scoring task.
     pub candidates_per_task: usize,
+    /// Compaction (thesis §5.1, Algorithm 5.2): after every stage's solve, merge the classes
+    /// whose Q agree, re-map the database and solve again. The classifier becomes a reduced
+    /// ordered decision diagram, in which a class can be a union of tree leaves.
+    pub compaction: bool,
+    /// Compaction merges two classes when their Q(class, a) differ by at most this for every
+    /// action a.
+    pub merge_tolerance: f64,
     /// The visual features of image percepts (`[rlvc.features]`).
     pub features: FeatureConfig,
 }
@@ -107,6 +114,8 @@ impl Default for RlvcParams {
             candidate_budget: 500,
             thresholds_per_value: 15,
             candidates_per_task: 100,
+            compaction: false,
+            merge_tolerance: 1e-3,
             features: FeatureConfig::default(),
         }
     }
@@ -142,6 +151,9 @@ impl RlvcParams {
                 "candidate_budget",
                 "at least 1 (and candidates_per_task too)".into(),
             ));
+        }
+        if !(self.merge_tolerance >= 0.0 && self.merge_tolerance.is_finite()) {
+            return Err(("merge_tolerance", "a non-negative number".into()));
         }
         if self.thresholds_per_value > 1000 {
             return Err(("thresholds_per_value", "at most 1000".into()));

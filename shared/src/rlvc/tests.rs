@@ -178,9 +178,13 @@ fn on_the_binary_gridworld_only_informative_bits_are_selected_and_the_policy_is_
             other => panic!("unexpected feature {other:?}"),
         }
     }
-    // The greedy policy reaches the goal from the start by a shortest path.
-    let layout = env.layout().clone();
+    assert_reaches_the_goal_by_a_shortest_path(&task, &run.model);
+}
+
+/// The greedy policy of `model` reaches the goal of `task` from its start by a shortest path.
+fn assert_reaches_the_goal_by_a_shortest_path(task: &BinaryGridworldParams, model: &RlvcModel) {
     let mut check = task.build().unwrap();
+    let layout = check.layout().clone();
     let mut observation = check.reset(Seed(0));
     let mut steps = 0;
     loop {
@@ -188,7 +192,7 @@ fn on_the_binary_gridworld_only_informative_bits_are_selected_and_the_policy_is_
             panic!()
         };
         let bits = PerceptFeatures::Vector(v.clone());
-        let step = check.step(&Action::Discrete(run.model.act(&bits))).unwrap();
+        let step = check.step(&Action::Discrete(model.act(&bits))).unwrap();
         steps += 1;
         if step.terminated {
             break;
@@ -198,6 +202,165 @@ fn on_the_binary_gridworld_only_informative_bits_are_selected_and_the_policy_is_
     }
     assert!(check.succeeded());
     assert_eq!(steps as u32, layout.distance(layout.starts()[0]).unwrap());
+}
+
+/// A corridor of [`TwoCodes::CELLS`] cells, the last the goal (entering it pays 1), whose
+/// every cell shows one of two unrelated codes at random: one-hot bit `cell` or bit
+/// `CELLS + cell`. RLVC must split the codes apart, so each cell ends up in two classes with the
+/// same Q: what compaction merges.
+struct TwoCodes {
+    cell: usize,
+    rng: crate::seed::Rng,
+}
+
+impl TwoCodes {
+    const CELLS: usize = 5;
+
+    fn percept(&mut self) -> Observation {
+        let mut bits = vec![0.0; 2 * Self::CELLS];
+        let code = if self.rng.random_bool(0.5) {
+            Self::CELLS
+        } else {
+            0
+        };
+        bits[code + self.cell] = 1.0;
+        Observation::Vector(bits)
+    }
+}
+
+impl Environment for TwoCodes {
+    fn observation_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0; 2 * Self::CELLS],
+            high: vec![1.0; 2 * Self::CELLS],
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.rng = seed.rng();
+        self.cell = self.rng.random_range(0..Self::CELLS - 1);
+        self.percept()
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Action::Discrete(a) = action else {
+            return Err(EnvError::NotRunning);
+        };
+        self.cell = if *a == 1 {
+            self.cell + 1
+        } else {
+            self.cell.saturating_sub(1)
+        };
+        let terminated = self.cell == Self::CELLS - 1;
+        Ok(Step {
+            observation: self.percept(),
+            reward: if terminated { 1.0 } else { 0.0 },
+            terminated,
+            truncated: false,
+        })
+    }
+}
+
+#[test]
+fn compaction_merges_classes_whose_q_agree_and_keeps_the_policy_optimal() {
+    let plain = RlvcParams {
+        interactions: 3000,
+        ..RlvcParams::default()
+    };
+    let compacted = RlvcParams {
+        compaction: true,
+        ..plain.clone()
+    };
+    let executor = LocalExecutor::new(2).unwrap();
+    let learn_with = |params: &RlvcParams| {
+        let mut env = TwoCodes {
+            cell: 0,
+            rng: Seed(0).rng(),
+        };
+        learn(&mut env, params, Seed(3), &executor, &mut |_| {}).unwrap()
+    };
+    let (plain, compacted) = (learn_with(&plain), learn_with(&compacted));
+    // Both policies move right from every cell, whichever code it shows.
+    for run in [&plain, &compacted] {
+        for bit in (0..2 * TwoCodes::CELLS).filter(|b| b % TwoCodes::CELLS != TwoCodes::CELLS - 1) {
+            let mut bits = vec![0.0; 2 * TwoCodes::CELLS];
+            bits[bit] = 1.0;
+            assert_eq!(
+                run.model.act(&PerceptFeatures::Vector(bits)),
+                1,
+                "bit {bit}"
+            );
+        }
+    }
+    let merged: usize = compacted
+        .stages
+        .iter()
+        .map(|s| s.classes_before_merge - s.classes)
+        .sum();
+    assert!(
+        merged > 0,
+        "no stage merged a class: {:?}",
+        compacted.stages
+    );
+    assert!(
+        compacted.model.classifier.n_classes < plain.model.classifier.n_classes,
+        "compacted {} classes, plain {}",
+        compacted.model.classifier.n_classes,
+        plain.model.classifier.n_classes
+    );
+    assert!(
+        plain
+            .stages
+            .iter()
+            .all(|s| s.classes_before_merge == s.classes)
+    );
+    compacted.model.validate().unwrap();
+}
+
+#[test]
+fn a_diagram_classifier_classifies_as_its_splits_say_and_merging_drops_features() {
+    let p = |bits: &[bool]| {
+        PerceptFeatures::Vector(bits.iter().map(|&b| f32::from(u8::from(b))).collect())
+    };
+    let inputs: Vec<PerceptFeatures> = (0..8u32)
+        .map(|b| p(&[b & 1 == 1, b & 2 == 2, b & 4 == 4]))
+        .collect();
+    // The same splits as a tree and as a diagram: the same classes everywhere. Bit 2 is
+    // selected first, then bit 0 and bit 2 again on another class.
+    let mut tree = PerceptClassifier::single_class(0.3);
+    let mut diagram = tree.clone();
+    for (class, bit) in [(0, 2), (1, 0), (0, 0), (2, 1)] {
+        assert_eq!(
+            tree.split(class, Feature::Bit(bit)),
+            Some(diagram.split_ordered(class, Feature::Bit(bit)))
+        );
+    }
+    diagram.validate().unwrap();
+    for input in &inputs {
+        assert_eq!(diagram.classify(input), tree.classify(input));
+    }
+    // Tested in the order selected, each at most once on a path.
+    for input in &inputs {
+        let (tests, _) = diagram.path(input);
+        assert!(tests.windows(2).all(|w| w[0].0 < w[1].0), "{tests:?}");
+    }
+    // Classes 2 (bits 2 and 0, not 1) and 4 (all three) differ only by bit 1, the last
+    // feature: merged, it is dropped.
+    assert_eq!(diagram.features.len(), 3);
+    let before: Vec<usize> = inputs.iter().map(|i| diagram.classify(i)).collect();
+    diagram.merge(&[0, 1, 2, 3, 2]);
+    diagram.validate().unwrap();
+    assert_eq!(diagram.n_classes, 4);
+    assert_eq!(diagram.features, vec![Feature::Bit(2), Feature::Bit(0)]);
+    for (input, was) in inputs.iter().zip(before) {
+        assert_eq!(diagram.classify(input), if was == 4 { 2 } else { was });
+    }
+    let json = serde_json::to_string(&diagram).unwrap();
+    assert_eq!(
+        serde_json::from_str::<PerceptClassifier>(&json).unwrap(),
+        diagram
+    );
 }
 
 #[test]
