@@ -100,13 +100,14 @@ impl Interceptor for TokenCheck {
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         match presented {
-            None => Err(Status::unauthenticated(
+            None => Err(crate::ErrorKind::BadToken.status(
                 "this coordinator requires a token: pass --token, --token-file or VCP_TOKEN",
             )),
             Some(token) if blake3::hash(token.as_bytes()) == expected => Ok(request),
-            Some(_) => Err(Status::unauthenticated(
-                "wrong token: it is not the coordinator's token",
-            )),
+            Some(_) => {
+                Err(crate::ErrorKind::BadToken
+                    .status("wrong token: it is not the coordinator's token"))
+            }
         }
     }
 }

@@ -2,10 +2,10 @@
 
 use super::Executor;
 use crate::registry::{TaskRegistry, run_assignment};
+use crate::wire::{task_assignment, task_error};
 use prost::Message;
-use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
-use vcp_shared::exec::{EncodedTask, ExecError, InOrder, Task, TaskError, decode_output};
+use vcp_shared::exec::{EncodedTask, ExecError, InOrder, Task, decode_output};
 
 /// Encodes each task as a [`TaskAssignment`], passes it as bytes through the registry and
 /// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network and
@@ -34,18 +34,8 @@ impl InProcessExecutor {
 
     /// Runs `task`, already encoded as `encoded`, through the registry.
     fn run_one<T: Task>(&self, task: &T, encoded: EncodedTask) -> Result<T::Output, ExecError> {
-        let blobs = encoded.blobs;
-        let assignment = TaskAssignment {
-            protocol_version: PROTOCOL_VERSION,
-            job_id: self.job_id.clone(),
-            task_id: encoded.id.0.clone(),
-            kind: encoded.kind,
-            format_version: encoded.format_version,
-            payload: encoded.payload,
-            // Results are not looked up by hash in process, so none is computed.
-            task_hash: Vec::new(),
-            blobs: blobs.iter().map(|b| b.id().0.to_vec()).collect(),
-        };
+        // Results are not looked up by hash in process, so none is computed.
+        let (assignment, blobs) = task_assignment(&self.job_id, Vec::new(), encoded);
         let codec = |message: String| ExecError::Codec {
             kind: T::KIND.to_owned(),
             message,
@@ -63,11 +53,7 @@ impl InProcessExecutor {
             Some(Outcome::Failure(failure)) => Err(ExecError::Task {
                 id: task.id(),
                 kind: T::KIND,
-                source: if failure.permanent {
-                    TaskError::InvalidInput(failure.message)
-                } else {
-                    TaskError::Failed(failure.message)
-                },
+                source: task_error(failure),
             }),
             None => Err(codec("result has no outcome".into())),
         }

@@ -8,6 +8,8 @@
 //!   the registry on local threads: the code path of a remote worker, without the network.
 //! - [`run_worker`]: the remote worker of `vcp worker`: registers with a coordinator, pulls
 //!   leased tasks, fetches the blobs they name, runs them and reports their results.
+//! - [`wire`]: the one place a task becomes wire messages and back: its assignment, its result,
+//!   its failure (permanent exactly when its input is invalid).
 //! - [`pieces`]: the piece service every node serves, and the worker's piece cache.
 //! - [`memory`]: the worker's memory budget, which every task's estimate is checked against.
 
@@ -17,6 +19,7 @@ pub mod memory;
 pub mod pieces;
 mod registry;
 mod remote;
+pub mod wire;
 
 pub use in_process::InProcessExecutor;
 pub use registry::{TaskRegistry, run_assignment};

@@ -6,21 +6,19 @@
 //! are consistent ([`Manifest::check`]), pieces are verified against their manifest before they
 //! are stored or served.
 
+use crate::wire::blob_id_field;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use tonic::{Request, Response, Status};
-use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::piece_service_server::PieceService;
 use vcp_proto::v1::{
     BlobManifest, GetManifestReply, GetManifestRequest, GetPieceReply, GetPieceRequest,
 };
+use vcp_proto::{PROTOCOL_VERSION, check_version};
 use vcp_shared::exec::{Blob, BlobId, Manifest};
 use vcp_shared::limits::try_filled_vec;
-
-/// The largest request a piece server accepts (requests are an id and an index).
-pub const MAX_PIECE_REQUEST_BYTES: usize = 4096;
 
 /// A manifest as the wire carries it.
 pub fn manifest_to_proto(manifest: &Manifest) -> BlobManifest {
@@ -55,25 +53,6 @@ pub fn manifest_from_proto(proto: BlobManifest, expected: &BlobId) -> Result<Man
         ));
     }
     Ok(manifest)
-}
-
-/// A blob id field of a request: exactly 32 bytes, else INVALID_ARGUMENT naming the field.
-pub fn blob_id_field(bytes: &[u8], field: &str) -> Result<BlobId, Status> {
-    BlobId::from_slice(bytes).ok_or_else(|| {
-        Status::invalid_argument(format!("`{field}` must be 32 bytes, got {}", bytes.len()))
-    })
-}
-
-/// Refuses a message of another protocol version.
-pub fn check_version(version: u32) -> Result<(), Status> {
-    if version == PROTOCOL_VERSION {
-        Ok(())
-    } else {
-        Err(Status::failed_precondition(format!(
-            "protocol version {version} is not supported (this node speaks version {PROTOCOL_VERSION}); \
-             use the same vcp release everywhere"
-        )))
-    }
 }
 
 /// What a node holds of one piece.

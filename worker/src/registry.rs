@@ -1,24 +1,17 @@
 //! Task kinds known to this worker, and the execution of one assignment.
 
+use crate::wire::{encoded_task, task_result};
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use vcp_proto::PROTOCOL_VERSION;
-use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult, task_result::Outcome};
+use vcp_proto::check_version;
+use vcp_proto::v1::{TaskAssignment, TaskResult};
 use vcp_shared::exec::{
-    Blob, EncodedTask, ExecError, Task, TaskError, TaskId, decode_output, decode_task,
-    encode_output,
+    Blob, EncodedTask, ExecError, Task, TaskError, decode_output, decode_task, encode_output,
 };
 
-/// Why a task failed on a worker: the message, and whether a retry could help.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Failure {
-    /// What went wrong.
-    pub message: String,
-    /// The input itself is unusable: retrying elsewhere gives the same failure.
-    pub permanent: bool,
-}
-
-type Runner = fn(&EncodedTask) -> Result<Vec<u8>, Failure>;
+/// Runs one encoded task. Bytes that do not decode, or an output that does not encode, are an
+/// invalid input: the same bytes fail the same way everywhere.
+type Runner = fn(&EncodedTask) -> Result<Vec<u8>, TaskError>;
 /// Decodes an output of one kind, to check it: the coordinator's gate before storing a result.
 type OutputCheck = fn(&[u8]) -> Result<(), String>;
 
@@ -28,19 +21,11 @@ fn check_typed<T: Task>(output: &[u8]) -> Result<(), String> {
         .map_err(|e| e.to_string())
 }
 
-fn run_typed<T: Task>(encoded: &EncodedTask) -> Result<Vec<u8>, Failure> {
-    let task: T = decode_task(encoded).map_err(|e| Failure {
-        message: e.to_string(),
-        permanent: true,
-    })?;
-    let output = task.run().map_err(|e| Failure {
-        permanent: matches!(e, TaskError::InvalidInput(_)),
-        message: e.to_string(),
-    })?;
-    encode_output::<T>(&output).map_err(|e: ExecError| Failure {
-        message: e.to_string(),
-        permanent: true,
-    })
+fn run_typed<T: Task>(encoded: &EncodedTask) -> Result<Vec<u8>, TaskError> {
+    let invalid = |e: ExecError| TaskError::InvalidInput(e.to_string());
+    let task: T = decode_task(encoded).map_err(invalid)?;
+    let output = task.run()?;
+    encode_output::<T>(&output).map_err(invalid)
 }
 
 /// Task kind → runner and output check.
@@ -82,17 +67,14 @@ impl TaskRegistry {
     }
 
     /// Runs one encoded task.
-    pub fn run(&self, task: &EncodedTask) -> Result<Vec<u8>, Failure> {
+    pub fn run(&self, task: &EncodedTask) -> Result<Vec<u8>, TaskError> {
         match self.runners.get(task.kind.as_str()) {
             Some((runner, _)) => runner(task),
-            None => Err(Failure {
-                message: format!(
-                    "unknown task kind {:?} (this worker runs {:?})",
-                    task.kind,
-                    self.kinds().collect::<Vec<_>>()
-                ),
-                permanent: true,
-            }),
+            None => Err(TaskError::InvalidInput(format!(
+                "unknown task kind {:?} (this worker runs {:?})",
+                task.kind,
+                self.kinds().collect::<Vec<_>>()
+            ))),
         }
     }
 
@@ -114,36 +96,9 @@ pub fn run_assignment(
     blobs: Vec<Arc<Blob>>,
 ) -> TaskResult {
     let started = std::time::Instant::now();
-    let outcome = if assignment.protocol_version != PROTOCOL_VERSION {
-        Outcome::Failure(TaskFailure {
-            message: format!(
-                "protocol version {} is not supported (this worker speaks {PROTOCOL_VERSION})",
-                assignment.protocol_version
-            ),
-            permanent: true,
-        })
-    } else {
-        let encoded = EncodedTask {
-            kind: assignment.kind.clone(),
-            id: TaskId(assignment.task_id.clone()),
-            format_version: assignment.format_version,
-            payload: assignment.payload.clone(),
-            blobs,
-        };
-        match registry.run(&encoded) {
-            Ok(output) => Outcome::Output(output),
-            Err(failure) => Outcome::Failure(TaskFailure {
-                message: failure.message,
-                permanent: failure.permanent,
-            }),
-        }
+    let ran = match check_version(assignment.protocol_version) {
+        Err(refused) => Err(TaskError::InvalidInput(refused.message().to_owned())),
+        Ok(()) => registry.run(&encoded_task(assignment, blobs)),
     };
-    TaskResult {
-        protocol_version: PROTOCOL_VERSION,
-        job_id: assignment.job_id.clone(),
-        task_id: assignment.task_id.clone(),
-        outcome: Some(outcome),
-        task_hash: assignment.task_hash.clone(),
-        execution_us: u64::try_from(started.elapsed().as_micros()).unwrap_or(u64::MAX),
-    }
+    task_result(assignment, ran, started.elapsed())
 }

@@ -11,15 +11,16 @@
 
 use crate::fetch::Fetcher;
 use crate::memory::{MemoryGate, task_memory_estimate};
-use crate::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, PieceCache};
+use crate::pieces::{PieceApi, PieceCache};
 use crate::registry::{TaskRegistry, run_assignment};
+use crate::wire::task_result;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{Semaphore, watch};
+use tonic::Status;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, Identity, Server, ServerTlsConfig};
-use tonic::{Code, Status};
 use vcp_proto::connect::CONNECTIONS_CUT_OVER_TLS;
 use vcp_proto::connect::{
     BearerToken, ConnectOptions, HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW,
@@ -29,9 +30,10 @@ use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
 use vcp_proto::v1::{
     HeartbeatRequest, LeaveWorkerRequest, PullTasksRequest, RegisterWorkerRequest,
-    ReportResultRequest, TaskAssignment, TaskFailure, TaskResult, task_result::Outcome,
+    ReportResultRequest, TaskAssignment,
 };
-use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use vcp_proto::{ErrorKind, MAX_MESSAGE_BYTES, MAX_PIECE_REQUEST_BYTES, PROTOCOL_VERSION};
+use vcp_shared::exec::TaskError;
 use vcp_shared::limits::MemoryBudget;
 
 /// How a worker runs.
@@ -176,12 +178,14 @@ async fn serve_pieces(
 /// set-up the coordinator refuses (or that refuses the coordinator) is one of them.
 fn is_fatal(status: &Status) -> bool {
     matches!(
-        status.code(),
-        Code::Unauthenticated
-            | Code::PermissionDenied
-            | Code::InvalidArgument
-            | Code::FailedPrecondition
-            | Code::Unimplemented
+        ErrorKind::of(status),
+        Some(
+            ErrorKind::BadToken
+                | ErrorKind::Forbidden
+                | ErrorKind::InvalidRequest
+                | ErrorKind::OtherVersion
+                | ErrorKind::Unsupported
+        )
     ) || tls_problem(&status_account(status)).is_some()
 }
 
@@ -351,7 +355,7 @@ async fn leave(client: &Client, session: Session) {
 
 /// A call whose connection failed under it without an answer (not one refused outright).
 fn cut_off(status: &Status) -> bool {
-    matches!(status.code(), Code::Cancelled | Code::Unknown)
+    ErrorKind::of(status) == Some(ErrorKind::CutOff)
 }
 
 /// Registrations in a row cut off over https before a worker gives up (see
@@ -446,7 +450,9 @@ async fn heartbeat_loop(
                     tracing::debug!(revoked, "the coordinator revoked tasks of this worker");
                 }
             }
-            Err(status) if status.code() == Code::NotFound => return SessionEnd::Reregister,
+            Err(status) if ErrorKind::of(&status) == Some(ErrorKind::NotFound) => {
+                return SessionEnd::Reregister;
+            }
             Err(status) if is_fatal(&status) => return SessionEnd::Refused(describe(&status)),
             Err(status) => tracing::warn!(error = %describe(&status), "heartbeat failed"),
         }
@@ -499,7 +505,9 @@ async fn pull_loop(
                 backoff.reset();
                 reply.into_inner().tasks
             }
-            Err(status) if status.code() == Code::NotFound => return SessionEnd::Reregister,
+            Err(status) if ErrorKind::of(&status) == Some(ErrorKind::NotFound) => {
+                return SessionEnd::Reregister;
+            }
             Err(status) if is_fatal(&status) => return SessionEnd::Refused(describe(&status)),
             Err(status) => {
                 tracing::warn!(error = %describe(&status), "cannot pull tasks; retrying");
@@ -540,22 +548,10 @@ async fn run_and_report(
     let worker_id = &session.worker_id;
     let task_id = assignment.task_id.clone();
     tracing::debug!(task = %task_id, kind = %assignment.kind, "running task");
-    let header = TaskResult {
-        protocol_version: PROTOCOL_VERSION,
-        job_id: assignment.job_id.clone(),
-        task_id: assignment.task_id.clone(),
-        outcome: None,
-        task_hash: assignment.task_hash.clone(),
-        // Nothing was executed unless run_assignment says otherwise.
-        execution_us: 0,
-    };
-    let failure = |message: String| TaskResult {
-        outcome: Some(Outcome::Failure(TaskFailure {
-            message,
-            permanent: false,
-        })),
-        ..header.clone()
-    };
+    let assignment = Arc::new(assignment);
+    // This worker's failure, not the task's (nothing was executed).
+    let failure =
+        |message: String| task_result(&assignment, Err(TaskError::Failed(message)), Duration::ZERO);
     let result = match runner.fetcher.blobs(&session, &assignment.blobs).await {
         // Not permanent: another worker (or a later try) may reach the pieces.
         Err(message) => {
@@ -573,6 +569,7 @@ async fn run_and_report(
                 // Tasks are CPU-bound: never on the async runtime's threads.
                 Ok(reserved) => {
                     let registry = Arc::clone(&runner.registry);
+                    let assignment = Arc::clone(&assignment);
                     let ran = tokio::task::spawn_blocking(move || {
                         run_assignment(&registry, &assignment, blobs)
                     })
@@ -589,8 +586,10 @@ async fn run_and_report(
             }
         }
     };
-    // The slot is free once the computation is: the next pull overlaps this report.
+    // The slot is free once the computation is: the next pull overlaps this report. The
+    // payload is not kept while the report is retried.
     drop(slot);
+    drop(assignment);
     let mut backoff = Backoff::new();
     loop {
         let request = ReportResultRequest {
@@ -602,11 +601,13 @@ async fn run_and_report(
         match client.clone().report_result(request).await {
             Ok(_) => return,
             // The lease expired and the task went elsewhere: this result is not needed.
-            Err(status) if status.code() == Code::Aborted => {
+            Err(status) if ErrorKind::of(&status) == Some(ErrorKind::NotLeaseHolder) => {
                 tracing::warn!(task = %task_id, error = %describe(&status), "result not taken");
                 return;
             }
-            Err(status) if is_fatal(&status) || status.code() == Code::OutOfRange => {
+            Err(status)
+                if is_fatal(&status) || ErrorKind::of(&status) == Some(ErrorKind::OutOfRange) =>
+            {
                 tracing::error!(task = %task_id, error = %describe(&status), "result refused");
                 return;
             }

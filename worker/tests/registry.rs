@@ -1,10 +1,10 @@
 //! The worker's path gives exactly what running the tasks in place gives, and refuses bad input.
 
-use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{TaskAssignment, task_result::Outcome};
 use vcp_shared::env::{EvalEpisodes, EvaluationParams, GridworldParams, TabularPolicy, TaskSpec};
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, LocalExecutor};
+use vcp_shared::exec::{EncodedTask, ExecError, Executor, LocalExecutor, TaskError};
 use vcp_shared::seed::Seed;
+use vcp_worker::wire::task_assignment;
 use vcp_worker::{InProcessExecutor, TaskRegistry, run_assignment};
 
 fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
@@ -66,6 +66,9 @@ fn task_failures_come_back_with_their_message() {
         ExecError::Task { kind, source, .. } => {
             assert_eq!(kind, "eval-episodes");
             assert!(source.to_string().contains("goal"), "{source}");
+            // A task without a goal fails the same everywhere: an invalid input, said once.
+            assert!(matches!(source, TaskError::InvalidInput(_)), "{source:?}");
+            assert_eq!(source.to_string().matches("invalid task input").count(), 1);
         }
         other => panic!("unexpected {other}"),
     }
@@ -75,16 +78,7 @@ fn task_failures_come_back_with_their_message() {
 fn bad_assignments_are_refused_not_panicked_on() {
     let registry = TaskRegistry::with_builtin_tasks();
     let encoded = EncodedTask::encode(&eval_tasks("#S.G#")[0]).unwrap();
-    let good = TaskAssignment {
-        protocol_version: PROTOCOL_VERSION,
-        job_id: "j".into(),
-        task_id: encoded.id.0.clone(),
-        kind: encoded.kind.clone(),
-        format_version: encoded.format_version,
-        payload: encoded.payload.clone(),
-        task_hash: vec![7; 32],
-        blobs: Vec::new(),
-    };
+    let (good, _) = task_assignment("j", vec![7; 32], encoded);
     assert_eq!(
         run_assignment(&registry, &good, Vec::new()).task_hash,
         vec![7; 32],

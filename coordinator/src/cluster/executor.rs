@@ -13,9 +13,8 @@ use super::scheduler::{Scheduler, TaskOutcome};
 use super::store::{Store, TaskHash, crash};
 use std::collections::HashMap;
 use std::sync::{Arc, mpsc};
-use vcp_proto::PROTOCOL_VERSION;
-use vcp_proto::v1::TaskAssignment;
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, InOrder, Task, TaskError, decode_output};
+use vcp_shared::exec::{EncodedTask, ExecError, Executor, InOrder, Task, decode_output};
+use vcp_worker::wire::{task_assignment, task_error};
 
 /// The content hash of a task: BLAKE3 over its kind, format version and payload. Equal hashes
 /// mean equal tasks, hence (tasks being pure) equal outputs.
@@ -117,19 +116,11 @@ impl Executor for ClusterExecutor {
                     self.job.add_done(1, true);
                 }
                 None => {
-                    for blob in &encoded.blobs {
+                    let (assignment, blobs) =
+                        task_assignment(self.job.id(), hash.to_vec(), encoded);
+                    for blob in &blobs {
                         publication.add(blob);
                     }
-                    let assignment = TaskAssignment {
-                        protocol_version: PROTOCOL_VERSION,
-                        job_id: self.job.id().to_owned(),
-                        task_id: encoded.id.0,
-                        kind: encoded.kind,
-                        format_version: encoded.format_version,
-                        payload: encoded.payload,
-                        task_hash: hash.to_vec(),
-                        blobs: encoded.blobs.iter().map(|b| b.id().0.to_vec()).collect(),
-                    };
                     self.scheduler
                         .enqueue(self.job.id(), vec![(hash, assignment)], &waiter);
                     remaining += 1;
@@ -177,18 +168,13 @@ impl Executor for ClusterExecutor {
                         self.job.add_done(indices.len() as u64, false);
                         remaining -= 1;
                     }
-                    TaskOutcome::Failed { message, permanent } => {
+                    TaskOutcome::Failed(failure) => {
                         // The batch is lost: stop its other tasks everywhere.
                         self.scheduler.cancel_job(self.job.id());
-                        let source = if permanent {
-                            TaskError::InvalidInput(message)
-                        } else {
-                            TaskError::Failed(message)
-                        };
                         return Err(ExecError::Task {
                             id: batch[indices[0]].id(),
                             kind: T::KIND,
-                            source,
+                            source: task_error(failure),
                         });
                     }
                     TaskOutcome::Cancelled => return Err(cancelled()),

@@ -23,8 +23,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
-use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{self, JobStatus};
+use vcp_proto::{ErrorKind, PROTOCOL_VERSION, WireError};
 use vcp_shared::limits::MemoryBudget;
 
 /// A job known to this coordinator process, with its live progress.
@@ -262,6 +262,15 @@ pub enum JobRequestError {
     /// The job cannot run here (it is beyond the coordinator's memory budget).
     #[error("{0}")]
     Refused(String),
+}
+
+impl WireError for JobRequestError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            JobRequestError::NotFound(_) => ErrorKind::NotFound,
+            JobRequestError::Refused(_) => ErrorKind::InvalidRequest,
+        }
+    }
 }
 
 /// What runs a job: it hands its tasks to the executor, writes its files to the run

@@ -19,8 +19,9 @@ use vcp_proto::v1::{
     ListWorkersRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
     SubmitJobRequest,
 };
+use vcp_proto::{ErrorKind, check_version, hash_field};
 use vcp_shared::exec::BlobId;
-use vcp_worker::pieces::{blob_id_field, check_version};
+use vcp_worker::wire::blob_id_field;
 
 /// The longest worker name (a host name has at most 253 bytes).
 const MAX_WORKER_NAME_BYTES: usize = 255;
@@ -42,7 +43,7 @@ const MAX_ECHOED_MESSAGE_BYTES: usize = 4096;
 /// Refuses an empty `field`.
 pub fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
     if value.is_empty() {
-        Err(Status::invalid_argument(format!("`{field}` is required")))
+        Err(ErrorKind::InvalidRequest.status(format!("`{field}` is required")))
     } else {
         Ok(value)
     }
@@ -52,7 +53,7 @@ pub fn required<'a>(value: &'a str, field: &str) -> Result<&'a str, Status> {
 fn bounded<'a>(value: &'a str, field: &str, max: usize) -> Result<&'a str, Status> {
     required(value, field)?;
     if value.len() > max {
-        return Err(Status::invalid_argument(format!(
+        return Err(ErrorKind::InvalidRequest.status(format!(
             "`{field}` is {} bytes long, more than the {max} it may have",
             value.len()
         )));
@@ -86,7 +87,7 @@ fn check_piece_url(url: &str) -> Result<(), Status> {
     {
         Ok(())
     } else {
-        Err(Status::invalid_argument(format!(
+        Err(ErrorKind::InvalidRequest.status(format!(
             "`piece_url` {url:?} is not an http:// or https:// URL of at most 512 bytes"
         )))
     }
@@ -107,26 +108,25 @@ pub struct Registration {
 pub fn register_worker(request: RegisterWorkerRequest) -> Result<Registration, Status> {
     check_version(request.protocol_version)?;
     if !(1..=MAX_WORKER_THREADS).contains(&request.threads) {
-        return Err(Status::invalid_argument(format!(
+        return Err(ErrorKind::InvalidRequest.status(format!(
             "`threads` must be between 1 and {MAX_WORKER_THREADS}, got {}",
             request.threads
         )));
     }
     check_piece_url(&request.piece_url)?;
     if request.name.len() > MAX_WORKER_NAME_BYTES {
-        return Err(Status::invalid_argument(format!(
+        return Err(ErrorKind::InvalidRequest.status(format!(
             "`name` is {} bytes long, more than the {MAX_WORKER_NAME_BYTES} a worker name may have",
             request.name.len()
         )));
     }
     // The worker's registry lists what it can run: none means it can run no task at all.
     if request.task_kinds.is_empty() {
-        return Err(Status::invalid_argument(
-            "`task_kinds` is empty: a worker must declare the task kinds it can run",
-        ));
+        return Err(ErrorKind::InvalidRequest
+            .status("`task_kinds` is empty: a worker must declare the task kinds it can run"));
     }
     if request.task_kinds.len() > MAX_TASK_KINDS {
-        return Err(Status::invalid_argument(format!(
+        return Err(ErrorKind::InvalidRequest.status(format!(
             "`task_kinds` has {} entries, more than the {MAX_TASK_KINDS} a worker may declare",
             request.task_kinds.len()
         )));
@@ -210,18 +210,13 @@ pub fn report_result(request: ReportResultRequest) -> Result<Report, Status> {
     check_version(request.protocol_version)?;
     let result = request
         .result
-        .ok_or_else(|| Status::invalid_argument("`result` is required"))?;
+        .ok_or_else(|| ErrorKind::InvalidRequest.status("`result` is required"))?;
     check_version(result.protocol_version)?;
-    let hash = TaskHash::try_from(result.task_hash.as_slice()).map_err(|_| {
-        Status::invalid_argument(format!(
-            "`result.task_hash` must be 32 bytes, got {}",
-            result.task_hash.len()
-        ))
-    })?;
+    let hash: TaskHash = hash_field(&result.task_hash, "result.task_hash")?;
     required(&result.job_id, "result.job_id")?;
     let outcome = result
         .outcome
-        .ok_or_else(|| Status::invalid_argument("`result.outcome` is required"))?;
+        .ok_or_else(|| ErrorKind::InvalidRequest.status("`result.outcome` is required"))?;
     Ok(Report {
         session: session(request.worker_id, request.session_secret)?,
         job_id: result.job_id,
@@ -251,7 +246,7 @@ pub fn submit_job(request: SubmitJobRequest) -> Result<Submission, Status> {
     required(&request.resolved_job, "resolved_job")?;
     // The resolved form carries every file's content; a path in it reads nothing here.
     let spec = parse_submitted_job_spec(&request.resolved_job, Path::new("submitted job"))
-        .map_err(|e| Status::invalid_argument(shortened(e.to_string())))?;
+        .map_err(|e| ErrorKind::InvalidRequest.status(shortened(e.to_string())))?;
     Ok(Submission {
         job_text: request.job_text,
         resolved_job: request.resolved_job,
@@ -311,9 +306,9 @@ pub fn announce_pieces(request: &AnnouncePiecesRequest) -> Result<(WorkerSession
     let session = session(request.worker_id.clone(), request.session_secret.clone())?;
     let blob = blob_id_field(&request.blob, "blob")?;
     if request.held.len() > max_pieces || request.corrupt.len() > max_pieces {
-        return Err(Status::out_of_range(format!(
-            "at most {max_pieces} pieces per announcement"
-        )));
+        return Err(
+            ErrorKind::OutOfRange.status(format!("at most {max_pieces} pieces per announcement"))
+        );
     }
     Ok((session, blob))
 }
@@ -384,7 +379,8 @@ impl Rpc {
 }
 
 fn decode<M: Message + Default>(rpc: Rpc, bytes: &[u8]) -> Result<M, Status> {
-    M::decode(bytes).map_err(|e| Status::invalid_argument(format!("not a {rpc:?} request: {e}")))
+    M::decode(bytes)
+        .map_err(|e| ErrorKind::InvalidRequest.status(format!("not a {rpc:?} request: {e}")))
 }
 
 /// Decodes `bytes` as `rpc`'s request message and checks it as its handler does before acting;

@@ -34,7 +34,8 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
-use vcp_proto::v1::TaskAssignment;
+use vcp_proto::v1::{TaskAssignment, TaskFailure};
+use vcp_proto::{ErrorKind, WireError};
 use vcp_shared::exec::BlobId;
 
 /// How far into the queue a pull looks for tasks whose data the worker holds.
@@ -45,13 +46,9 @@ const LOCALITY_WINDOW: usize = 256;
 pub enum TaskOutcome {
     /// The output bytes (already persisted).
     Done(Arc<Vec<u8>>),
-    /// The task failed for good: a permanent failure, or its retry budget is spent.
-    Failed {
-        /// The worker's message (or why the lease was lost).
-        message: String,
-        /// The input itself is unusable.
-        permanent: bool,
-    },
+    /// The task failed for good: a permanent failure, or its retry budget is spent. The
+    /// message is the worker's (or why the lease was lost).
+    Failed(TaskFailure),
     /// Its job was cancelled.
     Cancelled,
 }
@@ -192,6 +189,18 @@ pub enum SessionError {
         /// The first task it was contradicted on.
         task: String,
     },
+}
+
+impl WireError for SessionError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            SessionError::UnknownWorker => ErrorKind::NotFound,
+            SessionError::WrongSecret(_) | SessionError::Contradicted { .. } => {
+                ErrorKind::Forbidden
+            }
+            SessionError::NotLeaseHolder { .. } => ErrorKind::NotLeaseHolder,
+        }
+    }
 }
 
 impl From<UnknownWorker> for SessionError {
@@ -729,10 +738,10 @@ impl Scheduler {
             for waiter in entry.waiters {
                 let _ = waiter.send((
                     key.1,
-                    TaskOutcome::Failed {
+                    TaskOutcome::Failed(TaskFailure {
                         message: message.clone(),
                         permanent,
-                    },
+                    }),
                 ));
             }
             return;
@@ -1143,7 +1152,7 @@ mod tests {
         );
         scheduler.expire_leases();
         match rx.try_recv().unwrap().1 {
-            TaskOutcome::Failed { message, permanent } => {
+            TaskOutcome::Failed(TaskFailure { message, permanent }) => {
                 assert!(!permanent);
                 assert!(message.contains("lost its lease"), "{message}");
             }
@@ -1162,10 +1171,10 @@ mod tests {
         scheduler.fail("j", &[1; 32], &w, "bad input".into(), true);
         assert!(matches!(
             rx.try_recv().unwrap().1,
-            TaskOutcome::Failed {
+            TaskOutcome::Failed(TaskFailure {
                 permanent: true,
                 ..
-            }
+            })
         ));
         scheduler.cancel_job("j");
         assert!(matches!(rx.try_recv().unwrap().1, TaskOutcome::Cancelled));
@@ -1390,7 +1399,7 @@ mod tests {
             );
         }
         match rx.try_recv().unwrap().1 {
-            TaskOutcome::Failed { message, permanent } => {
+            TaskOutcome::Failed(TaskFailure { message, permanent }) => {
                 assert!(!permanent);
                 assert!(message.contains("3 different outputs"), "{message}");
             }

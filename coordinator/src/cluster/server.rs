@@ -11,14 +11,14 @@ use std::sync::Arc;
 use std::time::Duration;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
-use vcp_proto::MAX_MESSAGE_BYTES;
 use vcp_proto::connect::{
     HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW, TokenCheck,
 };
 use vcp_proto::v1::client_service_server::ClientServiceServer;
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_server::WorkerServiceServer;
-use vcp_worker::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi};
+use vcp_proto::{MAX_MESSAGE_BYTES, MAX_PIECE_REQUEST_BYTES};
+use vcp_worker::pieces::PieceApi;
 
 /// How a coordinator runs.
 #[derive(Debug, Clone)]

@@ -1,7 +1,7 @@
 //! The coordinator's gRPC services: thin handlers that validate the request at the edge,
 //! call the scheduler or the job table, and convert back. No logic lives here.
 
-use super::jobs::{JobRequestError, Jobs};
+use super::jobs::Jobs;
 use super::requests;
 use super::scheduler::{Completion, LeaseCheck, Scheduler, SessionError, UnknownWorker, Vote};
 use super::store::{TaskHash, crash};
@@ -12,7 +12,6 @@ use std::time::Duration;
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
-use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::client_service_server::ClientService;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::worker_service_server::WorkerService;
@@ -23,38 +22,21 @@ use vcp_proto::v1::{
     LocatePiecesRequest, Peer, PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
     RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
+use vcp_proto::{ErrorKind, PROTOCOL_VERSION, WireError};
 
 fn unknown_worker(_: UnknownWorker) -> Status {
-    session_error(SessionError::UnknownWorker)
-}
-
-fn session_error(error: SessionError) -> Status {
-    let message = error.to_string();
-    match error {
-        SessionError::UnknownWorker => Status::not_found(message),
-        SessionError::WrongSecret(_) | SessionError::Contradicted { .. } => {
-            Status::permission_denied(message)
-        }
-        SessionError::NotLeaseHolder { .. } => Status::aborted(message),
-    }
+    SessionError::UnknownWorker.into_status()
 }
 
 /// A fresh, unguessable session secret for a registering worker.
 fn session_secret() -> Result<Vec<u8>, Status> {
     let mut secret = vec![0u8; 32];
     getrandom::fill(&mut secret).map_err(|e| {
-        Status::unavailable(format!(
+        ErrorKind::Unavailable.status(format!(
             "the system has no randomness for a session secret: {e}"
         ))
     })?;
     Ok(secret)
-}
-
-fn job_error(error: JobRequestError) -> Status {
-    match error {
-        JobRequestError::NotFound(_) => Status::not_found(error.to_string()),
-        JobRequestError::Refused(_) => Status::invalid_argument(error.to_string()),
-    }
 }
 
 /// The worker service.
@@ -117,10 +99,10 @@ impl ResultWriter {
         let (done, committed) = tokio::sync::oneshot::channel();
         self.queue
             .send((hash, output, done))
-            .map_err(|_| Status::unavailable("the coordinator is stopping"))?;
+            .map_err(|_| ErrorKind::Unavailable.status("the coordinator is stopping"))?;
         committed
             .await
-            .map_err(|_| Status::unavailable("the coordinator is stopping"))
+            .map_err(|_| ErrorKind::Unavailable.status("the coordinator is stopping"))
     }
 }
 
@@ -158,7 +140,7 @@ impl WorkerService for WorkerApi {
         let worker_id = session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         let revoked = self
             .scheduler
             .heartbeat(worker_id)
@@ -177,7 +159,7 @@ impl WorkerService for WorkerApi {
         let worker_id = session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         let handed_back = self.scheduler.leave(worker_id).map_err(unknown_worker)?;
         Ok(Response::new(LeaveWorkerReply {
             protocol_version: PROTOCOL_VERSION,
@@ -193,12 +175,12 @@ impl WorkerService for WorkerApi {
         let worker_id = pull.session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &pull.session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         let tasks = self
             .scheduler
             .pull(worker_id, pull.max_tasks, pull.wait)
             .await
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         Ok(Response::new(PullTasksReply {
             protocol_version: PROTOCOL_VERSION,
             tasks: tasks.iter().map(|t| (**t).clone()).collect(),
@@ -217,7 +199,7 @@ impl WorkerService for WorkerApi {
         let lease = self
             .scheduler
             .check_lease(&job_id, &hash, worker_id, &result.session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         tracing::debug!(task = %result.task_id, worker = %worker_id,
             execution_us = result.execution.as_micros() as u64, "result received");
         // The job's tasks were executing until now (whether this result is wanted or not).
@@ -237,7 +219,7 @@ impl WorkerService for WorkerApi {
                     registry.check_output(&kind, &output).map(|()| output)
                 })
                 .await
-                .map_err(|e| Status::internal(format!("output check failed: {e}")))?;
+                .map_err(|e| ErrorKind::Internal.status(format!("output check failed: {e}")))?;
                 let output = match checked {
                     Ok(output) => Arc::new(output),
                     Err(problem) => {
@@ -248,7 +230,7 @@ impl WorkerService for WorkerApi {
                         tracing::warn!(%message, "result refused");
                         self.scheduler
                             .fail(&job_id, &hash, worker_id, message.clone(), false);
-                        return Err(Status::invalid_argument(format!(
+                        return Err(ErrorKind::InvalidRequest.status(format!(
                             "{message}; not stored, counted as a failed attempt"
                         )));
                     }
@@ -290,14 +272,14 @@ impl WorkerService for WorkerApi {
         let worker_id = session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
         }
         let found = tracker
             .locate(worker_id, &blob)
-            .ok_or_else(|| Status::not_found(format!("nobody holds blob {blob}")))?;
+            .ok_or_else(|| ErrorKind::NotFound.status(format!("nobody holds blob {blob}")))?;
         Ok(Response::new(LocatePiecesReply {
             protocol_version: PROTOCOL_VERSION,
             peers: found
@@ -322,7 +304,7 @@ impl WorkerService for WorkerApi {
         let worker_id = session.worker_id.as_str();
         self.scheduler
             .authenticate(worker_id, &session.secret)
-            .map_err(session_error)?;
+            .map_err(WireError::into_status)?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
@@ -345,7 +327,7 @@ impl WorkerService for WorkerApi {
         };
         tracker
             .announce(worker_id, news)
-            .map_err(Status::out_of_range)?;
+            .map_err(|why| ErrorKind::OutOfRange.status(why))?;
         Ok(Response::new(AnnouncePiecesReply {
             protocol_version: PROTOCOL_VERSION,
         }))
@@ -433,10 +415,10 @@ impl ClientService for ClientApi {
         // Parsing and persisting block: keep them off the async threads.
         let status = tokio::task::spawn_blocking(move || {
             requests::submit_job(request)
-                .and_then(|submission| jobs.submit(submission).map_err(job_error))
+                .and_then(|submission| jobs.submit(submission).map_err(WireError::into_status))
         })
         .await
-        .map_err(|e| Status::internal(format!("submission task failed: {e}")))??;
+        .map_err(|e| ErrorKind::Internal.status(format!("submission task failed: {e}")))??;
         Ok(Response::new(status))
     }
 
@@ -445,7 +427,7 @@ impl ClientService for ClientApi {
         request: Request<GetJobRequest>,
     ) -> Result<Response<JobStatus>, Status> {
         let job_id = requests::job_id(request.into_inner())?;
-        let live = self.jobs.get(&job_id).map_err(job_error)?;
+        let live = self.jobs.get(&job_id).map_err(WireError::into_status)?;
         Ok(Response::new(self.jobs.status_of(&live)))
     }
 
@@ -467,7 +449,7 @@ impl ClientService for ClientApi {
         request: Request<GetJobRequest>,
     ) -> Result<Response<Self::WatchJobStream>, Status> {
         let job_id = requests::job_id(request.into_inner())?;
-        let live = self.jobs.get(&job_id).map_err(job_error)?;
+        let live = self.jobs.get(&job_id).map_err(WireError::into_status)?;
         let mut changes = live.subscribe();
         let jobs = Arc::clone(&self.jobs);
         let (tx, rx) = tokio::sync::mpsc::channel(16);
@@ -504,7 +486,7 @@ impl ClientService for ClientApi {
         request: Request<GetJobRequest>,
     ) -> Result<Response<JobStatus>, Status> {
         let job_id = requests::job_id(request.into_inner())?;
-        let status = self.jobs.cancel(&job_id).map_err(job_error)?;
+        let status = self.jobs.cancel(&job_id).map_err(WireError::into_status)?;
         Ok(Response::new(status))
     }
 
@@ -517,20 +499,20 @@ impl ClientService for ClientApi {
         let requests::ArtifactName { job_id, name } = requests::get_artifact(request.into_inner())?;
         let jobs = Arc::clone(&self.jobs);
         let bytes = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, Status> {
-            jobs.get(&job_id).map_err(job_error)?;
+            jobs.get(&job_id).map_err(WireError::into_status)?;
             let artifacts = jobs.store().artifacts(&job_id).unwrap_or_else(|e| crash(e));
             let record = artifacts
                 .into_iter()
                 .find(|a| a.name == name)
                 .ok_or_else(|| {
-                    Status::not_found(format!("job {job_id} has no artefact {name:?}"))
+                    ErrorKind::NotFound.status(format!("job {job_id} has no artefact {name:?}"))
                 })?;
             jobs.store()
                 .artifact_bytes(&record)
-                .map_err(|e| Status::data_loss(e.to_string()))
+                .map_err(|e| ErrorKind::DataLoss.status(e.to_string()))
         })
         .await
-        .map_err(|e| Status::internal(format!("artefact task failed: {e}")))??;
+        .map_err(|e| ErrorKind::Internal.status(format!("artefact task failed: {e}")))??;
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         tokio::spawn(async move {
             for chunk in bytes.chunks(CHUNK_BYTES) {

@@ -17,7 +17,7 @@ use vcp_proto::v1::{
     GetArtifactRequest, GetJobRequest, JobState, JobStatus, ListJobsRequest, ListWorkersRequest,
     SubmitJobRequest,
 };
-use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use vcp_proto::{ErrorKind, MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
 
 type Client = ClientServiceClient<InterceptedService<Channel, BearerToken>>;
 
@@ -51,7 +51,6 @@ async fn open(args: &ConnectArgs) -> anyhow::Result<Connection> {
 /// make calls that need no token (the health check) until one tells, so TLS problems are told
 /// for what they are.
 async fn check_tls(channel: &Channel, url: &str) -> anyhow::Result<()> {
-    use tonic::Code;
     use tonic_health::pb::HealthCheckRequest;
     use tonic_health::pb::health_client::HealthClient;
     let mut last = None;
@@ -68,8 +67,8 @@ async fn check_tls(channel: &Channel, url: &str) -> anyhow::Result<()> {
             // The connection failed under the call: try again, it may tell why.
             Err(status)
                 if matches!(
-                    status.code(),
-                    Code::Cancelled | Code::Unknown | Code::Unavailable
+                    ErrorKind::of(&status),
+                    Some(ErrorKind::CutOff | ErrorKind::Unavailable)
                 ) =>
             {
                 last = Some(status);
@@ -80,7 +79,9 @@ async fn check_tls(channel: &Channel, url: &str) -> anyhow::Result<()> {
         }
     }
     match last {
-        Some(status) if status.code() == Code::Unavailable => Err(status_error(status, url)),
+        Some(status) if ErrorKind::of(&status) == Some(ErrorKind::Unavailable) => {
+            Err(status_error(status, url))
+        }
         _ => Err(UsageError(format!("{url}: {CONNECTIONS_CUT_OVER_TLS}")).into()),
     }
 }

@@ -166,7 +166,7 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 /// A status from the coordinator as an error: the user's fault (exit 2) for a refused token,
 /// a malformed job or an unknown id; exit 1 otherwise.
 pub fn status_error(status: tonic::Status, url: &str) -> anyhow::Error {
-    use tonic::Code;
+    use vcp_proto::ErrorKind;
     let account = vcp_proto::connect::status_account(&status);
     if let Some(problem) = vcp_proto::connect::tls_problem(&account) {
         return UsageError(format!(
@@ -175,32 +175,37 @@ pub fn status_error(status: tonic::Status, url: &str) -> anyhow::Error {
         .into();
     }
     let message = status.message().to_owned();
-    match status.code() {
-        Code::Unauthenticated => UsageError(format!(
+    match ErrorKind::of(&status) {
+        Some(ErrorKind::BadToken) => UsageError(format!(
             "the coordinator at {url} refused the token: {message}"
         ))
         .into(),
-        Code::PermissionDenied => UsageError(format!(
+        Some(ErrorKind::Forbidden) => UsageError(format!(
             "the coordinator at {url} refused access: {message}"
         ))
         .into(),
-        Code::InvalidArgument | Code::NotFound | Code::FailedPrecondition => {
+        Some(ErrorKind::InvalidRequest | ErrorKind::NotFound | ErrorKind::OtherVersion) => {
             UsageError(message).into()
         }
-        Code::OutOfRange => UsageError(format!(
+        Some(ErrorKind::OutOfRange) => UsageError(format!(
             "the coordinator at {url} refused a request too large: {message} (a message may \
              carry at most {} MiB)",
             vcp_proto::MAX_MESSAGE_BYTES >> 20
         ))
         .into(),
-        Code::Unavailable => anyhow::anyhow!("cannot reach the coordinator at {url}: {account}"),
+        Some(ErrorKind::Unavailable) => {
+            anyhow::anyhow!("cannot reach the coordinator at {url}: {account}")
+        }
         // A connection cut mid-call (h2's CANCEL) is also how a TLS server refuses a client
         // certificate before rustls can say so.
-        Code::Cancelled if url.starts_with("https://") => anyhow::anyhow!(
+        Some(ErrorKind::CutOff) if url.starts_with("https://") => anyhow::anyhow!(
             "the coordinator at {url} closed the connection during the call ({account}); over \
              https this is also how a coordinator that requires a client certificate refuses a \
              missing or foreign one: check --tls-cert and --tls-key"
         ),
-        code => anyhow::anyhow!("the coordinator at {url} answered {code:?}: {account}"),
+        _ => anyhow::anyhow!(
+            "the coordinator at {url} answered {:?}: {account}",
+            status.code()
+        ),
     }
 }
