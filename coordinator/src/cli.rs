@@ -1,6 +1,6 @@
 //! The command line, as clap parses it. Doc comments here are the `--help` texts.
 
-use crate::job_spec::JobOverride;
+use crate::job_overrides::JobOverride;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 

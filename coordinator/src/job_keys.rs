@@ -3,20 +3,17 @@
 //!
 //! The meanings are written here; the defaults are not. They are read from the parser itself:
 //! a job of the kind with only its required keys is parsed and validated by
-//! [`crate::job_spec::parse_job_spec`] and written back as TOML, so a printed default is
+//! [`vcp_shared::job::parse_job`] and written back as TOML, so a printed default is
 //! always the value an unset key takes. The tests check the other direction: the keys listed
 //! here are exactly those the parser accepts, table by table.
 
-use crate::job_spec::{JobSpec, parse_job_spec};
 use serde::Serialize;
 use std::path::Path;
-use vcp_shared::job::JOB_KINDS;
+use vcp_shared::job::{JOB_KINDS, Job, parse_job};
 
-/// Every job kind `vcp run` accepts: vcp_shared's and `extra-trees`.
+/// Every job kind `vcp run` accepts.
 pub fn job_kinds() -> Vec<&'static str> {
-    let mut kinds = JOB_KINDS.to_vec();
-    kinds.push("extra-trees");
-    kinds
+    JOB_KINDS.to_vec()
 }
 
 /// One documented key: its dotted path below the job's root, its type as a user writes it,
@@ -606,7 +603,7 @@ pub fn keys(kind: &str) -> Option<anyhow::Result<Vec<KeyInfo>>> {
 /// The job parsed as `vcp run` parses it and written back as a TOML table: every key the
 /// parser filled in is there with the value it took.
 fn defaults_of(minimal: &str) -> anyhow::Result<toml::Table> {
-    let spec: JobSpec = parse_job_spec(minimal, Path::new("(defaults)"), Path::new("."))?;
+    let spec: Job = parse_job(minimal, Path::new("(defaults)"), Path::new("."))?;
     Ok(spec.to_resolved_toml()?.parse()?)
 }
 
@@ -654,8 +651,8 @@ mod tests {
         toml::to_string(&table).unwrap()
     }
 
-    fn parse(text: &str) -> Result<JobSpec, vcp_shared::job::JobError> {
-        parse_job_spec(text, Path::new("job.toml"), Path::new("."))
+    fn parse(text: &str) -> Result<Job, vcp_shared::job::JobError> {
+        parse_job(text, Path::new("job.toml"), Path::new("."))
     }
 
     /// The fields the parser accepts in the table at `prefix`, as its "unknown field" message

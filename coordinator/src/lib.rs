@@ -8,7 +8,7 @@ pub mod cluster_cli;
 pub mod commands;
 pub mod drivers;
 pub mod job_keys;
-pub mod job_spec;
+pub mod job_overrides;
 pub mod run_dir;
 pub mod terminal;
 

@@ -11,7 +11,6 @@ use proptest::prelude::*;
 use prost::Message;
 use std::path::Path;
 use vcp_coordinator::cluster::requests::{Rpc, check_encoded};
-use vcp_coordinator::job_spec::load_job_spec;
 use vcp_proto::PROTOCOL_VERSION as V;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::{
@@ -20,6 +19,7 @@ use vcp_proto::v1::{
     LocatePiecesRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
     SubmitJobRequest, TaskFailure, TaskResult,
 };
+use vcp_shared::job::load_job;
 
 fn submit(job_text: String) -> Vec<u8> {
     SubmitJobRequest {
@@ -51,7 +51,7 @@ fn report(outcome: Outcome) -> Vec<u8> {
 fn valid_requests() -> Vec<(Rpc, Vec<u8>)> {
     let example =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
-    let resolved = load_job_spec(&example).unwrap().to_resolved_toml().unwrap();
+    let resolved = load_job(&example).unwrap().to_resolved_toml().unwrap();
     let forest = "name = \"forest\"\nkind = \"extra-trees\"\nseed = 3\n\n\
                   [data.synthetic]\ngenerator = \"friedman1\"\nrows = 50\n";
     let job = |job_id: &str| {

@@ -5,12 +5,12 @@
 
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
-use vcp_coordinator::job_spec::{parse_job_spec, parse_submitted_job_spec};
+use vcp_shared::job::{parse_job, parse_submitted_job};
 
 fuzz_target!(|text: &str| {
     let examples = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples"));
-    if let Ok(job) = parse_job_spec(text, Path::new("fuzz.toml"), examples) {
+    if let Ok(job) = parse_job(text, Path::new("fuzz.toml"), examples) {
         let _ = job.to_resolved_toml();
     }
-    let _ = parse_submitted_job_spec(text, Path::new("submitted job"));
+    let _ = parse_submitted_job(text, Path::new("submitted job"));
 });

@@ -1,21 +1,28 @@
 //! Job files: TOML parsed into typed structs, with errors that name the file, the key and
 //! what was expected.
 //!
-//! Every job file has a `name`, a `kind` and a `seed`; the rest depends on the kind. Unknown
-//! keys are refused (a misspelt key would otherwise silently fall back to a default).
+//! Every job file has a `name`, a `kind` and a `seed`; the rest depends on the kind
+//! ([`JOB_KINDS`], one [`Job`] variant each). Unknown keys are refused (a misspelt key would
+//! otherwise silently fall back to a default).
+//!
+//! A job crosses to a coordinator *resolved*: every file it names is read into it, so the
+//! coordinator never opens a path of the client's machine. [`Job::to_resolved_toml`] writes
+//! that form; [`parse_job_with_files`] with [`JobFiles::Embedded`] reads it back.
 
 use crate::env::{EvaluationParams, TaskSpec};
 use crate::files::JobFiles;
-use crate::limits::human_size;
+use crate::limits::{MemoryBudget, human_size};
+use crate::param_error::ParamError;
 use crate::rl::QLearningParams;
 use crate::rlvc::RlvcParams;
+use crate::trees::{DataSpec, ForestSpec};
 use crate::vapi::VapiParams;
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The kinds of job vcp runs, as written in `kind = "..."`.
-pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi"];
+pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi", "extra-trees"];
 
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +53,17 @@ pub enum JobError {
         /// What would have been accepted.
         expected: String,
     },
+}
+
+impl JobError {
+    /// The key `error` names, in the job file at `path`, is invalid.
+    pub fn invalid(path: &Path, error: ParamError) -> JobError {
+        JobError::Invalid {
+            path: path.to_owned(),
+            key: error.key,
+            expected: error.expected,
+        }
+    }
 }
 
 /// A tabular Q-learning job: `kind = "q-learning"`.
@@ -110,7 +128,27 @@ pub struct VapiJob {
     pub evaluation: EvaluationParams,
 }
 
-/// A parsed and validated job.
+/// An Extra-Trees job: `kind = "extra-trees"`, fitting a forest on a dataset (a CSV file or
+/// generated data) and writing the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraTreesJob {
+    /// Name of the job (used for the output directory).
+    pub name: String,
+    /// Always `"extra-trees"`.
+    pub kind: String,
+    /// The job's root seed: the forest and any synthetic data derive from it.
+    pub seed: u64,
+    /// Where the learning set comes from.
+    pub data: DataSpec,
+    /// The forest's parameters.
+    #[serde(default)]
+    pub forest: ForestSpec,
+}
+
+/// A parsed and validated job: one variant per kind of [`JOB_KINDS`].
+// One per run, matched on by value in many places: a box would buy nothing but indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Job {
     /// Tabular Q-learning.
@@ -119,6 +157,8 @@ pub enum Job {
     Rlvc(RlvcJob),
     /// V-API.
     Vapi(VapiJob),
+    /// Extra-Trees on a dataset.
+    ExtraTrees(ExtraTreesJob),
 }
 
 impl Job {
@@ -128,6 +168,7 @@ impl Job {
             Job::QLearning(j) => &j.name,
             Job::Rlvc(j) => &j.name,
             Job::Vapi(j) => &j.name,
+            Job::ExtraTrees(j) => &j.name,
         }
     }
 
@@ -137,18 +178,64 @@ impl Job {
             Job::QLearning(_) => "q-learning",
             Job::Rlvc(_) => "rlvc",
             Job::Vapi(_) => "vapi",
+            Job::ExtraTrees(_) => "extra-trees",
         }
     }
 
     /// The visual features the job's learner perceives images through (none for tabular
-    /// learners).
+    /// learners and forests on datasets).
     pub fn feature_config(&self) -> Option<&crate::vision::FeatureConfig> {
         match self {
-            Job::QLearning(_) => None,
+            Job::QLearning(_) | Job::ExtraTrees(_) => None,
             Job::Rlvc(j) => Some(&j.rlvc.features),
             Job::Vapi(j) => Some(&j.vapi.features),
         }
     }
+
+    /// The job with every file it names read into it, as TOML: what a client sends a
+    /// coordinator, and what a run directory's defaults are read from.
+    pub fn to_resolved_toml(&self) -> Result<String, toml::ser::Error> {
+        match self {
+            Job::QLearning(job) => toml::to_string(job),
+            Job::Rlvc(job) => toml::to_string(job),
+            Job::Vapi(job) => toml::to_string(job),
+            Job::ExtraTrees(job) => toml::to_string(job),
+        }
+    }
+
+    /// Refuses a job whose [`Job::memory_estimate`] exceeds `budget`: the one check of
+    /// `vcp run` and of a coordinator's `SubmitJob`. Jobs without an estimate pass.
+    pub fn check_memory(&self, budget: &MemoryBudget) -> Result<(), OverBudget> {
+        match self.memory_estimate() {
+            Some(estimate) if estimate.bytes > budget.bytes => Err(OverBudget {
+                job: self.name().to_owned(),
+                estimate,
+                budget: *budget,
+            }),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A job refused before it starts: its estimate is beyond the machine's budget. The message
+/// names the estimate, what drives it, the budget, the keys that lower it and the flag that
+/// raises the budget.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "job {job} needs about {} MiB by its counts ({}), more than {}: lower {}, or raise {}",
+    estimate.bytes >> 20,
+    estimate.drivers,
+    budget.describe(),
+    estimate.keys,
+    budget.flag
+)]
+pub struct OverBudget {
+    /// The job's name.
+    pub job: String,
+    /// What it would need.
+    pub estimate: MemoryEstimate,
+    /// What the machine allows.
+    pub budget: MemoryBudget,
 }
 
 /// A job's estimated peak memory, with what in the job drives it: what a machine's budget
@@ -201,7 +288,8 @@ impl Job {
     /// rows (each percept's descriptors, per action it was seen with) and `trees` / `n_min`.
     /// Calibrated against the peak resident memory of `vcp run` on the examples
     /// (`bench/memory/run.sh`). `None` when the counts do not bound it (`max_keypoints = 0`
-    /// keeps every keypoint an image has).
+    /// keeps every keypoint an image has), and for an `extra-trees` job, whose learning set is
+    /// bounded by [`crate::limits::MAX_LEARNING_SET_CELLS`] instead.
     pub fn memory_estimate(&self) -> Option<MemoryEstimate> {
         match self {
             // EpisodeSummary, and its line of learning_curve.csv.
@@ -243,6 +331,7 @@ impl Job {
                     forests,
                 ))
             }
+            Job::ExtraTrees(_) => None,
         }
     }
 }
@@ -338,11 +427,6 @@ impl Database {
     }
 }
 
-#[derive(Deserialize)]
-struct Header {
-    kind: Option<toml::Value>,
-}
-
 /// Reads, parses and validates a job file; files it names are read relative to its folder.
 pub fn load_job(path: &Path) -> Result<Job, JobError> {
     let text = read_job_text(path)?;
@@ -368,102 +452,117 @@ pub fn parse_job(text: &str, path: &Path, base: &Path) -> Result<Job, JobError> 
 /// Parses and validates job text read from `files`: [`JobFiles::Embedded`] for a job that
 /// came over the network, which must carry every file's content and names no path.
 pub fn parse_job_with_files(text: &str, path: &Path, files: JobFiles) -> Result<Job, JobError> {
-    let parse_error = |message: String| JobError::Parse {
-        path: path.to_owned(),
-        message,
-    };
-    let invalid = |key: String, expected: String| JobError::Invalid {
-        path: path.to_owned(),
-        key,
-        expected,
-    };
-    let header: Header = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-    let kind = match header.kind {
-        None => return Err(invalid("kind".into(), format!("one of {JOB_KINDS:?}"))),
-        Some(toml::Value::String(kind)) => kind,
-        Some(other) => {
-            return Err(invalid(
-                "kind".into(),
-                format!(
-                    "a string, one of {JOB_KINDS:?}, but found {}",
-                    other.type_str()
-                ),
-            ));
-        }
-    };
-    match kind.as_str() {
+    let invalid = |error: ParamError| JobError::invalid(path, error);
+    let job = match job_kind(text, path)?.as_str() {
         "q-learning" => {
-            let mut job: QLearningJob =
-                toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
-                .map_err(|(k, e)| invalid(k, e))?;
-            job.q_learning
-                .validate()
-                .map_err(|(key, expected)| invalid(format!("q_learning.{key}"), expected))?;
+            let mut job: QLearningJob = from_toml(text, path)?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
+            job.q_learning.validate().map_err(|(key, expected)| {
+                invalid(ParamError::new(key, expected).within("q_learning"))
+            })?;
             if !matches!(job.task, TaskSpec::Gridworld(_)) {
-                return Err(invalid(
-                    "task".into(),
+                return Err(invalid(ParamError::new(
+                    "task",
                     format!(
                         "a task with discrete observations (gridworld) for tabular Q-learning; \
                          {} perceives images or vectors",
                         job.task.name()
                     ),
-                ));
+                )));
             }
-            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
-            Ok(Job::QLearning(job))
+            Job::QLearning(job)
         }
         "rlvc" => {
-            let mut job: RlvcJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
-                .map_err(|(k, e)| invalid(k, e))?;
-            job.rlvc
-                .validate()
-                .map_err(|(key, expected)| invalid(format!("rlvc.{key}"), expected))?;
-            if matches!(
-                job.task,
-                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
-            ) {
-                return Err(invalid(
-                    "task".into(),
-                    format!(
-                        "a task with discrete actions and image or vector percepts for RLVC; {} is not one \
-                         (gridworld: use q-learning; continuous-navigation: use rljc)",
-                        job.task.name()
-                    ),
-                ));
-            }
-            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
-            Ok(Job::Rlvc(job))
+            let mut job: RlvcJob = from_toml(text, path)?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
+            job.rlvc.validate().map_err(|(key, expected)| {
+                invalid(ParamError::new(key, expected).within("rlvc"))
+            })?;
+            check_visual_task(&job.task, "RLVC").map_err(invalid)?;
+            Job::Rlvc(job)
         }
         "vapi" => {
-            let mut job: VapiJob = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
-            check_task_and_evaluation(&mut job.task, &job.evaluation, files)
-                .map_err(|(k, e)| invalid(k, e))?;
-            job.vapi
-                .validate()
-                .map_err(|(key, expected)| invalid(format!("vapi.{key}"), expected))?;
-            if matches!(
-                job.task,
-                TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
-            ) {
-                return Err(invalid(
-                    "task".into(),
-                    format!(
-                        "a task with discrete actions and image or vector percepts for V-API; {} is not one \
-                         (gridworld: use q-learning; continuous-navigation: use rljc)",
-                        job.task.name()
-                    ),
-                ));
-            }
-            validate_name(&job.name).map_err(|expected| invalid("name".into(), expected))?;
-            Ok(Job::Vapi(job))
+            let mut job: VapiJob = from_toml(text, path)?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
+            job.vapi.validate().map_err(|(key, expected)| {
+                invalid(ParamError::new(key, expected).within("vapi"))
+            })?;
+            check_visual_task(&job.task, "V-API").map_err(invalid)?;
+            Job::Vapi(job)
         }
-        other => Err(invalid(
-            "kind".into(),
-            format!("one of {JOB_KINDS:?}, but found {other:?}"),
+        "extra-trees" => {
+            let mut job: ExtraTreesJob = from_toml(text, path)?;
+            let n_features = job.data.resolve_and_validate(files).map_err(invalid)?;
+            job.forest.validate(n_features).map_err(invalid)?;
+            Job::ExtraTrees(job)
+        }
+        other => {
+            return Err(invalid(ParamError::new(
+                "kind",
+                format!("one of {JOB_KINDS:?}, but found {other:?}"),
+            )));
+        }
+    };
+    validate_name(job.name()).map_err(invalid)?;
+    Ok(job)
+}
+
+/// The `kind` of job text, read before the rest: it says which keys the file may have.
+fn job_kind(text: &str, path: &Path) -> Result<String, JobError> {
+    #[derive(Deserialize)]
+    struct Header {
+        kind: Option<toml::Value>,
+    }
+    let header: Header = from_toml(text, path)?;
+    match header.kind {
+        Some(toml::Value::String(kind)) => Ok(kind),
+        None => Err(JobError::invalid(
+            path,
+            ParamError::new("kind", format!("one of {JOB_KINDS:?}")),
+        )),
+        Some(other) => Err(JobError::invalid(
+            path,
+            ParamError::new(
+                "kind",
+                format!(
+                    "a string, one of {JOB_KINDS:?}, but found {}",
+                    other.type_str()
+                ),
+            ),
         )),
     }
+}
+
+/// Job text as the struct of its kind (or of its header); the parser's message names the key.
+fn from_toml<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, JobError> {
+    toml::from_str(text).map_err(|e| JobError::Parse {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })
+}
+
+/// RLVC and V-API learn from images or vectors with discrete actions.
+fn check_visual_task(task: &TaskSpec, learner: &str) -> Result<(), ParamError> {
+    if matches!(
+        task,
+        TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
+    ) {
+        return Err(ParamError::new(
+            "task",
+            format!(
+                "a task with discrete actions and image or vector percepts for {learner}; {} is \
+                 not one (gridworld: use q-learning; continuous-navigation: use rljc)",
+                task.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Parses and validates a job that came over the network: it must carry the content of every
+/// file it needs, and a path in it (absolute, relative or `..`) is refused, naming the key.
+pub fn parse_submitted_job(text: &str, path: &Path) -> Result<Job, JobError> {
+    parse_job_with_files(text, path, JobFiles::Embedded)
 }
 
 /// What every learner's job shares: read the task's files, check the task and `[evaluation]`.
@@ -471,12 +570,13 @@ fn check_task_and_evaluation(
     task: &mut TaskSpec,
     evaluation: &EvaluationParams,
     files: JobFiles,
-) -> Result<(), (String, String)> {
-    task.resolve_files(files)?;
-    task.validate()?;
+) -> Result<(), ParamError> {
+    let task_error = |(key, expected): (String, String)| ParamError::new(key, expected);
+    task.resolve_files(files).map_err(task_error)?;
+    task.validate().map_err(task_error)?;
     evaluation
         .validate()
-        .map_err(|(key, expected)| (format!("evaluation.{key}"), expected))
+        .map_err(|(key, expected)| ParamError::new(key, expected).within("evaluation"))
 }
 
 #[derive(Deserialize)]
@@ -489,28 +589,25 @@ struct TaskOnly {
 pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
     let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
-    let invalid = |key: String, expected: String| JobError::Invalid {
-        path: path.to_owned(),
-        key,
-        expected,
-    };
-    let only: TaskOnly = toml::from_str(&text).map_err(|e| JobError::Parse {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
+    let invalid =
+        |(key, expected): (String, String)| JobError::invalid(path, ParamError::new(key, expected));
+    let only: TaskOnly = from_toml(&text, path)?;
     let mut task = only.task.ok_or_else(|| {
-        invalid(
-            "task".into(),
-            "a [task.<name>] section (`vcp tasks` lists the names)".into(),
+        JobError::invalid(
+            path,
+            ParamError::new(
+                "task",
+                "a [task.<name>] section (`vcp tasks` lists the names)",
+            ),
         )
     })?;
-    task.resolve_files(base).map_err(|(k, e)| invalid(k, e))?;
-    task.validate().map_err(|(k, e)| invalid(k, e))?;
+    task.resolve_files(base).map_err(invalid)?;
+    task.validate().map_err(invalid)?;
     Ok(task)
 }
 
 /// Job names become directory names: keep them portable. Every job kind checks its name here.
-pub fn validate_name(name: &str) -> Result<(), String> {
+pub fn validate_name(name: &str) -> Result<(), ParamError> {
     let ok = !name.is_empty()
         && name.len() <= 100
         && name
@@ -520,9 +617,9 @@ pub fn validate_name(name: &str) -> Result<(), String> {
     if ok {
         Ok(())
     } else {
-        Err(
-            "1 to 100 characters among letters, digits, '-', '_' and '.', not starting with '.'"
-                .into(),
-        )
+        Err(ParamError::new(
+            "name",
+            "1 to 100 characters among letters, digits, '-', '_' and '.', not starting with '.'",
+        ))
     }
 }

@@ -6,8 +6,8 @@
 //! (visual features), [`rlvc`] (Reinforcement Learning of Visual Classes), [`vapi`] (Visual
 //! Approximate Policy Iteration), [`data`] (interaction databases), [`policy`] (learned policies
 //! of every kind), [`exec`] (pure seeded tasks and executors), [`seed`] (seed derivation),
-//! [`job`] (typed job files) and [`limits`] (the bounds on every count and size they may ask
-//! for).
+//! [`job`] (typed job files of every kind), [`param_error`] (a key of a job file out of range)
+//! and [`limits`] (the bounds on every count and size they may ask for).
 
 pub mod data;
 pub mod env;
@@ -16,6 +16,7 @@ pub mod files;
 pub mod job;
 pub mod learn_error;
 pub mod limits;
+pub mod param_error;
 pub mod policy;
 pub mod rl;
 pub mod rlvc;

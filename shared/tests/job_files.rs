@@ -81,10 +81,11 @@ fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
     let message = parse(&GOOD.replace("q-learning", "q-lerning"))
         .unwrap_err()
         .to_string();
-    assert!(
-        message.contains("`kind`") && message.contains("q-learning"),
-        "{message}"
-    );
+    assert!(message.contains("`kind`"), "{message}");
+    // One list of kinds, each named: the learners and the forests on a dataset.
+    for kind in vcp_shared::job::JOB_KINDS {
+        assert!(message.contains(&format!("{kind:?}")), "{kind}: {message}");
+    }
     let message = parse(&GOOD.replace("task.gridworld", "task.gridwrld"))
         .unwrap_err()
         .to_string();
@@ -97,7 +98,10 @@ fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
     let message = parse(&GOOD.replace("kind = \"q-learning\"\n", ""))
         .unwrap_err()
         .to_string();
-    assert!(message.contains("`kind`"), "{message}");
+    assert!(
+        message.contains("`kind`") && message.contains("extra-trees"),
+        "{message}"
+    );
 }
 
 #[test]
@@ -133,4 +137,66 @@ fn a_missing_job_file_is_named() {
         .unwrap_err()
         .to_string();
     assert!(message.contains("no/such/job.toml"), "{message}");
+}
+
+const FOREST: &str = r#"
+name = "forest"
+kind = "extra-trees"
+seed = 3
+
+[data.synthetic]
+generator = "friedman1"
+rows = 50
+
+[forest]
+n_trees = 4
+"#;
+
+#[test]
+fn an_extra_trees_job_round_trips_through_its_resolved_form() {
+    let job = parse(FOREST).unwrap();
+    assert_eq!((job.kind(), job.name()), ("extra-trees", "forest"));
+    let resolved = job.to_resolved_toml().unwrap();
+    let again = parse_job(&resolved, Path::new("r.toml"), Path::new("/nonexistent"));
+    assert_eq!(again.unwrap(), job);
+}
+
+#[test]
+fn a_q_learning_job_round_trips_through_its_resolved_form() {
+    let example =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
+    let job = vcp_shared::job::load_job(&example).unwrap();
+    let resolved = job.to_resolved_toml().unwrap();
+    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
+    assert_eq!(again.unwrap(), job);
+}
+
+#[test]
+fn a_bad_forest_key_is_named() {
+    let error = parse(&FOREST.replace("n_trees = 4", "n_tree = 4"))
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("n_tree"), "{error}");
+    let error = parse(&FOREST.replace("n_trees = 4", "n_min = 1"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("`forest`") && error.contains("n_min"),
+        "{error}"
+    );
+}
+
+#[test]
+fn a_submitted_extra_trees_job_must_carry_its_csv() {
+    let text = FOREST.replace(
+        "[data.synthetic]\ngenerator = \"friedman1\"\nrows = 50\n",
+        "[data]\ncsv = \"/etc/passwd\"\ntarget = \"y\"\n",
+    );
+    let error = vcp_shared::job::parse_submitted_job(&text, Path::new("submitted job"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("`data.csv`") && error.contains("no file path in a submitted job"),
+        "{error}"
+    );
 }

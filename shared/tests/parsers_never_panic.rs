@@ -38,9 +38,8 @@ const CSV_SEEDS: &[&str] = &[
 ];
 
 /// The mutations start from valid inputs: the example job files are accepted (but for those of
-/// a kind this parser does not run — Extra-Trees jobs, which the `vcp` binary reads, and a kind
-/// this build does not have yet — refused for their `kind`) and so are the CSV seeds; all are
-/// seeds of the `job_file` and `csv` fuzz targets.
+/// a kind this build does not have yet, refused for their `kind`) and so are the CSV seeds; all
+/// are seeds of the `job_file` and `csv` fuzz targets.
 #[test]
 fn the_fuzz_seeds_are_accepted() {
     let mut files: Vec<PathBuf> = std::fs::read_dir(examples())
@@ -57,13 +56,9 @@ fn the_fuzz_seeds_are_accepted() {
             .unwrap_or_default()
             .trim_matches('"');
         match parse_job(&text, path, &examples()) {
-            Ok(_) => assert!(
-                !matches!(kind, "extra-trees" | "rljc"),
-                "{name} was accepted"
-            ),
+            Ok(job) => assert_eq!(job.kind(), kind, "{name}"),
             Err(e) => assert!(
-                matches!(kind, "extra-trees" | "rljc")
-                    && e.to_string().contains("`kind` is invalid"),
+                kind == "rljc" && e.to_string().contains("`kind` is invalid"),
                 "{name}: {e}"
             ),
         }

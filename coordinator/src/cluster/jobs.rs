@@ -16,7 +16,6 @@ use super::store::{
 };
 use crate::drivers;
 use crate::drivers::progress::{Counts, Observer, Plan, Reporting, Total};
-use crate::job_spec::{JobSpec, parse_submitted_job_spec};
 use crate::run_dir::{FileSink, OutputFile, RunDir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -25,6 +24,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{self, JobStatus};
+use vcp_shared::job::{Job, parse_submitted_job};
 use vcp_shared::limits::MemoryBudget;
 
 /// A job known to this coordinator process, with its live progress.
@@ -267,11 +267,11 @@ pub enum JobRequestError {
 /// What runs a job: it hands its tasks to the executor, writes its files to the run
 /// directory, reports its count, and returns the run's summary. [`drivers::run_job`], the
 /// code `vcp run` runs.
-type Driver = fn(&JobSpec, &ClusterExecutor, &RunDir, &Reporting) -> anyhow::Result<String>;
+type Driver = fn(&Job, &ClusterExecutor, &RunDir, &Reporting) -> anyhow::Result<String>;
 
 /// A stored job's plan, from its resolved file.
 fn plan_of(record: &JobRecord) -> Option<Plan> {
-    parse_submitted_job_spec(&record.resolved_job, Path::new("stored job"))
+    parse_submitted_job(&record.resolved_job, Path::new("stored job"))
         .ok()
         .map(|spec| drivers::plan(&spec))
 }
@@ -385,7 +385,7 @@ impl Jobs {
             spec,
         } = submission;
         spec.check_memory(&self.memory)
-            .map_err(JobRequestError::Refused)?;
+            .map_err(|refusal| JobRequestError::Refused(refusal.to_string()))?;
         let id = self.store.next_job_id().unwrap_or_else(|e| crash(e));
         let record = JobRecord {
             id: id.clone(),
@@ -422,7 +422,7 @@ impl Jobs {
         };
         self.set_state(live, JobState::Running, String::new());
         let run = || -> anyhow::Result<String> {
-            let spec = parse_submitted_job_spec(&resolved, Path::new("stored job"))?;
+            let spec = parse_submitted_job(&resolved, Path::new("stored job"))?;
             // A fresh scratch directory per attempt: the driver writes its files there.
             let scratch = self.scratch.join(format!("{}-{}", live.id, unix_ms()));
             // Files the driver writes are stored as artefact blobs at once, in the background.
@@ -697,7 +697,7 @@ mod tests {
     /// genuine out-of-bounds panic, not an error it returns). Any other job writes a file and
     /// succeeds.
     fn buggy_on_boom(
-        spec: &JobSpec,
+        spec: &Job,
         _: &ClusterExecutor,
         run_dir: &RunDir,
         _: &Reporting,
@@ -800,7 +800,7 @@ mod tests {
         // Job files are checked before a driver runs, so this driver hands the real RLVC loop
         // a parameter the file would have refused: the loop's own error must reach the job.
         fn refused_by_the_learner(
-            _: &JobSpec,
+            _: &Job,
             executor: &ClusterExecutor,
             _: &RunDir,
             _: &Reporting,

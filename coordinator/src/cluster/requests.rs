@@ -5,7 +5,6 @@
 //! tests, every request message the coordinator accepts included, the piece RPCs' too.
 
 use super::store::TaskHash;
-use crate::job_spec::{JobSpec, parse_submitted_job_spec};
 use prost::Message;
 use std::path::Path;
 use std::time::Duration;
@@ -20,6 +19,7 @@ use vcp_proto::v1::{
     SubmitJobRequest,
 };
 use vcp_shared::exec::BlobId;
+use vcp_shared::job::{Job, parse_submitted_job};
 use vcp_worker::pieces::{blob_id_field, check_version};
 
 /// The longest worker name (a host name has at most 253 bytes).
@@ -240,7 +240,7 @@ pub struct Submission {
     /// The job with every file it names read into it: what is stored and run.
     pub resolved_job: String,
     /// `resolved_job`, parsed.
-    pub spec: JobSpec,
+    pub spec: Job,
 }
 
 /// SubmitJob: the resolved job is parsed and validated as `vcp run` does a job file, except
@@ -250,7 +250,7 @@ pub fn submit_job(request: SubmitJobRequest) -> Result<Submission, Status> {
     check_version(request.protocol_version)?;
     required(&request.resolved_job, "resolved_job")?;
     // The resolved form carries every file's content; a path in it reads nothing here.
-    let spec = parse_submitted_job_spec(&request.resolved_job, Path::new("submitted job"))
+    let spec = parse_submitted_job(&request.resolved_job, Path::new("submitted job"))
         .map_err(|e| Status::invalid_argument(shortened(e.to_string())))?;
     Ok(Submission {
         job_text: request.job_text,

@@ -5,7 +5,7 @@ use crate::UsageError;
 use crate::cluster_cli::{
     ConnectArgs, JobArgs, ResultArgs, StatusArgs, SubmitArgs, WatchArgs, WorkersArgs,
 };
-use crate::job_spec::{LoadedJob, load_job_with_overrides};
+use crate::job_overrides::{LoadedJob, load_job_with_overrides};
 use crate::run_dir::RunDir;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;

@@ -2,9 +2,8 @@
 
 use crate::UsageError;
 use crate::cli::PredictArgs;
-use crate::drivers::extra_trees::Columns;
 use std::fmt::Write as _;
-use vcp_shared::trees::{Forest, ForestKind, features_from_csv};
+use vcp_shared::trees::{Columns, Forest, ForestKind, features_from_csv};
 
 pub fn predict(args: PredictArgs) -> anyhow::Result<()> {
     let (model_file, columns_file) = if args.model.is_dir() {

@@ -3,7 +3,7 @@
 use crate::UsageError;
 use crate::cli::RunArgs;
 use crate::drivers;
-use crate::job_spec::{LoadedJob, load_job_with_overrides};
+use crate::job_overrides::{LoadedJob, load_job_with_overrides};
 use crate::run_dir::RunDir;
 use vcp_worker::InProcessExecutor;
 
@@ -14,7 +14,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     } = load_job_with_overrides(&args.job, &args.overrides.overrides())?;
     let budget = vcp_shared::limits::MemoryBudget::from_flag(args.memory_mb, "vcp run --memory-mb")
         .map_err(UsageError)?;
-    job.check_memory(&budget).map_err(UsageError)?;
+    job.check_memory(&budget)
+        .map_err(|refusal| UsageError(refusal.to_string()))?;
     let out = match &args.out {
         Some(dir) => dir.clone(),
         None => RunDir::default_path(job.name()),

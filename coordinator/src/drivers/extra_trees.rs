@@ -6,18 +6,16 @@
 //! data has a test set).
 
 use super::progress::{Counted, Plan, Progress, Reporting, Total};
-use crate::job_spec::{ExtraTreesJob, SyntheticSpec};
 use crate::run_dir::RunDir;
-use anyhow::Context;
-use rand::RngExt;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
 use vcp_shared::exec::{Executor, Shared};
+use vcp_shared::job::ExtraTreesJob;
 use vcp_shared::seed::Seed;
 use vcp_shared::trees::{
-    ExtraTreesParams, ForestKind, ForestScore, LearningSet, ModelEncoder, fit_forest_by_subtrees,
-    fit_forest_scored, learning_set_from_csv,
+    ExtraTreesParams, ForestKind, ForestScore, JobData, LearningSet, ModelEncoder,
+    fit_forest_by_subtrees, fit_forest_scored,
 };
 
 #[derive(Serialize)]
@@ -38,53 +36,6 @@ struct Report<'a> {
     test_score: Option<f64>,
     /// Fitting the forest, with its model written and scored as the trees arrive.
     fit_seconds: f64,
-}
-
-/// Friedman #1 with `rows` rows drawn from `seed`.
-fn friedman1(spec: &SyntheticSpec, rows: usize, seed: Seed) -> anyhow::Result<LearningSet> {
-    Ok(vcp_shared::trees::friedman1(
-        rows,
-        spec.features,
-        spec.noise,
-        seed,
-    )?)
-}
-
-/// The columns of a CSV-trained model: `columns.json` beside `model.bin`.
-#[derive(Serialize, serde::Deserialize)]
-pub struct Columns {
-    /// Attribute columns, in the model's feature order.
-    pub features: Vec<String>,
-    /// The predicted column.
-    pub target: String,
-    /// Class names by label (classification), empty for regression.
-    pub classes: Vec<String>,
-}
-
-/// Splits off `fraction` of the rows (a seeded shuffle) as a test set.
-fn holdout_split(
-    all: &LearningSet,
-    fraction: f64,
-    seed: Seed,
-) -> anyhow::Result<(LearningSet, Option<LearningSet>)> {
-    let n = all.n_rows();
-    let held = (n as f64 * fraction).round() as usize;
-    if held == 0 {
-        return Ok((all.clone(), None));
-    }
-    let mut order: Vec<usize> = (0..n).collect();
-    let mut rng = seed.rng();
-    for i in (1..n).rev() {
-        order.swap(i, rng.random_range(0..=i));
-    }
-    let (test_rows, train_rows) = order.split_at(held);
-    let (mut train_rows, mut test_rows) = (train_rows.to_vec(), test_rows.to_vec());
-    train_rows.sort_unstable();
-    test_rows.sort_unstable();
-    Ok((
-        all.select_rows(&train_rows)?,
-        Some(all.select_rows(&test_rows)?),
-    ))
 }
 
 /// A fitted forest, as the report gives it.
@@ -188,43 +139,17 @@ pub fn run(
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    // PLUMBING: the learning set (and a test set for generated data).
-    let (learning_set, test_set, data) = match (&job.data.csv_inline, &job.data.synthetic) {
-        (Some(text), _) => {
-            let target = job.data.target.as_deref().unwrap_or_default();
-            let csv = learning_set_from_csv(text, target, job.data.classification)
-                .context("cannot read the CSV data")?;
-            // What `vcp predict` needs to read a new CSV the way this one was read.
-            let columns = Columns {
-                features: csv.feature_names.clone(),
-                target: target.to_owned(),
-                classes: csv.class_names.clone(),
-            };
-            dir.write("columns.json", &serde_json::to_vec_pretty(&columns)?)?;
-            let (train, test) = holdout_split(
-                &csv.learning_set,
-                job.data.holdout_fraction(),
-                root.child("holdout"),
-            )?;
-            let data = format!(
-                "CSV, target {target}, {} rows held out",
-                test.as_ref().map_or(0, |t| t.n_rows())
-            );
-            (train, test, data)
-        }
-        (None, Some(synthetic)) => {
-            let learning = friedman1(synthetic, synthetic.rows, root.child("data"))?;
-            let test = (synthetic.test_rows > 0)
-                .then(|| friedman1(synthetic, synthetic.test_rows, root.child("test-data")))
-                .transpose()?;
-            (
-                learning,
-                test,
-                format!("friedman1, noise {}", synthetic.noise),
-            )
-        }
-        (None, None) => anyhow::bail!("the job has no data (it was not validated)"),
-    };
+    // PLUMBING: the learning set, and a test set (held-out CSV rows or generated ones).
+    let JobData {
+        learning_set,
+        test_set,
+        description: data,
+        columns,
+    } = job.data.learning_sets(root)?;
+    if let Some(columns) = columns {
+        // What `vcp predict` needs to read a new CSV the way this one was read.
+        dir.write("columns.json", &serde_json::to_vec_pretty(&columns)?)?;
+    }
     // Shared: every tree task sends it as one blob, encoded once.
     let learning_set = Shared::new(Arc::new(learning_set));
     let test_set = test_set.map(|t| Shared::new(Arc::new(t)));

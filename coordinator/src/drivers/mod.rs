@@ -9,7 +9,6 @@ pub mod q_learning;
 pub mod rlvc;
 pub mod vapi;
 
-use crate::job_spec::JobSpec;
 use crate::run_dir::RunDir;
 use progress::{Plan, Reporting};
 use vcp_shared::exec::Executor;
@@ -19,26 +18,26 @@ use vcp_shared::job::Job;
 /// `vcp run` and the coordinator both come through here; `reporting` says where its
 /// progress goes.
 pub fn run_job(
-    job: &JobSpec,
+    job: &Job,
     executor: &impl Executor,
     dir: &RunDir,
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     match job {
-        JobSpec::Shared(Job::QLearning(q)) => q_learning::run(q, executor, dir, reporting),
-        JobSpec::Shared(Job::Rlvc(job)) => rlvc::run(job, executor, dir, reporting),
-        JobSpec::Shared(Job::Vapi(job)) => vapi::run(job, executor, dir, reporting),
-        JobSpec::ExtraTrees(job) => extra_trees::run(job, executor, dir, reporting),
+        Job::QLearning(q) => q_learning::run(q, executor, dir, reporting),
+        Job::Rlvc(job) => rlvc::run(job, executor, dir, reporting),
+        Job::Vapi(job) => vapi::run(job, executor, dir, reporting),
+        Job::ExtraTrees(job) => extra_trees::run(job, executor, dir, reporting),
     }
 }
 
 /// What `job`'s driver counts and how many there will be: known before it starts.
-pub fn plan(job: &JobSpec) -> Plan {
+pub fn plan(job: &Job) -> Plan {
     match job {
-        JobSpec::Shared(Job::QLearning(q)) => q_learning::plan(q),
-        JobSpec::Shared(Job::Rlvc(job)) => rlvc::plan(job),
-        JobSpec::Shared(Job::Vapi(job)) => vapi::plan(job),
-        JobSpec::ExtraTrees(job) => extra_trees::plan(job),
+        Job::QLearning(q) => q_learning::plan(q),
+        Job::Rlvc(job) => rlvc::plan(job),
+        Job::Vapi(job) => vapi::plan(job),
+        Job::ExtraTrees(job) => extra_trees::plan(job),
     }
 }
 

@@ -12,7 +12,8 @@
 //!   normalised information gain).
 //! - [`Tree`] and [`Forest`] hold the result and predict; [`format`](mod@format) reads and
 //!   writes the model file; [`csv`] reads learning sets from CSV files, and [`synthetic`]
-//!   generates them (Friedman #1).
+//!   generates them (Friedman #1); [`spec`] holds an `extra-trees` job's `[data]` and
+//!   `[forest]` and makes its learning sets (a CSV's holdout split, generated test rows).
 //! - [`TreeTask`], [`TreeTopTask`] and [`SubtreeTask`] are the [`crate::exec::Task`]s that
 //!   [`fit_forest`] and [`fit_forest_by_subtrees`] hand to an executor; [`ScoredTreeTask`]
 //!   (a tree and the leaves its rows reach) is what [`fit_forest_scored`] hands out, so that
@@ -51,6 +52,7 @@ mod forest;
 pub mod format;
 mod params;
 mod partition;
+pub mod spec;
 mod splitter;
 pub mod synthetic;
 mod task;
@@ -65,6 +67,7 @@ pub use forest::{
 };
 pub use format::{FormatError, ModelEncoder};
 pub use params::ExtraTreesParams;
+pub use spec::{Columns, DataSpec, ForestSpec, JobData, SyntheticSpec};
 pub use synthetic::{friedman1, friedman1_row};
 pub use task::{ScoredTree, ScoredTreeTask, SubtreeTask, TreeTask, TreeTopTask};
 pub use tree::{Node, NodePath, PathStep, Side, Tree, TreeTop};
