@@ -6,7 +6,7 @@
 //! path reads nothing, since `Path::join` with an absolute path (or `..`) would otherwise
 //! reach any file of the coordinator's disk.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Where a job's files come from.
 #[derive(Debug, Clone, Copy)]
@@ -23,41 +23,61 @@ impl<'a> From<&'a Path> for JobFiles<'a> {
     }
 }
 
+/// A file a job names that could not be read. Its `Display` is what the job file's key expected
+/// (the text after "expected" in a [`crate::job::JobError::Invalid`]).
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    /// A submitted job named a path instead of carrying the file's content.
+    #[error(
+        "no file path in a submitted job (`vcp submit` reads every file into the job it sends), \
+         but found {:?}",
+        .name.display().to_string()
+    )]
+    InSubmittedJob {
+        /// The path the job named.
+        name: PathBuf,
+    },
+    /// The file is missing, unreadable or larger than its bound.
+    #[error("a readable file, but {}: {error}", .path.display())]
+    Unreadable {
+        /// The path, joined to the job file's folder.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The file should be text and is not UTF-8.
+    #[error("a UTF-8 text file, but {} is not one", .path.display())]
+    NotUtf8 {
+        /// The path, joined to the job file's folder.
+        path: PathBuf,
+    },
+}
+
 impl JobFiles<'_> {
     /// The bytes of the file `name`, at most `max` of them (`crate::limits` has one bound per
     /// kind of file: `/dev/zero` is a "file" too); the error says what was expected and why it
     /// failed.
-    pub fn read(&self, name: &Path, max: u64) -> Result<Vec<u8>, String> {
-        let dir = match self {
-            JobFiles::Dir(dir) => dir,
-            JobFiles::Embedded => {
-                return Err(format!(
-                    "no file path in a submitted job (`vcp submit` reads every file into the \
-                     job it sends), but found {:?}",
-                    name.display().to_string()
-                ));
-            }
-        };
-        let path = dir.join(name);
+    pub fn read(&self, name: &Path, max: u64) -> Result<Vec<u8>, FileError> {
+        let path = self.path(name)?;
         crate::limits::read_bounded(&path, max)
-            .map_err(|e| format!("a readable file, but {}: {e}", path.display()))
+            .map_err(|error| FileError::Unreadable { path, error })
     }
 
     /// The file `name` as UTF-8 text, at most `max` bytes of it.
-    pub fn read_to_string(&self, name: &Path, max: u64) -> Result<String, String> {
+    pub fn read_to_string(&self, name: &Path, max: u64) -> Result<String, FileError> {
         let bytes = self.read(name, max)?;
-        String::from_utf8(bytes).map_err(|_| {
-            format!(
-                "a UTF-8 text file, but {} is not one",
-                self.display(name).unwrap_or_default()
-            )
+        String::from_utf8(bytes).map_err(|_| FileError::NotUtf8 {
+            path: self.path(name).unwrap_or_else(|_| name.to_owned()),
         })
     }
 
-    fn display(&self, name: &Path) -> Option<String> {
+    /// Where `name` is read from; none in a submitted job.
+    fn path(&self, name: &Path) -> Result<PathBuf, FileError> {
         match self {
-            JobFiles::Dir(dir) => Some(dir.join(name).display().to_string()),
-            JobFiles::Embedded => None,
+            JobFiles::Dir(dir) => Ok(dir.join(name)),
+            JobFiles::Embedded => Err(FileError::InSubmittedJob {
+                name: name.to_owned(),
+            }),
         }
     }
 }
@@ -71,7 +91,8 @@ mod tests {
         for name in ["/etc/passwd", "../../etc/passwd", "layout.txt", "/dev/zero"] {
             let error = JobFiles::Embedded
                 .read(Path::new(name), 1 << 20)
-                .unwrap_err();
+                .unwrap_err()
+                .to_string();
             assert!(error.contains("no file path in a submitted job"), "{error}");
             assert!(error.contains(name), "{error}");
         }
@@ -86,10 +107,13 @@ mod tests {
             files.read_to_string(Path::new("a.txt"), 10).unwrap(),
             "hello"
         );
-        let missing = files.read(Path::new("b.txt"), 10).unwrap_err();
+        let missing = files.read(Path::new("b.txt"), 10).unwrap_err().to_string();
         assert!(missing.contains("b.txt"), "{missing}");
         if Path::new("/dev/zero").exists() {
-            let error = files.read(Path::new("/dev/zero"), 1 << 20).unwrap_err();
+            let error = files
+                .read(Path::new("/dev/zero"), 1 << 20)
+                .unwrap_err()
+                .to_string();
             assert!(error.contains("larger than 1 MiB"), "{error}");
         }
     }

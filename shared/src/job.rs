@@ -457,9 +457,9 @@ pub fn parse_job_with_files(text: &str, path: &Path, files: JobFiles) -> Result<
         "q-learning" => {
             let mut job: QLearningJob = from_toml(text, path)?;
             check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
-            job.q_learning.validate().map_err(|(key, expected)| {
-                invalid(ParamError::new(key, expected).within("q_learning"))
-            })?;
+            job.q_learning
+                .validate()
+                .map_err(|e| invalid(e.within("q_learning")))?;
             if !matches!(job.task, TaskSpec::Gridworld(_)) {
                 return Err(invalid(ParamError::new(
                     "task",
@@ -475,18 +475,14 @@ pub fn parse_job_with_files(text: &str, path: &Path, files: JobFiles) -> Result<
         "rlvc" => {
             let mut job: RlvcJob = from_toml(text, path)?;
             check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
-            job.rlvc.validate().map_err(|(key, expected)| {
-                invalid(ParamError::new(key, expected).within("rlvc"))
-            })?;
+            job.rlvc.validate().map_err(|e| invalid(e.within("rlvc")))?;
             check_visual_task(&job.task, "RLVC").map_err(invalid)?;
             Job::Rlvc(job)
         }
         "vapi" => {
             let mut job: VapiJob = from_toml(text, path)?;
             check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
-            job.vapi.validate().map_err(|(key, expected)| {
-                invalid(ParamError::new(key, expected).within("vapi"))
-            })?;
+            job.vapi.validate().map_err(|e| invalid(e.within("vapi")))?;
             check_visual_task(&job.task, "V-API").map_err(invalid)?;
             Job::Vapi(job)
         }
@@ -571,12 +567,11 @@ fn check_task_and_evaluation(
     evaluation: &EvaluationParams,
     files: JobFiles,
 ) -> Result<(), ParamError> {
-    let task_error = |(key, expected): (String, String)| ParamError::new(key, expected);
-    task.resolve_files(files).map_err(task_error)?;
-    task.validate().map_err(task_error)?;
+    task.resolve_files(files)?;
+    task.validate()?;
     evaluation
         .validate()
-        .map_err(|(key, expected)| ParamError::new(key, expected).within("evaluation"))
+        .map_err(|e| ParamError::from(e).within("evaluation"))
 }
 
 #[derive(Deserialize)]
@@ -589,8 +584,7 @@ struct TaskOnly {
 pub fn load_task(path: &Path) -> Result<TaskSpec, JobError> {
     let text = read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
-    let invalid =
-        |(key, expected): (String, String)| JobError::invalid(path, ParamError::new(key, expected));
+    let invalid = |error| JobError::invalid(path, error);
     let only: TaskOnly = from_toml(&text, path)?;
     let mut task = only.task.ok_or_else(|| {
         JobError::invalid(

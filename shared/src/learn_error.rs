@@ -5,18 +5,15 @@
 //! and an executor that cannot run the loop's tasks are not.
 
 use crate::exec::ExecError;
+use crate::param_error::ParamError;
 
 /// Errors of the learning loops.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
-    /// A learner's parameter is out of its range.
-    #[error("`{key}` is invalid: expected {expected}")]
-    InvalidParameter {
-        /// The parameter's full dotted path, as in a job file: `rlvc.discount`.
-        key: String,
-        /// What the parameter may be.
-        expected: String,
-    },
+    /// A learner's parameter is out of its range; its key is the full dotted path, as in a job
+    /// file: `rlvc.discount`.
+    #[error(transparent)]
+    InvalidParameter(ParamError),
     /// The task cannot be learned from: it cannot be built, its spaces or observations do not
     /// fit the learner, or it returned something unusable (a reward that is not a number).
     #[error("the task cannot be learned from: {0}")]
@@ -35,20 +32,17 @@ pub enum LearnError {
 }
 
 impl LearnError {
-    /// A parameter of `section` (the job file's table, `rlvc`) out of range, from a
-    /// `validate()` result's `(key, expected)`.
-    pub fn parameter(section: &str, (key, expected): (&str, String)) -> LearnError {
-        LearnError::InvalidParameter {
-            key: format!("{section}.{key}"),
-            expected,
-        }
+    /// A parameter of `section` (the job file's table, `rlvc`) out of range, from its
+    /// `validate()`.
+    pub fn parameter(section: &str, invalid: ParamError) -> LearnError {
+        LearnError::InvalidParameter(invalid.within(section))
     }
 
     /// Whether the user's input is at fault (a parameter, the task), not vcp or the machine.
     pub fn is_bad_input(&self) -> bool {
         matches!(
             self,
-            LearnError::InvalidParameter { .. } | LearnError::Environment(_)
+            LearnError::InvalidParameter(_) | LearnError::Environment(_)
         )
     }
 }
@@ -59,7 +53,8 @@ mod tests {
 
     #[test]
     fn each_kind_says_what_failed_and_only_the_executor_says_unavailable() {
-        let parameter = LearnError::parameter("vapi", ("discount", "a number in [0, 1)".into()));
+        let parameter =
+            LearnError::parameter("vapi", ParamError::new("discount", "a number in [0, 1)"));
         assert_eq!(
             parameter.to_string(),
             "`vapi.discount` is invalid: expected a number in [0, 1)"
@@ -83,7 +78,9 @@ mod tests {
 
     #[test]
     fn parameters_and_tasks_are_bad_input_models_memory_and_executors_are_not() {
-        assert!(LearnError::parameter("rlvc", ("alpha", "in (0, 1)".into())).is_bad_input());
+        assert!(
+            LearnError::parameter("rlvc", ParamError::new("alpha", "in (0, 1)")).is_bad_input()
+        );
         assert!(LearnError::Environment("no discrete actions".into()).is_bad_input());
         assert!(!LearnError::Model("no backup ran".into()).is_bad_input());
         assert!(!LearnError::OutOfMemory("cannot allocate 3 GiB".into()).is_bad_input());

@@ -7,6 +7,7 @@
 //! within all of them never asks for a single buffer beyond a few GiB. A refusal names the key,
 //! the value, the bound and why it exists ([`at_most`]).
 
+use crate::param_error::ParamError;
 use std::io::Read;
 use std::path::Path;
 
@@ -77,7 +78,8 @@ pub const STEPS_WHY: &str =
 pub const TREES_WHY: &str = "each tree is one task and one section of the model";
 
 /// Bounds a loop of episodes: `(episodes, their bound)`, the step cap, and the steps in all.
-/// `keys` name the episodes' and the step cap's keys in messages.
+/// `keys` name the episodes' and the step cap's keys in messages. (Its `(key, expected)` pair
+/// becomes a [`ParamError`] through `From`.)
 pub fn check_episodes(
     keys: [&'static str; 2],
     (episodes, max_episodes): (u64, u64),
@@ -101,15 +103,11 @@ pub fn check_episodes(
 }
 
 /// A side of an image a task shows: `min` to [`MAX_VIEW_SIDE`] pixels; `key` names it.
-pub fn check_view_side(
-    key: &'static str,
-    side: u32,
-    min: u32,
-) -> Result<(), (&'static str, String)> {
+pub fn check_view_side(key: &'static str, side: u32, min: u32) -> Result<(), ParamError> {
     if (min..=MAX_VIEW_SIDE).contains(&side) {
         Ok(())
     } else {
-        Err((
+        Err(ParamError::new(
             key,
             format!("a side between {min} and {MAX_VIEW_SIDE} pixels, not {side}"),
         ))
@@ -117,17 +115,23 @@ pub fn check_view_side(
 }
 
 /// Bounds an interaction database: its size and its episodes' step cap.
-pub fn check_interactions(
-    interactions: usize,
-    max_episode_steps: usize,
-) -> Result<(), (&'static str, String)> {
+pub fn check_interactions(interactions: usize, max_episode_steps: usize) -> Result<(), ParamError> {
     at_most(
         interactions,
         MAX_INTERACTIONS,
         "each interaction is kept in memory with its percept",
     )
-    .map_err(|e| ("interactions", e))?;
-    at_most(max_episode_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| ("max_episode_steps", e))
+    .map_err(|e| ParamError::new("interactions", e))?;
+    at_most(max_episode_steps, MAX_EPISODE_STEPS, STEPS_WHY)
+        .map_err(|e| ParamError::new("max_episode_steps", e))
+}
+
+/// `--memory-mb 0`: a budget that would refuse every job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("{flag} must be at least 1 (MiB)")]
+pub struct ZeroBudget {
+    /// The flag, e.g. `vcp run --memory-mb`.
+    pub flag: &'static str,
 }
 
 /// A machine's memory budget: what `vcp run`, a coordinator (`SubmitJob`) and a worker check a
@@ -143,10 +147,10 @@ pub struct MemoryBudget {
 impl MemoryBudget {
     /// `--memory-mb` of the command `flag` names: that many MiB, or [`default_memory_budget`];
     /// 0 is refused (it would refuse every job).
-    pub fn from_flag(mb: Option<u64>, flag: &'static str) -> Result<MemoryBudget, String> {
+    pub fn from_flag(mb: Option<u64>, flag: &'static str) -> Result<MemoryBudget, ZeroBudget> {
         let bytes = match mb {
             None => default_memory_budget(),
-            Some(0) => return Err(format!("{flag} must be at least 1 (MiB)")),
+            Some(0) => return Err(ZeroBudget { flag }),
             Some(mb) => mb.saturating_mul(1 << 20),
         };
         Ok(MemoryBudget { bytes, flag })

@@ -50,13 +50,13 @@ impl Policy {
             Policy::Tabular(p) => p.act(observation),
             Policy::Rlvc(model) => {
                 let percept = PerceptFeatures::of(observation, &model.features)
-                    .map_err(TaskError::InvalidInput)?;
+                    .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
                 Ok(Action::Discrete(model.act(&percept)))
             }
             Policy::Vapi(model) => model
                 .act_on(observation)
                 .map(Action::Discrete)
-                .map_err(TaskError::InvalidInput),
+                .map_err(|e| TaskError::InvalidInput(e.to_string())),
         }
     }
 }
@@ -262,9 +262,10 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             if header.format_version < 2 {
                 saved.features.appearance = AppearanceConfig::off();
             }
-            saved.features.validate().map_err(|(key, expected)| {
-                invalid(format!("`{key}` is invalid: expected {expected}"))
-            })?;
+            saved
+                .features
+                .validate()
+                .map_err(|e| invalid(e.to_string()))?;
             if saved.forests.len() != saved.n_actions {
                 return Err(invalid(format!(
                     "{} forests for {} actions",

@@ -625,7 +625,7 @@ mod vision {
             ..plain
         };
         assert_eq!(
-            negative.validate().unwrap_err().0,
+            negative.validate().unwrap_err().key,
             "features.position_weight"
         );
     }
@@ -737,7 +737,8 @@ mod vision {
             appearance: vision::AppearanceConfig::off(),
             ..config
         };
-        let (key, why) = blind.validate().unwrap_err();
+        let vcp_shared::param_error::ParamError { key, expected: why } =
+            blind.validate().unwrap_err();
         assert_eq!(key, "features.detector");
         assert!(why.contains("appearance"), "{why}");
     }

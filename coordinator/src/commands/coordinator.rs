@@ -38,7 +38,7 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         args.memory_mb.or(config.memory_mb),
         "vcp coordinator --memory-mb",
     )
-    .map_err(UsageError)?;
+    .map_err(|e| UsageError(e.to_string()))?;
     let verify_fraction = args
         .verify_fraction
         .or(config.verify_fraction)

@@ -34,7 +34,7 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
         args.memory_mb.or(config.memory_mb),
         "vcp worker --memory-mb",
     )
-    .map_err(UsageError)?;
+    .map_err(|e| UsageError(e.to_string()))?;
     let options = WorkerOptions {
         connect,
         threads,

@@ -8,6 +8,7 @@ use super::{
     Action, EnvError, Environment, Evaluable, GridLayout, Gridworld, GridworldParams, Observation,
     Space, Step, TrueState,
 };
+use crate::param_error::ParamError;
 use crate::seed::{Rng, Seed};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -57,13 +58,13 @@ impl BinaryGridworldParams {
     }
 
     /// Checks ranges and the layout; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         crate::limits::at_most(
             self.distractor_bits,
             crate::limits::MAX_DISTRACTOR_BITS,
             "every bit is a candidate feature of every percept",
         )
-        .map_err(|e| ("distractor_bits", e))?;
+        .map_err(|e| ParamError::new("distractor_bits", e))?;
         self.grid().validate()
     }
 

@@ -9,6 +9,7 @@
 use super::{
     Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
 };
+use crate::param_error::ParamError;
 use crate::seed::{Rng, Seed};
 use image::RgbImage;
 use rand::RngExt;
@@ -130,12 +131,12 @@ impl CampusParams {
     pub fn resolve_files<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), (&'static str, String)> {
+    ) -> Result<(), ParamError> {
         let files = files.into();
         for p in &mut self.places {
             p.photo
                 .resolve(files)
-                .map_err(|e| ("places", format!("for place {:?}: {e}", p.name)))?;
+                .map_err(|e| ParamError::new("places", format!("for place {:?}: {e}", p.name)))?;
         }
         Ok(())
     }
@@ -145,7 +146,7 @@ impl CampusParams {
     }
 
     /// Resolves names into links, adding the reverse of every link not contradicted.
-    fn links(&self) -> Result<Links, (&'static str, String)> {
+    fn links(&self) -> Result<Links, ParamError> {
         let mut links: Links = vec![[None; 4]; self.places.len()];
         for (i, p) in self.places.iter().enumerate() {
             for (h, target) in [&p.north, &p.east, &p.south, &p.west]
@@ -153,13 +154,15 @@ impl CampusParams {
                 .enumerate()
             {
                 let Some(target) = target else { continue };
-                let j = self.index(target).ok_or((
-                    "places",
-                    format!(
-                        "place {:?} links {} to {target:?}, which is not a place",
-                        p.name, HEADINGS[h]
-                    ),
-                ))?;
+                let j = self.index(target).ok_or_else(|| {
+                    ParamError::new(
+                        "places",
+                        format!(
+                            "place {:?} links {} to {target:?}, which is not a place",
+                            p.name, HEADINGS[h]
+                        ),
+                    )
+                })?;
                 links[i][h] = Some(j);
             }
         }
@@ -178,44 +181,49 @@ impl CampusParams {
     }
 
     /// Checks the graph, names and sizes; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !self.goal_reward.is_finite() {
-            return Err(("goal_reward", "a finite number".into()));
+            return Err(ParamError::new("goal_reward", "a finite number"));
         }
         if !self.step_reward.is_finite() {
-            return Err(("step_reward", "a finite number".into()));
+            return Err(ParamError::new("step_reward", "a finite number"));
         }
         if self.places.len() < 2 {
-            return Err(("places", "at least two places".into()));
+            return Err(ParamError::new("places", "at least two places"));
         }
         crate::limits::at_most(
             self.places.len(),
             crate::limits::MAX_PLACES,
             "every place holds four views",
         )
-        .map_err(|e| ("places", e))?;
+        .map_err(|e| ParamError::new("places", e))?;
         for (i, p) in self.places.iter().enumerate() {
             if self.places[..i].iter().any(|q| q.name == p.name) {
-                return Err((
+                return Err(ParamError::new(
                     "places",
                     format!("unique names, but {:?} appears twice", p.name),
                 ));
             }
             let [top, height] = p.band;
             if !(top >= 0.0 && height > 0.0 && top + height <= 1.0 + 1e-9) {
-                return Err((
+                return Err(ParamError::new(
                     "places",
                     format!("a band [top, height] inside [0, 1] for {:?}", p.name),
                 ));
             }
         }
-        let goal = self.index(&self.goal).ok_or((
-            "goal",
-            format!("the name of a place, but {:?} is none", self.goal),
-        ))?;
+        let goal = self.index(&self.goal).ok_or_else(|| {
+            ParamError::new(
+                "goal",
+                format!("the name of a place, but {:?} is none", self.goal),
+            )
+        })?;
         for s in &self.start {
             if self.index(s).is_none() {
-                return Err(("start", format!("names of places, but {s:?} is none")));
+                return Err(ParamError::new(
+                    "start",
+                    format!("names of places, but {s:?} is none"),
+                ));
             }
         }
         crate::limits::check_view_side("view_width", self.view_width, 8)?;
@@ -224,7 +232,7 @@ impl CampusParams {
         let distances = distances_to(goal, &links);
         for &s in &self.starts(goal) {
             if (0..4).all(|h| distances[s * 4 + h].is_none()) {
-                return Err((
+                return Err(ParamError::new(
                     "goal",
                     format!(
                         "a place reachable from every start, but not from {:?}",
@@ -246,11 +254,8 @@ impl CampusParams {
 
     /// Builds the environment (decoding and cutting every view).
     pub fn build(&self) -> Result<Campus, EnvError> {
-        self.validate()
-            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
-        let links = self
-            .links()
-            .map_err(|(k, e)| EnvError::Config(format!("{k}: {e}")))?;
+        self.validate()?;
+        let links = self.links()?;
         let goal = self.index(&self.goal).unwrap_or(0);
         let mut views = Vec::with_capacity(self.places.len() * 4);
         for p in &self.places {

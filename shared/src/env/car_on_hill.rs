@@ -10,6 +10,7 @@
 //! gauge whose cursor moves with s.
 
 use super::{Action, EnvError, Environment, Evaluable, Observation, Space, Step, TrueState};
+use crate::param_error::ParamError;
 use crate::rl::{FiniteMdp, Next, SolveOptions, value_iteration};
 use crate::seed::{Rng, Seed};
 use image::{Rgb, RgbImage};
@@ -133,7 +134,7 @@ impl Default for CarOnHillParams {
 
 impl CarOnHillParams {
     /// Checks ranges; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         crate::limits::check_view_side("width", self.width, 16)?;
         crate::limits::check_view_side("height", self.height, 16)?;
         if let Some([p, s]) = self.start {
@@ -142,22 +143,24 @@ impl CarOnHillParams {
                 speed: s,
             };
             if !(p.is_finite() && s.is_finite()) || state.outcome().1 {
-                return Err((
+                return Err(ParamError::new(
                     "start",
-                    "a non-terminal [p, s] with p in [−1, 1] and |s| ≤ 3".into(),
+                    "a non-terminal [p, s] with p in [−1, 1] and |s| ≤ 3",
                 ));
             }
         }
         if !(11..=401).contains(&self.reference_resolution) {
-            return Err(("reference_resolution", "between 11 and 401".into()));
+            return Err(ParamError::new(
+                "reference_resolution",
+                "between 11 and 401",
+            ));
         }
         Ok(())
     }
 
     /// Builds the environment and solves its reference discretisation.
     pub fn build(&self) -> Result<CarOnHill, EnvError> {
-        self.validate()
-            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
+        self.validate()?;
         Ok(CarOnHill {
             params: self.clone(),
             reference: Reference::solve(self.reference_resolution)?,
@@ -172,6 +175,17 @@ impl CarOnHillParams {
     }
 }
 
+/// Why [`CarOnHillParams::score`] has no score: the task or the policy failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ScoreError<E: std::error::Error + 'static> {
+    /// The task could not be built or stepped.
+    #[error(transparent)]
+    Task(#[from] EnvError),
+    /// The policy gave no action.
+    #[error(transparent)]
+    Policy(E),
+}
+
 /// The score J of Ernst, Geurts & Wehenkel (2005): the mean discounted return (γ = 0.95,
 /// horizon 100) of a policy over the 289 start states p = 0.125·i, s = 0.375·j, i, j ∈ −8..8.
 pub const SCORE_DISCOUNT: f64 = 0.95;
@@ -181,11 +195,11 @@ pub const SCORE_HORIZON: usize = 100;
 impl CarOnHillParams {
     /// J of the policy `act` (discount `SCORE_DISCOUNT`, horizon `SCORE_HORIZON`): the fitted-Q
     /// literature's figure of merit.
-    pub fn score(
+    pub fn score<E: std::error::Error + 'static>(
         &self,
-        act: &mut dyn FnMut(&Observation) -> Result<usize, String>,
-    ) -> Result<f64, String> {
-        let mut env = self.build().map_err(|e| e.to_string())?;
+        act: &mut dyn FnMut(&Observation) -> Result<usize, E>,
+    ) -> Result<f64, ScoreError<E>> {
+        let mut env = self.build()?;
         let mut total = 0.0;
         let mut starts = 0;
         for i in -8..=8 {
@@ -196,10 +210,8 @@ impl CarOnHillParams {
                 });
                 let mut discount = 1.0;
                 for _ in 0..SCORE_HORIZON {
-                    let action = act(&observation)?;
-                    let step = env
-                        .step(&Action::Discrete(action))
-                        .map_err(|e| e.to_string())?;
+                    let action = act(&observation).map_err(ScoreError::Policy)?;
+                    let step = env.step(&Action::Discrete(action))?;
                     total += discount * step.reward;
                     discount *= SCORE_DISCOUNT;
                     observation = step.observation;

@@ -6,6 +6,7 @@
 //! a wall or off the grid leaves the agent in place.
 
 use super::{Action, EnvError, Environment, Evaluable, Observation, Space, Step, TrueState};
+use crate::param_error::ParamError;
 use crate::rl::{FiniteMdp, Next, RlError};
 use crate::seed::{Rng, Seed};
 use rand::RngExt;
@@ -368,20 +369,20 @@ impl GridworldParams {
     pub fn resolve_files<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), (&'static str, String)> {
+    ) -> Result<(), ParamError> {
         let Some(file) = self.layout_file.take() else {
             return Ok(());
         };
         if !self.layout.is_empty() {
-            return Err((
+            return Err(ParamError::new(
                 "layout_file",
-                "either `layout` or `layout_file`, not both".into(),
+                "either `layout` or `layout_file`, not both",
             ));
         }
         self.layout = files
             .into()
             .read_to_string(&file, crate::limits::MAX_LAYOUT_FILE_BYTES)
-            .map_err(|e| ("layout_file", e))?;
+            .map_err(|e| ParamError::new("layout_file", e.to_string()))?;
         Ok(())
     }
 
@@ -392,22 +393,25 @@ impl GridworldParams {
     }
 
     /// Checks ranges and the layout; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if self.layout.trim().is_empty() && self.layout_file.is_none() {
-            return Err(("layout", "a layout text (or a `layout_file`)".into()));
+            return Err(ParamError::new(
+                "layout",
+                "a layout text (or a `layout_file`)",
+            ));
         }
         if self.layout_file.is_none() {
             GridLayout::parse(&self.layout)
-                .map_err(|e| ("layout", format!("a valid layout, but {e}")))?;
+                .map_err(|e| ParamError::new("layout", format!("a valid layout, but {e}")))?;
         }
         if !self.goal_reward.is_finite() {
-            return Err(("goal_reward", "a finite number".into()));
+            return Err(ParamError::new("goal_reward", "a finite number"));
         }
         if !self.step_reward.is_finite() {
-            return Err(("step_reward", "a finite number".into()));
+            return Err(ParamError::new("step_reward", "a finite number"));
         }
         if !(0.0..=1.0).contains(&self.slip) {
-            return Err(("slip", "a probability in [0, 1]".into()));
+            return Err(ParamError::new("slip", "a probability in [0, 1]"));
         }
         Ok(())
     }

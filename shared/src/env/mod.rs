@@ -24,14 +24,16 @@ mod visual_gridworld;
 
 pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
 pub use campus::{Campus, CampusParams, PlaceSpec};
-pub use car_on_hill::{CarObservation, CarOnHill, CarOnHillParams, CarState, hill, hill_slope};
+pub use car_on_hill::{
+    CarObservation, CarOnHill, CarOnHillParams, CarState, ScoreError, hill, hill_slope,
+};
 pub use evaluate::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, TabularPolicy,
     evaluate_policy,
 };
 pub use gridworld::{GridLayout, Gridworld, GridworldParams, LayoutError, Move};
 pub use navigation::{Navigation, NavigationActions, NavigationParams, Region};
-pub use photo::{Photo, bundled_photos, crop};
+pub use photo::{Photo, PhotoError, bundled_photos, crop};
 pub use preview::{Sample, sample_observations, task_pictures};
 pub use spec::{ParamInfo, TaskInfo, TaskSpec, catalog};
 pub use views::{NAVIGATION_LATTICE, TrueView, true_views};
@@ -174,6 +176,9 @@ pub enum EnvError {
     /// The task's configuration is unusable.
     #[error("{0}")]
     Config(String),
+    /// A parameter of the task is out of range (a task built without its job file's checks).
+    #[error("{}: expected {}", .0.key, .0.expected)]
+    Invalid(#[from] crate::param_error::ParamError),
 }
 
 /// A task an agent interacts with.

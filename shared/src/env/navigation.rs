@@ -15,6 +15,7 @@
 use super::{
     Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
 };
+use crate::param_error::ParamError;
 use crate::seed::{Rng, Seed, standard_normal};
 use image::RgbImage;
 use rand::RngExt;
@@ -122,8 +123,10 @@ impl NavigationParams {
     pub fn resolve_files<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), (&'static str, String)> {
-        self.photo.resolve(files).map_err(|e| ("photo", e))
+    ) -> Result<(), ParamError> {
+        self.photo
+            .resolve(files)
+            .map_err(|e| ParamError::new("photo", e.to_string()))
     }
 
     /// The photograph as the agent's world holds it: decoded, then resampled to
@@ -140,55 +143,57 @@ impl NavigationParams {
     }
 
     /// Checks ranges and the photo's size; `default_actions` is the task's action space.
-    pub fn validate(
-        &self,
-        default_actions: NavigationActions,
-    ) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self, default_actions: NavigationActions) -> Result<(), ParamError> {
         let unit = |v: f64| (0.0..=1.0).contains(&v);
         if !(self.step > 0.0 && self.step <= 0.5) {
-            return Err(("step", "a move length in (0, 0.5]".into()));
+            return Err(ParamError::new("step", "a move length in (0, 0.5]"));
         }
         if !(self.noise >= 0.0 && self.noise <= 0.5) {
-            return Err(("noise", "a deviation in [0, 0.5]".into()));
+            return Err(ParamError::new("noise", "a deviation in [0, 0.5]"));
         }
         let g = self.goal;
         if !(unit(g.x0) && unit(g.x1) && unit(g.y0) && unit(g.y1) && g.x0 < g.x1 && g.y0 < g.y1) {
-            return Err(("goal", "x0 < x1 and y0 < y1, all in [0, 1]".into()));
+            return Err(ParamError::new(
+                "goal",
+                "x0 < x1 and y0 < y1, all in [0, 1]",
+            ));
         }
         if let Some([x, y]) = self.start
             && (!(unit(x) && unit(y)) || g.contains(x, y))
         {
-            return Err(("start", "a point of [0, 1]² outside the goal".into()));
+            return Err(ParamError::new(
+                "start",
+                "a point of [0, 1]² outside the goal",
+            ));
         }
         let actions = self.actions.unwrap_or(default_actions);
         if (default_actions == NavigationActions::Moves) != (actions == NavigationActions::Moves) {
-            return Err((
+            return Err(ParamError::new(
                 "actions",
                 if default_actions == NavigationActions::Moves {
-                    "\"moves\" (use the continuous-navigation task for headings)".into()
+                    "\"moves\" (use the continuous-navigation task for headings)"
                 } else {
                     "\"heading\" or \"heading-and-length\" (use the navigation task for moves)"
-                        .into()
                 },
             ));
         }
         if !(self.goal_reward.is_finite() && self.step_reward.is_finite()) {
-            return Err(("goal_reward", "finite rewards".into()));
+            return Err(ParamError::new("goal_reward", "finite rewards"));
         }
         crate::limits::check_view_side("window", self.window, 8)?;
         if let Some([w, h]) = self.photo_size
             && !((16..=8192).contains(&w) && (16..=8192).contains(&h))
         {
-            return Err((
+            return Err(ParamError::new(
                 "photo_size",
                 format!("a width and height between 16 and 8192 pixels, not {w}×{h}"),
             ));
         }
         let photo = self
             .image()
-            .map_err(|e| ("photo", format!("a readable image, but {e}")))?;
+            .map_err(|e| ParamError::new("photo", format!("a readable image, but {e}")))?;
         if photo.width() <= self.window || photo.height() <= self.window {
-            return Err((
+            return Err(ParamError::new(
                 "window",
                 format!(
                     "a window smaller than the photo, but {} is {}×{} and the window {}",
@@ -204,8 +209,7 @@ impl NavigationParams {
 
     /// Builds the environment with the given default action space.
     pub fn build(&self, default_actions: NavigationActions) -> Result<Navigation, EnvError> {
-        self.validate(default_actions)
-            .map_err(|(key, expected)| EnvError::Config(format!("{key}: expected {expected}")))?;
+        self.validate(default_actions)?;
         let photo = self.image()?;
         let actions = self.actions.unwrap_or(default_actions);
         let fine = FineGrid::solve(self.step, &self.goal);

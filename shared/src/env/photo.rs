@@ -8,6 +8,7 @@
 //! file's bytes.
 
 use super::EnvError;
+use crate::files::FileError;
 use image::RgbImage;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -27,6 +28,17 @@ const BUNDLED: &[(&str, &[u8])] = &[
 /// The names of the bundled photographs.
 pub fn bundled_photos() -> Vec<&'static str> {
     BUNDLED.iter().map(|(name, _)| *name).collect()
+}
+
+/// A photo a job names that cannot be shown. Its `Display` is what the job file's key expected.
+#[derive(Debug, thiserror::Error)]
+pub enum PhotoError {
+    /// Neither a bundled name nor a readable file.
+    #[error("a bundled photo ({}) or an image file: {}", bundled_photos().join(", "), .0)]
+    Unreadable(FileError),
+    /// The file's bytes are not a PNG or JPEG image.
+    #[error("{0}")]
+    NotAnImage(String),
 }
 
 /// A photograph as a task refers to it.
@@ -50,7 +62,7 @@ impl Photo {
     pub fn resolve<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), String> {
+    ) -> Result<(), PhotoError> {
         let Photo::Unresolved(name) = self else {
             return Ok(());
         };
@@ -64,14 +76,9 @@ impl Photo {
                 std::path::Path::new(name.as_str()),
                 crate::limits::MAX_IMAGE_FILE_BYTES,
             )
-            .map_err(|e| {
-                format!(
-                    "a bundled photo ({}) or an image file: {e}",
-                    bundled_photos().join(", ")
-                )
-            })?;
+            .map_err(PhotoError::Unreadable)?;
         // Decode once now so that a corrupt file is refused at load time, naming it.
-        decode(&bytes, name)?;
+        decode(&bytes, name).map_err(PhotoError::NotAnImage)?;
         *self = Photo::File {
             path: name.clone(),
             bytes,

@@ -4,6 +4,7 @@ use super::{
     BinaryGridworldParams, CampusParams, CarOnHillParams, EnvError, Evaluable, GridworldParams,
     NavigationActions, NavigationParams, VisualGridworldParams,
 };
+use crate::param_error::ParamError;
 use serde::{Deserialize, Serialize};
 
 /// The task of a job: `[task.<name>]` in a job file.
@@ -44,7 +45,7 @@ impl TaskSpec {
     pub fn resolve_files<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), (String, String)> {
+    ) -> Result<(), ParamError> {
         let files = files.into();
         let prefix = format!("task.{}", self.name());
         match self {
@@ -54,11 +55,11 @@ impl TaskSpec {
             TaskSpec::Campus(p) => p.resolve_files(files),
             TaskSpec::BinaryGridworld(_) | TaskSpec::CarOnTheHill(_) => Ok(()),
         }
-        .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))
+        .map_err(|e| e.within(&prefix))
     }
 
     /// Checks every parameter; errors name the field and what was expected.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         let prefix = format!("task.{}", self.name());
         match self {
             TaskSpec::Gridworld(p) => p.validate(),
@@ -69,7 +70,7 @@ impl TaskSpec {
             TaskSpec::Campus(p) => p.validate(),
             TaskSpec::CarOnTheHill(p) => p.validate(),
         }
-        .map_err(|(key, expected)| (format!("{prefix}.{key}"), expected))
+        .map_err(|e| e.within(&prefix))
     }
 
     /// Bytes of one percept as a learner stores it, and whether it is an image: an RGB image's

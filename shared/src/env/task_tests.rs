@@ -101,11 +101,11 @@ fn visual_gridworld_presets_and_views() {
     }
     .validate()
     .unwrap_err();
-    assert_eq!(err.0, "view");
+    assert_eq!(err.key, "view");
     assert!(
-        err.1.contains("coffee") && err.1.contains("600×400"),
+        err.expected.contains("coffee") && err.expected.contains("600×400"),
         "{}",
-        err.1
+        err.expected
     );
 }
 
@@ -194,14 +194,14 @@ fn a_window_larger_than_the_photo_is_refused() {
     }
     .validate(NavigationActions::Moves)
     .unwrap_err();
-    assert_eq!(err.0, "window");
+    assert_eq!(err.key, "window");
     let err = NavigationParams {
         actions: Some(NavigationActions::Heading),
         ..NavigationParams::default()
     }
     .validate(NavigationActions::Moves)
     .unwrap_err();
-    assert_eq!(err.0, "actions");
+    assert_eq!(err.key, "actions");
 }
 
 #[test]
@@ -230,13 +230,13 @@ fn a_resampled_photo_is_the_world_the_agent_sees() {
         let err = coffee(Some(bad))
             .validate(NavigationActions::Moves)
             .unwrap_err();
-        assert_eq!(err.0, "photo_size");
+        assert_eq!(err.key, "photo_size");
     }
     // The window must still fit the resampled photo.
     let err = coffee(Some([60, 600]))
         .validate(NavigationActions::Moves)
         .unwrap_err();
-    assert_eq!(err.0, "window");
+    assert_eq!(err.key, "window");
 }
 
 /// Car-on-the-hill integrated independently: classical Runge–Kutta with a 0.1 ms step.
@@ -356,12 +356,12 @@ fn campus_moves_between_places_and_knows_shortest_routes() {
     let mut params = CampusParams::default();
     params.places[0].north = Some("nowhere".into());
     let err = params.validate().unwrap_err();
-    assert!(err.1.contains("nowhere"), "{}", err.1);
+    assert!(err.expected.contains("nowhere"), "{err}");
     let mut params = CampusParams::default();
     params.places[1].north = None;
     params.places[1].east = None;
     assert_eq!(
-        params.validate().unwrap_err().0,
+        params.validate().unwrap_err().key,
         "goal",
         "an unreachable goal is refused"
     );
@@ -398,6 +398,11 @@ fn photos_resolve_from_files_and_bad_files_are_named() {
     let mut bad = Photo::Unresolved("notes.png".into());
     let err = bad.resolve(dir.path()).unwrap_err();
     assert!(
+        matches!(err, crate::env::PhotoError::NotAnImage(_)),
+        "{err:?}"
+    );
+    let err = err.to_string();
+    assert!(
         err.contains("notes.png") && err.contains("not a readable"),
         "{err}"
     );
@@ -406,6 +411,7 @@ fn photos_resolve_from_files_and_bad_files_are_named() {
         missing
             .resolve(dir.path())
             .unwrap_err()
+            .to_string()
             .contains("gone.jpg")
     );
     // A user's photo travels as bytes on the wire and decodes to the same pixels.

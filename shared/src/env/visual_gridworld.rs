@@ -9,6 +9,7 @@ use super::{
     Action, EnvError, Environment, Evaluable, GridLayout, Gridworld, GridworldParams, Observation,
     Photo, Space, Step, TrueState, crop,
 };
+use crate::param_error::ParamError;
 use crate::seed::Seed;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -83,14 +84,15 @@ impl Default for VisualGridworldParams {
 }
 
 impl VisualGridworldParams {
-    fn layout_text(&self) -> Result<&str, (&'static str, String)> {
+    fn layout_text(&self) -> Result<&str, ParamError> {
         if !self.layout.trim().is_empty() {
             return Ok(&self.layout);
         }
-        layout_preset(&self.preset).ok_or(("preset", "\"small\" or \"large\"".into()))
+        layout_preset(&self.preset)
+            .ok_or_else(|| ParamError::new("preset", "\"small\" or \"large\""))
     }
 
-    fn grid(&self) -> Result<GridworldParams, (&'static str, String)> {
+    fn grid(&self) -> Result<GridworldParams, ParamError> {
         Ok(GridworldParams {
             layout: self.layout_text()?.to_owned(),
             layout_file: None,
@@ -116,20 +118,22 @@ impl VisualGridworldParams {
     pub fn resolve_files<'a>(
         &mut self,
         files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), (&'static str, String)> {
-        self.photo.resolve(files).map_err(|e| ("photo", e))
+    ) -> Result<(), ParamError> {
+        self.photo
+            .resolve(files)
+            .map_err(|e| ParamError::new("photo", e.to_string()))
     }
 
     /// Checks ranges, the layout and the photo's size; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.grid()?.validate()?;
         crate::limits::check_view_side("view", self.view, 8)?;
         let photo = self
             .photo
             .load()
-            .map_err(|e| ("photo", format!("a readable image, but {e}")))?;
+            .map_err(|e| ParamError::new("photo", format!("a readable image, but {e}")))?;
         if photo.width() < self.view || photo.height() < self.view {
-            return Err((
+            return Err(ParamError::new(
                 "view",
                 format!(
                     "a view no larger than the photo, but {} is {}×{} and the view {}×{}",
@@ -146,9 +150,7 @@ impl VisualGridworldParams {
 
     /// Builds the environment.
     pub fn build(&self) -> Result<VisualGridworld, EnvError> {
-        let params = self
-            .grid()
-            .map_err(|(k, e)| EnvError::Config(format!("{k}: expected {e}")))?;
+        let params = self.grid()?;
         let grid = params
             .build()
             .map_err(|e| EnvError::Config(e.to_string()))?;

@@ -3,6 +3,7 @@
 use super::mdp::QTable;
 use crate::env::{Action, Environment, Observation, Space};
 use crate::learn_error::LearnError;
+use crate::param_error::ParamError;
 use crate::seed::Seed;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -84,13 +85,13 @@ impl Exploration {
 
 impl QLearningParams {
     /// Checks ranges; the error names the offending field and what was expected.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         let probability = |v: f64| (0.0..=1.0).contains(&v);
         if self.episodes == 0 {
-            return Err(("episodes", "at least 1".into()));
+            return Err(ParamError::new("episodes", "at least 1"));
         }
         if self.max_steps == 0 {
-            return Err(("max_steps", "at least 1".into()));
+            return Err(ParamError::new("max_steps", "at least 1"));
         }
         crate::limits::check_episodes(
             ["episodes", "max_steps"],
@@ -99,22 +100,25 @@ impl QLearningParams {
             "each training episode keeps a summary for the learning curve",
         )?;
         if !(0.0..1.0).contains(&self.discount) {
-            return Err(("discount", "a number in [0, 1)".into()));
+            return Err(ParamError::new("discount", "a number in [0, 1)"));
         }
         if !probability(self.epsilon) {
-            return Err(("epsilon", "a probability in [0, 1]".into()));
+            return Err(ParamError::new("epsilon", "a probability in [0, 1]"));
         }
         if !probability(self.epsilon_final) {
-            return Err(("epsilon_final", "a probability in [0, 1]".into()));
+            return Err(ParamError::new("epsilon_final", "a probability in [0, 1]"));
         }
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
-            return Err(("alpha", "a step size in (0, 1]".into()));
+            return Err(ParamError::new("alpha", "a step size in (0, 1]"));
         }
         if !(self.step_size_exponent > 0.5 && self.step_size_exponent <= 1.0) {
-            return Err(("step_size_exponent", "a number in (0.5, 1]".into()));
+            return Err(ParamError::new(
+                "step_size_exponent",
+                "a number in (0.5, 1]",
+            ));
         }
         if !self.initial_q.is_finite() {
-            return Err(("initial_q", "a finite number".into()));
+            return Err(ParamError::new("initial_q", "a finite number"));
         }
         Ok(())
     }

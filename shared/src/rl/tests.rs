@@ -310,8 +310,7 @@ fn q_learning_refuses_a_parameter_by_its_dotted_key() {
     assert!(
         matches!(
             &error,
-            crate::learn_error::LearnError::InvalidParameter { key, .. }
-                if key == "q_learning.discount"
+            crate::learn_error::LearnError::InvalidParameter(p) if p.key == "q_learning.discount"
         ),
         "{error:?}"
     );

@@ -97,7 +97,7 @@ impl Task for ExtractFeatures {
             .iter()
             .map(|p| {
                 PerceptFeatures::of(&p.observation()?, &self.config)
-                    .map_err(TaskError::InvalidInput)
+                    .map_err(|e| TaskError::InvalidInput(e.to_string()))
             })
             .collect()
     }
@@ -153,9 +153,7 @@ impl RlvcModel {
                 self.classifier.n_classes
             ));
         }
-        self.features
-            .validate()
-            .map_err(|(key, expected)| format!("`{key}` is invalid: expected {expected}"))?;
+        self.features.validate().map_err(|e| e.to_string())?;
         let epsilon = self.classifier.epsilon;
         if !(epsilon.is_finite() && epsilon > 0.0) {
             return Err(format!(

@@ -23,7 +23,7 @@ pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
     features_of, learn, learn_observed,
 };
-pub use percepts::{Feature, PerceptFeatures};
+pub use percepts::{Feature, PerceptError, PerceptFeatures};
 pub use select::{
     CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, f_test_p_value,
     t_test_p_value,
@@ -31,6 +31,7 @@ pub use select::{
 pub use separability::{IdenticalViews, ViewCheck, check_views};
 
 pub use crate::data::ExplorationKind;
+use crate::param_error::ParamError;
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
@@ -113,40 +114,40 @@ impl Default for RlvcParams {
 
 impl RlvcParams {
     /// Checks ranges; the error names the offending field and what was expected.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
         if self.interactions == 0 {
-            return Err(("interactions", "at least 1".into()));
+            return Err(ParamError::new("interactions", "at least 1"));
         }
         if self.max_episode_steps == 0 {
-            return Err(("max_episode_steps", "at least 1".into()));
+            return Err(ParamError::new("max_episode_steps", "at least 1"));
         }
         if !(0.0..=1.0).contains(&self.epsilon) {
-            return Err(("epsilon", "a probability in [0, 1]".into()));
+            return Err(ParamError::new("epsilon", "a probability in [0, 1]"));
         }
         if !(0.0..1.0).contains(&self.discount) {
-            return Err(("discount", "a number in [0, 1)".into()));
+            return Err(ParamError::new("discount", "a number in [0, 1)"));
         }
         if !(self.alpha > 0.0 && self.alpha < 1.0) {
-            return Err(("alpha", "a level in (0, 1)".into()));
+            return Err(ParamError::new("alpha", "a level in (0, 1)"));
         }
         if self.min_samples < 2 {
-            return Err(("min_samples", "at least 2".into()));
+            return Err(ParamError::new("min_samples", "at least 2"));
         }
         if !(self.alias_variance >= 0.0 && self.alias_variance.is_finite()) {
-            return Err(("alias_variance", "a non-negative number".into()));
+            return Err(ParamError::new("alias_variance", "a non-negative number"));
         }
         if self.candidate_budget == 0 || self.candidates_per_task == 0 {
-            return Err((
+            return Err(ParamError::new(
                 "candidate_budget",
-                "at least 1 (and candidates_per_task too)".into(),
+                "at least 1 (and candidates_per_task too)",
             ));
         }
         if self.thresholds_per_value > 1000 {
-            return Err(("thresholds_per_value", "at most 1000".into()));
+            return Err(ParamError::new("thresholds_per_value", "at most 1000"));
         }
         if self.max_classes < 1 {
-            return Err(("max_classes", "at least 1".into()));
+            return Err(ParamError::new("max_classes", "at least 1"));
         }
         use crate::limits::{self as l, at_most};
         l::check_interactions(self.interactions, self.max_episode_steps)?;
@@ -155,24 +156,24 @@ impl RlvcParams {
             l::MAX_STAGES,
             "each stage re-solves the mapped MDP and scores candidates",
         )
-        .map_err(|e| ("max_stages", e))?;
+        .map_err(|e| ParamError::new("max_stages", e))?;
         at_most(
             self.max_classes,
             l::MAX_CLASSES,
             "Q and the samples of each (class, action) grow with classes × actions",
         )
-        .map_err(|e| ("max_classes", e))?;
+        .map_err(|e| ParamError::new("max_classes", e))?;
         at_most(
             self.min_samples,
             self.interactions,
             "a (class, action) cannot have more samples than the database has interactions",
         )
-        .map_err(|e| ("min_samples", e))?;
+        .map_err(|e| ParamError::new("min_samples", e))?;
         let why = "each candidate is scored against every percept of its (class, action)";
         at_most(self.candidate_budget, l::MAX_CANDIDATES, why)
-            .map_err(|e| ("candidate_budget", e))?;
+            .map_err(|e| ParamError::new("candidate_budget", e))?;
         at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
-            .map_err(|e| ("candidates_per_task", e))?;
+            .map_err(|e| ParamError::new("candidates_per_task", e))?;
         Ok(())
     }
 }

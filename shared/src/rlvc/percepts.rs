@@ -83,10 +83,25 @@ impl Feature {
     }
 }
 
+/// An observation a learner of percepts cannot perceive: a bare state index (a gridworld's)
+/// has no features to tell states apart by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PerceptError {
+    /// RLVC was shown a state index.
+    #[error("RLVC perceives images or feature vectors; this task gives a bare state index")]
+    RlvcStateIndex,
+    /// V-API was shown a state index.
+    #[error(
+        "V-API perceives images or state vectors; this task gives a bare state index \
+         (use q-learning)"
+    )]
+    VapiStateIndex,
+}
+
 impl PerceptFeatures {
     /// The features of an observation: a vector's components, an image's descriptors and colour
     /// layout.
-    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<Self, String> {
+    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<Self, PerceptError> {
         match observation {
             Observation::Vector(v) => Ok(PerceptFeatures::Vector(v.clone())),
             Observation::Image(img) => {
@@ -98,10 +113,7 @@ impl PerceptFeatures {
                     appearance: colour_layout(img, &config.appearance),
                 })
             }
-            Observation::Discrete(_) => Err(
-                "RLVC perceives images or feature vectors; this task gives a bare state index"
-                    .into(),
-            ),
+            Observation::Discrete(_) => Err(PerceptError::RlvcStateIndex),
         }
     }
 

@@ -54,7 +54,8 @@ pub fn check_views(
     let digests: Vec<(usize, bool, blake3::Hash)> = views
         .par_iter()
         .map(|view| {
-            let features = PerceptFeatures::of(&Observation::Image(view.image.clone()), config)?;
+            let features = PerceptFeatures::of(&Observation::Image(view.image.clone()), config)
+                .map_err(|e| e.to_string())?;
             let bytes = postcard::to_stdvec(&features)
                 .map_err(|e| format!("cannot encode the features of {}: {e}", view.label))?;
             // The colour layout is a feature too: a flat view is not blind with it.

@@ -627,7 +627,7 @@ fn a_parameter_refused_at_learn_time_names_its_dotted_key() {
     assert!(
         matches!(
             &error,
-            crate::learn_error::LearnError::InvalidParameter { key, .. } if key == "rlvc.discount"
+            crate::learn_error::LearnError::InvalidParameter(p) if p.key == "rlvc.discount"
         ),
         "{error:?}"
     );

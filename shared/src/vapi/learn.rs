@@ -141,7 +141,11 @@ fn predict(
 ) -> Result<Vec<f64>, LearnError> {
     pairs
         .par_iter()
-        .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(LearnError::Model))
+        .map(|&(p, a)| {
+            model
+                .q(&raw[p as usize], a)
+                .map_err(|e| LearnError::Model(e.to_string()))
+        })
         .collect()
 }
 
@@ -180,7 +184,9 @@ fn raw_features_of(
     }
     db.percepts
         .iter()
-        .map(|p| RawFeatures::of(p, &params.features).map_err(LearnError::Environment))
+        .map(|p| {
+            RawFeatures::of(p, &params.features).map_err(|e| LearnError::Environment(e.to_string()))
+        })
         .collect()
 }
 

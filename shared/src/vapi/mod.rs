@@ -19,9 +19,10 @@ mod learn;
 mod model;
 
 pub use learn::{IterationReport, VapiRun, learn, learn_observed};
-pub use model::{RawFeatures, VapiModel};
+pub use model::{QError, RawFeatures, VapiModel};
 
 use crate::data::ExplorationKind;
+use crate::param_error::ParamError;
 use crate::trees::ExtraTreesParams;
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
@@ -90,48 +91,51 @@ impl Default for VapiParams {
 
 impl VapiParams {
     /// Checks ranges; the error names the offending field and what was expected.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
         if self.interactions == 0 {
-            return Err(("interactions", "at least 1".into()));
+            return Err(ParamError::new("interactions", "at least 1"));
         }
         if self.max_episode_steps == 0 {
-            return Err(("max_episode_steps", "at least 1".into()));
+            return Err(ParamError::new("max_episode_steps", "at least 1"));
         }
         if !(0.0..1.0).contains(&self.discount) {
-            return Err(("discount", "a number in [0, 1)".into()));
+            return Err(ParamError::new("discount", "a number in [0, 1)"));
         }
         if self.iterations == 0 {
-            return Err(("iterations", "at least 1".into()));
+            return Err(ParamError::new("iterations", "at least 1"));
         }
         if self.exploration == ExplorationKind::EpsilonGreedy {
-            return Err((
+            return Err(ParamError::new(
                 "exploration",
-                "\"balanced\" or \"uniform\" (V-API collects its batch before any policy exists)"
-                    .into(),
+                "\"balanced\" or \"uniform\" (V-API collects its batch before any policy exists)",
             ));
         }
         if self.backups == 0 {
-            return Err(("backups", "at least 1".into()));
+            return Err(ParamError::new("backups", "at least 1"));
         }
         if self.trees == 0 {
-            return Err(("trees", "at least 1".into()));
+            return Err(ParamError::new("trees", "at least 1"));
         }
         if self.k == Some(0) {
-            return Err(("k", "at least 1 (or unset for all attributes)".into()));
+            return Err(ParamError::new(
+                "k",
+                "at least 1 (or unset for all attributes)",
+            ));
         }
         if self.n_min < 2 {
-            return Err(("n_min", "at least 2".into()));
+            return Err(ParamError::new("n_min", "at least 2"));
         }
         if self.selection_max_steps == 0 {
-            return Err(("selection_max_steps", "at least 1".into()));
+            return Err(ParamError::new("selection_max_steps", "at least 1"));
         }
         use crate::limits::{self as l, at_most};
         l::check_interactions(self.interactions, self.max_episode_steps)?;
         let why = "each backup of each iteration fits one forest per action";
-        at_most(self.iterations, l::MAX_ITERATIONS, why).map_err(|e| ("iterations", e))?;
-        at_most(self.backups, l::MAX_ITERATIONS, why).map_err(|e| ("backups", e))?;
-        at_most(self.trees, l::MAX_TREES, l::TREES_WHY).map_err(|e| ("trees", e))?;
+        at_most(self.iterations, l::MAX_ITERATIONS, why)
+            .map_err(|e| ParamError::new("iterations", e))?;
+        at_most(self.backups, l::MAX_ITERATIONS, why).map_err(|e| ParamError::new("backups", e))?;
+        at_most(self.trees, l::MAX_TREES, l::TREES_WHY).map_err(|e| ParamError::new("trees", e))?;
         if self.selection_episodes > 0 {
             l::check_episodes(
                 ["selection_episodes", "selection_max_steps"],
@@ -141,7 +145,7 @@ impl VapiParams {
             )?;
         } else {
             at_most(self.selection_max_steps, l::MAX_EPISODE_STEPS, l::STEPS_WHY)
-                .map_err(|e| ("selection_max_steps", e))?;
+                .map_err(|e| ParamError::new("selection_max_steps", e))?;
         }
         Ok(())
     }

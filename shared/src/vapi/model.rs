@@ -2,8 +2,8 @@
 //! over the raw features of percepts; a percept's Q-value is the mean over its features.
 
 use crate::env::Observation;
-use crate::rlvc::PerceptFeatures;
-use crate::trees::{Forest, ForestKind};
+use crate::rlvc::{PerceptError, PerceptFeatures};
+use crate::trees::{Forest, ForestKind, TreesError};
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
@@ -20,7 +20,10 @@ impl RawFeatures {
     /// The raw features of an observation: an image's local descriptors with its colour layout
     /// (by `config`, see [`RawFeatures::from_percept`]), or a state vector as its single
     /// feature (the non-visual mode).
-    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<RawFeatures, String> {
+    pub fn of(
+        observation: &Observation,
+        config: &FeatureConfig,
+    ) -> Result<RawFeatures, PerceptError> {
         match observation {
             Observation::Vector(v) => Ok(RawFeatures {
                 dim: v.len(),
@@ -30,11 +33,7 @@ impl RawFeatures {
                 observation,
                 config,
             )?)),
-            Observation::Discrete(_) => Err(
-                "V-API perceives images or state vectors; this task gives a bare state index \
-                 (use q-learning)"
-                    .into(),
-            ),
+            Observation::Discrete(_) => Err(PerceptError::VapiStateIndex),
         }
     }
 
@@ -165,41 +164,68 @@ impl VapiModel {
     }
 
     /// Q(s, action) for a percept's raw features.
-    pub fn q(&self, raw: &RawFeatures, action: usize) -> Result<f64, String> {
-        let forest = self
-            .forests
-            .get(action)
-            .ok_or_else(|| format!("action {action} of {}", self.n_actions()))?;
+    pub fn q(&self, raw: &RawFeatures, action: usize) -> Result<f64, QError> {
+        let forest = self.forests.get(action).ok_or(QError::NoSuchAction {
+            action,
+            n_actions: self.n_actions(),
+        })?;
         if !raw.is_empty() && raw.dim != self.feature_dim {
-            return Err(format!(
-                "the percept's features have {} floats, the model reads {}",
-                raw.dim, self.feature_dim
-            ));
+            return Err(QError::FeatureLength {
+                percept: raw.dim,
+                model: self.feature_dim,
+            });
         }
         let Some(forest) = forest.as_ref().filter(|_| !raw.is_empty()) else {
             return Ok(self.featureless[action]);
         };
         let mut sum = 0.0;
         for row in raw.iter() {
-            sum += forest.predict_row(row).map_err(|e| e.to_string())?;
+            sum += forest.predict_row(row)?;
         }
         Ok(sum / raw.len() as f64)
     }
 
     /// Q(s, a) for every action.
-    pub fn q_values(&self, raw: &RawFeatures) -> Result<Vec<f64>, String> {
+    pub fn q_values(&self, raw: &RawFeatures) -> Result<Vec<f64>, QError> {
         (0..self.n_actions()).map(|a| self.q(raw, a)).collect()
     }
 
     /// The greedy action for a percept's raw features (lowest index among ties).
-    pub fn act(&self, raw: &RawFeatures) -> Result<usize, String> {
+    pub fn act(&self, raw: &RawFeatures) -> Result<usize, QError> {
         Ok(greedy(&self.q_values(raw)?))
     }
 
     /// The greedy action for an observation.
-    pub fn act_on(&self, observation: &Observation) -> Result<usize, String> {
+    pub fn act_on(&self, observation: &Observation) -> Result<usize, QError> {
         self.act(&RawFeatures::of(observation, &self.features)?)
     }
+}
+
+/// Why a V-API model gives no Q-value for a percept.
+#[derive(Debug, thiserror::Error)]
+pub enum QError {
+    /// The action is not one of the model's.
+    #[error("action {action} of {n_actions}")]
+    NoSuchAction {
+        /// The action asked for.
+        action: usize,
+        /// The model's actions.
+        n_actions: usize,
+    },
+    /// The percept's features are not as long as those the forests read.
+    #[error("the percept's features have {percept} floats, the model reads {model}")]
+    FeatureLength {
+        /// Floats per feature of the percept.
+        percept: usize,
+        /// Floats per feature the model reads.
+        model: usize,
+    },
+    /// A forest could not predict.
+    #[error("{0}")]
+    Forest(#[from] TreesError),
+    /// The observation has no features (a bare state index).
+    #[error(transparent)]
+    Percept(#[from] PerceptError),
 }
 
 /// The index of the largest value, the lowest among ties (0 for an empty slice).

@@ -62,7 +62,13 @@ fn a_percepts_q_is_the_mean_over_its_features_and_featureless_percepts_use_the_f
         dim: 2,
         rows: vec![0.0, 1.0],
     };
-    assert!(model.q(&wrong, 0).unwrap_err().contains("2 floats"));
+    assert!(
+        model
+            .q(&wrong, 0)
+            .unwrap_err()
+            .to_string()
+            .contains("2 floats")
+    );
     // Ties go to the lowest action.
     assert_eq!(greedy(&[1.0, 3.0, 3.0]), 1);
 }
@@ -138,17 +144,17 @@ fn parameters_out_of_range_name_the_field() {
         backups: 0,
         ..VapiParams::default()
     };
-    assert_eq!(bad.validate().unwrap_err().0, "backups");
+    assert_eq!(bad.validate().unwrap_err().key, "backups");
     let bad = VapiParams {
         discount: 1.0,
         ..VapiParams::default()
     };
-    assert_eq!(bad.validate().unwrap_err().0, "discount");
+    assert_eq!(bad.validate().unwrap_err().key, "discount");
     let bad = VapiParams {
         k: Some(0),
         ..VapiParams::default()
     };
-    assert_eq!(bad.validate().unwrap_err().0, "k");
+    assert_eq!(bad.validate().unwrap_err().key, "k");
 }
 
 #[test]
@@ -163,11 +169,11 @@ fn a_parameter_refused_at_learn_time_names_its_dotted_key_not_the_executor() {
     };
     let executor = LocalExecutor::new(1).unwrap();
     let error = learn(&task, &params, Seed(4), &executor, &mut |_| {}).unwrap_err();
-    let crate::learn_error::LearnError::InvalidParameter { key, expected } = &error else {
+    let crate::learn_error::LearnError::InvalidParameter(invalid) = &error else {
         panic!("not a parameter error: {error:?}");
     };
-    assert_eq!(key, "vapi.discount");
-    assert_eq!(expected, "a number in [0, 1)");
+    assert_eq!(invalid.key, "vapi.discount");
+    assert_eq!(invalid.expected, "a number in [0, 1)");
     assert!(error.is_bad_input());
     assert!(!error.to_string().contains("unavailable"), "{error}");
 }

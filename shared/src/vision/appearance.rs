@@ -10,6 +10,7 @@
 //! a pixel counts by the length it shares with it, and everything is summed in integers before
 //! one division, so the vector is the same on every machine and for every thread count.
 
+use crate::param_error::ParamError;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
@@ -79,9 +80,9 @@ impl AppearanceConfig {
     }
 
     /// Checks what a job file can get wrong; the error names the field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !(1..=MAX_GRID).contains(&self.grid) {
-            return Err((
+            return Err(ParamError::new(
                 "features.appearance.grid",
                 format!("cells per side between 1 and {MAX_GRID}"),
             ));

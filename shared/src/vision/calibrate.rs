@@ -13,6 +13,7 @@
 //! resolves it once, at the start of learning, and records it in its model (the detector becomes
 //! `dog` with that threshold), so that `vcp act` and the cluster's workers see the same features.
 
+use crate::param_error::ParamError;
 use image::RgbImage;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -54,15 +55,18 @@ impl Default for AutoParams {
 
 impl AutoParams {
     /// Checks the values a job file can get wrong; the error names the field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if self.sample == 0 {
-            return Err(("features.auto.sample", "at least 1 view".into()));
+            return Err(ParamError::new("features.auto.sample", "at least 1 view"));
         }
         if !(self.min_contrast.is_finite() && self.min_contrast > 0.0) {
-            return Err(("features.auto.min_contrast", "a positive contrast".into()));
+            return Err(ParamError::new(
+                "features.auto.min_contrast",
+                "a positive contrast",
+            ));
         }
         if !(self.max_contrast.is_finite() && self.max_contrast >= self.min_contrast) {
-            return Err((
+            return Err(ParamError::new(
                 "features.auto.max_contrast",
                 format!("a contrast ≥ min_contrast ({})", self.min_contrast),
             ));

@@ -6,6 +6,7 @@
 //! point has no stable dominant direction to normalise by anyway (a flat patch has none at all).
 //! Their response is 0, below every detected keypoint's, so they never displace one.
 
+use crate::param_error::ParamError;
 use serde::{Deserialize, Serialize};
 
 use super::keypoint::Keypoint;
@@ -42,15 +43,24 @@ pub const MAX_SCALES: usize = 8;
 
 impl DenseParams {
     /// Checks the values a job file can get wrong; the error names the field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if !(self.sigma.is_finite() && self.sigma > 0.0) {
-            return Err(("features.dense.sigma", "a positive scale in pixels".into()));
+            return Err(ParamError::new(
+                "features.dense.sigma",
+                "a positive scale in pixels",
+            ));
         }
         if !(1..=MAX_SCALES).contains(&self.scales) {
-            return Err(("features.dense.scales", format!("1 to {MAX_SCALES}")));
+            return Err(ParamError::new(
+                "features.dense.scales",
+                format!("1 to {MAX_SCALES}"),
+            ));
         }
         if !(self.spacing.is_finite() && self.spacing >= 0.5) {
-            return Err(("features.dense.spacing", "a spacing ≥ 0.5 (in σ)".into()));
+            return Err(ParamError::new(
+                "features.dense.spacing",
+                "a spacing ≥ 0.5 (in σ)",
+            ));
         }
         Ok(())
     }

@@ -1,6 +1,7 @@
 //! The visual feature generator `G_V` (thesis §3.3.4): detector ∘ descriptor, configured from a
 //! job file, producing one image's keypoints and descriptors in one call.
 
+use crate::param_error::ParamError;
 use serde::{Deserialize, Serialize};
 
 use super::appearance::AppearanceConfig;
@@ -152,22 +153,21 @@ impl FeatureConfig {
     }
 
     /// Checks the values a job file can get wrong; the error names the field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if self.detector == DetectorKind::None && !self.appearance.enabled {
-            return Err((
+            return Err(ParamError::new(
                 "features.detector",
                 "a detector, since `\"none\"` leaves only the colour layout and \
-                 [features.appearance] is disabled"
-                    .into(),
+                 [features.appearance] is disabled",
             ));
         }
         if let Some(eps) = self.epsilon
             && !(eps.is_finite() && eps > 0.0)
         {
-            return Err(("features.epsilon", "a positive distance".into()));
+            return Err(ParamError::new("features.epsilon", "a positive distance"));
         }
         if !(self.position_weight.is_finite() && self.position_weight >= 0.0) {
-            return Err(("features.position_weight", "a weight ≥ 0".into()));
+            return Err(ParamError::new("features.position_weight", "a weight ≥ 0"));
         }
         use crate::limits::{MAX_KEYPOINTS, MAX_SCALE_LEVELS, at_most};
         at_most(
@@ -175,19 +175,19 @@ impl FeatureConfig {
             MAX_KEYPOINTS,
             "descriptors are kept for every percept",
         )
-        .map_err(|e| ("features.max_keypoints", e))?;
+        .map_err(|e| ParamError::new("features.max_keypoints", e))?;
         // Blurs beyond these widths cost kernels and borders as wide as the image, and find
         // nothing a smaller one does not.
         let blur = |v: f32, max: f32| v.is_finite() && v > 0.0 && v <= max;
         let space = &self.scale_space;
         if !blur(space.sigma0, 16.0) {
-            return Err((
+            return Err(ParamError::new(
                 "features.scale_space.sigma0",
                 format!("a blur in (0, 16] pixels (Lowe: 1.6), not {}", space.sigma0),
             ));
         }
         if !(space.assumed_blur.is_finite() && (0.0..=space.sigma0).contains(&space.assumed_blur)) {
-            return Err((
+            return Err(ParamError::new(
                 "features.scale_space.assumed_blur",
                 format!(
                     "a blur in [0, sigma0 = {}] pixels (Lowe: 0.5), not {}",
@@ -196,9 +196,9 @@ impl FeatureConfig {
             ));
         }
         if space.intervals == 0 {
-            return Err((
+            return Err(ParamError::new(
                 "features.scale_space.intervals",
-                "at least 1 (Lowe: 3)".into(),
+                "at least 1 (Lowe: 3)",
             ));
         }
         at_most(
@@ -206,22 +206,22 @@ impl FeatureConfig {
             MAX_SCALE_LEVELS,
             "every interval is a full-size level of each octave",
         )
-        .map_err(|e| ("features.scale_space.intervals", e))?;
+        .map_err(|e| ParamError::new("features.scale_space.intervals", e))?;
         at_most(
             space.max_octaves,
             MAX_SCALE_LEVELS,
             "an image halves at every octave",
         )
-        .map_err(|e| ("features.scale_space.max_octaves", e))?;
+        .map_err(|e| ParamError::new("features.scale_space.max_octaves", e))?;
         let dog = &self.dog;
         if !(dog.contrast_threshold.is_finite() && dog.contrast_threshold >= 0.0) {
-            return Err((
+            return Err(ParamError::new(
                 "features.dog.contrast_threshold",
                 format!("a contrast ≥ 0, not {}", dog.contrast_threshold),
             ));
         }
         if !(dog.edge_ratio.is_finite() && dog.edge_ratio >= 1.0) {
-            return Err((
+            return Err(ParamError::new(
                 "features.dog.edge_ratio",
                 format!("a curvature ratio ≥ 1 (Lowe: 10), not {}", dog.edge_ratio),
             ));
@@ -232,11 +232,14 @@ impl FeatureConfig {
             ("features.harris.sigma_i", harris.sigma_i),
         ] {
             if !blur(value, 32.0) {
-                return Err((key, format!("a scale in (0, 32] pixels, not {value}")));
+                return Err(ParamError::new(
+                    key,
+                    format!("a scale in (0, 32] pixels, not {value}"),
+                ));
             }
         }
         if !(harris.kappa.is_finite() && (0.0..=0.25).contains(&harris.kappa)) {
-            return Err((
+            return Err(ParamError::new(
                 "features.harris.kappa",
                 format!(
                     "a number in [0, 0.25] (usually 0.04–0.06), not {}",
@@ -247,13 +250,13 @@ impl FeatureConfig {
         if !(harris.relative_threshold.is_finite()
             && (0.0..=1.0).contains(&harris.relative_threshold))
         {
-            return Err((
+            return Err(ParamError::new(
                 "features.harris.relative_threshold",
                 format!("a fraction in [0, 1], not {}", harris.relative_threshold),
             ));
         }
         if !(self.colour_weight.is_finite() && self.colour_weight >= 0.0) {
-            return Err(("features.colour_weight", "a weight ≥ 0".into()));
+            return Err(ParamError::new("features.colour_weight", "a weight ≥ 0"));
         }
         self.dense.validate()?;
         self.auto.validate()?;
