@@ -65,6 +65,13 @@ impl Policy {
 /// to image features: a version-1 file, which has none, is read with it switched off.
 pub const MODEL_FORMAT_VERSION: u32 = 2;
 
+/// What makes a learned model's parts disagree (a classifier's node out of range, a forest
+/// reading another attribute count than the model): found when a model is read from a file or
+/// assembled from what was learned. The text says which part and how.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct MalformedModel(pub String);
+
 /// Why a model file could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
@@ -247,7 +254,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
             if header.format_version < 2 {
                 saved.model.features.appearance = AppearanceConfig::off();
             }
-            saved.model.validate().map_err(invalid)?;
+            saved.model.validate().map_err(|e| invalid(e.0))?;
             if saved.n_actions != saved.model.q.n_actions() {
                 return Err(invalid(format!(
                     "n_actions is {} but Q has {} actions",
@@ -305,7 +312,7 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
                 forests,
                 saved.featureless,
             )
-            .map_err(invalid)?;
+            .map_err(|e| invalid(e.0))?;
             Ok(Policy::Vapi(model))
         }
         "q-learning" => {

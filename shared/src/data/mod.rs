@@ -5,6 +5,7 @@
 //! reset after a terminal state or a step cap, each from a seed derived from its index.
 
 use crate::env::{Action, Environment, Observation, Space};
+use crate::learn_error::LearnError;
 use crate::seed::Seed;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -148,7 +149,7 @@ impl Tries {
 
 /// Collects `n` interactions from `env` (discrete actions), resetting after a terminal state or
 /// `max_steps` steps. Episode `i` resets with `seed / i`; action choices draw from
-/// `seed / "explore"`.
+/// `seed / "explore"`. A task that cannot be explored so is a [`LearnError::Environment`].
 pub fn collect(
     env: &mut dyn Environment,
     n: usize,
@@ -156,12 +157,15 @@ pub fn collect(
     explorer: &Explorer<'_>,
     seed: Seed,
     db: &mut InteractionDatabase,
-) -> Result<(), String> {
+) -> Result<(), LearnError> {
+    let task_error = LearnError::Environment;
     let Space::Discrete(n_actions) = env.action_space() else {
-        return Err("collecting interactions needs a discrete action space".into());
+        return Err(task_error(
+            "collecting interactions needs a discrete action space".into(),
+        ));
     };
     if n_actions == 0 {
-        return Err("the action space is empty".into());
+        return Err(task_error("the action space is empty".into()));
     }
     let mut rng = seed.child("explore").rng();
     let mut tries = Tries::of(db, n_actions);
@@ -187,12 +191,12 @@ pub fn collect(
             tries.add(percept, action);
             let step = env
                 .step(&Action::Discrete(action))
-                .map_err(|e| format!("episode {episode}: {e}"))?;
+                .map_err(|e| task_error(format!("episode {episode}: {e}")))?;
             if !step.reward.is_finite() {
-                return Err(format!(
+                return Err(task_error(format!(
                     "episode {episode}: the task returned reward {}",
                     step.reward
-                ));
+                )));
             }
             let next = db.intern(step.observation.clone());
             db.interactions.push(PerceptInteraction {

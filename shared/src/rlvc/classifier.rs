@@ -3,6 +3,7 @@
 //! Fig. 4.2).
 
 use super::percepts::{Feature, PerceptFeatures};
+use crate::policy::MalformedModel;
 use serde::{Deserialize, Serialize};
 
 /// A node of the classifier tree.
@@ -109,11 +110,11 @@ impl PerceptClassifier {
 
     /// Checks the structure of a classifier read from a file: indices in range, every class
     /// a leaf once, no node reachable twice, every threshold a number.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MalformedModel> {
         for (i, feature) in self.features.iter().enumerate() {
             feature
                 .validate()
-                .map_err(|e| format!("feature {i}: {e}"))?;
+                .map_err(|e| MalformedModel(format!("feature {i}: {e}")))?;
         }
         let mut seen = vec![false; self.nodes.len()];
         let mut classes = vec![false; self.n_classes];
@@ -122,15 +123,15 @@ impl PerceptClassifier {
             let node = self
                 .nodes
                 .get(i)
-                .ok_or(format!("node {i} does not exist"))?;
+                .ok_or_else(|| MalformedModel(format!("node {i} does not exist")))?;
             if std::mem::replace(&mut seen[i], true) {
-                return Err(format!("node {i} is reachable twice"));
+                return Err(MalformedModel(format!("node {i} is reachable twice")));
             }
             match node {
                 Node::Leaf { class } => {
-                    let slot = classes
-                        .get_mut(*class)
-                        .ok_or(format!("class {class} ≥ n_classes {}", self.n_classes))?;
+                    let slot = classes.get_mut(*class).ok_or_else(|| {
+                        MalformedModel(format!("class {class} ≥ n_classes {}", self.n_classes))
+                    })?;
                     *slot = true;
                 }
                 Node::Test {
@@ -139,9 +140,9 @@ impl PerceptClassifier {
                     absent,
                 } => {
                     if *feature >= self.features.len() {
-                        return Err(format!(
+                        return Err(MalformedModel(format!(
                             "node {i} tests feature {feature}, which does not exist"
-                        ));
+                        )));
                     }
                     stack.push(*present);
                     stack.push(*absent);
@@ -149,7 +150,7 @@ impl PerceptClassifier {
             }
         }
         if let Some(c) = classes.iter().position(|&c| !c) {
-            return Err(format!("class {c} has no leaf"));
+            return Err(MalformedModel(format!("class {c} has no leaf")));
         }
         Ok(())
     }

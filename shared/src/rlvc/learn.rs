@@ -8,6 +8,7 @@ use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Observation, Space};
 use crate::exec::{ExecError, Executor, Shared, Task, TaskError, TaskId};
 use crate::learn_error::LearnError;
+use crate::policy::MalformedModel;
 use crate::rl::{
     Interaction, QTable, SolveOptions, UnvisitedPairs, bellman_residuals, estimate_mdp,
     value_iteration,
@@ -142,39 +143,41 @@ impl RlvcModel {
     /// allocation before the data behind it is seen): Q over at least one action and one row per
     /// class, the feature settings, the classifier's structure, and every selected descriptor
     /// of the length these settings extract.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MalformedModel> {
         if self.q.n_actions() == 0 {
-            return Err("Q has no action".into());
+            return Err(MalformedModel("Q has no action".into()));
         }
         if self.q.n_states() != self.classifier.n_classes {
-            return Err(format!(
+            return Err(MalformedModel(format!(
                 "Q has {} classes but the classifier {}",
                 self.q.n_states(),
                 self.classifier.n_classes
-            ));
+            )));
         }
-        self.features.validate().map_err(|e| e.to_string())?;
+        self.features
+            .validate()
+            .map_err(|e| MalformedModel(e.to_string()))?;
         let epsilon = self.classifier.epsilon;
         if !(epsilon.is_finite() && epsilon > 0.0) {
-            return Err(format!(
+            return Err(MalformedModel(format!(
                 "the classifier's epsilon is {epsilon}, not a positive distance"
-            ));
+            )));
         }
         self.classifier.validate()?;
         let dim = self.features.feature_dim();
         for (i, feature) in self.classifier.features.iter().enumerate() {
             if let Feature::Descriptor(d) = feature {
                 if d.len() != dim {
-                    return Err(format!(
+                    return Err(MalformedModel(format!(
                         "feature {i} is a descriptor of {} floats, but these feature settings \
                          extract {dim}",
                         d.len()
-                    ));
+                    )));
                 }
                 if d.iter().any(|v| !v.is_finite()) {
-                    return Err(format!(
+                    return Err(MalformedModel(format!(
                         "feature {i} has a value that is not a finite number"
-                    ));
+                    )));
                 }
             }
         }
@@ -563,8 +566,7 @@ pub fn learn_observed(
                 &explorer,
                 seed.child("collect").child(stage),
                 &mut db,
-            )
-            .map_err(LearnError::Environment)?;
+            )?;
             collected += db.interactions.len();
             if stage == 0 {
                 feature_config = calibrated_features(&params.features, &db, seed.child("features"));

@@ -4,6 +4,7 @@
 //! §4.1.2, general perceptual features).
 
 use crate::env::Observation;
+use crate::policy::MalformedModel;
 use crate::vision::{FeatureConfig, Picture, colour_layout, extract_picture};
 use serde::{Deserialize, Serialize};
 
@@ -45,14 +46,14 @@ pub enum Feature {
 
 impl Feature {
     /// Checks what a hand-edited file can get wrong in a feature.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MalformedModel> {
         match self {
-            Feature::Below { threshold, .. } if !threshold.is_finite() => {
-                Err(format!("threshold {threshold} is not a finite number"))
-            }
-            Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => {
-                Err("a descriptor holds a value that is not a finite number".into())
-            }
+            Feature::Below { threshold, .. } if !threshold.is_finite() => Err(MalformedModel(
+                format!("threshold {threshold} is not a finite number"),
+            )),
+            Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => Err(MalformedModel(
+                "a descriptor holds a value that is not a finite number".into(),
+            )),
             _ => Ok(()),
         }
     }

@@ -342,7 +342,7 @@ fn classifiers_split_classify_and_reject_broken_files() {
         present: 1,
         absent: 2,
     };
-    assert!(broken.validate().unwrap_err().contains("feature 9"));
+    assert!(broken.validate().unwrap_err().0.contains("feature 9"));
     let mut cyclic = c;
     cyclic.nodes[0] = Node::Test {
         feature: 0,
@@ -573,7 +573,7 @@ fn threshold_candidates_are_midpoints_at_quantiles_and_files_with_bad_thresholds
             threshold: f32::NAN,
         },
     );
-    assert!(c.validate().unwrap_err().contains("threshold"));
+    assert!(c.validate().unwrap_err().0.contains("threshold"));
 }
 
 /// The corridor, but its goal pays a reward that is not a number.

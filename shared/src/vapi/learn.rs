@@ -256,8 +256,7 @@ pub fn learn_observed(
         },
         seed.child("collect"),
         &mut db,
-    )
-    .map_err(LearnError::Environment)?;
+    )?;
     let mut cache = HashMap::new();
     let params = &VapiParams {
         features: calibrated_features(&params.features, &db, seed.child("features")),
@@ -410,7 +409,7 @@ pub fn learn_observed(
                 .collect::<Result<Vec<_>, _>>()?;
             q_hat = Some(
                 VapiModel::new(params.features, dim, forests, featureless)
-                    .map_err(LearnError::Model)?,
+                    .map_err(|e| LearnError::Model(e.0))?,
             );
         }
         let q_next = q_hat.ok_or_else(|| LearnError::Model("no backup ran".into()))?;

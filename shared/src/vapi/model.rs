@@ -2,6 +2,7 @@
 //! over the raw features of percepts; a percept's Q-value is the mean over its features.
 
 use crate::env::Observation;
+use crate::policy::MalformedModel;
 use crate::rlvc::{PerceptError, PerceptFeatures};
 use crate::trees::{Forest, ForestKind, TreesError};
 use crate::vision::FeatureConfig;
@@ -115,39 +116,41 @@ impl VapiModel {
         feature_dim: usize,
         forests: Vec<Option<Forest>>,
         featureless: Vec<f64>,
-    ) -> Result<VapiModel, String> {
+    ) -> Result<VapiModel, MalformedModel> {
         if forests.is_empty() {
-            return Err("a V-API model needs one forest per action, got none".into());
+            return Err(MalformedModel(
+                "a V-API model needs one forest per action, got none".into(),
+            ));
         }
         if featureless.len() != forests.len() {
-            return Err(format!(
+            return Err(MalformedModel(format!(
                 "{} featureless values for {} actions",
                 featureless.len(),
                 forests.len()
-            ));
+            )));
         }
         if let Some(v) = featureless.iter().find(|v| !v.is_finite()) {
-            return Err(format!("a featureless Q-value is {v}"));
+            return Err(MalformedModel(format!("a featureless Q-value is {v}")));
         }
         if !(1..=crate::trees::data::MAX_FEATURES).contains(&feature_dim) {
-            return Err(format!(
+            return Err(MalformedModel(format!(
                 "feature_dim is {feature_dim}, not between 1 and {}",
                 crate::trees::data::MAX_FEATURES
-            ));
+            )));
         }
         let dim = feature_dim;
         for (a, forest) in forests.iter().enumerate() {
             let Some(forest) = forest else { continue };
             if forest.kind() != ForestKind::Regression {
-                return Err(format!(
+                return Err(MalformedModel(format!(
                     "the forest of action {a} is not a regression forest"
-                ));
+                )));
             }
             if forest.n_features() != dim {
-                return Err(format!(
+                return Err(MalformedModel(format!(
                     "the forest of action {a} reads {} attributes, the model {dim}",
                     forest.n_features()
-                ));
+                )));
             }
         }
         Ok(VapiModel {
@@ -264,8 +267,8 @@ impl From<VapiModel> for ModelWire {
 }
 
 impl TryFrom<ModelWire> for VapiModel {
-    type Error = String;
-    fn try_from(wire: ModelWire) -> Result<VapiModel, String> {
+    type Error = MalformedModel;
+    fn try_from(wire: ModelWire) -> Result<VapiModel, MalformedModel> {
         let forests = wire
             .forests
             .iter()
@@ -275,7 +278,7 @@ impl TryFrom<ModelWire> for VapiModel {
                     .as_deref()
                     .map(Forest::from_bytes)
                     .transpose()
-                    .map_err(|e| format!("forest of action {a}: {e}"))
+                    .map_err(|e| MalformedModel(format!("forest of action {a}: {e}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
         VapiModel::new(wire.features, wire.feature_dim, forests, wire.featureless)

@@ -83,11 +83,14 @@ fn models_with_mismatched_forests_are_refused() {
         vec![0.0, 0.0],
     )
     .unwrap_err();
-    assert!(err.contains("action 1 reads 3"), "{err}");
+    assert!(err.0.contains("action 1 reads 3"), "{err}");
     let err = VapiModel::new(config, 2, vec![None], vec![0.0, 1.0]).unwrap_err();
-    assert!(err.contains("2 featureless values for 1 actions"), "{err}");
+    assert!(
+        err.0.contains("2 featureless values for 1 actions"),
+        "{err}"
+    );
     let err = VapiModel::new(config, 2, vec![None], vec![f64::NAN]).unwrap_err();
-    assert!(err.contains("NaN"), "{err}");
+    assert!(err.0.contains("NaN"), "{err}");
 }
 
 #[test]
