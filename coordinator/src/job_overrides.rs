@@ -156,18 +156,10 @@ pub fn load_job_with_overrides(
 mod tests {
     use super::*;
 
-    const FOREST: &str = r#"
-name = "forest"
-kind = "extra-trees"
-seed = 3
-
-[data.synthetic]
-generator = "friedman1"
-rows = 50
-
-[forest]
-n_trees = 4
-"#;
+    /// An extra-trees example, whose CSV is read relative to the examples' folder.
+    fn iris() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/iris-species.toml")
+    }
 
     #[test]
     fn an_override_is_typed_as_toml_types_the_value() {
@@ -199,9 +191,7 @@ n_trees = 4
 
     #[test]
     fn overrides_go_through_the_job_files_checks() {
-        let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("forest.toml");
-        std::fs::write(&file, FOREST).unwrap();
+        let file = iris();
         let set = |text| JobOverride::parse(text).unwrap();
         let loaded = load_job_with_overrides(
             &file,
@@ -220,7 +210,8 @@ n_trees = 4
             (7, Some(3), 9)
         );
         // The changed text is itself the job: a run directory's job.toml.
-        let again = parse_job(&loaded.text, Path::new("job.toml"), dir.path()).unwrap();
+        let examples = file.parent().unwrap();
+        let again = parse_job(&loaded.text, Path::new("job.toml"), examples).unwrap();
         assert_eq!(again, loaded.spec);
 
         let error = |text| {

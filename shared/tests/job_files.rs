@@ -139,33 +139,29 @@ fn a_missing_job_file_is_named() {
     assert!(message.contains("no/such/job.toml"), "{message}");
 }
 
-const FOREST: &str = r#"
-name = "forest"
-kind = "extra-trees"
-seed = 3
+/// The examples' folder, where `iris-species.toml` reads `data/iris.csv`.
+fn examples() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples")
+}
 
-[data.synthetic]
-generator = "friedman1"
-rows = 50
-
-[forest]
-n_trees = 4
-"#;
+fn iris() -> String {
+    std::fs::read_to_string(examples().join("iris-species.toml")).unwrap()
+}
 
 #[test]
 fn an_extra_trees_job_round_trips_through_its_resolved_form() {
-    let job = parse(FOREST).unwrap();
-    assert_eq!((job.kind(), job.name()), ("extra-trees", "forest"));
+    let job = vcp_shared::job::load_job(&examples().join("iris-species.toml")).unwrap();
+    assert_eq!((job.kind(), job.name()), ("extra-trees", "iris-species"));
+    // Resolved, the CSV travels inside the job: read back, it names no path at all.
     let resolved = job.to_resolved_toml().unwrap();
-    let again = parse_job(&resolved, Path::new("r.toml"), Path::new("/nonexistent"));
+    assert!(resolved.contains("csv_inline") && !resolved.contains("data/iris.csv"));
+    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
     assert_eq!(again.unwrap(), job);
 }
 
 #[test]
 fn a_q_learning_job_round_trips_through_its_resolved_form() {
-    let example =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/gridworld-q-learning.toml");
-    let job = vcp_shared::job::load_job(&example).unwrap();
+    let job = vcp_shared::job::load_job(&examples().join("gridworld-q-learning.toml")).unwrap();
     let resolved = job.to_resolved_toml().unwrap();
     let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
     assert_eq!(again.unwrap(), job);
@@ -173,13 +169,14 @@ fn a_q_learning_job_round_trips_through_its_resolved_form() {
 
 #[test]
 fn a_bad_forest_key_is_named() {
-    let error = parse(&FOREST.replace("n_trees = 4", "n_tree = 4"))
-        .unwrap_err()
-        .to_string();
+    let parse = |text: &str| {
+        parse_job(text, Path::new("iris.toml"), &examples())
+            .unwrap_err()
+            .to_string()
+    };
+    let error = parse(&iris().replace("n_trees = 100", "n_tree = 100"));
     assert!(error.contains("n_tree"), "{error}");
-    let error = parse(&FOREST.replace("n_trees = 4", "n_min = 1"))
-        .unwrap_err()
-        .to_string();
+    let error = parse(&iris().replace("n_min = 2", "n_min = 1"));
     assert!(
         error.contains("`forest`") && error.contains("n_min"),
         "{error}"
@@ -188,11 +185,7 @@ fn a_bad_forest_key_is_named() {
 
 #[test]
 fn a_submitted_extra_trees_job_must_carry_its_csv() {
-    let text = FOREST.replace(
-        "[data.synthetic]\ngenerator = \"friedman1\"\nrows = 50\n",
-        "[data]\ncsv = \"/etc/passwd\"\ntarget = \"y\"\n",
-    );
-    let error = vcp_shared::job::parse_submitted_job(&text, Path::new("submitted job"))
+    let error = vcp_shared::job::parse_submitted_job(&iris(), Path::new("submitted job"))
         .unwrap_err()
         .to_string();
     assert!(
