@@ -81,10 +81,11 @@ fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
     let message = parse(&GOOD.replace("q-learning", "q-lerning"))
         .unwrap_err()
         .to_string();
-    assert!(
-        message.contains("`kind`") && message.contains("q-learning"),
-        "{message}"
-    );
+    assert!(message.contains("`kind`"), "{message}");
+    // One list of kinds, each named: the learners and the forests on a dataset.
+    for kind in vcp_shared::job::JOB_KINDS {
+        assert!(message.contains(&format!("{kind:?}")), "{kind}: {message}");
+    }
     let message = parse(&GOOD.replace("task.gridworld", "task.gridwrld"))
         .unwrap_err()
         .to_string();
@@ -97,7 +98,10 @@ fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
     let message = parse(&GOOD.replace("kind = \"q-learning\"\n", ""))
         .unwrap_err()
         .to_string();
-    assert!(message.contains("`kind`"), "{message}");
+    assert!(
+        message.contains("`kind`") && message.contains("extra-trees"),
+        "{message}"
+    );
 }
 
 #[test]
@@ -133,4 +137,59 @@ fn a_missing_job_file_is_named() {
         .unwrap_err()
         .to_string();
     assert!(message.contains("no/such/job.toml"), "{message}");
+}
+
+/// The examples' folder, where `iris-species.toml` reads `data/iris.csv`.
+fn examples() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples")
+}
+
+fn iris() -> String {
+    std::fs::read_to_string(examples().join("iris-species.toml")).unwrap()
+}
+
+#[test]
+fn an_extra_trees_job_round_trips_through_its_resolved_form() {
+    let job = vcp_shared::job::load_job(&examples().join("iris-species.toml")).unwrap();
+    assert_eq!((job.kind(), job.name()), ("extra-trees", "iris-species"));
+    // Resolved, the CSV travels inside the job: read back, it names no path at all.
+    let resolved = job.to_resolved_toml().unwrap();
+    assert!(resolved.contains("csv_inline") && !resolved.contains("data/iris.csv"));
+    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
+    assert_eq!(again.unwrap(), job);
+}
+
+#[test]
+fn a_q_learning_job_round_trips_through_its_resolved_form() {
+    let job = vcp_shared::job::load_job(&examples().join("gridworld-q-learning.toml")).unwrap();
+    let resolved = job.to_resolved_toml().unwrap();
+    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
+    assert_eq!(again.unwrap(), job);
+}
+
+#[test]
+fn a_bad_forest_key_is_named() {
+    let parse = |text: &str| {
+        parse_job(text, Path::new("iris.toml"), &examples())
+            .unwrap_err()
+            .to_string()
+    };
+    let error = parse(&iris().replace("n_trees = 100", "n_tree = 100"));
+    assert!(error.contains("n_tree"), "{error}");
+    let error = parse(&iris().replace("n_min = 2", "n_min = 1"));
+    assert!(
+        error.contains("`forest`") && error.contains("n_min"),
+        "{error}"
+    );
+}
+
+#[test]
+fn a_submitted_extra_trees_job_must_carry_its_csv() {
+    let error = vcp_shared::job::parse_submitted_job(&iris(), Path::new("submitted job"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("`data.csv`") && error.contains("no file path in a submitted job"),
+        "{error}"
+    );
 }

@@ -6,6 +6,7 @@
 
 use super::bdd::{Diagram, Ref};
 use super::percepts::{Feature, PerceptFeatures};
+use crate::policy::MalformedModel;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -209,27 +210,29 @@ impl PerceptClassifier {
     /// Checks the structure of a classifier read from a file: indices in range, every child
     /// after its parents (a tree, or a diagram sharing subgraphs; never a cycle), every node
     /// reachable, every class reached, every threshold a number.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MalformedModel> {
         for (i, feature) in self.features.iter().enumerate() {
             feature
                 .validate()
-                .map_err(|e| format!("feature {i}: {e}"))?;
+                .map_err(|e| MalformedModel(format!("feature {i}: {e}")))?;
         }
         if self.nodes.is_empty() {
-            return Err("the classifier has no node".into());
+            return Err(MalformedModel("the classifier has no node".into()));
         }
         let mut reached = vec![false; self.nodes.len()];
         reached[0] = true;
         let mut classes = vec![false; self.n_classes];
         for (i, node) in self.nodes.iter().enumerate() {
             if !reached[i] {
-                return Err(format!("node {i} is not reachable from the root"));
+                return Err(MalformedModel(format!(
+                    "node {i} is not reachable from the root"
+                )));
             }
             match node {
                 Node::Leaf { class } => {
-                    let slot = classes
-                        .get_mut(*class)
-                        .ok_or(format!("class {class} ≥ n_classes {}", self.n_classes))?;
+                    let slot = classes.get_mut(*class).ok_or_else(|| {
+                        MalformedModel(format!("class {class} ≥ n_classes {}", self.n_classes))
+                    })?;
                     *slot = true;
                 }
                 Node::Test {
@@ -238,15 +241,15 @@ impl PerceptClassifier {
                     absent,
                 } => {
                     if *feature >= self.features.len() {
-                        return Err(format!(
+                        return Err(MalformedModel(format!(
                             "node {i} tests feature {feature}, which does not exist"
-                        ));
+                        )));
                     }
                     for &child in [present, absent] {
                         if child <= i || child >= self.nodes.len() {
-                            return Err(format!(
+                            return Err(MalformedModel(format!(
                                 "node {i} points at node {child}, which is not a later node"
-                            ));
+                            )));
                         }
                         reached[child] = true;
                     }
@@ -254,7 +257,7 @@ impl PerceptClassifier {
             }
         }
         if let Some(c) = classes.iter().position(|&c| !c) {
-            return Err(format!("class {c} has no leaf"));
+            return Err(MalformedModel(format!("class {c} has no leaf")));
         }
         Ok(())
     }

@@ -4,6 +4,7 @@
 //! §4.1.2, general perceptual features).
 
 use crate::env::Observation;
+use crate::policy::MalformedModel;
 use crate::vision::{FeatureConfig, Picture, colour_layout, extract_picture};
 use serde::{Deserialize, Serialize};
 
@@ -45,14 +46,14 @@ pub enum Feature {
 
 impl Feature {
     /// Checks what a hand-edited file can get wrong in a feature.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MalformedModel> {
         match self {
-            Feature::Below { threshold, .. } if !threshold.is_finite() => {
-                Err(format!("threshold {threshold} is not a finite number"))
-            }
-            Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => {
-                Err("a descriptor holds a value that is not a finite number".into())
-            }
+            Feature::Below { threshold, .. } if !threshold.is_finite() => Err(MalformedModel(
+                format!("threshold {threshold} is not a finite number"),
+            )),
+            Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => Err(MalformedModel(
+                "a descriptor holds a value that is not a finite number".into(),
+            )),
             _ => Ok(()),
         }
     }
@@ -83,10 +84,25 @@ impl Feature {
     }
 }
 
+/// An observation a learner of percepts cannot perceive: a bare state index (a gridworld's)
+/// has no features to tell states apart by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PerceptError {
+    /// RLVC was shown a state index.
+    #[error("RLVC perceives images or feature vectors; this task gives a bare state index")]
+    RlvcStateIndex,
+    /// V-API was shown a state index.
+    #[error(
+        "V-API perceives images or state vectors; this task gives a bare state index \
+         (use q-learning)"
+    )]
+    VapiStateIndex,
+}
+
 impl PerceptFeatures {
     /// The features of an observation: a vector's components, an image's descriptors and colour
     /// layout.
-    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<Self, String> {
+    pub fn of(observation: &Observation, config: &FeatureConfig) -> Result<Self, PerceptError> {
         match observation {
             Observation::Vector(v) => Ok(PerceptFeatures::Vector(v.clone())),
             Observation::Image(img) => {
@@ -98,10 +114,7 @@ impl PerceptFeatures {
                     appearance: colour_layout(img, &config.appearance),
                 })
             }
-            Observation::Discrete(_) => Err(
-                "RLVC perceives images or feature vectors; this task gives a bare state index"
-                    .into(),
-            ),
+            Observation::Discrete(_) => Err(PerceptError::RlvcStateIndex),
         }
     }
 

@@ -141,7 +141,11 @@ fn predict(
 ) -> Result<Vec<f64>, LearnError> {
     pairs
         .par_iter()
-        .map(|&(p, a)| model.q(&raw[p as usize], a).map_err(LearnError::Model))
+        .map(|&(p, a)| {
+            model
+                .q(&raw[p as usize], a)
+                .map_err(|e| LearnError::Model(e.to_string()))
+        })
         .collect()
 }
 
@@ -180,7 +184,9 @@ fn raw_features_of(
     }
     db.percepts
         .iter()
-        .map(|p| RawFeatures::of(p, &params.features).map_err(LearnError::Environment))
+        .map(|p| {
+            RawFeatures::of(p, &params.features).map_err(|e| LearnError::Environment(e.to_string()))
+        })
         .collect()
 }
 
@@ -250,8 +256,7 @@ pub fn learn_observed(
         },
         seed.child("collect"),
         &mut db,
-    )
-    .map_err(LearnError::Environment)?;
+    )?;
     let mut cache = HashMap::new();
     let params = &VapiParams {
         features: calibrated_features(&params.features, &db, seed.child("features")),
@@ -404,7 +409,7 @@ pub fn learn_observed(
                 .collect::<Result<Vec<_>, _>>()?;
             q_hat = Some(
                 VapiModel::new(params.features, dim, forests, featureless)
-                    .map_err(LearnError::Model)?,
+                    .map_err(|e| LearnError::Model(e.0))?,
             );
         }
         let q_next = q_hat.ok_or_else(|| LearnError::Model("no backup ran".into()))?;
