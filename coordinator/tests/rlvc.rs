@@ -58,3 +58,35 @@ max_episode_steps = 20
         .code(2)
         .stderr(predicate::str::contains("not a vcp model"));
 }
+
+#[test]
+fn rlvc_with_compaction_learns_a_diagram_that_act_reads_and_records_its_merges() {
+    let run = learn_on_users_photo(
+        "rlvc",
+        r#"
+[rlvc]
+interactions = 1500
+max_episode_steps = 20
+compaction = true
+"#,
+        &["model.json", "stages.csv", "learning_curve.png"],
+    );
+    let csv = std::fs::read_to_string(run.out.join("stages.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let (after, before) = (
+        header.iter().position(|&c| c == "classes").unwrap(),
+        header
+            .iter()
+            .position(|&c| c == "classes_before_merge")
+            .unwrap(),
+    );
+    for row in csv.lines().skip(1) {
+        let cells: Vec<usize> = row
+            .split(',')
+            .take(before + 1)
+            .map(|c| c.parse().unwrap())
+            .collect();
+        assert!(cells[after] <= cells[before], "{row}");
+    }
+    run.act_and_eval(&["visual class", "Q(class"]);
+}
