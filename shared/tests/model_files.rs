@@ -129,7 +129,11 @@ fn rlvc_shapes_and_ranges_are_checked() {
             json!(-1.0),
             "features.scale_space.sigma0",
         ),
-        ("/model/classifier/nodes/0/test/present", json!(0), "twice"),
+        (
+            "/model/classifier/nodes/0/test/present",
+            json!(0),
+            "not a later node",
+        ),
         (
             "/model/classifier/nodes/0/test/feature",
             json!(5),
