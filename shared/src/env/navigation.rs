@@ -119,16 +119,6 @@ impl Default for NavigationParams {
 }
 
 impl NavigationParams {
-    /// Reads the photo's file, if it names one.
-    pub fn resolve_files<'a>(
-        &mut self,
-        files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), ParamError> {
-        self.photo
-            .resolve(files)
-            .map_err(|e| ParamError::new("photo", e.to_string()))
-    }
-
     /// The photograph as the agent's world holds it: decoded, then resampled to
     /// [`NavigationParams::photo_size`] (Catmull-Rom: deterministic, the same pixels on every
     /// machine).

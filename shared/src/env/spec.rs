@@ -50,8 +50,12 @@ impl TaskSpec {
         let prefix = format!("task.{}", self.name());
         match self {
             TaskSpec::Gridworld(p) => p.resolve_files(files),
-            TaskSpec::VisualGridworld(p) => p.resolve_files(files),
-            TaskSpec::Navigation(p) | TaskSpec::ContinuousNavigation(p) => p.resolve_files(files),
+            // A photograph is all these tasks read from files.
+            TaskSpec::VisualGridworld(VisualGridworldParams { photo, .. })
+            | TaskSpec::Navigation(NavigationParams { photo, .. })
+            | TaskSpec::ContinuousNavigation(NavigationParams { photo, .. }) => photo
+                .resolve(files)
+                .map_err(|e| ParamError::new("photo", e.to_string())),
             TaskSpec::Campus(p) => p.resolve_files(files),
             TaskSpec::BinaryGridworld(_) | TaskSpec::CarOnTheHill(_) => Ok(()),
         }

@@ -114,16 +114,6 @@ impl VisualGridworldParams {
         )
     }
 
-    /// Reads the photo's file, if it names one.
-    pub fn resolve_files<'a>(
-        &mut self,
-        files: impl Into<crate::files::JobFiles<'a>>,
-    ) -> Result<(), ParamError> {
-        self.photo
-            .resolve(files)
-            .map_err(|e| ParamError::new("photo", e.to_string()))
-    }
-
     /// Checks ranges, the layout and the photo's size; the error names the offending field.
     pub fn validate(&self) -> Result<(), ParamError> {
         self.grid()?.validate()?;
