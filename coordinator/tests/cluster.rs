@@ -944,6 +944,72 @@ fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
         )));
 }
 
+/// The coordinator's own count of piece bytes it served (`vcp workers`' summary line).
+fn coordinator_served_bytes(url: &str) -> u64 {
+    let output = vcp()
+        .args(["workers", "--coordinator", url])
+        .assert()
+        .success();
+    let text = String::from_utf8(output.get_output().stdout.clone()).unwrap();
+    let line = text
+        .lines()
+        .find_map(|l| l.strip_prefix("piece bytes: "))
+        .unwrap_or_else(|| panic!("no piece bytes line in {text}"));
+    line.split(' ').next().unwrap().parse().unwrap()
+}
+
+/// Four workers started as peers, all asking for a learning set of several pieces at once: the
+/// coordinator seeds each piece about once and the workers pass the rest among themselves, so
+/// it serves less than twice the set (plain download: four times), and the model is still
+/// `vcp run`'s.
+#[test]
+fn four_peer_workers_take_the_learning_set_mostly_from_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    // About 6 MiB of rows (1 MiB pieces); shallow trees keep every other input inline.
+    let job = forest_job_with(dir.path(), 120_000, 8, "split_depth = 2\nmax_depth = 4");
+    run_locally(&job, &dir.path().join("local"));
+    let coordinator = start_coordinator(dir.path(), &dir.path().join("data"), "127.0.0.1:0", &[]);
+    let names = ["p1", "p2", "p3", "p4"];
+    let _workers: Vec<Proc> = names
+        .iter()
+        .map(|name| {
+            start_worker(
+                dir.path(),
+                &coordinator.url,
+                "1",
+                &["--listen", "127.0.0.1:0", "--name", name],
+            )
+        })
+        .collect();
+    wait_until("four workers registering", || {
+        workers_by_name(&coordinator.url).len() == names.len()
+    });
+    let id = submit(&coordinator.url, &job, &["--watch"]);
+    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
+    same_file(
+        &dir.path().join("local"),
+        &dir.path().join("cluster"),
+        "model.bin",
+    );
+    let workers = workers_by_name(&coordinator.url);
+    let fetched = |w: &serde_json::Value| {
+        count(w, "piece_bytes_from_peers") + count(w, "piece_bytes_from_coordinator")
+    };
+    // Every worker that fetched got the whole set once: that is its size.
+    let set_bytes = workers.values().map(fetched).max().unwrap();
+    assert!(
+        set_bytes > 4 << 20,
+        "the learning set spans pieces: {set_bytes} bytes"
+    );
+    let fetchers = workers.values().filter(|w| fetched(w) > 0).count();
+    assert!(fetchers >= 3, "most workers fetched the set: {workers:?}");
+    let served = coordinator_served_bytes(&coordinator.url);
+    assert!(
+        served < 2 * set_bytes,
+        "the coordinator served {served} bytes for a set of {set_bytes} to {fetchers} workers: {workers:?}"
+    );
+}
+
 mod fake_peer {
     //! A peer that proxies the coordinator's pieces with one bit flipped.
     use std::sync::Arc;
@@ -1142,6 +1208,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
                 worker_id: "w-nobody".into(),
                 blob: blob.clone(),
                 session_secret: Vec::new(),
+                want_from_coordinator: 0,
             })
             .await
             .unwrap_err();
@@ -1800,6 +1867,7 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
                     worker_id: victim.clone(),
                     blob: blob.clone(),
                     session_secret: secret,
+                    want_from_coordinator: 0,
                 })
                 .await
                 .unwrap_err();
@@ -1816,6 +1884,7 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
                 worker_id: other.clone(),
                 blob: vec![8; 32],
                 session_secret: other_secret.clone(),
+                want_from_coordinator: 0,
             })
             .await
             .unwrap_err();

@@ -149,6 +149,7 @@ fn valid_requests() -> Vec<(Rpc, Vec<u8>)> {
                 worker_id: "worker-1".into(),
                 blob: vec![9; 32],
                 session_secret: vec![7; 32],
+                want_from_coordinator: 0,
             }
             .encode_to_vec(),
         ),

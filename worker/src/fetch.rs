@@ -2,20 +2,23 @@
 //! coordinator.
 //!
 //! For a blob it lacks, a worker asks the coordinator for the manifest (checked against the
-//! blob's id) and, as tracker, for who holds which piece; it fetches the missing pieces rarest
-//! first, each from a holder (spread over holders by the worker's id) and from the coordinator
-//! when no peer can give it. Every piece is verified before it is stored; a bad one is thrown
-//! away, reported to the tracker (which stops sending others to that peer for it) and fetched
-//! elsewhere. Each stored piece is announced at once, so other workers can fetch it from here
-//! while this worker still fetches the rest. Up to [`PIECES_IN_FLIGHT`] pieces of a blob are
-//! requested at once, so a transfer is not a sequence of round trips.
+//! blob's id) and keeps asking the tracker, while it fetches, who holds which piece and which
+//! pieces the coordinator grants it; [`PiecePlan`] chooses each request (peers first, rarest
+//! first; the coordinator for its grants and as the fallback). Up to
+//! [`plan::IN_FLIGHT`](crate::pieces::plan::IN_FLIGHT) requests are in flight at once. Every
+//! piece is verified before it is stored; a bad one is thrown away, reported to the tracker
+//! (which stops sending others to that peer for it) and fetched elsewhere. Each stored piece
+//! is announced at once, so other workers fetch it from here while this worker still fetches
+//! the rest.
 
+use crate::pieces::plan::{Outcome, PiecePlan, Source};
 use crate::pieces::{PieceCache, manifest_from_proto};
 use crate::remote::Session;
 use futures_util::StreamExt as _;
+use futures_util::stream::FuturesUnordered;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use vcp_proto::connect::{BearerToken, ConnectOptions, endpoint};
@@ -31,30 +34,25 @@ use vcp_shared::exec::{Blob, BlobId, Manifest};
 pub(crate) type Authed = InterceptedService<Channel, BearerToken>;
 type PieceClient = PieceServiceClient<Authed>;
 
-/// How long one piece request may take before the next source is tried.
+/// How long a piece request to the coordinator may take.
 const PIECE_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// Piece requests of one blob in flight at once: a piece's round trips (request, reply,
-/// announcement) overlap the next pieces' transfers.
-const PIECES_IN_FLIGHT: usize = 4;
+/// How long a piece request to a peer may take before the peer is taken to be stalled (and
+/// avoided): a peer is one of many sources, so it gets less patience than the coordinator.
+const PEER_PIECE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How often a worker waiting for pieces to appear at peers asks the tracker again.
+const LOCATE_AGAIN: Duration = Duration::from_millis(50);
 
 /// What to announce about one piece: held pieces, bytes from peers and from the coordinator,
 /// corrupt pieces seen.
 type Announce = (Vec<u32>, u64, u64, Vec<CorruptPiece>);
 
-/// One piece as [`Fetcher::fetch_piece`] got it: the bytes with how many came from peers and
-/// from the coordinator, or the last source's error; and the peers that served it corrupt.
-struct FetchedPiece {
+/// One request's end: the piece, where it was asked, and its bytes or why not.
+struct Reply {
     index: u32,
-    bytes: Result<(Vec<u8>, u64, u64), String>,
-    corrupt: Vec<CorruptPiece>,
-}
-
-/// One place a piece can come from.
-#[derive(Clone)]
-enum Source {
-    Peer { worker_id: String, url: String },
-    Coordinator,
+    source: Source,
+    bytes: Result<Vec<u8>, PieceError>,
 }
 
 /// Fetches, verifies and caches blobs for one worker process.
@@ -127,7 +125,8 @@ impl Fetcher {
             return Ok(blob); // fetched while we waited for our turn
         }
         // Who holds which piece is asked at the same time as the manifest (one round trip
-        // instead of two; unused when the cache directory has the blob).
+        // instead of two; unused when the cache directory has the blob, whose announcement
+        // then hands back the grants).
         let known = crate::pieces::PieceSource::manifest(&*self.cache, &id);
         let (manifest, located) = tokio::join!(
             async {
@@ -136,7 +135,11 @@ impl Fetcher {
                     None => self.manifest(id).await,
                 }
             },
-            self.locate(session, id)
+            self.locate(
+                session,
+                id,
+                crate::pieces::plan::COORDINATOR_IN_FLIGHT as u32
+            )
         );
         let manifest = manifest?;
         // The cache directory first: a restarted worker fetches nothing it had.
@@ -156,42 +159,70 @@ impl Fetcher {
         }
         self.cache.start(manifest.clone())?;
         let missing = self.cache.missing(&id).unwrap_or_default();
-        let order = fetch_order(
-            &missing,
-            located.as_ref(),
+        let mut plan = PiecePlan::new(
             manifest.piece_count(),
+            &missing,
             &session.worker_id,
+            Instant::now(),
         );
-        // Up to PIECES_IN_FLIGHT requests at once (in fetch order), each piece stored as it
-        // completes in that order and announced by a second loop, so announcements never hold
-        // back the next requests; every announcement is sent before the blob is returned.
+        plan.located(located);
+        // Requests and tracker calls run side by side; each stored piece is announced by a
+        // second loop, so announcements never hold back the next requests, and every
+        // announcement is sent before the blob is returned.
         let (announcements, mut to_announce) = tokio::sync::mpsc::unbounded_channel::<Announce>();
         let pump = async move {
-            let mut fetches = futures_util::stream::iter(order)
-                .map(|(index, sources)| self.fetch_piece(&manifest, id, index, sources))
-                .buffered(PIECES_IN_FLIGHT);
-            while let Some(fetched) = fetches.next().await {
-                let index = fetched.index;
-                let (bytes, from_peers, from_coordinator) = match fetched.bytes {
-                    Ok(found) => found,
-                    Err(last_error) => {
-                        let _ = announcements.send((Vec::new(), 0, 0, fetched.corrupt));
-                        return Err(format!("piece {index}: {last_error}"));
+            let mut requests = FuturesUnordered::new();
+            let mut locating = None;
+            let mut locate_soon = false;
+            let mut completed = None;
+            while !plan.is_complete() || !requests.is_empty() {
+                for (index, source) in plan.next_requests(Instant::now()) {
+                    requests.push(self.request(&manifest, id, index, source));
+                }
+                if locate_soon && locating.is_none() && !plan.is_complete() {
+                    let want = plan.want_from_coordinator();
+                    locating = Some(Box::pin(self.locate(session, id, want)));
+                    locate_soon = false;
+                }
+                tokio::select! {
+                    Some(reply) = requests.next(), if !requests.is_empty() => {
+                        let Reply { index, source, bytes } = reply;
+                        locate_soon = true;
+                        let mut corrupt = Vec::new();
+                        let outcome = match bytes {
+                            Ok(bytes) => {
+                                let len = bytes.len() as u64;
+                                // `request` verified it against the manifest.
+                                if let Some(done) = self.cache.put_verified_piece(&id, index, bytes)? {
+                                    completed = Some(done);
+                                }
+                                let (peers, coordinator) = match source {
+                                    Source::Peer { .. } => (len, 0),
+                                    Source::Coordinator => (0, len),
+                                };
+                                let _ = announcements.send((vec![index], peers, coordinator, Vec::new()));
+                                Outcome::Stored
+                            }
+                            Err(error) => {
+                                let failed = self.failed(id, index, &source, error, &mut corrupt)?;
+                                if !corrupt.is_empty() {
+                                    let _ = announcements.send((Vec::new(), 0, 0, corrupt));
+                                }
+                                failed
+                            }
+                        };
+                        plan.done(index, outcome, Instant::now());
                     }
-                };
-                // `piece` verified it against the manifest.
-                let completed = self.cache.put_verified_piece(&id, index, bytes)?;
-                let _ = announcements.send((
-                    vec![index],
-                    from_peers,
-                    from_coordinator,
-                    fetched.corrupt,
-                ));
-                if let Some(done) = completed {
-                    return Ok(Some((done, manifest.total_len)));
+                    reply = async { locating.as_mut().expect("guarded").await }, if locating.is_some() => {
+                        locating = None;
+                        plan.located(reply);
+                    }
+                    () = tokio::time::sleep(LOCATE_AGAIN), if locating.is_none() => {
+                        locate_soon = true;
+                    }
                 }
             }
-            Ok(None)
+            Ok::<_, String>(completed.map(|done| (done, manifest.total_len)))
         };
         let announce = async {
             while let Some((held, from_peers, from_coordinator, corrupt)) = to_announce.recv().await
@@ -215,51 +246,47 @@ impl Fetcher {
             .ok_or_else(|| "the blob is incomplete after fetching every piece".into())
     }
 
-    /// One piece from the first of `sources` that serves it intact.
-    async fn fetch_piece(
+    /// One request for piece `index` of `id` at `source`.
+    async fn request(&self, manifest: &Manifest, id: BlobId, index: u32, source: Source) -> Reply {
+        let bytes = self.piece(&source, manifest, id, index).await;
+        Reply {
+            index,
+            source,
+            bytes,
+        }
+    }
+
+    /// A request that failed: logged, a corrupt peer's piece noted for the tracker; the
+    /// coordinator failing is the fetch's end (nothing else can serve the piece).
+    fn failed(
         &self,
-        manifest: &Manifest,
         id: BlobId,
         index: u32,
-        sources: Vec<Source>,
-    ) -> FetchedPiece {
-        let mut corrupt = Vec::new();
-        let mut last_error = String::from("no source");
-        for source in sources {
-            match self.piece(&source, manifest, id, index).await {
-                Ok(bytes) => {
-                    let len = bytes.len() as u64;
-                    let (from_peers, from_coordinator) = match &source {
-                        Source::Peer { .. } => (len, 0),
-                        Source::Coordinator => (0, len),
-                    };
-                    return FetchedPiece {
+        source: &Source,
+        error: PieceError,
+        corrupt: &mut Vec<CorruptPiece>,
+    ) -> Result<Outcome, String> {
+        let (outcome, reason) = match error {
+            PieceError::Corrupt(reason) => {
+                tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
+                    "corrupt piece thrown away; fetching it elsewhere");
+                if let Source::Peer { worker_id, .. } = source {
+                    corrupt.push(CorruptPiece {
+                        worker_id: worker_id.clone(),
                         index,
-                        bytes: Ok((bytes, from_peers, from_coordinator)),
-                        corrupt,
-                    };
+                    });
                 }
-                Err(PieceError::Corrupt(reason)) => {
-                    tracing::warn!(blob = %id, piece = index, source = %source.name(), %reason,
-                        "corrupt piece thrown away; fetching it elsewhere");
-                    if let Source::Peer { worker_id, .. } = &source {
-                        corrupt.push(CorruptPiece {
-                            worker_id: worker_id.clone(),
-                            index,
-                        });
-                    }
-                    last_error = reason;
-                }
-                Err(PieceError::Unavailable(reason)) => {
-                    tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason, "piece unavailable there");
-                    last_error = reason;
-                }
+                (Outcome::Corrupt, reason)
             }
-        }
-        FetchedPiece {
-            index,
-            bytes: Err(last_error),
-            corrupt,
+            PieceError::Unavailable(reason) => {
+                tracing::debug!(blob = %id, piece = index, source = %source.name(), %reason,
+                    "piece unavailable there; fetching it elsewhere");
+                (Outcome::Unavailable, reason)
+            }
+        };
+        match source {
+            Source::Coordinator => Err(format!("piece {index}: {reason}")),
+            Source::Peer { .. } => Ok(outcome),
         }
     }
 
@@ -280,12 +307,13 @@ impl Fetcher {
         manifest_from_proto(proto, &id)
     }
 
-    async fn locate(&self, session: &Session, id: BlobId) -> Option<LocatePiecesReply> {
+    async fn locate(&self, session: &Session, id: BlobId, want: u32) -> Option<LocatePiecesReply> {
         let request = LocatePiecesRequest {
             protocol_version: PROTOCOL_VERSION,
             worker_id: session.worker_id.clone(),
             blob: id.0.to_vec(),
             session_secret: session.secret.clone(),
+            want_from_coordinator: want,
         };
         match self.coordinator.clone().locate_pieces(request).await {
             Ok(reply) => Some(reply.into_inner()),
@@ -336,9 +364,13 @@ impl Fetcher {
             blob: id.0.to_vec(),
             index,
         };
-        let reply = tokio::time::timeout(PIECE_TIMEOUT, client.get_piece(request))
+        let timeout = match source {
+            Source::Peer { .. } => PEER_PIECE_TIMEOUT,
+            Source::Coordinator => PIECE_TIMEOUT,
+        };
+        let reply = tokio::time::timeout(timeout, client.get_piece(request))
             .await
-            .map_err(|_| PieceError::Unavailable(format!("no answer within {PIECE_TIMEOUT:?}")))?
+            .map_err(|_| PieceError::Unavailable(format!("no answer within {timeout:?}")))?
             .map_err(|s| PieceError::Unavailable(format!("{:?}: {}", s.code(), s.message())))?
             .into_inner();
         manifest
@@ -405,112 +437,4 @@ enum PieceError {
     Corrupt(String),
     /// The source could not be reached or does not hold the piece.
     Unavailable(String),
-}
-
-impl Source {
-    fn name(&self) -> String {
-        match self {
-            Source::Peer { worker_id, url } => format!("{worker_id} ({url})"),
-            Source::Coordinator => "the coordinator".into(),
-        }
-    }
-}
-
-/// The missing pieces in fetch order, each with its sources: rarest first (fewest holders, then
-/// lowest index), each piece's holders rotated by a hash of the worker's id and the index (so
-/// workers spread over holders), then the coordinator. A tracker reply that does not match the
-/// manifest (a piece list of the wrong length, unknown peer indices) is ignored where wrong.
-fn fetch_order(
-    missing: &[u32],
-    located: Option<&LocatePiecesReply>,
-    piece_count: u32,
-    worker_id: &str,
-) -> Vec<(u32, Vec<Source>)> {
-    let holders = |index: u32| -> Vec<Source> {
-        let Some(reply) = located.filter(|r| r.pieces.len() == piece_count as usize) else {
-            return Vec::new();
-        };
-        reply.pieces[index as usize]
-            .peers
-            .iter()
-            .filter_map(|&p| reply.peers.get(p as usize))
-            .filter(|peer| !peer.url.is_empty() && peer.worker_id != worker_id)
-            .map(|peer| Source::Peer {
-                worker_id: peer.worker_id.clone(),
-                url: peer.url.clone(),
-            })
-            .collect()
-    };
-    let spread = u64::from_le_bytes(
-        blake3::hash(worker_id.as_bytes()).as_bytes()[..8]
-            .try_into()
-            .unwrap_or([0; 8]),
-    );
-    let mut order: Vec<(u32, Vec<Source>)> = missing
-        .iter()
-        .filter(|&&i| i < piece_count)
-        .map(|&index| {
-            let mut sources = holders(index);
-            if !sources.is_empty() {
-                let shift = (spread.wrapping_add(u64::from(index)) % sources.len() as u64) as usize;
-                sources.rotate_left(shift);
-            }
-            (index, sources)
-        })
-        .collect();
-    order.sort_by_key(|(index, sources)| (sources.len(), *index));
-    for (_, sources) in &mut order {
-        sources.push(Source::Coordinator);
-    }
-    order
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use vcp_proto::v1::{Peer, PieceHolders};
-
-    fn names(sources: &[Source]) -> Vec<String> {
-        sources
-            .iter()
-            .map(|s| match s {
-                Source::Peer { worker_id, .. } => worker_id.clone(),
-                Source::Coordinator => "coordinator".into(),
-            })
-            .collect()
-    }
-
-    #[test]
-    fn rarest_pieces_come_first_and_the_coordinator_last() {
-        let peer = |id: &str| Peer {
-            worker_id: id.into(),
-            url: format!("http://{id}"),
-        };
-        let reply = LocatePiecesReply {
-            protocol_version: PROTOCOL_VERSION,
-            peers: vec![peer("a"), peer("b"), peer("me")],
-            pieces: vec![
-                PieceHolders { peers: vec![0, 1] },
-                PieceHolders { peers: vec![] },
-                PieceHolders {
-                    peers: vec![1, 2, 9],
-                },
-            ],
-        };
-        let order = fetch_order(&[0, 1, 2], Some(&reply), 3, "me");
-        let indices: Vec<u32> = order.iter().map(|(i, _)| *i).collect();
-        // Piece 1: nobody (only the coordinator); piece 2: one peer ("me" and the unknown
-        // index 9 do not count); piece 0: two peers.
-        assert_eq!(indices, vec![1, 2, 0]);
-        assert_eq!(names(&order[0].1), vec!["coordinator"]);
-        assert_eq!(names(&order[1].1), vec!["b", "coordinator"]);
-        let mut first = names(&order[2].1);
-        assert_eq!(first.pop().unwrap(), "coordinator");
-        first.sort();
-        assert_eq!(first, vec!["a", "b"]);
-        // A reply for another piece count is not trusted.
-        let order = fetch_order(&[0, 1], Some(&reply), 2, "me");
-        assert!(order.iter().all(|(_, s)| names(s) == vec!["coordinator"]));
-        assert!(fetch_order(&[5], None, 3, "me").is_empty());
-    }
 }

@@ -11,7 +11,7 @@
 
 use crate::fetch::Fetcher;
 use crate::memory::{MemoryGate, task_memory_estimate};
-use crate::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, PieceCache};
+use crate::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, PieceCache, Throttle};
 use crate::registry::{TaskRegistry, run_assignment};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -155,7 +155,8 @@ async fn serve_pieces(
             .tls_config(config)
             .map_err(|e| WorkerError::Config(format!("TLS configuration is unusable: {e}")))?;
     }
-    let service = PieceServiceServer::new(PieceApi(cache))
+    let throttle = Throttle::from_env().map_err(WorkerError::Config)?;
+    let service = PieceServiceServer::new(PieceApi::new(cache, throttle))
         .max_decoding_message_size(MAX_PIECE_REQUEST_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let check = TokenCheck::new(options.connect.token.as_deref());

@@ -18,7 +18,7 @@ use vcp_proto::connect::{
 use vcp_proto::v1::client_service_server::ClientServiceServer;
 use vcp_proto::v1::piece_service_server::PieceServiceServer;
 use vcp_proto::v1::worker_service_server::WorkerServiceServer;
-use vcp_worker::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi};
+use vcp_worker::pieces::{MAX_PIECE_REQUEST_BYTES, PieceApi, Throttle};
 
 /// How a coordinator runs.
 #[derive(Debug, Clone)]
@@ -110,9 +110,11 @@ pub async fn serve(options: CoordinatorOptions) -> anyhow::Result<()> {
     health.set_serving::<ClientServiceServer<ClientApi>>().await;
     health.set_serving::<WorkerServiceServer<WorkerApi>>().await;
     // The coordinator seeds every blob of its running batches.
-    let piece_api = PieceServiceServer::new(PieceApi(Arc::clone(scheduler.tracker())))
-        .max_decoding_message_size(MAX_PIECE_REQUEST_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let throttle = Throttle::from_env().map_err(anyhow::Error::msg)?;
+    let piece_api =
+        PieceServiceServer::new(PieceApi::new(Arc::clone(scheduler.tracker()), throttle))
+            .max_decoding_message_size(MAX_PIECE_REQUEST_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let check = TokenCheck::new(options.token.as_deref());
     let client_api = ClientServiceServer::new(ClientApi {
         jobs: Arc::clone(&jobs),

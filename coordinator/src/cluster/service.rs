@@ -286,6 +286,7 @@ impl WorkerService for WorkerApi {
         request: Request<LocatePiecesRequest>,
     ) -> Result<Response<LocatePiecesReply>, Status> {
         let request = request.into_inner();
+        let want = request.want_from_coordinator;
         let (session, blob) = requests::locate_pieces(request)?;
         let worker_id = session.worker_id.as_str();
         self.scheduler
@@ -296,7 +297,7 @@ impl WorkerService for WorkerApi {
             return Err(unknown_worker(UnknownWorker));
         }
         let found = tracker
-            .locate(worker_id, &blob)
+            .locate(worker_id, &blob, want, std::time::Instant::now())
             .ok_or_else(|| Status::not_found(format!("nobody holds blob {blob}")))?;
         Ok(Response::new(LocatePiecesReply {
             protocol_version: PROTOCOL_VERSION,
@@ -310,6 +311,7 @@ impl WorkerService for WorkerApi {
                 .into_iter()
                 .map(|peers| PieceHolders { peers })
                 .collect(),
+            from_coordinator: found.from_coordinator,
         }))
     }
 

@@ -8,13 +8,21 @@
 //!   served corrupt (that peer is no longer given out for that piece). [`Tracker::locate`] tells
 //!   a worker who holds each piece of a blob; the scheduler asks [`Tracker::held_blobs`] to hand
 //!   a worker the tasks whose blobs it holds first.
+//! - **Seed once.** `locate` also *grants* the asking worker pieces to take from the
+//!   coordinator: pieces no serving worker holds and none is fetching from the coordinator. A
+//!   piece is granted to one serving worker at a time (until it announces the piece, leaves, or
+//!   [`GRANT_TIMEOUT`] passes), so workers asking at the same moment get disjoint slices and
+//!   take the rest from each other: the coordinator uploads about one copy of a blob whatever
+//!   the number of workers. A worker that serves no pieces is granted pieces too, but its
+//!   grant holds nobody back (it cannot pass them on).
 //!
 //! One `std::sync::Mutex`, never held across I/O, and never taken while the scheduler's lock
 //! is held (nor the other way round).
 
-use std::collections::{BTreeSet, HashMap, HashSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 use vcp_shared::exec::{Blob, BlobId, Manifest};
 use vcp_worker::pieces::{PieceLookup, PieceSource};
 
@@ -22,10 +30,25 @@ use vcp_worker::pieces::{PieceLookup, PieceSource};
 pub const MAX_PIECES: u32 = (vcp_shared::exec::blob::MAX_BLOB_BYTES
     / vcp_shared::exec::blob::MIN_PIECE_BYTES as u64) as u32;
 
+/// How long a piece stays granted to a worker that has not announced it: past this, the
+/// worker is taken to be stalled and the piece is granted to the next one who asks.
+pub const GRANT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The most peers one [`Tracker::locate`] reply names (each asker sees another sample), so a
+/// reply stays small however many workers hold the blob.
+pub const MAX_LOCATED_PEERS: usize = 64;
+
+/// The most pieces granted to one worker at a time.
+pub const MAX_GRANTED: u32 = 16;
+
 struct Published {
     blob: Arc<Blob>,
     /// Batches that publish it now.
     batches: usize,
+    /// Piece index → the serving worker fetching it from the coordinator, and since when.
+    grants: HashMap<u32, (String, Instant)>,
+    /// Where the next grant's search starts, so successive askers get successive slices.
+    cursor: u32,
 }
 
 #[derive(Default)]
@@ -37,10 +60,47 @@ struct Holder {
     corrupt_served: u64,
 }
 
+impl Holder {
+    fn serves(&self) -> bool {
+        !self.url.is_empty()
+    }
+}
+
 #[derive(Default)]
 struct State {
     blobs: HashMap<BlobId, Published>,
-    workers: HashMap<String, Holder>,
+    /// Ordered by id, so replies do not depend on a hash map's order.
+    workers: BTreeMap<String, Holder>,
+    /// Per blob, how many serving workers hold each piece (grown as indices are announced).
+    serving_holders: HashMap<BlobId, Vec<u32>>,
+}
+
+impl State {
+    /// Counts `worker`'s pieces of `blob` in or out of [`State::serving_holders`].
+    fn count(&mut self, blob: &BlobId, pieces: impl Iterator<Item = u32>, add: bool) {
+        let counts = self.serving_holders.entry(*blob).or_default();
+        for index in pieces {
+            let index = index as usize;
+            if counts.len() <= index {
+                counts.resize(index + 1, 0);
+            }
+            counts[index] = if add {
+                counts[index] + 1
+            } else {
+                counts[index].saturating_sub(1)
+            };
+        }
+        if counts.iter().all(|&c| c == 0) {
+            self.serving_holders.remove(blob);
+        }
+    }
+
+    fn has_serving_holder(&self, blob: &BlobId, index: u32) -> bool {
+        self.serving_holders
+            .get(blob)
+            .and_then(|c| c.get(index as usize))
+            .is_some_and(|&c| c > 0)
+    }
 }
 
 /// A worker's piece traffic, for `vcp workers`.
@@ -64,6 +124,8 @@ pub struct Locations {
     pub peers: Vec<(String, String)>,
     /// One list per piece of the blob.
     pub pieces: Vec<Vec<u32>>,
+    /// Pieces the asking worker is to take from the coordinator.
+    pub from_coordinator: Vec<u32>,
 }
 
 /// An announcement from a worker about one blob.
@@ -124,6 +186,8 @@ impl Publication {
             .or_insert_with(|| Published {
                 blob: Arc::clone(blob),
                 batches: 0,
+                grants: HashMap::new(),
+                cursor: 0,
             })
             .batches += 1;
     }
@@ -144,6 +208,7 @@ impl Tracker {
 
     /// A worker registered; `url` is where it serves pieces (empty: nowhere).
     pub fn register(&self, worker_id: &str, url: &str) {
+        self.forget(&[worker_id.to_owned()]);
         self.lock().workers.insert(
             worker_id.to_owned(),
             Holder {
@@ -153,11 +218,22 @@ impl Tracker {
         );
     }
 
-    /// Workers the scheduler forgot: their pieces are no longer given out.
+    /// Workers the scheduler forgot: their pieces are no longer given out, and the pieces
+    /// granted to them go to the next worker who asks.
     pub fn forget(&self, worker_ids: &[String]) {
         let mut state = self.lock();
         for id in worker_ids {
-            state.workers.remove(id);
+            let Some(holder) = state.workers.remove(id) else {
+                continue;
+            };
+            if holder.serves() {
+                for (blob, pieces) in &holder.pieces {
+                    state.count(blob, pieces.iter().copied(), false);
+                }
+            }
+            for published in state.blobs.values_mut() {
+                published.grants.retain(|_, (grantee, _)| grantee != id);
+            }
         }
     }
 
@@ -175,29 +251,54 @@ impl Tracker {
                 news.blob
             ));
         }
+        if !state.workers.contains_key(worker_id) {
+            return Err(format!("unknown worker {worker_id}"));
+        }
         for (peer, index) in &news.corrupt {
-            if let Some(holder) = state.workers.get_mut(peer) {
-                holder.corrupt_served += 1;
-                // Never again sent there for this piece (it would have to announce it anew).
-                if let Some(pieces) = holder.pieces.get_mut(&news.blob) {
-                    pieces.remove(index);
-                }
+            let Some(holder) = state.workers.get_mut(peer) else {
+                continue;
+            };
+            holder.corrupt_served += 1;
+            // Never again sent there for this piece (it would have to announce it anew).
+            let removed = holder
+                .pieces
+                .get_mut(&news.blob)
+                .is_some_and(|pieces| pieces.remove(index));
+            if removed && holder.serves() {
+                state.count(&news.blob, std::iter::once(*index), false);
             }
         }
-        let holder = state
-            .workers
-            .get_mut(worker_id)
-            .ok_or_else(|| format!("unknown worker {worker_id}"))?;
+        let Some(holder) = state.workers.get_mut(worker_id) else {
+            return Err(format!("unknown worker {worker_id}"));
+        };
         holder.from_peers += news.from_peers;
         holder.from_coordinator += news.from_coordinator;
-        if news.dropped {
-            holder.pieces.remove(&news.blob);
-        } else if !news.held.is_empty() {
-            holder
-                .pieces
-                .entry(news.blob)
-                .or_default()
-                .extend(news.held);
+        let serves = holder.serves();
+        let (gone, new): (Vec<u32>, Vec<u32>) = if news.dropped {
+            let gone = holder.pieces.remove(&news.blob).unwrap_or_default();
+            (gone.into_iter().collect(), Vec::new())
+        } else if news.held.is_empty() {
+            (Vec::new(), Vec::new())
+        } else {
+            let pieces = holder.pieces.entry(news.blob).or_default();
+            let new = news.held.iter().copied().filter(|&i| pieces.insert(i));
+            (Vec::new(), new.collect())
+        };
+        if serves {
+            state.count(&news.blob, gone.into_iter(), false);
+            state.count(&news.blob, new.iter().copied(), true);
+        }
+        if let Some(published) = state.blobs.get_mut(&news.blob) {
+            // A granted piece it now holds is seeded: the grant has done its work.
+            for index in &news.held {
+                if published
+                    .grants
+                    .get(index)
+                    .is_some_and(|(grantee, _)| grantee == worker_id)
+                {
+                    published.grants.remove(index);
+                }
+            }
         }
         Ok(())
     }
@@ -207,10 +308,18 @@ impl Tracker {
         self.lock().workers.contains_key(worker_id)
     }
 
-    /// Who (other than `asking`) holds each piece of `blob`; `None` when nobody, the coordinator
-    /// included, has the blob.
-    pub fn locate(&self, asking: &str, blob: &BlobId) -> Option<Locations> {
-        let state = self.lock();
+    /// Who (other than `asking`) holds each piece of `blob` (at most [`MAX_LOCATED_PEERS`]
+    /// peers, a sample that depends on who asks), and up to `want` pieces (at most
+    /// [`MAX_GRANTED`]) that `asking` is to take from the coordinator; `None` when nobody, the
+    /// coordinator included, has the blob. `now` dates the grants.
+    pub fn locate(
+        &self,
+        asking: &str,
+        blob: &BlobId,
+        want: u32,
+        now: Instant,
+    ) -> Option<Locations> {
+        let mut state = self.lock();
         let count = match state.blobs.get(blob) {
             Some(published) => published.blob.manifest().piece_count(),
             None => state
@@ -222,24 +331,29 @@ impl Tracker {
         let mut locations = Locations {
             peers: Vec::new(),
             pieces: vec![Vec::new(); count as usize],
+            from_coordinator: Vec::new(),
         };
-        let mut holders: Vec<(&String, &Holder)> = state
+        let holders: Vec<(&String, &BTreeSet<u32>, &str)> = state
             .workers
             .iter()
-            .filter(|(id, h)| id.as_str() != asking && !h.url.is_empty())
+            .filter(|(id, h)| id.as_str() != asking && h.serves())
+            .filter_map(|(id, h)| Some((id, h.pieces.get(blob)?, h.url.as_str())))
             .collect();
-        // A stable order: the reply does not depend on the map's.
-        holders.sort_by(|a, b| a.0.cmp(b.0));
-        for (id, holder) in holders {
-            let Some(pieces) = holder.pieces.get(blob) else {
-                continue;
-            };
+        // Each asker sees its own window of the (id-ordered) holders.
+        let start = if holders.len() > MAX_LOCATED_PEERS {
+            (spread(asking) % holders.len() as u64) as usize
+        } else {
+            0
+        };
+        for k in 0..holders.len().min(MAX_LOCATED_PEERS) {
+            let (id, pieces, url) = holders[(start + k) % holders.len()];
             let peer = locations.peers.len() as u32;
-            locations.peers.push((id.clone(), holder.url.clone()));
+            locations.peers.push((id.clone(), url.to_owned()));
             for &index in pieces.iter().filter(|&&i| i < count) {
                 locations.pieces[index as usize].push(peer);
             }
         }
+        locations.from_coordinator = grant(&mut state, asking, blob, want, now);
         Some(locations)
     }
 
@@ -285,6 +399,68 @@ impl Tracker {
     }
 }
 
+/// A number from a worker id, to spread workers over holders and samples.
+fn spread(worker_id: &str) -> u64 {
+    let hash = blake3::hash(worker_id.as_bytes());
+    let mut first = [0; 8];
+    first.copy_from_slice(&hash.as_bytes()[..8]);
+    u64::from_le_bytes(first)
+}
+
+/// The pieces of published `blob` that `asking` is to take from the coordinator: those
+/// granted to it already and not yet announced, then new ones, up to `want`. A new grant is a
+/// piece `asking` lacks, that no serving worker holds, and whose grant to another serving
+/// worker is absent or older than [`GRANT_TIMEOUT`]; it is recorded only for a worker that
+/// serves (one that does not cannot pass it on, so it must not hold the others back).
+fn grant(state: &mut State, asking: &str, blob: &BlobId, want: u32, now: Instant) -> Vec<u32> {
+    let want = want.min(MAX_GRANTED);
+    let Some(holder) = state.workers.get(asking) else {
+        return Vec::new();
+    };
+    let serves = holder.serves();
+    let held = holder.pieces.get(blob);
+    let holds = |index: u32| held.is_some_and(|pieces| pieces.contains(&index));
+    let Some(published) = state.blobs.get(blob) else {
+        return Vec::new();
+    };
+    let count = published.blob.manifest().piece_count();
+    let mut granted: Vec<u32> = published
+        .grants
+        .iter()
+        .filter(|&(&index, (grantee, at))| {
+            grantee == asking && now.duration_since(*at) < GRANT_TIMEOUT && !holds(index)
+        })
+        .map(|(&index, _)| index)
+        .collect();
+    granted.sort_unstable();
+    granted.truncate(want as usize);
+    let mut fresh = Vec::new();
+    let mut scanned = 0;
+    let cursor = published.cursor;
+    while (granted.len() + fresh.len()) < want as usize && scanned < count {
+        let index = (cursor + scanned) % count;
+        scanned += 1;
+        let taken = published.grants.get(&index).is_some_and(|(grantee, at)| {
+            grantee == asking || now.duration_since(*at) < GRANT_TIMEOUT
+        });
+        if !taken && !holds(index) && !state.has_serving_holder(blob, index) {
+            fresh.push(index);
+        }
+    }
+    let Some(published) = state.blobs.get_mut(blob) else {
+        return granted;
+    };
+    if let Some(&last) = fresh.last() {
+        published.cursor = (last + 1) % count;
+    }
+    if serves {
+        for &index in &fresh {
+            published.grants.insert(index, (asking.to_owned(), now));
+        }
+    }
+    granted.extend(fresh);
+    granted
+}
 impl PieceSource for Tracker {
     fn manifest(&self, id: &BlobId) -> Option<Manifest> {
         Some(self.lock().blobs.get(id)?.blob.manifest().clone())
@@ -334,7 +510,10 @@ mod tests {
         let tracker = Arc::new(Tracker::default());
         let b = blob(3);
         let id = b.id();
-        assert!(tracker.locate("x", &id).is_none(), "nobody has it");
+        assert!(
+            tracker.locate("x", &id, 0, Instant::now()).is_none(),
+            "nobody has it"
+        );
         let mut publication = tracker.publication();
         publication.add(&b);
         publication.add(&b);
@@ -346,7 +525,7 @@ mod tests {
         tracker.announce("c", holding(id, vec![0])).unwrap();
         assert!(tracker.announce("a", holding(id, vec![3])).is_err());
         assert!(tracker.announce("nobody", holding(id, vec![0])).is_err());
-        let found = tracker.locate("b", &id).unwrap();
+        let found = tracker.locate("b", &id, 0, Instant::now()).unwrap();
         // b asks: only a is a source (c serves nothing).
         assert_eq!(found.peers, vec![("a".into(), "http://a".into())]);
         assert_eq!(found.pieces, vec![vec![0], vec![0], vec![0]]);
@@ -357,15 +536,102 @@ mod tests {
         news.corrupt = vec![("a".into(), 1)];
         news.from_peers = 100;
         tracker.announce("c", news).unwrap();
-        let found = tracker.locate("c", &id).unwrap();
+        let found = tracker.locate("c", &id, 0, Instant::now()).unwrap();
         assert_eq!(found.pieces[1], vec![1], "only b, index 1 of [a, b]");
         assert_eq!(tracker.stats("a").corrupt_served, 1);
         assert_eq!(tracker.stats("c").from_peers, 100);
         // Unpublished with the batch; held pieces are still located.
         drop(publication);
         assert!(tracker.held_blobs("a").is_empty());
-        assert_eq!(tracker.locate("x", &id).unwrap().pieces.len(), 3);
+        assert_eq!(
+            tracker
+                .locate("x", &id, 0, Instant::now())
+                .unwrap()
+                .pieces
+                .len(),
+            3
+        );
         tracker.forget(&["a".into(), "b".into(), "c".into()]);
-        assert!(tracker.locate("x", &id).is_none());
+        assert!(tracker.locate("x", &id, 0, Instant::now()).is_none());
+    }
+
+    fn held_by(tracker: &Tracker, worker: &str, id: &BlobId, want: u32, now: Instant) -> Vec<u32> {
+        let mut granted = tracker
+            .locate(worker, id, want, now)
+            .unwrap()
+            .from_coordinator;
+        granted.sort_unstable();
+        granted
+    }
+
+    #[test]
+    fn the_coordinator_grants_each_piece_to_one_serving_worker_at_a_time() {
+        let tracker = Arc::new(Tracker::default());
+        // 40,000 bytes in 16 KiB pieces: 3 pieces.
+        let b = blob(4);
+        let id = b.id();
+        let mut publication = tracker.publication();
+        publication.add(&b);
+        for w in ["a", "b", "c"] {
+            tracker.register(w, &format!("http://{w}"));
+        }
+        tracker.register("quiet", "");
+        let now = Instant::now();
+        // Asking together, serving workers get disjoint slices; asking again repeats a grant.
+        assert_eq!(held_by(&tracker, "a", &id, 2, now), vec![0, 1]);
+        assert_eq!(held_by(&tracker, "a", &id, 2, now), vec![0, 1]);
+        assert_eq!(held_by(&tracker, "b", &id, 2, now), vec![2]);
+        assert!(held_by(&tracker, "c", &id, 2, now).is_empty());
+        // A worker that serves nothing may take an ungranted piece, holding nobody back.
+        tracker.announce("b", holding(id, vec![2])).unwrap();
+        assert!(held_by(&tracker, "quiet", &id, 4, now).is_empty());
+        // Once a piece is announced it comes from its holder, never again the coordinator.
+        tracker.announce("a", holding(id, vec![0])).unwrap();
+        let located = tracker.locate("c", &id, 4, now).unwrap();
+        assert!(located.from_coordinator.is_empty());
+        assert_eq!(located.pieces, vec![vec![0], vec![], vec![1]]);
+        // A stalled grantee loses its grant: piece 1 goes to the next one who asks.
+        let later = now + GRANT_TIMEOUT;
+        assert_eq!(held_by(&tracker, "c", &id, 4, later), vec![1]);
+        assert!(held_by(&tracker, "a", &id, 4, later).is_empty());
+        // A grantee that leaves frees its grants at once.
+        tracker.forget(&["c".into()]);
+        assert_eq!(held_by(&tracker, "b", &id, 4, later), vec![1]);
+        // The only holder of piece 2 found corrupt: the piece is the coordinator's to give again.
+        let mut news = holding(id, vec![]);
+        news.corrupt = vec![("b".into(), 2)];
+        tracker.announce("a", news).unwrap();
+        assert_eq!(held_by(&tracker, "a", &id, 4, later), vec![2]);
+        // A worker that drops the blob is no longer counted as a holder of its pieces.
+        let mut dropped = holding(id, vec![]);
+        dropped.dropped = true;
+        tracker.announce("a", dropped).unwrap();
+        tracker.forget(&["b".into()]);
+        assert_eq!(held_by(&tracker, "quiet", &id, 4, later), vec![0, 1]);
+    }
+
+    #[test]
+    fn a_locate_reply_names_a_bounded_sample_of_peers_that_depends_on_who_asks() {
+        let tracker = Arc::new(Tracker::default());
+        let b = blob(6);
+        let id = b.id();
+        let mut publication = tracker.publication();
+        publication.add(&b);
+        let workers: Vec<String> = (0..MAX_LOCATED_PEERS * 2)
+            .map(|i| format!("w{i:03}"))
+            .collect();
+        for w in &workers {
+            tracker.register(w, &format!("http://{w}"));
+            tracker.announce(w, holding(id, vec![0])).unwrap();
+        }
+        let sample = |asking: &str| -> Vec<String> {
+            let found = tracker.locate(asking, &id, 0, Instant::now()).unwrap();
+            assert_eq!(found.pieces[0].len(), MAX_LOCATED_PEERS);
+            found.peers.into_iter().map(|(w, _)| w).collect()
+        };
+        let one = sample("w000");
+        assert_eq!(one.len(), MAX_LOCATED_PEERS);
+        assert!(!one.contains(&"w000".to_owned()), "never the asker");
+        assert_ne!(one, sample("w001"), "another asker, another sample");
     }
 }
