@@ -10,7 +10,7 @@ pub mod v1 {
 pub mod connect;
 
 /// The protocol version this build speaks; carried by every message.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// The largest message a vcp process sends or accepts (64 MiB): larger ones are refused with
 /// OUT_OF_RANGE instead of exhausting memory.

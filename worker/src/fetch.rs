@@ -213,7 +213,12 @@ impl Fetcher {
                         };
                         plan.done(index, outcome, Instant::now());
                     }
-                    reply = async { locating.as_mut().expect("guarded").await }, if locating.is_some() => {
+                    reply = async {
+                        match locating.as_mut() {
+                            Some(locate) => locate.await,
+                            None => std::future::pending().await,
+                        }
+                    }, if locating.is_some() => {
                         locating = None;
                         plan.located(reply);
                     }

@@ -184,7 +184,8 @@ mod tests {
     use super::*;
     use vcp_shared::exec::Blob;
 
-    fn blob(n: usize, seed: u8) -> Blob {
+    /// A blob of `n` bytes in 16 KiB pieces, its content set by `seed` (the cache's tests too).
+    pub(super) fn blob(n: usize, seed: u8) -> Blob {
         Blob::with_piece_len(
             (0..n).map(|i| (i as u8).wrapping_mul(seed)).collect(),
             16 * 1024,

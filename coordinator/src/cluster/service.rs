@@ -20,7 +20,7 @@ use vcp_proto::v1::{
     AnnouncePiecesReply, AnnouncePiecesRequest, ArtifactChunk, GetArtifactRequest, GetJobRequest,
     HeartbeatReply, HeartbeatRequest, JobState, JobStatus, LeaveWorkerReply, LeaveWorkerRequest,
     ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest, LocatePiecesReply,
-    LocatePiecesRequest, Peer, PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
+    LocatePiecesRequest, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
     RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
 
@@ -299,20 +299,7 @@ impl WorkerService for WorkerApi {
         let found = tracker
             .locate(worker_id, &blob, want, std::time::Instant::now())
             .ok_or_else(|| Status::not_found(format!("nobody holds blob {blob}")))?;
-        Ok(Response::new(LocatePiecesReply {
-            protocol_version: PROTOCOL_VERSION,
-            peers: found
-                .peers
-                .into_iter()
-                .map(|(worker_id, url)| Peer { worker_id, url })
-                .collect(),
-            pieces: found
-                .pieces
-                .into_iter()
-                .map(|peers| PieceHolders { peers })
-                .collect(),
-            from_coordinator: found.from_coordinator,
-        }))
+        Ok(Response::new(LocatePiecesReply::from(found)))
     }
 
     async fn announce_pieces(

@@ -23,6 +23,8 @@ use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use vcp_proto::PROTOCOL_VERSION;
+use vcp_proto::v1::{LocatePiecesReply, Peer, PieceHolders};
 use vcp_shared::exec::{Blob, BlobId, Manifest};
 use vcp_worker::pieces::{PieceLookup, PieceSource};
 
@@ -126,6 +128,25 @@ pub struct Locations {
     pub pieces: Vec<Vec<u32>>,
     /// Pieces the asking worker is to take from the coordinator.
     pub from_coordinator: Vec<u32>,
+}
+
+impl From<Locations> for LocatePiecesReply {
+    fn from(found: Locations) -> Self {
+        LocatePiecesReply {
+            protocol_version: PROTOCOL_VERSION,
+            peers: found
+                .peers
+                .into_iter()
+                .map(|(worker_id, url)| Peer { worker_id, url })
+                .collect(),
+            pieces: found
+                .pieces
+                .into_iter()
+                .map(|peers| PieceHolders { peers })
+                .collect(),
+            from_coordinator: found.from_coordinator,
+        }
+    }
 }
 
 /// An announcement from a worker about one blob.

@@ -325,14 +325,8 @@ impl PieceSource for PieceCache {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::blob;
     use super::*;
-
-    fn blob(n: usize, seed: u8) -> Blob {
-        Blob::with_piece_len(
-            (0..n).map(|i| (i as u8).wrapping_mul(seed)).collect(),
-            16 * 1024,
-        )
-    }
 
     #[test]
     fn pieces_enter_the_cache_only_verified_and_complete_a_blob() {
