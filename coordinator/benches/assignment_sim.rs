@@ -48,7 +48,7 @@ fn simulate(workers: usize, tasks: usize, assignments: usize) {
     let register = |n: usize, ids: &mut Vec<String>| {
         let id = scheduler.register(&format!("sim-{n}"), 1, &secret);
         scheduler.tracker().register(&id, "http://sim");
-        if n % 2 == 0 {
+        if n.is_multiple_of(2) {
             let held = (0..blob.manifest().piece_count()).collect();
             let announced = scheduler.tracker().announce(
                 &id,

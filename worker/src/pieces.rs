@@ -19,7 +19,7 @@ use vcp_shared::exec::{BlobId, Manifest};
 
 mod cache;
 pub mod plan;
-mod throttle;
+pub mod throttle;
 
 pub use cache::{Completed, PieceCache};
 pub use throttle::Throttle;

@@ -212,9 +212,7 @@ impl PiecePlan {
         let mut from_coordinator: Vec<(u8, u64, u32)> = self
             .wanted()
             .filter_map(|i| {
-                let rank = if self.located.is_none() {
-                    0
-                } else if granted.contains(&i) {
+                let rank = if self.located.is_none() || granted.contains(&i) {
                     0
                 } else if self.only_avoided_hold(i) {
                     1
@@ -269,10 +267,10 @@ impl PiecePlan {
             }
             Source::Coordinator => self.coordinator_in_flight -= 1,
         }
-        if outcome == Outcome::Stored {
-            if let Some(held) = self.held.get_mut(index as usize) {
-                *held = true;
-            }
+        if outcome == Outcome::Stored
+            && let Some(held) = self.held.get_mut(index as usize)
+        {
+            *held = true;
         }
         // A grant used (or failed) is not used again from this reply.
         if let Some(reply) = &mut self.located {
