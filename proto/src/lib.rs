@@ -16,7 +16,7 @@ pub use errors::{ErrorKind, WireError};
 use tonic::Status;
 
 /// The protocol version this build speaks; carried by every message.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// The largest message a vcp process sends or accepts (64 MiB): larger ones are refused with
 /// OUT_OF_RANGE instead of exhausting memory.

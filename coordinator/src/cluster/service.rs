@@ -19,7 +19,7 @@ use vcp_proto::v1::{
     AnnouncePiecesReply, AnnouncePiecesRequest, ArtifactChunk, GetArtifactRequest, GetJobRequest,
     HeartbeatReply, HeartbeatRequest, JobState, JobStatus, LeaveWorkerReply, LeaveWorkerRequest,
     ListJobsReply, ListJobsRequest, ListWorkersReply, ListWorkersRequest, LocatePiecesReply,
-    LocatePiecesRequest, Peer, PieceHolders, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
+    LocatePiecesRequest, PullTasksReply, PullTasksRequest, RegisterWorkerReply,
     RegisterWorkerRequest, ReportResultReply, ReportResultRequest, SubmitJobRequest, WorkerStatus,
 };
 use vcp_proto::{ErrorKind, PROTOCOL_VERSION, WireError};
@@ -268,6 +268,7 @@ impl WorkerService for WorkerApi {
         request: Request<LocatePiecesRequest>,
     ) -> Result<Response<LocatePiecesReply>, Status> {
         let request = request.into_inner();
+        let want = request.want_from_coordinator;
         let (session, blob) = requests::locate_pieces(request)?;
         let worker_id = session.worker_id.as_str();
         self.scheduler
@@ -278,21 +279,9 @@ impl WorkerService for WorkerApi {
             return Err(unknown_worker(UnknownWorker));
         }
         let found = tracker
-            .locate(worker_id, &blob)
+            .locate(worker_id, &blob, want, std::time::Instant::now())
             .ok_or_else(|| ErrorKind::NotFound.status(format!("nobody holds blob {blob}")))?;
-        Ok(Response::new(LocatePiecesReply {
-            protocol_version: PROTOCOL_VERSION,
-            peers: found
-                .peers
-                .into_iter()
-                .map(|(worker_id, url)| Peer { worker_id, url })
-                .collect(),
-            pieces: found
-                .pieces
-                .into_iter()
-                .map(|peers| PieceHolders { peers })
-                .collect(),
-        }))
+        Ok(Response::new(LocatePiecesReply::from(found)))
     }
 
     async fn announce_pieces(
