@@ -1,20 +1,13 @@
 //! RLVC on the small visual gridworld: the learned policy is optimal from every cell.
 
-use vcp_shared::env::{Photo, TaskSpec, VisualGridworldParams};
+use vcp_shared::env::{TaskSpec, VisualGridworldParams};
 use vcp_shared::exec::LocalExecutor;
 use vcp_shared::rlvc::{PerceptFeatures, RlvcParams, learn};
 use vcp_shared::seed::Seed;
 
 mod common;
 
-fn task() -> VisualGridworldParams {
-    VisualGridworldParams {
-        preset: "small".into(),
-        photo: Photo::Bundled("chelsea".into()),
-        view: 64,
-        ..VisualGridworldParams::default()
-    }
-}
+use common::small_chelsea as task;
 
 fn params() -> RlvcParams {
     let mut params = RlvcParams {

@@ -1,7 +1,7 @@
 //! V-API on the small visual gridworld: the learned policy is optimal from every cell, and the
 //! same forests come out on any thread count.
 
-use vcp_shared::env::{Photo, TaskSpec, VisualGridworldParams};
+use vcp_shared::env::{TaskSpec, VisualGridworldParams};
 use vcp_shared::exec::LocalExecutor;
 use vcp_shared::policy::Policy;
 use vcp_shared::seed::Seed;
@@ -9,14 +9,7 @@ use vcp_shared::vapi::{VapiParams, learn};
 
 mod common;
 
-fn task() -> VisualGridworldParams {
-    VisualGridworldParams {
-        preset: "small".into(),
-        photo: Photo::Bundled("chelsea".into()),
-        view: 64,
-        ..VisualGridworldParams::default()
-    }
-}
+use common::small_chelsea as task;
 
 fn params() -> VapiParams {
     let mut params = VapiParams {

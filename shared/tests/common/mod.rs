@@ -4,6 +4,16 @@
 
 use vcp_shared::env::{Observation, Photo, VisualGridworldParams};
 
+/// The small visual gridworld over the bundled `chelsea` photograph, 64-pixel views.
+pub fn small_chelsea() -> VisualGridworldParams {
+    VisualGridworldParams {
+        preset: "small".into(),
+        photo: Photo::Bundled("chelsea".into()),
+        view: 64,
+        ..VisualGridworldParams::default()
+    }
+}
+
 /// A photograph of plain colour squares, one per cell of the small layout (7 × 6 cells of
 /// `view` pixels): no texture anywhere, so no view has an interest point.
 pub fn colour_squares(view: u32) -> Photo {
