@@ -1,0 +1,258 @@
+//! A blob's bytes and the value decoded from them, kept so that the tasks sharing a blob decode
+//! it once.
+
+use super::manifest::{BlobError, BlobId, Manifest, PIECE_BYTES};
+use super::shared::without_context;
+use serde::de::DeserializeOwned;
+use std::any::Any;
+use std::fmt;
+use std::sync::{Arc, Mutex};
+
+/// A blob: its bytes, its manifest, and (once decoded) the value they encode.
+pub struct Blob {
+    id: BlobId,
+    manifest: Manifest,
+    bytes: Vec<u8>,
+    /// The decoded value, so the tasks sharing this blob decode it once.
+    decoded: Mutex<Option<Arc<dyn Any + Send + Sync>>>,
+}
+
+impl fmt::Debug for Blob {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Blob")
+            .field("id", &self.id)
+            .field("len", &self.bytes.len())
+            .field("pieces", &self.manifest.pieces.len())
+            .finish()
+    }
+}
+
+impl Blob {
+    /// A blob of `bytes`, cut into pieces of [`PIECE_BYTES`].
+    pub fn new(bytes: Vec<u8>) -> Blob {
+        Self::with_piece_len(bytes, PIECE_BYTES)
+    }
+
+    /// A blob of `bytes` cut into pieces of `piece_len`.
+    pub fn with_piece_len(bytes: Vec<u8>, piece_len: u32) -> Blob {
+        let manifest = Manifest::split(&bytes, piece_len);
+        Blob {
+            id: manifest.id(),
+            manifest,
+            bytes,
+            decoded: Mutex::new(None),
+        }
+    }
+
+    /// Reassembles a blob from its pieces, verifying every one against `manifest`.
+    pub fn from_pieces(manifest: Manifest, pieces: &[&[u8]]) -> Result<Blob, BlobError> {
+        manifest.check()?;
+        if pieces.len() != manifest.pieces.len() {
+            return Err(BlobError::Manifest(format!(
+                "{} pieces given for a manifest of {}",
+                pieces.len(),
+                manifest.pieces.len()
+            )));
+        }
+        let mut bytes = Vec::with_capacity(manifest.total_len as usize);
+        for (index, piece) in pieces.iter().enumerate() {
+            manifest.verify_piece(index as u32, piece)?;
+            bytes.extend_from_slice(piece);
+        }
+        Ok(Blob {
+            id: manifest.id(),
+            manifest,
+            bytes,
+            decoded: Mutex::new(None),
+        })
+    }
+
+    /// A blob of `bytes` whose pieces were each checked against `manifest` as they arrived
+    /// ([`Manifest::verify_piece`]): only the manifest and the length are checked again.
+    pub fn from_verified_bytes(manifest: Manifest, bytes: Vec<u8>) -> Result<Blob, BlobError> {
+        manifest.check()?;
+        if bytes.len() as u64 != manifest.total_len {
+            return Err(BlobError::Manifest(format!(
+                "{} bytes for a manifest of {}",
+                bytes.len(),
+                manifest.total_len
+            )));
+        }
+        Ok(Blob {
+            id: manifest.id(),
+            manifest,
+            bytes,
+            decoded: Mutex::new(None),
+        })
+    }
+
+    /// Its id (the manifest's hash).
+    pub fn id(&self) -> BlobId {
+        self.id
+    }
+
+    /// Its manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// All its bytes.
+    pub fn bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+
+    /// Piece `index` (`None` past the last piece).
+    pub fn piece(&self, index: u32) -> Option<&[u8]> {
+        self.manifest.piece_range(index).map(|r| &self.bytes[r])
+    }
+
+    /// The value these bytes encode, decoded at the first call and shared afterwards.
+    pub fn decode<T: DeserializeOwned + Send + Sync + 'static>(&self) -> Result<Arc<T>, BlobError> {
+        let parse = || {
+            without_context(|| postcard::from_bytes::<T>(&self.bytes)).map_err(|e| {
+                BlobError::Decode {
+                    blob: self.id,
+                    reason: e.to_string(),
+                }
+            })
+        };
+        // A decode can run rayon work (a forest's trees are parsed in parallel); a pool thread
+        // waiting for it may run another task of the pool meanwhile, and that task may want
+        // this very blob. It must not wait for the lock its own thread holds: it decodes a
+        // copy of its own.
+        if DECODING.with(|d| d.borrow().contains(&self.id)) {
+            return parse().map(Arc::new);
+        }
+        // Held while decoding: concurrent tasks wait for the one decode instead of repeating it.
+        let mut decoded = self.decoded.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(value) = decoded.as_ref()
+            && let Ok(value) = Arc::clone(value).downcast::<T>()
+        {
+            return Ok(value);
+        }
+        let value = {
+            let _marked = DecodingMark::new(self.id);
+            Arc::new(parse()?)
+        };
+        *decoded = Some(Arc::clone(&value) as Arc<dyn Any + Send + Sync>);
+        Ok(value)
+    }
+}
+
+thread_local! {
+    /// The blobs this thread is decoding under their lock ([`Blob::decode`]).
+    static DECODING: std::cell::RefCell<Vec<BlobId>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Marks a blob as being decoded by this thread for as long as it lives.
+struct DecodingMark(BlobId);
+
+impl DecodingMark {
+    fn new(id: BlobId) -> Self {
+        DECODING.with(|d| d.borrow_mut().push(id));
+        DecodingMark(id)
+    }
+}
+
+impl Drop for DecodingMark {
+    fn drop(&mut self) {
+        DECODING.with(|d| {
+            let mut d = d.borrow_mut();
+            if let Some(at) = d.iter().rposition(|id| *id == self.0) {
+                d.remove(at);
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+    use std::sync::{OnceLock, mpsc};
+
+    fn bytes(n: usize) -> Vec<u8> {
+        (0..n).map(|i| (i * 31 % 251) as u8).collect()
+    }
+
+    #[test]
+    fn a_blob_splits_into_pieces_that_verify_and_reassemble() {
+        let data = bytes(40_000);
+        let blob = Blob::with_piece_len(data.clone(), 16 * 1024);
+        let manifest = blob.manifest().clone();
+        manifest.check().unwrap();
+        assert_eq!(manifest.piece_count(), 3);
+        assert_eq!(manifest.piece_range(2), Some(32_768..40_000));
+        assert_eq!(manifest.piece_range(3), None);
+        let pieces: Vec<&[u8]> = (0..3).map(|i| blob.piece(i).unwrap()).collect();
+        assert_eq!(pieces[2].len(), 40_000 - 32_768);
+        for (i, piece) in pieces.iter().enumerate() {
+            manifest.verify_piece(i as u32, piece).unwrap();
+        }
+        let again = Blob::from_pieces(manifest.clone(), &pieces).unwrap();
+        assert_eq!(again.bytes(), data.as_slice());
+        assert_eq!(again.id(), blob.id());
+        // An empty blob has no piece and is valid.
+        let empty = Manifest::split(&[], PIECE_BYTES);
+        empty.check().unwrap();
+        assert_eq!(empty.piece_count(), 0);
+    }
+
+    #[test]
+    fn a_corrupt_or_misplaced_piece_is_refused() {
+        let blob = Blob::with_piece_len(bytes(40_000), 16 * 1024);
+        let manifest = blob.manifest();
+        let mut flipped = blob.piece(1).unwrap().to_vec();
+        flipped[100] ^= 1;
+        let error = manifest.verify_piece(1, &flipped).unwrap_err();
+        assert!(error.to_string().contains("hash"), "{error}");
+        // The right bytes under the wrong index, a short piece, an index past the end.
+        assert!(manifest.verify_piece(0, blob.piece(1).unwrap()).is_err());
+        let short = &blob.piece(2).unwrap()[1..];
+        assert!(
+            manifest
+                .verify_piece(2, short)
+                .unwrap_err()
+                .to_string()
+                .contains("bytes")
+        );
+        assert!(manifest.verify_piece(3, b"").is_err());
+        let pieces = [blob.piece(0).unwrap(), &flipped, blob.piece(2).unwrap()];
+        assert!(Blob::from_pieces(manifest.clone(), &pieces).is_err());
+    }
+
+    /// The blob [`Reentrant`] decodes again while it is being decoded.
+    static SAME: OnceLock<Arc<Blob>> = OnceLock::new();
+
+    /// A value whose decoding decodes its own blob once more on the same thread, as a rayon
+    /// pool thread does when, waiting inside a decode, it runs another task of that blob.
+    struct Reentrant(u64);
+
+    impl<'de> Deserialize<'de> for Reentrant {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let value = u64::deserialize(d)?;
+            let blob = SAME
+                .get()
+                .ok_or_else(|| serde::de::Error::custom("no blob"))?;
+            let again = blob.decode::<u64>().map_err(serde::de::Error::custom)?;
+            Ok(Reentrant(value + *again))
+        }
+    }
+
+    #[test]
+    fn a_blob_decoded_again_by_the_thread_decoding_it_does_not_deadlock() {
+        let blob = Arc::new(Blob::new(postcard::to_stdvec(&21u64).unwrap()));
+        SAME.set(Arc::clone(&blob)).ok();
+        let (done, finished) = mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = done.send(blob.decode::<Reentrant>().map(|r| r.0));
+        });
+        let value = finished
+            .recv_timeout(std::time::Duration::from_secs(20))
+            .expect("the nested decode deadlocked");
+        assert_eq!(value.unwrap(), 42);
+        // Both decodes finished, so the blob is marked on no thread: later ones use the cache.
+        let cached = SAME.get().unwrap().decode::<u64>().unwrap();
+        assert_eq!(*cached, 21);
+    }
+}
