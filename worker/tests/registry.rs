@@ -22,8 +22,8 @@ fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
         ..EvaluationParams::default()
     };
     EvalEpisodes::batch(
-        &spec,
-        &vcp_shared::policy::Policy::Tabular(policy.clone()),
+        spec,
+        vcp_shared::policy::Policy::Tabular(policy),
         &params,
         Seed(5),
         3,

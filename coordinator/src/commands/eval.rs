@@ -71,8 +71,10 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let seed = Seed::job(args.seed.or(section.seed).unwrap_or(0)).child("eval");
     let executor = InProcessExecutor::new("eval", args.threads)?;
     let mut reports = Vec::with_capacity(policies.len());
-    for (model, policy) in models.iter().zip(&policies) {
-        let outcomes = evaluate_policy(&executor, &task, policy, &params, seed)?;
+    // Every model's evaluation shares the task's encoded form.
+    let task = vcp_shared::exec::Shared::from(task);
+    for (model, policy) in models.iter().zip(policies) {
+        let outcomes = evaluate_policy(&executor, task.clone(), policy, &params, seed)?;
         if let Some(path) = &args.outcomes {
             write_outcomes(path, &outcomes)?;
         }

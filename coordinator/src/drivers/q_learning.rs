@@ -16,7 +16,7 @@ use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
     EvaluationReport, GridLayout, TabularPolicy, TaskSpec, evaluate_policy, render,
 };
-use vcp_shared::exec::Executor;
+use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::job::QLearningJob;
 use vcp_shared::rl::{EpisodeSummary, QTable, SolveOptions, q_learning, value_iteration};
 use vcp_shared::seed::Seed;
@@ -105,11 +105,13 @@ pub fn run(
     let policy = TabularPolicy {
         actions: run.q.greedy_policy(),
     };
+    // Both evaluations share the task's encoded form.
+    let evaluation_task = Shared::from(job.task.clone());
     let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
     let outcomes = evaluate_policy(
         executor,
-        &job.task,
-        &vcp_shared::policy::Policy::Tabular(policy.clone()),
+        evaluation_task.clone(),
+        vcp_shared::policy::Policy::Tabular(policy.clone()),
         &job.evaluation,
         root.child("eval"),
     )?;
@@ -124,8 +126,8 @@ pub fn run(
     };
     let outcomes = evaluate_policy(
         executor,
-        &job.task,
-        &vcp_shared::policy::Policy::Tabular(optimal_policy.clone()),
+        evaluation_task,
+        vcp_shared::policy::Policy::Tabular(optimal_policy.clone()),
         &job.evaluation,
         root.child("eval"),
     )?;

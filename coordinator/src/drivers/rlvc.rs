@@ -19,7 +19,7 @@ use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
     CarObservation, EpisodeOutcome, EvaluationReport, Observation, TaskSpec, evaluate_policy,
 };
-use vcp_shared::exec::Executor;
+use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::job::RlvcJob;
 use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
 use vcp_shared::rlvc::{Refresh, ViewCheck};
@@ -94,6 +94,8 @@ pub fn run(
     // Every stage's policy is evaluated on the final evaluation's episodes (same seed), so the
     // curve's last point is the reported evaluation and is not run twice.
     let mut stage_evaluations = Vec::new();
+    // Every evaluation of the run shares the task's encoded form.
+    let evaluation_task = Shared::from(job.task.clone());
     let mut last_stage: Option<(RlvcModel, Vec<EpisodeOutcome>)> = None;
     let run = learn_observed(
         env.as_mut(),
@@ -105,8 +107,8 @@ pub fn run(
             if job.evaluation.during_learning {
                 let outcomes = evaluate_policy(
                     executor,
-                    &job.task,
-                    &Policy::Rlvc(model.clone()),
+                    evaluation_task.clone(),
+                    Policy::Rlvc(model.clone()),
                     &job.evaluation,
                     root.child("eval"),
                 )?;
@@ -126,15 +128,14 @@ pub fn run(
     let learning_seconds = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
-    let policy = Policy::Rlvc(run.model.clone());
     let outcomes = match last_stage {
         Some((model, outcomes)) if model == run.model => outcomes,
         _ => {
             let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
             let outcomes = evaluate_policy(
                 executor,
-                &job.task,
-                &policy,
+                evaluation_task,
+                Policy::Rlvc(run.model.clone()),
                 &job.evaluation,
                 root.child("eval"),
             )?;

@@ -17,7 +17,7 @@ use vcp_shared::env::render::{Axis, Chart, Series};
 use vcp_shared::env::{
     CarObservation, EpisodeOutcome, EvaluationReport, Observation, Space, TaskSpec, evaluate_policy,
 };
-use vcp_shared::exec::Executor;
+use vcp_shared::exec::{Executor, Shared};
 use vcp_shared::job::VapiJob;
 use vcp_shared::policy::{Policy, VapiModelFile};
 use vcp_shared::rlvc::ViewCheck;
@@ -89,6 +89,8 @@ pub fn run(
     // Every iteration's policy is evaluated on the final evaluation's episodes (same seed), so
     // the best iteration's evaluation is the reported one and is not run twice.
     let mut iteration_outcomes: Vec<Vec<EpisodeOutcome>> = Vec::new();
+    // Every evaluation of the run shares the task's encoded form.
+    let evaluation_task = Shared::from(job.task.clone());
     let run = learn_observed(
         &job.task,
         &job.vapi,
@@ -102,8 +104,8 @@ pub fn run(
             if job.evaluation.during_learning {
                 let outcomes = evaluate_policy(
                     executor,
-                    &job.task,
-                    &Policy::Vapi(model.clone()),
+                    evaluation_task.clone(),
+                    Policy::Vapi(model.clone()),
                     &job.evaluation,
                     root.child("eval"),
                 )?;
@@ -138,8 +140,8 @@ pub fn run(
             let evaluating = Progress::evaluating(reporting.terminal, job.evaluation.episodes);
             let outcomes = evaluate_policy(
                 executor,
-                &job.task,
-                &Policy::Vapi(run.model.clone()),
+                evaluation_task.clone(),
+                Policy::Vapi(run.model.clone()),
                 &job.evaluation,
                 root.child("eval"),
             )?;

@@ -2,10 +2,12 @@
 //! distribution with a step cap, and compare its path lengths with the optimum.
 //!
 //! Episodes are [`EvalEpisodes`] tasks; episode `i` is seeded by `seed / i`, so the report is the
-//! same however the episodes are batched or distributed.
+//! same however the episodes are batched or distributed. The tasks of a batch share the policy
+//! and the task ([`Shared`] fields): each is encoded once per batch and sent once per worker,
+//! however many tasks the episodes are cut into.
 
 use super::{Action, Evaluable, Observation, TaskSpec};
-use crate::exec::{Task, TaskError, TaskId};
+use crate::exec::{Shared, Task, TaskError, TaskId};
 use crate::policy::Policy;
 use crate::seed::Seed;
 use serde::{Deserialize, Serialize};
@@ -131,10 +133,10 @@ pub fn run_episode<E: Evaluable + ?Sized>(
 /// The task of running evaluation episodes `first..first + count` of a policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalEpisodes {
-    /// The task to evaluate on.
-    pub task: TaskSpec,
-    /// The policy.
-    pub policy: Policy,
+    /// The task to evaluate on (a photograph's bytes, for some).
+    pub task: Shared<TaskSpec>,
+    /// The policy (a V-API policy is its forests).
+    pub policy: Shared<Policy>,
     /// First episode index.
     pub first: u64,
     /// Number of episodes.
@@ -171,14 +173,16 @@ impl Task for EvalEpisodes {
 }
 
 impl EvalEpisodes {
-    /// Cuts `params.episodes` episodes into about `parts` tasks.
+    /// Cuts `params.episodes` episodes into about `parts` tasks, which share `task` and
+    /// `policy`.
     pub fn batch(
-        task: &TaskSpec,
-        policy: &Policy,
+        task: impl Into<Shared<TaskSpec>>,
+        policy: impl Into<Shared<Policy>>,
         params: &EvaluationParams,
         seed: Seed,
         parts: usize,
     ) -> Vec<EvalEpisodes> {
+        let (task, policy) = (task.into(), policy.into());
         let per_task = params.episodes.div_ceil(parts.max(1) as u64).max(1);
         (0..params.episodes)
             .step_by(per_task as usize)
@@ -195,11 +199,12 @@ impl EvalEpisodes {
 }
 
 /// Runs `params.episodes` episodes of `policy` on `task` through `executor`, about four tasks
-/// per executor thread; outcomes come back in episode order, whatever ran them.
+/// per executor thread; outcomes come back in episode order, whatever ran them. A caller that
+/// evaluates on one task many times passes the same [`Shared`] each time, so it is encoded once.
 pub fn evaluate_policy(
     executor: &impl crate::exec::Executor,
-    task: &TaskSpec,
-    policy: &Policy,
+    task: impl Into<Shared<TaskSpec>>,
+    policy: impl Into<Shared<Policy>>,
     params: &EvaluationParams,
     seed: Seed,
 ) -> Result<Vec<EpisodeOutcome>, crate::exec::ExecError> {

@@ -1,8 +1,9 @@
 //! Tests of the environment contract, the gridworld and its solver.
 
 use super::*;
-use crate::exec::{Executor, LocalExecutor};
+use crate::exec::{EncodedTask, Executor, LocalExecutor, decode_task};
 use crate::rl::{SolveOptions, value_iteration};
+use std::sync::Arc;
 
 const ROOMS: &str = "
 #########
@@ -140,6 +141,55 @@ fn every_built_in_task_passes_the_environment_check() {
 }
 
 #[test]
+fn an_evaluation_batch_encodes_its_policy_once_and_its_decoded_tasks_share_it() {
+    let spec = TaskSpec::Gridworld(GridworldParams {
+        layout: ROOMS.into(),
+        ..GridworldParams::default()
+    });
+    // A policy larger than the inline limit, as a V-API policy's forests are.
+    let policy = crate::policy::Policy::Tabular(TabularPolicy {
+        actions: vec![Some(1); 20_000],
+    });
+    let params = EvaluationParams {
+        episodes: 12,
+        max_steps: 30,
+        ..EvaluationParams::default()
+    };
+    let tasks = EvalEpisodes::batch(spec, policy, &params, Seed(3), 4);
+    assert_eq!(tasks.len(), 4);
+    let encoded: Vec<EncodedTask> = tasks
+        .iter()
+        .map(|t| EncodedTask::encode(t).unwrap())
+        .collect();
+    let policy_bytes = postcard::to_stdvec(&*tasks[0].policy).unwrap().len();
+    for task in &encoded {
+        assert_eq!(
+            task.blobs.len(),
+            1,
+            "the policy is a blob, the small task inline"
+        );
+        assert!(
+            Arc::ptr_eq(&task.blobs[0], &encoded[0].blobs[0]),
+            "encoded once"
+        );
+        assert!(
+            task.payload.len() < 512,
+            "{} payload bytes",
+            task.payload.len()
+        );
+    }
+    assert_eq!(encoded[0].blobs[0].bytes().len(), policy_bytes);
+    let decoded: Vec<EvalEpisodes> = encoded.iter().map(|t| decode_task(t).unwrap()).collect();
+    assert_eq!(decoded, tasks);
+    assert!(
+        Arc::ptr_eq(decoded[0].policy.arc(), decoded[3].policy.arc()),
+        "decoded once"
+    );
+    let executor = LocalExecutor::new(2).unwrap();
+    assert_eq!(executor.run(decoded).unwrap(), executor.run(tasks).unwrap());
+}
+
+#[test]
 fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
     let params = GridworldParams {
         layout: ROOMS.into(),
@@ -159,8 +209,8 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
     };
     let run = |parts, threads| {
         let tasks = EvalEpisodes::batch(
-            &spec,
-            &crate::policy::Policy::Tabular(policy.clone()),
+            spec.clone(),
+            crate::policy::Policy::Tabular(policy.clone()),
             &eval,
             Seed(2),
             parts,
@@ -188,8 +238,8 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
         actions: vec![Some(0); env.layout().n_states()],
     };
     let tasks = EvalEpisodes::batch(
-        &spec,
-        &crate::policy::Policy::Tabular(stuck.clone()),
+        spec,
+        crate::policy::Policy::Tabular(stuck.clone()),
         &EvaluationParams {
             episodes: 5,
             max_steps: 20,

@@ -11,7 +11,8 @@ use std::sync::Arc;
 /// Version of the payload encoding; bumped whenever a task's or output's fields change.
 /// Version 2: large [`super::Shared`] fields are blob references. Version 3: feature
 /// configurations carry colour, dense and appearance settings, and percepts their colour layout.
-pub const TASK_FORMAT_VERSION: u32 = 3;
+/// Version 4: evaluation tasks share their policy and task ([`super::Shared`] fields).
+pub const TASK_FORMAT_VERSION: u32 = 4;
 
 /// A task as bytes: what the coordinator sends and a worker decodes by `kind`.
 #[derive(Debug, Clone)]

@@ -223,11 +223,12 @@ pub fn learn_observed(
     params
         .validate()
         .map_err(|invalid| LearnError::parameter("vapi", invalid))?;
-    let training_task = if params.exploring_starts {
+    // Shared: every selection pass sends the same encoded task.
+    let training_task = Shared::from(if params.exploring_starts {
         task.with_exploring_starts()
     } else {
         task.clone()
-    };
+    });
     let mut env = training_task
         .build()
         .map_err(|e| LearnError::Environment(format!("it cannot be built: {e}")))?;
@@ -425,8 +426,8 @@ pub fn learn_observed(
         let selection = if params.selection_episodes > 0 {
             let outcomes = evaluate_policy(
                 executor,
-                &training_task,
-                &Policy::Vapi(q_next.clone()),
+                training_task.clone(),
+                Policy::Vapi(q_next.clone()),
                 &EvaluationParams {
                     episodes: params.selection_episodes,
                     max_steps: params.selection_max_steps,
