@@ -50,9 +50,12 @@ impl InProcessExecutor {
             kind: T::KIND.to_owned(),
             message,
         };
+        // Each form is dropped once the next is made: one copy of the payload at a time.
         let on_the_wire = assignment.encode_to_vec();
+        drop(assignment);
         let received = TaskAssignment::decode(on_the_wire.as_slice())
             .map_err(|e| codec(format!("assignment does not decode: {e}")))?;
+        drop(on_the_wire);
         // The blobs are handed over as they are (no pieces to move within one process): each is
         // shared by the batch's tasks and decoded once.
         let reply = run_assignment(&self.registry, &received, blobs).encode_to_vec();
@@ -83,35 +86,53 @@ impl Executor for InProcessExecutor {
         batch: Vec<T>,
         mut each: impl FnMut(usize, T::Output),
     ) -> Result<(), ExecError> {
-        // Encoded here, off the pool: a batch's shared inputs are encoded (and their pieces
-        // hashed, in parallel) once, inside a `OnceLock`. A pool thread doing that would steal
-        // another task of the batch while it waits for the hashing, block on the same lock,
-        // and deadlock the pool.
-        let mut encoded = Vec::with_capacity(batch.len());
-        for task in &batch {
-            encoded.push(EncodedTask::encode(task)?);
-        }
         let mut outputs = InOrder::new(batch.len());
         // The failure of lowest index: outputs are handed over up to it, and it is returned.
         let mut first_failure: Option<(usize, ExecError)> = None;
+        let mut keep = |i: usize, result: Result<T::Output, ExecError>| match result {
+            Ok(output) => outputs.put(i, output, &mut each),
+            Err(error) => {
+                if first_failure.as_ref().is_none_or(|(first, _)| i < *first) {
+                    first_failure = Some((i, error));
+                }
+            }
+        };
+        // A task is encoded just before a pool thread is free for it, and dropped with its
+        // encoded form once it has run: a batch's encoded inputs (and the values decoded from
+        // them) are alive for the tasks in flight only, not for the whole batch. Encoding runs
+        // here, off the pool: a batch's shared inputs are encoded (and their pieces hashed, in
+        // parallel) once, inside a `OnceLock`. A pool thread doing that would steal another
+        // task of the batch while it waits for the hashing, block on the same lock, and
+        // deadlock the pool.
+        let ahead = 2 * self.parallelism();
         self.pool.in_place_scope_fifo(|scope| {
             let (sender, received) = std::sync::mpsc::channel();
-            for (i, (task, encoded)) in batch.iter().zip(encoded).enumerate() {
+            let mut in_flight = 0;
+            for (i, task) in batch.into_iter().enumerate() {
+                if in_flight == ahead
+                    && let Ok((done, result)) = received.recv()
+                {
+                    in_flight -= 1;
+                    keep(done, result);
+                }
+                let encoded = match EncodedTask::encode(&task) {
+                    Ok(encoded) => encoded,
+                    Err(error) => {
+                        keep(i, Err(error));
+                        break;
+                    }
+                };
                 let sender = sender.clone();
+                in_flight += 1;
                 scope.spawn_fifo(move |_| {
-                    let _ = sender.send((i, self.run_one(task, encoded)));
+                    let result = self.run_one(&task, encoded);
+                    drop(task);
+                    let _ = sender.send((i, result));
                 });
             }
             drop(sender);
             for (i, result) in received {
-                match result {
-                    Ok(output) => outputs.put(i, output, &mut each),
-                    Err(error) => {
-                        if first_failure.as_ref().is_none_or(|(first, _)| i < *first) {
-                            first_failure = Some((i, error));
-                        }
-                    }
-                }
+                keep(i, result);
             }
         });
         match first_failure {

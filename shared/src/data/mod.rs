@@ -31,7 +31,8 @@ pub struct PerceptInteraction {
 /// Distinct percepts and the interactions between them.
 #[derive(Debug, Clone, Default)]
 pub struct InteractionDatabase {
-    /// Distinct observations, in order of first sight.
+    /// Distinct observations, in order of first sight (none once taken:
+    /// [`InteractionDatabase::take_observations`]).
     pub percepts: Vec<Observation>,
     /// The content hash of each percept.
     pub hashes: Vec<[u8; 32]>,
@@ -67,8 +68,26 @@ pub fn observation_hash(observation: &Observation) -> [u8; 32] {
 }
 
 impl InteractionDatabase {
+    /// How many distinct percepts there are (also once their observations were taken).
+    pub fn n_percepts(&self) -> usize {
+        self.hashes.len()
+    }
+
+    /// Takes the observations out, keeping each percept's id and hash and the interactions: for
+    /// a learner that reads every observation once (RLVC extracting features, when the database
+    /// is collected once), so the views need not stay in memory beside what was taken from them
+    /// (20,000 navigation views are 1 GB). Nothing may be collected into it afterwards.
+    pub fn take_observations(&mut self) -> Vec<Observation> {
+        std::mem::take(&mut self.percepts)
+    }
+
     /// Stores `observation` once and returns its id.
     pub fn intern(&mut self, observation: Observation) -> PerceptId {
+        debug_assert_eq!(
+            self.percepts.len(),
+            self.hashes.len(),
+            "collecting into a database whose observations were taken"
+        );
         let hash = observation_hash(&observation);
         if let Some(&id) = self.index.get(&hash) {
             return id;

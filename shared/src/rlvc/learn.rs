@@ -37,13 +37,13 @@ pub enum PerceptData {
 }
 
 impl PerceptData {
-    fn of(observation: &Observation) -> Result<Self, String> {
+    fn of(observation: Observation) -> Result<Self, String> {
         match observation {
-            Observation::Vector(v) => Ok(PerceptData::Vector(v.clone())),
+            Observation::Vector(v) => Ok(PerceptData::Vector(v)),
             Observation::Image(img) => Ok(PerceptData::Image {
                 width: img.width(),
                 height: img.height(),
-                rgb: img.as_raw().clone(),
+                rgb: img.into_raw(),
             }),
             Observation::Discrete(_) => Err(
                 "RLVC perceives images or feature vectors; this task gives a bare state index"
@@ -254,8 +254,8 @@ pub struct RlvcRun {
     pub interactions_collected: usize,
 }
 
-/// Percepts whose pixels are copied into extraction tasks at a time: the copies of one wave
-/// only, rather than of the whole database (20,000 navigation views are 1 GB of pixels).
+/// Percepts whose pixels are put into extraction tasks at a time: the copies of one wave only,
+/// rather than of the whole database (20,000 navigation views are 1 GB of pixels).
 const EXTRACTION_WAVE: usize = 2048;
 
 /// Features of every percept of `db`, computed once per content hash, extraction running as
@@ -267,8 +267,48 @@ pub fn features_of(
     config: &FeatureConfig,
     executor: &impl Executor,
 ) -> Result<Vec<Arc<PerceptFeatures>>, LearnError> {
-    let missing: Vec<usize> = (0..db.percepts.len())
-        .filter(|&i| !cache.contains_key(&db.hashes[i]))
+    extract_missing(&db.hashes, cache, config, executor, |i| {
+        match db.percepts.get(i) {
+            Some(observation) => PerceptData::of(observation.clone()),
+            None => Err(format!(
+                "the view of percept {i} is no longer in the database"
+            )),
+        }
+    })?;
+    Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
+}
+
+/// [`features_of`] for a database whose views are read once: each view is moved into its
+/// extraction task and freed with it, so the pixels and the features extracted from them are
+/// never all in memory together.
+fn features_taking_views(
+    db: &mut InteractionDatabase,
+    cache: &mut HashMap<[u8; 32], Arc<PerceptFeatures>>,
+    config: &FeatureConfig,
+    executor: &impl Executor,
+) -> Result<Vec<Arc<PerceptFeatures>>, LearnError> {
+    let mut views: Vec<Option<Observation>> =
+        db.take_observations().into_iter().map(Some).collect();
+    extract_missing(&db.hashes, cache, config, executor, |i| {
+        match views.get_mut(i).and_then(Option::take) {
+            Some(observation) => PerceptData::of(observation),
+            None => Err(format!("the view of percept {i} was taken twice")),
+        }
+    })?;
+    Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
+}
+
+/// Extracts, wave by wave, the features of every percept whose hash (`hashes[i]`) is not in
+/// `cache`, reading percept `i` through `percept(i)`.
+fn extract_missing(
+    hashes: &[[u8; 32]],
+    cache: &mut HashMap<[u8; 32], Arc<PerceptFeatures>>,
+    config: &FeatureConfig,
+    executor: &impl Executor,
+    mut percept: impl FnMut(usize) -> Result<PerceptData, String>,
+) -> Result<(), LearnError> {
+    let missing: Vec<usize> = (0..hashes.len())
+        .filter(|&i| !cache.contains_key(&hashes[i]))
         .collect();
     for wave in missing.chunks(EXTRACTION_WAVE) {
         let per_task = wave
@@ -279,7 +319,7 @@ pub fn features_of(
         for chunk in wave.chunks(per_task) {
             let percepts = chunk
                 .iter()
-                .map(|&i| PerceptData::of(&db.percepts[i]))
+                .map(|&i| percept(i))
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(LearnError::Environment)?;
             tasks.push(ExtractFeatures {
@@ -291,11 +331,23 @@ pub fn features_of(
         let outputs = executor.run(tasks)?;
         for (chunk, features) in wave.chunks(per_task).zip(outputs) {
             for (&i, f) in chunk.iter().zip(features) {
-                cache.insert(db.hashes[i], Arc::new(f));
+                cache.insert(hashes[i], Arc::new(f));
             }
         }
+        return_freed_memory();
     }
-    Ok(db.hashes.iter().map(|h| Arc::clone(&cache[h])).collect())
+    Ok(())
+}
+
+/// Returns the memory the allocator holds free to the system. glibc keeps freed blocks in its
+/// arenas: the views of an extraction wave, freed once extracted, would stay resident while the
+/// features are allocated by other threads' arenas (navigation: 0.9 GiB of views).
+fn return_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `malloc_trim` takes no pointer and only releases memory that no one holds.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// The feature configuration a learner uses on `db`: `detector = "auto"` calibrated on a sample
@@ -572,7 +624,13 @@ pub fn learn_observed(
                 feature_config = calibrated_features(&params.features, &db, seed.child("features"));
             }
         }
-        let features = features_of(&db, &mut cache, &feature_config, executor)?;
+        // A database collected once is read for its features only: its views go as they are
+        // extracted (later stages find every percept in the cache).
+        let features = if stage == 0 && params.refresh == Refresh::Once {
+            features_taking_views(&mut db, &mut cache, &feature_config, executor)?
+        } else {
+            features_of(&db, &mut cache, &feature_config, executor)?
+        };
 
         // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
         let mapped = map_interactions(&db, &features, &classifier);
@@ -747,7 +805,7 @@ pub fn learn_observed(
             splits,
             features: classifier.features.len(),
             interactions: db.interactions.len(),
-            percepts: db.percepts.len(),
+            percepts: db.n_percepts(),
             candidates: candidates_scored,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
