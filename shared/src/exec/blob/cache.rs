@@ -168,12 +168,9 @@ impl Drop for DecodingMark {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::exec::blob::sample_bytes as bytes;
     use serde::Deserialize;
     use std::sync::{OnceLock, mpsc};
-
-    fn bytes(n: usize) -> Vec<u8> {
-        (0..n).map(|i| (i * 31 % 251) as u8).collect()
-    }
 
     #[test]
     fn a_blob_splits_into_pieces_that_verify_and_reassemble() {

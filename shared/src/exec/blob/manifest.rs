@@ -184,10 +184,7 @@ impl Manifest {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn bytes(n: usize) -> Vec<u8> {
-        (0..n).map(|i| (i * 31 % 251) as u8).collect()
-    }
+    use crate::exec::blob::sample_bytes as bytes;
 
     #[test]
     fn inconsistent_manifests_are_refused_and_ids_cover_every_field() {

@@ -17,3 +17,9 @@ pub use manifest::{
 };
 pub use shared::{INLINE_LIMIT, Shared};
 pub(super) use shared::{decode_with_blobs, encode_with_blobs};
+
+/// Deterministic bytes for the tests of the blob modules.
+#[cfg(test)]
+fn sample_bytes(n: usize) -> Vec<u8> {
+    (0..n).map(|i| (i * 31 % 251) as u8).collect()
+}
