@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use vcp_shared::env::{
     EpisodeOutcome, EvaluationParams, EvaluationReport, TaskSpec, evaluate_policy,
 };
-use vcp_shared::exec::{ExecError, Executor};
+use vcp_shared::exec::{ExecError, Executor, Shared};
 use vcp_shared::policy::Policy;
 use vcp_shared::seed::Seed;
 
@@ -15,7 +15,8 @@ use vcp_shared::seed::Seed;
 /// the very evaluation it stands for.
 pub struct Evaluator<'a, E: Executor> {
     executor: &'a E,
-    task: &'a TaskSpec,
+    /// Shared by every evaluation of the run: encoded once.
+    task: Shared<TaskSpec>,
     params: &'a EvaluationParams,
     seed: Seed,
     /// The outcomes of every policy evaluated on the way, in order.
@@ -32,7 +33,7 @@ impl<'a, E: Executor> Evaluator<'a, E> {
     ) -> Self {
         Evaluator {
             executor,
-            task,
+            task: Shared::from(task.clone()),
             params,
             seed,
             on_the_way: Vec::new(),
@@ -49,8 +50,13 @@ impl<'a, E: Executor> Evaluator<'a, E> {
         if !self.params.during_learning {
             return Ok(String::new());
         }
-        let outcomes =
-            evaluate_policy(self.executor, self.task, &policy(), self.params, self.seed)?;
+        let outcomes = evaluate_policy(
+            self.executor,
+            self.task.clone(),
+            policy(),
+            self.params,
+            self.seed,
+        )?;
         let success = EvaluationReport::from_outcomes(&outcomes).success_rate;
         self.on_the_way.push(outcomes);
         Ok(format!(", {label} {:.0}%", success * 100.0))
@@ -70,14 +76,20 @@ impl<'a, E: Executor> Evaluator<'a, E> {
     pub fn final_outcomes(
         mut self,
         already: Option<usize>,
-        policy: &Policy,
+        policy: Policy,
         terminal: bool,
     ) -> anyhow::Result<Vec<EpisodeOutcome>> {
         if let Some(outcomes) = already.filter(|&k| k < self.on_the_way.len()) {
             return Ok(self.on_the_way.swap_remove(outcomes));
         }
         let evaluating = Progress::evaluating(terminal, self.params.episodes);
-        let outcomes = evaluate_policy(self.executor, self.task, policy, self.params, self.seed)?;
+        let outcomes = evaluate_policy(
+            self.executor,
+            self.task.clone(),
+            policy,
+            self.params,
+            self.seed,
+        )?;
         evaluating.clear();
         Ok(outcomes)
     }

@@ -120,7 +120,7 @@ pub fn run(
     let stage_evaluations = evaluator.reports_on_the_way();
     let already =
         (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
-    let outcomes = evaluator.final_outcomes(already, &policy, reporting.terminal)?;
+    let outcomes = evaluator.final_outcomes(already, policy.clone(), reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(

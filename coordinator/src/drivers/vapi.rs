@@ -117,7 +117,7 @@ pub fn run(
     let iteration_evaluations = evaluator.reports_on_the_way();
     let outcomes = evaluator.final_outcomes(
         Some(run.best_iteration),
-        &Policy::Vapi(run.model.clone()),
+        Policy::Vapi(run.model.clone()),
         reporting.terminal,
     )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
