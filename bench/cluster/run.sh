@@ -25,19 +25,7 @@ threads=${THREADS:-2}
 # Workers serve their pieces to each other, as README's deployment does.
 worker_flags=${WORKER_FLAGS---listen 127.0.0.1:0}
 repeat=${REPEAT:-3}
-vcp=${VCP:-}
-if [ -z "$vcp" ]; then
-  cargo build --release --quiet -p vcp-coordinator
-  vcp=${CARGO_TARGET_DIR:-target}/release/vcp
-fi
-work=$(mktemp -d)
-pids=()
-cleanup() {
-  for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
-  wait 2>/dev/null || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
+. bench/processes.sh
 
 # Extra-Trees on Friedman #1: every model byte comes from tasks (one per tree).
 cat > "$work/job.toml" <<EOF
@@ -92,10 +80,7 @@ cluster_run() { # workers, threads per worker, label
       pids+=("$!")
     done
     # Wait until every worker registered, so the timing starts with the cluster ready.
-    for _ in $(seq 200); do
-      [ "$("$vcp" workers --json --coordinator "$url" | grep -c worker_id)" -ge "$workers" ] && break
-      sleep 0.05
-    done
+    wait_for_workers "$url" "$workers"
     local job
     job=$("$vcp" submit --coordinator "$url" "$work/job.toml")
     "$vcp" watch --coordinator "$url" "$job" > /dev/null 2>&1

@@ -40,19 +40,7 @@ done
 max_workers=$(printf '%s\n' $counts | sort -n | tail -n 1)
 [ "$trees" -ge "$max_workers" ] || { echo "--trees $trees: at least one tree per worker ($max_workers) so every worker fetches the set" >&2; exit 2; }
 
-vcp=${VCP:-}
-if [ -z "$vcp" ]; then
-  cargo build --release --quiet -p vcp-coordinator
-  vcp=${CARGO_TARGET_DIR:-target}/release/vcp
-fi
-work=$(mktemp -d)
-pids=()
-cleanup() {
-  for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
-  wait 2>/dev/null || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
+. bench/processes.sh
 
 # Friedman #1 with 10 features: 48 bytes a row in the learning set's blob. Shallow trees: the
 # work is small, so the job's time is mostly the data's.
@@ -121,10 +109,7 @@ run() { # workers, mode (peers | plain)
     worker_pids+=("$!")
     pids+=("$!")
   done
-  for _ in $(seq 400); do
-    [ "$("$vcp" workers --json --coordinator "$url" | grep -c worker_id)" -ge "$n" ] && break
-    sleep 0.05
-  done
+  wait_for_workers "$url" "$n"
   local job hold
   job=$("$vcp" submit --coordinator "$url" "$work/job.toml")
   hold=$(watch_distribution "$url" "$n" "$job")

@@ -137,10 +137,7 @@ impl WorkerService for WorkerApi {
         request: Request<HeartbeatRequest>,
     ) -> Result<Response<HeartbeatReply>, Status> {
         let session = requests::heartbeat(request.into_inner())?;
-        let worker_id = session.worker_id.as_str();
-        self.scheduler
-            .authenticate(worker_id, &session.secret)
-            .map_err(WireError::into_status)?;
+        let worker_id = self.authenticated(&session)?;
         let revoked = self
             .scheduler
             .heartbeat(worker_id)
@@ -156,10 +153,7 @@ impl WorkerService for WorkerApi {
         request: Request<LeaveWorkerRequest>,
     ) -> Result<Response<LeaveWorkerReply>, Status> {
         let session = requests::leave_worker(request.into_inner())?;
-        let worker_id = session.worker_id.as_str();
-        self.scheduler
-            .authenticate(worker_id, &session.secret)
-            .map_err(WireError::into_status)?;
+        let worker_id = self.authenticated(&session)?;
         let handed_back = self.scheduler.leave(worker_id).map_err(unknown_worker)?;
         Ok(Response::new(LeaveWorkerReply {
             protocol_version: PROTOCOL_VERSION,
@@ -172,10 +166,7 @@ impl WorkerService for WorkerApi {
         request: Request<PullTasksRequest>,
     ) -> Result<Response<PullTasksReply>, Status> {
         let pull = requests::pull_tasks(request.into_inner())?;
-        let worker_id = pull.session.worker_id.as_str();
-        self.scheduler
-            .authenticate(worker_id, &pull.session.secret)
-            .map_err(WireError::into_status)?;
+        let worker_id = self.authenticated(&pull.session)?;
         let tasks = self
             .scheduler
             .pull(worker_id, pull.max_tasks, pull.wait)
@@ -270,10 +261,7 @@ impl WorkerService for WorkerApi {
         let request = request.into_inner();
         let want = request.want_from_coordinator;
         let (session, blob) = requests::locate_pieces(request)?;
-        let worker_id = session.worker_id.as_str();
-        self.scheduler
-            .authenticate(worker_id, &session.secret)
-            .map_err(WireError::into_status)?;
+        let worker_id = self.authenticated(&session)?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
@@ -290,10 +278,7 @@ impl WorkerService for WorkerApi {
     ) -> Result<Response<AnnouncePiecesReply>, Status> {
         let request = request.into_inner();
         let (session, blob) = requests::announce_pieces(&request)?;
-        let worker_id = session.worker_id.as_str();
-        self.scheduler
-            .authenticate(worker_id, &session.secret)
-            .map_err(WireError::into_status)?;
+        let worker_id = self.authenticated(&session)?;
         let tracker = self.scheduler.tracker();
         if !tracker.knows(worker_id) {
             return Err(unknown_worker(UnknownWorker));
@@ -324,6 +309,15 @@ impl WorkerService for WorkerApi {
 }
 
 impl WorkerApi {
+    /// The id of the worker a call comes from, once its session secret checks out
+    /// (PERMISSION_DENIED otherwise: worker ids are public).
+    fn authenticated<'a>(&self, session: &'a requests::WorkerSession) -> Result<&'a str, Status> {
+        self.scheduler
+            .authenticate(&session.worker_id, &session.secret)
+            .map_err(WireError::into_status)?;
+        Ok(session.worker_id.as_str())
+    }
+
     /// Stores a task's checked output, then tells its waiters; whether it completed the task.
     async fn store_and_complete(
         &self,
