@@ -3,25 +3,9 @@
 use std::path::Path;
 use vcp_shared::job::{Job, JobError, parse_job};
 
-const GOOD: &str = r#"
-name = "maze"
-kind = "q-learning"
-seed = 7
+mod common;
 
-[task.gridworld]
-layout = """
-#####
-#S.G#
-#####
-"""
-
-[q_learning]
-episodes = 50
-discount = 0.9
-
-[evaluation]
-episodes = 10
-"#;
+use common::MAZE_JOB as GOOD;
 
 fn parse(text: &str) -> Result<Job, JobError> {
     parse_job(text, Path::new("jobs/maze.toml"), Path::new("."))

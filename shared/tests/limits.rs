@@ -6,24 +6,9 @@ use vcp_shared::job::{JobError, parse_job};
 use vcp_shared::limits;
 use vcp_shared::vision::{self, VisionError};
 
-const Q_LEARNING: &str = r#"
-name = "maze"
-kind = "q-learning"
-seed = 7
+mod common;
 
-[task.gridworld]
-layout = """
-#####
-#S.G#
-#####
-"""
-
-[q_learning]
-episodes = 50
-
-[evaluation]
-episodes = 10
-"#;
+use common::MAZE_JOB as Q_LEARNING;
 
 const RLVC: &str = r#"
 name = "bits"

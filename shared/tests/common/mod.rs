@@ -4,6 +4,27 @@
 
 use vcp_shared::env::{Observation, Photo, VisualGridworldParams};
 
+/// A small valid Q-learning job, the starting point of the job-file tests' mistakes.
+pub const MAZE_JOB: &str = r#"
+name = "maze"
+kind = "q-learning"
+seed = 7
+
+[task.gridworld]
+layout = """
+#####
+#S.G#
+#####
+"""
+
+[q_learning]
+episodes = 50
+discount = 0.9
+
+[evaluation]
+episodes = 10
+"#;
+
 /// The small visual gridworld over the bundled `chelsea` photograph, 64-pixel views.
 pub fn small_chelsea() -> VisualGridworldParams {
     VisualGridworldParams {
