@@ -114,8 +114,14 @@ pub fn check_view_side(key: &'static str, side: u32, min: u32) -> Result<(), Par
     }
 }
 
-/// Bounds an interaction database: its size and its episodes' step cap.
+/// Checks an interaction database's size and its episodes' step cap: at least 1 each, and bounded.
 pub fn check_interactions(interactions: usize, max_episode_steps: usize) -> Result<(), ParamError> {
+    if interactions == 0 {
+        return Err(ParamError::new("interactions", "at least 1"));
+    }
+    if max_episode_steps == 0 {
+        return Err(ParamError::new("max_episode_steps", "at least 1"));
+    }
     at_most(
         interactions,
         MAX_INTERACTIONS,

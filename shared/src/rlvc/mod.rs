@@ -126,12 +126,7 @@ impl RlvcParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
-        if self.interactions == 0 {
-            return Err(ParamError::new("interactions", "at least 1"));
-        }
-        if self.max_episode_steps == 0 {
-            return Err(ParamError::new("max_episode_steps", "at least 1"));
-        }
+        crate::limits::check_interactions(self.interactions, self.max_episode_steps)?;
         if !(0.0..=1.0).contains(&self.epsilon) {
             return Err(ParamError::new("epsilon", "a probability in [0, 1]"));
         }
@@ -163,7 +158,6 @@ impl RlvcParams {
             return Err(ParamError::new("max_classes", "at least 1"));
         }
         use crate::limits::{self as l, at_most};
-        l::check_interactions(self.interactions, self.max_episode_steps)?;
         at_most(
             self.max_stages,
             l::MAX_STAGES,

@@ -93,12 +93,7 @@ impl VapiParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
-        if self.interactions == 0 {
-            return Err(ParamError::new("interactions", "at least 1"));
-        }
-        if self.max_episode_steps == 0 {
-            return Err(ParamError::new("max_episode_steps", "at least 1"));
-        }
+        crate::limits::check_interactions(self.interactions, self.max_episode_steps)?;
         if !(0.0..1.0).contains(&self.discount) {
             return Err(ParamError::new("discount", "a number in [0, 1)"));
         }
@@ -130,7 +125,6 @@ impl VapiParams {
             return Err(ParamError::new("selection_max_steps", "at least 1"));
         }
         use crate::limits::{self as l, at_most};
-        l::check_interactions(self.interactions, self.max_episode_steps)?;
         let why = "each backup of each iteration fits one forest per action";
         at_most(self.iterations, l::MAX_ITERATIONS, why)
             .map_err(|e| ParamError::new("iterations", e))?;
