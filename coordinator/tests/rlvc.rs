@@ -3,8 +3,7 @@
 
 mod common;
 
-use common::{learn_on_users_photo, report, vcp};
-use predicates::prelude::*;
+use common::{act_refuses, learn_on_users_photo, report};
 
 #[test]
 fn rlvc_on_a_users_photo_and_layout_then_act_and_eval() {
@@ -43,20 +42,12 @@ max_episode_steps = 20
 
     run.act_and_eval(&["visual class", "Q(class"]);
     // A missing image and a file that is not a model are named.
-    vcp()
-        .arg("act")
-        .arg(&run.out)
-        .arg(run.dir.path().join("nowhere.png"))
-        .assert()
-        .code(2)
-        .stderr(predicate::str::contains("nowhere.png"));
-    vcp()
-        .arg("act")
-        .arg(&run.job)
-        .arg(run.dir.path().join("start.png"))
-        .assert()
-        .code(2)
-        .stderr(predicate::str::contains("not a vcp model"));
+    act_refuses(&run.out, &run.dir.path().join("nowhere.png"), "nowhere.png");
+    act_refuses(
+        &run.job,
+        &run.dir.path().join("start.png"),
+        "not a vcp model",
+    );
 }
 
 #[test]

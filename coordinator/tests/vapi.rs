@@ -3,8 +3,7 @@
 
 mod common;
 
-use common::{learn_on_users_photo, vcp};
-use predicates::prelude::*;
+use common::{act_refuses, learn_on_users_photo};
 
 #[test]
 fn vapi_on_a_users_photo_and_layout_then_act_and_eval() {
@@ -35,11 +34,9 @@ selection_episodes = 10
     let forest = run.out.join("q-action-2.forest");
     let bytes = std::fs::read(&forest).unwrap();
     std::fs::write(&forest, &bytes[..bytes.len() / 2]).unwrap();
-    vcp()
-        .arg("act")
-        .arg(&run.out)
-        .arg(run.dir.path().join("start.png"))
-        .assert()
-        .code(2)
-        .stderr(predicate::str::contains("q-action-2.forest"));
+    act_refuses(
+        &run.out,
+        &run.dir.path().join("start.png"),
+        "q-action-2.forest",
+    );
 }

@@ -128,6 +128,17 @@ pub fn report(out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
 }
 
+/// `vcp act MODEL IMAGE` must fail as a usage error (exit code 2) saying `says`.
+pub fn act_refuses(model: &Path, image: &Path, says: &str) {
+    vcp()
+        .arg("act")
+        .arg(model)
+        .arg(image)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains(says));
+}
+
 impl UsersJob {
     /// `vcp act` on the start cell's view (saved as `start.png`) must move right (action 1),
     /// `vcp act --verbose` must explain it with `explains`, and `vcp eval` of 10 episodes must

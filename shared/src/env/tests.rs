@@ -215,14 +215,7 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
             Seed(2),
             parts,
         );
-        let outcomes: Vec<EpisodeOutcome> = LocalExecutor::new(threads)
-            .unwrap()
-            .run(tasks)
-            .unwrap()
-            .into_iter()
-            .flatten()
-            .collect();
-        outcomes
+        episodes_on(threads, tasks)
     };
     let whole = run(1, 1);
     assert_eq!(whole.len(), 60);
@@ -248,14 +241,19 @@ fn evaluation_reports_success_and_optimality_identically_on_any_batching() {
         Seed(2),
         2,
     );
-    let outcomes: Vec<_> = LocalExecutor::new(2)
+    let outcomes = episodes_on(2, tasks);
+    let report = EvaluationReport::from_outcomes(&outcomes);
+    assert_eq!(report.success_rate, 0.0);
+    assert_eq!(report.mean_steps, None);
+}
+
+/// The outcomes of an evaluation batch run on `threads` local threads, in episode order.
+fn episodes_on(threads: usize, tasks: Vec<EvalEpisodes>) -> Vec<EpisodeOutcome> {
+    LocalExecutor::new(threads)
         .unwrap()
         .run(tasks)
         .unwrap()
         .into_iter()
         .flatten()
-        .collect();
-    let report = EvaluationReport::from_outcomes(&outcomes);
-    assert_eq!(report.success_rate, 0.0);
-    assert_eq!(report.mean_steps, None);
+        .collect()
 }
