@@ -1,10 +1,9 @@
-# Sourced by the benchmarks, after they set `here` (their own folder). Sets `repo` (the
-# checkout), `target` (cargo's target folder) and `venv` (BENCH_VENV, or the default Python
-# environment the bench names as the one argument it sources this with), and defines
-# `bench_venv`.
-repo="$(cd "$here/../.." && pwd)"
+# Sourced by the benchmarks (and deploy/check.sh). Sets `repo` (the checkout), `target`
+# (cargo's target folder) and `venv` (BENCH_VENV, or the Python environment named by the one
+# argument it is sourced with; none: `venv`), and defines `bench_venv`.
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 target="${CARGO_TARGET_DIR:-$repo/target}"
-venv="${BENCH_VENV:-$HOME/.cache/vcp-bench/$1}"
+venv="${BENCH_VENV:-$HOME/.cache/vcp-bench/${1:-venv}}"
 
 # `bench_venv DIR IMPORTS PACKAGES...` makes DIR a Python virtual environment in which
 # `import IMPORTS` works, installing PACKAGES from PyPI when it does not.
