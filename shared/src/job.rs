@@ -569,9 +569,7 @@ fn check_task_and_evaluation(
 ) -> Result<(), ParamError> {
     task.resolve_files(files)?;
     task.validate()?;
-    evaluation
-        .validate()
-        .map_err(|e| ParamError::from(e).within("evaluation"))
+    evaluation.validate().map_err(|e| e.within("evaluation"))
 }
 
 #[derive(Deserialize)]

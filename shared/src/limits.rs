@@ -85,12 +85,12 @@ pub fn check_episodes(
     (episodes, max_episodes): (u64, u64),
     max_steps: usize,
     why: &str,
-) -> Result<(), (&'static str, String)> {
-    at_most(episodes, max_episodes, why).map_err(|e| (keys[0], e))?;
-    at_most(max_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| (keys[1], e))?;
+) -> Result<(), ParamError> {
+    at_most(episodes, max_episodes, why).map_err(|e| ParamError::new(keys[0], e))?;
+    at_most(max_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| ParamError::new(keys[1], e))?;
     let total = episodes.saturating_mul(max_steps as u64);
     if total > MAX_TOTAL_STEPS {
-        return Err((
+        return Err(ParamError::new(
             keys[1],
             format!(
                 "{} × {} at most {MAX_TOTAL_STEPS} steps in all (beyond, the job would run for \

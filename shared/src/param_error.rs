@@ -32,14 +32,6 @@ impl ParamError {
     }
 }
 
-/// The `(key, expected)` pair that [`crate::limits::check_episodes`] and
-/// [`crate::env::EvaluationParams::validate`] still return.
-impl From<(&'static str, String)> for ParamError {
-    fn from((key, expected): (&'static str, String)) -> ParamError {
-        ParamError::new(key, expected)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -67,7 +67,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     }
     params
         .validate()
-        .map_err(|(key, expected)| UsageError(format!("evaluation.{key}: expected {expected}")))?;
+        .map_err(|e| UsageError(e.within("evaluation").to_string()))?;
     let seed = Seed::job(args.seed.or(section.seed).unwrap_or(0)).child("eval");
     let executor = InProcessExecutor::new("eval", args.threads)?;
     let mut reports = Vec::with_capacity(policies.len());

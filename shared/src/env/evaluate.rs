@@ -38,12 +38,13 @@ impl Default for EvaluationParams {
 
 impl EvaluationParams {
     /// Checks ranges; the error names the offending field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), crate::param_error::ParamError> {
+        use crate::param_error::ParamError;
         if self.episodes == 0 {
-            return Err(("episodes", "at least 1".into()));
+            return Err(ParamError::new("episodes", "at least 1"));
         }
         if self.max_steps == 0 {
-            return Err(("max_steps", "at least 1".into()));
+            return Err(ParamError::new("max_steps", "at least 1"));
         }
         crate::limits::check_episodes(
             ["episodes", "max_steps"],
