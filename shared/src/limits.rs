@@ -77,15 +77,21 @@ pub const STEPS_WHY: &str =
 /// Why forests are bounded.
 pub const TREES_WHY: &str = "each tree is one task and one section of the model";
 
-/// Bounds a loop of episodes: `(episodes, their bound)`, the step cap, and the steps in all.
-/// `keys` name the episodes' and the step cap's keys in messages. (Its `(key, expected)` pair
-/// becomes a [`ParamError`] through `From`.)
+/// Checks a loop of episodes: at least one episode and one step each, `(episodes, their
+/// bound)`, the step cap, and the steps in all. `keys` name the episodes' and the step cap's
+/// keys in messages.
 pub fn check_episodes(
     keys: [&'static str; 2],
     (episodes, max_episodes): (u64, u64),
     max_steps: usize,
     why: &str,
 ) -> Result<(), ParamError> {
+    if episodes == 0 {
+        return Err(ParamError::new(keys[0], "at least 1"));
+    }
+    if max_steps == 0 {
+        return Err(ParamError::new(keys[1], "at least 1"));
+    }
     at_most(episodes, max_episodes, why).map_err(|e| ParamError::new(keys[0], e))?;
     at_most(max_steps, MAX_EPISODE_STEPS, STEPS_WHY).map_err(|e| ParamError::new(keys[1], e))?;
     let total = episodes.saturating_mul(max_steps as u64);

@@ -39,13 +39,6 @@ impl Default for EvaluationParams {
 impl EvaluationParams {
     /// Checks ranges; the error names the offending field.
     pub fn validate(&self) -> Result<(), crate::param_error::ParamError> {
-        use crate::param_error::ParamError;
-        if self.episodes == 0 {
-            return Err(ParamError::new("episodes", "at least 1"));
-        }
-        if self.max_steps == 0 {
-            return Err(ParamError::new("max_steps", "at least 1"));
-        }
         crate::limits::check_episodes(
             ["episodes", "max_steps"],
             (self.episodes, crate::limits::MAX_EVALUATION_EPISODES),

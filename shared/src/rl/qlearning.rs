@@ -87,12 +87,6 @@ impl QLearningParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), ParamError> {
         let probability = |v: f64| (0.0..=1.0).contains(&v);
-        if self.episodes == 0 {
-            return Err(ParamError::new("episodes", "at least 1"));
-        }
-        if self.max_steps == 0 {
-            return Err(ParamError::new("max_steps", "at least 1"));
-        }
         crate::limits::check_episodes(
             ["episodes", "max_steps"],
             (self.episodes, crate::limits::MAX_EPISODES),
