@@ -5,15 +5,14 @@ mod common;
 
 use common::{act_refuses, learn_on_users_photo, report};
 
+/// The learner's table of both tests: the photograph's 1,500 interactions in 20-step episodes.
+const RLVC: &str = "\n[rlvc]\ninteractions = 1500\nmax_episode_steps = 20\n";
+
 #[test]
 fn rlvc_on_a_users_photo_and_layout_then_act_and_eval() {
     let run = learn_on_users_photo(
         "rlvc",
-        r#"
-[rlvc]
-interactions = 1500
-max_episode_steps = 20
-"#,
+        RLVC,
         &[
             "model.json",
             "report.json",
@@ -54,12 +53,7 @@ max_episode_steps = 20
 fn rlvc_with_compaction_learns_a_diagram_that_act_reads_and_records_its_merges() {
     let run = learn_on_users_photo(
         "rlvc",
-        r#"
-[rlvc]
-interactions = 1500
-max_episode_steps = 20
-compaction = true
-"#,
+        &format!("{RLVC}compaction = true\n"),
         &["model.json", "stages.csv", "learning_curve.png"],
     );
     let csv = std::fs::read_to_string(run.out.join("stages.csv")).unwrap();
