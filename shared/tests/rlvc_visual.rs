@@ -10,14 +10,12 @@ mod common;
 use common::small_chelsea as task;
 
 fn params() -> RlvcParams {
-    let mut params = RlvcParams {
+    RlvcParams {
         interactions: 1000,
         max_episode_steps: 20,
+        features: common::examples_features(),
         ..RlvcParams::default()
-    };
-    // The default features (auto-calibrated DoG, dense fill-in, colour), at the examples' budget.
-    params.features.max_keypoints = 60;
-    params
+    }
 }
 
 #[test]

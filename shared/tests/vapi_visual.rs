@@ -12,18 +12,16 @@ mod common;
 use common::small_chelsea as task;
 
 fn params() -> VapiParams {
-    let mut params = VapiParams {
+    VapiParams {
         interactions: 1000,
         max_episode_steps: 20,
         trees: 20,
         k: Some(11),
         backups: 5,
         selection_episodes: 20,
+        features: common::examples_features(),
         ..VapiParams::default()
-    };
-    // The default features (auto-calibrated DoG, dense fill-in, colour), at the examples' budget.
-    params.features.max_keypoints = 60;
-    params
+    }
 }
 
 #[test]

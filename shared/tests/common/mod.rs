@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use vcp_shared::env::{Observation, Photo, VisualGridworldParams};
+use vcp_shared::vision::FeatureConfig;
 
 /// A small valid Q-learning job, the starting point of the job-file tests' mistakes.
 pub const MAZE_JOB: &str = r#"
@@ -32,6 +33,15 @@ pub fn small_chelsea() -> VisualGridworldParams {
         photo: Photo::Bundled("chelsea".into()),
         view: 64,
         ..VisualGridworldParams::default()
+    }
+}
+
+/// The default features (auto-calibrated DoG, dense fill-in, colour) at the examples' budget of
+/// 60 keypoints a view.
+pub fn examples_features() -> FeatureConfig {
+    FeatureConfig {
+        max_keypoints: 60,
+        ..FeatureConfig::default()
     }
 }
 
