@@ -252,6 +252,13 @@ fn fetch_result(url: &str, job: &str, out: &Path, extra: &[&str]) {
         .success();
 }
 
+/// `vcp result` of `job` into `dir/into` gives the `model.bin` that `vcp run` wrote into
+/// `dir/local`, byte for byte.
+fn fetched_model_is_local(url: &str, job: &str, dir: &Path, into: &str, extra: &[&str]) {
+    fetch_result(url, job, &dir.join(into), extra);
+    same_file(&dir.join("local"), &dir.join(into), "model.bin");
+}
+
 fn same_file(a: &Path, b: &Path, name: &str) {
     let left = std::fs::read(a.join(name)).unwrap();
     let right = std::fs::read(b.join(name)).unwrap();
@@ -412,12 +419,7 @@ fn a_worker_killed_mid_job_changes_nothing() {
         .map(|_| start_worker(dir.path(), &coordinator.url, "1", &listen))
         .collect();
     watch_until_success(&coordinator.url, &job, &[]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
 }
 
 #[test]
@@ -446,12 +448,7 @@ fn a_coordinator_killed_and_restarted_resumes_with_the_same_bytes() {
         finished["tasks_cached"].as_u64().unwrap() >= done_before_kill,
         "tasks finished before the kill were run again: {finished}"
     );
-    fetch_result(&second.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&second.url, &job, dir.path(), "cluster", &[]);
     // The half-written model of the killed coordinator is gone from its blob directory.
     let mut partial = Vec::new();
     let mut folders = vec![data.join("blobs")];
@@ -688,12 +685,7 @@ fn mutual_tls_lets_certified_nodes_in_and_keeps_others_out() {
     run_locally(&forest, &dir.path().join("local"));
     let _worker = start_worker(dir.path(), &url, "2", &tls);
     let job = submit(&url, &forest, &[&["--watch"], &tls[..]].concat());
-    fetch_result(&url, &job, &dir.path().join("cluster"), &tls);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&url, &job, dir.path(), "cluster", &tls);
     // Each TLS mistake is told for what it is, as a usage error (exit code 2).
     let (foreign_ca_pem, foreign_issuer) = certificate_authority();
     let foreign_ca = write("foreign-ca.pem", foreign_ca_pem);
@@ -792,12 +784,7 @@ fn a_worker_stopped_with_sigterm_finishes_its_task_and_exits_cleanly() {
     assert!(workers.is_empty(), "{workers:?}");
     let _next = start_worker(dir.path(), &coordinator.url, "2", &[]);
     watch_until_success(&coordinator.url, &job, &[]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
 }
 
 /// Runs `job` with `vcp run` into `dir/local`, and on a coordinator with two one-thread
@@ -881,12 +868,7 @@ fn a_worker_fetches_the_learning_set_from_a_peer_that_holds_it() {
         workers_by_name(&coordinator.url).contains_key("leecher")
     });
     let job = submit(&coordinator.url, &second, &["--watch"]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
     let after = workers_by_name(&coordinator.url);
     let leecher = &after["leecher"];
     assert!(count(leecher, "completed") > 0, "{leecher}");
@@ -956,12 +938,7 @@ fn four_peer_workers_take_the_learning_set_mostly_from_each_other() {
         workers_by_name(&coordinator.url).len() == names.len()
     });
     let id = submit(&coordinator.url, &job, &["--watch"]);
-    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &id, dir.path(), "cluster", &[]);
     let workers = workers_by_name(&coordinator.url);
     let fetched = |w: &serde_json::Value| {
         count(w, "piece_bytes_from_peers") + count(w, "piece_bytes_from_coordinator")
@@ -1189,12 +1166,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
 
     let _honest = start_worker(dir.path(), &coordinator.url, "2", &["--name", "honest"]);
     watch_until_success(&coordinator.url, &job, &[]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
     assert!(served.load(Ordering::SeqCst) >= 1, "the liar was asked");
     let workers = workers_by_name(&coordinator.url);
     assert_eq!(count(&workers["liar"], "corrupt_pieces_served"), 1);
@@ -1533,22 +1505,12 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
     // An honest worker finishes the job with `vcp run`'s bytes: nothing forged was used.
     let _honest = start_worker(dir.path(), &coordinator.url, "2", &[]);
     watch_until_success(&coordinator.url, &job, &[]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
     // And nothing forged was stored: the same job again takes every task from the store.
     let again = submit(&coordinator.url, &job_file, &["--watch"]);
     let done = status(&coordinator.url, &again, &[]);
     assert_eq!(done["tasks_cached"], done["tasks_total"], "{done}");
-    fetch_result(&coordinator.url, &again, &dir.path().join("again"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("again"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &again, dir.path(), "again", &[]);
 }
 
 mod lying_coordinator {
@@ -1982,12 +1944,7 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     );
     let _second = start_worker(dir.path(), &coordinator.url, "1", &["--name", "second"]);
     watch_until_success(&coordinator.url, &job, &[]);
-    fetch_result(&coordinator.url, &job, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &job, dir.path(), "cluster", &[]);
     let listed = workers_by_name(&coordinator.url);
     assert_eq!(count(&listed["liar"], "disagreements"), 2, "{listed:?}");
     assert_eq!(count(&listed["honest"], "disagreements"), 0);
@@ -2002,12 +1959,7 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     let again = submit(&coordinator.url, &job_file, &["--watch"]);
     let done = status(&coordinator.url, &again, &[]);
     assert_eq!(done["tasks_cached"], done["tasks_total"], "{done}");
-    fetch_result(&coordinator.url, &again, &dir.path().join("again"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("again"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &again, dir.path(), "again", &[]);
 }
 
 /// `--verify-fraction 1` with honest workers: every task runs on both, and the model is still
@@ -2023,12 +1975,7 @@ fn with_verification_two_honest_workers_give_the_model_bytes_of_vcp_run() {
         .map(|name| start_worker(dir.path(), &coordinator.url, "1", &["--name", name]))
         .collect();
     let id = submit(&coordinator.url, &job, &["--watch"]);
-    fetch_result(&coordinator.url, &id, &dir.path().join("cluster"), &[]);
-    same_file(
-        &dir.path().join("local"),
-        &dir.path().join("cluster"),
-        "model.bin",
-    );
+    fetched_model_is_local(&coordinator.url, &id, dir.path(), "cluster", &[]);
     // Each task ran on both workers, and they never disagreed.
     let done = status(&coordinator.url, &id, &[]);
     let tasks = done["tasks_total"].as_u64().unwrap();
