@@ -10,7 +10,7 @@
 //! leaves are class ids, which evaluates in at most one test per variable.
 
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 /// A function of a [`Diagram`]: one node of its arena, and everything below it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -327,8 +327,8 @@ impl Diagram {
     /// The nodes reachable from `f`, children before parents, `f` last, in an order fixed by
     /// the function alone (depth first, `lo` before `hi`).
     fn reachable(&self, f: Ref) -> Vec<Ref> {
-        fn visit(d: &Diagram, r: Ref, seen: &mut HashMap<Ref, ()>, out: &mut Vec<Ref>) {
-            if seen.insert(r, ()).is_some() {
+        fn visit(d: &Diagram, r: Ref, seen: &mut HashSet<Ref>, out: &mut Vec<Ref>) {
+            if !seen.insert(r) {
                 return;
             }
             if let Node::Test { lo, hi, .. } = d.get(r) {
@@ -338,7 +338,7 @@ impl Diagram {
             out.push(r);
         }
         let mut out = Vec::new();
-        visit(self, f, &mut HashMap::new(), &mut out);
+        visit(self, f, &mut HashSet::new(), &mut out);
         out
     }
 }
