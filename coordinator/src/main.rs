@@ -8,6 +8,9 @@ use std::process::ExitCode;
 use vcp_coordinator::terminal::{colour_on_stderr, error_label};
 use vcp_coordinator::{UsageError, cli, commands};
 
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     if args.command.is_local() {

@@ -372,7 +372,7 @@ fn bench_presence() -> serde_json::Value {
     let threads = rayon::current_num_threads();
     let (brute_s, brute_cpu, brute) =
         wall_and_cpu(|| set.presence_many(&candidates, eps).expect("dims match"));
-    let (build_s, build_cpu, index) = wall_and_cpu(|| PresenceIndex::build(&set));
+    let (build_s, build_cpu, index) = wall_and_cpu(|| PresenceIndex::build(set.clone()));
     let (query_s, query_cpu, indexed) =
         wall_and_cpu(|| index.presence_many(&candidates, eps).expect("dims match"));
     let agree = brute == indexed;

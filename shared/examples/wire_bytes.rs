@@ -64,7 +64,7 @@ impl Executor for Measuring {
             bytes.payload += encoded.payload.len() as u64;
             for blob in &encoded.blobs {
                 if seen.insert(blob.id()) {
-                    bytes.blobs += blob.bytes().len() as u64;
+                    bytes.blobs += blob.len();
                 }
             }
         }

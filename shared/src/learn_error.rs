@@ -24,8 +24,8 @@ pub enum LearnError {
     Model(String),
     /// A buffer sized from the collected data could not be allocated: a machine with more
     /// memory may succeed.
-    #[error("{0}")]
-    OutOfMemory(String),
+    #[error(transparent)]
+    OutOfMemory(#[from] crate::limits::OutOfMemory),
     /// The executor could not run the loop's tasks.
     #[error(transparent)]
     Executor(#[from] ExecError),
@@ -83,7 +83,15 @@ mod tests {
         );
         assert!(LearnError::Environment("no discrete actions".into()).is_bad_input());
         assert!(!LearnError::Model("no backup ran".into()).is_bad_input());
-        assert!(!LearnError::OutOfMemory("cannot allocate 3 GiB".into()).is_bad_input());
+        let memory = LearnError::from(crate::limits::OutOfMemory {
+            what: "the learning set".into(),
+            bytes: 3 << 30,
+        });
+        assert_eq!(
+            memory.to_string(),
+            "cannot allocate 3.0 GiB for the learning set: the machine is out of memory"
+        );
+        assert!(!memory.is_bad_input());
         assert!(!LearnError::from(ExecError::Unavailable("gone".into())).is_bad_input());
     }
 }

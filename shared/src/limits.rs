@@ -178,22 +178,31 @@ impl MemoryBudget {
     }
 }
 
+/// A buffer sized from input could not be allocated: a machine with more memory may succeed
+/// (a retry elsewhere, not the input's fault).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("cannot allocate {} for {what}: the machine is out of memory", human_size(*.bytes))]
+pub struct OutOfMemory {
+    /// What the buffer was for.
+    pub what: String,
+    /// Its size.
+    pub bytes: u64,
+}
+
 /// A fallible `Vec::with_capacity` for allocations sized from input (a blob's length, a
 /// learning set's rows): a failure is an error naming `what` and the size, not an abort of the
 /// process that would take every other task and job with it.
-pub fn try_vec_with_capacity<T>(n: usize, what: &str) -> Result<Vec<T>, String> {
+pub fn try_vec_with_capacity<T>(n: usize, what: &str) -> Result<Vec<T>, OutOfMemory> {
     let mut vec = Vec::new();
-    vec.try_reserve_exact(n).map_err(|_| {
-        format!(
-            "cannot allocate {} for {what}: the machine is out of memory",
-            human_size((n as u64).saturating_mul(std::mem::size_of::<T>() as u64))
-        )
+    vec.try_reserve_exact(n).map_err(|_| OutOfMemory {
+        what: what.to_owned(),
+        bytes: (n as u64).saturating_mul(std::mem::size_of::<T>() as u64),
     })?;
     Ok(vec)
 }
 
 /// [`try_vec_with_capacity`] filled with `n` copies of `value` (a fallible `vec![value; n]`).
-pub fn try_filled_vec<T: Clone>(n: usize, value: T, what: &str) -> Result<Vec<T>, String> {
+pub fn try_filled_vec<T: Clone>(n: usize, value: T, what: &str) -> Result<Vec<T>, OutOfMemory> {
     let mut vec = try_vec_with_capacity(n, what)?;
     vec.resize(n, value);
     Ok(vec)

@@ -404,7 +404,7 @@ mod vision {
     fn brute_force_and_indexed_presence_agree() {
         for (dim, eps) in [(16usize, 0.25f32), (128, 1.0), (5, 0.05)] {
             let set = random_set(dim as u64, 60, 25, dim);
-            let index = PresenceIndex::build(&set);
+            let index = PresenceIndex::build(set.clone());
             let candidates: Vec<f32> = (0..set.rows())
                 .step_by(7)
                 .flat_map(|r| set.row(r).to_vec())

@@ -47,7 +47,11 @@ impl InProcessExecutor {
             .map_err(|e| codec(format!("assignment does not decode: {e}")))?;
         drop(on_the_wire);
         // The blobs are handed over as they are (no pieces to move within one process): each is
-        // shared by the batch's tasks and decoded once.
+        // shared by the batch's tasks and decoded once. No one serves them, so their bytes go
+        // as soon as the first task has decoded them.
+        for blob in &blobs {
+            blob.release_bytes_once_decoded();
+        }
         let reply = run_assignment(&self.registry, &received, blobs).encode_to_vec();
         let result = TaskResult::decode(reply.as_slice())
             .map_err(|e| codec(format!("result does not decode: {e}")))?;

@@ -17,7 +17,7 @@ pub fn task_memory_estimate(payload_bytes: usize, blobs: &[Arc<Blob>]) -> u64 {
     let inputs = payload_bytes as u64
         + blobs
             .iter()
-            .map(|blob| blob.bytes().len() as u64)
+            .map(|blob| blob.len())
             .sum::<u64>();
     inputs.saturating_mul(3)
 }

@@ -494,7 +494,7 @@ impl PieceSource for Tracker {
         };
         // Copied outside the lock.
         match blob.piece(index) {
-            Some(piece) => PieceLookup::Piece(piece.to_vec()),
+            Some(piece) => PieceLookup::Piece(piece),
             None => PieceLookup::OutOfRange(blob.manifest().piece_count()),
         }
     }

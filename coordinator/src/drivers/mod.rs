@@ -11,6 +11,8 @@ pub mod rlvc;
 pub mod vapi;
 
 use crate::run_dir::RunDir;
+use serde::Serialize;
+use vcp_shared::vision::FeatureConfig;
 use progress::{Plan, Reporting};
 use vcp_shared::exec::Executor;
 use vcp_shared::job::Job;
@@ -48,4 +50,19 @@ pub fn peak_memory_mib() -> Option<f64> {
     let line = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?;
     let kib: f64 = line.trim().trim_end_matches("kB").trim().parse().ok()?;
     Some(kib / 1024.0)
+}
+
+/// What the report of every learner of images opens with (`report.json`'s first keys).
+#[derive(Serialize)]
+pub struct ReportHeader<'a> {
+    /// The job's name.
+    pub job: &'a str,
+    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
+    pub feature_config: &'a FeatureConfig,
+    /// The job's kind.
+    pub kind: &'static str,
+    /// The job's root seed.
+    pub seed: u64,
+    /// The task's name.
+    pub task: &'static str,
 }

@@ -8,6 +8,7 @@
 //! and for grid and navigation tasks `classes.png` (visual classes over the grid or
 //! photograph), `policy.png` and `value.png`.
 
+use super::ReportHeader;
 use super::evaluation::{self, Evaluator};
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use super::progress::{Plan, Progress, Reporting, Total};
@@ -26,16 +27,11 @@ use vcp_shared::rlvc::{Refresh, ViewCheck};
 
 use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
 use vcp_shared::seed::Seed;
-use vcp_shared::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
-    job: &'a str,
-    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
-    feature_config: &'a FeatureConfig,
-    kind: &'static str,
-    seed: u64,
-    task: &'static str,
+    #[serde(flatten)]
+    header: ReportHeader<'a>,
     classes: usize,
     features: usize,
     stages: &'a [StageReport],
@@ -137,11 +133,13 @@ pub fn run(
     let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
     let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
     let report = Report {
-        job: &job.name,
-        feature_config: &run.model.features,
-        kind: "rlvc",
-        seed: job.seed,
-        task: job.task.name(),
+        header: ReportHeader {
+            job: &job.name,
+            feature_config: &run.model.features,
+            kind: "rlvc",
+            seed: job.seed,
+            task: job.task.name(),
+        },
         classes: run.model.classifier.n_classes,
         features: run.model.classifier.features.len(),
         stages: &run.stages,
@@ -183,7 +181,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          evaluation {} episodes: {}{}{}{}",
         job.name,
         job.seed,
-        report.task,
+        report.header.task,
         report.stages.len(),
         report.classes,
         report.features,

@@ -6,6 +6,7 @@
 //! change and selection success per iteration), `summary.png`, `report.json`, `report.txt`, and
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
+use super::ReportHeader;
 use super::evaluation::{self, Evaluator, csv_cell};
 use super::maps::{Reading, optimal_actions_line, write_maps};
 use super::progress::{Plan, Progress, Reporting, Total};
@@ -22,16 +23,11 @@ use vcp_shared::policy::{Policy, VapiModelFile};
 use vcp_shared::rlvc::ViewCheck;
 use vcp_shared::seed::Seed;
 use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn_observed};
-use vcp_shared::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
-    job: &'a str,
-    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
-    feature_config: &'a FeatureConfig,
-    kind: &'static str,
-    seed: u64,
-    task: &'static str,
+    #[serde(flatten)]
+    header: ReportHeader<'a>,
     interactions: usize,
     selection_steps: u64,
     percepts: usize,
@@ -144,11 +140,13 @@ pub fn run(
     }
     dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
     let report = Report {
-        job: &job.name,
-        feature_config: &run.model.features,
-        kind: "vapi",
-        seed: job.seed,
-        task: job.task.name(),
+        header: ReportHeader {
+            job: &job.name,
+            feature_config: &run.model.features,
+            kind: "vapi",
+            seed: job.seed,
+            task: job.task.name(),
+        },
         interactions: run.interactions,
         selection_steps: run.selection_steps,
         percepts: run.percepts,
@@ -205,7 +203,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
          evaluation {} episodes: {}",
         job.name,
         job.seed,
-        report.task,
+        report.header.task,
         report.iterations.len(),
         report.best_iteration,
         report.interactions,

@@ -178,7 +178,7 @@ fn an_evaluation_batch_encodes_its_policy_once_and_its_decoded_tasks_share_it() 
             task.payload.len()
         );
     }
-    assert_eq!(encoded[0].blobs[0].bytes().len(), policy_bytes);
+    assert_eq!(encoded[0].blobs[0].len() as usize, policy_bytes);
     let decoded: Vec<EvalEpisodes> = encoded.iter().map(|t| decode_task(t).unwrap()).collect();
     assert_eq!(decoded, tasks);
     assert!(

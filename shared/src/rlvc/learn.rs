@@ -2,7 +2,7 @@
 
 use super::classifier::PerceptClassifier;
 use super::percepts::{Feature, PerceptFeatures};
-use super::select::{CandidateScore, Moments, ScoreCandidates, better};
+use super::select::{CandidateScore, Moments, PerceptSet, ScoreCandidates, better};
 use super::{ExplorationKind, Refresh, RlvcParams};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Observation, Space};
@@ -760,7 +760,7 @@ pub fn learn_observed(
                     None => candidate_seed,
                 },
             );
-            let percepts = Shared::new(Arc::new(percepts));
+            let percepts = Shared::new(Arc::new(PerceptSet::new(percepts)));
             let sample_triples = Shared::new(Arc::new(sample_triples));
             for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
                 tasks.push(ScoreCandidates {

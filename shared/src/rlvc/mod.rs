@@ -26,7 +26,7 @@ pub use learn::{
 };
 pub use percepts::{Feature, PerceptError, PerceptFeatures};
 pub use select::{
-    CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, f_test_p_value,
+    CandidateScore, Moments, PerceptSet, ScoreCandidates, SignificanceTest, better, f_test_p_value,
     t_test_p_value,
 };
 pub use separability::{IdenticalViews, ViewCheck, check_views};

@@ -17,9 +17,12 @@
 
 use super::percepts::{Feature, PerceptFeatures};
 use crate::exec::{Shared, Task, TaskError, TaskId};
-use serde::{Deserialize, Serialize};
+use crate::vision::{DescriptorSet, PresenceIndex};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use statrs::distribution::{ContinuousCDF, FisherSnedecor, StudentsT};
-use std::sync::Arc;
+use std::fmt;
+use std::ops::Deref;
+use std::sync::{Arc, OnceLock};
 
 /// Which test decides significance, and over which samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -192,8 +195,9 @@ pub struct ScoreCandidates {
     /// sample's group being its action.
     pub action: Option<usize>,
     /// The distinct percepts of the samples: shared by every slice of the (class, action), so
-    /// a cluster ships them once as a blob rather than once per slice.
-    pub percepts: Shared<Vec<Arc<PerceptFeatures>>>,
+    /// a cluster ships them once as a blob rather than once per slice, and a worker builds
+    /// their presence index once.
+    pub percepts: Shared<PerceptSet>,
     /// Each sample: (index into `percepts`, group, Bellman residual). The gain is the variance
     /// explained within groups; with one (class, action), every sample is in group 0.
     pub samples: Shared<Vec<(u32, u32, f64)>>,
@@ -207,14 +211,43 @@ pub struct ScoreCandidates {
     pub min_samples: usize,
 }
 
-/// A presence index over the descriptors of `percepts`, when they all are descriptor sets of
-/// one dimension (percept `i` of the index is `percepts[i]`).
-fn descriptor_index(percepts: &[Arc<PerceptFeatures>]) -> Option<crate::vision::PresenceIndex> {
+/// The distinct percepts of the samples of a (class, action), or of a class, with the presence
+/// index over their descriptors. The index is built at the first slice that needs it and shared
+/// by every slice that scores candidates over the same set in this process (a worker decodes
+/// the set's blob once): one index per set rather than one per slice, which halves what a
+/// scoring pass holds. On the wire, the percepts alone.
+pub struct PerceptSet {
+    percepts: Vec<Arc<PerceptFeatures>>,
+    index: OnceLock<Option<PresenceIndex>>,
+}
+
+impl PerceptSet {
+    /// The set of `percepts`; its index is not built yet.
+    pub fn new(percepts: Vec<Arc<PerceptFeatures>>) -> Self {
+        PerceptSet {
+            percepts,
+            index: OnceLock::new(),
+        }
+    }
+
+    /// The presence index over the descriptors of the percepts, when they all are descriptor
+    /// sets of one dimension (percept `i` of the index is `self[i]`); built at the first call.
+    /// Its build runs on this thread alone ([`PresenceIndex::build`]): another task waiting
+    /// here never holds up the one building it.
+    pub fn descriptor_index(&self) -> Option<&PresenceIndex> {
+        self.index
+            .get_or_init(|| descriptor_index(&self.percepts))
+            .as_ref()
+    }
+}
+
+fn descriptor_index(percepts: &[Arc<PerceptFeatures>]) -> Option<PresenceIndex> {
     let dim = match percepts.first()?.as_ref() {
         PerceptFeatures::Descriptors { dim, .. } if *dim > 0 => *dim,
         _ => return None,
     };
-    let mut set = crate::vision::DescriptorSet::new(dim);
+    let rows = percepts.iter().map(|p| p.descriptor_count()).sum();
+    let mut set = DescriptorSet::with_capacity(dim, rows, percepts.len());
     for p in percepts {
         match p.as_ref() {
             PerceptFeatures::Descriptors { dim: d, rows, .. } if *d == dim || rows.is_empty() => {
@@ -223,7 +256,50 @@ fn descriptor_index(percepts: &[Arc<PerceptFeatures>]) -> Option<crate::vision::
             _ => return None,
         }
     }
-    Some(crate::vision::PresenceIndex::build(&set))
+    Some(PresenceIndex::build(set))
+}
+
+impl Deref for PerceptSet {
+    type Target = [Arc<PerceptFeatures>];
+    fn deref(&self) -> &Self::Target {
+        &self.percepts
+    }
+}
+
+impl From<Vec<Arc<PerceptFeatures>>> for PerceptSet {
+    fn from(percepts: Vec<Arc<PerceptFeatures>>) -> Self {
+        PerceptSet::new(percepts)
+    }
+}
+
+impl Clone for PerceptSet {
+    fn clone(&self) -> Self {
+        PerceptSet::new(self.percepts.clone())
+    }
+}
+
+impl PartialEq for PerceptSet {
+    fn eq(&self, other: &Self) -> bool {
+        self.percepts == other.percepts
+    }
+}
+
+impl fmt::Debug for PerceptSet {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.percepts.fmt(f)
+    }
+}
+
+impl Serialize for PerceptSet {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.percepts.serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for PerceptSet {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        Vec::deserialize(deserializer).map(PerceptSet::new)
+    }
 }
 
 /// `a` is a better split than `b`: higher gain, then lower candidate index (deterministic).
@@ -295,7 +371,7 @@ impl Task for ScoreCandidates {
             .candidates
             .iter()
             .any(|c| matches!(c, Feature::Descriptor(_)))
-            .then(|| descriptor_index(&self.percepts))
+            .then(|| self.percepts.descriptor_index())
             .flatten();
         for (offset, candidate) in self.candidates.iter().enumerate() {
             match (&index, candidate) {

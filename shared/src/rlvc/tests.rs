@@ -454,7 +454,7 @@ fn a_per_class_task_splits_what_no_single_action_has_samples_for() {
         stage: 0,
         class: 0,
         action,
-        percepts: std::sync::Arc::new(percepts.clone()).into(),
+        percepts: PerceptSet::new(percepts.clone()).into(),
         samples: std::sync::Arc::new(samples).into(),
         candidates: vec![Feature::Below {
             index: 0,
@@ -542,7 +542,7 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
         stage: 0,
         class: 0,
         action: Some(0),
-        percepts: std::sync::Arc::new(
+        percepts: PerceptSet::new(
             percepts
                 .iter()
                 .cloned()

@@ -88,8 +88,8 @@ pub enum TreesError {
     MalformedTree(String),
     /// A buffer sized from the learning set could not be allocated: a machine with more
     /// memory may succeed (a retry elsewhere, not the input's fault).
-    #[error("{0}")]
-    OutOfMemory(String),
+    #[error(transparent)]
+    OutOfMemory(#[from] crate::limits::OutOfMemory),
     /// A regression call on a classification forest or the reverse.
     #[error("{0}")]
     WrongKind(&'static str),

@@ -56,12 +56,17 @@ pub struct PresenceIndex {
 }
 
 impl PresenceIndex {
-    /// Builds the index (deterministic: no randomness, fixed iteration counts).
-    pub fn build(set: &DescriptorSet) -> Self {
+    /// Builds the index (deterministic: no randomness, fixed iteration counts). The set's
+    /// descriptors become the index's, reordered in place: building holds one copy of them,
+    /// not two.
+    ///
+    /// It runs on the calling thread alone (no rayon), so that the tasks sharing one index can
+    /// wait for its build without a pool thread ever waiting on itself.
+    pub fn build(set: DescriptorSet) -> Self {
         let dim = set.dim();
         let n = set.rows();
-        let mean = mean_row(set);
-        let axes = principal_axes(set, &mean);
+        let mean = mean_row(&set);
+        let axes = principal_axes(&set, &mean);
         let project = |row: &[f32]| {
             let mut p = [0.0f32; PROJECTED];
             for (k, axis) in axes.chunks_exact(dim).enumerate() {
@@ -81,24 +86,24 @@ impl PresenceIndex {
         if n > 0 {
             build_node(&mut items, 0, n, &mut nodes);
         }
-        let mut rows = Vec::with_capacity(n * dim);
-        let mut owners = Vec::with_capacity(n);
-        let mut projections = Vec::with_capacity(n);
-        for (r, p) in &items {
-            rows.extend_from_slice(set.row(*r as usize));
-            owners.push(owners_by_row[*r as usize]);
-            projections.push(*p);
-        }
+        let owners = items.iter().map(|(r, _)| owners_by_row[*r as usize]).collect();
+        let projections = items.iter().map(|(_, p)| *p).collect();
+        let images = set.images();
+        let order = set.block_order();
+        let source_rows: Vec<u32> = items.into_iter().map(|(r, _)| r).collect();
+        let mut rows = set.into_data();
+        rows.shrink_to_fit();
+        reorder_rows(&mut rows, dim, &source_rows);
         PresenceIndex {
             dim,
-            images: set.images(),
+            images,
             mean,
             axes,
             rows,
             projections,
             owners,
             nodes,
-            order: set.block_order(),
+            order,
         }
     }
 
@@ -209,6 +214,30 @@ fn build_node(
 }
 
 #[inline]
+/// Puts row `source_rows[t]` of `rows` (rows of `dim` floats) at row `t`, in place: each cycle
+/// of the permutation is followed with one row held aside.
+fn reorder_rows(rows: &mut [f32], dim: usize, source_rows: &[u32]) {
+    let mut placed = vec![false; source_rows.len()];
+    let mut held = vec![0.0f32; dim];
+    for start in 0..source_rows.len() {
+        if placed[start] {
+            continue;
+        }
+        held.copy_from_slice(&rows[start * dim..(start + 1) * dim]);
+        let mut at = start;
+        loop {
+            placed[at] = true;
+            let from = source_rows[at] as usize;
+            if from == start {
+                rows[at * dim..(at + 1) * dim].copy_from_slice(&held);
+                break;
+            }
+            rows.copy_within(from * dim..(from + 1) * dim, at * dim);
+            at = from;
+        }
+    }
+}
+
 fn box_distance(q: &[f32; PROJECTED], lower: &[f32; PROJECTED], upper: &[f32; PROJECTED]) -> f32 {
     let mut total = 0.0;
     for k in 0..PROJECTED {
@@ -249,14 +278,11 @@ fn principal_axes(set: &DescriptorSet, mean: &[f32]) -> Vec<f32> {
             .zip(mean)
             .map(|(x, m)| f64::from(x - m))
             .collect();
-        cov.par_chunks_mut(dim.max(1))
-            .enumerate()
-            .for_each(|(i, line)| {
-                let ci = centred[i];
-                for (c, cj) in line.iter_mut().zip(&centred) {
-                    *c += ci * cj;
-                }
-            });
+        for (line, ci) in cov.chunks_exact_mut(dim.max(1)).zip(&centred) {
+            for (c, cj) in line.iter_mut().zip(&centred) {
+                *c += ci * cj;
+            }
+        }
     }
     let mut axes = vec![0.0f32; PROJECTED * dim];
     let mut found: Vec<Vec<f64>> = Vec::new();

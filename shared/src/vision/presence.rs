@@ -36,6 +36,18 @@ impl DescriptorSet {
         }
     }
 
+    /// An empty set with room for `rows` descriptors of `images` images, so that filling it
+    /// allocates once.
+    pub fn with_capacity(dim: usize, rows: usize, images: usize) -> Self {
+        let mut bounds = Vec::with_capacity(images + 1);
+        bounds.push(0);
+        DescriptorSet {
+            dim,
+            data: Vec::with_capacity(rows * dim),
+            bounds,
+        }
+    }
+
     /// Appends one image's descriptors (`rows.len()` must be a multiple of the dimension).
     pub fn push_image(&mut self, rows: &[f32]) -> Result<(), VisionError> {
         if self.dim == 0 || !rows.len().is_multiple_of(self.dim) {
@@ -74,6 +86,11 @@ impl DescriptorSet {
     /// Descriptor `row` (over all images).
     pub fn row(&self, row: usize) -> &[f32] {
         &self.data[row * self.dim..(row + 1) * self.dim]
+    }
+
+    /// Its descriptors, row-major, as an owned buffer.
+    pub fn into_data(self) -> Vec<f32> {
+        self.data
     }
 
     /// All descriptors, row-major.

@@ -103,7 +103,8 @@ impl PieceCache {
         let mut state = self.lock();
         let id = manifest.id();
         if let std::collections::hash_map::Entry::Vacant(slot) = state.slots.entry(id) {
-            let buffer = try_filled_vec(manifest.total_len as usize, 0, &format!("blob {id}"))?;
+            let buffer = try_filled_vec(manifest.total_len as usize, 0, &format!("blob {id}"))
+                .map_err(|e| e.to_string())?;
             let held = vec![false; manifest.pieces.len()];
             slot.insert(Slot::Partial {
                 buffer,
@@ -196,7 +197,7 @@ impl PieceCache {
         state.clock += 1;
         let id = blob.id();
         if count {
-            state.bytes += blob.bytes().len() as u64;
+            state.bytes += blob.len();
         }
         state.slots.insert(
             id,
@@ -218,7 +219,7 @@ impl PieceCache {
                 .min();
             let Some((_, victim)) = victim else { break };
             if let Some(Slot::Complete { blob, .. }) = state.slots.remove(&victim) {
-                state.bytes -= blob.bytes().len() as u64;
+                state.bytes -= blob.len();
             }
             evicted.push(victim);
         }
@@ -251,8 +252,10 @@ impl PieceCache {
             return;
         }
         let partial = path.with_extension("partial");
+        // The cache's blobs are served to peers, so their bytes are never released.
+        let Some(bytes) = blob.bytes() else { return };
         let written =
-            std::fs::write(&partial, blob.bytes()).and_then(|()| std::fs::rename(&partial, &path));
+            std::fs::write(&partial, bytes.as_slice()).and_then(|()| std::fs::rename(&partial, &path));
         if let Err(error) = written {
             tracing::warn!(%error, path = %path.display(), "cannot write to the cache directory");
         }
@@ -303,7 +306,7 @@ impl PieceSource for PieceCache {
         match state.slots.get(id) {
             None => PieceLookup::UnknownBlob,
             Some(Slot::Complete { blob, .. }) => match blob.piece(index) {
-                Some(piece) => PieceLookup::Piece(piece.to_vec()),
+                Some(piece) => PieceLookup::Piece(piece),
                 None => PieceLookup::OutOfRange(blob.manifest().piece_count()),
             },
             Some(Slot::Partial {
@@ -336,7 +339,7 @@ mod tests {
         assert!(matches!(cache.piece(&id, 0), PieceLookup::UnknownBlob));
         cache.start(source.manifest().clone()).unwrap();
         assert_eq!(cache.missing(&id), Some(vec![0, 1, 2]));
-        let mut bad = source.piece(1).unwrap().to_vec();
+        let mut bad = source.piece(1).unwrap();
         bad[0] ^= 0xff;
         assert!(cache.put_piece(&id, 1, bad).is_err(), "a corrupt piece");
         assert!(cache.put_piece(&id, 5, vec![]).is_err(), "no such piece");
@@ -344,16 +347,16 @@ mod tests {
         assert!(matches!(cache.piece(&id, 9), PieceLookup::OutOfRange(3)));
         for i in [2, 0] {
             let done = cache
-                .put_piece(&id, i, source.piece(i).unwrap().to_vec())
+                .put_piece(&id, i, source.piece(i).unwrap())
                 .unwrap();
             assert!(done.is_none());
         }
         // A partial blob serves the pieces it has.
         assert!(
-            matches!(cache.piece(&id, 2), PieceLookup::Piece(p) if p == source.piece(2).unwrap())
+            matches!(cache.piece(&id, 2), PieceLookup::Piece(p) if *p == source.piece(2).unwrap())
         );
         let done = cache
-            .put_piece(&id, 1, source.piece(1).unwrap().to_vec())
+            .put_piece(&id, 1, source.piece(1).unwrap())
             .unwrap()
             .unwrap();
         assert_eq!(done.blob.bytes(), source.bytes());
@@ -370,7 +373,7 @@ mod tests {
             cache.start(b.manifest().clone()).unwrap();
             for i in 0..3 {
                 if let Some(done) = cache
-                    .put_piece(&b.id(), i, b.piece(i).unwrap().to_vec())
+                    .put_piece(&b.id(), i, b.piece(i).unwrap())
                     .unwrap()
                 {
                     evicted.extend(done.evicted);

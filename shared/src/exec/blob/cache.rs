@@ -1,27 +1,32 @@
 //! A blob's bytes and the value decoded from them, kept so that the tasks sharing a blob decode
-//! it once.
+//! it once. Where nothing will ever read the bytes again (a blob that never leaves the process),
+//! they are released once decoded ([`Blob::release_bytes`]).
 
 use super::manifest::{BlobError, BlobId, Manifest, PIECE_BYTES};
 use super::shared::without_context;
 use serde::de::DeserializeOwned;
 use std::any::Any;
 use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// A blob: its bytes, its manifest, and (once decoded) the value they encode.
 pub struct Blob {
     id: BlobId,
     manifest: Manifest,
-    bytes: Vec<u8>,
+    /// `None` once released ([`Blob::release_bytes`]).
+    bytes: Mutex<Option<Arc<Vec<u8>>>>,
     /// The decoded value, so the tasks sharing this blob decode it once.
     decoded: Mutex<Option<Arc<dyn Any + Send + Sync>>>,
+    /// Free the bytes once decoded ([`Blob::release_bytes_once_decoded`]).
+    release_when_decoded: AtomicBool,
 }
 
 impl fmt::Debug for Blob {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Blob")
             .field("id", &self.id)
-            .field("len", &self.bytes.len())
+            .field("len", &self.len())
             .field("pieces", &self.manifest.pieces.len())
             .finish()
     }
@@ -39,8 +44,9 @@ impl Blob {
         Blob {
             id: manifest.id(),
             manifest,
-            bytes,
+            bytes: Mutex::new(Some(Arc::new(bytes))),
             decoded: Mutex::new(None),
+            release_when_decoded: AtomicBool::new(false),
         }
     }
 
@@ -62,8 +68,9 @@ impl Blob {
         Ok(Blob {
             id: manifest.id(),
             manifest,
-            bytes,
+            bytes: Mutex::new(Some(Arc::new(bytes))),
             decoded: Mutex::new(None),
+            release_when_decoded: AtomicBool::new(false),
         })
     }
 
@@ -81,8 +88,9 @@ impl Blob {
         Ok(Blob {
             id: manifest.id(),
             manifest,
-            bytes,
+            bytes: Mutex::new(Some(Arc::new(bytes))),
             decoded: Mutex::new(None),
+            release_when_decoded: AtomicBool::new(false),
         })
     }
 
@@ -96,24 +104,48 @@ impl Blob {
         &self.manifest
     }
 
-    /// All its bytes.
-    pub fn bytes(&self) -> &[u8] {
-        &self.bytes
+    /// Its length in bytes (also once its bytes are released).
+    pub fn len(&self) -> u64 {
+        self.manifest.total_len
     }
 
-    /// Piece `index` (`None` past the last piece).
-    pub fn piece(&self, index: u32) -> Option<&[u8]> {
-        self.manifest.piece_range(index).map(|r| &self.bytes[r])
+    /// Whether it holds no byte.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// All its bytes; `None` once released.
+    pub fn bytes(&self) -> Option<Arc<Vec<u8>>> {
+        self.bytes.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// A copy of piece `index`; `None` past the last piece, or once the bytes are released.
+    pub fn piece(&self, index: u32) -> Option<Vec<u8>> {
+        let range = self.manifest.piece_range(index)?;
+        self.bytes().map(|bytes| bytes[range].to_vec())
+    }
+
+    /// Frees its bytes as soon as they are decoded (now, if they are already), for a blob that
+    /// is never served and always decoded as one type: the in-process executor's, whose bytes
+    /// only prove that a task survives the wire. Later decodes get the cached value.
+    pub fn release_bytes_once_decoded(&self) {
+        let decoded = self.decoded.lock().unwrap_or_else(|p| p.into_inner());
+        self.release_when_decoded.store(true, Ordering::Relaxed);
+        if decoded.is_some() {
+            self.bytes.lock().unwrap_or_else(|p| p.into_inner()).take();
+        }
     }
 
     /// The value these bytes encode, decoded at the first call and shared afterwards.
     pub fn decode<T: DeserializeOwned + Send + Sync + 'static>(&self) -> Result<Arc<T>, BlobError> {
         let parse = || {
-            without_context(|| postcard::from_bytes::<T>(&self.bytes)).map_err(|e| {
-                BlobError::Decode {
-                    blob: self.id,
-                    reason: e.to_string(),
-                }
+            let bytes = self.bytes().ok_or(BlobError::Decode {
+                blob: self.id,
+                reason: "its bytes were released after an earlier decode".into(),
+            })?;
+            without_context(|| postcard::from_bytes::<T>(&bytes)).map_err(|e| BlobError::Decode {
+                blob: self.id,
+                reason: e.to_string(),
             })
         };
         // A decode can run rayon work (a forest's trees are parsed in parallel); a pool thread
@@ -135,6 +167,9 @@ impl Blob {
             Arc::new(parse()?)
         };
         *decoded = Some(Arc::clone(&value) as Arc<dyn Any + Send + Sync>);
+        if self.release_when_decoded.load(Ordering::Relaxed) {
+            self.bytes.lock().unwrap_or_else(|p| p.into_inner()).take();
+        }
         Ok(value)
     }
 }
@@ -181,13 +216,14 @@ mod tests {
         assert_eq!(manifest.piece_count(), 3);
         assert_eq!(manifest.piece_range(2), Some(32_768..40_000));
         assert_eq!(manifest.piece_range(3), None);
-        let pieces: Vec<&[u8]> = (0..3).map(|i| blob.piece(i).unwrap()).collect();
+        let pieces: Vec<Vec<u8>> = (0..3).map(|i| blob.piece(i).unwrap()).collect();
         assert_eq!(pieces[2].len(), 40_000 - 32_768);
         for (i, piece) in pieces.iter().enumerate() {
             manifest.verify_piece(i as u32, piece).unwrap();
         }
+        let pieces: Vec<&[u8]> = pieces.iter().map(Vec::as_slice).collect();
         let again = Blob::from_pieces(manifest.clone(), &pieces).unwrap();
-        assert_eq!(again.bytes(), data.as_slice());
+        assert_eq!(again.bytes().unwrap().as_slice(), data.as_slice());
         assert_eq!(again.id(), blob.id());
         // An empty blob has no piece and is valid.
         let empty = Manifest::split(&[], PIECE_BYTES);
@@ -199,13 +235,14 @@ mod tests {
     fn a_corrupt_or_misplaced_piece_is_refused() {
         let blob = Blob::with_piece_len(bytes(40_000), 16 * 1024);
         let manifest = blob.manifest();
-        let mut flipped = blob.piece(1).unwrap().to_vec();
+        let mut flipped = blob.piece(1).unwrap();
         flipped[100] ^= 1;
         let error = manifest.verify_piece(1, &flipped).unwrap_err();
         assert!(error.to_string().contains("hash"), "{error}");
         // The right bytes under the wrong index, a short piece, an index past the end.
-        assert!(manifest.verify_piece(0, blob.piece(1).unwrap()).is_err());
-        let short = &blob.piece(2).unwrap()[1..];
+        assert!(manifest.verify_piece(0, &blob.piece(1).unwrap()).is_err());
+        let last = blob.piece(2).unwrap();
+        let short = &last[1..];
         assert!(
             manifest
                 .verify_piece(2, short)
@@ -214,8 +251,25 @@ mod tests {
                 .contains("bytes")
         );
         assert!(manifest.verify_piece(3, b"").is_err());
-        let pieces = [blob.piece(0).unwrap(), &flipped, blob.piece(2).unwrap()];
+        let first = blob.piece(0).unwrap();
+        let pieces = [first.as_slice(), &flipped, last.as_slice()];
         assert!(Blob::from_pieces(manifest.clone(), &pieces).is_err());
+    }
+
+    #[test]
+    fn a_blob_released_once_decoded_keeps_its_value_and_drops_its_bytes() {
+        let blob = Blob::new(postcard::to_stdvec(&vec![7u32; 1000]).unwrap());
+        let len = blob.len();
+        blob.release_bytes_once_decoded();
+        assert!(blob.bytes().is_some(), "not decoded yet: the bytes stay");
+        let first = blob.decode::<Vec<u32>>().unwrap();
+        assert!(blob.bytes().is_none() && blob.piece(0).is_none());
+        assert_eq!(blob.len(), len, "its length and manifest stay");
+        let again = blob.decode::<Vec<u32>>().unwrap();
+        assert!(Arc::ptr_eq(&first, &again), "later decodes get the cached value");
+        // Decoding as another type needs the bytes: a clear error, not a panic.
+        let error = blob.decode::<Vec<u8>>().unwrap_err();
+        assert!(error.to_string().contains("released"), "{error}");
     }
 
     /// The blob [`Reentrant`] decodes again while it is being decoded.
