@@ -258,10 +258,11 @@ const PROCESS_BYTES: u64 = 32 << 20;
 /// Memory per interaction beyond its percept: the transition, its class, residual and
 /// sample entry, and their copies in scoring and fitting tasks.
 const INTERACTION_BYTES: u64 = 1024;
-/// Copies of a distinct percept's descriptors at RLVC's peak: the feature cache, the scoring
-/// tasks' percept blobs (a percept is in the blob of every action it was seen with), their
-/// decoded copies and the presence index built from them.
-const RLVC_DESCRIPTOR_COPIES: u64 = 4;
+/// Copies of a distinct percept's descriptors at RLVC's peak: the feature cache, and in the
+/// scoring tasks in flight the decoded percept sets and the presence index each builds once
+/// (at stage 0 a (class, action) holds a quarter of the percepts, and two are in flight at a
+/// boundary); the blobs' bytes go once decoded.
+const RLVC_DESCRIPTOR_COPIES: u64 = 2;
 /// Copies of a distinct percept's descriptors at V-API's peak: the feature cache and the raw
 /// features.
 const VAPI_PERCEPT_COPIES: u64 = 2;
@@ -303,7 +304,13 @@ impl Job {
             }),
             Job::Rlvc(j) => {
                 let db = Database::of(&j.task, j.rlvc.interactions, &j.rlvc.features)?;
-                Some(db.estimate("rlvc", RLVC_DESCRIPTOR_COPIES, 0, String::new()))
+                // Views collected once go into their extraction tasks: the pixels are gone
+                // before the scoring copies of the descriptors are made.
+                let views = match j.rlvc.refresh {
+                    crate::rlvc::Refresh::Once => Views::FreedBeforeLearning,
+                    crate::rlvc::Refresh::EachStage => Views::Kept,
+                };
+                Some(db.estimate("rlvc", views, RLVC_DESCRIPTOR_COPIES, 0, String::new()))
             }
             Job::Vapi(j) => {
                 let db = Database::of(&j.task, j.vapi.interactions, &j.vapi.features)?;
@@ -326,6 +333,7 @@ impl Job {
                 );
                 Some(db.estimate(
                     "vapi",
+                    Views::Kept,
                     VAPI_PERCEPT_COPIES,
                     training.saturating_add(nodes.saturating_mul(FOREST_NODE_BYTES)),
                     forests,
@@ -334,6 +342,15 @@ impl Job {
             Job::ExtraTrees(_) => None,
         }
     }
+}
+
+/// Whether a learner's views are alive while it learns.
+enum Views {
+    /// The pixels live beside the features.
+    Kept,
+    /// The pixels are freed as they are extracted, before learning makes its copies of the
+    /// features: the peak is the larger of the two.
+    FreedBeforeLearning,
 }
 
 /// The counts of a learner's database that its memory grows with.
@@ -397,18 +414,23 @@ impl Database {
     fn estimate(
         &self,
         section: &str,
+        views: Views,
         copies: u64,
         extra: u64,
         extra_drivers: String,
     ) -> MemoryEstimate {
-        let per_percept = self.pixels + copies * self.features;
+        // The views, and the wire copies of an extraction wave's.
+        let collected = self
+            .distinct
+            .saturating_add(self.distinct.min(EXTRACTION_WAVE_PERCEPTS))
+            .saturating_mul(self.pixels);
+        let features = self.distinct.saturating_mul(copies * self.features);
+        let percepts = match views {
+            Views::Kept => collected.saturating_add(features),
+            Views::FreedBeforeLearning => collected.max(features),
+        };
         let bytes = PROCESS_BYTES
-            .saturating_add(self.distinct.saturating_mul(per_percept))
-            .saturating_add(
-                self.distinct
-                    .min(EXTRACTION_WAVE_PERCEPTS)
-                    .saturating_mul(self.pixels),
-            )
+            .saturating_add(percepts)
             .saturating_add(self.interactions.saturating_mul(INTERACTION_BYTES))
             .saturating_add(extra);
         let keys = if self.image {

@@ -5,8 +5,8 @@
 
 use std::sync::Arc;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-use vcp_shared::exec::Blob;
-use vcp_shared::limits::{MemoryBudget, human_size};
+use vcp_core::exec::Blob;
+use vcp_core::limits::{MemoryBudget, human_size};
 
 /// What a task holds while it runs, estimated from its inputs before they are decoded: the
 /// encoded payload and blobs (already in memory once fetched) and their decoded values, which
@@ -14,11 +14,7 @@ use vcp_shared::limits::{MemoryBudget, human_size};
 /// beyond its inputs is of their order for vcp's tasks (a tree's sample indices, an image's
 /// pyramid): counted as one more copy.
 pub fn task_memory_estimate(payload_bytes: usize, blobs: &[Arc<Blob>]) -> u64 {
-    let inputs = payload_bytes as u64
-        + blobs
-            .iter()
-            .map(|blob| blob.len())
-            .sum::<u64>();
+    let inputs = payload_bytes as u64 + blobs.iter().map(|blob| blob.len()).sum::<u64>();
     inputs.saturating_mul(3)
 }
 

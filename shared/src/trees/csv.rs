@@ -150,9 +150,9 @@ fn feature_columns(table: &Table, columns: &[usize]) -> Result<FeatureMatrix, Cs
     let n = table.rows.len();
     let mut values = crate::limits::try_filled_vec(n * columns.len(), 0.0f32, "the learning set")
         .map_err(|error| CsvError {
-            line: 1,
-            message: error.to_string(),
-        })?;
+        line: 1,
+        message: error.to_string(),
+    })?;
     for (f, &c) in columns.iter().enumerate() {
         for (r, (line, cells)) in table.rows.iter().enumerate() {
             values[f * n + r] = number(*line, &table.header[c], &cells[c])? as f32;

@@ -86,7 +86,10 @@ impl PresenceIndex {
         if n > 0 {
             build_node(&mut items, 0, n, &mut nodes);
         }
-        let owners = items.iter().map(|(r, _)| owners_by_row[*r as usize]).collect();
+        let owners = items
+            .iter()
+            .map(|(r, _)| owners_by_row[*r as usize])
+            .collect();
         let projections = items.iter().map(|(_, p)| *p).collect();
         let images = set.images();
         let order = set.block_order();

@@ -5,8 +5,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use vcp_shared::exec::{Blob, BlobId, Manifest};
-use vcp_shared::limits::try_filled_vec;
+use vcp_core::exec::{Blob, BlobId, Manifest};
+use vcp_core::limits::try_filled_vec;
 
 /// A blob in the cache: complete, or being fetched piece by piece.
 enum Slot {
@@ -127,7 +127,7 @@ impl PieceCache {
     }
 
     /// [`PieceCache::put_piece`] of a piece the caller checked with
-    /// [`vcp_shared::exec::Manifest::verify_piece`] against this blob's manifest.
+    /// [`vcp_core::exec::Manifest::verify_piece`] against this blob's manifest.
     pub(crate) fn put_verified_piece(
         &self,
         id: &BlobId,
@@ -254,8 +254,8 @@ impl PieceCache {
         let partial = path.with_extension("partial");
         // The cache's blobs are served to peers, so their bytes are never released.
         let Some(bytes) = blob.bytes() else { return };
-        let written =
-            std::fs::write(&partial, bytes.as_slice()).and_then(|()| std::fs::rename(&partial, &path));
+        let written = std::fs::write(&partial, bytes.as_slice())
+            .and_then(|()| std::fs::rename(&partial, &path));
         if let Err(error) = written {
             tracing::warn!(%error, path = %path.display(), "cannot write to the cache directory");
         }
@@ -346,9 +346,7 @@ mod tests {
         assert!(matches!(cache.piece(&id, 1), PieceLookup::NotHeld));
         assert!(matches!(cache.piece(&id, 9), PieceLookup::OutOfRange(3)));
         for i in [2, 0] {
-            let done = cache
-                .put_piece(&id, i, source.piece(i).unwrap())
-                .unwrap();
+            let done = cache.put_piece(&id, i, source.piece(i).unwrap()).unwrap();
             assert!(done.is_none());
         }
         // A partial blob serves the pieces it has.
@@ -372,10 +370,7 @@ mod tests {
         for (n, b) in blobs.iter().enumerate() {
             cache.start(b.manifest().clone()).unwrap();
             for i in 0..3 {
-                if let Some(done) = cache
-                    .put_piece(&b.id(), i, b.piece(i).unwrap())
-                    .unwrap()
-                {
+                if let Some(done) = cache.put_piece(&b.id(), i, b.piece(i).unwrap()).unwrap() {
                     evicted.extend(done.evicted);
                 }
             }

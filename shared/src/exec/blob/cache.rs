@@ -266,7 +266,10 @@ mod tests {
         assert!(blob.bytes().is_none() && blob.piece(0).is_none());
         assert_eq!(blob.len(), len, "its length and manifest stay");
         let again = blob.decode::<Vec<u32>>().unwrap();
-        assert!(Arc::ptr_eq(&first, &again), "later decodes get the cached value");
+        assert!(
+            Arc::ptr_eq(&first, &again),
+            "later decodes get the cached value"
+        );
         // Decoding as another type needs the bytes: a clear error, not a panic.
         let error = blob.decode::<Vec<u8>>().unwrap_err();
         assert!(error.to_string().contains("released"), "{error}");
