@@ -36,10 +36,9 @@ fn vapi_learns_the_optimal_policy_of_the_small_visual_gridworld() {
         &mut |_| {},
     )
     .unwrap();
-    let model = &run.model;
     common::assert_optimal_everywhere(
         &task(),
-        |view| model.act_on(&view).unwrap(),
+        |view| run.model.act_on(&view).unwrap(),
         || {
             let changed: Vec<_> = run.iterations.iter().map(|i| i.changed_percepts).collect();
             format!("changed percepts per iteration {changed:?}")
@@ -48,7 +47,7 @@ fn vapi_learns_the_optimal_policy_of_the_small_visual_gridworld() {
     // Policy iteration ended because the policy stopped changing, not at the cap.
     assert_eq!(run.iterations.last().unwrap().changed_percepts, 0);
     // The model survives its wire form (what evaluation tasks carry to workers).
-    let policy = Policy::Vapi(model.clone());
+    let policy = Policy::Vapi(run.model.clone());
     let bytes = postcard::to_stdvec(&policy).unwrap();
     assert_eq!(postcard::from_bytes::<Policy>(&bytes).unwrap(), policy);
 }

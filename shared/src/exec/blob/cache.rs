@@ -41,6 +41,11 @@ impl Blob {
     /// A blob of `bytes` cut into pieces of `piece_len`.
     pub fn with_piece_len(bytes: Vec<u8>, piece_len: u32) -> Blob {
         let manifest = Manifest::split(&bytes, piece_len);
+        Blob::assemble(manifest, bytes)
+    }
+
+    /// A blob of `bytes` that `manifest` describes (already checked).
+    fn assemble(manifest: Manifest, bytes: Vec<u8>) -> Blob {
         Blob {
             id: manifest.id(),
             manifest,
@@ -65,13 +70,7 @@ impl Blob {
             manifest.verify_piece(index as u32, piece)?;
             bytes.extend_from_slice(piece);
         }
-        Ok(Blob {
-            id: manifest.id(),
-            manifest,
-            bytes: Mutex::new(Some(Arc::new(bytes))),
-            decoded: Mutex::new(None),
-            release_when_decoded: AtomicBool::new(false),
-        })
+        Ok(Blob::assemble(manifest, bytes))
     }
 
     /// A blob of `bytes` whose pieces were each checked against `manifest` as they arrived
@@ -85,13 +84,7 @@ impl Blob {
                 manifest.total_len
             )));
         }
-        Ok(Blob {
-            id: manifest.id(),
-            manifest,
-            bytes: Mutex::new(Some(Arc::new(bytes))),
-            decoded: Mutex::new(None),
-            release_when_decoded: AtomicBool::new(false),
-        })
+        Ok(Blob::assemble(manifest, bytes))
     }
 
     /// Its id (the manifest's hash).
