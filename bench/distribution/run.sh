@@ -42,9 +42,11 @@ max_workers=$(printf '%s\n' $counts | sort -n | tail -n 1)
 
 . bench/processes.sh
 
-# Friedman #1 with 10 features: 48 bytes a row in the learning set's blob. Shallow trees: the
+# Friedman #1 with its 5 attributes: 28 bytes a row in the learning set's blob (5 f32 and an
+# f64 target), so 256 MiB stays under the learning set's 50,000,000 cells. Shallow trees: the
 # work is small, so the job's time is mostly the data's.
-rows=$(( mib * 1024 * 1024 / 48 ))
+features=5
+rows=$(( mib * 1024 * 1024 / (4 * features + 8) ))
 cat > "$work/job.toml" <<EOF
 name = "bench-distribution"
 kind = "extra-trees"
@@ -53,7 +55,7 @@ seed = 5
 [data.synthetic]
 generator = "friedman1"
 rows = $rows
-features = 10
+features = $features
 test_rows = 1000
 
 [forest]
@@ -144,7 +146,7 @@ for n in $counts; do
   run "$n" plain
 done
 
-echo "vcp distribution bench: a ${mib} MiB learning set (friedman1, $rows rows x 10), $trees shallow trees, 1 thread a worker"
+echo "vcp distribution bench: a ${mib} MiB learning set (friedman1, $rows rows x $features), $trees shallow trees, 1 thread a worker"
 echo "every piece service limited to $rate bytes/s (VCP_BENCH_UPLOAD_BYTES_PER_SEC); $(nproc) cores, $(uname -sr)"
 printf '%7s %5s %8s %13s %9s %10s %10s\n' "workers" "mode" "set MiB" "upload ÷ set" "peers MiB" "all hold s" "job wall s"
 printf '%s\n' "${rows_out[@]}"

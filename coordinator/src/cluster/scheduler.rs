@@ -17,9 +17,19 @@
 //! The state sits behind one `std::sync::Mutex` held for microseconds (no I/O under it); the
 //! async handlers and the blocking job threads both use it.
 //!
-//! Data locality: a pull first takes, from the head of the queue, tasks whose blobs the worker
-//! holds whole (as the [`Tracker`] knows), then tasks in queue order. Which worker runs a task
-//! never changes its result, so this only saves transfers.
+//! Placement ([`PlacementPolicy`]). A worker *has* a blob when the [`Tracker`] knows it holds
+//! at least one of its pieces (so it holds it, or is fetching it). A pull takes:
+//! 1. from the first [`LOCALITY_WINDOW`] queue entries, the tasks whose blobs the worker has
+//!    (*storage affinity*);
+//! 2. then tasks in queue order, but it leaves in the queue, for at most [`LOCALITY_WAIT`],
+//!    as many tasks as the other workers that have their blobs have free slots (they take
+//!    them at their next pull);
+//! 3. and each task taken in queue order brings along the tasks near the head that read the
+//!    same blobs (*temporal grouping*): a worker starting on a data set is given that data
+//!    set's tasks, not a few of each queued one.
+//!
+//! Which worker runs a task never changes its result, so placement only saves transfers;
+//! `placement_sim` measures how much.
 //!
 //! Verification (`--verify-fraction`): a task chosen by its hash ([`chosen_for_verification`])
 //! collects votes. Its first output is held, not stored, and the task is queued again for a
@@ -29,7 +39,7 @@
 //! voted on it, so with too few live workers it waits (logged once until a worker registers).
 
 use super::store::TaskHash;
-use super::tracker::Tracker;
+use super::tracker::{Placement, Tracker};
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
@@ -38,8 +48,132 @@ use vcp_proto::v1::{TaskAssignment, TaskFailure};
 use vcp_proto::{ErrorKind, WireError};
 use vcp_shared::exec::BlobId;
 
-/// How far into the queue a pull looks for tasks whose data the worker holds.
+/// How far into the queue a pull looks for tasks whose data the worker has.
 const LOCALITY_WINDOW: usize = 256;
+
+/// How long a task is left for a free worker that has its blobs before any worker may take
+/// it (as Spark's `spark.locality.wait`): a worker that has them but does not pull (its
+/// memory budget is spent, or it is dying) delays the task by this much at most.
+pub const LOCALITY_WAIT: Duration = Duration::from_secs(3);
+
+/// Where the scheduler places tasks. Both are on in the coordinator; benchmarks turn them off
+/// to measure what they save (`placement_sim`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlacementPolicy {
+    /// Storage affinity: a pull takes first the tasks whose blobs the worker has, and leaves
+    /// for up to [`LOCALITY_WAIT`] the tasks whose blobs another free worker has.
+    pub affinity: bool,
+    /// Temporal grouping: a task a pull takes in queue order brings along the tasks near the
+    /// head that read the same blobs, so one fetch serves them all.
+    pub grouping: bool,
+}
+
+impl Default for PlacementPolicy {
+    fn default() -> Self {
+        PlacementPolicy {
+            affinity: true,
+            grouping: true,
+        }
+    }
+}
+
+/// What one look at the queue leased.
+struct Leased {
+    tasks: Vec<Arc<TaskAssignment>>,
+    /// When a task left for another worker becomes this one's to take.
+    recheck: Option<Instant>,
+}
+
+/// The tasks one pull takes, as it takes them.
+struct Pull<'a> {
+    worker_id: &'a str,
+    max: usize,
+    now: Instant,
+    lease_time: Duration,
+    /// Their keys, for the worker's `leased` set.
+    taken: Vec<TaskKey>,
+    tasks: Vec<Arc<TaskAssignment>>,
+}
+
+impl Pull<'_> {
+    fn full(&self) -> bool {
+        self.tasks.len() >= self.max
+    }
+
+    /// Leases the queued entry of `key` (already out of the queue).
+    fn take(&mut self, entries: &mut HashMap<TaskKey, Entry>, key: TaskKey) {
+        let Some(entry) = entries.get_mut(&key) else {
+            return;
+        };
+        entry.lease = Some(Lease {
+            worker_id: self.worker_id.to_owned(),
+            expires: self.now + self.lease_time,
+        });
+        entry.deferred_since = None;
+        self.tasks.push(Arc::clone(&entry.assignment));
+        self.taken.push(key);
+    }
+
+    /// Takes, from the first [`LOCALITY_WINDOW`] queue entries, the open tasks that read only
+    /// blobs in `blobs` (and at least one), but none in `left`, until the pull is full.
+    fn take_reading(
+        &mut self,
+        queue: &mut VecDeque<TaskKey>,
+        entries: &mut HashMap<TaskKey, Entry>,
+        blobs: &HashSet<BlobId>,
+        left: &HashSet<TaskKey>,
+    ) {
+        let mut i = 0;
+        let mut scanned = 0;
+        while !blobs.is_empty() && !self.full() && i < queue.len() && scanned < LOCALITY_WINDOW {
+            scanned += 1;
+            let local = match entries.get(&queue[i]) {
+                Some(entry) if entry.lease.is_none() => {
+                    entry.open_to(self.worker_id)
+                        && !left.contains(&queue[i])
+                        && !entry.blobs.is_empty()
+                        && entry.blobs.iter().all(|b| blobs.contains(b))
+                }
+                // Dropped or leased: stale in the queue.
+                _ => {
+                    queue.remove(i);
+                    continue;
+                }
+            };
+            if !local {
+                i += 1;
+                continue;
+            }
+            let Some(key) = queue.remove(i) else { break };
+            self.take(entries, key);
+        }
+    }
+}
+
+/// The free task slots of the workers (from `others`, the tracker's) that have every blob of
+/// `blobs` and may be given tasks.
+fn free_slots_having(
+    workers: &HashMap<String, WorkerEntry>,
+    others: &HashMap<BlobId, Vec<String>>,
+    blobs: &[BlobId],
+) -> usize {
+    let Some((first, rest)) = blobs.split_first() else {
+        return 0;
+    };
+    let Some(candidates) = others.get(first) else {
+        return 0;
+    };
+    candidates
+        .iter()
+        .filter(|id| {
+            rest.iter()
+                .all(|b| others.get(b).is_some_and(|ids| ids.contains(id)))
+        })
+        .filter_map(|id| workers.get(id))
+        .filter(|w| w.contradicted_on.is_none())
+        .map(|w| (w.threads as usize).saturating_sub(w.leased.len()))
+        .sum()
+}
 
 /// What a waiting executor is told about one of its tasks.
 #[derive(Debug, Clone)]
@@ -81,9 +215,12 @@ type Votes = Vec<(String, Arc<Vec<u8>>)>;
 
 struct Entry {
     assignment: Arc<TaskAssignment>,
-    /// The blobs the task reads (for locality).
+    /// The blobs the task reads (for placement).
     blobs: Vec<BlobId>,
     lease: Option<Lease>,
+    /// Since when pulls leave it for a free worker that has its blobs (None: none did since
+    /// it was last queued).
+    deferred_since: Option<Instant>,
     failures: u32,
     waiters: Vec<Waiter>,
     /// Some for a task chosen for verification.
@@ -257,6 +394,7 @@ pub struct Scheduler {
     lease_time: Duration,
     retry_budget: u32,
     verify_fraction: f64,
+    placement: PlacementPolicy,
 }
 
 impl Scheduler {
@@ -270,6 +408,7 @@ impl Scheduler {
             lease_time,
             retry_budget: retry_budget.max(1),
             verify_fraction: 0.0,
+            placement: PlacementPolicy::default(),
         }
     }
 
@@ -277,6 +416,12 @@ impl Scheduler {
     /// and stores an output only once two workers returned it.
     pub fn verifying(mut self, fraction: f64) -> Self {
         self.verify_fraction = fraction;
+        self
+    }
+
+    /// Places tasks by `policy` (the default has storage affinity and grouping on).
+    pub fn placing(mut self, policy: PlacementPolicy) -> Self {
+        self.placement = policy;
         self
     }
 
@@ -345,6 +490,7 @@ impl Scheduler {
                             blobs,
                             assignment: Arc::new(assignment),
                             lease: None,
+                            deferred_since: None,
                             failures: 0,
                             waiters: vec![waiter.clone()],
                             votes: chosen_for_verification(&hash, self.verify_fraction)
@@ -359,14 +505,44 @@ impl Scheduler {
         self.work_available.notify_waiters();
     }
 
-    /// Leases up to `max` queued tasks to `worker_id` at once.
-    fn try_lease(
+    /// The distinct blobs the first [`LOCALITY_WINDOW`] queued tasks read.
+    fn blobs_near_head(&self) -> Vec<BlobId> {
+        let state = self.lock();
+        let mut blobs = Vec::new();
+        for key in state.queue.iter().take(LOCALITY_WINDOW) {
+            let Some(entry) = state.entries.get(key) else {
+                continue;
+            };
+            for blob in &entry.blobs {
+                if !blobs.contains(blob) {
+                    blobs.push(*blob);
+                }
+            }
+        }
+        blobs
+    }
+
+    /// One pull that does not wait, as if the time were `now`: what [`Scheduler::pull`] does
+    /// at each look (benchmarks drive it with a simulated clock).
+    pub fn try_pull_at(
         &self,
         worker_id: &str,
         max: usize,
+        now: Instant,
     ) -> Result<Vec<Arc<TaskAssignment>>, SessionError> {
-        // Asked before taking our lock: the two locks are never held together.
-        let held = self.tracker.held_blobs(worker_id);
+        Ok(self.try_lease(worker_id, max, now)?.tasks)
+    }
+
+    /// Leases up to `max` queued tasks to `worker_id` at once, placed as the module's
+    /// documentation says.
+    fn try_lease(&self, worker_id: &str, max: usize, now: Instant) -> Result<Leased, SessionError> {
+        // Asked before taking our lock for the lease: the two locks are never held together.
+        let placement = if self.placement.affinity {
+            let candidates = self.blobs_near_head();
+            self.tracker.placement(worker_id, &candidates)
+        } else {
+            Placement::default()
+        };
         let mut state = self.lock();
         let State {
             queue,
@@ -378,74 +554,93 @@ impl Scheduler {
         let worker = workers
             .get_mut(worker_id)
             .ok_or(SessionError::UnknownWorker)?;
-        worker.last_seen = Instant::now();
+        worker.last_seen = now;
         if let Some(task) = &worker.contradicted_on {
             return Err(SessionError::Contradicted {
                 worker: worker_id.to_owned(),
                 task: task.clone(),
             });
         }
-        let mut leased = Vec::new();
-        let lease = |entry: &mut Entry| {
-            entry.lease = Some(Lease {
-                worker_id: worker_id.to_owned(),
-                expires: Instant::now() + self.lease_time,
-            });
-            Arc::clone(&entry.assignment)
+        let mut pull = Pull {
+            worker_id,
+            max,
+            now,
+            lease_time: self.lease_time,
+            taken: Vec::new(),
+            tasks: Vec::new(),
         };
-        // First the tasks near the head whose blobs this worker holds.
-        let mut i = 0;
-        let mut scanned = 0;
-        while !held.is_empty() && leased.len() < max && i < queue.len() && scanned < LOCALITY_WINDOW
-        {
-            scanned += 1;
-            let local = match entries.get(&queue[i]) {
-                Some(entry) if entry.lease.is_none() => {
-                    entry.open_to(worker_id)
-                        && !entry.blobs.is_empty()
-                        && entry.blobs.iter().all(|b| held.contains(b))
+        // Tasks left for a free worker that has their blobs.
+        let mut left: HashSet<TaskKey> = HashSet::new();
+        // First the tasks near the head whose blobs this worker has.
+        pull.take_reading(queue, entries, &placement.has, &left);
+        // Then queue order, past the verified tasks this worker has already run and the tasks
+        // left a while for a free worker that has their blobs; each task taken from there
+        // brings the tasks near the head that read the same blobs (grouping).
+        let mut adopted: HashSet<BlobId> = HashSet::new();
+        let mut spare: HashMap<Vec<BlobId>, usize> = HashMap::new();
+        let mut recheck: Option<Instant> = None;
+        let mut ran_already = Vec::new();
+        while !pull.full() {
+            let mut next = None;
+            let mut i = 0;
+            while i < queue.len() {
+                let key = &queue[i];
+                match entries.get(key) {
+                    // Dropped (cancelled) or leased entries may linger in the queue: skip them.
+                    None => {
+                        queue.remove(i);
+                        continue;
+                    }
+                    Some(entry) if entry.lease.is_some() => {
+                        queue.remove(i);
+                        continue;
+                    }
+                    Some(entry) if !entry.open_to(worker_id) => {
+                        if !*waiting_logged && !ran_already.contains(key) {
+                            ran_already.push(key.clone());
+                        }
+                    }
+                    Some(_) if left.contains(key) => {}
+                    Some(entry) => {
+                        let until = entry.deferred_since.unwrap_or(now) + LOCALITY_WAIT;
+                        let may_wait = entry.votes.is_none()
+                            && !entry.blobs.is_empty()
+                            && !entry.blobs.iter().all(|b| placement.has.contains(b))
+                            && now < until;
+                        let room = may_wait.then(|| {
+                            spare.entry(entry.blobs.clone()).or_insert_with(|| {
+                                free_slots_having(workers, &placement.others, &entry.blobs)
+                            })
+                        });
+                        let Some(room) = room.filter(|room| **room > 0) else {
+                            next = Some(i);
+                            break;
+                        };
+                        // A free worker that has its blobs will take it: leave it there.
+                        *room -= 1;
+                        left.insert(key.clone());
+                        recheck = Some(recheck.map_or(until, |r| r.min(until)));
+                        if let Some(entry) = entries.get_mut(key) {
+                            entry.deferred_since.get_or_insert(now);
+                        }
+                    }
                 }
-                // Dropped or leased: stale in the queue.
-                _ => {
-                    queue.remove(i);
-                    continue;
-                }
-            };
-            if !local {
                 i += 1;
-                continue;
             }
+            let Some(i) = next else { break };
             let Some(key) = queue.remove(i) else { break };
-            if let Some(entry) = entries.get_mut(&key) {
-                leased.push(lease(entry));
-                worker.leased.insert(key);
+            if self.placement.grouping
+                && let Some(entry) = entries.get(&key)
+            {
+                adopted.extend(entry.blobs.iter().copied());
+            }
+            pull.take(entries, key);
+            if self.placement.grouping && !adopted.is_empty() {
+                pull.take_reading(queue, entries, &adopted, &left);
             }
         }
-        // Then queue order, past the verified tasks this worker has already run.
-        let mut ran_already = Vec::new();
-        let mut i = 0;
-        while leased.len() < max && i < queue.len() {
-            match entries.get_mut(&queue[i]) {
-                // Dropped (cancelled) or leased entries may linger in the queue: skip them.
-                None => {
-                    queue.remove(i);
-                }
-                Some(entry) if entry.lease.is_some() => {
-                    queue.remove(i);
-                }
-                Some(entry) if !entry.open_to(worker_id) => {
-                    if !*waiting_logged {
-                        ran_already.push(queue[i].clone());
-                    }
-                    i += 1;
-                }
-                Some(entry) => {
-                    leased.push(lease(entry));
-                    if let Some(key) = queue.remove(i) {
-                        worker.leased.insert(key);
-                    }
-                }
-            }
+        if let Some(worker) = workers.get_mut(worker_id) {
+            worker.leased.extend(pull.taken);
         }
         // A verified task no live worker may take waits for a newcomer: say so once.
         let stuck = ran_already.iter().find_map(|key| {
@@ -461,7 +656,10 @@ impl Scheduler {
                 "a task chosen for verification waits for another worker: every live worker has \
                  run it already (verification needs distinct workers; start one more)");
         }
-        Ok(leased)
+        Ok(Leased {
+            tasks: pull.tasks,
+            recheck,
+        })
     }
 
     /// Long poll: up to `max` tasks as soon as there is one, or none after `wait`.
@@ -477,13 +675,22 @@ impl Scheduler {
             let notified = self.work_available.notified();
             tokio::pin!(notified);
             notified.as_mut().enable();
-            let tasks = self.try_lease(worker_id, max)?;
-            if !tasks.is_empty() {
-                return Ok(tasks);
+            let leased = self.try_lease(worker_id, max, Instant::now())?;
+            if !leased.tasks.is_empty() {
+                return Ok(leased.tasks);
             }
+            // Tasks left for a free worker that has their blobs are this one's to take once
+            // the wait is over: look again then.
+            let look_again = leased
+                .recheck
+                .map_or(deadline, |at| deadline.min(tokio::time::Instant::from_std(at)));
             tokio::select! {
                 _ = notified => {}
-                _ = tokio::time::sleep_until(deadline) => return Ok(Vec::new()),
+                _ = tokio::time::sleep_until(look_again) => {
+                    if look_again == deadline {
+                        return Ok(Vec::new());
+                    }
+                }
             }
         }
     }
@@ -1456,6 +1663,118 @@ mod tests {
         );
     }
 
+    /// A task reading `blob` (none: no blob).
+    fn reading(n: u8, blob: Option<BlobId>) -> (TaskHash, TaskAssignment) {
+        let (hash, mut assignment) = task(n);
+        assignment.blobs = blob.iter().map(|b| b.0.to_vec()).collect();
+        (hash, assignment)
+    }
+
+    fn ids(tasks: Vec<Arc<TaskAssignment>>) -> Vec<String> {
+        tasks.iter().map(|t| t.task_id.clone()).collect()
+    }
+
+    #[test]
+    fn a_task_whose_blob_a_free_worker_holds_is_left_for_it_for_the_locality_wait() {
+        use vcp_shared::exec::Blob;
+        let run = |policy: PlacementPolicy| {
+            let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(policy);
+            let blob = Arc::new(Blob::new(vec![5; 100_000]));
+            let mut publication = scheduler.tracker().publication();
+            publication.add(&blob);
+            let (tx, _rx) = mpsc::channel();
+            let set = Some(blob.id());
+            scheduler.enqueue(
+                "j",
+                vec![reading(1, set), reading(2, set), reading(3, None)],
+                &tx,
+            );
+            // The holder has one free slot; the newcomer asks first, for two tasks.
+            let holder = scheduler.register("holder", 1, b"secret");
+            let newcomer = scheduler.register("newcomer", 2, b"secret");
+            for id in [&holder, &newcomer] {
+                scheduler.tracker().register(id, "http://x");
+            }
+            holds_whole(&scheduler, &holder, &blob).unwrap();
+            let now = Instant::now();
+            let newcomer_got = ids(scheduler.try_pull_at(&newcomer, 2, now).unwrap());
+            let holder_got = ids(scheduler.try_pull_at(&holder, 1, now).unwrap());
+            (newcomer_got, holder_got)
+        };
+        // One task for each free slot of the holder is left for it: t1; the newcomer takes
+        // the next one that reads the blob and the one that reads none.
+        assert_eq!(
+            run(PlacementPolicy::default()),
+            (vec!["t2".into(), "t3".into()], vec!["t1".into()])
+        );
+        // Without affinity, queue order.
+        let off = PlacementPolicy {
+            affinity: false,
+            grouping: false,
+        };
+        assert_eq!(
+            run(off),
+            (vec!["t1".into(), "t2".into()], vec!["t3".into()])
+        );
+    }
+
+    #[test]
+    fn a_task_left_for_a_holder_that_does_not_pull_goes_to_another_worker_after_the_wait() {
+        use vcp_shared::exec::Blob;
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let blob = Arc::new(Blob::new(vec![5; 100_000]));
+        let mut publication = scheduler.tracker().publication();
+        publication.add(&blob);
+        let (tx, _rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![reading(1, Some(blob.id()))], &tx);
+        let holder = scheduler.register("holder", 1, b"secret");
+        let newcomer = scheduler.register("newcomer", 1, b"secret");
+        for id in [&holder, &newcomer] {
+            scheduler.tracker().register(id, "http://x");
+        }
+        holds_whole(&scheduler, &holder, &blob).unwrap();
+        let now = Instant::now();
+        assert!(scheduler.try_pull_at(&newcomer, 1, now).unwrap().is_empty());
+        // The wait counts from the first pull that left it.
+        let later = now + LOCALITY_WAIT / 2;
+        assert!(scheduler.try_pull_at(&newcomer, 1, later).unwrap().is_empty());
+        assert_eq!(
+            ids(scheduler
+                .try_pull_at(&newcomer, 1, now + LOCALITY_WAIT)
+                .unwrap()),
+            vec!["t1"]
+        );
+    }
+
+    #[test]
+    fn a_worker_starting_on_a_data_set_is_given_that_sets_tasks_together() {
+        use vcp_shared::exec::Blob;
+        let run = |grouping: bool| {
+            let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(PlacementPolicy {
+                affinity: true,
+                grouping,
+            });
+            let a = Arc::new(Blob::new(vec![1; 100_000]));
+            let b = Arc::new(Blob::new(vec![2; 100_000]));
+            let mut publication = scheduler.tracker().publication();
+            publication.add(&a);
+            publication.add(&b);
+            let (tx, _rx) = mpsc::channel();
+            // Two jobs' tasks interleaved in the queue.
+            let (a, b) = (Some(a.id()), Some(b.id()));
+            scheduler.enqueue(
+                "j",
+                vec![reading(1, a), reading(2, b), reading(3, a), reading(4, b)],
+                &tx,
+            );
+            let worker = scheduler.register("w", 2, b"secret");
+            scheduler.tracker().register(&worker, "http://x");
+            ids(scheduler.try_pull_at(&worker, 2, Instant::now()).unwrap())
+        };
+        assert_eq!(run(true), vec!["t1", "t3"], "one data set, one fetch");
+        assert_eq!(run(false), vec!["t1", "t2"], "queue order: both sets");
+    }
+
     /// Random event sequences against the scheduler: after every event its invariants hold,
     /// and every waiter has heard at most once about each of its tasks, and nothing about a
     /// task still outstanding.
@@ -1571,8 +1890,15 @@ mod tests {
             heard: HashMap<TaskHash, usize>,
         }
 
-        fn run(events: Vec<Event>, verify_fraction: f64, budget: u32) -> Result<(), TestCaseError> {
-            let scheduler = Scheduler::new(LEASE, budget).verifying(verify_fraction);
+        fn run(
+            events: Vec<Event>,
+            verify_fraction: f64,
+            budget: u32,
+            placement: PlacementPolicy,
+        ) -> Result<(), TestCaseError> {
+            let scheduler = Scheduler::new(LEASE, budget)
+                .verifying(verify_fraction)
+                .placing(placement);
             let blobs: Vec<Arc<Blob>> = (1..=2u8)
                 .map(|n| Arc::new(Blob::with_piece_len(vec![n; 40_000], 16 * 1024)))
                 .collect();
@@ -1617,7 +1943,7 @@ mod tests {
                     }
                     Event::Pull { worker, max } => {
                         if let Some(id) = worker_at(&workers, worker) {
-                            let _ = scheduler.try_lease(&id, max);
+                            let _ = scheduler.try_lease(&id, max, Instant::now());
                         }
                     }
                     Event::Heartbeat { worker } => {
@@ -1729,8 +2055,9 @@ mod tests {
                 events in prop::collection::vec(event(), 1..60),
                 verify_fraction in prop_oneof![Just(0.0), Just(0.5), Just(1.0)],
                 budget in 1..4u32,
+                (affinity, grouping) in any::<(bool, bool)>(),
             ) {
-                run(events, verify_fraction, budget)?;
+                run(events, verify_fraction, budget, PlacementPolicy { affinity, grouping })?;
             }
         }
     }

@@ -6,8 +6,11 @@
 //!   coordinator's replayed drivers publish the same blobs again (same bytes, same ids).
 //! - Workers announce the pieces they hold, which they fetched from whom, and pieces a peer
 //!   served corrupt (that peer is no longer given out for that piece). [`Tracker::locate`] tells
-//!   a worker who holds each piece of a blob; the scheduler asks [`Tracker::held_blobs`] to hand
-//!   a worker the tasks whose blobs it holds first.
+//!   a worker who holds each piece of a blob: a fresh random sample of at most
+//!   [`MAX_LOCATED_PEERS`] holders at every call (seeded by the asker and its count of calls),
+//!   so that over its calls a worker meets the whole swarm rather than one neighbourhood. The
+//!   scheduler asks [`Tracker::placement`] which blobs a worker has, and who else has them, to
+//!   hand tasks to the workers holding their inputs.
 //! - **Seed once.** `locate` also *grants* the asking worker pieces to take from the
 //!   coordinator: pieces no serving worker holds and none is fetching from the coordinator. A
 //!   piece is granted to one serving worker at a time (until it announces the piece, leaves, or
@@ -25,7 +28,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{LocatePiecesReply, Peer, PieceHolders};
+use rand::SeedableRng;
 use vcp_shared::exec::{Blob, BlobId, Manifest};
+use vcp_shared::seed::Rng;
 use vcp_worker::pieces::{PieceLookup, PieceSource};
 
 /// The most pieces a worker may announce for a blob the coordinator does not serve.
@@ -43,6 +48,19 @@ pub const MAX_LOCATED_PEERS: usize = 64;
 /// The most pieces granted to one worker at a time.
 pub const MAX_GRANTED: u32 = 16;
 
+/// Mixes a worker's count of `locate` calls into its sample's seed (an odd constant, so every
+/// call of one worker draws another sample).
+const SAMPLE_STEP: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// Who has which blob, for the scheduler's placement ([`Tracker::placement`]).
+#[derive(Debug, Default)]
+pub struct Placement {
+    /// The published blobs the pulling worker has (holds or is fetching).
+    pub has: HashSet<BlobId>,
+    /// For each candidate blob it lacks, the other workers that have it.
+    pub others: HashMap<BlobId, Vec<String>>,
+}
+
 struct Published {
     blob: Arc<Blob>,
     /// Batches that publish it now.
@@ -57,6 +75,8 @@ struct Published {
 struct Holder {
     url: String,
     pieces: HashMap<BlobId, BTreeSet<u32>>,
+    /// Its `locate` calls so far: each draws another sample of peers.
+    locates: u64,
     from_peers: u64,
     from_coordinator: u64,
     corrupt_served: u64,
@@ -75,9 +95,32 @@ struct State {
     workers: BTreeMap<String, Holder>,
     /// Per blob, how many serving workers hold each piece (grown as indices are announced).
     serving_holders: HashMap<BlobId, Vec<u32>>,
+    /// Per blob, the workers holding at least one of its pieces (so that `locate` and the
+    /// scheduler's placement never pass over every worker).
+    holding: HashMap<BlobId, BTreeSet<String>>,
 }
 
 impl State {
+    /// Brings [`State::holding`] up to date with `worker_id`'s pieces of `blob`.
+    fn reindex(&mut self, worker_id: &str, blob: &BlobId) {
+        let holds = self
+            .workers
+            .get(worker_id)
+            .and_then(|h| h.pieces.get(blob))
+            .is_some_and(|pieces| !pieces.is_empty());
+        if holds {
+            self.holding
+                .entry(*blob)
+                .or_default()
+                .insert(worker_id.to_owned());
+        } else if let Some(ids) = self.holding.get_mut(blob) {
+            ids.remove(worker_id);
+            if ids.is_empty() {
+                self.holding.remove(blob);
+            }
+        }
+    }
+
     /// Counts `worker`'s pieces of `blob` in or out of [`State::serving_holders`].
     fn count(&mut self, blob: &BlobId, pieces: impl Iterator<Item = u32>, add: bool) {
         let counts = self.serving_holders.entry(*blob).or_default();
@@ -247,10 +290,11 @@ impl Tracker {
             let Some(holder) = state.workers.remove(id) else {
                 continue;
             };
-            if holder.serves() {
-                for (blob, pieces) in &holder.pieces {
+            for (blob, pieces) in &holder.pieces {
+                if holder.serves() {
                     state.count(blob, pieces.iter().copied(), false);
                 }
+                state.reindex(id, blob);
             }
             for published in state.blobs.values_mut() {
                 published.grants.retain(|_, (grantee, _)| grantee != id);
@@ -288,6 +332,7 @@ impl Tracker {
             if removed && holder.serves() {
                 state.count(&news.blob, std::iter::once(*index), false);
             }
+            state.reindex(peer, &news.blob);
         }
         let Some(holder) = state.workers.get_mut(worker_id) else {
             return Err(format!("unknown worker {worker_id}"));
@@ -309,6 +354,7 @@ impl Tracker {
             state.count(&news.blob, gone.into_iter(), false);
             state.count(&news.blob, new.iter().copied(), true);
         }
+        state.reindex(worker_id, &news.blob);
         if let Some(published) = state.blobs.get_mut(&news.blob) {
             // A granted piece it now holds is seeded: the grant has done its work.
             for index in &news.held {
@@ -330,9 +376,9 @@ impl Tracker {
     }
 
     /// Who (other than `asking`) holds each piece of `blob` (at most [`MAX_LOCATED_PEERS`]
-    /// peers, a sample that depends on who asks), and up to `want` pieces (at most
-    /// [`MAX_GRANTED`]) that `asking` is to take from the coordinator; `None` when nobody, the
-    /// coordinator included, has the blob. `now` dates the grants.
+    /// peers, a random sample drawn afresh at each call of each asker), and up to `want`
+    /// pieces (at most [`MAX_GRANTED`]) that `asking` is to take from the coordinator; `None`
+    /// when nobody, the coordinator included, has the blob. `now` dates the grants.
     pub fn locate(
         &self,
         asking: &str,
@@ -341,12 +387,18 @@ impl Tracker {
         now: Instant,
     ) -> Option<Locations> {
         let mut state = self.lock();
+        let calls = state.workers.get_mut(asking).map_or(0, |h| {
+            h.locates += 1;
+            h.locates
+        });
+        let holding = state.holding.get(blob);
         let count = match state.blobs.get(blob) {
             Some(published) => published.blob.manifest().piece_count(),
-            None => state
-                .workers
-                .values()
-                .filter_map(|h| h.pieces.get(blob)?.last().map(|&i| i + 1))
+            None => holding
+                .into_iter()
+                .flatten()
+                .filter_map(|id| state.workers.get(id)?.pieces.get(blob)?.last())
+                .map(|&i| i + 1)
                 .max()?,
         };
         let mut locations = Locations {
@@ -354,20 +406,27 @@ impl Tracker {
             pieces: vec![Vec::new(); count as usize],
             from_coordinator: Vec::new(),
         };
-        let holders: Vec<(&String, &BTreeSet<u32>, &str)> = state
-            .workers
-            .iter()
-            .filter(|(id, h)| id.as_str() != asking && h.serves())
-            .filter_map(|(id, h)| Some((id, h.pieces.get(blob)?, h.url.as_str())))
+        let holders: Vec<(&String, &BTreeSet<u32>, &str)> = holding
+            .into_iter()
+            .flatten()
+            .filter(|id| id.as_str() != asking)
+            .filter_map(|id| {
+                let holder = state.workers.get(id).filter(|h| h.serves())?;
+                Some((id, holder.pieces.get(blob)?, holder.url.as_str()))
+            })
             .collect();
-        // Each asker sees its own window of the (id-ordered) holders.
-        let start = if holders.len() > MAX_LOCATED_PEERS {
-            (spread(asking) % holders.len() as u64) as usize
+        let chosen: Vec<usize> = if holders.len() > MAX_LOCATED_PEERS {
+            let mut rng = Rng::seed_from_u64(spread(asking) ^ calls.wrapping_mul(SAMPLE_STEP));
+            let mut chosen = rand::seq::index::sample(&mut rng, holders.len(), MAX_LOCATED_PEERS)
+                .into_vec();
+            // In id order, as the reply would be without sampling.
+            chosen.sort_unstable();
+            chosen
         } else {
-            0
+            (0..holders.len()).collect()
         };
-        for k in 0..holders.len().min(MAX_LOCATED_PEERS) {
-            let (id, pieces, url) = holders[(start + k) % holders.len()];
+        for k in chosen {
+            let (id, pieces, url) = holders[k];
             let peer = locations.peers.len() as u32;
             locations.peers.push((id.clone(), url.to_owned()));
             for &index in pieces.iter().filter(|&&i| i < count) {
@@ -376,6 +435,34 @@ impl Tracker {
         }
         locations.from_coordinator = grant(&mut state, asking, blob, want, now);
         Some(locations)
+    }
+
+    /// What the scheduler needs to place `worker_id`'s next tasks: the published blobs it has
+    /// (holds at least one piece of, so also those it is fetching), and for each of
+    /// `candidates` it does not have, the other workers that have it.
+    pub fn placement(&self, worker_id: &str, candidates: &[BlobId]) -> Placement {
+        let state = self.lock();
+        let has: HashSet<BlobId> = state
+            .workers
+            .get(worker_id)
+            .map(|holder| {
+                holder
+                    .pieces
+                    .iter()
+                    .filter(|(id, pieces)| !pieces.is_empty() && state.blobs.contains_key(id))
+                    .map(|(id, _)| *id)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let others = candidates
+            .iter()
+            .filter(|id| !has.contains(id))
+            .filter_map(|id| {
+                let ids = state.holding.get(id)?;
+                Some((*id, ids.iter().filter(|w| *w != worker_id).cloned().collect()))
+            })
+            .collect();
+        Placement { has, others }
     }
 
     /// The published blobs `worker_id` holds whole.
@@ -420,7 +507,7 @@ impl Tracker {
     }
 }
 
-/// A number from a worker id, to spread workers over holders and samples.
+/// A number from a worker id, to seed its samples of holders.
 fn spread(worker_id: &str) -> u64 {
     let hash = blake3::hash(worker_id.as_bytes());
     let mut first = [0; 8];
@@ -654,5 +741,40 @@ mod tests {
         assert_eq!(one.len(), MAX_LOCATED_PEERS);
         assert!(!one.contains(&"w000".to_owned()), "never the asker");
         assert_ne!(one, sample("w001"), "another asker, another sample");
+        // Every call draws anew, so over its calls a worker meets every holder, not one
+        // neighbourhood of ids.
+        let mut met: HashSet<String> = one.into_iter().collect();
+        for _ in 0..40 {
+            met.extend(sample("w000"));
+        }
+        assert_eq!(met.len(), workers.len() - 1, "every holder but the asker");
+    }
+
+    #[test]
+    fn the_placement_view_names_who_has_a_blob_even_in_part() {
+        let tracker = Arc::new(Tracker::default());
+        let (b, other) = (blob(7), blob(8));
+        let mut publication = tracker.publication();
+        publication.add(&b);
+        publication.add(&other);
+        for w in ["a", "b", "c"] {
+            tracker.register(w, &format!("http://{w}"));
+        }
+        // a is fetching b (one piece of three), b holds it whole, c has nothing.
+        tracker.announce("a", holding(b.id(), vec![1])).unwrap();
+        tracker.announce("b", holding(b.id(), vec![0, 1, 2])).unwrap();
+        let view = tracker.placement("c", &[b.id(), other.id()]);
+        assert!(view.has.is_empty());
+        assert_eq!(view.others[&b.id()], vec!["a".to_owned(), "b".to_owned()]);
+        assert!(!view.others.contains_key(&other.id()), "nobody has it");
+        let view = tracker.placement("a", &[b.id()]);
+        assert_eq!(view.has, HashSet::from([b.id()]));
+        assert!(view.others.is_empty(), "only blobs it lacks are looked up");
+        // Dropping or leaving takes a worker out of the view.
+        let mut dropped = holding(b.id(), vec![]);
+        dropped.dropped = true;
+        tracker.announce("a", dropped).unwrap();
+        tracker.forget(&["b".into()]);
+        assert!(tracker.placement("c", &[b.id()]).others.is_empty());
     }
 }
