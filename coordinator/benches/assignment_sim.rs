@@ -3,7 +3,8 @@
 //! queued tasks, each simulated worker pulling one task, then reporting it done, or failed
 //! (5 %, retried), or leaving the cluster with it (0.1 %, its task requeued; it registers anew).
 //! Every task names one learning set that half of the workers hold, so each pull also looks
-//! for local tasks. Not a test: `cargo bench -p vcp-coordinator --bench assignment_sim`
+//! for local tasks, and a pull by a worker that lacks the set leaves the tasks near the head
+//! for those that hold it (storage affinity's delay). Not a test: `cargo bench -p vcp-coordinator --bench assignment_sim`
 //! (`-- --quick`: 100,000 tasks).
 //!
 //! Prints the time per assignment (a `pull` of one task, mean and 99th percentile), the time to

@@ -4,7 +4,8 @@
 //! (`-- --quick`: the small scenario only).
 //!
 //! The model: every job queues its tasks in batches of 16 (as `ClusterExecutor` does), the
-//! next batch once the previous one is done, so the jobs' batches interleave in the queue. A
+//! next batch once the previous one is done; the jobs start together, so their first batches
+//! enter the queue task by task in turn, later ones whole as each previous one ends. A
 //! worker has a few task slots and pulls as many tasks as it has free slots whenever a slot
 //! frees, a batch is queued, or (every 0.25 s) while tasks wait. A task whose learning set the
 //! worker lacks holds its slot while the worker fetches the set at the worker's rate (the
@@ -67,9 +68,19 @@ struct SimWorker {
 }
 
 enum Event {
-    FirstPiece { worker: usize, set: usize },
-    Fetched { worker: usize, set: usize },
-    Done { worker: usize, job: usize, task: usize },
+    FirstPiece {
+        worker: usize,
+        set: usize,
+    },
+    Fetched {
+        worker: usize,
+        set: usize,
+    },
+    Done {
+        worker: usize,
+        job: usize,
+        task: usize,
+    },
     Tick,
 }
 
@@ -133,7 +144,9 @@ impl<'a> Sim<'a> {
         let mut workers = Vec::new();
         for n in 0..scenario.workers {
             let id = scheduler.register(&format!("sim-{n:04}"), scenario.slots as u32, &[1; 32]);
-            scheduler.tracker().register(&id, &format!("http://sim-{n}"));
+            scheduler
+                .tracker()
+                .register(&id, &format!("http://sim-{n}"));
             workers.push(SimWorker {
                 id,
                 free: scenario.slots,
@@ -197,32 +210,49 @@ impl<'a> Sim<'a> {
         }
     }
 
-    /// Queues job `job`'s next batch, if any.
-    fn queue_batch(&mut self, job: usize) {
-        let from = self.next_task[job];
-        let to = (from + BATCH).min(self.scenario.tasks_per_job);
-        let blob = self.blob(job);
-        let batch: Vec<_> = (from..to)
-            .map(|task| {
-                let hash = task_hash(job, task);
-                let assignment = TaskAssignment {
-                    protocol_version: PROTOCOL_VERSION,
-                    job_id: format!("job-{job}"),
-                    task_id: format!("{job}/{task}"),
-                    kind: "sim".into(),
-                    format_version: 1,
-                    payload: Vec::new(),
-                    task_hash: hash.to_vec(),
-                    blobs: vec![blob.0.to_vec()],
-                };
-                (hash, assignment)
-            })
-            .collect();
-        self.next_task[job] = to;
-        self.outstanding[job] = to - from;
-        self.queued += to - from;
-        self.scheduler
-            .enqueue(&format!("job-{job}"), batch, &self.waiter);
+    /// The next batch of each of `jobs`, queued task by task in turn, as drivers that queue
+    /// at the same moment do (`ClusterExecutor` queues each task as soon as it is encoded).
+    fn queue_batches(&mut self, jobs: &[usize]) {
+        let mut batches: Vec<Vec<_>> = Vec::new();
+        for &job in jobs {
+            let from = self.next_task[job];
+            let to = (from + BATCH).min(self.scenario.tasks_per_job);
+            let blob = self.blob(job);
+            batches.push(
+                (from..to)
+                    .map(|task| {
+                        let hash = task_hash(job, task);
+                        let assignment = TaskAssignment {
+                            protocol_version: PROTOCOL_VERSION,
+                            job_id: format!("job-{job}"),
+                            task_id: format!("{job}/{task}"),
+                            kind: "sim".into(),
+                            format_version: 1,
+                            payload: Vec::new(),
+                            task_hash: hash.to_vec(),
+                            blobs: vec![blob.0.to_vec()],
+                        };
+                        (job, hash, assignment)
+                    })
+                    .collect(),
+            );
+            self.next_task[job] = to;
+            self.outstanding[job] = to - from;
+            self.queued += to - from;
+        }
+        let longest = batches.iter().map(Vec::len).max().unwrap_or(0);
+        let mut batches: Vec<_> = batches.into_iter().map(Vec::into_iter).collect();
+        for _ in 0..longest {
+            for batch in &mut batches {
+                if let Some((job, hash, assignment)) = batch.next() {
+                    self.scheduler.enqueue(
+                        &format!("job-{job}"),
+                        vec![(hash, assignment)],
+                        &self.waiter,
+                    );
+                }
+            }
+        }
     }
 
     /// Every worker with a free slot pulls, in a fresh random order.
@@ -241,10 +271,7 @@ impl<'a> Sim<'a> {
             if free == 0 {
                 continue;
             }
-            let pulled = match self
-                .scheduler
-                .try_pull_at(&self.workers[w].id, free, at)
-            {
+            let pulled = match self.scheduler.try_pull_at(&self.workers[w].id, free, at) {
                 Ok(pulled) => pulled,
                 Err(error) => panic!("a registered worker's pull was refused: {error}"),
             };
@@ -272,11 +299,18 @@ impl<'a> Sim<'a> {
         let worker = &mut self.workers[w];
         worker.free -= 1;
         *worker.in_use.entry(set).or_default() += 1;
-        if worker.held.contains_key(&set) {
+        if let Some(last_used) = worker.held.get_mut(&set) {
+            *last_used = now;
             self.totals.had += 1;
-            worker.held.insert(set, now);
             let done = now + self.durations[job][task];
-            self.schedule(done, Event::Done { worker: w, job, task });
+            self.schedule(
+                done,
+                Event::Done {
+                    worker: w,
+                    job,
+                    task,
+                },
+            );
         } else if let Some(waiting) = worker.fetching.get_mut(&set) {
             self.totals.had += 1;
             waiting.push((job, task));
@@ -311,7 +345,14 @@ impl<'a> Sim<'a> {
         }
         for (job, task) in waiting {
             let done = now + self.durations[job][task];
-            self.schedule(done, Event::Done { worker: w, job, task });
+            self.schedule(
+                done,
+                Event::Done {
+                    worker: w,
+                    job,
+                    task,
+                },
+            );
         }
     }
 
@@ -334,7 +375,7 @@ impl<'a> Sim<'a> {
         self.outstanding[job] -= 1;
         if self.outstanding[job] == 0 {
             if self.next_task[job] < self.scenario.tasks_per_job {
-                self.queue_batch(job);
+                self.queue_batches(&[job]);
             } else {
                 self.finished_at[job] = Some(now);
             }
@@ -342,9 +383,8 @@ impl<'a> Sim<'a> {
     }
 
     fn run(mut self) -> Totals {
-        for job in 0..self.scenario.jobs {
-            self.queue_batch(job);
-        }
+        let jobs: Vec<usize> = (0..self.scenario.jobs).collect();
+        self.queue_batches(&jobs);
         self.pull_round(0.0);
         while let Some(Reverse((nanos, seq))) = self.events.pop() {
             let now = nanos as f64 / 1e9;
@@ -445,7 +485,9 @@ fn main() {
             );
         }
     }
-    println!("fetches: learning sets downloaded by workers (one per worker and set, again after an eviction)");
+    println!(
+        "fetches: learning sets downloaded by workers (one per worker and set, again after an eviction)"
+    );
     println!("had %: tasks handed to a worker that held or was fetching their set");
     println!("all done s, mean job s: simulated; sim s: real time the simulation took");
 }

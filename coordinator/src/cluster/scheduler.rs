@@ -21,9 +21,10 @@
 //! at least one of its pieces (so it holds it, or is fetching it). A pull takes:
 //! 1. from the first [`LOCALITY_WINDOW`] queue entries, the tasks whose blobs the worker has
 //!    (*storage affinity*);
-//! 2. then tasks in queue order, but it leaves in the queue, for at most [`LOCALITY_WAIT`],
-//!    as many tasks as the other workers that have their blobs have free slots (they take
-//!    them at their next pull);
+//! 2. then tasks in queue order, but it leaves near the head, for at most [`LOCALITY_WAIT`],
+//!    as many tasks as the other live workers that have their blobs have slots, busy or not
+//!    (delay scheduling: a holder's slot frees sooner than a set travels; they take them at
+//!    their next pull);
 //! 3. and each task taken in queue order brings along the tasks near the head that read the
 //!    same blobs (*temporal grouping*): a worker starting on a data set is given that data
 //!    set's tasks, not a few of each queued one.
@@ -51,9 +52,9 @@ use vcp_shared::exec::BlobId;
 /// How far into the queue a pull looks for tasks whose data the worker has.
 const LOCALITY_WINDOW: usize = 256;
 
-/// How long a task is left for a free worker that has its blobs before any worker may take
-/// it (as Spark's `spark.locality.wait`): a worker that has them but does not pull (its
-/// memory budget is spent, or it is dying) delays the task by this much at most.
+/// How long a task is left for the workers that have its blobs before any worker may take it
+/// (as Spark's `spark.locality.wait`): holders that stay busy, or do not pull (their memory
+/// budget is spent), delay the task by this much at most.
 pub const LOCALITY_WAIT: Duration = Duration::from_secs(3);
 
 /// Where the scheduler places tasks. Both are on in the coordinator; benchmarks turn them off
@@ -61,7 +62,7 @@ pub const LOCALITY_WAIT: Duration = Duration::from_secs(3);
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlacementPolicy {
     /// Storage affinity: a pull takes first the tasks whose blobs the worker has, and leaves
-    /// for up to [`LOCALITY_WAIT`] the tasks whose blobs another free worker has.
+    /// for up to [`LOCALITY_WAIT`] the tasks whose blobs other workers have.
     pub affinity: bool,
     /// Temporal grouping: a task a pull takes in queue order brings along the tasks near the
     /// head that read the same blobs, so one fetch serves them all.
@@ -150,12 +151,15 @@ impl Pull<'_> {
     }
 }
 
-/// The free task slots of the workers (from `others`, the tracker's) that have every blob of
-/// `blobs` and may be given tasks.
-fn free_slots_having(
+/// The task slots (busy or not) of the workers, from `others` (the tracker's), that have every
+/// blob of `blobs`, may be given tasks and were heard from within half a lease (a live worker
+/// heartbeats every third of one), as of `now`.
+fn slots_having(
     workers: &HashMap<String, WorkerEntry>,
     others: &HashMap<BlobId, Vec<String>>,
     blobs: &[BlobId],
+    now: Instant,
+    lease_time: Duration,
 ) -> usize {
     let Some((first, rest)) = blobs.split_first() else {
         return 0;
@@ -170,8 +174,11 @@ fn free_slots_having(
                 .all(|b| others.get(b).is_some_and(|ids| ids.contains(id)))
         })
         .filter_map(|id| workers.get(id))
-        .filter(|w| w.contradicted_on.is_none())
-        .map(|w| (w.threads as usize).saturating_sub(w.leased.len()))
+        .filter(|w| {
+            w.contradicted_on.is_none()
+                && now.saturating_duration_since(w.last_seen) < lease_time / 2
+        })
+        .map(|w| w.threads as usize)
         .sum()
 }
 
@@ -218,7 +225,7 @@ struct Entry {
     /// The blobs the task reads (for placement).
     blobs: Vec<BlobId>,
     lease: Option<Lease>,
-    /// Since when pulls leave it for a free worker that has its blobs (None: none did since
+    /// Since when pulls leave it for the workers that have its blobs (None: none did since
     /// it was last queued).
     deferred_since: Option<Instant>,
     failures: u32,
@@ -539,7 +546,10 @@ impl Scheduler {
         // Asked before taking our lock for the lease: the two locks are never held together.
         let placement = if self.placement.affinity {
             let candidates = self.blobs_near_head();
-            self.tracker.placement(worker_id, &candidates)
+            // Every worker has a slot, and no pull leaves more than the window's tasks: more
+            // holders would change nothing.
+            self.tracker
+                .placement(worker_id, &candidates, LOCALITY_WINDOW)
         } else {
             Placement::default()
         };
@@ -569,12 +579,12 @@ impl Scheduler {
             taken: Vec::new(),
             tasks: Vec::new(),
         };
-        // Tasks left for a free worker that has their blobs.
+        // Tasks left for the workers that have their blobs.
         let mut left: HashSet<TaskKey> = HashSet::new();
         // First the tasks near the head whose blobs this worker has.
         pull.take_reading(queue, entries, &placement.has, &left);
         // Then queue order, past the verified tasks this worker has already run and the tasks
-        // left a while for a free worker that has their blobs; each task taken from there
+        // left a while for the workers that have their blobs; each task taken from there
         // brings the tasks near the head that read the same blobs (grouping).
         let mut adopted: HashSet<BlobId> = HashSet::new();
         let mut spare: HashMap<Vec<BlobId>, usize> = HashMap::new();
@@ -603,20 +613,28 @@ impl Scheduler {
                     Some(_) if left.contains(key) => {}
                     Some(entry) => {
                         let until = entry.deferred_since.unwrap_or(now) + LOCALITY_WAIT;
-                        let may_wait = entry.votes.is_none()
+                        // Only near the head, where the holders' own pulls look.
+                        let may_wait = i < LOCALITY_WINDOW
+                            && entry.votes.is_none()
                             && !entry.blobs.is_empty()
                             && !entry.blobs.iter().all(|b| placement.has.contains(b))
                             && now < until;
                         let room = may_wait.then(|| {
                             spare.entry(entry.blobs.clone()).or_insert_with(|| {
-                                free_slots_having(workers, &placement.others, &entry.blobs)
+                                slots_having(
+                                    workers,
+                                    &placement.others,
+                                    &entry.blobs,
+                                    now,
+                                    self.lease_time,
+                                )
                             })
                         });
                         let Some(room) = room.filter(|room| **room > 0) else {
                             next = Some(i);
                             break;
                         };
-                        // A free worker that has its blobs will take it: leave it there.
+                        // A worker that has its blobs will take it: leave it there.
                         *room -= 1;
                         left.insert(key.clone());
                         recheck = Some(recheck.map_or(until, |r| r.min(until)));
@@ -679,11 +697,11 @@ impl Scheduler {
             if !leased.tasks.is_empty() {
                 return Ok(leased.tasks);
             }
-            // Tasks left for a free worker that has their blobs are this one's to take once
+            // Tasks left for the workers that have their blobs are this one's to take once
             // the wait is over: look again then.
-            let look_again = leased
-                .recheck
-                .map_or(deadline, |at| deadline.min(tokio::time::Instant::from_std(at)));
+            let look_again = leased.recheck.map_or(deadline, |at| {
+                deadline.min(tokio::time::Instant::from_std(at))
+            });
             tokio::select! {
                 _ = notified => {}
                 _ = tokio::time::sleep_until(look_again) => {
@@ -1675,7 +1693,7 @@ mod tests {
     }
 
     #[test]
-    fn a_task_whose_blob_a_free_worker_holds_is_left_for_it_for_the_locality_wait() {
+    fn a_task_whose_blob_another_worker_holds_is_left_for_it_for_the_locality_wait() {
         use vcp_shared::exec::Blob;
         let run = |policy: PlacementPolicy| {
             let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(policy);
@@ -1689,7 +1707,7 @@ mod tests {
                 vec![reading(1, set), reading(2, set), reading(3, None)],
                 &tx,
             );
-            // The holder has one free slot; the newcomer asks first, for two tasks.
+            // The holder has one slot; the newcomer asks first, for two tasks.
             let holder = scheduler.register("holder", 1, b"secret");
             let newcomer = scheduler.register("newcomer", 2, b"secret");
             for id in [&holder, &newcomer] {
@@ -1701,7 +1719,7 @@ mod tests {
             let holder_got = ids(scheduler.try_pull_at(&holder, 1, now).unwrap());
             (newcomer_got, holder_got)
         };
-        // One task for each free slot of the holder is left for it: t1; the newcomer takes
+        // One task for each slot of the holder is left for it: t1; the newcomer takes
         // the next one that reads the blob and the one that reads none.
         assert_eq!(
             run(PlacementPolicy::default()),
@@ -1737,11 +1755,39 @@ mod tests {
         assert!(scheduler.try_pull_at(&newcomer, 1, now).unwrap().is_empty());
         // The wait counts from the first pull that left it.
         let later = now + LOCALITY_WAIT / 2;
-        assert!(scheduler.try_pull_at(&newcomer, 1, later).unwrap().is_empty());
+        assert!(
+            scheduler
+                .try_pull_at(&newcomer, 1, later)
+                .unwrap()
+                .is_empty()
+        );
         assert_eq!(
             ids(scheduler
                 .try_pull_at(&newcomer, 1, now + LOCALITY_WAIT)
                 .unwrap()),
+            vec!["t1"]
+        );
+    }
+
+    #[test]
+    fn a_holder_not_heard_from_for_half_a_lease_holds_no_task_back() {
+        use vcp_shared::exec::Blob;
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
+        let blob = Arc::new(Blob::new(vec![5; 100_000]));
+        let mut publication = scheduler.tracker().publication();
+        publication.add(&blob);
+        let (tx, _rx) = mpsc::channel();
+        scheduler.enqueue("j", vec![reading(1, Some(blob.id()))], &tx);
+        let holder = scheduler.register("holder", 4, b"secret");
+        let newcomer = scheduler.register("newcomer", 1, b"secret");
+        for id in [&holder, &newcomer] {
+            scheduler.tracker().register(id, "http://x");
+        }
+        holds_whole(&scheduler, &holder, &blob).unwrap();
+        // Heartbeats come every third of a lease: past half of one, the holder is taken for gone.
+        let later = Instant::now() + Duration::from_secs(31);
+        assert_eq!(
+            ids(scheduler.try_pull_at(&newcomer, 1, later).unwrap()),
             vec!["t1"]
         );
     }

@@ -22,13 +22,13 @@
 //! One `std::sync::Mutex`, never held across I/O, and never taken while the scheduler's lock
 //! is held (nor the other way round).
 
+use rand::SeedableRng;
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{LocatePiecesReply, Peer, PieceHolders};
-use rand::SeedableRng;
 use vcp_shared::exec::{Blob, BlobId, Manifest};
 use vcp_shared::seed::Rng;
 use vcp_worker::pieces::{PieceLookup, PieceSource};
@@ -57,7 +57,7 @@ const SAMPLE_STEP: u64 = 0x9E37_79B9_7F4A_7C15;
 pub struct Placement {
     /// The published blobs the pulling worker has (holds or is fetching).
     pub has: HashSet<BlobId>,
-    /// For each candidate blob it lacks, the other workers that have it.
+    /// For each candidate blob it lacks, other workers that have it.
     pub others: HashMap<BlobId, Vec<String>>,
 }
 
@@ -417,8 +417,8 @@ impl Tracker {
             .collect();
         let chosen: Vec<usize> = if holders.len() > MAX_LOCATED_PEERS {
             let mut rng = Rng::seed_from_u64(spread(asking) ^ calls.wrapping_mul(SAMPLE_STEP));
-            let mut chosen = rand::seq::index::sample(&mut rng, holders.len(), MAX_LOCATED_PEERS)
-                .into_vec();
+            let mut chosen =
+                rand::seq::index::sample(&mut rng, holders.len(), MAX_LOCATED_PEERS).into_vec();
             // In id order, as the reply would be without sampling.
             chosen.sort_unstable();
             chosen
@@ -439,8 +439,8 @@ impl Tracker {
 
     /// What the scheduler needs to place `worker_id`'s next tasks: the published blobs it has
     /// (holds at least one piece of, so also those it is fetching), and for each of
-    /// `candidates` it does not have, the other workers that have it.
-    pub fn placement(&self, worker_id: &str, candidates: &[BlobId]) -> Placement {
+    /// `candidates` it does not have, up to `most` other workers that have it (in id order).
+    pub fn placement(&self, worker_id: &str, candidates: &[BlobId], most: usize) -> Placement {
         let state = self.lock();
         let has: HashSet<BlobId> = state
             .workers
@@ -459,7 +459,8 @@ impl Tracker {
             .filter(|id| !has.contains(id))
             .filter_map(|id| {
                 let ids = state.holding.get(id)?;
-                Some((*id, ids.iter().filter(|w| *w != worker_id).cloned().collect()))
+                let others = ids.iter().filter(|w| *w != worker_id).take(most);
+                Some((*id, others.cloned().collect()))
             })
             .collect();
         Placement { has, others }
@@ -762,12 +763,18 @@ mod tests {
         }
         // a is fetching b (one piece of three), b holds it whole, c has nothing.
         tracker.announce("a", holding(b.id(), vec![1])).unwrap();
-        tracker.announce("b", holding(b.id(), vec![0, 1, 2])).unwrap();
-        let view = tracker.placement("c", &[b.id(), other.id()]);
+        tracker
+            .announce("b", holding(b.id(), vec![0, 1, 2]))
+            .unwrap();
+        let view = tracker.placement("c", &[b.id(), other.id()], 8);
         assert!(view.has.is_empty());
         assert_eq!(view.others[&b.id()], vec!["a".to_owned(), "b".to_owned()]);
         assert!(!view.others.contains_key(&other.id()), "nobody has it");
-        let view = tracker.placement("a", &[b.id()]);
+        assert_eq!(
+            tracker.placement("c", &[b.id()], 1).others[&b.id()],
+            vec!["a".to_owned()]
+        );
+        let view = tracker.placement("a", &[b.id()], 8);
         assert_eq!(view.has, HashSet::from([b.id()]));
         assert!(view.others.is_empty(), "only blobs it lacks are looked up");
         // Dropping or leaving takes a worker out of the view.
@@ -775,6 +782,6 @@ mod tests {
         dropped.dropped = true;
         tracker.announce("a", dropped).unwrap();
         tracker.forget(&["b".into()]);
-        assert!(tracker.placement("c", &[b.id()]).others.is_empty());
+        assert!(tracker.placement("c", &[b.id()], 8).others.is_empty());
     }
 }
