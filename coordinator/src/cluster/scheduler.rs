@@ -116,13 +116,14 @@ impl Pull<'_> {
     }
 
     /// Takes, from the first [`LOCALITY_WINDOW`] queue entries, the open tasks that read only
-    /// blobs in `blobs` (and at least one), but none in `left`, until the pull is full.
+    /// blobs in `blobs` (and at least one), but none this pull left for others, until the pull
+    /// is full.
     fn take_reading(
         &mut self,
         queue: &mut VecDeque<TaskKey>,
         entries: &mut HashMap<TaskKey, Entry>,
         blobs: &HashSet<BlobId>,
-        left: &HashSet<TaskKey>,
+        serial: u64,
     ) {
         let mut i = 0;
         let mut scanned = 0;
@@ -131,7 +132,7 @@ impl Pull<'_> {
             let local = match entries.get(&queue[i]) {
                 Some(entry) if entry.lease.is_none() => {
                     entry.open_to(self.worker_id)
-                        && !left.contains(&queue[i])
+                        && entry.left_by != serial
                         && !entry.blobs.is_empty()
                         && entry.blobs.iter().all(|b| blobs.contains(b))
                 }
@@ -225,6 +226,8 @@ struct Entry {
     /// The blobs the task reads (for placement).
     blobs: Vec<BlobId>,
     lease: Option<Lease>,
+    /// The serial number of the last pull that left it for the workers that have its blobs.
+    left_by: u64,
     /// Since when pulls leave it for the workers that have its blobs (None: none did since
     /// it was last queued).
     deferred_since: Option<Instant>,
@@ -293,6 +296,8 @@ struct State {
     entries: HashMap<TaskKey, Entry>,
     workers: HashMap<String, WorkerEntry>,
     registrations: u64,
+    /// Looks at the queue so far (numbering them, from 1).
+    pulls: u64,
     /// A verified task waits for a worker that has not run it (logged once, until the next
     /// registration).
     waiting_logged: bool,
@@ -497,6 +502,7 @@ impl Scheduler {
                             blobs,
                             assignment: Arc::new(assignment),
                             lease: None,
+                            left_by: 0,
                             deferred_since: None,
                             failures: 0,
                             waiters: vec![waiter.clone()],
@@ -554,6 +560,8 @@ impl Scheduler {
             Placement::default()
         };
         let mut state = self.lock();
+        state.pulls += 1;
+        let serial = state.pulls;
         let State {
             queue,
             entries,
@@ -579,10 +587,8 @@ impl Scheduler {
             taken: Vec::new(),
             tasks: Vec::new(),
         };
-        // Tasks left for the workers that have their blobs.
-        let mut left: HashSet<TaskKey> = HashSet::new();
         // First the tasks near the head whose blobs this worker has.
-        pull.take_reading(queue, entries, &placement.has, &left);
+        pull.take_reading(queue, entries, &placement.has, serial);
         // Then queue order, past the verified tasks this worker has already run and the tasks
         // left a while for the workers that have their blobs; each task taken from there
         // brings the tasks near the head that read the same blobs (grouping).
@@ -610,7 +616,7 @@ impl Scheduler {
                             ran_already.push(key.clone());
                         }
                     }
-                    Some(_) if left.contains(key) => {}
+                    Some(entry) if entry.left_by == serial => {}
                     Some(entry) => {
                         let until = entry.deferred_since.unwrap_or(now) + LOCALITY_WAIT;
                         // Only near the head, where the holders' own pulls look.
@@ -619,27 +625,27 @@ impl Scheduler {
                             && !entry.blobs.is_empty()
                             && !entry.blobs.iter().all(|b| placement.has.contains(b))
                             && now < until;
-                        let room = may_wait.then(|| {
-                            spare.entry(entry.blobs.clone()).or_insert_with(|| {
-                                slots_having(
-                                    workers,
-                                    &placement.others,
-                                    &entry.blobs,
-                                    now,
-                                    self.lease_time,
-                                )
-                            })
-                        });
+                        if may_wait && spare.get(entry.blobs.as_slice()).is_none() {
+                            let slots = slots_having(
+                                workers,
+                                &placement.others,
+                                &entry.blobs,
+                                now,
+                                self.lease_time,
+                            );
+                            spare.insert(entry.blobs.clone(), slots);
+                        }
+                        let room = spare.get_mut(entry.blobs.as_slice()).filter(|_| may_wait);
                         let Some(room) = room.filter(|room| **room > 0) else {
                             next = Some(i);
                             break;
                         };
                         // A worker that has its blobs will take it: leave it there.
                         *room -= 1;
-                        left.insert(key.clone());
                         recheck = Some(recheck.map_or(until, |r| r.min(until)));
                         if let Some(entry) = entries.get_mut(key) {
                             entry.deferred_since.get_or_insert(now);
+                            entry.left_by = serial;
                         }
                     }
                 }
@@ -654,7 +660,7 @@ impl Scheduler {
             }
             pull.take(entries, key);
             if self.placement.grouping && !adopted.is_empty() {
-                pull.take_reading(queue, entries, &adopted, &left);
+                pull.take_reading(queue, entries, &adopted, serial);
             }
         }
         if let Some(worker) = workers.get_mut(worker_id) {
