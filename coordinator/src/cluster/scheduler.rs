@@ -625,7 +625,7 @@ impl Scheduler {
                             && !entry.blobs.is_empty()
                             && !entry.blobs.iter().all(|b| placement.has.contains(b))
                             && now < until;
-                        if may_wait && spare.get(entry.blobs.as_slice()).is_none() {
+                        if may_wait && !spare.contains_key(entry.blobs.as_slice()) {
                             let slots = slots_having(
                                 workers,
                                 &placement.others,
