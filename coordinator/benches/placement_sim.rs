@@ -26,10 +26,10 @@ use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 use vcp_coordinator::cluster::scheduler::{PlacementPolicy, Scheduler};
 use vcp_coordinator::cluster::tracker::{Announcement, Publication};
+use vcp_core::exec::{Blob, BlobId};
+use vcp_core::seed::Rng;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::TaskAssignment;
-use vcp_shared::exec::{Blob, BlobId};
-use vcp_shared::seed::Rng;
 
 /// Tasks a job queues at once (`ClusterExecutor::parallelism()`).
 const BATCH: usize = 16;

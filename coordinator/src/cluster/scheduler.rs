@@ -45,9 +45,9 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
+use vcp_core::exec::BlobId;
 use vcp_proto::v1::{TaskAssignment, TaskFailure};
 use vcp_proto::{ErrorKind, WireError};
-use vcp_shared::exec::BlobId;
 
 /// How far into the queue a pull looks for tasks whose data the worker has.
 const LOCALITY_WINDOW: usize = 256;
@@ -1441,7 +1441,7 @@ mod tests {
     fn holds_whole(
         scheduler: &Scheduler,
         worker: &str,
-        blob: &vcp_shared::exec::Blob,
+        blob: &vcp_core::exec::Blob,
     ) -> Result<(), String> {
         scheduler.tracker().announce(
             worker,
@@ -1641,7 +1641,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_worker_is_handed_the_tasks_whose_blobs_it_holds_first() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let blob = Arc::new(Blob::new(vec![5; 100_000]));
         let mut publication = scheduler.tracker().publication();
@@ -1700,7 +1700,7 @@ mod tests {
 
     #[test]
     fn a_task_whose_blob_another_worker_holds_is_left_for_it_for_the_locality_wait() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let run = |policy: PlacementPolicy| {
             let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(policy);
             let blob = Arc::new(Blob::new(vec![5; 100_000]));
@@ -1744,7 +1744,7 @@ mod tests {
 
     #[test]
     fn a_task_left_for_a_holder_that_does_not_pull_goes_to_another_worker_after_the_wait() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let blob = Arc::new(Blob::new(vec![5; 100_000]));
         let mut publication = scheduler.tracker().publication();
@@ -1777,7 +1777,7 @@ mod tests {
 
     #[test]
     fn a_holder_not_heard_from_for_half_a_lease_holds_no_task_back() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let blob = Arc::new(Blob::new(vec![5; 100_000]));
         let mut publication = scheduler.tracker().publication();
@@ -1800,7 +1800,7 @@ mod tests {
 
     #[test]
     fn a_worker_starting_on_a_data_set_is_given_that_sets_tasks_together() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let run = |grouping: bool| {
             let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(PlacementPolicy {
                 affinity: true,
@@ -1833,7 +1833,7 @@ mod tests {
     mod invariants {
         use super::*;
         use proptest::prelude::*;
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
 
         const LEASE: Duration = Duration::from_secs(60);
         const JOBS: [&str; 2] = ["j0", "j1"];
