@@ -48,6 +48,9 @@ pub const MAX_DISTRACTOR_BITS: usize = 1024;
 pub const MAX_LAYOUT_CELLS: usize = 1_000_000;
 /// Places of a campus task: each holds four views.
 pub const MAX_PLACES: usize = 10_000;
+/// Training or test views of each (place, heading) of a campus: all are drawn and held when the
+/// task is built (256 views of 64 × 48 pixels are 2.3 MiB a pose).
+pub const MAX_VIEWS_PER_POSE: usize = 256;
 /// Side of an image a task shows (views, windows, rendered cars), in pixels.
 pub const MAX_VIEW_SIDE: u32 = 1024;
 /// Side of a photograph (decoded or resampled), in pixels.

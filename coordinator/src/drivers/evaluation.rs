@@ -17,6 +17,8 @@ pub struct Evaluator<'a, E: Executor> {
     executor: &'a E,
     /// Shared by every evaluation of the run: encoded once.
     task: Shared<TaskSpec>,
+    /// The task showing views held out from learning, when it has some.
+    test_views: Option<Shared<TaskSpec>>,
     params: &'a EvaluationParams,
     seed: Seed,
     /// The outcomes of every policy evaluated on the way, in order.
@@ -34,6 +36,7 @@ impl<'a, E: Executor> Evaluator<'a, E> {
         Evaluator {
             executor,
             task: Shared::from(task.clone()),
+            test_views: task.with_test_views().map(Shared::from),
             params,
             seed,
             on_the_way: Vec::new(),
@@ -74,7 +77,7 @@ impl<'a, E: Executor> Evaluator<'a, E> {
     /// it is the final one and was evaluated, otherwise a new evaluation (with a spinner on a
     /// terminal).
     pub fn final_outcomes(
-        mut self,
+        &mut self,
         already: Option<usize>,
         policy: Policy,
         terminal: bool,
@@ -93,6 +96,33 @@ impl<'a, E: Executor> Evaluator<'a, E> {
         evaluating.clear();
         Ok(outcomes)
     }
+
+    /// The final policy's outcomes on the views held out from learning, over the same episodes
+    /// (the same starts), or `None` for a task without such views.
+    pub fn test_view_outcomes(
+        &self,
+        policy: Policy,
+        terminal: bool,
+    ) -> anyhow::Result<Option<Vec<EpisodeOutcome>>> {
+        let Some(task) = &self.test_views else {
+            return Ok(None);
+        };
+        let evaluating = Progress::evaluating(terminal, self.params.episodes);
+        let outcomes = evaluate_policy(self.executor, task.clone(), policy, self.params, self.seed)?;
+        evaluating.clear();
+        Ok(Some(outcomes))
+    }
+}
+
+/// The line of `report.txt` for the evaluation on held-out views, when there was one.
+pub fn test_views_line(test: Option<&EvaluationReport>) -> String {
+    test.map_or(String::new(), |t| {
+        format!(
+            "\ntest views {} episodes on views held out from learning: {}",
+            t.episodes,
+            t.summary()
+        )
+    })
 }
 
 /// The header of the evaluation columns that end `stages.csv` and `iterations.csv`.

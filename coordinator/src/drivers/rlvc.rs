@@ -46,7 +46,11 @@ struct Report<'a> {
     stopped: &'a StopReason,
     interactions: usize,
     learning_seconds: f64,
+    /// On the views learning saw (a campus's training views).
     evaluation: &'a EvaluationReport,
+    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
+    /// learning.
+    test_evaluation: Option<&'a EvaluationReport>,
     /// Car-on-the-hill (p, s) only: J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
     evaluation_seconds: f64,
@@ -122,6 +126,9 @@ pub fn run(
         (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
     let outcomes = evaluator.final_outcomes(already, policy.clone(), reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let test_evaluation = evaluator
+        .test_view_outcomes(policy.clone(), reporting.terminal)?
+        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
             p.score(&mut |o: &Observation| {
@@ -150,6 +157,7 @@ pub fn run(
         interactions: run.interactions_collected,
         learning_seconds,
         evaluation: &evaluation,
+        test_evaluation: test_evaluation.as_ref(),
         score,
         evaluation_seconds,
         cells_with_optimal_action,
@@ -180,7 +188,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}{}{}",
+         evaluation {} episodes: {}{}{}{}{}",
         job.name,
         job.seed,
         report.task,
@@ -193,6 +201,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         stop_hint(report.stopped),
         report.evaluation.episodes,
         report.evaluation.summary(),
+        evaluation::test_views_line(report.test_evaluation),
         report.score.map_or(String::new(), |score| format!(
             "\nscore      J = {score:.4} over the 289 standard starts"
         )),

@@ -43,7 +43,11 @@ struct Report<'a> {
     best_iteration: usize,
     nodes: usize,
     learning_seconds: f64,
+    /// On the views learning saw (a campus's training views).
     evaluation: &'a EvaluationReport,
+    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
+    /// learning.
+    test_evaluation: Option<&'a EvaluationReport>,
     evaluation_seconds: f64,
     /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
@@ -121,6 +125,9 @@ pub fn run(
         reporting.terminal,
     )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let test_evaluation = evaluator
+        .test_view_outcomes(Policy::Vapi(run.model.clone()), reporting.terminal)?
+        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
             p.score(&mut |o: &Observation| run.model.act_on(o))
@@ -165,6 +172,7 @@ pub fn run(
             .sum(),
         learning_seconds,
         evaluation: &evaluation,
+        test_evaluation: test_evaluation.as_ref(),
         evaluation_seconds,
         score,
         cells_with_optimal_action,
@@ -202,7 +210,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
          task       {}\n\
          learning   {} iterations (best: {}), {} interactions + {} selection steps, {} percepts, \
          {} nodes, {:.2} s\n\
-         evaluation {} episodes: {}",
+         evaluation {} episodes: {}{}",
         job.name,
         job.seed,
         report.task,
@@ -215,6 +223,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
         report.learning_seconds,
         report.evaluation.episodes,
         report.evaluation.summary(),
+        evaluation::test_views_line(report.test_evaluation),
     );
     if let Some(score) = report.score {
         let _ = write!(

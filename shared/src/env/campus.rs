@@ -5,6 +5,13 @@
 //! parts, the views when facing north, east, south and west. Links come from the job file
 //! (`north = "hall"`: moving forward while facing north leads to the hall) and are two-way
 //! unless the other place says otherwise. Reaching the goal place ends the episode.
+//!
+//! Like the thesis's photographs, a pose can have several views (`views_per_pose`), each the
+//! cut seen from a slightly different viewpoint (`shift`, `zoom`), in other light (`light`) and
+//! through a noisy sensor (`noise`), drawn from `views_seed`; every observation shows one of
+//! them at random. `test_views_per_pose` further views of each pose, drawn apart from the
+//! training ones, are held out from learning: evaluation also runs on them
+//! ([`CampusParams::with_test_views`]).
 
 use super::{
     Action, EnvError, Environment, Evaluable, Observation, Photo, Space, Step, TrueState, crop,
@@ -66,6 +73,44 @@ pub struct CampusParams {
     pub goal_reward: f64,
     /// Reward of every other action.
     pub step_reward: f64,
+    /// Views of each (place, heading) that episodes show while learning.
+    pub views_per_pose: usize,
+    /// Further views of each (place, heading), held out from learning for evaluation.
+    pub test_views_per_pose: usize,
+    /// Viewpoint: a view's crop moves by up to this fraction of its width and of its height.
+    pub shift: f64,
+    /// A view's crop shrinks by up to this fraction of its size (a step closer).
+    pub zoom: f64,
+    /// Light: a view's pixels are scaled by a gain drawn in [1 − light, 1 + light].
+    pub light: f64,
+    /// Sensor noise: the deviation of the Gaussian noise added to every channel of every pixel,
+    /// in levels of 0–255.
+    pub noise: f64,
+    /// The seed the views' variations are drawn from: the same views whatever the job's seed.
+    pub views_seed: u64,
+    /// Which views episodes show: the training ones, or the held-out test ones.
+    pub shown_views: ViewSet,
+}
+
+/// One of a campus's two sets of views.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ViewSet {
+    /// The `views_per_pose` views learning sees.
+    #[default]
+    Training,
+    /// The `test_views_per_pose` views held out from learning.
+    Test,
+}
+
+impl ViewSet {
+    /// The name of the set as a seed label and in messages.
+    fn label(self) -> &'static str {
+        match self {
+            ViewSet::Training => "training",
+            ViewSet::Test => "test",
+        }
+    }
 }
 
 fn place(name: &str, photo: &str, band: [f64; 2], links: [Option<&str>; 4]) -> PlaceSpec {
@@ -119,6 +164,14 @@ impl Default for CampusParams {
             view_height: 48,
             goal_reward: 1.0,
             step_reward: 0.0,
+            views_per_pose: 1,
+            test_views_per_pose: 0,
+            shift: 0.0,
+            zoom: 0.0,
+            light: 0.0,
+            noise: 0.0,
+            views_seed: 0,
+            shown_views: ViewSet::Training,
         }
     }
 }
@@ -228,6 +281,7 @@ impl CampusParams {
         }
         crate::limits::check_view_side("view_width", self.view_width, 8)?;
         crate::limits::check_view_side("view_height", self.view_height, 8)?;
+        self.validate_views()?;
         let links = self.links()?;
         let distances = distances_to(goal, &links);
         for &s in &self.starts(goal) {
@@ -244,6 +298,80 @@ impl CampusParams {
         Ok(())
     }
 
+    /// Checks the views' counts and variations; the error names the key.
+    fn validate_views(&self) -> Result<(), ParamError> {
+        let why = "every view of every pose is drawn and held when the task is built";
+        if self.views_per_pose == 0 {
+            return Err(ParamError::new(
+                "views_per_pose",
+                "at least 1 view of each (place, heading)",
+            ));
+        }
+        for (key, count) in [
+            ("views_per_pose", self.views_per_pose),
+            ("test_views_per_pose", self.test_views_per_pose),
+        ] {
+            crate::limits::at_most(count, crate::limits::MAX_VIEWS_PER_POSE, why)
+                .map_err(|e| ParamError::new(key, e))?;
+        }
+        for (key, value, max) in [
+            ("shift", self.shift, 0.5),
+            ("zoom", self.zoom, 0.5),
+            ("light", self.light, 0.9),
+            ("noise", self.noise, 64.0),
+        ] {
+            if !(value >= 0.0 && value <= max) {
+                return Err(ParamError::new(
+                    key,
+                    format!("a number in [0, {max}], not {value}"),
+                ));
+            }
+        }
+        let varied = self.shift > 0.0 || self.zoom > 0.0 || self.light > 0.0 || self.noise > 0.0;
+        if !varied {
+            // Without variation every view of a pose is the same cut: more of them would be
+            // copies, and "held-out" views would be the training ones.
+            for (key, count) in [
+                ("views_per_pose", self.views_per_pose),
+                ("test_views_per_pose", self.test_views_per_pose + 1),
+            ] {
+                if count > 1 {
+                    return Err(ParamError::new(
+                        key,
+                        format!(
+                            "views that differ, but shift, zoom, light and noise are all 0, \
+                             so its {count} views of a pose would be copies of one cut"
+                        ),
+                    ));
+                }
+            }
+        }
+        if self.shown_views == ViewSet::Test && self.test_views_per_pose == 0 {
+            return Err(ParamError::new(
+                "shown_views",
+                "\"training\" while test_views_per_pose is 0 (there are no test views to show)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The same task showing its held-out test views, when it has some: what evaluation also
+    /// reports success on.
+    pub fn with_test_views(&self) -> Option<CampusParams> {
+        (self.test_views_per_pose > 0).then(|| CampusParams {
+            shown_views: ViewSet::Test,
+            ..self.clone()
+        })
+    }
+
+    /// How many views of each pose episodes show.
+    pub fn shown_views_per_pose(&self) -> usize {
+        match self.shown_views {
+            ViewSet::Training => self.views_per_pose,
+            ViewSet::Test => self.test_views_per_pose,
+        }
+    }
+
     fn starts(&self, goal: usize) -> Vec<usize> {
         if self.start.is_empty() {
             (0..self.places.len()).filter(|&i| i != goal).collect()
@@ -257,20 +385,30 @@ impl CampusParams {
         self.validate()?;
         let links = self.links()?;
         let goal = self.index(&self.goal).unwrap_or(0);
-        let mut views = Vec::with_capacity(self.places.len() * 4);
-        for p in &self.places {
+        let per_pose = self.shown_views_per_pose();
+        let views_seed = Seed(self.views_seed).child("campus-views");
+        let mut views = Vec::with_capacity(self.places.len() * 4 * per_pose);
+        for (place, p) in self.places.iter().enumerate() {
             let photo = p.photo.load()?;
             let top = (p.band[0] * f64::from(photo.height())).round() as i64;
             let band_height = ((p.band[1] * f64::from(photo.height())).round() as u32).max(1);
             let quarter = (photo.width() / 4).max(1);
-            for h in 0..4 {
-                let part = crop(&photo, i64::from(quarter * h), top, quarter, band_height);
-                views.push(image::imageops::resize(
-                    &part,
-                    self.view_width,
-                    self.view_height,
-                    image::imageops::FilterType::Triangle,
-                ));
+            for heading in 0..4usize {
+                let cut = Cut {
+                    x: i64::from(quarter * heading as u32),
+                    y: top,
+                    width: quarter,
+                    height: band_height,
+                };
+                // Seeded by the pose and the view's set and index, so that one set's views do
+                // not change with the other's count.
+                let pose_seed = views_seed
+                    .child(place)
+                    .child(heading)
+                    .child(self.shown_views.label());
+                for k in 0..per_pose {
+                    views.push(self.photograph(&photo, cut, pose_seed.child(k)));
+                }
             }
         }
         Ok(Campus {
@@ -279,12 +417,59 @@ impl CampusParams {
             links,
             goal,
             views,
+            per_pose,
             params: self.clone(),
             rng: Seed(0).rng(),
             pose: (0, 0),
             running: false,
             reached_goal: false,
         })
+    }
+}
+
+/// The part of a photograph a pose faces, before any variation.
+#[derive(Debug, Clone, Copy)]
+struct Cut {
+    x: i64,
+    y: i64,
+    width: u32,
+    height: u32,
+}
+
+impl CampusParams {
+    /// One view of `cut`: the crop moved by up to `shift` and shrunk by up to `zoom`, resized to
+    /// the view size, its pixels scaled by a gain within `light` and perturbed by `noise`, all
+    /// drawn from `seed`. Without variation it is the cut itself, resized.
+    fn photograph(&self, photo: &RgbImage, cut: Cut, seed: Seed) -> RgbImage {
+        let mut rng = seed.rng();
+        let mut uniform = || rng.random::<f64>();
+        let scale = 1.0 - self.zoom * uniform();
+        let dx = self.shift * (2.0 * uniform() - 1.0) * f64::from(cut.width);
+        let dy = self.shift * (2.0 * uniform() - 1.0) * f64::from(cut.height);
+        let gain = 1.0 + self.light * (2.0 * uniform() - 1.0);
+        let width = ((f64::from(cut.width) * scale).round() as u32).max(1);
+        let height = ((f64::from(cut.height) * scale).round() as u32).max(1);
+        // The crop stays centred on the cut's centre, moved by (dx, dy).
+        let x = cut.x + ((f64::from(cut.width - width) / 2.0 + dx).round() as i64);
+        let y = cut.y + ((f64::from(cut.height - height) / 2.0 + dy).round() as i64);
+        let part = crop(photo, x, y, width, height);
+        let mut view = image::imageops::resize(
+            &part,
+            self.view_width,
+            self.view_height,
+            image::imageops::FilterType::Triangle,
+        );
+        if self.light > 0.0 || self.noise > 0.0 {
+            for channel in view.iter_mut() {
+                let noise = if self.noise > 0.0 {
+                    crate::seed::standard_normal(&mut rng) * self.noise
+                } else {
+                    0.0
+                };
+                *channel = (f64::from(*channel) * gain + noise).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        view
     }
 }
 
@@ -334,7 +519,9 @@ pub struct Campus {
     goal: usize,
     starts: Vec<usize>,
     distances: Vec<Option<u32>>,
+    /// `per_pose` views of each pose, pose by pose (`place * 4 + heading`).
     views: Vec<RgbImage>,
+    per_pose: usize,
     rng: Rng,
     pose: (usize, usize),
     running: bool,
@@ -342,9 +529,12 @@ pub struct Campus {
 }
 
 impl Campus {
-    /// The view at (place, heading).
-    pub fn view(&self, place: usize, heading: usize) -> Option<&RgbImage> {
-        self.views.get(place * 4 + heading)
+    /// The views of (place, heading) that episodes show (none for a pose outside the task).
+    pub fn views(&self, place: usize, heading: usize) -> &[RgbImage] {
+        let first = (place * 4 + heading) * self.per_pose;
+        self.views
+            .get(first..first + self.per_pose)
+            .unwrap_or_default()
     }
 
     /// Place names.
@@ -370,8 +560,11 @@ impl Campus {
             .collect()
     }
 
-    fn observe(&self) -> Observation {
-        Observation::Image(self.views[self.pose.0 * 4 + self.pose.1].clone())
+    /// One of the pose's views, drawn from the episode's generator.
+    fn observe(&mut self) -> Observation {
+        let shown = self.rng.random_range(0..self.per_pose);
+        let pose = self.pose.0 * 4 + self.pose.1;
+        Observation::Image(self.views[pose * self.per_pose + shown].clone())
     }
 }
 

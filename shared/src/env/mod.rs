@@ -23,7 +23,7 @@ mod views;
 mod visual_gridworld;
 
 pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
-pub use campus::{Campus, CampusParams, PlaceSpec};
+pub use campus::{Campus, CampusParams, PlaceSpec, ViewSet};
 pub use car_on_hill::{
     CarObservation, CarOnHill, CarOnHillParams, CarState, ScoreError, hill, hill_slope,
 };

@@ -60,6 +60,35 @@ pub fn sample_observations(
     Ok(samples)
 }
 
+/// A campus's contact sheet: one row per place, its four headings left to right, each the
+/// views shown of it side by side.
+fn campus_sheet(p: &super::CampusParams) -> Result<RgbImage, EnvError> {
+    let env = p.build()?;
+    let names = env.place_names();
+    let per_pose = p.shown_views_per_pose() as u32;
+    let (w, h) = (p.view_width, p.view_height);
+    // Views of one heading 1 pixel apart, headings 4 apart.
+    let heading_width = per_pose * (w + 1) + 3;
+    let mut sheet = RgbImage::from_pixel(
+        4 * heading_width,
+        names.len() as u32 * (h + 4),
+        Rgb([255, 255, 255]),
+    );
+    for place in 0..names.len() {
+        for heading in 0..4 {
+            for (k, view) in env.views(place, heading).iter().enumerate() {
+                image::imageops::overlay(
+                    &mut sheet,
+                    view,
+                    i64::from(heading as u32 * heading_width + k as u32 * (w + 1)),
+                    i64::from(place as u32 * (h + 4)),
+                );
+            }
+        }
+    }
+    Ok(sheet)
+}
+
 /// Named pictures of a task: its map and, where the task has one, its reference optimal
 /// policy (arrows) and values (heat map, negative steps to go).
 pub fn task_pictures(spec: &TaskSpec) -> Result<Vec<(String, RgbImage)>, EnvError> {
@@ -88,28 +117,10 @@ pub fn task_pictures(spec: &TaskSpec) -> Result<Vec<(String, RgbImage)>, EnvErro
             navigation_pictures(&env, &mut pictures).map_err(draw)?;
         }
         TaskSpec::Campus(p) => {
-            let env = p.build()?;
-            // A contact sheet: one row per place, its four headings left to right.
-            let names = env.place_names();
-            let (w, h) = (p.view_width, p.view_height);
-            let mut sheet = RgbImage::from_pixel(
-                4 * (w + 4),
-                names.len() as u32 * (h + 4),
-                Rgb([255, 255, 255]),
-            );
-            for place in 0..names.len() {
-                for heading in 0..4 {
-                    if let Some(view) = env.view(place, heading) {
-                        image::imageops::overlay(
-                            &mut sheet,
-                            view,
-                            i64::from(heading as u32 * (w + 4)),
-                            i64::from(place as u32 * (h + 4)),
-                        );
-                    }
-                }
+            pictures.push(("views".into(), campus_sheet(p)?));
+            if let Some(test) = p.with_test_views() {
+                pictures.push(("test_views".into(), campus_sheet(&test)?));
             }
-            pictures.push(("views".into(), sheet));
         }
         TaskSpec::CarOnTheHill(p) => {
             let env = p.build()?;

@@ -96,14 +96,17 @@ impl TaskSpec {
     }
 
     /// How many distinct percepts the task can show, where that is finite and known from its
-    /// parameters: a visual gridworld's open cells, a campus's places × 4 headings. `None` for
+    /// parameters: a visual gridworld's open cells, a campus's places × 4 headings × the views
+    /// shown of each. `None` for
     /// continuous tasks, whose every percept is new. A database never holds more distinct
     /// percepts than this, whatever its interactions.
     pub fn distinct_percepts(&self) -> Option<u64> {
         match self {
             TaskSpec::Gridworld(_) => None,
             TaskSpec::VisualGridworld(p) => p.open_cells(),
-            TaskSpec::Campus(p) => Some(p.places.len() as u64 * 4),
+            TaskSpec::Campus(p) => {
+                Some(p.places.len() as u64 * 4 * p.shown_views_per_pose() as u64)
+            }
             TaskSpec::BinaryGridworld(_)
             | TaskSpec::Navigation(_)
             | TaskSpec::ContinuousNavigation(_)
@@ -125,6 +128,16 @@ impl TaskSpec {
             TaskSpec::CarOnTheHill(p) => p.start = None,
         }
         spec
+    }
+
+    /// The same task showing views held out from learning, for tasks that have some (a campus
+    /// with `test_views_per_pose`): evaluation reports success on them beside the training
+    /// views. `None` for every other task.
+    pub fn with_test_views(&self) -> Option<TaskSpec> {
+        match self {
+            TaskSpec::Campus(p) => p.with_test_views().map(TaskSpec::Campus),
+            _ => None,
+        }
     }
 
     /// Builds the environment, with evaluation access.
@@ -306,8 +319,8 @@ pub fn catalog() -> Vec<TaskInfo> {
         TaskInfo {
             name: "campus",
             thesis: "§5.1.5",
-            summary: "places × 4 headings, each showing a view cut from a photograph; graph from the job file",
-            observation: "an RGB image view_width×view_height: the view at the agent's place and heading",
+            summary: "places × 4 headings, each seen in views cut from a photograph (varied in viewpoint, light and noise); graph from the job file",
+            observation: "an RGB image view_width×view_height: one of the views of the agent's place and heading",
             actions: "3: 0 forward (to the linked place, if any), 1 turn left, 2 turn right",
             params: params::<CampusParams>(&[
                 (
@@ -323,6 +336,38 @@ pub fn catalog() -> Vec<TaskInfo> {
                 ("view_height", "view height in pixels"),
                 rewards[0],
                 rewards[1],
+                (
+                    "views_per_pose",
+                    "views of each (place, heading) shown while learning; an observation shows one at random",
+                ),
+                (
+                    "test_views_per_pose",
+                    "further views of each (place, heading), held out from learning: evaluation also reports success on them",
+                ),
+                (
+                    "shift",
+                    "viewpoint: each view's crop moves by up to this fraction of its width and height, in [0, 0.5]",
+                ),
+                (
+                    "zoom",
+                    "each view's crop shrinks by up to this fraction (a step closer), in [0, 0.5]",
+                ),
+                (
+                    "light",
+                    "each view's pixels are scaled by a gain in [1 - light, 1 + light], light in [0, 0.9]",
+                ),
+                (
+                    "noise",
+                    "sensor noise: deviation of the Gaussian noise on every pixel channel, in levels of 255, in [0, 64]",
+                ),
+                (
+                    "views_seed",
+                    "seed the views' variations are drawn from (the same views whatever the job's seed)",
+                ),
+                (
+                    "shown_views",
+                    "\"training\" or \"test\" (the held-out views; what `vcp render` then draws)",
+                ),
             ]),
         },
         TaskInfo {

@@ -20,6 +20,7 @@ fn all_default_tasks() -> Vec<TaskSpec> {
             ..NavigationParams::default()
         }),
         TaskSpec::Campus(CampusParams::default()),
+        TaskSpec::Campus(photographed_campus()),
         TaskSpec::CarOnTheHill(CarOnHillParams::default()),
         TaskSpec::CarOnTheHill(CarOnHillParams {
             observation: CarObservation::State,
@@ -340,7 +341,7 @@ fn campus_moves_between_places_and_knows_shortest_routes() {
     };
     assert_eq!(place, gate, "the default start is the gate");
     // Turning left from north faces west; every view differs by heading.
-    assert_ne!(env.view(gate, 0), env.view(gate, 1));
+    assert_ne!(env.views(gate, 0), env.views(gate, 1));
     // An unknown link target is refused, naming the place.
     let mut params = CampusParams::default();
     params.places[0].north = Some("nowhere".into());
@@ -354,6 +355,178 @@ fn campus_moves_between_places_and_knows_shortest_routes() {
         "goal",
         "an unreachable goal is refused"
     );
+}
+
+/// A campus photographed as the thesis's: several varied views per pose, some held out.
+fn photographed_campus() -> CampusParams {
+    CampusParams {
+        views_per_pose: 4,
+        test_views_per_pose: 3,
+        shift: 0.05,
+        zoom: 0.1,
+        light: 0.2,
+        noise: 4.0,
+        views_seed: 7,
+        ..CampusParams::default()
+    }
+}
+
+#[test]
+fn campus_test_views_are_distinct_from_the_training_views_and_episodes_show_their_set() {
+    let params = photographed_campus();
+    let training = params.build().unwrap();
+    let test_spec = params.with_test_views().expect("it holds views out");
+    let test = test_spec.build().unwrap();
+    let poses: Vec<(usize, usize)> = (0..params.places.len())
+        .flat_map(|place| (0..4).map(move |heading| (place, heading)))
+        .collect();
+    let every_training_view: Vec<&image::RgbImage> = poses
+        .iter()
+        .flat_map(|&(p, h)| training.views(p, h))
+        .collect();
+    for &(place, heading) in &poses {
+        let (seen, held_out) = (training.views(place, heading), test.views(place, heading));
+        assert_eq!((seen.len(), held_out.len()), (4, 3));
+        for (i, view) in seen.iter().enumerate() {
+            assert!(!seen[..i].contains(view), "two training views of a pose are equal");
+        }
+        for view in held_out {
+            assert!(
+                !every_training_view.contains(&view),
+                "a test view of ({place}, {heading}) is a training view"
+            );
+        }
+    }
+    // The same settings draw the same views, and one set does not move with the other's count.
+    assert_eq!(
+        params.build().unwrap().views(2, 1),
+        training.views(2, 1),
+        "views are a function of the task's parameters"
+    );
+    let more_training = CampusParams {
+        views_per_pose: 6,
+        ..params.clone()
+    };
+    let test_again = more_training.with_test_views().unwrap().build().unwrap();
+    assert_eq!(test_again.views(3, 2), test.views(3, 2));
+    assert_eq!(
+        &more_training.build().unwrap().views(3, 2)[..4],
+        training.views(3, 2)
+    );
+    // Every observation of an episode is one of its pose's views from the set shown.
+    for (mut env, set) in [(training, "training"), (test, "test")] {
+        let mut rng = Seed(3).rng();
+        let mut observation = env.reset(Seed(11));
+        for _ in 0..40 {
+            let TrueState::Pose { place, heading } = env.true_state() else {
+                panic!()
+            };
+            let Observation::Image(image) = &observation else {
+                panic!()
+            };
+            assert!(
+                env.views(place, heading).contains(image),
+                "an observation outside its pose's {set} views"
+            );
+            let step = env
+                .step(&Action::Discrete(rand::RngExt::random_range(&mut rng, 0..3)))
+                .unwrap();
+            if step.terminated {
+                observation = env.reset(Seed(12));
+            } else {
+                observation = step.observation;
+            }
+        }
+    }
+}
+
+#[test]
+fn a_campus_with_one_view_per_pose_shows_the_cut_itself() {
+    let params = CampusParams::default();
+    let env = params.build().unwrap();
+    // The garden's east view: the second quarter of the rocket photograph, resized.
+    let garden = env.place_names().iter().position(|&n| n == "garden").unwrap();
+    let photo = params.places[garden].photo.load().unwrap();
+    let quarter = photo.width() / 4;
+    let cut = crop(&photo, i64::from(quarter), 0, quarter, photo.height());
+    let expected = image::imageops::resize(
+        &cut,
+        params.view_width,
+        params.view_height,
+        image::imageops::FilterType::Triangle,
+    );
+    assert_eq!(env.views(garden, 1), [expected]);
+    assert!(params.with_test_views().is_none());
+    assert!(TaskSpec::Campus(params).with_test_views().is_none());
+}
+
+#[test]
+fn bad_campus_view_settings_are_refused_naming_the_key() {
+    let refused = |params: CampusParams| {
+        TaskSpec::Campus(params)
+            .validate()
+            .expect_err("the settings are refused")
+    };
+    let err = refused(CampusParams {
+        views_per_pose: 0,
+        ..photographed_campus()
+    });
+    assert_eq!(err.key, "task.campus.views_per_pose");
+    assert!(err.expected.contains("at least 1"), "{err}");
+    for too_many in [
+        CampusParams {
+            views_per_pose: crate::limits::MAX_VIEWS_PER_POSE + 1,
+            ..photographed_campus()
+        },
+        CampusParams {
+            test_views_per_pose: crate::limits::MAX_VIEWS_PER_POSE + 1,
+            ..photographed_campus()
+        },
+    ] {
+        let key = if too_many.views_per_pose > 4 {
+            "task.campus.views_per_pose"
+        } else {
+            "task.campus.test_views_per_pose"
+        };
+        let err = refused(too_many);
+        assert_eq!(err.key, key);
+        assert!(err.expected.contains("at most 256"), "{err}");
+    }
+    // Without variation, several views of a pose would be copies of one another.
+    let unvaried = CampusParams {
+        shift: 0.0,
+        zoom: 0.0,
+        light: 0.0,
+        noise: 0.0,
+        ..photographed_campus()
+    };
+    let err = refused(CampusParams {
+        test_views_per_pose: 0,
+        ..unvaried.clone()
+    });
+    assert_eq!(err.key, "task.campus.views_per_pose");
+    assert!(err.expected.contains("copies"), "{err}");
+    let err = refused(CampusParams {
+        views_per_pose: 1,
+        ..unvaried
+    });
+    assert_eq!(err.key, "task.campus.test_views_per_pose");
+    let err = refused(CampusParams {
+        noise: -1.0,
+        ..photographed_campus()
+    });
+    assert_eq!(err.key, "task.campus.noise");
+    let err = refused(CampusParams {
+        shift: f64::NAN,
+        ..photographed_campus()
+    });
+    assert_eq!(err.key, "task.campus.shift");
+    let err = refused(CampusParams {
+        test_views_per_pose: 0,
+        shown_views: ViewSet::Test,
+        ..photographed_campus()
+    });
+    assert_eq!(err.key, "task.campus.shown_views");
 }
 
 #[test]

@@ -20,7 +20,8 @@ pub struct TrueView {
     pub optimal_actions: Vec<usize>,
 }
 
-/// The views of every non-goal state of a visual gridworld or a campus, and of the points of a
+/// The views of every non-goal state of a visual gridworld or a campus (each view a campus
+/// shows of it), and of the points of a
 /// [`NAVIGATION_LATTICE`]² lattice outside a navigation task's goal. `None` for tasks that are
 /// not seen through images of a finite set of places.
 pub fn true_views(spec: &TaskSpec) -> Result<Option<Vec<TrueView>>, EnvError> {
@@ -69,14 +70,18 @@ pub fn true_views(spec: &TaskSpec) -> Result<Option<Vec<TrueView>>, EnvError> {
                     if env.distance(place, heading) == Some(0) {
                         continue;
                     }
-                    let Some(image) = env.view(place, heading) else {
-                        continue;
-                    };
-                    views.push(TrueView {
-                        label: format!("{name}, {heading_name}"),
-                        image: image.clone(),
-                        optimal_actions: env.optimal_actions(place, heading),
-                    });
+                    let shown = env.views(place, heading);
+                    for (k, image) in shown.iter().enumerate() {
+                        views.push(TrueView {
+                            label: if shown.len() == 1 {
+                                format!("{name}, {heading_name}")
+                            } else {
+                                format!("{name}, {heading_name}, view {k}")
+                            },
+                            image: image.clone(),
+                            optimal_actions: env.optimal_actions(place, heading),
+                        });
+                    }
                 }
             }
             Ok(Some(views))
