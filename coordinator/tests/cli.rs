@@ -153,6 +153,37 @@ fn a_reward_that_is_not_a_number_is_refused_with_the_job_file_and_exit_code_2() 
 }
 
 #[test]
+fn bad_campus_view_counts_are_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    for (setting, key, says) in [
+        (
+            "task.campus.views_per_pose=0",
+            "task.campus.views_per_pose",
+            "at least 1",
+        ),
+        (
+            "task.campus.test_views_per_pose=100000",
+            "task.campus.test_views_per_pose",
+            "at most 256",
+        ),
+    ] {
+        vcp()
+            .args(["run", "--quiet", "--out"])
+            .arg(dir.path().join("out"))
+            .arg(example("campus.toml"))
+            .args(["--set", setting])
+            .assert()
+            .code(2)
+            .stderr(
+                predicate::str::contains(key)
+                    .and(predicate::str::contains(says))
+                    .and(predicate::str::contains("panicked").not()),
+            );
+    }
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
 fn a_missing_job_file_is_exit_code_2() {
     vcp()
         .args(["run", "no/such/job.toml"])

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{act_refuses, learn_on_users_photo, report};
+use common::{act_refuses, example, learn_on_users_photo, report, vcp};
 
 /// The learner's table of both tests: the photograph's 1,500 interactions in 20-step episodes.
 const RLVC: &str = "\n[rlvc]\ninteractions = 1500\nmax_episode_steps = 20\n";
@@ -74,4 +74,48 @@ fn rlvc_with_compaction_learns_a_diagram_that_act_reads_and_records_its_merges()
         assert!(cells[after] <= cells[before], "{row}");
     }
     run.act_and_eval(&["visual class", "Q(class"]);
+}
+
+#[test]
+fn rlvc_on_the_campus_reports_success_on_its_training_views_and_on_its_held_out_test_views() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, settings: &[&str]| {
+        let out = dir.path().join(name);
+        let mut command = vcp();
+        command
+            .args(["run", "--quiet", "--out"])
+            .arg(&out)
+            .arg(example("campus.toml"))
+            .args(["--set", "rlvc.interactions=1000"])
+            .args(["--set", "evaluation.episodes=20"]);
+        for setting in settings {
+            command.args(["--set", setting]);
+        }
+        command.assert().success();
+        out
+    };
+    let out = run("held-out", &[]);
+    let report = report(&out);
+    assert_eq!(report["evaluation"]["episodes"], 20);
+    assert_eq!(
+        report["test_evaluation"]["episodes"], 20,
+        "the policy is evaluated on the test views too: {}",
+        report["test_evaluation"]
+    );
+    // Per view: the example's 5 non-goal places × 4 headings, 8 training and 4 test views each.
+    let views = &report["views_with_optimal_action"];
+    assert_eq!(views["training"][1], 160, "{views}");
+    assert_eq!(views["test"][1], 80, "{views}");
+    let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        summary.contains("\ntest views 20 episodes on views held out from learning: success"),
+        "{summary}"
+    );
+    assert!(summary.contains("80 test views"), "{summary}");
+
+    // Without held-out views there is nothing to report on them.
+    let out = run("none-held-out", &["task.campus.test_views_per_pose=0"]);
+    let report = report(&out);
+    assert!(report["test_evaluation"].is_null(), "{}", report["test_evaluation"]);
+    assert!(report["views_with_optimal_action"]["test"].is_null());
 }

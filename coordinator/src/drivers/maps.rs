@@ -5,7 +5,7 @@
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::{Rgb, RgbImage};
-use vcp_shared::env::{NavigationActions, TaskSpec, render};
+use vcp_shared::env::{NavigationActions, TaskSpec, render, true_views};
 
 /// What a learner makes of one view.
 pub struct Reading {
@@ -229,6 +229,53 @@ pub fn optimal_actions_line(task: &TaskSpec, [good, all]: [usize; 2]) -> String 
         ),
         _ => format!("\ncells      {good} of {all} non-goal cells take an optimal action"),
     }
+}
+
+/// A campus's views whose greedy action starts a shortest path: [such views, views] over the
+/// non-goal poses, for each set of views. Per view rather than per episode: an episode that
+/// wanders still ends at the goal within its step cap.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct OptimalViews {
+    /// Over the training views.
+    pub training: [usize; 2],
+    /// Over the views held out from learning, when the task has some.
+    pub test: Option<[usize; 2]>,
+}
+
+/// [`OptimalViews`] of a campus; `None` for other tasks (grids and navigation have their maps).
+pub fn campus_views_with_optimal_action(
+    task: &TaskSpec,
+    read: &dyn Fn(&RgbImage) -> anyhow::Result<Reading>,
+) -> anyhow::Result<Option<OptimalViews>> {
+    if !matches!(task, TaskSpec::Campus(_)) {
+        return Ok(None);
+    }
+    let count = |spec: &TaskSpec| -> anyhow::Result<[usize; 2]> {
+        let views = true_views(spec)?.unwrap_or_default();
+        let mut optimal = 0;
+        for view in &views {
+            let action = read(&view.image)?.action;
+            if action.is_some_and(|a| view.optimal_actions.contains(&a)) {
+                optimal += 1;
+            }
+        }
+        Ok([optimal, views.len()])
+    };
+    Ok(Some(OptimalViews {
+        training: count(task)?,
+        test: task.with_test_views().as_ref().map(count).transpose()?,
+    }))
+}
+
+/// The line of `report.txt` for [`OptimalViews`].
+pub fn optimal_views_line(views: &OptimalViews) -> String {
+    let [good, all] = views.training;
+    let mut line = format!("\nviews      {good} of {all} training views");
+    if let Some([good, all]) = views.test {
+        line.push_str(&format!(" and {good} of {all} test views"));
+    }
+    line.push_str(" of non-goal poses take an optimal action");
+    line
 }
 
 /// What the numbers of `classes.png` are.

@@ -9,7 +9,10 @@
 //! photograph), `policy.png` and `value.png`.
 
 use super::evaluation::{self, Evaluator};
-use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::maps::{
+    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
+    optimal_views_line, write_maps,
+};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use anyhow::Context;
@@ -57,6 +60,8 @@ struct Report<'a> {
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
     /// (optimal from every start cell when equal), the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// A campus's views whose greedy action is optimal, training and test views apart.
+    views_with_optimal_action: Option<OptimalViews>,
     /// Before learning: views without local features, identical-looking views.
     perception: Option<&'a ViewCheck>,
 }
@@ -141,8 +146,10 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let read = |img: &RgbImage| reading(&run.model, img);
+    let maps = write_maps(dir, &job.task, &read)?;
     let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
+    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
     let report = Report {
         job: &job.name,
         feature_config: &run.model.features,
@@ -161,6 +168,7 @@ pub fn run(
         score,
         evaluation_seconds,
         cells_with_optimal_action,
+        views_with_optimal_action,
         perception: perception.as_ref(),
     };
     let model_file = RlvcModelFile {
@@ -188,7 +196,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}{}{}{}",
+         evaluation {} episodes: {}{}{}{}{}{}",
         job.name,
         job.seed,
         report.task,
@@ -210,6 +218,10 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
             .map_or(String::new(), |count| optimal_actions_line(
                 &job.task, count
             )),
+        report
+            .views_with_optimal_action
+            .as_ref()
+            .map_or(String::new(), optimal_views_line),
         report.perception.map_or(String::new(), |check| format!(
             "\n{}",
             super::perception::summary_line(check)

@@ -7,7 +7,10 @@
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
 use super::evaluation::{self, Evaluator, csv_cell};
-use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::maps::{
+    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
+    optimal_views_line, write_maps,
+};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use image::RgbImage;
@@ -54,6 +57,8 @@ struct Report<'a> {
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid,
     /// the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// A campus's views whose greedy action is optimal, training and test views apart.
+    views_with_optimal_action: Option<OptimalViews>,
     /// Before learning: views without local features, identical-looking views.
     perception: Option<&'a ViewCheck>,
     /// Peak resident memory of the process that ran the job (Linux), MiB.
@@ -138,8 +143,10 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let read = |img: &RgbImage| reading(&run.model, img);
+    let maps = write_maps(dir, &job.task, &read)?;
     let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
+    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
     let (model_file, forest_files) = VapiModelFile::of(&run.model);
     anyhow::ensure!(
         model_file.n_actions == n_actions,
@@ -176,6 +183,7 @@ pub fn run(
         evaluation_seconds,
         score,
         cells_with_optimal_action,
+        views_with_optimal_action,
         perception: perception.as_ref(),
         peak_memory_mib: super::peak_memory_mib(),
     };
@@ -233,6 +241,9 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
     }
     if let Some(count) = report.cells_with_optimal_action {
         text.push_str(&optimal_actions_line(&job.task, count));
+    }
+    if let Some(views) = &report.views_with_optimal_action {
+        text.push_str(&optimal_views_line(views));
     }
     if let Some(check) = report.perception {
         let _ = write!(text, "\n{}", super::perception::summary_line(check));
