@@ -116,6 +116,10 @@ fn rlvc_on_the_campus_reports_success_on_its_training_views_and_on_its_held_out_
     // Without held-out views there is nothing to report on them.
     let out = run("none-held-out", &["task.campus.test_views_per_pose=0"]);
     let report = report(&out);
-    assert!(report["test_evaluation"].is_null(), "{}", report["test_evaluation"]);
+    assert!(
+        report["test_evaluation"].is_null(),
+        "{}",
+        report["test_evaluation"]
+    );
     assert!(report["views_with_optimal_action"]["test"].is_null());
 }

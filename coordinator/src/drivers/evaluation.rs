@@ -108,7 +108,8 @@ impl<'a, E: Executor> Evaluator<'a, E> {
             return Ok(None);
         };
         let evaluating = Progress::evaluating(terminal, self.params.episodes);
-        let outcomes = evaluate_policy(self.executor, task.clone(), policy, self.params, self.seed)?;
+        let outcomes =
+            evaluate_policy(self.executor, task.clone(), policy, self.params, self.seed)?;
         evaluating.clear();
         Ok(Some(outcomes))
     }

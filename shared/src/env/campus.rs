@@ -104,7 +104,7 @@ pub enum ViewSet {
 }
 
 impl ViewSet {
-    /// The name of the set as a seed label and in messages.
+    /// The name of the set, as the views' seeds are labelled.
     fn label(self) -> &'static str {
         match self {
             ViewSet::Training => "training",
@@ -320,7 +320,7 @@ impl CampusParams {
             ("light", self.light, 0.9),
             ("noise", self.noise, 64.0),
         ] {
-            if !(value >= 0.0 && value <= max) {
+            if !(0.0..=max).contains(&value) {
                 return Err(ParamError::new(
                     key,
                     format!("a number in [0, {max}], not {value}"),
@@ -328,23 +328,21 @@ impl CampusParams {
             }
         }
         let varied = self.shift > 0.0 || self.zoom > 0.0 || self.light > 0.0 || self.noise > 0.0;
-        if !varied {
-            // Without variation every view of a pose is the same cut: more of them would be
-            // copies, and "held-out" views would be the training ones.
-            for (key, count) in [
-                ("views_per_pose", self.views_per_pose),
-                ("test_views_per_pose", self.test_views_per_pose + 1),
-            ] {
-                if count > 1 {
-                    return Err(ParamError::new(
-                        key,
-                        format!(
-                            "views that differ, but shift, zoom, light and noise are all 0, \
-                             so its {count} views of a pose would be copies of one cut"
-                        ),
-                    ));
-                }
-            }
+        // Without variation every view of a pose is the same cut: more of them would be
+        // copies, and "held-out" views would be the training ones.
+        let unvaried = "but shift, zoom, light and noise are all 0, so every view of a pose is \
+                        the same cut";
+        if !varied && self.views_per_pose > 1 {
+            return Err(ParamError::new(
+                "views_per_pose",
+                format!("1 when the views cannot differ ({unvaried})"),
+            ));
+        }
+        if !varied && self.test_views_per_pose > 0 {
+            return Err(ParamError::new(
+                "test_views_per_pose",
+                format!("0 when test views cannot differ from the training ones ({unvaried})"),
+            ));
         }
         if self.shown_views == ViewSet::Test && self.test_views_per_pose == 0 {
             return Err(ParamError::new(
@@ -466,7 +464,9 @@ impl CampusParams {
                 } else {
                     0.0
                 };
-                *channel = (f64::from(*channel) * gain + noise).round().clamp(0.0, 255.0) as u8;
+                *channel = (f64::from(*channel) * gain + noise)
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
             }
         }
         view

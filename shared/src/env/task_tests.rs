@@ -388,7 +388,10 @@ fn campus_test_views_are_distinct_from_the_training_views_and_episodes_show_thei
         let (seen, held_out) = (training.views(place, heading), test.views(place, heading));
         assert_eq!((seen.len(), held_out.len()), (4, 3));
         for (i, view) in seen.iter().enumerate() {
-            assert!(!seen[..i].contains(view), "two training views of a pose are equal");
+            assert!(
+                !seen[..i].contains(view),
+                "two training views of a pose are equal"
+            );
         }
         for view in held_out {
             assert!(
@@ -429,7 +432,10 @@ fn campus_test_views_are_distinct_from_the_training_views_and_episodes_show_thei
                 "an observation outside its pose's {set} views"
             );
             let step = env
-                .step(&Action::Discrete(rand::RngExt::random_range(&mut rng, 0..3)))
+                .step(&Action::Discrete(rand::RngExt::random_range(
+                    &mut rng,
+                    0..3,
+                )))
                 .unwrap();
             if step.terminated {
                 observation = env.reset(Seed(12));
@@ -445,7 +451,11 @@ fn a_campus_with_one_view_per_pose_shows_the_cut_itself() {
     let params = CampusParams::default();
     let env = params.build().unwrap();
     // The garden's east view: the second quarter of the rocket photograph, resized.
-    let garden = env.place_names().iter().position(|&n| n == "garden").unwrap();
+    let garden = env
+        .place_names()
+        .iter()
+        .position(|&n| n == "garden")
+        .unwrap();
     let photo = params.places[garden].photo.load().unwrap();
     let quarter = photo.width() / 4;
     let cut = crop(&photo, i64::from(quarter), 0, quarter, photo.height());
@@ -505,7 +515,7 @@ fn bad_campus_view_settings_are_refused_naming_the_key() {
         ..unvaried.clone()
     });
     assert_eq!(err.key, "task.campus.views_per_pose");
-    assert!(err.expected.contains("copies"), "{err}");
+    assert!(err.expected.contains("the same cut"), "{err}");
     let err = refused(CampusParams {
         views_per_pose: 1,
         ..unvaried
