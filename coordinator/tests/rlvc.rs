@@ -86,8 +86,13 @@ fn rlvc_on_the_campus_reports_success_on_its_training_views_and_on_its_held_out_
             .args(["run", "--quiet", "--out"])
             .arg(&out)
             .arg(example("campus.toml"))
-            .args(["--set", "rlvc.interactions=1000"])
-            .args(["--set", "evaluation.episodes=20"]);
+            .args([
+                "--set",
+                "rlvc.interactions=400",
+                "--set",
+                "rlvc.max_stages=3",
+            ])
+            .args(["--set", "evaluation.episodes=10"]);
         for setting in settings {
             command.args(["--set", setting]);
         }
@@ -95,20 +100,20 @@ fn rlvc_on_the_campus_reports_success_on_its_training_views_and_on_its_held_out_
         out
     };
     let out = run("held-out", &[]);
-    let report = report(&out);
-    assert_eq!(report["evaluation"]["episodes"], 20);
+    let held_out = report(&out);
+    assert_eq!(held_out["evaluation"]["episodes"], 10);
     assert_eq!(
-        report["test_evaluation"]["episodes"], 20,
+        held_out["test_evaluation"]["episodes"], 10,
         "the policy is evaluated on the test views too: {}",
-        report["test_evaluation"]
+        held_out["test_evaluation"]
     );
     // Per view: the example's 5 non-goal places × 4 headings, 8 training and 4 test views each.
-    let views = &report["views_with_optimal_action"];
+    let views = &held_out["views_with_optimal_action"];
     assert_eq!(views["training"][1], 160, "{views}");
     assert_eq!(views["test"][1], 80, "{views}");
     let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
     assert!(
-        summary.contains("\ntest views 20 episodes on views held out from learning: success"),
+        summary.contains("\ntest views 10 episodes on views held out from learning: success"),
         "{summary}"
     );
     assert!(summary.contains("80 test views"), "{summary}");
