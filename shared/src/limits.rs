@@ -51,6 +51,9 @@ pub const MAX_PLACES: usize = 10_000;
 /// Training or test views of each (place, heading) of a campus: all are drawn and held when the
 /// task is built (256 views of 64 × 48 pixels are 2.3 MiB a pose).
 pub const MAX_VIEWS_PER_POSE: usize = 256;
+/// Pixel bytes of one set of a campus's views (places × 4 × views per pose × width × height ×
+/// 3): every task built from the campus, each evaluation task's included, holds them.
+pub const MAX_CAMPUS_VIEW_BYTES: u64 = 1024 * 1024 * 1024;
 /// Side of an image a task shows (views, windows, rendered cars), in pixels.
 pub const MAX_VIEW_SIDE: u32 = 1024;
 /// Side of a photograph (decoded or resampled), in pixels.

@@ -314,6 +314,21 @@ impl CampusParams {
             crate::limits::at_most(count, crate::limits::MAX_VIEWS_PER_POSE, why)
                 .map_err(|e| ParamError::new(key, e))?;
         }
+        for (key, count) in [
+            ("views_per_pose", self.views_per_pose),
+            ("test_views_per_pose", self.test_views_per_pose),
+        ] {
+            let bytes = (self.places.len() as u64 * 4)
+                .saturating_mul(count as u64)
+                .saturating_mul(u64::from(self.view_width) * u64::from(self.view_height) * 3);
+            crate::limits::at_most(
+                bytes,
+                crate::limits::MAX_CAMPUS_VIEW_BYTES,
+                "bytes of pixels for one set of views (places × 4 × views × width × height × 3), \
+                 which every task built from the campus holds",
+            )
+            .map_err(|e| ParamError::new(key, e))?;
+        }
         for (key, value, max) in [
             ("shift", self.shift, 0.5),
             ("zoom", self.zoom, 0.5),

@@ -502,6 +502,24 @@ fn bad_campus_view_settings_are_refused_naming_the_key() {
         assert_eq!(err.key, key);
         assert!(err.expected.contains("at most 256"), "{err}");
     }
+    // 200 places of 4 × 256 views of 1024 × 768 pixels would be 450 GiB to hold.
+    let err = refused(CampusParams {
+        places: (0..200)
+            .map(|i| PlaceSpec {
+                name: format!("place {i}"),
+                north: (i + 1 < 200).then(|| format!("place {}", i + 1)),
+                ..photographed_campus().places[5].clone()
+            })
+            .collect(),
+        start: vec!["place 0".into()],
+        goal: "place 199".into(),
+        view_width: 1024,
+        view_height: 768,
+        views_per_pose: 256,
+        ..photographed_campus()
+    });
+    assert_eq!(err.key, "task.campus.views_per_pose");
+    assert!(err.expected.contains("bytes of pixels"), "{err}");
     // Without variation, several views of a pose would be copies of one another.
     let unvaried = CampusParams {
         shift: 0.0,
