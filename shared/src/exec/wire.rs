@@ -12,7 +12,8 @@ use std::sync::Arc;
 /// Version 2: large [`super::Shared`] fields are blob references. Version 3: feature
 /// configurations carry colour, dense and appearance settings, and percepts their colour layout.
 /// Version 4: evaluation tasks share their policy and task ([`super::Shared`] fields).
-pub const TASK_FORMAT_VERSION: u32 = 4;
+/// Version 5: a campus task carries its views' counts, variations and the set shown.
+pub const TASK_FORMAT_VERSION: u32 = 5;
 
 /// A task as bytes: what the coordinator sends and a worker decodes by `kind`.
 #[derive(Debug, Clone)]
