@@ -10,7 +10,10 @@
 
 use super::ReportHeader;
 use super::evaluation::{self, Evaluator};
-use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::maps::{
+    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
+    optimal_views_line, write_maps,
+};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use anyhow::Context;
@@ -42,13 +45,19 @@ struct Report<'a> {
     stopped: &'a StopReason,
     interactions: usize,
     learning_seconds: f64,
+    /// On the views learning saw (a campus's training views).
     evaluation: &'a EvaluationReport,
+    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
+    /// learning.
+    test_evaluation: Option<&'a EvaluationReport>,
     /// Car-on-the-hill (p, s) only: J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
     evaluation_seconds: f64,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
     /// (optimal from every start cell when equal), the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// A campus's views whose greedy action is optimal, training and test views apart.
+    views_with_optimal_action: Option<OptimalViews>,
     /// Before learning: views without local features, identical-looking views.
     perception: Option<&'a ViewCheck>,
 }
@@ -118,6 +127,9 @@ pub fn run(
         (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
     let outcomes = evaluator.final_outcomes(already, policy.clone(), reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let test_evaluation = evaluator
+        .test_view_outcomes(policy.clone(), reporting.terminal)?
+        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
             p.score(&mut |o: &Observation| {
@@ -130,8 +142,10 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let read = |img: &RgbImage| reading(&run.model, img);
+    let maps = write_maps(dir, &job.task, &read)?;
     let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
+    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
     let report = Report {
         header: ReportHeader {
             job: &job.name,
@@ -148,9 +162,11 @@ pub fn run(
         interactions: run.interactions_collected,
         learning_seconds,
         evaluation: &evaluation,
+        test_evaluation: test_evaluation.as_ref(),
         score,
         evaluation_seconds,
         cells_with_optimal_action,
+        views_with_optimal_action,
         perception: perception.as_ref(),
     };
     let model_file = RlvcModelFile {
@@ -178,7 +194,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}{}{}",
+         evaluation {} episodes: {}{}{}{}{}{}",
         job.name,
         job.seed,
         report.header.task,
@@ -191,6 +207,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         stop_hint(report.stopped),
         report.evaluation.episodes,
         report.evaluation.summary(),
+        evaluation::test_views_line(report.test_evaluation),
         report.score.map_or(String::new(), |score| format!(
             "\nscore      J = {score:.4} over the 289 standard starts"
         )),
@@ -199,6 +216,10 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
             .map_or(String::new(), |count| optimal_actions_line(
                 &job.task, count
             )),
+        report
+            .views_with_optimal_action
+            .as_ref()
+            .map_or(String::new(), optimal_views_line),
         report.perception.map_or(String::new(), |check| format!(
             "\n{}",
             super::perception::summary_line(check)

@@ -8,7 +8,10 @@
 
 use super::ReportHeader;
 use super::evaluation::{self, Evaluator, csv_cell};
-use super::maps::{Reading, optimal_actions_line, write_maps};
+use super::maps::{
+    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
+    optimal_views_line, write_maps,
+};
 use super::progress::{Plan, Progress, Reporting, Total};
 use crate::run_dir::RunDir;
 use image::RgbImage;
@@ -39,13 +42,19 @@ struct Report<'a> {
     best_iteration: usize,
     nodes: usize,
     learning_seconds: f64,
+    /// On the views learning saw (a campus's training views).
     evaluation: &'a EvaluationReport,
+    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
+    /// learning.
+    test_evaluation: Option<&'a EvaluationReport>,
     evaluation_seconds: f64,
     /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid,
     /// the lattice points of a navigation map.
     cells_with_optimal_action: Option<[usize; 2]>,
+    /// A campus's views whose greedy action is optimal, training and test views apart.
+    views_with_optimal_action: Option<OptimalViews>,
     /// Before learning: views without local features, identical-looking views.
     perception: Option<&'a ViewCheck>,
     /// Peak resident memory of the process that ran the job (Linux), MiB.
@@ -117,6 +126,9 @@ pub fn run(
         reporting.terminal,
     )?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let test_evaluation = evaluator
+        .test_view_outcomes(Policy::Vapi(run.model.clone()), reporting.terminal)?
+        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
     let score = match &job.task {
         TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
             p.score(&mut |o: &Observation| run.model.act_on(o))
@@ -127,8 +139,10 @@ pub fn run(
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let maps = write_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    let read = |img: &RgbImage| reading(&run.model, img);
+    let maps = write_maps(dir, &job.task, &read)?;
     let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
+    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
     let (model_file, forest_files) = VapiModelFile::of(&run.model);
     anyhow::ensure!(
         model_file.n_actions == n_actions,
@@ -163,9 +177,11 @@ pub fn run(
             .sum(),
         learning_seconds,
         evaluation: &evaluation,
+        test_evaluation: test_evaluation.as_ref(),
         evaluation_seconds,
         score,
         cells_with_optimal_action,
+        views_with_optimal_action,
         perception: perception.as_ref(),
         peak_memory_mib: super::peak_memory_mib(),
     };
@@ -200,7 +216,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
          task       {}\n\
          learning   {} iterations (best: {}), {} interactions + {} selection steps, {} percepts, \
          {} nodes, {:.2} s\n\
-         evaluation {} episodes: {}",
+         evaluation {} episodes: {}{}",
         job.name,
         job.seed,
         report.header.task,
@@ -213,6 +229,7 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
         report.learning_seconds,
         report.evaluation.episodes,
         report.evaluation.summary(),
+        evaluation::test_views_line(report.test_evaluation),
     );
     if let Some(score) = report.score {
         let _ = write!(
@@ -222,6 +239,9 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
     }
     if let Some(count) = report.cells_with_optimal_action {
         text.push_str(&optimal_actions_line(&job.task, count));
+    }
+    if let Some(views) = &report.views_with_optimal_action {
+        text.push_str(&optimal_views_line(views));
     }
     if let Some(check) = report.perception {
         let _ = write!(text, "\n{}", super::perception::summary_line(check));
