@@ -121,10 +121,19 @@ impl Blob {
     /// Frees its bytes as soon as they are decoded (now, if they are already), for a blob that
     /// is never served and always decoded as one type: the in-process executor's, whose bytes
     /// only prove that a task survives the wire. Later decodes get the cached value.
+    ///
+    /// It never waits for the decode lock: a pool thread inside this blob's decode (parsing a
+    /// forest's trees in parallel) may be the one calling it, for another task it picked up
+    /// meanwhile. A decode in progress frees the bytes itself when it ends; if it had looked at
+    /// the flag already, the next task's call frees them.
     pub fn release_bytes_once_decoded(&self) {
-        let decoded = self.decoded.lock().unwrap_or_else(|p| p.into_inner());
-        self.release_when_decoded.store(true, Ordering::Relaxed);
-        if decoded.is_some() {
+        self.release_when_decoded.store(true, Ordering::SeqCst);
+        let decoded_already = match self.decoded.try_lock() {
+            Ok(decoded) => decoded.is_some(),
+            Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner().is_some(),
+            Err(std::sync::TryLockError::WouldBlock) => false,
+        };
+        if decoded_already {
             self.bytes.lock().unwrap_or_else(|p| p.into_inner()).take();
         }
     }
@@ -160,7 +169,7 @@ impl Blob {
             Arc::new(parse()?)
         };
         *decoded = Some(Arc::clone(&value) as Arc<dyn Any + Send + Sync>);
-        if self.release_when_decoded.load(Ordering::Relaxed) {
+        if self.release_when_decoded.load(Ordering::SeqCst) {
             self.bytes.lock().unwrap_or_else(|p| p.into_inner()).take();
         }
         Ok(value)
@@ -266,6 +275,41 @@ mod tests {
         // Decoding as another type needs the bytes: a clear error, not a panic.
         let error = blob.decode::<Vec<u8>>().unwrap_err();
         assert!(error.to_string().contains("released"), "{error}");
+    }
+
+    /// The blob [`Releasing`] marks for release while it is being decoded.
+    static RELEASED: OnceLock<Arc<Blob>> = OnceLock::new();
+
+    /// A value whose decoding does what a task picked up by the decoding pool thread does: the
+    /// in-process executor marks the blob for release, then the task decodes it too.
+    struct Releasing(u64);
+
+    impl<'de> Deserialize<'de> for Releasing {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let value = u64::deserialize(d)?;
+            let blob = RELEASED
+                .get()
+                .ok_or_else(|| serde::de::Error::custom("no blob"))?;
+            blob.release_bytes_once_decoded();
+            let again = blob.decode::<u64>().map_err(serde::de::Error::custom)?;
+            Ok(Releasing(value + *again))
+        }
+    }
+
+    #[test]
+    fn a_blob_marked_for_release_by_the_thread_decoding_it_does_not_deadlock_and_frees_its_bytes() {
+        let blob = Arc::new(Blob::new(postcard::to_stdvec(&4u64).unwrap()));
+        RELEASED.set(Arc::clone(&blob)).ok();
+        let (done, finished) = mpsc::channel();
+        let decoding = Arc::clone(&blob);
+        std::thread::spawn(move || {
+            let _ = done.send(decoding.decode::<Releasing>().map(|r| r.0));
+        });
+        let value = finished
+            .recv_timeout(std::time::Duration::from_secs(20))
+            .expect("marking the blob for release while decoding it deadlocked");
+        assert_eq!(value.unwrap(), 8);
+        assert!(blob.bytes().is_none(), "the decode freed the bytes when it ended");
     }
 
     /// The blob [`Reentrant`] decodes again while it is being decoded.
