@@ -8,13 +8,11 @@ use std::process::ExitCode;
 use vcp_coordinator::terminal::{colour_on_stderr, error_label};
 use vcp_coordinator::{UsageError, cli, commands};
 
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     if args.command.is_local() {
         end_quietly_on_closed_stdout();
+        allocate_from_one_arena();
     }
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -63,4 +61,18 @@ fn is_usage_error(error: &anyhow::Error) -> bool {
                 .downcast_ref::<vcp_core::learn_error::LearnError>()
                 .is_some_and(|learn| learn.is_bad_input())
     })
+}
+
+/// A command that runs on this machine alone (`vcp run` above all) allocates from one glibc
+/// arena. With glibc's default of an arena per thread, the blocks that one pool thread's tasks
+/// free stay resident while another thread allocates: on navigation that was 0.45 GiB of a
+/// 1.6 GiB peak (docs/experiments.md, "Navigation's `vcp run` in 1.2 GiB"), for no measurable
+/// time on two threads. A worker or a coordinator keeps the default, since its many threads
+/// would wait for one arena's lock.
+fn allocate_from_one_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` takes no pointer; it runs before this process starts any other thread.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
 }
