@@ -19,6 +19,7 @@ pub mod limits;
 pub mod param_error;
 pub mod policy;
 pub mod rl;
+pub mod rljc;
 pub mod rlvc;
 pub mod seed;
 pub mod trees;

@@ -3,6 +3,7 @@
 
 use crate::env::{Action, Observation, TabularPolicy};
 use crate::exec::TaskError;
+use crate::rljc::RljcModel;
 use crate::rlvc::{PerceptFeatures, RlvcModel};
 use crate::trees::Forest;
 use crate::vapi::VapiModel;
@@ -18,6 +19,8 @@ pub enum Policy {
     Rlvc(RlvcModel),
     /// One Extra-Trees forest per action over raw features (V-API).
     Vapi(VapiModel),
+    /// A joint classifier of percepts and continuous actions and Q over its classes (RLJC).
+    Rljc(RljcModel),
 }
 
 /// Remembers the action of each distinct observation (by content hash): a percept's features
@@ -57,6 +60,11 @@ impl Policy {
                 .act_on(observation)
                 .map(Action::Discrete)
                 .map_err(|e| TaskError::InvalidInput(e.to_string())),
+            Policy::Rljc(model) => {
+                let percept = PerceptFeatures::of(observation, &model.features)
+                    .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
+                Ok(Action::Continuous(model.greedy(&percept).action))
+            }
         }
     }
 }
@@ -104,6 +112,17 @@ pub struct RlvcModelFile {
     pub n_actions: usize,
     /// The classifier (selected features with their descriptors, the tree) and Q.
     pub model: RlvcModel,
+}
+
+/// What `model.json` holds for an RLJC run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RljcModelFile {
+    /// Always `"rljc"`.
+    pub kind: String,
+    /// [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The joint classifier (its features, tree and action box) and Q.
+    pub model: RljcModel,
 }
 
 /// What `model.json` holds for a V-API run; the forests are files beside it, in the compact
@@ -263,6 +282,11 @@ pub fn load_model(path: &std::path::Path) -> Result<Policy, ModelError> {
                 )));
             }
             Ok(Policy::Rlvc(saved.model))
+        }
+        "rljc" => {
+            let saved: RljcModelFile = parse_json(&text).map_err(invalid)?;
+            saved.model.validate().map_err(|e| invalid(e.0))?;
+            Ok(Policy::Rljc(saved.model))
         }
         "vapi" => {
             let mut saved: VapiModelFile = parse_json(&text).map_err(invalid)?;

@@ -48,6 +48,7 @@ impl TaskRegistry {
         registry.register::<vcp_shared::env::EvalEpisodes>();
         registry.register::<vcp_shared::rlvc::ScoreCandidates>();
         registry.register::<vcp_shared::rlvc::ExtractFeatures>();
+        registry.register::<vcp_shared::rljc::ScoreJointCandidates>();
         registry.register::<vcp_shared::trees::TreeTask>();
         registry.register::<vcp_shared::trees::TreeTopTask>();
         registry.register::<vcp_shared::trees::SubtreeTask>();

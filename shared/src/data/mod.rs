@@ -39,6 +39,9 @@ pub struct InteractionDatabase {
     pub hashes: Vec<[u8; 32]>,
     /// The interactions.
     pub interactions: Vec<PerceptInteraction>,
+    /// The action of each interaction, where the action space is a box (RLJC's continuous
+    /// actions; `action` is then 0); empty for discrete actions.
+    pub continuous_actions: Vec<Vec<f32>>,
     /// Episodes collected.
     pub episodes: u64,
     index: HashMap<[u8; 32], PerceptId>,
@@ -166,9 +169,11 @@ impl Tries {
     }
 }
 
-/// Collects `n` interactions from `env` (discrete actions), resetting after a terminal state or
-/// `max_steps` steps. Episode `i` resets with `seed / i`; action choices draw from
-/// `seed / "explore"`. A task that cannot be explored so is a [`LearnError::Environment`].
+/// Collects `n` interactions from `env`, resetting after a terminal state or `max_steps` steps.
+/// Episode `i` resets with `seed / i`; action choices draw from `seed / "explore"`. A box
+/// action space is explored uniformly (each component drawn from its interval; the actions go
+/// to [`InteractionDatabase::continuous_actions`]). A task that cannot be explored so is a
+/// [`LearnError::Environment`].
 pub fn collect(
     env: &mut dyn Environment,
     n: usize,
@@ -178,14 +183,28 @@ pub fn collect(
     db: &mut InteractionDatabase,
 ) -> Result<(), LearnError> {
     let task_error = LearnError::Environment;
-    let Space::Discrete(n_actions) = env.action_space() else {
-        return Err(task_error(
-            "collecting interactions needs a discrete action space".into(),
-        ));
+    let space = env.action_space();
+    let n_actions = match &space {
+        Space::Discrete(0) => return Err(task_error("the action space is empty".into())),
+        Space::Discrete(n) => *n,
+        Space::Box { low, high } => {
+            if !matches!(explorer, Explorer::Uniform) {
+                return Err(task_error(
+                    "a box action space is explored with uniform draws only".into(),
+                ));
+            }
+            if low.is_empty()
+                || low.len() != high.len()
+                || low.iter().zip(high).any(|(l, h)| !(l <= h))
+            {
+                return Err(task_error(format!("the action box {space:?} is empty")));
+            }
+            1
+        }
+        Space::Image { .. } => {
+            return Err(task_error("the action space is a set of images".into()));
+        }
     };
-    if n_actions == 0 {
-        return Err(task_error("the action space is empty".into()));
-    }
     let mut rng = seed.child("explore").rng();
     let mut tries = Tries::of(db, n_actions);
     let mut collected = 0;
@@ -195,21 +214,30 @@ pub fn collect(
         let mut observation = env.reset(seed.child(episode));
         let mut percept = db.intern(observation.clone());
         for _ in 0..max_steps {
-            let action = match explorer {
-                Explorer::EpsilonGreedy { epsilon, policy } if !rng.random_bool(*epsilon) => {
-                    policy(&observation).min(n_actions - 1)
+            let (action, taken) = match (explorer, &space) {
+                (_, Space::Box { .. }) => match crate::env::sample_action(&space, &mut rng) {
+                    Some(Action::Continuous(a)) => (0, Action::Continuous(a)),
+                    _ => return Err(task_error(format!("cannot draw from {space:?}"))),
+                },
+                (Explorer::EpsilonGreedy { epsilon, policy }, _) if !rng.random_bool(*epsilon) => {
+                    let a = policy(&observation).min(n_actions - 1);
+                    (a, Action::Discrete(a))
                 }
-                Explorer::Balanced => {
+                (Explorer::Balanced, _) => {
                     let row = tries.row(percept);
                     let fewest = row.iter().copied().min().unwrap_or(0);
                     let least: Vec<usize> = (0..n_actions).filter(|&a| row[a] == fewest).collect();
-                    least[rng.random_range(0..least.len())]
+                    let a = least[rng.random_range(0..least.len())];
+                    (a, Action::Discrete(a))
                 }
-                _ => rng.random_range(0..n_actions),
+                _ => {
+                    let a = rng.random_range(0..n_actions);
+                    (a, Action::Discrete(a))
+                }
             };
             tries.add(percept, action);
             let step = env
-                .step(&Action::Discrete(action))
+                .step(&taken)
                 .map_err(|e| task_error(format!("episode {episode}: {e}")))?;
             if !step.reward.is_finite() {
                 return Err(task_error(format!(
@@ -225,6 +253,9 @@ pub fn collect(
                 next_percept: next,
                 terminal: step.terminated,
             });
+            if let Action::Continuous(a) = taken {
+                db.continuous_actions.push(a);
+            }
             collected += 1;
             observation = step.observation;
             percept = next;

@@ -90,26 +90,13 @@ impl PerceptClassifier {
     /// Replaces the leaf of `class` by a test of `feature`: percepts without it keep `class`,
     /// percepts with it form the new class, which is returned.
     pub fn split(&mut self, class: usize, feature: Feature) -> Option<usize> {
-        let leaf = self.nodes.iter().position(|n| *n == Node::Leaf { class })?;
-        let feature_index = match self.features.iter().position(|f| *f == feature) {
-            Some(i) => i,
-            None => {
-                self.features.push(feature);
-                self.features.len() - 1
-            }
-        };
-        let new_class = self.n_classes;
-        self.n_classes += 1;
-        let present = self.nodes.len();
-        self.nodes.push(Node::Leaf { class: new_class });
-        let absent = self.nodes.len();
-        self.nodes.push(Node::Leaf { class });
-        self.nodes[leaf] = Node::Test {
-            feature: feature_index,
-            present,
-            absent,
-        };
-        Some(new_class)
+        split_leaf(
+            &mut self.nodes,
+            &mut self.features,
+            &mut self.n_classes,
+            class,
+            feature,
+        )
     }
 
     /// Algorithm 5.1 on the classifier as a decision diagram: `class` becomes `class ∧ ¬x`
@@ -216,49 +203,93 @@ impl PerceptClassifier {
                 .validate()
                 .map_err(|e| MalformedModel(format!("feature {i}: {e}")))?;
         }
-        if self.nodes.is_empty() {
-            return Err(MalformedModel("the classifier has no node".into()));
+        validate_nodes(&self.nodes, self.features.len(), self.n_classes)
+    }
+}
+
+/// Replaces the leaf of `class` in a tree of `nodes` by a test of `feature` (added to
+/// `features` unless already there): what holds the test forms the new class, returned, and
+/// the rest keeps `class`. The one home of a split for percept classifiers and joint
+/// classifiers alike.
+pub(crate) fn split_leaf<F: PartialEq>(
+    nodes: &mut Vec<Node>,
+    features: &mut Vec<F>,
+    n_classes: &mut usize,
+    class: usize,
+    feature: F,
+) -> Option<usize> {
+    let leaf = nodes.iter().position(|n| *n == Node::Leaf { class })?;
+    let feature_index = match features.iter().position(|f| *f == feature) {
+        Some(i) => i,
+        None => {
+            features.push(feature);
+            features.len() - 1
         }
-        let mut reached = vec![false; self.nodes.len()];
-        reached[0] = true;
-        let mut classes = vec![false; self.n_classes];
-        for (i, node) in self.nodes.iter().enumerate() {
-            if !reached[i] {
-                return Err(MalformedModel(format!(
-                    "node {i} is not reachable from the root"
-                )));
+    };
+    let new_class = *n_classes;
+    *n_classes += 1;
+    let present = nodes.len();
+    nodes.push(Node::Leaf { class: new_class });
+    let absent = nodes.len();
+    nodes.push(Node::Leaf { class });
+    nodes[leaf] = Node::Test {
+        feature: feature_index,
+        present,
+        absent,
+    };
+    Some(new_class)
+}
+
+/// Checks the structure of a classifier's `nodes` read from a file: indices in range (of
+/// `n_features` features), every child after its parents (a tree, or a diagram sharing
+/// subgraphs; never a cycle), every node reachable, every one of `n_classes` classes reached.
+pub(crate) fn validate_nodes(
+    nodes: &[Node],
+    n_features: usize,
+    n_classes: usize,
+) -> Result<(), MalformedModel> {
+    if nodes.is_empty() {
+        return Err(MalformedModel("the classifier has no node".into()));
+    }
+    let mut reached = vec![false; nodes.len()];
+    reached[0] = true;
+    let mut classes = vec![false; n_classes];
+    for (i, node) in nodes.iter().enumerate() {
+        if !reached[i] {
+            return Err(MalformedModel(format!(
+                "node {i} is not reachable from the root"
+            )));
+        }
+        match node {
+            Node::Leaf { class } => {
+                let slot = classes.get_mut(*class).ok_or_else(|| {
+                    MalformedModel(format!("class {class} ≥ n_classes {}", n_classes))
+                })?;
+                *slot = true;
             }
-            match node {
-                Node::Leaf { class } => {
-                    let slot = classes.get_mut(*class).ok_or_else(|| {
-                        MalformedModel(format!("class {class} ≥ n_classes {}", self.n_classes))
-                    })?;
-                    *slot = true;
+            Node::Test {
+                feature,
+                present,
+                absent,
+            } => {
+                if *feature >= n_features {
+                    return Err(MalformedModel(format!(
+                        "node {i} tests feature {feature}, which does not exist"
+                    )));
                 }
-                Node::Test {
-                    feature,
-                    present,
-                    absent,
-                } => {
-                    if *feature >= self.features.len() {
+                for &child in [present, absent] {
+                    if child <= i || child >= nodes.len() {
                         return Err(MalformedModel(format!(
-                            "node {i} tests feature {feature}, which does not exist"
+                            "node {i} points at node {child}, which is not a later node"
                         )));
                     }
-                    for &child in [present, absent] {
-                        if child <= i || child >= self.nodes.len() {
-                            return Err(MalformedModel(format!(
-                                "node {i} points at node {child}, which is not a later node"
-                            )));
-                        }
-                        reached[child] = true;
-                    }
+                    reached[child] = true;
                 }
             }
         }
-        if let Some(c) = classes.iter().position(|&c| !c) {
-            return Err(MalformedModel(format!("class {c} has no leaf")));
-        }
-        Ok(())
     }
+    if let Some(c) = classes.iter().position(|&c| !c) {
+        return Err(MalformedModel(format!("class {c} has no leaf")));
+    }
+    Ok(())
 }

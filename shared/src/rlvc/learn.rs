@@ -284,7 +284,7 @@ pub fn features_of(
 /// [`features_of`] for a database whose views are read once: each view is moved into its
 /// extraction task and freed with it, so the pixels and the features extracted from them are
 /// never all in memory together.
-fn features_taking_views(
+pub(crate) fn features_taking_views(
     db: &mut InteractionDatabase,
     cache: &mut HashMap<[u8; 32], Arc<PerceptFeatures>>,
     config: &FeatureConfig,
@@ -388,7 +388,7 @@ pub fn calibrated_features(
 /// explains the spread of the residuals must be present in (or absent from) exactly those
 /// percepts, and with thousands of percepts a uniform draw would rarely pick them. Within a
 /// percept, rows are shuffled by `seed` so that no keypoint order is favoured.
-fn candidates(
+pub(crate) fn candidates(
     percepts: &[&PerceptFeatures],
     weights: &[f64],
     epsilon: f32,
@@ -462,7 +462,7 @@ pub(super) fn threshold_candidates(
         return out;
     }
     for index in 0..n_values {
-        let mut values: Vec<f32> = percepts
+        let values: Vec<f32> = percepts
             .iter()
             .map(|p| p.values()[index])
             .filter(|x| x.is_finite())
@@ -472,35 +472,48 @@ pub(super) fn threshold_candidates(
         if is_bit {
             continue;
         }
-        values.sort_by(f32::total_cmp);
-        values.dedup();
-        let m = values.len();
-        if m < 2 {
-            continue;
-        }
-        // Cut j separates values[..j] (below) from values[j..].
-        let cuts: Vec<usize> = if m - 1 <= per_value {
-            (1..m).collect()
-        } else {
-            let mut cuts: Vec<usize> = (1..=per_value)
-                .map(|k| ((k * m + per_value.div_ceil(2)) / (per_value + 1)).clamp(1, m - 1))
-                .collect();
-            cuts.dedup();
-            cuts
-        };
-        for j in cuts {
+        out.extend(
+            midpoint_cuts(values, per_value)
+                .into_iter()
+                .map(|threshold| Feature::Below { index, threshold }),
+        );
+    }
+    out
+}
+
+/// Thresholds t of tests `[x < t]` that cut `values` (finite): the midpoints between
+/// consecutive distinct values, or, when there are more than `per_value` of them, the midpoints
+/// at `per_value` evenly spaced quantiles. What perceptual thresholds and RLJC's action
+/// thresholds are drawn from.
+pub(crate) fn midpoint_cuts(mut values: Vec<f32>, per_value: usize) -> Vec<f32> {
+    values.sort_by(f32::total_cmp);
+    values.dedup();
+    let m = values.len();
+    if m < 2 || per_value == 0 {
+        return Vec::new();
+    }
+    // Cut j separates values[..j] (below) from values[j..].
+    let cuts: Vec<usize> = if m - 1 <= per_value {
+        (1..m).collect()
+    } else {
+        let mut cuts: Vec<usize> = (1..=per_value)
+            .map(|k| ((k * m + per_value.div_ceil(2)) / (per_value + 1)).clamp(1, m - 1))
+            .collect();
+        cuts.dedup();
+        cuts
+    };
+    cuts.into_iter()
+        .map(|j| {
             let (below, above) = (values[j - 1], values[j]);
             let middle = ((f64::from(below) + f64::from(above)) / 2.0) as f32;
             // Rounding may land the midpoint on `below`; `above` itself still separates them.
-            let threshold = if below < middle && middle <= above {
+            if below < middle && middle <= above {
                 middle
             } else {
                 above
-            };
-            out.push(Feature::Below { index, threshold });
-        }
-    }
-    out
+            }
+        })
+        .collect()
 }
 
 /// The interactions of `db` mapped through the classifier: percepts become visual classes

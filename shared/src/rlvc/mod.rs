@@ -20,15 +20,18 @@ mod select;
 mod separability;
 
 pub use classifier::{Node, PerceptClassifier};
+pub(crate) use classifier::{split_leaf, validate_nodes};
 pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
     features_of, learn, learn_observed,
 };
+pub(crate) use learn::{candidates, features_taking_views, midpoint_cuts};
 pub use percepts::{Feature, PerceptError, PerceptFeatures};
 pub use select::{
     CandidateScore, Moments, ScoreCandidates, SignificanceTest, better, f_test_p_value,
     t_test_p_value,
 };
+pub(crate) use select::{PerceptPresence, SplitScorer};
 pub use separability::{IdenticalViews, ViewCheck, check_views};
 
 pub use crate::data::ExplorationKind;

@@ -259,26 +259,126 @@ impl Task for ScoreCandidates {
                 self.percepts.len()
             )));
         }
-        // The groups that hold samples, in ascending order, and each sample's index among them
-        // (group ids come from the wire: only the groups present cost memory).
-        let mut group_ids: Vec<u32> = self.samples.iter().map(|s| s.1).collect();
+        let mut scorer = SplitScorer::new(&self.samples, self.min_samples);
+        let presence = PerceptPresence::new(&self.percepts, &self.candidates, self.epsilon);
+        let mut present_of = vec![false; self.percepts.len()];
+        let mut best: Option<CandidateScore> = None;
+        for (offset, candidate) in self.candidates.iter().enumerate() {
+            presence.fill(candidate, &mut present_of)?;
+            let Some(score) = scorer.score(self.first_candidate + offset, |t| {
+                present_of[self.samples[t].0 as usize]
+            }) else {
+                continue;
+            };
+            if best.as_ref().is_none_or(|b| better(&score, b)) {
+                best = Some(score);
+            }
+        }
+        Ok(best)
+    }
+}
+
+/// The presence of perceptual features in a set of percepts: D_S(s, f) for each percept, through
+/// one k-d index over all their descriptors when descriptors are tested (several times faster
+/// than scanning each percept per candidate).
+pub(crate) struct PerceptPresence<'a> {
+    percepts: &'a [Arc<PerceptFeatures>],
+    index: Option<crate::vision::PresenceIndex>,
+    epsilon: f32,
+}
+
+impl<'a> PerceptPresence<'a> {
+    /// The presence tests of `percepts`, indexed when some of `candidates` are descriptors (a
+    /// slice of thresholds needs no index).
+    pub(crate) fn new<'c>(
+        percepts: &'a [Arc<PerceptFeatures>],
+        candidates: impl IntoIterator<Item = &'c Feature>,
+        epsilon: f32,
+    ) -> Self {
+        let index = candidates
+            .into_iter()
+            .any(|c| matches!(c, Feature::Descriptor(_)))
+            .then(|| descriptor_index(percepts))
+            .flatten();
+        PerceptPresence {
+            percepts,
+            index,
+            epsilon,
+        }
+    }
+
+    /// Sets `present[i]` to whether `feature` is present in percept `i`.
+    pub(crate) fn fill(&self, feature: &Feature, present: &mut [bool]) -> Result<(), TaskError> {
+        match (&self.index, feature) {
+            (Some(index), Feature::Descriptor(d)) => {
+                let bits = index
+                    .presence(d, self.epsilon)
+                    .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
+                for (i, slot) in present.iter_mut().enumerate() {
+                    *slot = bits.get(i);
+                }
+            }
+            _ => {
+                let eps2 = self.epsilon * self.epsilon;
+                for (slot, percept) in present.iter_mut().zip(self.percepts.iter()) {
+                    *slot = percept.has(feature, eps2);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Scores the splits of one set of residual samples `(percept, group, residual)`: the variance
+/// each split explains within groups, with the moments the significance tests read. Whatever
+/// the split tests (a perceptual feature for RLVC and RLJC, an action threshold for RLJC), the
+/// score is the same arithmetic.
+pub(crate) struct SplitScorer<'a> {
+    samples: &'a [(u32, u32, f64)],
+    /// Each sample's index among the groups that hold samples, in ascending group order (group
+    /// ids come from the wire: only the groups present cost memory).
+    slot_of: Vec<usize>,
+    /// The residuals of each group, all samples.
+    totals: Vec<Moments>,
+    /// Per group, the residuals on the "present" side and on the other, in sample order.
+    buffers: Vec<[Vec<f64>; 2]>,
+    min_samples: usize,
+}
+
+impl<'a> SplitScorer<'a> {
+    /// A scorer of `samples`, whose splits need `min_samples` on each side.
+    pub(crate) fn new(samples: &'a [(u32, u32, f64)], min_samples: usize) -> Self {
+        let mut group_ids: Vec<u32> = samples.iter().map(|s| s.1).collect();
         group_ids.sort_unstable();
         group_ids.dedup();
-        let slot_of: Vec<usize> = self
-            .samples
+        let slot_of: Vec<usize> = samples
             .iter()
             .map(|s| group_ids.partition_point(|&g| g < s.1))
             .collect();
-        let eps2 = self.epsilon * self.epsilon;
-        let n = self.samples.len() as f64;
         let mut buffers: Vec<[Vec<f64>; 2]> = vec![[Vec::new(), Vec::new()]; group_ids.len()];
-        for (&(_, _, residual), &slot) in self.samples.iter().zip(&slot_of) {
+        for (&(_, _, residual), &slot) in samples.iter().zip(&slot_of) {
             buffers[slot][0].push(residual);
         }
         let totals: Vec<Moments> = buffers
             .iter()
             .map(|b| Moments::of(b[0].iter().copied()))
             .collect();
+        SplitScorer {
+            samples,
+            slot_of,
+            totals,
+            buffers,
+            min_samples,
+        }
+    }
+
+    /// The score of candidate number `candidate`, which puts sample `t` on the "present" side
+    /// when `present(t)`; `None` when a side holds fewer than `min_samples`.
+    pub(crate) fn score(
+        &mut self,
+        candidate: usize,
+        present: impl Fn(usize) -> bool,
+    ) -> Option<CandidateScore> {
         let population = |m: Moments| {
             if m.n > 1 {
                 m.variance * (m.n - 1) as f64 / m.n as f64
@@ -286,82 +386,52 @@ impl Task for ScoreCandidates {
                 0.0
             }
         };
-        let mut best: Option<CandidateScore> = None;
-        let mut present_of = vec![false; self.percepts.len()];
-        // Descriptor percepts: one k-d index over all their descriptors answers every candidate
-        // of the slice (several times faster than scanning each percept per candidate). A slice
-        // of thresholds only needs none.
-        let index = self
-            .candidates
+        let n = self.samples.len() as f64;
+        // One pass sorts the residuals by (group, side), in sample order.
+        for sides in self.buffers.iter_mut() {
+            sides[0].clear();
+            sides[1].clear();
+        }
+        for (t, (&(_, _, residual), &slot)) in self.samples.iter().zip(&self.slot_of).enumerate() {
+            let side = usize::from(!present(t));
+            self.buffers[slot][side].push(residual);
+        }
+        let buffers = &self.buffers;
+        let count = |side: usize| buffers.iter().map(|b| b[side].len()).sum::<usize>();
+        if count(0) < self.min_samples || count(1) < self.min_samples {
+            return None;
+        }
+        let by_group: Vec<[Moments; 2]> = buffers
             .iter()
-            .any(|c| matches!(c, Feature::Descriptor(_)))
-            .then(|| descriptor_index(&self.percepts))
-            .flatten();
-        for (offset, candidate) in self.candidates.iter().enumerate() {
-            match (&index, candidate) {
-                (Some(index), Feature::Descriptor(d)) => {
-                    let bits = index
-                        .presence(d, self.epsilon)
-                        .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
-                    for (i, slot) in present_of.iter_mut().enumerate() {
-                        *slot = bits.get(i);
-                    }
-                }
-                _ => {
-                    for (slot, percept) in present_of.iter_mut().zip(self.percepts.iter()) {
-                        *slot = percept.has(candidate, eps2);
-                    }
-                }
-            }
-            // One pass sorts the residuals by (group, side), in sample order.
-            for sides in buffers.iter_mut() {
-                sides[0].clear();
-                sides[1].clear();
-            }
-            for (&(p, _, residual), &slot) in self.samples.iter().zip(&slot_of) {
-                let side = usize::from(!present_of[p as usize]);
-                buffers[slot][side].push(residual);
-            }
-            let count = |side: usize| buffers.iter().map(|b| b[side].len()).sum::<usize>();
-            if count(0) < self.min_samples || count(1) < self.min_samples {
-                continue;
-            }
-            let by_group: Vec<[Moments; 2]> = buffers
-                .iter()
-                .map(|[with, without]| {
-                    [
-                        Moments::of(with.iter().copied()),
-                        Moments::of(without.iter().copied()),
-                    ]
-                })
-                .collect();
-            let side_total = |side: usize| match by_group.as_slice() {
-                [only] => only[side],
-                _ => Moments::of(buffers.iter().flat_map(|b| b[side].iter().copied())),
-            };
-            let (present, absent) = (side_total(0), side_total(1));
-            let mut gain = 0.0;
-            for (total, [with, without]) in totals.iter().zip(&by_group) {
-                if total.n > 0 {
-                    // With one group, n_g/n is exactly 1: the thesis's gain, bit for bit.
-                    let m = total.n as f64;
-                    gain += (m / n)
-                        * (population(*total)
-                            - (with.n as f64 / m) * population(*with)
-                            - (without.n as f64 / m) * population(*without));
-                }
-            }
-            let score = CandidateScore {
-                candidate: self.first_candidate + offset,
-                gain,
-                present,
-                absent,
-                by_group,
-            };
-            if best.as_ref().is_none_or(|b| better(&score, b)) {
-                best = Some(score);
+            .map(|[with, without]| {
+                [
+                    Moments::of(with.iter().copied()),
+                    Moments::of(without.iter().copied()),
+                ]
+            })
+            .collect();
+        let side_total = |side: usize| match by_group.as_slice() {
+            [only] => only[side],
+            _ => Moments::of(buffers.iter().flat_map(|b| b[side].iter().copied())),
+        };
+        let (present, absent) = (side_total(0), side_total(1));
+        let mut gain = 0.0;
+        for (total, [with, without]) in self.totals.iter().zip(&by_group) {
+            if total.n > 0 {
+                // With one group, n_g/n is exactly 1: the thesis's gain, bit for bit.
+                let m = total.n as f64;
+                gain += (m / n)
+                    * (population(*total)
+                        - (with.n as f64 / m) * population(*with)
+                        - (without.n as f64 / m) * population(*without));
             }
         }
-        Ok(best)
+        Some(CandidateScore {
+            candidate,
+            gain,
+            present,
+            absent,
+            by_group,
+        })
     }
 }

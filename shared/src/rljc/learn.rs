@@ -1,0 +1,558 @@
+//! Algorithm 7.1, the RLJC loop, read top to bottom, with the value of a percept (Algorithm
+//! 7.2), the greedy action (Algorithms 7.3–7.4) and value iteration on joint classes
+//! (Algorithm 7.5).
+
+use super::RljcParams;
+use super::classifier::{ActionBox, CompatibleLeaf, JointClassifier, JointFeature};
+use super::select::{ScoreJointCandidates, joint_candidates};
+use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
+use crate::env::{Environment, Space};
+use crate::exec::{ExecError, Executor, Shared};
+use crate::learn_error::LearnError;
+use crate::policy::MalformedModel;
+use crate::rlvc::{
+    CandidateScore, Moments, PerceptFeatures, StopReason, better, calibrated_features,
+    features_taking_views,
+};
+use crate::seed::Seed;
+use crate::vision::FeatureConfig;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A learned RLJC model: the joint classifier and Q over its classes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RljcModel {
+    /// The joint classifier.
+    pub classifier: JointClassifier,
+    /// Q of each joint class.
+    pub q: Vec<f64>,
+    /// Interactions behind each class's Q: a class with none has no estimate and is left out
+    /// of the values of percepts.
+    pub samples: Vec<usize>,
+    /// How image percepts become features.
+    pub features: FeatureConfig,
+}
+
+/// The greedy choice for a percept (Algorithm 7.3): the best compatible joint class, its action
+/// box and the action the seeker takes in it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Greedy {
+    /// The optimal compatible joint class.
+    pub class: usize,
+    /// Its actions for this percept.
+    pub region: ActionBox,
+    /// The centre of `region`.
+    pub action: Vec<f32>,
+    /// Its Q; `None` when no compatible class has an estimate.
+    pub value: Option<f64>,
+}
+
+/// The best of `leaves` by Q among classes with an estimate: the first in walk order among
+/// equals (the lowest actions), so ties are broken the same way everywhere.
+fn best_leaf<'a>(
+    q: &[f64],
+    samples: &[usize],
+    leaves: impl IntoIterator<Item = (usize, &'a CompatibleLeaf)>,
+) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, leaf) in leaves {
+        if samples.get(leaf.class).copied().unwrap_or(0) == 0 {
+            continue;
+        }
+        let value = q[leaf.class];
+        if best.is_none_or(|(_, b)| value > b) {
+            best = Some((i, value));
+        }
+    }
+    best
+}
+
+impl RljcModel {
+    /// Checks a model read from a file: one Q and one count per class, the features, ε and
+    /// the classifier's structure.
+    pub fn validate(&self) -> Result<(), MalformedModel> {
+        self.classifier.validate()?;
+        let n = self.classifier.n_classes;
+        if self.q.len() != n || self.samples.len() != n {
+            return Err(MalformedModel(format!(
+                "{} values of Q and {} sample counts for {n} joint classes",
+                self.q.len(),
+                self.samples.len()
+            )));
+        }
+        if let Some(c) = self.q.iter().position(|v| !v.is_finite()) {
+            return Err(MalformedModel(format!(
+                "Q of joint class {c} is not a finite number"
+            )));
+        }
+        self.features
+            .validate()
+            .map_err(|e| MalformedModel(e.to_string()))?;
+        let epsilon = self.classifier.epsilon;
+        if !(epsilon.is_finite() && epsilon > 0.0) {
+            return Err(MalformedModel(format!(
+                "the classifier's epsilon is {epsilon}, not a positive distance"
+            )));
+        }
+        let dim = self.features.feature_dim();
+        for (i, feature) in self.classifier.features.iter().enumerate() {
+            if let JointFeature::Percept(crate::rlvc::Feature::Descriptor(d)) = feature
+                && d.len() != dim
+            {
+                return Err(MalformedModel(format!(
+                    "feature {i} is a descriptor of {} floats, but these feature settings \
+                     extract {dim}",
+                    d.len()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// V(s) (Algorithm 7.2): the best Q among the joint classes compatible with the percept;
+    /// `None` when none of them has an estimate.
+    pub fn value(&self, percept: &PerceptFeatures) -> Option<f64> {
+        let leaves = self.classifier.compatible(percept);
+        best_leaf(&self.q, &self.samples, leaves.iter().enumerate()).map(|(_, v)| v)
+    }
+
+    /// π(s) (Algorithms 7.3–7.4): the centre of the action box of the best compatible joint
+    /// class (ties: the first in walk order, i.e. the lowest actions); the first compatible
+    /// class when none has an estimate.
+    pub fn greedy(&self, percept: &PerceptFeatures) -> Greedy {
+        let leaves = self.classifier.compatible(percept);
+        let best = best_leaf(&self.q, &self.samples, leaves.iter().enumerate());
+        let (leaf, value) = match best {
+            Some((i, v)) => (leaves[i].clone(), Some(v)),
+            // A valid tree always has a leaf for a percept; a damaged one gets the whole box.
+            None => (
+                leaves.first().cloned().unwrap_or(CompatibleLeaf {
+                    class: 0,
+                    region: self.classifier.actions.clone(),
+                }),
+                None,
+            ),
+        };
+        Greedy {
+            class: leaf.class,
+            action: leaf.region.centre(),
+            region: leaf.region,
+            value,
+        }
+    }
+}
+
+/// One interaction as value iteration reads it: its joint class, its reward, and the
+/// compatible classes of its next percept (an index into a list of them; `None`: terminal).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointSample {
+    /// J_k(s_t, a_t).
+    pub class: usize,
+    /// r_{t+1}.
+    pub reward: f64,
+    /// Which list of compatible classes is s_{t+1}'s; `None` when s_{t+1} is terminal.
+    pub next: Option<usize>,
+}
+
+/// The solution of [`solve_joint_classes`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSolution {
+    /// Q of each joint class (0 for a class without samples).
+    pub q: Vec<f64>,
+    /// Samples of each class.
+    pub samples: Vec<usize>,
+    /// V of each list of compatible classes at the fixed point.
+    pub values: Vec<f64>,
+    /// Sweeps until convergence.
+    pub iterations: usize,
+}
+
+/// Most sweeps of value iteration: at γ = 0.999 it converges in about 25,000.
+const MAX_SWEEPS: usize = 100_000;
+
+/// Algorithm 7.5: sample-based value iteration on joint classes. Q(c) is the mean of
+/// `r + γ·V(s')` over the samples of class c, V(s') the best Q among the classes compatible
+/// with s' (`compatible[next]`) that have samples, 0 when none has (and after a terminal
+/// state). An average of maxima is a γ-contraction: sweeps stop once the distance to the fixed
+/// point is below 1e-10 of the rewards' scale. Sums run in sample order, so the result is the
+/// same on every machine.
+pub fn solve_joint_classes(
+    samples: &[JointSample],
+    compatible: &[Vec<usize>],
+    n_classes: usize,
+    discount: f64,
+) -> JointSolution {
+    let mut count = vec![0usize; n_classes];
+    for s in samples {
+        count[s.class] += 1;
+    }
+    let scale = samples
+        .iter()
+        .map(|s| s.reward.abs())
+        .fold(1.0f64, f64::max);
+    let tolerance = 1e-10 * scale;
+    let mut q = vec![0.0f64; n_classes];
+    let mut values = vec![0.0f64; compatible.len()];
+    let mut iterations = 0;
+    while iterations < MAX_SWEEPS {
+        iterations += 1;
+        for (v, classes) in values.iter_mut().zip(compatible) {
+            *v = classes
+                .iter()
+                .filter(|&&c| count[c] > 0)
+                .map(|&c| q[c])
+                .fold(None, |best: Option<f64>, x| {
+                    Some(best.map_or(x, |b| b.max(x)))
+                })
+                .unwrap_or(0.0);
+        }
+        let mut sums = vec![0.0f64; n_classes];
+        for s in samples {
+            let next = s.next.map_or(0.0, |i| values[i]);
+            sums[s.class] += s.reward + discount * next;
+        }
+        let mut change = 0.0f64;
+        for c in 0..n_classes {
+            let new = if count[c] > 0 {
+                sums[c] / count[c] as f64
+            } else {
+                0.0
+            };
+            change = change.max((new - q[c]).abs());
+            q[c] = new;
+        }
+        // The distance to the fixed point is at most change·γ/(1 − γ).
+        if change * discount <= tolerance * (1.0 - discount) {
+            break;
+        }
+    }
+    for (v, classes) in values.iter_mut().zip(compatible) {
+        *v = classes
+            .iter()
+            .filter(|&&c| count[c] > 0)
+            .map(|&c| q[c])
+            .fold(None, |best: Option<f64>, x| {
+                Some(best.map_or(x, |b| b.max(x)))
+            })
+            .unwrap_or(0.0);
+    }
+    JointSolution {
+        q,
+        samples: count,
+        values,
+        iterations,
+    }
+}
+
+/// One stage of refinement, as reported to progress observers and in the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointStageReport {
+    /// Stage index k.
+    pub stage: usize,
+    /// Joint classes before the stage's splits.
+    pub classes: usize,
+    /// Classes found aliased.
+    pub aliased: usize,
+    /// Classes split at this stage.
+    pub splits: usize,
+    /// Of those, splits on the action.
+    pub action_splits: usize,
+    /// Perceptual features selected so far (after the stage).
+    pub percept_features: usize,
+    /// Action thresholds selected so far (after the stage).
+    pub action_features: usize,
+    /// Interactions in the database.
+    pub interactions: usize,
+    /// Distinct percepts in the database.
+    pub percepts: usize,
+    /// Candidates scored at this stage.
+    pub candidates: usize,
+    /// Sweeps of value iteration at this stage.
+    pub value_iterations: usize,
+    /// Seconds since the start of learning.
+    pub elapsed_seconds: f64,
+}
+
+/// The result of [`learn`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RljcRun {
+    /// The final model.
+    pub model: RljcModel,
+    /// Every stage.
+    pub stages: Vec<JointStageReport>,
+    /// Why the last stage was the last.
+    pub stopped: StopReason,
+    /// Interactions collected.
+    pub interactions_collected: usize,
+}
+
+/// The database mapped through a joint classifier: every interaction's class, and the
+/// compatible classes of each distinct next percept, computed once per percept (they change
+/// only with the tree).
+fn map_samples(
+    db: &InteractionDatabase,
+    features: &[Arc<PerceptFeatures>],
+    classifier: &JointClassifier,
+) -> (Vec<JointSample>, Vec<Vec<usize>>) {
+    let mut list_of: HashMap<PerceptId, usize> = HashMap::new();
+    let mut compatible: Vec<Vec<usize>> = Vec::new();
+    let samples = db
+        .interactions
+        .iter()
+        .zip(&db.continuous_actions)
+        .map(|(it, action)| {
+            let next = (!it.terminal).then(|| {
+                *list_of.entry(it.next_percept).or_insert_with(|| {
+                    let leaves = classifier.compatible(&features[it.next_percept as usize]);
+                    compatible.push(leaves.into_iter().map(|l| l.class).collect());
+                    compatible.len() - 1
+                })
+            });
+            JointSample {
+                class: classifier.classify(&features[it.percept as usize], action),
+                reward: it.reward,
+                next,
+            }
+        })
+        .collect();
+    (samples, compatible)
+}
+
+/// Learns a joint classifier and Q over its classes on `env` (a box action space).
+pub fn learn(
+    env: &mut dyn Environment,
+    params: &RljcParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_stage: &mut dyn FnMut(&JointStageReport),
+) -> Result<RljcRun, LearnError> {
+    learn_observed(env, params, seed, executor, &mut |report, _| {
+        on_stage(report);
+        Ok(())
+    })
+}
+
+/// [`learn`], handing the observer each stage's model as well (the classifier J_k the stage
+/// started from and Q_k over its classes). The observer draws no randomness from learning, so
+/// the learned model is the same with any observer.
+pub fn learn_observed(
+    env: &mut dyn Environment,
+    params: &RljcParams,
+    seed: Seed,
+    executor: &impl Executor,
+    on_stage: &mut dyn FnMut(&JointStageReport, &RljcModel) -> Result<(), ExecError>,
+) -> Result<RljcRun, LearnError> {
+    params
+        .validate()
+        .map_err(|invalid| LearnError::parameter("rljc", invalid))?;
+    let Space::Box { low, high } = env.action_space() else {
+        return Err(LearnError::Environment(
+            "RLJC needs a box (continuous) action space".into(),
+        ));
+    };
+    let started = Instant::now();
+    let epsilon = params.features.epsilon();
+    let mut classifier = JointClassifier::single_class(epsilon, ActionBox { low, high });
+    classifier
+        .validate()
+        .map_err(|e| LearnError::Environment(format!("the task's action space: {e}")))?;
+
+    // PLUMBING: one database, actions drawn uniformly from the box, and its percepts' features.
+    let mut db = InteractionDatabase::default();
+    collect(
+        env,
+        params.interactions,
+        params.max_episode_steps,
+        &Explorer::Uniform,
+        seed.child("collect"),
+        &mut db,
+    )?;
+    let feature_config = calibrated_features(&params.features, &db, seed.child("features"));
+    let mut cache = HashMap::new();
+    let features = features_taking_views(&mut db, &mut cache, &feature_config, executor)?;
+    drop(cache);
+
+    let mut stages = Vec::new();
+    let stopped;
+    let mut solution;
+    let mut stage = 0;
+    loop {
+        // ALGORITHM: map the database through J_k, value iteration (7.5), residuals.
+        let (samples, compatible) = map_samples(&db, &features, &classifier);
+        let n_classes = classifier.n_classes;
+        solution = solve_joint_classes(&samples, &compatible, n_classes, params.discount);
+        let residuals: Vec<f64> = samples
+            .iter()
+            .map(|s| {
+                let next = s.next.map_or(0.0, |i| solution.values[i]);
+                s.reward + params.discount * next - solution.q[s.class]
+            })
+            .collect();
+
+        // ALGORITHM: Algorithm 7.6 per joint class, then candidate scoring (Algorithm 7.7).
+        let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); n_classes];
+        for (t, s) in samples.iter().enumerate() {
+            by_class[s.class].push(t);
+        }
+        let aliased: Vec<usize> = (0..n_classes)
+            .filter(|&c| {
+                by_class[c].len() >= params.min_samples
+                    && Moments::of(by_class[c].iter().map(|&t| residuals[t])).variance
+                        > params.alias_variance
+            })
+            .collect();
+        let refine = stage < params.max_stages && n_classes < params.max_classes;
+        let mut tasks = Vec::new();
+        let mut pools: Vec<(usize, Vec<JointFeature>)> = Vec::new();
+        for &c in aliased.iter().filter(|_| refine) {
+            let members = &by_class[c];
+            if members.len() < 2 * params.min_samples {
+                continue;
+            }
+            let mut local: HashMap<PerceptId, u32> = HashMap::new();
+            let mut distinct: Vec<PerceptId> = Vec::new();
+            let triples: Vec<(u32, u32, f64)> = members
+                .iter()
+                .map(|&t| {
+                    let p = db.interactions[t].percept;
+                    let id = *local.entry(p).or_insert_with(|| {
+                        distinct.push(p);
+                        (distinct.len() - 1) as u32
+                    });
+                    (id, 0, residuals[t])
+                })
+                .collect();
+            let actions: Vec<Vec<f32>> = members
+                .iter()
+                .map(|&t| db.continuous_actions[t].clone())
+                .collect();
+            let percepts: Vec<Arc<PerceptFeatures>> = distinct
+                .iter()
+                .map(|&p| Arc::clone(&features[p as usize]))
+                .collect();
+            let mut weights = vec![0.0f64; percepts.len()];
+            for &(id, _, residual) in &triples {
+                let w = &mut weights[id as usize];
+                *w = w.max(residual.abs());
+            }
+            let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
+            let pool = joint_candidates(
+                &refs,
+                &weights,
+                &actions,
+                params,
+                seed.child("candidates").child(stage).child(c),
+            );
+            let percepts = Shared::new(Arc::new(percepts));
+            let triples = Shared::new(Arc::new(triples));
+            let actions = Shared::new(Arc::new(actions));
+            for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
+                tasks.push(ScoreJointCandidates {
+                    stage,
+                    class: c,
+                    percepts: percepts.clone(),
+                    samples: triples.clone(),
+                    actions: actions.clone(),
+                    candidates: chunk.to_vec(),
+                    first_candidate: chunk_index * params.candidates_per_task,
+                    epsilon,
+                    min_samples: params.min_samples,
+                });
+            }
+            pools.push((c, pool));
+        }
+        let owners: Vec<usize> = tasks.iter().map(|t| t.class).collect();
+        let candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
+        let scores = executor.run(tasks)?;
+
+        // Per aliased class: the best candidate over all slices, then the t-test.
+        let mut best: Vec<Option<CandidateScore>> = vec![None; n_classes];
+        for (&c, score) in owners.iter().zip(scores) {
+            if let Some(score) = score
+                && best[c].as_ref().is_none_or(|b| better(&score, b))
+            {
+                best[c] = Some(score);
+            }
+        }
+        let stage_model = RljcModel {
+            classifier: classifier.clone(),
+            q: solution.q.clone(),
+            samples: solution.samples.clone(),
+            features: feature_config,
+        };
+        let (mut splits, mut action_splits) = (0, 0);
+        let mut most_significant: Option<(f64, usize)> = None;
+        for (c, pool) in &pools {
+            let Some(score) = &best[*c] else { continue };
+            if classifier.n_classes >= params.max_classes {
+                break;
+            }
+            let p = params.test.p_value(score);
+            let smaller_side = score.present.n.min(score.absent.n);
+            if most_significant.is_none_or(|(best_p, _)| p < best_p) {
+                most_significant = Some((p, smaller_side));
+            }
+            if p < params.alpha {
+                let feature = pool[score.candidate].clone();
+                tracing::debug!(stage, class = c, p, gain = score.gain, ?feature, "split");
+                let on_action = feature.is_action();
+                if classifier.split(*c, feature).is_some() {
+                    splits += 1;
+                    action_splits += usize::from(on_action);
+                }
+            }
+        }
+        let report = JointStageReport {
+            stage,
+            classes: n_classes,
+            aliased: aliased.len(),
+            splits,
+            action_splits,
+            percept_features: classifier.features.len() - classifier.action_features(),
+            action_features: classifier.action_features(),
+            interactions: db.interactions.len(),
+            percepts: db.n_percepts(),
+            candidates: candidates_scored,
+            value_iterations: solution.iterations,
+            elapsed_seconds: started.elapsed().as_secs_f64(),
+        };
+        on_stage(&report, &stage_model)?;
+        stages.push(report);
+        if splits == 0 {
+            stopped = if aliased.is_empty() {
+                StopReason::NoAliasedClass
+            } else if n_classes >= params.max_classes {
+                StopReason::ClassCap
+            } else if stage >= params.max_stages {
+                StopReason::StageCap
+            } else {
+                StopReason::NoSignificantFeature {
+                    aliased: aliased.len(),
+                    best_p: most_significant.map(|(p, _)| p),
+                    smaller_side: most_significant.map(|(_, n)| n),
+                }
+            };
+            break;
+        }
+        stage += 1;
+    }
+    // The final Q must belong to the final classifier: re-solve if the last stage split.
+    if classifier.n_classes != solution.q.len() {
+        let (samples, compatible) = map_samples(&db, &features, &classifier);
+        solution =
+            solve_joint_classes(&samples, &compatible, classifier.n_classes, params.discount);
+    }
+    Ok(RljcRun {
+        model: RljcModel {
+            classifier,
+            q: solution.q,
+            samples: solution.samples,
+            features: feature_config,
+        },
+        stages,
+        stopped,
+        interactions_collected: db.interactions.len(),
+    })
+}

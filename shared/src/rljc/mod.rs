@@ -1,0 +1,165 @@
+//! RLJC — Reinforcement Learning of Joint Classes (thesis ch. 7; Jodogne & Piater, ECML 2006):
+//! visual control with continuous actions.
+//!
+//! RLVC ([`crate::rlvc`]) discretises the percepts and keeps a finite set of actions; RLJC
+//! discretises the joint space of percepts and actions. A [`JointClassifier`] is a tree whose
+//! tests bear on the percept (RLVC's perceptual features) or on the action (thresholds
+//! `[a_i < t]` on a component of a box action space); each leaf, a joint class, carries one
+//! value Q. The value of a percept is the best Q among the leaves compatible with it
+//! (Algorithm 7.2), and the greedy action the centre of the best leaf's action box (Algorithms
+//! 7.3–7.4). Q is learned by sample-based value iteration on the joint classes (Algorithm 7.5);
+//! a class whose Bellman residuals spread is aliased and is split by the perceptual or action
+//! feature that explains the spread best, if the t-test finds it significant (Algorithms
+//! 7.6–7.7). [`learn`] repeats until no class is aliased or no significant feature remains.
+//!
+//! Candidate scoring runs as [`ScoreJointCandidates`] tasks and feature extraction as RLVC's
+//! extraction tasks, through an [`crate::exec::Executor`]: one machine or a cluster give the
+//! same model.
+
+mod classifier;
+mod learn;
+mod select;
+
+pub use classifier::{ActionBox, CompatibleLeaf, JointClassifier, JointFeature};
+pub use learn::{
+    Greedy, JointSample, JointSolution, JointStageReport, RljcModel, RljcRun, learn,
+    learn_observed, solve_joint_classes,
+};
+pub use select::ScoreJointCandidates;
+
+use crate::param_error::ParamError;
+use crate::rlvc::SignificanceTest;
+use crate::vision::FeatureConfig;
+use serde::{Deserialize, Serialize};
+
+/// `[rljc]` in a job file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RljcParams {
+    /// Interactions in the database (collected once, actions drawn uniformly from the box).
+    pub interactions: usize,
+    /// Step cap of an exploration episode (a truncation).
+    pub max_episode_steps: usize,
+    /// Explore from every state rather than the task's starts; the evaluation always uses the
+    /// task's own starts.
+    pub exploring_starts: bool,
+    /// Discount γ.
+    pub discount: f64,
+    /// Stop after this many refinement stages.
+    pub max_stages: usize,
+    /// Stop refining once there are this many joint classes.
+    pub max_classes: usize,
+    /// Significance level α of the t-test that accepts a split.
+    pub alpha: f64,
+    /// `"welch"` (the default) or `"student"`: the two-sample t-test per joint class.
+    pub test: SignificanceTest,
+    /// Fewest samples of a joint class to test it, and of each side of a split.
+    pub min_samples: usize,
+    /// A joint class is aliased when the variance of its residuals exceeds this.
+    pub alias_variance: f64,
+    /// Most perceptual candidates scored per joint class (descriptors and bits; value
+    /// thresholds come on top).
+    pub candidate_budget: usize,
+    /// Threshold candidates `[x_i < t]` per real value of the percept; 0: none.
+    pub thresholds_per_value: usize,
+    /// Threshold candidates `[a_i < t]` per action component, at midpoints of the actions
+    /// observed in the class; 0: no action split (RLVC's classes over one action box).
+    pub action_thresholds: usize,
+    /// Candidates per scoring task.
+    pub candidates_per_task: usize,
+    /// The visual features of image percepts (`[rljc.features]`).
+    pub features: FeatureConfig,
+}
+
+impl Default for RljcParams {
+    fn default() -> Self {
+        RljcParams {
+            interactions: 5000,
+            max_episode_steps: 20,
+            exploring_starts: true,
+            discount: 0.9,
+            max_stages: 50,
+            max_classes: 500,
+            alpha: 0.05,
+            test: SignificanceTest::Welch,
+            min_samples: 5,
+            alias_variance: 1e-12,
+            candidate_budget: 500,
+            thresholds_per_value: 15,
+            action_thresholds: 31,
+            candidates_per_task: 100,
+            features: FeatureConfig::default(),
+        }
+    }
+}
+
+impl RljcParams {
+    /// Checks ranges; the error names the offending field and what was expected.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        self.features.validate()?;
+        crate::limits::check_interactions(self.interactions, self.max_episode_steps)?;
+        if !(0.0..1.0).contains(&self.discount) {
+            return Err(ParamError::new("discount", "a number in [0, 1)"));
+        }
+        if !(self.alpha > 0.0 && self.alpha < 1.0) {
+            return Err(ParamError::new("alpha", "a level in (0, 1)"));
+        }
+        if self.test.per_class() {
+            return Err(ParamError::new(
+                "test",
+                "\"welch\" or \"student\": a joint class has no actions to group its residuals by",
+            ));
+        }
+        if self.min_samples < 2 {
+            return Err(ParamError::new("min_samples", "at least 2"));
+        }
+        if !(self.alias_variance >= 0.0 && self.alias_variance.is_finite()) {
+            return Err(ParamError::new("alias_variance", "a non-negative number"));
+        }
+        if self.candidate_budget == 0 || self.candidates_per_task == 0 {
+            return Err(ParamError::new(
+                "candidate_budget",
+                "at least 1 (and candidates_per_task too)",
+            ));
+        }
+        for (key, value) in [
+            ("thresholds_per_value", self.thresholds_per_value),
+            ("action_thresholds", self.action_thresholds),
+        ] {
+            if value > 1000 {
+                return Err(ParamError::new(key, "at most 1000"));
+            }
+        }
+        if self.max_classes < 1 {
+            return Err(ParamError::new("max_classes", "at least 1"));
+        }
+        use crate::limits::{self as l, at_most};
+        at_most(
+            self.max_stages,
+            l::MAX_STAGES,
+            "each stage re-solves Q and scores candidates",
+        )
+        .map_err(|e| ParamError::new("max_stages", e))?;
+        at_most(
+            self.max_classes,
+            l::MAX_CLASSES,
+            "each percept's compatible leaves grow with the joint classes",
+        )
+        .map_err(|e| ParamError::new("max_classes", e))?;
+        at_most(
+            self.min_samples,
+            self.interactions,
+            "a joint class cannot have more samples than the database has interactions",
+        )
+        .map_err(|e| ParamError::new("min_samples", e))?;
+        let why = "each candidate is scored against every sample of its joint class";
+        at_most(self.candidate_budget, l::MAX_CANDIDATES, why)
+            .map_err(|e| ParamError::new("candidate_budget", e))?;
+        at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
+            .map_err(|e| ParamError::new("candidates_per_task", e))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests;
