@@ -53,7 +53,7 @@ const HEADER: &[KeyDoc] = &[
     required(
         "kind",
         "string",
-        "the job kind: q-learning, rlvc, vapi or extra-trees",
+        "the job kind: q-learning, rlvc, vapi, rljc or extra-trees",
     ),
     required(
         "seed",
@@ -72,6 +72,12 @@ const VISUAL_TASK: KeyDoc = required(
     "task",
     "table",
     "the task, [task.NAME]: any built-in task but gridworld and continuous-navigation; `vcp tasks` lists them and their keys",
+);
+
+const CONTINUOUS_TASK: KeyDoc = required(
+    "task",
+    "table",
+    "the task, [task.NAME], with continuous actions: continuous-navigation, or car-on-the-hill with forces = \"continuous\"",
 );
 
 const Q_LEARNING: &[KeyDoc] = &[
@@ -265,7 +271,76 @@ const VAPI: &[KeyDoc] = &[
     ),
 ];
 
-/// `[rlvc.features]` and `[vapi.features]`: how image percepts are described.
+const RLJC: &[KeyDoc] = &[
+    key(
+        "interactions",
+        "integer",
+        "interactions of the database, collected once with actions drawn uniformly from the box",
+    ),
+    key(
+        "max_episode_steps",
+        "integer",
+        "step cap of an exploration episode (a truncation)",
+    ),
+    key(
+        "exploring_starts",
+        "bool",
+        "explore from every point or state, not the task's starts (evaluation keeps its starts)",
+    ),
+    key("discount", "float", "discount γ, in [0, 1)"),
+    key(
+        "max_stages",
+        "integer",
+        "stop after this many refinement stages",
+    ),
+    key(
+        "max_classes",
+        "integer",
+        "stop refining once there are this many joint classes",
+    ),
+    key(
+        "alpha",
+        "float",
+        "significance level of the t-test that accepts a split, in (0, 1)",
+    ),
+    key(
+        "test",
+        "\"welch\" | \"student\"",
+        "the two-sample t-test per joint class",
+    ),
+    key(
+        "min_samples",
+        "integer",
+        "fewest samples of a joint class to test it, and of each side of a split",
+    ),
+    key(
+        "alias_variance",
+        "float",
+        "a joint class is aliased when the variance of its residuals exceeds this",
+    ),
+    key(
+        "candidate_budget",
+        "integer",
+        "most perceptual candidates (descriptors, bits) scored per joint class",
+    ),
+    key(
+        "thresholds_per_value",
+        "integer",
+        "threshold tests [x_i < t] per real value of the percept; 0: none",
+    ),
+    key(
+        "action_thresholds",
+        "integer",
+        "threshold tests [a_i < t] per action component, at midpoints of the class's actions; 0: none",
+    ),
+    key(
+        "candidates_per_task",
+        "integer",
+        "candidates per scoring task",
+    ),
+];
+
+/// `[rlvc.features]`, `[vapi.features]` and `[rljc.features]`: how image percepts are described.
 const FEATURES: &[KeyDoc] = &[
     key(
         "detector",
@@ -415,7 +490,7 @@ const EVALUATION: &[KeyDoc] = &[
     key(
         "during_learning",
         "bool",
-        "rlvc, vapi: also evaluate every stage's (iteration's) policy on the same episodes",
+        "rlvc, vapi, rljc: also evaluate every stage's (iteration's) policy on the same episodes",
     ),
 ];
 
@@ -508,6 +583,10 @@ fn minimal_job(kind: &str) -> Option<&'static str> {
         }
         "rlvc" => "name = \"defaults\"\nkind = \"rlvc\"\nseed = 0\n[task.binary-gridworld]\n",
         "vapi" => "name = \"defaults\"\nkind = \"vapi\"\nseed = 0\n[task.binary-gridworld]\n",
+        "rljc" => {
+            "name = \"defaults\"\nkind = \"rljc\"\nseed = 0\n\
+             [task.car-on-the-hill]\nobservation = \"state\"\nforces = \"continuous\"\n"
+        }
         "extra-trees" => {
             "name = \"defaults\"\nkind = \"extra-trees\"\nseed = 0\n\
              [data.synthetic]\ngenerator = \"friedman1\"\nrows = 2\n"
@@ -520,6 +599,7 @@ fn minimal_job(kind: &str) -> Option<&'static str> {
 fn sections(kind: &str) -> Vec<(&'static str, &'static [KeyDoc])> {
     let task: &'static [KeyDoc] = match kind {
         "q-learning" => std::slice::from_ref(&Q_LEARNING_TASK),
+        "rljc" => std::slice::from_ref(&CONTINUOUS_TASK),
         _ => std::slice::from_ref(&VISUAL_TASK),
     };
     match kind {
@@ -541,6 +621,13 @@ fn sections(kind: &str) -> Vec<(&'static str, &'static [KeyDoc])> {
             ("", task),
             ("vapi", VAPI),
             ("vapi.features", FEATURES),
+            ("evaluation", EVALUATION),
+        ],
+        "rljc" => vec![
+            ("", HEADER),
+            ("", task),
+            ("rljc", RLJC),
+            ("rljc.features", FEATURES),
             ("evaluation", EVALUATION),
         ],
         "extra-trees" => vec![("", HEADER), ("", EXTRA_TREES)],

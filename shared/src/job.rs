@@ -14,6 +14,7 @@ use crate::files::JobFiles;
 use crate::limits::{MemoryBudget, human_size};
 use crate::param_error::ParamError;
 use crate::rl::QLearningParams;
+use crate::rljc::RljcParams;
 use crate::rlvc::RlvcParams;
 use crate::trees::{DataSpec, ForestSpec};
 use crate::vapi::VapiParams;
@@ -22,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The kinds of job vcp runs, as written in `kind = "..."`.
-pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi", "extra-trees"];
+pub const JOB_KINDS: &[&str] = &["q-learning", "rlvc", "vapi", "rljc", "extra-trees"];
 
 /// A job file that could not be used. Its `Display` names the file and the key.
 #[derive(Debug, thiserror::Error)]
@@ -128,6 +129,27 @@ pub struct VapiJob {
     pub evaluation: EvaluationParams,
 }
 
+/// An RLJC job: `kind = "rljc"`, learning a joint classifier of percepts and continuous
+/// actions, and a policy that outputs continuous actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RljcJob {
+    /// Name of the job (used for the output directory).
+    pub name: String,
+    /// Always `"rljc"`.
+    pub kind: String,
+    /// The job's root seed: every random choice derives from it.
+    pub seed: u64,
+    /// The task to learn (a box action space).
+    pub task: TaskSpec,
+    /// Learner parameters.
+    #[serde(default)]
+    pub rljc: RljcParams,
+    /// Evaluation of the learned policy.
+    #[serde(default)]
+    pub evaluation: EvaluationParams,
+}
+
 /// An Extra-Trees job: `kind = "extra-trees"`, fitting a forest on a dataset (a CSV file or
 /// generated data) and writing the model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -157,6 +179,8 @@ pub enum Job {
     Rlvc(RlvcJob),
     /// V-API.
     Vapi(VapiJob),
+    /// RLJC.
+    Rljc(RljcJob),
     /// Extra-Trees on a dataset.
     ExtraTrees(ExtraTreesJob),
 }
@@ -168,6 +192,7 @@ impl Job {
             Job::QLearning(j) => &j.name,
             Job::Rlvc(j) => &j.name,
             Job::Vapi(j) => &j.name,
+            Job::Rljc(j) => &j.name,
             Job::ExtraTrees(j) => &j.name,
         }
     }
@@ -178,6 +203,7 @@ impl Job {
             Job::QLearning(_) => "q-learning",
             Job::Rlvc(_) => "rlvc",
             Job::Vapi(_) => "vapi",
+            Job::Rljc(_) => "rljc",
             Job::ExtraTrees(_) => "extra-trees",
         }
     }
@@ -189,6 +215,7 @@ impl Job {
             Job::QLearning(_) | Job::ExtraTrees(_) => None,
             Job::Rlvc(j) => Some(&j.rlvc.features),
             Job::Vapi(j) => Some(&j.vapi.features),
+            Job::Rljc(j) => Some(&j.rljc.features),
         }
     }
 
@@ -199,6 +226,7 @@ impl Job {
             Job::QLearning(job) => toml::to_string(job),
             Job::Rlvc(job) => toml::to_string(job),
             Job::Vapi(job) => toml::to_string(job),
+            Job::Rljc(job) => toml::to_string(job),
             Job::ExtraTrees(job) => toml::to_string(job),
         }
     }
@@ -330,6 +358,11 @@ impl Job {
                     training.saturating_add(nodes.saturating_mul(FOREST_NODE_BYTES)),
                     forests,
                 ))
+            }
+            // RLVC's database and scoring tasks, a class's samples carrying their actions.
+            Job::Rljc(j) => {
+                let db = Database::of(&j.task, j.rljc.interactions, &j.rljc.features)?;
+                Some(db.estimate("rljc", RLVC_DESCRIPTOR_COPIES, 0, String::new()))
             }
             Job::ExtraTrees(_) => None,
         }
@@ -486,6 +519,13 @@ pub fn parse_job_with_files(text: &str, path: &Path, files: JobFiles) -> Result<
             check_visual_task(&job.task, "V-API").map_err(invalid)?;
             Job::Vapi(job)
         }
+        "rljc" => {
+            let mut job: RljcJob = from_toml(text, path)?;
+            check_task_and_evaluation(&mut job.task, &job.evaluation, files).map_err(invalid)?;
+            job.rljc.validate().map_err(|e| invalid(e.within("rljc")))?;
+            check_continuous_task(&job.task).map_err(invalid)?;
+            Job::Rljc(job)
+        }
         "extra-trees" => {
             let mut job: ExtraTreesJob = from_toml(text, path)?;
             let n_features = job.data.resolve_and_validate(files).map_err(invalid)?;
@@ -539,15 +579,28 @@ fn from_toml<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<
 
 /// RLVC and V-API learn from images or vectors with discrete actions.
 fn check_visual_task(task: &TaskSpec, learner: &str) -> Result<(), ParamError> {
-    if matches!(
-        task,
-        TaskSpec::Gridworld(_) | TaskSpec::ContinuousNavigation(_)
-    ) {
+    if matches!(task, TaskSpec::Gridworld(_)) || task.has_continuous_actions() {
         return Err(ParamError::new(
             "task",
             format!(
                 "a task with discrete actions and image or vector percepts for {learner}; {} is \
-                 not one (gridworld: use q-learning; continuous-navigation: use rljc)",
+                 not one (gridworld: use q-learning; continuous actions: use rljc)",
+                task.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// RLJC learns continuous actions: the task's action space must be a box.
+fn check_continuous_task(task: &TaskSpec) -> Result<(), ParamError> {
+    if !task.has_continuous_actions() {
+        return Err(ParamError::new(
+            "task",
+            format!(
+                "a task with continuous actions for RLJC (continuous-navigation, or \
+                 car-on-the-hill with forces = \"continuous\"); {} has discrete actions \
+                 (use rlvc)",
                 task.name()
             ),
         ));

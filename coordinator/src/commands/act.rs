@@ -67,10 +67,56 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Policy::Rljc(model) => {
+            let percept = PerceptFeatures::of(&Observation::Image(picture.rgb), &model.features)
+                .map_err(anyhow::Error::msg)?;
+            let greedy = model.greedy(&percept);
+            let components: Vec<String> = greedy.action.iter().map(|a| format!("{a:.6}")).collect();
+            println!("{}", components.join(" "));
+            println!(
+                "joint class {} of {}, actions {}",
+                greedy.class,
+                model.classifier.n_classes,
+                describe_box(&greedy.region)
+            );
+            if args.verbose {
+                println!("{} local features in the image", percept.descriptor_count());
+                for leaf in model.classifier.compatible(&percept) {
+                    let mark = if leaf.class == greedy.class {
+                        "  ← chosen"
+                    } else {
+                        ""
+                    };
+                    let shown = match model.samples.get(leaf.class) {
+                        Some(&n) if n > 0 => {
+                            format!("{:.6} ({n} interactions)", model.q[leaf.class])
+                        }
+                        _ => "(no interaction in this class)".into(),
+                    };
+                    println!(
+                        "Q(joint class {}, actions {}) = {shown}{mark}",
+                        leaf.class,
+                        describe_box(&leaf.region)
+                    );
+                }
+            }
+            Ok(())
+        }
         Policy::Tabular(_) => Err(UsageError(format!(
             "{} is a tabular (q-learning) model: it acts on state indices, not images",
             args.model.display()
         ))
         .into()),
     }
+}
+
+/// An action box as `[low, high) × …`, one interval per component.
+fn describe_box(region: &vcp_shared::rljc::ActionBox) -> String {
+    region
+        .low
+        .iter()
+        .zip(&region.high)
+        .map(|(l, h)| format!("[{l:.4}, {h:.4})"))
+        .collect::<Vec<_>>()
+        .join(" × ")
 }

@@ -7,6 +7,7 @@ pub mod perception;
 pub mod pictures;
 pub mod progress;
 pub mod q_learning;
+pub mod rljc;
 pub mod rlvc;
 pub mod vapi;
 
@@ -28,6 +29,7 @@ pub fn run_job(
         Job::QLearning(q) => q_learning::run(q, executor, dir, reporting),
         Job::Rlvc(job) => rlvc::run(job, executor, dir, reporting),
         Job::Vapi(job) => vapi::run(job, executor, dir, reporting),
+        Job::Rljc(job) => rljc::run(job, executor, dir, reporting),
         Job::ExtraTrees(job) => extra_trees::run(job, executor, dir, reporting),
     }
 }
@@ -38,6 +40,7 @@ pub fn plan(job: &Job) -> Plan {
         Job::QLearning(q) => q_learning::plan(q),
         Job::Rlvc(job) => rlvc::plan(job),
         Job::Vapi(job) => vapi::plan(job),
+        Job::Rljc(job) => rljc::plan(job),
         Job::ExtraTrees(job) => extra_trees::plan(job),
     }
 }

@@ -1,7 +1,8 @@
 //! Car-on-the-hill (Ernst, Geurts & Wehenkel 2005; the thesis's visual version §5.2.4).
 //!
 //! A car of mass 1 on the hill `Hill(p) = p² + p` (p < 0), `p / √(1 + 5p²)` (p ≥ 0) pushes
-//! with force u ∈ {−4, +4} (actions 0 and 1). Speed obeys
+//! with force u ∈ {−4, +4} (actions 0 and 1), or with `forces = "continuous"` any force
+//! u ∈ [−4, 4] (a box action space, for RLJC). Speed obeys
 //! `ṡ = (u − g·Hill'(p) − s²·Hill'(p)·Hill''(p)) / (1 + Hill'(p)²)`, g = 9.81, integrated by
 //! Runge–Kutta steps of 1 ms over each
 //! 100 ms decision period. Leaving on the left (p < −1) or going
@@ -107,6 +108,19 @@ pub struct CarOnHillParams {
     pub start: Option<[f64; 2]>,
     /// Cells per axis of the discretisation that gives the reference optimal policy.
     pub reference_resolution: usize,
+    /// `"two"` (push left or right, u = ∓4) or `"continuous"` (any u in [−4, 4]).
+    pub forces: CarForces,
+}
+
+/// The forces the car can push with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CarForces {
+    /// Two actions: 0 pushes with u = −4, 1 with u = +4 (Ernst et al.).
+    Two,
+    /// One continuous action, the force u ∈ [−4, 4]. The reference optimum stays the two-force
+    /// one: full pushes are what an optimal policy of this task uses.
+    Continuous,
 }
 
 impl Default for CarOnHillParams {
@@ -117,6 +131,7 @@ impl Default for CarOnHillParams {
             height: 48,
             start: Some([-0.5, 0.0]),
             reference_resolution: 81,
+            forces: CarForces::Two,
         }
     }
 }
@@ -378,7 +393,13 @@ impl Environment for CarOnHill {
     }
 
     fn action_space(&self) -> Space {
-        Space::Discrete(2)
+        match self.params.forces {
+            CarForces::Two => Space::Discrete(2),
+            CarForces::Continuous => Space::Box {
+                low: vec![FORCES[0] as f32],
+                high: vec![FORCES[1] as f32],
+            },
+        }
     }
 
     fn reset(&mut self, seed: Seed) -> Observation {
@@ -399,7 +420,19 @@ impl Environment for CarOnHill {
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
-        let force = FORCES[self.action_space().discrete_index(action)?];
+        let space = self.action_space();
+        let force = match (self.params.forces, action) {
+            (CarForces::Continuous, Action::Continuous(u)) if space.contains_action(action) => {
+                f64::from(u[0])
+            }
+            (CarForces::Two, _) => FORCES[space.discrete_index(action)?],
+            _ => {
+                return Err(EnvError::InvalidAction {
+                    action: action.clone(),
+                    space,
+                });
+            }
+        };
         if !self.running {
             return Err(EnvError::NotRunning);
         }

@@ -25,7 +25,7 @@ mod visual_gridworld;
 pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
 pub use campus::{Campus, CampusParams, PlaceSpec};
 pub use car_on_hill::{
-    CarObservation, CarOnHill, CarOnHillParams, CarState, ScoreError, hill, hill_slope,
+    CarForces, CarObservation, CarOnHill, CarOnHillParams, CarState, ScoreError, hill, hill_slope,
 };
 pub use evaluate::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, TabularPolicy,

@@ -111,6 +111,16 @@ impl TaskSpec {
         }
     }
 
+    /// Whether the task's actions form a box (continuous), as RLJC needs, rather than a finite
+    /// set.
+    pub fn has_continuous_actions(&self) -> bool {
+        match self {
+            TaskSpec::ContinuousNavigation(_) => true,
+            TaskSpec::CarOnTheHill(p) => p.forces == super::CarForces::Continuous,
+            _ => false,
+        }
+    }
+
     /// The same task with episodes starting anywhere (every non-goal cell, place or point): what
     /// learners explore from, so that distant states are visited without a long random walk.
     /// Evaluation keeps the task's own start distribution.
@@ -330,7 +340,7 @@ pub fn catalog() -> Vec<TaskInfo> {
             thesis: "§5.2.4",
             summary: "Ernst et al.'s car-on-the-hill, rendered as an image or given as (position, speed)",
             observation: "an RGB image (hill, car, speed gauge) or the vector (p, s)",
-            actions: "2: 0 push left (u = −4), 1 push right (u = +4)",
+            actions: "2: 0 push left (u = −4), 1 push right (u = +4); or a force u in [−4, 4]",
             params: params::<CarOnHillParams>(&[
                 ("observation", "\"image\" or \"state\""),
                 ("width", "image width in pixels"),
@@ -339,6 +349,10 @@ pub fn catalog() -> Vec<TaskInfo> {
                 (
                     "reference_resolution",
                     "grid cells per axis of the reference optimal policy",
+                ),
+                (
+                    "forces",
+                    "\"two\" (u = ∓4, actions 0 and 1) or \"continuous\" (any u in [−4, 4], for RLJC)",
                 ),
             ]),
         },

@@ -1,0 +1,336 @@
+//! The `rljc` job: learn a joint classifier of percepts and continuous actions (thesis ch. 7),
+//! evaluate its greedy policy against the task's optimum, and draw what it learned.
+//!
+//! Outputs: `model.json` (the joint classifier: selected perceptual features and action
+//! thresholds, the tree, the action box, and Q over the joint classes), `stages.csv`,
+//! `report.json`, `report.txt`, and for continuous navigation `heading.png` (the greedy
+//! heading over the photograph, coloured by its error against the straight line to the goal)
+//! and `value.png`.
+
+use super::evaluation::{self, Evaluator};
+use super::progress::{Plan, Progress, Reporting, Total};
+use crate::run_dir::RunDir;
+use anyhow::Context;
+use image::Rgb;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::time::Instant;
+use vcp_shared::env::{
+    Action, EvaluationReport, NavigationActions, NavigationParams, Observation, Space, TaskSpec,
+    render,
+};
+use vcp_shared::exec::Executor;
+use vcp_shared::job::RljcJob;
+use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RljcModelFile};
+use vcp_shared::rljc::{JointStageReport, RljcModel, learn_observed};
+use vcp_shared::rlvc::{PerceptFeatures, StopReason};
+use vcp_shared::seed::Seed;
+use vcp_shared::vision::FeatureConfig;
+
+#[derive(Serialize)]
+struct Report<'a> {
+    job: &'a str,
+    kind: &'static str,
+    seed: u64,
+    task: &'static str,
+    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
+    feature_config: &'a FeatureConfig,
+    joint_classes: usize,
+    percept_features: usize,
+    /// Thresholds on the action among the selected features.
+    action_splits: usize,
+    stages: &'a [JointStageReport],
+    /// Every stage's policy on the evaluation episodes, when `[evaluation] during_learning`.
+    stage_evaluations: &'a [EvaluationReport],
+    stopped: &'a StopReason,
+    interactions: usize,
+    learning_seconds: f64,
+    evaluation: &'a EvaluationReport,
+    evaluation_seconds: f64,
+    /// Continuous navigation: the greedy heading against the straight line to the goal over
+    /// a 20×20 lattice of the photograph.
+    heading: Option<HeadingField>,
+    peak_memory_mib: Option<f64>,
+}
+
+/// The greedy headings over the lattice of a navigation photograph.
+#[derive(Serialize, Clone, Copy)]
+struct HeadingField {
+    /// Lattice points outside the goal.
+    points: usize,
+    /// Mean |angle error| in degrees.
+    mean_error_degrees: f64,
+    /// Points whose error is under 22.5° (the heading is within one of 8 compass sectors).
+    within_22_5_degrees: usize,
+}
+
+/// What the driver counts: stages 0 to `max_stages`, fewer once no split is left to make.
+pub fn plan(job: &RljcJob) -> Plan {
+    Plan {
+        what: "rljc",
+        unit: "stages",
+        total: Total::AtMost(job.rljc.max_stages as u64 + 1),
+    }
+}
+
+/// Runs the job; returns the summary printed at the end.
+pub fn run(
+    job: &RljcJob,
+    executor: &impl Executor,
+    dir: &RunDir,
+    reporting: &Reporting,
+) -> anyhow::Result<String> {
+    let root = Seed::job(job.seed);
+    let training_task = if job.rljc.exploring_starts {
+        job.task.with_exploring_starts()
+    } else {
+        job.task.clone()
+    };
+    let mut env = training_task.build().context("cannot build the task")?;
+    if !matches!(env.action_space(), Space::Box { .. }) {
+        anyhow::bail!(
+            "rljc needs continuous actions, the task has {:?}",
+            env.action_space()
+        );
+    }
+
+    // ALGORITHM: RLJC, then an evaluation of its greedy policy as a batch of tasks.
+    let started = Instant::now();
+    let bar = Progress::planned(&plan(job), reporting);
+    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
+    let mut last_evaluated: Option<RljcModel> = None;
+    let run = learn_observed(
+        env.as_mut(),
+        &job.rljc,
+        root.child("rljc"),
+        executor,
+        &mut |s: &JointStageReport, model: &RljcModel| {
+            let evaluated = evaluator.on_the_way(|| Policy::Rljc(model.clone()), "success")?;
+            if job.evaluation.during_learning {
+                last_evaluated = Some(model.clone());
+            }
+            bar.step(format!(
+                "stage {}: {} joint classes, {} aliased, {} action splits{evaluated}, {:.1} s",
+                s.stage, s.classes, s.aliased, s.action_features, s.elapsed_seconds
+            ));
+            Ok(())
+        },
+    )?;
+    bar.finish(format!("stopped: {}", run.stopped));
+    let learning_seconds = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    let stage_evaluations = evaluator.reports_on_the_way();
+    let already =
+        (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
+    let outcomes =
+        evaluator.final_outcomes(already, Policy::Rljc(run.model.clone()), reporting.terminal)?;
+    let evaluation = EvaluationReport::from_outcomes(&outcomes);
+    let evaluation_seconds = started.elapsed().as_secs_f64();
+
+    // PLUMBING: outputs.
+    let heading = match &job.task {
+        TaskSpec::ContinuousNavigation(p) => Some(write_navigation_maps(dir, p, &run.model)?),
+        _ => None,
+    };
+    let report = Report {
+        job: &job.name,
+        kind: "rljc",
+        seed: job.seed,
+        task: job.task.name(),
+        feature_config: &run.model.features,
+        joint_classes: run.model.classifier.n_classes,
+        percept_features: run.model.classifier.features.len()
+            - run.model.classifier.action_features(),
+        action_splits: run.model.classifier.action_features(),
+        stages: &run.stages,
+        stage_evaluations: &stage_evaluations,
+        stopped: &run.stopped,
+        interactions: run.interactions_collected,
+        learning_seconds,
+        evaluation: &evaluation,
+        evaluation_seconds,
+        heading,
+        peak_memory_mib: super::peak_memory_mib(),
+    };
+    let model_file = RljcModelFile {
+        kind: "rljc".into(),
+        format_version: MODEL_FORMAT_VERSION,
+        model: run.model.clone(),
+    };
+    dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
+    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    let summary = summary_text(job, &report);
+    dir.write("report.txt", format!("{summary}\n").as_bytes())?;
+    dir.write(
+        "stages.csv",
+        stages_csv(&run.stages, &stage_evaluations).as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+fn summary_text(job: &RljcJob, report: &Report) -> String {
+    let mut text = format!(
+        "job        {} (rljc, seed {})\n\
+         task       {}\n\
+         learning   {} stages, {} joint classes ({} perceptual features, {} action splits), \
+         {} interactions, {:.2} s\n\
+         stopped    {}\n\
+         evaluation {} episodes: {}",
+        job.name,
+        job.seed,
+        report.task,
+        report.stages.len(),
+        report.joint_classes,
+        report.percept_features,
+        report.action_splits,
+        report.interactions,
+        report.learning_seconds,
+        report.stopped,
+        report.evaluation.episodes,
+        report.evaluation.summary(),
+    );
+    if let Some(h) = report.heading {
+        let _ = write!(
+            text,
+            "\nheadings   {} of {} points of a 20×20 lattice outside the goal head within \
+             22.5° of the straight line (mean error {:.1}°)",
+            h.within_22_5_degrees, h.points, h.mean_error_degrees
+        );
+    }
+    if let Some(mib) = report.peak_memory_mib {
+        let _ = write!(text, "\nmemory     peak {mib:.0} MiB");
+    }
+    text
+}
+
+fn stages_csv(stages: &[JointStageReport], evaluations: &[EvaluationReport]) -> String {
+    let mut out = format!(
+        "stage,joint_classes,aliased,splits,action_splits,percept_features,action_features,\
+         interactions,percepts,candidates,value_iterations,elapsed_seconds,{}\n",
+        evaluation::CSV_COLUMNS
+    );
+    for (k, s) in stages.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            s.stage,
+            s.classes,
+            s.aliased,
+            s.splits,
+            s.action_splits,
+            s.percept_features,
+            s.action_features,
+            s.interactions,
+            s.percepts,
+            s.candidates,
+            s.value_iterations,
+            s.elapsed_seconds,
+            evaluation::csv_cells(evaluations.get(k)),
+        );
+    }
+    out
+}
+
+/// The smallest angle between two headings, in radians.
+fn angle_between(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+/// `heading.png` (the greedy heading at each point of a 20×20 lattice: blue within 22.5° of the
+/// straight line to the goal, orange within 45°, red beyond) and `value.png` (V over the same
+/// lattice); returns the headings' figures.
+fn write_navigation_maps(
+    dir: &RunDir,
+    params: &NavigationParams,
+    model: &RljcModel,
+) -> anyhow::Result<HeadingField> {
+    let env = params.build(NavigationActions::Heading)?;
+    let photo = env.photo().clone();
+    let (w, h) = (f64::from(photo.width()), f64::from(photo.height()));
+    let n = 20usize;
+    let mut arrows: [Vec<render::Arrow>; 3] = Default::default();
+    let mut values = Vec::with_capacity(n * n);
+    let (mut points, mut within, mut total_error) = (0usize, 0usize, 0.0f64);
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = ((j as f64 + 0.5) / n as f64, (i as f64 + 0.5) / n as f64);
+            let percept =
+                PerceptFeatures::of(&Observation::Image(env.view_at(x, y)), &model.features)
+                    .map_err(anyhow::Error::msg)?;
+            let greedy = model.greedy(&percept);
+            if params.goal.contains(x, y) {
+                values.push(f64::NAN);
+                continue;
+            }
+            values.push(greedy.value.unwrap_or(f64::NAN));
+            let heading = f64::from(greedy.action[0]);
+            let Action::Continuous(best) = env.optimal_action(x, y) else {
+                continue;
+            };
+            let error = angle_between(heading, f64::from(best[0]));
+            points += 1;
+            total_error += error;
+            let degrees = error.to_degrees();
+            within += usize::from(degrees < 22.5);
+            let length = w.min(h) / n as f64 * 0.6;
+            let bucket = if degrees < 22.5 {
+                0
+            } else if degrees < 45.0 {
+                1
+            } else {
+                2
+            };
+            arrows[bucket].push(render::Arrow {
+                x: x * w - heading.cos() * length / 2.0,
+                y: y * h - heading.sin() * length / 2.0,
+                angle: heading,
+                length,
+            });
+        }
+    }
+    let mut field = photo.clone();
+    for (bucket, colour) in [Rgb([40, 90, 255]), Rgb([255, 150, 0]), Rgb([230, 20, 20])]
+        .into_iter()
+        .enumerate()
+    {
+        field = render::draw_arrows(&field, &arrows[bucket], colour)?;
+    }
+    let mark =
+        |picture: &image::RgbImage| render::mark_region_ends(picture, &params.goal, params.start);
+    let ends_caption = render::navigation_starts_caption(params.start);
+    render::save_png(
+        &render::with_caption(
+            &mark(&field)?,
+            &[
+                "greedy heading against the straight line to the goal: blue < 22.5°, orange \
+                 < 45°, red beyond"
+                    .into(),
+                ends_caption.clone(),
+            ],
+        )?,
+        &dir.path().join("heading.png"),
+    )?;
+    let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
+    render::save_png(
+        &render::with_caption(
+            &render::with_colour_bar(
+                &value_map,
+                render::finite_range(&values),
+                "V(view): best Q of the compatible joint classes",
+            )?,
+            &[format!("{ends_caption} (terminal: not on the scale)")],
+        )?,
+        &dir.path().join("value.png"),
+    )?;
+    Ok(HeadingField {
+        points,
+        mean_error_degrees: if points > 0 {
+            (total_error / points as f64).to_degrees()
+        } else {
+            0.0
+        },
+        within_22_5_degrees: within,
+    })
+}
