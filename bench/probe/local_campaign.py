@@ -268,7 +268,7 @@ def run(vcp, repo, work, tally):
         ("missing name", Q_JOB.replace('name = "probe-q"\n', ""), ["name"]),
         ("missing kind", Q_JOB.replace('kind = "q-learning"\n', ""), ["kind"]),
         ("unknown kind", Q_JOB.replace('"q-learning"', '"deep-q"'), ["kind", "deep-q"]),
-        ("kind of a learner not built (rljc)", open(os.path.join(repo, "examples", "continuous-navigation.toml")).read(), ["kind", "rljc", "not"]),
+        ("continuous actions for rlvc (the rljc example as kind rlvc)", open(os.path.join(repo, "examples", "continuous-navigation.toml")).read().replace('kind = "rljc"', 'kind = "rlvc"'), ["rljc"]),
         ("name with a slash", Q_JOB.replace('"probe-q"', '"a/b"'), ["name"]),
         ("name climbing out (../../escape)", Q_JOB.replace('"probe-q"', '"../../escape"'), ["name"]),
         ("empty name", Q_JOB.replace('"probe-q"', '""'), ["name"]),

@@ -790,9 +790,14 @@ fn a_worker_stopped_with_sigterm_finishes_its_task_and_exits_cleanly() {
 /// Runs `job` with `vcp run` into `dir/local`, and on a coordinator with two one-thread
 /// workers with its result fetched into `dir/cluster`.
 fn run_here_and_on_two_workers(dir: &Path, job: &Path) {
+    run_here_and_on_workers(dir, job, 2);
+}
+
+/// [`run_here_and_on_two_workers`] with `workers` one-thread workers.
+fn run_here_and_on_workers(dir: &Path, job: &Path, workers: usize) {
     run_locally(job, &dir.join("local"));
     let coordinator = start_coordinator(dir, &dir.join("data"), "127.0.0.1:0", &[]);
-    let _workers: Vec<Proc> = (0..2)
+    let _workers: Vec<Proc> = (0..workers)
         .map(|_| start_worker(dir, &coordinator.url, "1", &[]))
         .collect();
     let id = submit(&coordinator.url, job, &["--watch"]);
@@ -807,6 +812,29 @@ fn an_rlvc_job_gives_the_model_bytes_of_vcp_run() {
     for file in ["model.json", "job.toml"] {
         same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
     }
+}
+
+#[test]
+fn an_rljc_job_gives_the_model_bytes_of_vcp_run_on_three_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("rljc.toml");
+    std::fs::write(
+        &job,
+        "name = \"rljc\"\nkind = \"rljc\"\nseed = 3\n\
+         [task.car-on-the-hill]\nobservation = \"state\"\nforces = \"continuous\"\n\
+         [rljc]\ninteractions = 1500\nmax_episode_steps = 50\nmax_stages = 6\n\
+         candidates_per_task = 8\n[evaluation]\nepisodes = 4\nmax_steps = 50\n",
+    )
+    .unwrap();
+    run_here_and_on_workers(dir.path(), &job, 3);
+    for file in ["model.json", "job.toml"] {
+        same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
+    }
+    let model = std::fs::read_to_string(dir.path().join("local/model.json")).unwrap();
+    assert!(
+        model.contains("action-below"),
+        "the model splits on the force: {model}"
+    );
 }
 
 /// `vcp workers --json`, keyed by worker name.

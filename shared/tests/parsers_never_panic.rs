@@ -42,9 +42,8 @@ const CSV_SEEDS: &[&str] = &[
     "target,x1,x2,x3\n1,0,0,0\n2,1,1,1\n3,1e3,-2,0.25\n",
 ];
 
-/// The mutations start from valid inputs: the example job files are accepted (but for those of
-/// a kind this build does not have yet, refused for their `kind`) and so are the CSV seeds; all
-/// are seeds of the `job_file` and `csv` fuzz targets.
+/// The mutations start from valid inputs: the example job files are accepted, and so are the
+/// CSV seeds; all are seeds of the `job_file` and `csv` fuzz targets.
 #[test]
 fn the_fuzz_seeds_are_accepted() {
     for (path, text) in example_files().iter().zip(job_seeds()) {
@@ -56,10 +55,7 @@ fn the_fuzz_seeds_are_accepted() {
             .trim_matches('"');
         match parse_job(&text, path, &examples()) {
             Ok(job) => assert_eq!(job.kind(), kind, "{name}"),
-            Err(e) => assert!(
-                kind == "rljc" && e.to_string().contains("`kind` is invalid"),
-                "{name}: {e}"
-            ),
+            Err(e) => panic!("{name}: {e}"),
         }
         seeds::write("job_file", name, text.as_bytes());
     }
