@@ -57,6 +57,7 @@ max_steps = 40
         "stages.csv",
         "heading.png",
         "value.png",
+        "partition.png",
     ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }

@@ -4,8 +4,8 @@
 //! Outputs: `model.json` (the joint classifier: selected perceptual features and action
 //! thresholds, the tree, the action box, and Q over the joint classes), `stages.csv`,
 //! `report.json`, `report.txt`, and for continuous navigation `heading.png` (the greedy
-//! heading over the photograph, coloured by its error against the straight line to the goal)
-//! and `value.png`.
+//! heading over the photograph, coloured by its error against the straight line to the goal),
+//! `value.png` and `partition.png` (how a few views' joint classes cut the headings, Fig. 7.5).
 
 use super::evaluation::{self, Evaluator};
 use super::progress::{Plan, Progress, Reporting, Total};
@@ -324,6 +324,7 @@ fn write_navigation_maps(
         )?,
         &dir.path().join("value.png"),
     )?;
+    write_partition(dir, &env, model)?;
     Ok(HeadingField {
         points,
         mean_error_degrees: if points > 0 {
@@ -333,4 +334,70 @@ fn write_navigation_maps(
         },
         within_22_5_degrees: within,
     })
+}
+
+/// `partition.png` (thesis Fig. 7.5, the image-to-action mapping): for eight views along the
+/// diagonal of the photograph, the view and a strip of the headings [0, 2π) coloured by the Q of
+/// the joint class each heading falls in (other action components at the greedy action's),
+/// with a dark line where the class changes and a white tick at the greedy heading.
+fn write_partition(
+    dir: &RunDir,
+    env: &vcp_shared::env::Navigation,
+    model: &RljcModel,
+) -> anyhow::Result<()> {
+    const ROW: u32 = 64;
+    const STRIP: u32 = 360;
+    let rows = 8u32;
+    let (lo, hi) = (
+        model.classifier.actions.low[0],
+        model.classifier.actions.high[0],
+    );
+    let (q_min, q_max) = render::finite_range(&model.q);
+    let mut canvas = image::RgbImage::from_pixel(ROW + 8 + STRIP, rows * (ROW + 4), Rgb([255; 3]));
+    for r in 0..rows {
+        let t = (f64::from(r) + 0.5) / f64::from(rows) * 0.8;
+        let view = env.view_at(t, t);
+        let percept = PerceptFeatures::of(&Observation::Image(view.clone()), &model.features)
+            .map_err(anyhow::Error::msg)?;
+        let greedy = model.greedy(&percept);
+        let thumb = image::imageops::resize(&view, ROW, ROW, image::imageops::FilterType::Triangle);
+        let top = r * (ROW + 4);
+        image::imageops::replace(&mut canvas, &thumb, 0, i64::from(top));
+        let tick = ((greedy.action[0] - lo) / (hi - lo) * STRIP as f32) as u32;
+        let mut previous = None;
+        for u in 0..STRIP {
+            let mut action = greedy.action.clone();
+            action[0] = lo + (hi - lo) * (u as f32 + 0.5) / STRIP as f32;
+            let class = model.classifier.classify(&percept, &action);
+            let colour = if previous.is_some_and(|p| p != class) {
+                Rgb([20, 20, 20])
+            } else {
+                render::heat_colour(model.q[class], q_min, q_max)
+            };
+            previous = Some(class);
+            for y in 0..ROW {
+                let white = u.abs_diff(tick) <= 1 && !(10..ROW - 10).contains(&y);
+                canvas.put_pixel(
+                    ROW + 8 + u,
+                    top + y,
+                    if white { Rgb([255; 3]) } else { colour },
+                );
+            }
+        }
+    }
+    let legend = render::with_colour_bar(&canvas, (q_min, q_max), "Q of the joint class")?;
+    render::save_png(
+        &render::with_caption(
+            &legend,
+            &[
+                "views at (t, t) along the diagonal, t from 0.05 (top) to 0.75; headings 0 to 2π \
+                 left to right (0 east, π/2 south)"
+                    .into(),
+                "a dark line where the joint class changes; a white tick at the greedy heading"
+                    .into(),
+            ],
+        )?,
+        &dir.path().join("partition.png"),
+    )?;
+    Ok(())
 }

@@ -195,7 +195,10 @@ pub fn collect(
             }
             if low.is_empty()
                 || low.len() != high.len()
-                || low.iter().zip(high).any(|(l, h)| !(l <= h))
+                || low
+                    .iter()
+                    .zip(high)
+                    .any(|(l, h)| l.is_nan() || h.is_nan() || l > h)
             {
                 return Err(task_error(format!("the action box {space:?} is empty")));
             }
