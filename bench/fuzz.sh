@@ -21,7 +21,7 @@ corpus=$PWD/fuzz/corpus
 echo "seed $seed, ${CASES:-20000} cases per property"
 VCP_FUZZ_CASES=${CASES:-20000} VCP_FUZZ_SEED=$seed VCP_FUZZ_CORPUS=$corpus \
   timeout "$(( ${MINUTES:-10} * 60 ))" \
-  cargo test -p vcp-shared --test parsers_never_panic --test model_files \
+  cargo test -p vcp-core --test parsers_never_panic --test model_files \
     --test trees --test vision -- --nocapture mutated fuzz_seeds
 VCP_FUZZ_CASES=${CASES:-20000} VCP_FUZZ_SEED=$seed VCP_FUZZ_CORPUS=$corpus \
   timeout "$(( ${MINUTES:-10} * 60 ))" \

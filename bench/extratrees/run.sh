@@ -5,7 +5,7 @@
 #   bench/extratrees/run.sh            # all workloads, 1 and 2 threads
 #   WORKLOADS="carhill" THREADS="1" REPEAT=1 bench/extratrees/run.sh
 #
-# It builds the Rust side (`cargo run --release -p vcp-shared --example bench_trees`), makes
+# It builds the Rust side (`cargo run --release -p vcp-core --example bench_trees`), makes
 # its own Python virtual environment with scikit-learn from PyPI (BENCH_VENV, default
 # ~/.cache/vcp-bench/venv), writes the data once (BENCH_DATA, default /tmp/vcp-trees-bench),
 # runs each configuration in a fresh process (so peak memory is per configuration), fitting
@@ -23,7 +23,7 @@ repeat="${REPEAT:-2}"
 bench_venv "$venv" "sklearn, numpy" scikit-learn numpy
 sk_version="$("$venv/bin/python" -c 'import sklearn; print(sklearn.__version__)')"
 
-(cd "$repo" && CARGO_TARGET_DIR="$target" cargo build --quiet --release -p vcp-shared --example bench_trees)
+(cd "$repo" && CARGO_TARGET_DIR="$target" cargo build --quiet --release -p vcp-core --example bench_trees)
 bench="$target/release/examples/bench_trees"
 "$bench" gen "$data"
 

@@ -26,7 +26,7 @@ fi
 
 mkdir -p "$work"
 echo "== vcp =="
-(cd "$root" && cargo run --quiet --release -p vcp-shared --features "${FEATURES:-}" --example bench_vision -- --out "$work")
+(cd "$root" && cargo run --quiet --release -p vcp-core --features "${FEATURES:-}" --example bench_vision -- --out "$work")
 echo
 echo "== vcp vs OpenCV (same images, same repeatability protocol) =="
 "$venv/bin/python" "$here/opencv_bench.py" "$work"

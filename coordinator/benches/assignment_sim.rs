@@ -15,10 +15,10 @@ use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 use vcp_coordinator::cluster::scheduler::Scheduler;
 use vcp_coordinator::cluster::tracker::Announcement;
+use vcp_core::exec::Blob;
+use vcp_core::seed::Rng;
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::TaskAssignment;
-use vcp_shared::exec::Blob;
-use vcp_shared::seed::Rng;
 
 /// Resident memory of this process, MiB (Linux).
 fn resident_mib() -> f64 {

@@ -17,9 +17,9 @@ use std::collections::{BinaryHeap, HashMap};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use vcp_coordinator::cluster::tracker::{Announcement, Tracker};
-use vcp_shared::exec::Blob;
-use vcp_shared::exec::blob::MIN_PIECE_BYTES;
-use vcp_shared::seed::Rng;
+use vcp_core::exec::Blob;
+use vcp_core::exec::blob::MIN_PIECE_BYTES;
+use vcp_core::seed::Rng;
 use vcp_worker::pieces::plan::{Outcome, PiecePlan, Source};
 
 /// The worker's patience with a peer (`fetch.rs`' PEER_PIECE_TIMEOUT).

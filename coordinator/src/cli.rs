@@ -249,7 +249,7 @@ pub struct PredictArgs {
     pub out: Option<PathBuf>,
 }
 
-/// `--threads`: a count up to [`vcp_shared::limits::MAX_THREADS`] (clap names the flag).
+/// `--threads`: a count up to [`vcp_core::limits::MAX_THREADS`] (clap names the flag).
 pub fn thread_count(text: &str) -> Result<usize, String> {
     let n: usize = text
         .parse()
@@ -257,11 +257,11 @@ pub fn thread_count(text: &str) -> Result<usize, String> {
     check_threads(n)
 }
 
-/// A thread count up to [`vcp_shared::limits::MAX_THREADS`], or why not.
+/// A thread count up to [`vcp_core::limits::MAX_THREADS`], or why not.
 pub fn check_threads(n: usize) -> Result<usize, String> {
-    vcp_shared::limits::at_most(
+    vcp_core::limits::at_most(
         n,
-        vcp_shared::limits::MAX_THREADS,
+        vcp_core::limits::MAX_THREADS,
         "more threads than any machine's cores only cost memory",
     )?;
     Ok(n)

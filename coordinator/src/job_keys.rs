@@ -3,13 +3,13 @@
 //!
 //! The meanings are written here; the defaults are not. They are read from the parser itself:
 //! a job of the kind with only its required keys is parsed and validated by
-//! [`vcp_shared::job::parse_job`] and written back as TOML, so a printed default is
+//! [`vcp_core::job::parse_job`] and written back as TOML, so a printed default is
 //! always the value an unset key takes. The tests check the other direction: the keys listed
 //! here are exactly those the parser accepts, table by table.
 
 use serde::Serialize;
 use std::path::Path;
-use vcp_shared::job::{JOB_KINDS, Job, parse_job};
+use vcp_core::job::{JOB_KINDS, Job, parse_job};
 
 /// Every job kind `vcp run` accepts.
 pub fn job_kinds() -> Vec<&'static str> {
@@ -748,7 +748,7 @@ mod tests {
         toml::to_string(&table).unwrap()
     }
 
-    fn parse(text: &str) -> Result<Job, vcp_shared::job::JobError> {
+    fn parse(text: &str) -> Result<Job, vcp_core::job::JobError> {
         parse_job(text, Path::new("job.toml"), Path::new("."))
     }
 
@@ -926,7 +926,7 @@ mod tests {
                 // with the rest of the job: that is not a type error).
                 for choice in choices {
                     let text = with_key(kind, &info.key, toml::Value::String(choice.into()));
-                    if let Err(error @ vcp_shared::job::JobError::Parse { .. }) = parse(&text) {
+                    if let Err(error @ vcp_core::job::JobError::Parse { .. }) = parse(&text) {
                         panic!("{kind}: {} = {choice:?} is refused: {error}", info.key);
                     }
                 }

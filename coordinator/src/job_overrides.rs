@@ -1,9 +1,9 @@
 //! Job files as the `vcp` command reads them: `--set KEY=VALUE` overrides applied to the
-//! file's TOML, then parsed and validated by [`vcp_shared::job`], which knows every job kind.
+//! file's TOML, then parsed and validated by [`vcp_core::job`], which knows every job kind.
 
 use std::path::{Path, PathBuf};
-use vcp_shared::job::{Job, JobError, parse_job};
-use vcp_shared::param_error::ParamError;
+use vcp_core::job::{Job, JobError, parse_job};
+use vcp_core::param_error::ParamError;
 
 /// One `--set KEY=VALUE` of `vcp run` and `vcp submit`: a dotted key of the job file and the
 /// TOML value it takes, as if the line `KEY = VALUE` had been written in the file.
@@ -118,7 +118,7 @@ pub fn load_job_with_overrides(
     path: &Path,
     overrides: &[JobOverride],
 ) -> Result<LoadedJob, JobError> {
-    let text = vcp_shared::job::read_job_text(path)?;
+    let text = vcp_core::job::read_job_text(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     if overrides.is_empty() {
         let spec = parse_job(&text, path, base)?;

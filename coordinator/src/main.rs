@@ -55,9 +55,9 @@ fn end_quietly_on_closed_stdout() {
 fn is_usage_error(error: &anyhow::Error) -> bool {
     error.chain().any(|cause| {
         cause.is::<UsageError>()
-            || cause.is::<vcp_shared::job::JobError>()
+            || cause.is::<vcp_core::job::JobError>()
             || cause
-                .downcast_ref::<vcp_shared::learn_error::LearnError>()
+                .downcast_ref::<vcp_core::learn_error::LearnError>()
                 .is_some_and(|learn| learn.is_bad_input())
     })
 }

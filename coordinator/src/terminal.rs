@@ -39,7 +39,7 @@ pub fn warn(message: &str) {
     eprintln!("{}", warning_line(message, colour_on_stderr()));
 }
 
-/// The line [`warn`] prints. A message that already starts with `warning: ` (vcp_shared's
+/// The line [`warn`] prints. A message that already starts with `warning: ` (vcp_core's
 /// perception check writes its line whole) keeps one label.
 fn warning_line(message: &str, colour: bool) -> String {
     let message = message.strip_prefix("warning: ").unwrap_or(message);

@@ -31,7 +31,7 @@ fn a_job_beyond_its_bounds_is_refused_before_it_runs() {
             predicate::str::contains("q_learning.episodes")
                 .and(predicate::str::contains(value))
                 .and(predicate::str::contains(
-                    vcp_shared::limits::MAX_EPISODES.to_string(),
+                    vcp_core::limits::MAX_EPISODES.to_string(),
                 )),
         );
     }
@@ -98,7 +98,7 @@ fn a_truncated_model_q_table_is_refused_by_act() {
                 "n_classes": 1
             },
             "q": {"n_states": 1, "n_actions": 4, "values": [0.0, 1.0, 2.0], "available": [true, true, true]},
-            "features": serde_json::to_value(vcp_shared::vision::FeatureConfig::default()).unwrap()
+            "features": serde_json::to_value(vcp_core::vision::FeatureConfig::default()).unwrap()
         }
     });
     let path = dir.path().join("model.json");

@@ -11,6 +11,7 @@ use proptest::prelude::*;
 use prost::Message;
 use std::path::Path;
 use vcp_coordinator::cluster::requests::{Rpc, check_encoded};
+use vcp_core::job::load_job;
 use vcp_proto::PROTOCOL_VERSION as V;
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::{
@@ -19,7 +20,6 @@ use vcp_proto::v1::{
     LocatePiecesRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
     SubmitJobRequest, TaskFailure, TaskResult,
 };
-use vcp_shared::job::load_job;
 
 fn submit(job_text: String) -> Vec<u8> {
     SubmitJobRequest {

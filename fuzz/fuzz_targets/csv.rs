@@ -2,7 +2,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use vcp_shared::trees::{features_from_csv, learning_set_from_csv};
+use vcp_core::trees::{features_from_csv, learning_set_from_csv};
 
 fuzz_target!(|text: &str| {
     for target in ["label", "target", "y"] {

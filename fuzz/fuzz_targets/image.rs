@@ -5,5 +5,5 @@ use libfuzzer_sys::fuzz_target;
 use std::path::Path;
 
 fuzz_target!(|bytes: &[u8]| {
-    let _ = vcp_shared::vision::decode(bytes, Path::new("fuzz.png"));
+    let _ = vcp_core::vision::decode(bytes, Path::new("fuzz.png"));
 });

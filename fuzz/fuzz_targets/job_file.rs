@@ -5,7 +5,7 @@
 
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
-use vcp_shared::job::{parse_job, parse_submitted_job};
+use vcp_core::job::{parse_job, parse_submitted_job};
 
 fuzz_target!(|text: &str| {
     let examples = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples"));

@@ -11,10 +11,10 @@
 use libfuzzer_sys::fuzz_target;
 use std::path::PathBuf;
 use std::sync::OnceLock;
-use vcp_shared::env::Observation;
-use vcp_shared::policy::load_model;
-use vcp_shared::trees::format::MAGIC;
-use vcp_shared::trees::{Forest, ForestKind};
+use vcp_core::env::Observation;
+use vcp_core::policy::load_model;
+use vcp_core::trees::format::MAGIC;
+use vcp_core::trees::{Forest, ForestKind};
 
 /// A folder of this process's own for the model's files.
 fn folder() -> &'static PathBuf {

@@ -11,9 +11,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use rand::RngExt;
-use vcp_shared::exec::LocalExecutor;
-use vcp_shared::seed::{Rng, Seed, standard_normal};
-use vcp_shared::trees::{
+use vcp_core::exec::LocalExecutor;
+use vcp_core::seed::{Rng, Seed, standard_normal};
+use vcp_core::trees::{
     ExtraTreesParams, FeatureMatrix, LearningSet, fit_forest, friedman1_row, r_squared,
 };
 
@@ -217,7 +217,7 @@ fn fit_one(dir: &Path, name: &str, threads: usize, repeat: usize) {
     let started = Instant::now();
     let predictions = forest.predict(test.features()).expect("predict failed");
     let predict_10k_ms = started.elapsed().as_secs_f64() * 1e3;
-    let vcp_shared::trees::Targets::Regression(y) = test.targets() else {
+    let vcp_core::trees::Targets::Regression(y) = test.targets() else {
         unreachable!("the workloads are regressions")
     };
     let r2 = r_squared(y, &predictions);

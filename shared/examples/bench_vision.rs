@@ -1,23 +1,23 @@
-//! Benchmark of `vcp_shared::vision` (not a test): per-image detect+describe time on one thread,
+//! Benchmark of `vcp_core::vision` (not a test): per-image detect+describe time on one thread,
 //! keypoint counts and repeatability under a known similarity (rotation 30°, scale 0.8) on the
 //! photographs in `assets/` at 256×256, 512×512 and 640×480; Harris time; and the presence test
 //! of 1,000 candidates over 1,000 images with 300 descriptors each, brute force and indexed.
 //!
 //! ```text
-//! cargo run --release -p vcp-shared --example bench_vision                 # the table
-//! cargo run --release -p vcp-shared --example bench_vision -- --out DIR    # also write the
+//! cargo run --release -p vcp-core --example bench_vision                 # the table
+//! cargo run --release -p vcp-core --example bench_vision -- --out DIR    # also write the
 //!     # prepared images and vcp.json for bench/features/run.sh's OpenCV side-by-side
-//! cargo run --release -p vcp-shared --example bench_vision -- --calibrate  # default ε's
-//! cargo run --release -p vcp-shared --example bench_vision -- --images-only  # skip presence
+//! cargo run --release -p vcp-core --example bench_vision -- --calibrate  # default ε's
+//! cargo run --release -p vcp-core --example bench_vision -- --images-only  # skip presence
 //! ```
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rand::RngExt;
-use vcp_shared::seed::Seed;
-use vcp_shared::vision::harris::{self, HarrisParams, HarrisWorkspace};
-use vcp_shared::vision::{
+use vcp_core::seed::Seed;
+use vcp_core::vision::harris::{self, HarrisParams, HarrisWorkspace};
+use vcp_core::vision::{
     self, DescriptorKind, DescriptorSet, FeatureConfig, Features, GrayF32, Keypoint, PresenceIndex,
     Workspace,
 };

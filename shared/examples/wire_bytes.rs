@@ -12,15 +12,15 @@
 //! `docs/experiments.md`.
 //!
 //! ```text
-//! cargo run --release -p vcp-shared --example wire_bytes -- \
+//! cargo run --release -p vcp-core --example wire_bytes -- \
 //!     examples/vapi-visual-gridworld.toml selection_episodes=50
 //! ```
 
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
 use std::sync::Mutex;
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, LocalExecutor, Task};
-use vcp_shared::job::{Job, load_job};
+use vcp_core::exec::{EncodedTask, ExecError, Executor, LocalExecutor, Task};
+use vcp_core::job::{Job, load_job};
 
 /// The cluster executor's batch sizing (`ClusterExecutor::parallelism`).
 const CLUSTER_PARALLELISM: usize = 16;
@@ -102,8 +102,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         inner: LocalExecutor::new(0)?,
         batches: Mutex::new(Vec::new()),
     };
-    let seed = vcp_shared::seed::Seed::job(job.seed).child("vapi");
-    vcp_shared::vapi::learn_observed(&job.task, &params, seed, &executor, &mut |_, _| Ok(()))?;
+    let seed = vcp_core::seed::Seed::job(job.seed).child("vapi");
+    vcp_core::vapi::learn_observed(&job.task, &params, seed, &executor, &mut |_, _| Ok(()))?;
 
     let batches = executor
         .batches

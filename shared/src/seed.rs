@@ -1,6 +1,6 @@
 //! Seeds derived from identities: the only source of randomness in vcp.
 //!
-//! There is no global or shared random number generator anywhere in `vcp-shared`. Every random
+//! There is no global or shared random number generator anywhere in `vcp-core`. Every random
 //! choice draws from an RNG built from a [`Seed`], and every seed is derived from the job's seed
 //! and a *path of identifiers* naming the task or node that draws it, for example
 //! `job seed / "eval" / episode 17` or `job seed / iteration 3 / forest 1 / tree 12 / node path`.

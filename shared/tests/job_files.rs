@@ -1,7 +1,7 @@
 //! Job files: every mistake a user can make is refused with a message naming the file and key.
 
 use std::path::Path;
-use vcp_shared::job::{Job, JobError, parse_job};
+use vcp_core::job::{Job, JobError, parse_job};
 
 mod common;
 
@@ -67,7 +67,7 @@ fn unknown_kinds_tasks_and_bad_layouts_are_refused() {
         .to_string();
     assert!(message.contains("`kind`"), "{message}");
     // One list of kinds, each named: the learners and the forests on a dataset.
-    for kind in vcp_shared::job::JOB_KINDS {
+    for kind in vcp_core::job::JOB_KINDS {
         assert!(message.contains(&format!("{kind:?}")), "{kind}: {message}");
     }
     let message = parse(&GOOD.replace("task.gridworld", "task.gridwrld"))
@@ -100,7 +100,7 @@ fn layout_files_are_read_relative_to_the_job_and_missing_ones_are_named() {
     else {
         panic!("a q-learning job")
     };
-    let vcp_shared::env::TaskSpec::Gridworld(grid) = job.task else {
+    let vcp_core::env::TaskSpec::Gridworld(grid) = job.task else {
         panic!("a gridworld")
     };
     assert!(grid.layout.contains("#S.G#"));
@@ -117,7 +117,7 @@ fn layout_files_are_read_relative_to_the_job_and_missing_ones_are_named() {
 
 #[test]
 fn a_missing_job_file_is_named() {
-    let message = vcp_shared::job::load_job(Path::new("no/such/job.toml"))
+    let message = vcp_core::job::load_job(Path::new("no/such/job.toml"))
         .unwrap_err()
         .to_string();
     assert!(message.contains("no/such/job.toml"), "{message}");
@@ -134,20 +134,20 @@ fn iris() -> String {
 
 #[test]
 fn an_extra_trees_job_round_trips_through_its_resolved_form() {
-    let job = vcp_shared::job::load_job(&examples().join("iris-species.toml")).unwrap();
+    let job = vcp_core::job::load_job(&examples().join("iris-species.toml")).unwrap();
     assert_eq!((job.kind(), job.name()), ("extra-trees", "iris-species"));
     // Resolved, the CSV travels inside the job: read back, it names no path at all.
     let resolved = job.to_resolved_toml().unwrap();
     assert!(resolved.contains("csv_inline") && !resolved.contains("data/iris.csv"));
-    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
+    let again = vcp_core::job::parse_submitted_job(&resolved, Path::new("r.toml"));
     assert_eq!(again.unwrap(), job);
 }
 
 #[test]
 fn a_q_learning_job_round_trips_through_its_resolved_form() {
-    let job = vcp_shared::job::load_job(&examples().join("gridworld-q-learning.toml")).unwrap();
+    let job = vcp_core::job::load_job(&examples().join("gridworld-q-learning.toml")).unwrap();
     let resolved = job.to_resolved_toml().unwrap();
-    let again = vcp_shared::job::parse_submitted_job(&resolved, Path::new("r.toml"));
+    let again = vcp_core::job::parse_submitted_job(&resolved, Path::new("r.toml"));
     assert_eq!(again.unwrap(), job);
 }
 
@@ -169,7 +169,7 @@ fn a_bad_forest_key_is_named() {
 
 #[test]
 fn a_submitted_extra_trees_job_must_carry_its_csv() {
-    let error = vcp_shared::job::parse_submitted_job(&iris(), Path::new("submitted job"))
+    let error = vcp_core::job::parse_submitted_job(&iris(), Path::new("submitted job"))
         .unwrap_err()
         .to_string();
     assert!(

@@ -2,9 +2,9 @@
 //! the value and the bound; images are decoded strictly; model files are checked whole.
 
 use std::path::{Path, PathBuf};
-use vcp_shared::job::{JobError, parse_job};
-use vcp_shared::limits;
-use vcp_shared::vision::{self, VisionError};
+use vcp_core::job::{JobError, parse_job};
+use vcp_core::limits;
+use vcp_core::vision::{self, VisionError};
 
 mod common;
 
@@ -330,7 +330,7 @@ fn memory_estimates_grow_with_the_counts_that_drive_them_and_every_example_fits_
     let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
     for entry in std::fs::read_dir(&examples).unwrap() {
         let path = entry.unwrap().path();
-        let Ok(job) = vcp_shared::job::load_job(&path) else {
+        let Ok(job) = vcp_core::job::load_job(&path) else {
             continue; // extra-trees and other kinds the coordinator crate reads
         };
         let estimate = job.memory_estimate().map_or(0, |e| e.bytes);

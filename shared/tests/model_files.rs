@@ -6,11 +6,11 @@ mod seeds;
 
 use serde_json::{Value, json};
 use std::path::Path;
-use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile, VapiModelFile, load_model};
-use vcp_shared::rl::QTable;
-use vcp_shared::rlvc::{Feature, PerceptClassifier, RlvcModel};
-use vcp_shared::vapi::VapiModel;
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile, VapiModelFile, load_model};
+use vcp_core::rl::QTable;
+use vcp_core::rlvc::{Feature, PerceptClassifier, RlvcModel};
+use vcp_core::vapi::VapiModel;
+use vcp_core::vision::FeatureConfig;
 
 /// A valid RLVC model file: two classes split by one SIFT descriptor, four actions.
 pub fn rlvc_model() -> Value {
@@ -182,12 +182,12 @@ fn vapi_shapes_and_ranges_are_checked() {
 }
 
 /// An image that has features under the default settings: a bright square on grey.
-fn percept() -> vcp_shared::env::Observation {
+fn percept() -> vcp_core::env::Observation {
     let image = image::RgbImage::from_fn(64, 64, |x, y| {
         let inside = (20..44).contains(&x) && (20..44).contains(&y);
         image::Rgb(if inside { [230; 3] } else { [40; 3] })
     });
-    vcp_shared::env::Observation::Image(image)
+    vcp_core::env::Observation::Image(image)
 }
 
 proptest::proptest! {

@@ -9,8 +9,8 @@ use mutate::{apply, config, edit};
 
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
-use vcp_shared::job::parse_job;
-use vcp_shared::trees::{features_from_csv, learning_set_from_csv};
+use vcp_core::job::parse_job;
+use vcp_core::trees::{features_from_csv, learning_set_from_csv};
 
 fn examples() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples")

@@ -1,9 +1,9 @@
 //! RLVC on the small visual gridworld: the learned policy is optimal from every cell.
 
-use vcp_shared::env::{TaskSpec, VisualGridworldParams};
-use vcp_shared::exec::LocalExecutor;
-use vcp_shared::rlvc::{PerceptFeatures, RlvcParams, learn};
-use vcp_shared::seed::Seed;
+use vcp_core::env::{TaskSpec, VisualGridworldParams};
+use vcp_core::exec::LocalExecutor;
+use vcp_core::rlvc::{PerceptFeatures, RlvcParams, learn};
+use vcp_core::seed::Seed;
 
 mod common;
 

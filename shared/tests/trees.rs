@@ -5,9 +5,9 @@ mod seeds;
 use std::sync::Arc;
 
 use rand::RngExt;
-use vcp_shared::exec::{EncodedTask, LocalExecutor, Shared, Task, TaskError, decode_task};
-use vcp_shared::seed::Seed;
-use vcp_shared::trees::{
+use vcp_core::exec::{EncodedTask, LocalExecutor, Shared, Task, TaskError, decode_task};
+use vcp_core::seed::Seed;
+use vcp_core::trees::{
     ExtraTreesParams, FeatureMatrix, Forest, ForestKind, ForestScore, FormatError, LearningSet,
     ModelEncoder, Node, ScoredTree, ScoredTreeTask, Tree, TreeTask, build_subtree, build_tree,
     build_tree_top, fit_forest, fit_forest_by_subtrees, fit_forest_scored,
@@ -172,7 +172,7 @@ fn trees_totally_randomised_trees_fit_a_noiseless_step_exactly() {
 #[test]
 fn trees_with_k_1_have_a_structure_independent_of_the_outputs() {
     let data = regression_set(300, 4, 14);
-    let vcp_shared::trees::Targets::Regression(y) = data.targets() else {
+    let vcp_core::trees::Targets::Regression(y) = data.targets() else {
         unreachable!()
     };
     let other_y: Vec<f64> = y.iter().map(|v| (v * 7.0).cos() + 3.0).collect();

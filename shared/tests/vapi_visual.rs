@@ -1,11 +1,11 @@
 //! V-API on the small visual gridworld: the learned policy is optimal from every cell, and the
 //! same forests come out on any thread count.
 
-use vcp_shared::env::{TaskSpec, VisualGridworldParams};
-use vcp_shared::exec::LocalExecutor;
-use vcp_shared::policy::Policy;
-use vcp_shared::seed::Seed;
-use vcp_shared::vapi::{VapiParams, learn};
+use vcp_core::env::{TaskSpec, VisualGridworldParams};
+use vcp_core::exec::LocalExecutor;
+use vcp_core::policy::Policy;
+use vcp_core::seed::Seed;
+use vcp_core::vapi::{VapiParams, learn};
 
 mod common;
 

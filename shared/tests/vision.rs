@@ -1,18 +1,18 @@
-//! Behaviour of `vcp_shared::vision` on synthetic scenes (exact ground truth) and on the
+//! Behaviour of `vcp_core::vision` on synthetic scenes (exact ground truth) and on the
 //! photographs in `assets/`.
 
 mod seeds;
 
-// One module, so that `cargo test -p vcp-shared vision` selects these tests by name.
+// One module, so that `cargo test -p vcp-core vision` selects these tests by name.
 mod vision {
     use std::f32::consts::PI;
     use std::path::{Path, PathBuf};
 
     use rand::RngExt;
-    use vcp_shared::seed::Seed;
-    use vcp_shared::vision::harris::{self, HarrisParams};
-    use vcp_shared::vision::presence::within;
-    use vcp_shared::vision::{
+    use vcp_core::seed::Seed;
+    use vcp_core::vision::harris::{self, HarrisParams};
+    use vcp_core::vision::presence::within;
+    use vcp_core::vision::{
         self as vision, DescriptorKind, DescriptorSet, DetectorKind, FeatureConfig,
         FeatureGenerator, Features, GrayF32, Keypoint, PresenceIndex, VisionError,
     };
@@ -718,8 +718,8 @@ mod vision {
 
     #[test]
     fn detector_none_keeps_the_colour_layout_alone_and_needs_it() {
-        use vcp_shared::env::Observation;
-        use vcp_shared::rlvc::PerceptFeatures;
+        use vcp_core::env::Observation;
+        use vcp_core::rlvc::PerceptFeatures;
         let picture = vision::load(&asset("camera.png")).expect("asset");
         let config = FeatureConfig {
             detector: DetectorKind::None,
@@ -737,7 +737,7 @@ mod vision {
             appearance: vision::AppearanceConfig::off(),
             ..config
         };
-        let vcp_shared::param_error::ParamError { key, expected: why } =
+        let vcp_core::param_error::ParamError { key, expected: why } =
             blind.validate().unwrap_err();
         assert_eq!(key, "features.detector");
         assert!(why.contains("appearance"), "{why}");

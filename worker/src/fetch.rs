@@ -21,6 +21,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
+use vcp_core::exec::{Blob, BlobId, Manifest};
 use vcp_proto::connect::{BearerToken, ConnectOptions, endpoint};
 use vcp_proto::v1::piece_service_client::PieceServiceClient;
 use vcp_proto::v1::worker_service_client::WorkerServiceClient;
@@ -29,7 +30,6 @@ use vcp_proto::v1::{
     LocatePiecesRequest,
 };
 use vcp_proto::{MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
-use vcp_shared::exec::{Blob, BlobId, Manifest};
 
 pub(crate) type Authed = InterceptedService<Channel, BearerToken>;
 type PieceClient = PieceServiceClient<Authed>;

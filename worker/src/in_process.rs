@@ -4,8 +4,8 @@ use super::Executor;
 use crate::registry::{TaskRegistry, run_assignment};
 use crate::wire::{task_assignment, task_error};
 use prost::Message;
+use vcp_core::exec::{EncodedTask, ExecError, InOrder, Task, decode_output};
 use vcp_proto::v1::{TaskAssignment, TaskResult, task_result::Outcome};
-use vcp_shared::exec::{EncodedTask, ExecError, InOrder, Task, decode_output};
 
 /// Encodes each task as a [`TaskAssignment`], passes it as bytes through the registry and
 /// decodes the [`TaskResult`]: every serialisation a cluster run does, minus the network and

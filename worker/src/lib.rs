@@ -1,7 +1,7 @@
-//! vcp's task execution: decodes tasks that arrive as bytes, runs them with `vcp-shared`, and
+//! vcp's task execution: decodes tasks that arrive as bytes, runs them with `vcp-core`, and
 //! encodes their results.
 //!
-//! - [`TaskRegistry`]: task kind → decoder and runner, holding every kind `vcp-shared` defines.
+//! - [`TaskRegistry`]: task kind → decoder and runner, holding every kind `vcp-core` defines.
 //! - [`run_assignment`]: one [`TaskAssignment`] in, one [`TaskResult`] out; never panics on bad
 //!   bytes, and says whether a failure is worth retrying.
 //! - [`InProcessExecutor`]: an [`Executor`] that sends every task through the wire format and
@@ -26,4 +26,4 @@ pub use registry::{TaskRegistry, run_assignment};
 pub use remote::{WorkerError, WorkerOptions, run_worker};
 pub use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult};
 
-use vcp_shared::exec::Executor;
+use vcp_core::exec::Executor;

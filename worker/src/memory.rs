@@ -5,8 +5,8 @@
 
 use std::sync::Arc;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-use vcp_shared::exec::Blob;
-use vcp_shared::limits::{MemoryBudget, human_size};
+use vcp_core::exec::Blob;
+use vcp_core::limits::{MemoryBudget, human_size};
 
 /// What a task holds while it runs, estimated from its inputs before they are decoded: the
 /// encoded payload and blobs (already in memory once fetched) and their decoded values, which

@@ -11,12 +11,12 @@
 use crate::wire::blob_id_field;
 use std::sync::Arc;
 use tonic::{Request, Response, Status};
+use vcp_core::exec::{BlobId, Manifest};
 use vcp_proto::v1::piece_service_server::PieceService;
 use vcp_proto::v1::{
     BlobManifest, GetManifestReply, GetManifestRequest, GetPieceReply, GetPieceRequest,
 };
 use vcp_proto::{ErrorKind, PROTOCOL_VERSION, check_version};
-use vcp_shared::exec::{BlobId, Manifest};
 
 mod cache;
 pub mod plan;
@@ -162,7 +162,7 @@ impl<S: PieceSource> PieceService for PieceApi<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vcp_shared::exec::Blob;
+    use vcp_core::exec::Blob;
 
     /// A blob of `n` bytes in 16 KiB pieces, its content set by `seed` (the cache's tests too).
     pub(super) fn blob(n: usize, seed: u8) -> Blob {

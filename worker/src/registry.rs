@@ -3,11 +3,11 @@
 use crate::wire::{encoded_task, task_result};
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use vcp_proto::check_version;
-use vcp_proto::v1::{TaskAssignment, TaskResult};
-use vcp_shared::exec::{
+use vcp_core::exec::{
     Blob, EncodedTask, ExecError, Task, TaskError, decode_output, decode_task, encode_output,
 };
+use vcp_proto::check_version;
+use vcp_proto::v1::{TaskAssignment, TaskResult};
 
 /// Runs one encoded task. Bytes that do not decode, or an output that does not encode, are an
 /// invalid input: the same bytes fail the same way everywhere.
@@ -42,17 +42,17 @@ impl TaskRegistry {
         }
     }
 
-    /// Every task kind defined by `vcp-shared`.
+    /// Every task kind defined by `vcp-core`.
     pub fn with_builtin_tasks() -> Self {
         let mut registry = Self::empty();
-        registry.register::<vcp_shared::env::EvalEpisodes>();
-        registry.register::<vcp_shared::rlvc::ScoreCandidates>();
-        registry.register::<vcp_shared::rlvc::ExtractFeatures>();
-        registry.register::<vcp_shared::rljc::ScoreJointCandidates>();
-        registry.register::<vcp_shared::trees::TreeTask>();
-        registry.register::<vcp_shared::trees::TreeTopTask>();
-        registry.register::<vcp_shared::trees::SubtreeTask>();
-        registry.register::<vcp_shared::trees::ScoredTreeTask>();
+        registry.register::<vcp_core::env::EvalEpisodes>();
+        registry.register::<vcp_core::rlvc::ScoreCandidates>();
+        registry.register::<vcp_core::rlvc::ExtractFeatures>();
+        registry.register::<vcp_core::rljc::ScoreJointCandidates>();
+        registry.register::<vcp_core::trees::TreeTask>();
+        registry.register::<vcp_core::trees::TreeTopTask>();
+        registry.register::<vcp_core::trees::SubtreeTask>();
+        registry.register::<vcp_core::trees::ScoredTreeTask>();
         registry
     }
 

@@ -21,6 +21,8 @@ use tokio::sync::{Semaphore, watch};
 use tonic::Status;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, Identity, Server, ServerTlsConfig};
+use vcp_core::exec::TaskError;
+use vcp_core::limits::MemoryBudget;
 use vcp_proto::connect::CONNECTIONS_CUT_OVER_TLS;
 use vcp_proto::connect::{
     BearerToken, ConnectOptions, HTTP2_CONNECTION_WINDOW, HTTP2_MAX_FRAME, HTTP2_STREAM_WINDOW,
@@ -33,8 +35,6 @@ use vcp_proto::v1::{
     ReportResultRequest, TaskAssignment,
 };
 use vcp_proto::{ErrorKind, MAX_MESSAGE_BYTES, MAX_PIECE_REQUEST_BYTES, PROTOCOL_VERSION};
-use vcp_shared::exec::TaskError;
-use vcp_shared::limits::MemoryBudget;
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -233,7 +233,7 @@ pub async fn run_worker(
     options: WorkerOptions,
     mut shutdown: watch::Receiver<bool>,
 ) -> Result<(), WorkerError> {
-    let threads = options.threads.clamp(1, vcp_shared::limits::MAX_THREADS);
+    let threads = options.threads.clamp(1, vcp_core::limits::MAX_THREADS);
     let registry = Arc::new(TaskRegistry::with_builtin_tasks());
     let token = BearerToken::new(options.connect.token.as_deref())
         .map_err(|e| WorkerError::Config(e.to_string()))?;

@@ -7,9 +7,9 @@
 use std::sync::Arc;
 use std::time::Duration;
 use tonic::Status;
+use vcp_core::exec::{Blob, BlobId, EncodedTask, TaskError, TaskId};
 use vcp_proto::v1::{TaskAssignment, TaskFailure, TaskResult, task_result::Outcome};
 use vcp_proto::{PROTOCOL_VERSION, hash_field};
-use vcp_shared::exec::{Blob, BlobId, EncodedTask, TaskError, TaskId};
 
 /// The assignment of `encoded`, a task of job `job_id` known by `task_hash` (empty where
 /// results are not looked up by hash). The task's blobs are handed back beside it: the

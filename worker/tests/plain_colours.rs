@@ -4,12 +4,12 @@
 //! an optimal policy, and the worker path gives the same models as the local executor.
 
 use image::{Rgb, RgbImage};
-use vcp_shared::env::{Observation, Photo, TaskSpec, VisualGridworldParams};
-use vcp_shared::exec::{Executor, LocalExecutor};
-use vcp_shared::rlvc::{Feature, PerceptFeatures, RlvcParams};
-use vcp_shared::seed::Seed;
-use vcp_shared::vapi::VapiParams;
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::env::{Observation, Photo, TaskSpec, VisualGridworldParams};
+use vcp_core::exec::{Executor, LocalExecutor};
+use vcp_core::rlvc::{Feature, PerceptFeatures, RlvcParams};
+use vcp_core::seed::Seed;
+use vcp_core::vapi::VapiParams;
+use vcp_core::vision::FeatureConfig;
 use vcp_worker::InProcessExecutor;
 
 const VIEW: u32 = 16;
@@ -59,7 +59,7 @@ fn layout_only() -> FeatureConfig {
     config
 }
 
-fn rlvc(executor: &impl Executor) -> vcp_shared::rlvc::RlvcRun {
+fn rlvc(executor: &impl Executor) -> vcp_core::rlvc::RlvcRun {
     let spec = TaskSpec::VisualGridworld(task()).with_exploring_starts();
     let mut env = spec.build().unwrap();
     let params = RlvcParams {
@@ -67,10 +67,10 @@ fn rlvc(executor: &impl Executor) -> vcp_shared::rlvc::RlvcRun {
         features: layout_only(),
         ..RlvcParams::default()
     };
-    vcp_shared::rlvc::learn(env.as_mut(), &params, Seed(7), executor, &mut |_| {}).unwrap()
+    vcp_core::rlvc::learn(env.as_mut(), &params, Seed(7), executor, &mut |_| {}).unwrap()
 }
 
-fn vapi(executor: &impl Executor) -> vcp_shared::vapi::VapiRun {
+fn vapi(executor: &impl Executor) -> vcp_core::vapi::VapiRun {
     let params = VapiParams {
         interactions: 1000,
         trees: 10,
@@ -80,7 +80,7 @@ fn vapi(executor: &impl Executor) -> vcp_shared::vapi::VapiRun {
         ..VapiParams::default()
     };
     let spec = TaskSpec::VisualGridworld(task());
-    vcp_shared::vapi::learn(&spec, &params, Seed(7), executor, &mut |_| {}).unwrap()
+    vcp_core::vapi::learn(&spec, &params, Seed(7), executor, &mut |_| {}).unwrap()
 }
 
 #[test]

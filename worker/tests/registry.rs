@@ -1,9 +1,9 @@
 //! The worker's path gives exactly what running the tasks in place gives, and refuses bad input.
 
+use vcp_core::env::{EvalEpisodes, EvaluationParams, GridworldParams, TabularPolicy, TaskSpec};
+use vcp_core::exec::{EncodedTask, ExecError, Executor, LocalExecutor, TaskError};
+use vcp_core::seed::Seed;
 use vcp_proto::v1::{TaskAssignment, task_result::Outcome};
-use vcp_shared::env::{EvalEpisodes, EvaluationParams, GridworldParams, TabularPolicy, TaskSpec};
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, LocalExecutor, TaskError};
-use vcp_shared::seed::Seed;
 use vcp_worker::wire::task_assignment;
 use vcp_worker::{InProcessExecutor, TaskRegistry, run_assignment};
 
@@ -23,7 +23,7 @@ fn eval_tasks(layout: &str) -> Vec<EvalEpisodes> {
     };
     EvalEpisodes::batch(
         spec,
-        vcp_shared::policy::Policy::Tabular(policy),
+        vcp_core::policy::Policy::Tabular(policy),
         &params,
         Seed(5),
         3,
@@ -130,7 +130,7 @@ fn the_registry_runs_the_extra_trees_tasks() {
 #[test]
 fn tasks_sharing_large_inputs_run_in_process_without_deadlock() {
     use std::sync::Arc;
-    use vcp_shared::trees::{ExtraTreesParams, FeatureMatrix, LearningSet, TreeTask};
+    use vcp_core::trees::{ExtraTreesParams, FeatureMatrix, LearningSet, TreeTask};
     // Two learning sets of many pieces each, their tasks interleaved: each set's encoding
     // hashes its pieces on the pool's threads, once for the whole batch, while the other
     // set's is under way.
@@ -152,7 +152,7 @@ fn tasks_sharing_large_inputs_run_in_process_without_deadlock() {
     let (done, finished) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for round in 0..4 {
-            let shared: Vec<vcp_shared::exec::Shared<LearningSet>> =
+            let shared: Vec<vcp_core::exec::Shared<LearningSet>> =
                 sets.iter().map(|s| Arc::new(s.clone()).into()).collect();
             let batch: Vec<TreeTask> = (0..16)
                 .map(|tree_index| TreeTask {

@@ -1,11 +1,11 @@
 //! RLVC's tasks survive the wire: in-process workers give the model the local executor gives,
 //! for bit percepts and for images with the default visual features.
 
-use vcp_shared::env::{BinaryGridworldParams, Photo, TaskSpec, VisualGridworldParams};
-use vcp_shared::exec::LocalExecutor;
-use vcp_shared::rlvc::{ExplorationKind, RlvcParams, SignificanceTest, learn};
-use vcp_shared::seed::Seed;
-use vcp_shared::vision::DetectorKind;
+use vcp_core::env::{BinaryGridworldParams, Photo, TaskSpec, VisualGridworldParams};
+use vcp_core::exec::LocalExecutor;
+use vcp_core::rlvc::{ExplorationKind, RlvcParams, SignificanceTest, learn};
+use vcp_core::seed::Seed;
+use vcp_core::vision::DetectorKind;
 use vcp_worker::InProcessExecutor;
 
 #[test]

@@ -13,7 +13,7 @@ use super::scheduler::{Scheduler, TaskOutcome};
 use super::store::{Store, TaskHash, crash};
 use std::collections::HashMap;
 use std::sync::{Arc, mpsc};
-use vcp_shared::exec::{EncodedTask, ExecError, Executor, InOrder, Task, decode_output};
+use vcp_core::exec::{EncodedTask, ExecError, Executor, InOrder, Task, decode_output};
 use vcp_worker::wire::{task_assignment, task_error};
 
 /// The content hash of a task: BLAKE3 over its kind, format version and payload. Equal hashes

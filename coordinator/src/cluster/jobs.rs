@@ -22,10 +22,10 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
+use vcp_core::job::{Job, parse_submitted_job};
+use vcp_core::limits::MemoryBudget;
 use vcp_proto::v1::{self, JobStatus};
 use vcp_proto::{ErrorKind, PROTOCOL_VERSION, WireError};
-use vcp_shared::job::{Job, parse_submitted_job};
-use vcp_shared::limits::MemoryBudget;
 
 /// A job known to this coordinator process, with its live progress.
 pub struct LiveJob {
@@ -814,15 +814,15 @@ mod tests {
             _: &RunDir,
             _: &Reporting,
         ) -> anyhow::Result<String> {
-            let params = vcp_shared::rlvc::RlvcParams {
+            let params = vcp_core::rlvc::RlvcParams {
                 discount: 1.5,
                 ..Default::default()
             };
-            let mut env = vcp_shared::env::BinaryGridworldParams::default().build()?;
-            vcp_shared::rlvc::learn(
+            let mut env = vcp_core::env::BinaryGridworldParams::default().build()?;
+            vcp_core::rlvc::learn(
                 &mut env,
                 &params,
-                vcp_shared::seed::Seed(1),
+                vcp_core::seed::Seed(1),
                 executor,
                 &mut |_| {},
             )?;

@@ -9,6 +9,8 @@ use prost::Message;
 use std::path::Path;
 use std::time::Duration;
 use tonic::Status;
+use vcp_core::exec::BlobId;
+use vcp_core::job::{Job, parse_submitted_job};
 use vcp_proto::v1::task_result::Outcome;
 use vcp_proto::v1::{
     AnnouncePiecesRequest, GetManifestRequest, GetPieceRequest, LocatePiecesRequest,
@@ -19,14 +21,12 @@ use vcp_proto::v1::{
     SubmitJobRequest,
 };
 use vcp_proto::{ErrorKind, check_version, hash_field};
-use vcp_shared::exec::BlobId;
-use vcp_shared::job::{Job, parse_submitted_job};
 use vcp_worker::wire::blob_id_field;
 
 /// The longest worker name (a host name has at most 253 bytes).
 const MAX_WORKER_NAME_BYTES: usize = 255;
 /// The most tasks a worker may run at once: the bound of `vcp worker --threads`.
-const MAX_WORKER_THREADS: u32 = vcp_shared::limits::MAX_THREADS as u32;
+const MAX_WORKER_THREADS: u32 = vcp_core::limits::MAX_THREADS as u32;
 /// The longest a PullTasks call waits for work.
 const MAX_PULL_WAIT: Duration = Duration::from_secs(30);
 /// The most task kinds a worker may declare, and the longest kind name.

@@ -34,9 +34,9 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
+use vcp_core::exec::BlobId;
 use vcp_proto::v1::{TaskAssignment, TaskFailure};
 use vcp_proto::{ErrorKind, WireError};
-use vcp_shared::exec::BlobId;
 
 /// How far into the queue a pull looks for tasks whose data the worker holds.
 const LOCALITY_WINDOW: usize = 256;
@@ -1210,7 +1210,7 @@ mod tests {
     fn holds_whole(
         scheduler: &Scheduler,
         worker: &str,
-        blob: &vcp_shared::exec::Blob,
+        blob: &vcp_core::exec::Blob,
     ) -> Result<(), String> {
         scheduler.tracker().announce(
             worker,
@@ -1410,7 +1410,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_worker_is_handed_the_tasks_whose_blobs_it_holds_first() {
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
         let scheduler = Scheduler::new(Duration::from_secs(60), 4);
         let blob = Arc::new(Blob::new(vec![5; 100_000]));
         let mut publication = scheduler.tracker().publication();
@@ -1462,7 +1462,7 @@ mod tests {
     mod invariants {
         use super::*;
         use proptest::prelude::*;
-        use vcp_shared::exec::Blob;
+        use vcp_core::exec::Blob;
 
         const LEASE: Duration = Duration::from_secs(60);
         const JOBS: [&str; 2] = ["j0", "j1"];

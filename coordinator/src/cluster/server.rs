@@ -40,7 +40,7 @@ pub struct CoordinatorOptions {
     /// Attempts per task before its job fails.
     pub retry_budget: u32,
     /// Submitted jobs whose memory estimate exceeds it are refused (their drivers run here).
-    pub memory: vcp_shared::limits::MemoryBudget,
+    pub memory: vcp_core::limits::MemoryBudget,
     /// The fixed batch-sizing hint of every job (see `ClusterExecutor::new`).
     pub parallelism: usize,
     /// The fraction of tasks (0 to 1, chosen by hash) run on two distinct workers before their

@@ -23,14 +23,14 @@ use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use vcp_core::exec::{Blob, BlobId, Manifest};
 use vcp_proto::PROTOCOL_VERSION;
 use vcp_proto::v1::{LocatePiecesReply, Peer, PieceHolders};
-use vcp_shared::exec::{Blob, BlobId, Manifest};
 use vcp_worker::pieces::{PieceLookup, PieceSource};
 
 /// The most pieces a worker may announce for a blob the coordinator does not serve.
-pub const MAX_PIECES: u32 = (vcp_shared::exec::blob::MAX_BLOB_BYTES
-    / vcp_shared::exec::blob::MIN_PIECE_BYTES as u64) as u32;
+pub const MAX_PIECES: u32 =
+    (vcp_core::exec::blob::MAX_BLOB_BYTES / vcp_core::exec::blob::MIN_PIECE_BYTES as u64) as u32;
 
 /// How long a piece stays granted to a worker that has not announced it: past this, the
 /// worker is taken to be stalled and the piece is granted to the next one who asks.

@@ -2,14 +2,14 @@
 
 use crate::UsageError;
 use crate::cli::ActArgs;
-use vcp_shared::env::Observation;
-use vcp_shared::policy::{Policy, load_model};
-use vcp_shared::rlvc::PerceptFeatures;
-use vcp_shared::vapi::RawFeatures;
+use vcp_core::env::Observation;
+use vcp_core::policy::{Policy, load_model};
+use vcp_core::rlvc::PerceptFeatures;
+use vcp_core::vapi::RawFeatures;
 
 pub fn act(args: ActArgs) -> anyhow::Result<()> {
     let policy = load_model(&args.model).map_err(|e| UsageError(e.to_string()))?;
-    let picture = vcp_shared::vision::load(&args.image).map_err(|e| UsageError(e.to_string()))?;
+    let picture = vcp_core::vision::load(&args.image).map_err(|e| UsageError(e.to_string()))?;
     match &policy {
         Policy::Rlvc(model) => {
             let percept = PerceptFeatures::of(&Observation::Image(picture.rgb), &model.features)
@@ -111,7 +111,7 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
 }
 
 /// An action box as `[low, high) × …`, one interval per component.
-fn describe_box(region: &vcp_shared::rljc::ActionBox) -> String {
+fn describe_box(region: &vcp_core::rljc::ActionBox) -> String {
     region
         .low
         .iter()

@@ -34,7 +34,7 @@ pub fn coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     if retry_budget == 0 {
         return Err(UsageError("--retry-budget must be at least 1".into()).into());
     }
-    let memory = vcp_shared::limits::MemoryBudget::from_flag(
+    let memory = vcp_core::limits::MemoryBudget::from_flag(
         args.memory_mb.or(config.memory_mb),
         "vcp coordinator --memory-mb",
     )

@@ -2,9 +2,9 @@
 
 use crate::UsageError;
 use crate::cli::EvalArgs;
-use vcp_shared::env::{EpisodeOutcome, EvaluationParams, EvaluationReport, evaluate_policy};
-use vcp_shared::policy::load_model;
-use vcp_shared::seed::Seed;
+use vcp_core::env::{EpisodeOutcome, EvaluationParams, EvaluationReport, evaluate_policy};
+use vcp_core::policy::load_model;
+use vcp_core::seed::Seed;
 use vcp_worker::InProcessExecutor;
 
 #[derive(serde::Deserialize)]
@@ -49,7 +49,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         .iter()
         .map(|m| load_model(m).map_err(|e| UsageError(e.to_string())))
         .collect::<Result<Vec<_>, _>>()?;
-    let task = vcp_shared::job::load_task(job)?;
+    let task = vcp_core::job::load_task(job)?;
     let text = std::fs::read_to_string(job)?;
     let section: EvalSection = toml::from_str(&text)
         .map_err(|e| UsageError(format!("job file {} is invalid: {e}", job.display())))?;
@@ -72,7 +72,7 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let executor = InProcessExecutor::new("eval", args.threads)?;
     let mut reports = Vec::with_capacity(policies.len());
     // Every model's evaluation shares the task's encoded form.
-    let task = vcp_shared::exec::Shared::from(task);
+    let task = vcp_core::exec::Shared::from(task);
     for (model, policy) in models.iter().zip(policies) {
         let outcomes = evaluate_policy(&executor, task.clone(), policy, &params, seed)?;
         if let Some(path) = &args.outcomes {

@@ -2,7 +2,7 @@
 
 use crate::UsageError;
 use crate::cli::FeaturesArgs;
-use vcp_shared::vision::{FeatureConfig, draw_keypoints, extract_picture, load, save_png};
+use vcp_core::vision::{FeatureConfig, draw_keypoints, extract_picture, load, save_png};
 
 pub fn features(args: FeaturesArgs) -> anyhow::Result<()> {
     let mut table = toml::Table::new();

@@ -3,7 +3,7 @@
 use crate::UsageError;
 use crate::cli::PredictArgs;
 use std::fmt::Write as _;
-use vcp_shared::trees::{Columns, Forest, ForestKind, features_from_csv};
+use vcp_core::trees::{Columns, Forest, ForestKind, features_from_csv};
 
 pub fn predict(args: PredictArgs) -> anyhow::Result<()> {
     let (model_file, columns_file) = if args.model.is_dir() {
@@ -35,7 +35,7 @@ pub fn predict(args: PredictArgs) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let text = vcp_shared::limits::read_text_bounded(&args.csv, vcp_shared::limits::MAX_CSV_BYTES)
+    let text = vcp_core::limits::read_text_bounded(&args.csv, vcp_core::limits::MAX_CSV_BYTES)
         .map_err(|e| UsageError(format!("cannot read {}: {e}", args.csv.display())))?;
     let features = features_from_csv(&text, &columns.features)
         .map_err(|e| UsageError(format!("{}: {e}", args.csv.display())))?;

@@ -6,12 +6,12 @@ use crate::drivers;
 use crate::run_dir::RunDir;
 use anyhow::Context as _;
 use std::fmt::Write as _;
-use vcp_shared::env::{
+use vcp_core::env::{
     Move, Observation, TaskSpec, TrueState, VisualGridworldParams, render, sample_observations,
     task_pictures,
 };
-use vcp_shared::job::{Job, load_job, load_task};
-use vcp_shared::seed::Seed;
+use vcp_core::job::{Job, load_job, load_task};
+use vcp_core::seed::Seed;
 
 /// A true state as `observations.tsv` columns: their names and values.
 fn state_columns(state: &TrueState) -> ([&'static str; 2], [String; 2]) {
@@ -33,9 +33,9 @@ fn state_columns(state: &TrueState) -> ([&'static str; 2], [String; 2]) {
 
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
     let observations = (args.episodes as u64).saturating_mul(args.steps as u64);
-    vcp_shared::limits::at_most(
+    vcp_core::limits::at_most(
         observations,
-        vcp_shared::limits::MAX_RENDER_OBSERVATIONS,
+        vcp_core::limits::MAX_RENDER_OBSERVATIONS,
         "each observation is an image file written",
     )
     .map_err(|e| UsageError(format!("--episodes × --steps: {e}")))?;

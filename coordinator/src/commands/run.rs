@@ -12,7 +12,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         spec: job,
         text: job_text,
     } = load_job_with_overrides(&args.job, &args.overrides.overrides())?;
-    let budget = vcp_shared::limits::MemoryBudget::from_flag(args.memory_mb, "vcp run --memory-mb")
+    let budget = vcp_core::limits::MemoryBudget::from_flag(args.memory_mb, "vcp run --memory-mb")
         .map_err(|e| UsageError(e.to_string()))?;
     job.check_memory(&budget)
         .map_err(|refusal| UsageError(refusal.to_string()))?;

@@ -1,7 +1,7 @@
 //! `vcp tasks`: the built-in tasks and their parameters.
 
 use crate::cli::TasksArgs;
-use vcp_shared::env::catalog;
+use vcp_core::env::catalog;
 
 pub fn tasks(args: TasksArgs) -> anyhow::Result<()> {
     let tasks = catalog();

@@ -30,7 +30,7 @@ pub fn worker(args: WorkerArgs) -> anyhow::Result<()> {
     if cache_mb == 0 {
         return Err(UsageError("--cache-mb must be at least 1".into()).into());
     }
-    let memory = vcp_shared::limits::MemoryBudget::from_flag(
+    let memory = vcp_core::limits::MemoryBudget::from_flag(
         args.memory_mb.or(config.memory_mb),
         "vcp worker --memory-mb",
     )

@@ -3,12 +3,12 @@
 
 use super::progress::Progress;
 use std::fmt::Write as _;
-use vcp_shared::env::{
+use vcp_core::env::{
     EpisodeOutcome, EvaluationParams, EvaluationReport, TaskSpec, evaluate_policy,
 };
-use vcp_shared::exec::{ExecError, Executor, Shared};
-use vcp_shared::policy::Policy;
-use vcp_shared::seed::Seed;
+use vcp_core::exec::{ExecError, Executor, Shared};
+use vcp_core::policy::Policy;
+use vcp_core::seed::Seed;
 
 /// Evaluates policies on the final evaluation's episodes (the same seed every time), so that a
 /// final policy already evaluated on the way is not run twice, and a learning curve's point is

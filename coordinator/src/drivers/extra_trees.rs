@@ -10,10 +10,10 @@ use crate::run_dir::RunDir;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
-use vcp_shared::exec::{Executor, Shared};
-use vcp_shared::job::ExtraTreesJob;
-use vcp_shared::seed::Seed;
-use vcp_shared::trees::{
+use vcp_core::exec::{Executor, Shared};
+use vcp_core::job::ExtraTreesJob;
+use vcp_core::seed::Seed;
+use vcp_core::trees::{
     ExtraTreesParams, ForestKind, ForestScore, JobData, LearningSet, ModelEncoder,
     fit_forest_by_subtrees, fit_forest_scored,
 };

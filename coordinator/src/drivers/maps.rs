@@ -5,7 +5,7 @@
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::{Rgb, RgbImage};
-use vcp_shared::env::{NavigationActions, TaskSpec, render};
+use vcp_core::env::{NavigationActions, TaskSpec, render};
 
 /// What a learner makes of one view.
 pub struct Reading {
@@ -121,7 +121,7 @@ pub fn write_maps(
                         optimal += usize::from(is_optimal);
                     }
                     if let Some(a) = reading.action {
-                        let angle = render::move_angle(vcp_shared::env::Move::ALL[a.min(3)]);
+                        let angle = render::move_angle(vcp_core::env::Move::ALL[a.min(3)]);
                         let length = w.min(h) / n as f64 * 0.6;
                         let arrow = render::Arrow {
                             x: x * w - angle.cos() * length / 2.0,

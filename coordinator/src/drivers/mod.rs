@@ -13,8 +13,8 @@ pub mod vapi;
 
 use crate::run_dir::RunDir;
 use progress::{Plan, Reporting};
-use vcp_shared::exec::Executor;
-use vcp_shared::job::Job;
+use vcp_core::exec::Executor;
+use vcp_core::job::Job;
 
 /// Runs `job`'s driver with `executor`, writing its outputs to `dir`; returns the summary.
 /// `vcp run` and the coordinator both come through here; `reporting` says where its

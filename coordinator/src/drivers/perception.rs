@@ -1,12 +1,12 @@
 //! The check before learning that a job's features can tell its task's states apart
-//! (`vcp_shared::rlvc::check_views`): `perception.tsv` in the output folder, one warning line on
+//! (`vcp_core::rlvc::check_views`): `perception.tsv` in the output folder, one warning line on
 //! stderr when views have no feature or identical-looking views need different actions.
 
 use crate::run_dir::RunDir;
-use vcp_shared::env::{TaskSpec, true_views};
-use vcp_shared::rlvc::{ViewCheck, check_views};
-use vcp_shared::seed::Seed;
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::env::{TaskSpec, true_views};
+use vcp_core::rlvc::{ViewCheck, check_views};
+use vcp_core::seed::Seed;
+use vcp_core::vision::FeatureConfig;
 
 /// The detail file the check writes.
 pub const PERCEPTION_FILE: &str = "perception.tsv";

@@ -3,8 +3,8 @@
 
 use crate::run_dir::RunDir;
 use image::RgbImage;
-use vcp_shared::env::render::{self, Axis, Chart, Series};
-use vcp_shared::env::{EvaluationReport, TaskSpec, task_pictures};
+use vcp_core::env::render::{self, Axis, Chart, Series};
+use vcp_core::env::{EvaluationReport, TaskSpec, task_pictures};
 
 /// Width and height of one panel of `learning_curve.png`.
 pub const PANEL: (u32, u32) = (860, 420);

@@ -6,7 +6,7 @@
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::sync::Arc;
 use std::time::Duration;
-use vcp_shared::exec::{ExecError, Executor, Task};
+use vcp_core::exec::{ExecError, Executor, Task};
 
 /// What a job's driver counts: Q-learning's episodes, RLVC's stages, V-API's iterations, a
 /// forest's trees (or, fitted by subtrees, its tasks).
@@ -240,7 +240,7 @@ impl<E: Executor> Executor for Counted<'_, E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vcp_shared::exec::{LocalExecutor, TaskError, TaskId};
+    use vcp_core::exec::{LocalExecutor, TaskError, TaskId};
 
     #[test]
     fn an_observer_sees_the_planned_total_from_the_start_and_the_real_count_at_the_end() {

@@ -12,14 +12,14 @@ use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::render::{Axis, Chart, Series};
-use vcp_shared::env::{
+use vcp_core::env::render::{Axis, Chart, Series};
+use vcp_core::env::{
     EvaluationReport, GridLayout, TabularPolicy, TaskSpec, evaluate_policy, render,
 };
-use vcp_shared::exec::{Executor, Shared};
-use vcp_shared::job::QLearningJob;
-use vcp_shared::rl::{EpisodeSummary, QTable, SolveOptions, q_learning, value_iteration};
-use vcp_shared::seed::Seed;
+use vcp_core::exec::{Executor, Shared};
+use vcp_core::job::QLearningJob;
+use vcp_core::rl::{EpisodeSummary, QTable, SolveOptions, q_learning, value_iteration};
+use vcp_core::seed::Seed;
 
 /// The learned model, as `model.json` stores it.
 #[derive(Serialize)]
@@ -111,7 +111,7 @@ pub fn run(
     let outcomes = evaluate_policy(
         executor,
         evaluation_task.clone(),
-        vcp_shared::policy::Policy::Tabular(policy.clone()),
+        vcp_core::policy::Policy::Tabular(policy.clone()),
         &job.evaluation,
         root.child("eval"),
     )?;
@@ -127,7 +127,7 @@ pub fn run(
     let outcomes = evaluate_policy(
         executor,
         evaluation_task,
-        vcp_shared::policy::Policy::Tabular(optimal_policy.clone()),
+        vcp_core::policy::Policy::Tabular(optimal_policy.clone()),
         &job.evaluation,
         root.child("eval"),
     )?;

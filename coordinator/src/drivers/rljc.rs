@@ -15,17 +15,17 @@ use image::Rgb;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::{
+use vcp_core::env::{
     Action, EvaluationReport, NavigationActions, NavigationParams, Observation, Space, TaskSpec,
     render,
 };
-use vcp_shared::exec::Executor;
-use vcp_shared::job::RljcJob;
-use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RljcModelFile};
-use vcp_shared::rljc::{JointStageReport, RljcModel, learn_observed};
-use vcp_shared::rlvc::{PerceptFeatures, StopReason};
-use vcp_shared::seed::Seed;
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::exec::Executor;
+use vcp_core::job::RljcJob;
+use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RljcModelFile};
+use vcp_core::rljc::{JointStageReport, RljcModel, learn_observed};
+use vcp_core::rlvc::{PerceptFeatures, StopReason};
+use vcp_core::seed::Seed;
+use vcp_core::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
@@ -342,7 +342,7 @@ fn write_navigation_maps(
 /// with a dark line where the class changes and a white tick at the greedy heading.
 fn write_partition(
     dir: &RunDir,
-    env: &vcp_shared::env::Navigation,
+    env: &vcp_core::env::Navigation,
     model: &RljcModel,
 ) -> anyhow::Result<()> {
     const ROW: u32 = 64;

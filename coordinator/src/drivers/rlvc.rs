@@ -17,16 +17,16 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::render::{Axis, Chart, Series};
-use vcp_shared::env::{CarObservation, EvaluationReport, Observation, TaskSpec};
-use vcp_shared::exec::Executor;
-use vcp_shared::job::RlvcJob;
-use vcp_shared::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_shared::rlvc::{Refresh, ViewCheck};
+use vcp_core::env::render::{Axis, Chart, Series};
+use vcp_core::env::{CarObservation, EvaluationReport, Observation, TaskSpec};
+use vcp_core::exec::Executor;
+use vcp_core::job::RlvcJob;
+use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
+use vcp_core::rlvc::{Refresh, ViewCheck};
 
-use vcp_shared::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
-use vcp_shared::seed::Seed;
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
+use vcp_core::seed::Seed;
+use vcp_core::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
@@ -81,7 +81,7 @@ pub fn run(
     };
     let mut env = training_task.build().context("cannot build the task")?;
     let n_actions = match env.action_space() {
-        vcp_shared::env::Space::Discrete(n) => n,
+        vcp_core::env::Space::Discrete(n) => n,
         other => anyhow::bail!("rlvc needs discrete actions, the task has {other:?}"),
     };
 

@@ -14,15 +14,15 @@ use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
-use vcp_shared::env::render::{Axis, Chart, Series};
-use vcp_shared::env::{CarObservation, EvaluationReport, Observation, Space, TaskSpec};
-use vcp_shared::exec::Executor;
-use vcp_shared::job::VapiJob;
-use vcp_shared::policy::{Policy, VapiModelFile};
-use vcp_shared::rlvc::ViewCheck;
-use vcp_shared::seed::Seed;
-use vcp_shared::vapi::{IterationReport, RawFeatures, VapiModel, learn_observed};
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::env::render::{Axis, Chart, Series};
+use vcp_core::env::{CarObservation, EvaluationReport, Observation, Space, TaskSpec};
+use vcp_core::exec::Executor;
+use vcp_core::job::VapiJob;
+use vcp_core::policy::{Policy, VapiModelFile};
+use vcp_core::rlvc::ViewCheck;
+use vcp_core::seed::Seed;
+use vcp_core::vapi::{IterationReport, RawFeatures, VapiModel, learn_observed};
+use vcp_core::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
@@ -264,7 +264,7 @@ fn iterations_csv(iterations: &[IterationReport], evaluations: &[EvaluationRepor
 fn write_learning_curve(
     dir: &RunDir,
     job: &VapiJob,
-    run: &vcp_shared::vapi::VapiRun,
+    run: &vcp_core::vapi::VapiRun,
     evaluations: &[EvaluationReport],
 ) -> anyhow::Result<RgbImage> {
     let iterations = &run.iterations;

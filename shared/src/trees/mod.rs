@@ -28,9 +28,9 @@
 //! # Example
 //! ```
 //! use std::sync::Arc;
-//! use vcp_shared::exec::LocalExecutor;
-//! use vcp_shared::seed::Seed;
-//! use vcp_shared::trees::{fit_forest, ExtraTreesParams, FeatureMatrix, Forest, LearningSet};
+//! use vcp_core::exec::LocalExecutor;
+//! use vcp_core::seed::Seed;
+//! use vcp_core::trees::{fit_forest, ExtraTreesParams, FeatureMatrix, Forest, LearningSet};
 //!
 //! // y = 2x on 0, 1, …, 19.
 //! let x: Vec<f32> = (0..20).map(|i| i as f32).collect();

@@ -14,7 +14,7 @@
 //! view's global colour layout, a real-valued vector that sees every view.
 //!
 //! ```no_run
-//! use vcp_shared::vision::{self, FeatureConfig};
+//! use vcp_core::vision::{self, FeatureConfig};
 //! # fn main() -> Result<(), vision::VisionError> {
 //! let picture = vision::load(std::path::Path::new("assets/camera.png"))?;
 //! let features = vision::extract_picture(&picture, &FeatureConfig::default());

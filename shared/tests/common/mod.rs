@@ -2,8 +2,8 @@
 // Each test file is its own crate and uses a part of this module.
 #![allow(dead_code)]
 
-use vcp_shared::env::{Observation, Photo, VisualGridworldParams};
-use vcp_shared::vision::FeatureConfig;
+use vcp_core::env::{Observation, Photo, VisualGridworldParams};
+use vcp_core::vision::FeatureConfig;
 
 /// A small valid Q-learning job, the starting point of the job-file tests' mistakes.
 pub const MAZE_JOB: &str = r#"

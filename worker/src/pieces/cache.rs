@@ -5,8 +5,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use vcp_shared::exec::{Blob, BlobId, Manifest};
-use vcp_shared::limits::try_filled_vec;
+use vcp_core::exec::{Blob, BlobId, Manifest};
+use vcp_core::limits::try_filled_vec;
 
 /// A blob in the cache: complete, or being fetched piece by piece.
 enum Slot {
@@ -126,7 +126,7 @@ impl PieceCache {
     }
 
     /// [`PieceCache::put_piece`] of a piece the caller checked with
-    /// [`vcp_shared::exec::Manifest::verify_piece`] against this blob's manifest.
+    /// [`vcp_core::exec::Manifest::verify_piece`] against this blob's manifest.
     pub(crate) fn put_verified_piece(
         &self,
         id: &BlobId,

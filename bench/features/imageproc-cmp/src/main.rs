@@ -12,8 +12,8 @@ use std::time::Instant;
 use image::{ImageBuffer, Luma};
 use imageproc::filter::{filter_clamped, gaussian_blur_f32, separable_filter_equal};
 use imageproc::kernel::Kernel;
-use vcp_shared::vision::GrayF32;
-use vcp_shared::vision::blur::{gaussian_blur, gaussian_half_kernel, gradients};
+use vcp_core::vision::GrayF32;
+use vcp_core::vision::blur::{gaussian_blur, gaussian_half_kernel, gradients};
 
 type Image = ImageBuffer<Luma<f32>, Vec<f32>>;
 
@@ -54,7 +54,7 @@ fn main() {
         "", "", "", "(own kernel)", "", "kernel as vcp)", ""
     );
     for name in ["camera.png", "coffee.png"] {
-        let picture = vcp_shared::vision::load(&assets.join(name)).expect("cannot read the image");
+        let picture = vcp_core::vision::load(&assets.join(name)).expect("cannot read the image");
         let gray: GrayF32 = picture.gray;
         let (w, h) = (gray.width, gray.height);
         let image: Image =
