@@ -48,6 +48,7 @@ impl TaskRegistry {
         registry.register::<vcp_core::env::EvalEpisodes>();
         registry.register::<vcp_core::rlvc::ScoreCandidates>();
         registry.register::<vcp_core::rlvc::ExtractFeatures>();
+        registry.register::<vcp_core::rljc::ScoreJointCandidates>();
         registry.register::<vcp_core::trees::TreeTask>();
         registry.register::<vcp_core::trees::TreeTopTask>();
         registry.register::<vcp_core::trees::SubtreeTask>();

@@ -309,7 +309,10 @@ mod tests {
             .recv_timeout(std::time::Duration::from_secs(20))
             .expect("marking the blob for release while decoding it deadlocked");
         assert_eq!(value.unwrap(), 8);
-        assert!(blob.bytes().is_none(), "the decode freed the bytes when it ended");
+        assert!(
+            blob.bytes().is_none(),
+            "the decode freed the bytes when it ended"
+        );
     }
 
     /// The blob [`Reentrant`] decodes again while it is being decoded.
