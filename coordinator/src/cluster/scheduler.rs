@@ -50,7 +50,7 @@ use vcp_proto::v1::{TaskAssignment, TaskFailure};
 use vcp_proto::{ErrorKind, WireError};
 
 /// How far into the queue a pull looks for tasks whose data the worker has.
-const LOCALITY_WINDOW: usize = 256;
+pub const LOCALITY_WINDOW: usize = 256;
 
 /// How long a task is left for the workers that have its blobs before any worker may take it
 /// (as Spark's `spark.locality.wait`): holders that stay busy, or do not pull (their memory
