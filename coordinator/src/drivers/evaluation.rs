@@ -1,5 +1,5 @@
 //! The evaluation of a learner's policies on its way (`[evaluation] during_learning`) and at
-//! the end, shared by the RLVC and V-API drivers.
+//! the end, shared by the RLVC, RLJC and V-API drivers.
 
 use super::progress::Progress;
 use std::fmt::Write as _;
@@ -23,6 +23,9 @@ pub struct Evaluator<'a, E: Executor> {
     seed: Seed,
     /// The outcomes of every policy evaluated on the way, in order.
     on_the_way: Vec<Vec<EpisodeOutcome>>,
+    /// The last policy evaluated on the way, so that a final policy equal to it is not run
+    /// again.
+    last_on_the_way: Option<Policy>,
 }
 
 impl<'a, E: Executor> Evaluator<'a, E> {
@@ -40,6 +43,7 @@ impl<'a, E: Executor> Evaluator<'a, E> {
             params,
             seed,
             on_the_way: Vec::new(),
+            last_on_the_way: None,
         }
     }
 
@@ -53,15 +57,17 @@ impl<'a, E: Executor> Evaluator<'a, E> {
         if !self.params.during_learning {
             return Ok(String::new());
         }
+        let policy = policy();
         let outcomes = evaluate_policy(
             self.executor,
             self.task.clone(),
-            policy(),
+            policy.clone(),
             self.params,
             self.seed,
         )?;
         let success = EvaluationReport::from_outcomes(&outcomes).success_rate;
         self.on_the_way.push(outcomes);
+        self.last_on_the_way = Some(policy);
         Ok(format!(", {label} {:.0}%", success * 100.0))
     }
 
@@ -95,6 +101,18 @@ impl<'a, E: Executor> Evaluator<'a, E> {
         )?;
         evaluating.clear();
         Ok(outcomes)
+    }
+
+    /// The final policy's outcomes, reusing those of the last policy evaluated on the way when
+    /// it is the same (a learner whose last stage is its result).
+    pub fn final_outcomes_reusing_the_last(
+        &mut self,
+        policy: Policy,
+        terminal: bool,
+    ) -> anyhow::Result<Vec<EpisodeOutcome>> {
+        let already = (self.last_on_the_way.as_ref() == Some(&policy))
+            .then(|| self.on_the_way.len().saturating_sub(1));
+        self.final_outcomes(already, policy, terminal)
     }
 
     /// The final policy's outcomes on the views held out from learning, over the same episodes

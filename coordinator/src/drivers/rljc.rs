@@ -98,7 +98,6 @@ pub fn run(
     let started = Instant::now();
     let bar = Progress::planned(&plan(job), reporting);
     let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let mut last_evaluated: Option<RljcModel> = None;
     let run = learn_observed(
         env.as_mut(),
         &job.rljc,
@@ -106,9 +105,6 @@ pub fn run(
         executor,
         &mut |s: &JointStageReport, model: &RljcModel| {
             let evaluated = evaluator.on_the_way(|| Policy::Rljc(model.clone()), "success")?;
-            if job.evaluation.during_learning {
-                last_evaluated = Some(model.clone());
-            }
             bar.step(format!(
                 "stage {}: {} joint classes, {} aliased, {} action splits{evaluated}, {:.1} s",
                 s.stage, s.classes, s.aliased, s.action_features, s.elapsed_seconds
@@ -121,10 +117,8 @@ pub fn run(
 
     let started = Instant::now();
     let stage_evaluations = evaluator.reports_on_the_way();
-    let already =
-        (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
-    let outcomes =
-        evaluator.final_outcomes(already, Policy::Rljc(run.model.clone()), reporting.terminal)?;
+    let outcomes = evaluator
+        .final_outcomes_reusing_the_last(Policy::Rljc(run.model.clone()), reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let evaluation_seconds = started.elapsed().as_secs_f64();
 

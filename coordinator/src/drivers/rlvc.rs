@@ -97,9 +97,6 @@ pub fn run(
     let started = Instant::now();
     let bar = Progress::planned(&plan(job), reporting);
     let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    // The model of the last stage evaluated on the way: the final evaluation reuses its
-    // outcomes when the final model is the same.
-    let mut last_evaluated: Option<RlvcModel> = None;
     let run = learn_observed(
         env.as_mut(),
         &job.rlvc,
@@ -107,9 +104,6 @@ pub fn run(
         executor,
         &mut |s: &StageReport, model: &RlvcModel| {
             let evaluated = evaluator.on_the_way(|| Policy::Rlvc(model.clone()), "success")?;
-            if job.evaluation.during_learning {
-                last_evaluated = Some(model.clone());
-            }
             bar.step(format!(
                 "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
                 s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
@@ -123,9 +117,7 @@ pub fn run(
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
     let stage_evaluations = evaluator.reports_on_the_way();
-    let already =
-        (last_evaluated.as_ref() == Some(&run.model)).then(|| stage_evaluations.len() - 1);
-    let outcomes = evaluator.final_outcomes(already, policy.clone(), reporting.terminal)?;
+    let outcomes = evaluator.final_outcomes_reusing_the_last(policy.clone(), reporting.terminal)?;
     let evaluation = EvaluationReport::from_outcomes(&outcomes);
     let test_evaluation = evaluator
         .test_view_outcomes(policy.clone(), reporting.terminal)?
