@@ -7,6 +7,7 @@ use super::classifier::JointFeature;
 use crate::exec::{Shared, Task, TaskError, TaskId};
 use crate::rlvc::{
     CandidateScore, Feature, PerceptFeatures, PerceptPresence, PerceptSet, SplitScorer, better,
+    check_sample_percepts,
 };
 use serde::{Deserialize, Serialize};
 
@@ -46,16 +47,7 @@ impl Task for ScoreJointCandidates {
     }
 
     fn run(&self) -> Result<Option<CandidateScore>, TaskError> {
-        if let Some(&(bad, _, _)) = self
-            .samples
-            .iter()
-            .find(|(p, _, _)| *p as usize >= self.percepts.len())
-        {
-            return Err(TaskError::InvalidInput(format!(
-                "sample refers to percept {bad} of {}",
-                self.percepts.len()
-            )));
-        }
+        check_sample_percepts(&self.samples, self.percepts.len())?;
         if self.actions.len() != self.samples.len() {
             return Err(TaskError::InvalidInput(format!(
                 "{} actions for {} samples",

@@ -31,7 +31,7 @@ pub use select::{
     CandidateScore, Moments, PerceptSet, ScoreCandidates, SignificanceTest, better, f_test_p_value,
     t_test_p_value,
 };
-pub(crate) use select::{PerceptPresence, SplitScorer};
+pub(crate) use select::{PerceptPresence, SplitScorer, check_sample_percepts};
 pub use separability::{IdenticalViews, ViewCheck, check_views};
 
 pub use crate::data::ExplorationKind;

@@ -302,6 +302,20 @@ impl<'de> Deserialize<'de> for PerceptSet {
     }
 }
 
+/// Refuses samples `(percept, group, residual)` naming a percept past the `percepts` a scoring
+/// task carries (they come from the wire).
+pub(crate) fn check_sample_percepts(
+    samples: &[(u32, u32, f64)],
+    percepts: usize,
+) -> Result<(), TaskError> {
+    match samples.iter().find(|(p, _, _)| *p as usize >= percepts) {
+        Some(&(bad, _, _)) => Err(TaskError::InvalidInput(format!(
+            "sample refers to percept {bad} of {percepts}"
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// `a` is a better split than `b`: higher gain, then lower candidate index (deterministic).
 pub fn better(a: &CandidateScore, b: &CandidateScore) -> bool {
     a.gain > b.gain || (a.gain == b.gain && a.candidate < b.candidate)
@@ -325,16 +339,7 @@ impl Task for ScoreCandidates {
     }
 
     fn run(&self) -> Result<Option<CandidateScore>, TaskError> {
-        if let Some(&(bad, _, _)) = self
-            .samples
-            .iter()
-            .find(|(p, _, _)| *p as usize >= self.percepts.len())
-        {
-            return Err(TaskError::InvalidInput(format!(
-                "sample refers to percept {bad} of {}",
-                self.percepts.len()
-            )));
-        }
+        check_sample_percepts(&self.samples, self.percepts.len())?;
         let mut scorer = SplitScorer::new(&self.samples, self.min_samples);
         let presence = PerceptPresence::new(&self.percepts, &self.candidates, self.epsilon);
         let mut present_of = vec![false; self.percepts.len()];
