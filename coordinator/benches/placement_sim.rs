@@ -302,15 +302,7 @@ impl<'a> Sim<'a> {
         if let Some(last_used) = worker.held.get_mut(&set) {
             *last_used = now;
             self.totals.had += 1;
-            let done = now + self.durations[job][task];
-            self.schedule(
-                done,
-                Event::Done {
-                    worker: w,
-                    job,
-                    task,
-                },
-            );
+            self.execute(w, job, task, now);
         } else if let Some(waiting) = worker.fetching.get_mut(&set) {
             self.totals.had += 1;
             waiting.push((job, task));
@@ -344,16 +336,21 @@ impl<'a> Sim<'a> {
             self.announce(w, victim, Vec::new(), true);
         }
         for (job, task) in waiting {
-            let done = now + self.durations[job][task];
-            self.schedule(
-                done,
-                Event::Done {
-                    worker: w,
-                    job,
-                    task,
-                },
-            );
+            self.execute(w, job, task, now);
         }
+    }
+
+    /// Worker `w` runs `task` of `job` from `now`, its data at hand.
+    fn execute(&mut self, w: usize, job: usize, task: usize, now: f64) {
+        let done = now + self.durations[job][task];
+        self.schedule(
+            done,
+            Event::Done {
+                worker: w,
+                job,
+                task,
+            },
+        );
     }
 
     fn done(&mut self, w: usize, job: usize, task: usize, now: f64) {

@@ -80,6 +80,29 @@ const CONTINUOUS_TASK: KeyDoc = required(
     "the task, [task.NAME], with continuous actions: continuous-navigation, or car-on-the-hill with forces = \"continuous\"",
 );
 
+// Keys that mean the same in several learners' sections.
+const MAX_EPISODE_STEPS: KeyDoc = key(
+    "max_episode_steps",
+    "integer",
+    "step cap of an exploration episode (a truncation)",
+);
+const MAX_STAGES: KeyDoc = key(
+    "max_stages",
+    "integer",
+    "stop after this many refinement stages",
+);
+const CANDIDATES_PER_TASK: KeyDoc = key(
+    "candidates_per_task",
+    "integer",
+    "candidates per scoring task",
+);
+const EXPLORING_STARTS: KeyDoc = key(
+    "exploring_starts",
+    "bool",
+    "explore from every state (cell, place, point), not the task's starts (evaluation keeps its starts)",
+);
+const DISCOUNT: KeyDoc = key("discount", "float", "discount γ, in [0, 1)");
+
 const Q_LEARNING: &[KeyDoc] = &[
     key("episodes", "integer", "training episodes"),
     key(
@@ -123,11 +146,7 @@ const Q_LEARNING: &[KeyDoc] = &[
 
 const RLVC: &[KeyDoc] = &[
     key("interactions", "integer", "interactions per database"),
-    key(
-        "max_episode_steps",
-        "integer",
-        "step cap of an exploration episode (a truncation)",
-    ),
+    MAX_EPISODE_STEPS,
     key(
         "refresh",
         "\"once\" | \"each-stage\"",
@@ -139,21 +158,13 @@ const RLVC: &[KeyDoc] = &[
         "how exploration chooses actions: uniform, the least-tried of the view, or ε-greedy",
     ),
     key("epsilon", "float", "ε of ε-greedy exploration"),
-    key(
-        "exploring_starts",
-        "bool",
-        "explore from every cell, place or point, not the task's starts (evaluation keeps its starts)",
-    ),
+    EXPLORING_STARTS,
     key(
         "discount",
         "float",
         "discount γ of the MDP over visual classes, in [0, 1)",
     ),
-    key(
-        "max_stages",
-        "integer",
-        "stop after this many refinement stages",
-    ),
+    MAX_STAGES,
     key(
         "max_classes",
         "integer",
@@ -189,11 +200,7 @@ const RLVC: &[KeyDoc] = &[
         "integer",
         "threshold tests [x_i < t] per real value (colour layout, vector components); 0: none",
     ),
-    key(
-        "candidates_per_task",
-        "integer",
-        "candidates per scoring task",
-    ),
+    CANDIDATES_PER_TASK,
     key(
         "compaction",
         "bool",
@@ -217,17 +224,9 @@ const VAPI: &[KeyDoc] = &[
         "\"uniform\" | \"balanced\"",
         "how the batch chooses actions: uniform, or the least-tried of the view",
     ),
-    key(
-        "max_episode_steps",
-        "integer",
-        "step cap of an exploration episode (a truncation)",
-    ),
-    key(
-        "exploring_starts",
-        "bool",
-        "explore from every cell, place or point, not the task's starts (evaluation keeps its starts)",
-    ),
-    key("discount", "float", "discount γ, in [0, 1)"),
+    MAX_EPISODE_STEPS,
+    EXPLORING_STARTS,
+    DISCOUNT,
     key(
         "iterations",
         "integer",
@@ -277,22 +276,10 @@ const RLJC: &[KeyDoc] = &[
         "integer",
         "interactions of the database, collected once with actions drawn uniformly from the box",
     ),
-    key(
-        "max_episode_steps",
-        "integer",
-        "step cap of an exploration episode (a truncation)",
-    ),
-    key(
-        "exploring_starts",
-        "bool",
-        "explore from every point or state, not the task's starts (evaluation keeps its starts)",
-    ),
-    key("discount", "float", "discount γ, in [0, 1)"),
-    key(
-        "max_stages",
-        "integer",
-        "stop after this many refinement stages",
-    ),
+    MAX_EPISODE_STEPS,
+    EXPLORING_STARTS,
+    DISCOUNT,
+    MAX_STAGES,
     key(
         "max_classes",
         "integer",
@@ -333,11 +320,7 @@ const RLJC: &[KeyDoc] = &[
         "integer",
         "threshold tests [a_i < t] per action component, at midpoints of the class's actions; 0: none",
     ),
-    key(
-        "candidates_per_task",
-        "integer",
-        "candidates per scoring task",
-    ),
+    CANDIDATES_PER_TASK,
 ];
 
 /// `[rlvc.features]`, `[vapi.features]` and `[rljc.features]`: how image percepts are described.

@@ -1042,8 +1042,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
     use vcp_proto::v1::worker_service_client::WorkerServiceClient;
     use vcp_proto::v1::{
         AnnouncePiecesRequest, GetManifestRequest, GetPieceRequest, LocatePiecesRequest,
-        PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskFailure, TaskResult,
-        task_result::Outcome,
+        TaskFailure, task_result::Outcome,
     };
 
     let dir = tempfile::tempdir().unwrap();
@@ -1074,13 +1073,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
         // it, and hands the task back.
         let mut workers = WorkerServiceClient::new(channel);
         let registered = workers
-            .register_worker(RegisterWorkerRequest {
-                protocol_version: PROTOCOL_VERSION,
-                name: "liar".into(),
-                threads: 1,
-                task_kinds: builtin_task_kinds(),
-                piece_url: fake_url,
-            })
+            .register_worker(by_hand::registration("liar", 1, &fake_url))
             .await
             .unwrap()
             .into_inner();
@@ -1088,13 +1081,7 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
         let secret = registered.session_secret;
         let job = submit(&coordinator.url, &job_file, &[]);
         let task = workers
-            .pull_tasks(PullTasksRequest {
-                protocol_version: PROTOCOL_VERSION,
-                worker_id: fake_id.clone(),
-                max_tasks: 1,
-                wait_ms: 20_000,
-                session_secret: secret.clone(),
-            })
+            .pull_tasks(by_hand::pull(&fake_id, &secret, 1))
             .await
             .unwrap()
             .into_inner()
@@ -1125,22 +1112,15 @@ fn a_corrupt_piece_from_a_peer_is_thrown_away_and_fetched_again() {
             .await
             .unwrap();
         workers
-            .report_result(ReportResultRequest {
-                protocol_version: PROTOCOL_VERSION,
-                worker_id: fake_id.clone(),
-                result: Some(TaskResult {
-                    protocol_version: PROTOCOL_VERSION,
-                    job_id: task.job_id.clone(),
-                    task_id: task.task_id.clone(),
-                    task_hash: task.task_hash.clone(),
-                    execution_us: 0,
-                    outcome: Some(Outcome::Failure(TaskFailure {
-                        message: "handed back by the test".into(),
-                        permanent: false,
-                    })),
+            .report_result(by_hand::report(
+                &task,
+                &fake_id,
+                &secret,
+                Outcome::Failure(TaskFailure {
+                    message: "handed back by the test".into(),
+                    permanent: false,
                 }),
-                session_secret: secret.clone(),
-            })
+            ))
             .await
             .unwrap();
 
@@ -1259,6 +1239,59 @@ async fn raw_channel(url: &str) -> tonic::transport::Channel {
         .connect()
         .await
         .unwrap()
+}
+
+/// The requests of a worker that a test drives by hand over the raw protocol.
+mod by_hand {
+    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::{
+        PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskAssignment, TaskResult,
+        task_result::Outcome,
+    };
+
+    /// Registers `name` with `threads` slots, serving pieces at `piece_url` (empty: none).
+    pub fn registration(name: &str, threads: u32, piece_url: &str) -> RegisterWorkerRequest {
+        RegisterWorkerRequest {
+            protocol_version: PROTOCOL_VERSION,
+            name: name.into(),
+            threads,
+            task_kinds: super::builtin_task_kinds(),
+            piece_url: piece_url.into(),
+        }
+    }
+
+    /// Asks for up to `max_tasks` tasks, waiting up to 20 s for one.
+    pub fn pull(worker_id: &str, secret: &[u8], max_tasks: u32) -> PullTasksRequest {
+        PullTasksRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: worker_id.to_owned(),
+            max_tasks,
+            wait_ms: 20_000,
+            session_secret: secret.to_vec(),
+        }
+    }
+
+    /// `worker_id`'s report of `outcome` for `task`.
+    pub fn report(
+        task: &TaskAssignment,
+        worker_id: &str,
+        secret: &[u8],
+        outcome: Outcome,
+    ) -> ReportResultRequest {
+        ReportResultRequest {
+            protocol_version: PROTOCOL_VERSION,
+            worker_id: worker_id.to_owned(),
+            session_secret: secret.to_vec(),
+            result: Some(TaskResult {
+                protocol_version: PROTOCOL_VERSION,
+                job_id: task.job_id.clone(),
+                task_id: task.task_id.clone(),
+                task_hash: task.task_hash.clone(),
+                execution_us: 0,
+                outcome: Some(outcome),
+            }),
+        }
+    }
 }
 
 /// Hand-made submissions naming files of the coordinator's disk (absolute paths, `..`, a
@@ -1403,8 +1436,8 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
     use vcp_proto::PROTOCOL_VERSION;
     use vcp_proto::v1::worker_service_client::WorkerServiceClient;
     use vcp_proto::v1::{
-        HeartbeatRequest, PullTasksRequest, RegisterWorkerRequest, ReportResultRequest,
-        TaskAssignment, TaskFailure, TaskResult, task_result::Outcome,
+        HeartbeatRequest, ReportResultRequest, TaskAssignment, TaskFailure, TaskResult,
+        task_result::Outcome,
     };
 
     let dir = tempfile::tempdir().unwrap();
@@ -1416,13 +1449,7 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
         let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
         let mut register = async |name: &str| {
             let reply = workers
-                .register_worker(RegisterWorkerRequest {
-                    protocol_version: PROTOCOL_VERSION,
-                    name: name.into(),
-                    threads: 1,
-                    task_kinds: builtin_task_kinds(),
-                    ..Default::default()
-                })
+                .register_worker(by_hand::registration(name, 1, ""))
                 .await
                 .unwrap()
                 .into_inner();
@@ -1433,30 +1460,14 @@ fn forged_and_malformed_results_are_refused_and_never_stored() {
         let (forger, forger_secret) = register("forger").await;
         let job = submit(&coordinator.url, &job_file, &[]);
         let task: TaskAssignment = workers
-            .pull_tasks(PullTasksRequest {
-                protocol_version: PROTOCOL_VERSION,
-                worker_id: holder.clone(),
-                max_tasks: 1,
-                wait_ms: 20_000,
-                session_secret: holder_secret.clone(),
-            })
+            .pull_tasks(by_hand::pull(&holder, &holder_secret, 1))
             .await
             .unwrap()
             .into_inner()
             .tasks
             .remove(0);
-        let report = |worker_id: &str, secret: &[u8], outcome: Outcome| ReportResultRequest {
-            protocol_version: PROTOCOL_VERSION,
-            worker_id: worker_id.to_owned(),
-            session_secret: secret.to_vec(),
-            result: Some(TaskResult {
-                protocol_version: PROTOCOL_VERSION,
-                job_id: task.job_id.clone(),
-                task_id: task.task_id.clone(),
-                task_hash: task.task_hash.clone(),
-                execution_us: 0,
-                outcome: Some(outcome),
-            }),
+        let report = |worker_id: &str, secret: &[u8], outcome: Outcome| {
+            by_hand::report(&task, worker_id, secret, outcome)
         };
         let garbage = || Outcome::Output(b"not a tree at all".to_vec());
         let failure = || {
@@ -1775,9 +1786,7 @@ fn vcp_watch_ends_when_the_coordinator_goes_away() {
 fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
     use vcp_proto::PROTOCOL_VERSION;
     use vcp_proto::v1::worker_service_client::WorkerServiceClient;
-    use vcp_proto::v1::{
-        AnnouncePiecesRequest, CorruptPiece, LocatePiecesRequest, RegisterWorkerRequest,
-    };
+    use vcp_proto::v1::{AnnouncePiecesRequest, CorruptPiece, LocatePiecesRequest};
 
     let dir = tempfile::tempdir().unwrap();
     let coordinator = coordinator_in(dir.path(), &[]);
@@ -1786,13 +1795,7 @@ fn the_piece_tracker_refuses_calls_without_the_workers_session_secret() {
         let mut workers = WorkerServiceClient::new(raw_channel(&coordinator.url).await);
         let mut register = async |name: &str| {
             let reply = workers
-                .register_worker(RegisterWorkerRequest {
-                    protocol_version: PROTOCOL_VERSION,
-                    name: name.into(),
-                    threads: 1,
-                    piece_url: "http://127.0.0.1:9".into(),
-                    task_kinds: builtin_task_kinds(),
-                })
+                .register_worker(by_hand::registration(name, 1, "http://127.0.0.1:9"))
                 .await
                 .unwrap()
                 .into_inner();
@@ -1883,12 +1886,8 @@ fn honest_output(
 /// and refused further tasks, and the model is `vcp run`'s; nothing forged was stored.
 #[test]
 fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
-    use vcp_proto::PROTOCOL_VERSION;
+    use vcp_proto::v1::task_result::Outcome;
     use vcp_proto::v1::worker_service_client::WorkerServiceClient;
-    use vcp_proto::v1::{
-        PullTasksRequest, RegisterWorkerRequest, ReportResultRequest, TaskResult,
-        task_result::Outcome,
-    };
 
     let dir = tempfile::tempdir().unwrap();
     let job_file = forest_job_with(dir.path(), 300, 4, "");
@@ -1901,22 +1900,10 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let mut workers =
         runtime.block_on(async { WorkerServiceClient::new(raw_channel(&coordinator.url).await) });
-    let pull = |worker_id: &str, secret: &[u8], max_tasks: u32| PullTasksRequest {
-        protocol_version: PROTOCOL_VERSION,
-        worker_id: worker_id.to_owned(),
-        max_tasks,
-        wait_ms: 20_000,
-        session_secret: secret.to_vec(),
-    };
+    let pull = by_hand::pull;
     let (liar, liar_secret, job) = runtime.block_on(async {
         let registered = workers
-            .register_worker(RegisterWorkerRequest {
-                protocol_version: PROTOCOL_VERSION,
-                name: "liar".into(),
-                threads: 2,
-                task_kinds: builtin_task_kinds(),
-                ..Default::default()
-            })
+            .register_worker(by_hand::registration("liar", 2, ""))
             .await
             .unwrap()
             .into_inner();
@@ -1940,19 +1927,12 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
         assert_ne!(outputs[0], outputs[1], "a swap that changes something");
         for (task, forged) in tasks.iter().zip(outputs.into_iter().rev()) {
             let reply = workers
-                .report_result(ReportResultRequest {
-                    protocol_version: PROTOCOL_VERSION,
-                    worker_id: liar.clone(),
-                    session_secret: secret.clone(),
-                    result: Some(TaskResult {
-                        protocol_version: PROTOCOL_VERSION,
-                        job_id: task.job_id.clone(),
-                        task_id: task.task_id.clone(),
-                        task_hash: task.task_hash.clone(),
-                        execution_us: 0,
-                        outcome: Some(Outcome::Output(forged)),
-                    }),
-                })
+                .report_result(by_hand::report(
+                    task,
+                    &liar,
+                    &secret,
+                    Outcome::Output(forged),
+                ))
                 .await
                 .unwrap()
                 .into_inner();

@@ -3,18 +3,13 @@
 
 mod common;
 
-use common::{report, users_photo, vcp};
+use common::{report, run_saying, users_photo, users_photo_and_job, vcp};
 use predicates::prelude::*;
 
 #[test]
 fn rljc_learns_headings_to_the_goal_then_act_and_eval() {
-    let dir = tempfile::tempdir().unwrap();
-    let photo = users_photo();
-    photo.save(dir.path().join("my-room.png")).unwrap();
-    let job = dir.path().join("job.toml");
     // The colour layout alone (no keypoints): the photograph's gradients tell places apart.
-    std::fs::write(
-        &job,
+    let (dir, job) = users_photo_and_job(
         r#"
 name = "my-room"
 kind = "rljc"
@@ -40,27 +35,22 @@ detector = "none"
 episodes = 20
 max_steps = 40
 "#,
-    )
-    .unwrap();
+    );
     let out = dir.path().join("run");
-    vcp()
-        .args(["run", "--quiet", "--out"])
-        .arg(&out)
-        .arg(&job)
-        .assert()
-        .success()
-        .stdout(predicates::str::contains("success 100.0%"));
-    for file in [
-        "model.json",
-        "report.json",
-        "report.txt",
-        "stages.csv",
-        "heading.png",
-        "value.png",
-        "partition.png",
-    ] {
-        assert!(out.join(file).is_file(), "{file} missing");
-    }
+    run_saying(
+        &job,
+        &out,
+        &["success 100.0%"],
+        &[
+            "model.json",
+            "report.json",
+            "report.txt",
+            "stages.csv",
+            "heading.png",
+            "value.png",
+            "partition.png",
+        ],
+    );
     let report = report(&out);
     assert!(
         report["action_splits"].as_u64().unwrap() > 0,
@@ -75,8 +65,12 @@ max_steps = 40
     // the heading, then the joint class and its box of headings.
     let start = dir.path().join("start.png");
     let (side, window) = (200u32, 48u32);
-    let resized =
-        image::imageops::resize(&photo, side, side, image::imageops::FilterType::CatmullRom);
+    let resized = image::imageops::resize(
+        &users_photo(),
+        side,
+        side,
+        image::imageops::FilterType::CatmullRom,
+    );
     let left = (0.2 * f64::from(side - window)).round() as u32;
     image::imageops::crop_imm(&resized, left, left, window, window)
         .to_image()

@@ -1641,48 +1641,32 @@ mod tests {
 
     #[tokio::test]
     async fn a_worker_is_handed_the_tasks_whose_blobs_it_holds_first() {
-        use vcp_core::exec::Blob;
-        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
-        let blob = Arc::new(Blob::new(vec![5; 100_000]));
-        let mut publication = scheduler.tracker().publication();
-        publication.add(&blob);
-        let with_blob = |n: u8, id: Option<BlobId>| {
-            let (hash, mut assignment) = task(n);
-            assignment.blobs = id.iter().map(|b| b.0.to_vec()).collect();
-            (hash, assignment)
-        };
-        let (tx, _rx) = mpsc::channel();
         let other = BlobId([9; 32]);
-        scheduler.enqueue(
-            "j",
+        let held = held_blob(PlacementPolicy::default(), [1, 1], |blob| {
             vec![
-                with_blob(1, Some(other)),
-                with_blob(2, None),
-                with_blob(3, Some(blob.id())),
-                with_blob(4, Some(blob.id())),
-            ],
-            &tx,
-        );
-        let holder = scheduler.register("holder", 1, b"secret");
-        let newcomer = scheduler.register("newcomer", 1, b"secret");
-        for id in [&holder, &newcomer] {
-            scheduler.tracker().register(id, "http://x");
-        }
-        holds_whole(&scheduler, &holder, &blob).unwrap();
-        let ids = |tasks: Vec<Arc<TaskAssignment>>| -> Vec<String> {
-            tasks.iter().map(|t| t.task_id.clone()).collect()
-        };
+                reading(1, Some(other)),
+                reading(2, None),
+                reading(3, Some(blob)),
+                reading(4, Some(blob)),
+            ]
+        });
+        let HeldBlob {
+            scheduler,
+            holder,
+            newcomer,
+            ..
+        } = &held;
         assert_eq!(
-            ids(scheduler.pull(&holder, 1, Duration::ZERO).await.unwrap()),
+            ids(scheduler.pull(holder, 1, Duration::ZERO).await.unwrap()),
             vec!["t3"]
         );
         // Without holdings, queue order.
         assert_eq!(
-            ids(scheduler.pull(&newcomer, 2, Duration::ZERO).await.unwrap()),
+            ids(scheduler.pull(newcomer, 2, Duration::ZERO).await.unwrap()),
             vec!["t1", "t2"]
         );
         assert_eq!(
-            ids(scheduler.pull(&holder, 5, Duration::ZERO).await.unwrap()),
+            ids(scheduler.pull(holder, 5, Duration::ZERO).await.unwrap()),
             vec!["t4"]
         );
     }
@@ -1698,31 +1682,65 @@ mod tests {
         tasks.iter().map(|t| t.task_id.clone()).collect()
     }
 
+    /// A scheduler that published one blob and queued `tasks(blob)`, with a registered
+    /// `holder` that holds the whole blob and a `newcomer` that holds none of it. Keep it whole
+    /// while the test runs: dropping it unpublishes the blob.
+    struct HeldBlob {
+        scheduler: Scheduler,
+        _blob: Arc<vcp_core::exec::Blob>,
+        holder: String,
+        newcomer: String,
+        _publication: super::super::tracker::Publication,
+        _results: mpsc::Receiver<(TaskHash, TaskOutcome)>,
+    }
+
+    fn held_blob(
+        policy: PlacementPolicy,
+        [holder_slots, newcomer_slots]: [u32; 2],
+        tasks: impl FnOnce(BlobId) -> Vec<(TaskHash, TaskAssignment)>,
+    ) -> HeldBlob {
+        let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(policy);
+        let blob = Arc::new(vcp_core::exec::Blob::new(vec![5; 100_000]));
+        let mut publication = scheduler.tracker().publication();
+        publication.add(&blob);
+        let (tx, results) = mpsc::channel();
+        scheduler.enqueue("j", tasks(blob.id()), &tx);
+        let holder = scheduler.register("holder", holder_slots, b"secret");
+        let newcomer = scheduler.register("newcomer", newcomer_slots, b"secret");
+        for id in [&holder, &newcomer] {
+            scheduler.tracker().register(id, "http://x");
+        }
+        holds_whole(&scheduler, &holder, &blob).unwrap();
+        HeldBlob {
+            scheduler,
+            _blob: blob,
+            holder,
+            newcomer,
+            _publication: publication,
+            _results: results,
+        }
+    }
+
     #[test]
     fn a_task_whose_blob_another_worker_holds_is_left_for_it_for_the_locality_wait() {
-        use vcp_core::exec::Blob;
         let run = |policy: PlacementPolicy| {
-            let scheduler = Scheduler::new(Duration::from_secs(60), 4).placing(policy);
-            let blob = Arc::new(Blob::new(vec![5; 100_000]));
-            let mut publication = scheduler.tracker().publication();
-            publication.add(&blob);
-            let (tx, _rx) = mpsc::channel();
-            let set = Some(blob.id());
-            scheduler.enqueue(
-                "j",
-                vec![reading(1, set), reading(2, set), reading(3, None)],
-                &tx,
-            );
             // The holder has one slot; the newcomer asks first, for two tasks.
-            let holder = scheduler.register("holder", 1, b"secret");
-            let newcomer = scheduler.register("newcomer", 2, b"secret");
-            for id in [&holder, &newcomer] {
-                scheduler.tracker().register(id, "http://x");
-            }
-            holds_whole(&scheduler, &holder, &blob).unwrap();
+            let held = held_blob(policy, [1, 2], |blob| {
+                vec![
+                    reading(1, Some(blob)),
+                    reading(2, Some(blob)),
+                    reading(3, None),
+                ]
+            });
+            let HeldBlob {
+                scheduler,
+                holder,
+                newcomer,
+                ..
+            } = &held;
             let now = Instant::now();
-            let newcomer_got = ids(scheduler.try_pull_at(&newcomer, 2, now).unwrap());
-            let holder_got = ids(scheduler.try_pull_at(&holder, 1, now).unwrap());
+            let newcomer_got = ids(scheduler.try_pull_at(newcomer, 2, now).unwrap());
+            let holder_got = ids(scheduler.try_pull_at(holder, 1, now).unwrap());
             (newcomer_got, holder_got)
         };
         // One task for each slot of the holder is left for it: t1; the newcomer takes
@@ -1744,32 +1762,27 @@ mod tests {
 
     #[test]
     fn a_task_left_for_a_holder_that_does_not_pull_goes_to_another_worker_after_the_wait() {
-        use vcp_core::exec::Blob;
-        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
-        let blob = Arc::new(Blob::new(vec![5; 100_000]));
-        let mut publication = scheduler.tracker().publication();
-        publication.add(&blob);
-        let (tx, _rx) = mpsc::channel();
-        scheduler.enqueue("j", vec![reading(1, Some(blob.id()))], &tx);
-        let holder = scheduler.register("holder", 1, b"secret");
-        let newcomer = scheduler.register("newcomer", 1, b"secret");
-        for id in [&holder, &newcomer] {
-            scheduler.tracker().register(id, "http://x");
-        }
-        holds_whole(&scheduler, &holder, &blob).unwrap();
+        let held = held_blob(PlacementPolicy::default(), [1, 1], |blob| {
+            vec![reading(1, Some(blob))]
+        });
+        let HeldBlob {
+            scheduler,
+            newcomer,
+            ..
+        } = &held;
         let now = Instant::now();
-        assert!(scheduler.try_pull_at(&newcomer, 1, now).unwrap().is_empty());
+        assert!(scheduler.try_pull_at(newcomer, 1, now).unwrap().is_empty());
         // The wait counts from the first pull that left it.
         let later = now + LOCALITY_WAIT / 2;
         assert!(
             scheduler
-                .try_pull_at(&newcomer, 1, later)
+                .try_pull_at(newcomer, 1, later)
                 .unwrap()
                 .is_empty()
         );
         assert_eq!(
             ids(scheduler
-                .try_pull_at(&newcomer, 1, now + LOCALITY_WAIT)
+                .try_pull_at(newcomer, 1, now + LOCALITY_WAIT)
                 .unwrap()),
             vec!["t1"]
         );
@@ -1777,23 +1790,18 @@ mod tests {
 
     #[test]
     fn a_holder_not_heard_from_for_half_a_lease_holds_no_task_back() {
-        use vcp_core::exec::Blob;
-        let scheduler = Scheduler::new(Duration::from_secs(60), 4);
-        let blob = Arc::new(Blob::new(vec![5; 100_000]));
-        let mut publication = scheduler.tracker().publication();
-        publication.add(&blob);
-        let (tx, _rx) = mpsc::channel();
-        scheduler.enqueue("j", vec![reading(1, Some(blob.id()))], &tx);
-        let holder = scheduler.register("holder", 4, b"secret");
-        let newcomer = scheduler.register("newcomer", 1, b"secret");
-        for id in [&holder, &newcomer] {
-            scheduler.tracker().register(id, "http://x");
-        }
-        holds_whole(&scheduler, &holder, &blob).unwrap();
+        let held = held_blob(PlacementPolicy::default(), [4, 1], |blob| {
+            vec![reading(1, Some(blob))]
+        });
+        let HeldBlob {
+            scheduler,
+            newcomer,
+            ..
+        } = &held;
         // Heartbeats come every third of a lease: past half of one, the holder is taken for gone.
         let later = Instant::now() + Duration::from_secs(31);
         assert_eq!(
-            ids(scheduler.try_pull_at(&newcomer, 1, later).unwrap()),
+            ids(scheduler.try_pull_at(newcomer, 1, later).unwrap()),
             vec!["t1"]
         );
     }

@@ -136,11 +136,10 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<HeartbeatRequest>,
     ) -> Result<Response<HeartbeatReply>, Status> {
-        let session = requests::heartbeat(request.into_inner())?;
-        let worker_id = self.authenticated(&session)?;
+        let worker_id = self.authenticated(requests::heartbeat(request.into_inner())?)?;
         let revoked = self
             .scheduler
-            .heartbeat(worker_id)
+            .heartbeat(&worker_id)
             .map_err(unknown_worker)?;
         Ok(Response::new(HeartbeatReply {
             protocol_version: PROTOCOL_VERSION,
@@ -152,9 +151,8 @@ impl WorkerService for WorkerApi {
         &self,
         request: Request<LeaveWorkerRequest>,
     ) -> Result<Response<LeaveWorkerReply>, Status> {
-        let session = requests::leave_worker(request.into_inner())?;
-        let worker_id = self.authenticated(&session)?;
-        let handed_back = self.scheduler.leave(worker_id).map_err(unknown_worker)?;
+        let worker_id = self.authenticated(requests::leave_worker(request.into_inner())?)?;
+        let handed_back = self.scheduler.leave(&worker_id).map_err(unknown_worker)?;
         Ok(Response::new(LeaveWorkerReply {
             protocol_version: PROTOCOL_VERSION,
             handed_back: handed_back as u32,
@@ -166,10 +164,10 @@ impl WorkerService for WorkerApi {
         request: Request<PullTasksRequest>,
     ) -> Result<Response<PullTasksReply>, Status> {
         let pull = requests::pull_tasks(request.into_inner())?;
-        let worker_id = self.authenticated(&pull.session)?;
+        let worker_id = self.authenticated(pull.session)?;
         let tasks = self
             .scheduler
-            .pull(worker_id, pull.max_tasks, pull.wait)
+            .pull(&worker_id, pull.max_tasks, pull.wait)
             .await
             .map_err(WireError::into_status)?;
         Ok(Response::new(PullTasksReply {
@@ -226,13 +224,8 @@ impl WorkerService for WorkerApi {
                         )));
                     }
                 };
-                if verified {
-                    self.verified_output(&job_id, &hash, worker_id, output)
-                        .await?
-                } else {
-                    self.store_and_complete(&job_id, &hash, worker_id, output)
-                        .await?
-                }
+                self.take_output(&job_id, &hash, worker_id, output, verified)
+                    .await?
             }
             (Outcome::Failure(failure), lease) => {
                 tracing::warn!(task = %result.task_id, worker = %worker_id,
@@ -261,13 +254,11 @@ impl WorkerService for WorkerApi {
         let request = request.into_inner();
         let want = request.want_from_coordinator;
         let (session, blob) = requests::locate_pieces(request)?;
-        let worker_id = self.authenticated(&session)?;
-        let tracker = self.scheduler.tracker();
-        if !tracker.knows(worker_id) {
-            return Err(unknown_worker(UnknownWorker));
-        }
-        let found = tracker
-            .locate(worker_id, &blob, want, std::time::Instant::now())
+        let worker_id = self.tracked(session)?;
+        let found = self
+            .scheduler
+            .tracker()
+            .locate(&worker_id, &blob, want, std::time::Instant::now())
             .ok_or_else(|| ErrorKind::NotFound.status(format!("nobody holds blob {blob}")))?;
         Ok(Response::new(LocatePiecesReply::from(found)))
     }
@@ -278,11 +269,7 @@ impl WorkerService for WorkerApi {
     ) -> Result<Response<AnnouncePiecesReply>, Status> {
         let request = request.into_inner();
         let (session, blob) = requests::announce_pieces(&request)?;
-        let worker_id = self.authenticated(&session)?;
-        let tracker = self.scheduler.tracker();
-        if !tracker.knows(worker_id) {
-            return Err(unknown_worker(UnknownWorker));
-        }
+        let worker_id = self.tracked(session)?;
         for corrupt in &request.corrupt {
             tracing::warn!(reporter = %worker_id, peer = %corrupt.worker_id, %blob,
                 piece = corrupt.index, "a peer served a corrupt piece");
@@ -299,8 +286,9 @@ impl WorkerService for WorkerApi {
                 .map(|c| (c.worker_id, c.index))
                 .collect(),
         };
-        tracker
-            .announce(worker_id, news)
+        self.scheduler
+            .tracker()
+            .announce(&worker_id, news)
             .map_err(|why| ErrorKind::OutOfRange.status(why))?;
         Ok(Response::new(AnnouncePiecesReply {
             protocol_version: PROTOCOL_VERSION,
@@ -311,46 +299,46 @@ impl WorkerService for WorkerApi {
 impl WorkerApi {
     /// The id of the worker a call comes from, once its session secret checks out
     /// (PERMISSION_DENIED otherwise: worker ids are public).
-    fn authenticated<'a>(&self, session: &'a requests::WorkerSession) -> Result<&'a str, Status> {
+    fn authenticated(&self, session: requests::WorkerSession) -> Result<String, Status> {
         self.scheduler
             .authenticate(&session.worker_id, &session.secret)
             .map_err(WireError::into_status)?;
-        Ok(session.worker_id.as_str())
+        Ok(session.worker_id)
     }
 
-    /// Stores a task's checked output, then tells its waiters; whether it completed the task.
-    async fn store_and_complete(
+    /// [`Self::authenticated`], for a worker the tracker knows (it forgets departed ones).
+    fn tracked(&self, session: requests::WorkerSession) -> Result<String, Status> {
+        let worker_id = self.authenticated(session)?;
+        if !self.scheduler.tracker().knows(&worker_id) {
+            return Err(unknown_worker(UnknownWorker));
+        }
+        Ok(worker_id)
+    }
+
+    /// Stores a task's checked output, then tells its waiters. The output of a task chosen for
+    /// verification is held instead until a second worker returns the same bytes. Whether the
+    /// output was taken (held, or completing the task).
+    async fn take_output(
         &self,
         job_id: &str,
         hash: &TaskHash,
         worker_id: &str,
         output: Arc<Vec<u8>>,
+        verified: bool,
     ) -> Result<bool, Status> {
+        if verified {
+            match self
+                .scheduler
+                .vote(job_id, hash, worker_id, Arc::clone(&output))
+            {
+                Vote::Held => return Ok(true),
+                Vote::NotWanted => return Ok(false),
+                Vote::Agreed { .. } => {}
+            }
+        }
         // Persist first: a result the waiters saw must survive a crash.
         self.results.persist(*hash, Arc::clone(&output)).await?;
         Ok(self.scheduler.complete(job_id, hash, worker_id, output) == Completion::Accepted)
-    }
-
-    /// A checked output of a task chosen for verification: stored only once a second worker
-    /// returned the same bytes. Whether it was taken (held, or completing the task).
-    async fn verified_output(
-        &self,
-        job_id: &str,
-        hash: &TaskHash,
-        worker_id: &str,
-        output: Arc<Vec<u8>>,
-    ) -> Result<bool, Status> {
-        match self
-            .scheduler
-            .vote(job_id, hash, worker_id, Arc::clone(&output))
-        {
-            Vote::Held => Ok(true),
-            Vote::Agreed { .. } => {
-                self.store_and_complete(job_id, hash, worker_id, output)
-                    .await
-            }
-            Vote::NotWanted => Ok(false),
-        }
     }
 
     /// A second result for a finished task: it must equal the first (tasks are pure), else a

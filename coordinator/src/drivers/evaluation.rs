@@ -1,14 +1,65 @@
 //! The evaluation of a learner's policies on its way (`[evaluation] during_learning`) and at
 //! the end, shared by the RLVC, RLJC and V-API drivers.
 
-use super::progress::Progress;
-use std::fmt::Write as _;
-use vcp_core::env::{
-    EpisodeOutcome, EvaluationParams, EvaluationReport, TaskSpec, evaluate_policy,
+use super::maps::{
+    Maps, OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
+    optimal_views_line, write_maps,
 };
-use vcp_core::exec::{ExecError, Executor, Shared};
+use super::progress::{Plan, Progress, Reporting};
+use crate::run_dir::RunDir;
+use image::RgbImage;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::time::Instant;
+use vcp_core::env::{
+    Action, CarObservation, EpisodeOutcome, EvaluationParams, EvaluationReport, Observation,
+    TaskSpec, evaluate_policy,
+};
+use vcp_core::exec::{ExecError, Executor, Shared, TaskError};
 use vcp_core::policy::Policy;
+use vcp_core::rlvc::ViewCheck;
 use vcp_core::seed::Seed;
+
+/// What a learner's driver keeps while its loop runs: the progress bar of its plan, the
+/// evaluator that scores each stage's policy on the way, and the clock.
+pub struct Learning<'a, E: Executor> {
+    bar: Progress,
+    evaluator: Evaluator<'a, E>,
+    started: Instant,
+}
+
+impl<'a, E: Executor> Learning<'a, E> {
+    /// Starts the clock and the bar of `plan`.
+    pub fn start(plan: &Plan, reporting: &Reporting, evaluator: Evaluator<'a, E>) -> Self {
+        Learning {
+            bar: Progress::planned(plan, reporting),
+            evaluator,
+            started: Instant::now(),
+        }
+    }
+
+    /// The observer a learning loop calls after every stage (or iteration) with its report
+    /// and model: it evaluates the model's `policy` when the job asks, and shows
+    /// `line(report, evaluated)`, where `evaluated` is `", {label} {success}%"` or nothing.
+    pub fn observer<R, M>(
+        &mut self,
+        label: &'static str,
+        policy: impl Fn(&M) -> Policy,
+        line: impl Fn(&R, &str) -> String,
+    ) -> impl FnMut(&R, &M) -> Result<(), ExecError> {
+        move |report, model| {
+            let evaluated = self.evaluator.on_the_way(|| policy(model), label)?;
+            self.bar.step(line(report, &evaluated));
+            Ok(())
+        }
+    }
+
+    /// Ends the bar with `message`; returns the evaluator and the seconds learning took.
+    pub fn finish(self, message: String) -> (Evaluator<'a, E>, f64) {
+        self.bar.finish(message);
+        (self.evaluator, self.started.elapsed().as_secs_f64())
+    }
+}
 
 /// Evaluates policies on the final evaluation's episodes (the same seed every time), so that a
 /// final policy already evaluated on the way is not run twice, and a learning curve's point is
@@ -133,15 +184,114 @@ impl<'a, E: Executor> Evaluator<'a, E> {
     }
 }
 
-/// The line of `report.txt` for the evaluation on held-out views, when there was one.
-pub fn test_views_line(test: Option<&EvaluationReport>) -> String {
-    test.map_or(String::new(), |t| {
-        format!(
-            "\ntest views {} episodes on views held out from learning: {}",
-            t.episodes,
-            t.summary()
-        )
-    })
+/// How the learned policy did: the part of `report.json` (and the lines of `report.txt`) that
+/// the learners of discrete actions share.
+#[derive(Serialize)]
+pub struct Judged<'a> {
+    /// On the views learning saw (a campus's training views).
+    pub evaluation: EvaluationReport,
+    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
+    /// learning.
+    pub test_evaluation: Option<EvaluationReport>,
+    /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
+    pub score: Option<f64>,
+    /// The final evaluation's wall time.
+    pub evaluation_seconds: f64,
+    /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
+    /// (optimal from every start cell when equal), the lattice points of a navigation map.
+    pub cells_with_optimal_action: Option<[usize; 2]>,
+    /// A campus's views whose greedy action is optimal, training and test views apart.
+    pub views_with_optimal_action: Option<OptimalViews>,
+    /// Before learning: views without local features, identical-looking views.
+    pub perception: Option<&'a ViewCheck>,
+    /// Peak resident memory of the process that ran the job (Linux), MiB.
+    pub peak_memory_mib: Option<f64>,
+}
+
+impl<'a> Judged<'a> {
+    /// The final figures of `policy` on `task`, whose outcomes on the evaluation episodes are
+    /// `outcomes`: the same episodes shown a campus's held-out views, and J on car-on-the-hill's
+    /// state. `started` is when the final evaluation began. The maps' figures
+    /// ([`Judged::draw_maps`]) and the perception check are the driver's to fill in.
+    pub fn of<E: Executor>(
+        evaluator: &Evaluator<'_, E>,
+        policy: &Policy,
+        outcomes: &[EpisodeOutcome],
+        terminal: bool,
+        started: Instant,
+    ) -> anyhow::Result<Self> {
+        let test_evaluation = evaluator
+            .test_view_outcomes(policy.clone(), terminal)?
+            .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
+        let score = match &*evaluator.task {
+            TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => {
+                Some(p.score(&mut |o: &Observation| match policy.act(o)? {
+                    Action::Discrete(a) => Ok(a),
+                    other => Err(TaskError::InvalidInput(format!(
+                        "car-on-the-hill's score needs a discrete force, not {other:?}"
+                    ))),
+                })?)
+            }
+            _ => None,
+        };
+        Ok(Judged {
+            evaluation: EvaluationReport::from_outcomes(outcomes),
+            test_evaluation,
+            score,
+            evaluation_seconds: started.elapsed().as_secs_f64(),
+            cells_with_optimal_action: None,
+            views_with_optimal_action: None,
+            perception: None,
+            peak_memory_mib: super::peak_memory_mib(),
+        })
+    }
+
+    /// Draws the maps of `task` (grid and navigation tasks) as `read` sees its views, and takes
+    /// their figures and a campus's; returns the maps.
+    pub fn draw_maps(
+        &mut self,
+        dir: &RunDir,
+        task: &TaskSpec,
+        read: &dyn Fn(&RgbImage) -> anyhow::Result<Reading>,
+    ) -> anyhow::Result<Option<Maps>> {
+        let maps = write_maps(dir, task, read)?;
+        self.cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
+        self.views_with_optimal_action = campus_views_with_optimal_action(task, read)?;
+        Ok(maps)
+    }
+
+    /// The lines of `report.txt` after the evaluation's: held-out views, J, optimal actions,
+    /// perception and memory, each when there is one.
+    pub fn lines(&self, task: &TaskSpec) -> String {
+        let mut text = String::new();
+        if let Some(t) = &self.test_evaluation {
+            let _ = write!(
+                text,
+                "\ntest views {} episodes on views held out from learning: {}",
+                t.episodes,
+                t.summary()
+            );
+        }
+        if let Some(score) = self.score {
+            let _ = write!(
+                text,
+                "\nscore      J = {score:.4} over the 289 standard starts"
+            );
+        }
+        if let Some(count) = self.cells_with_optimal_action {
+            text.push_str(&optimal_actions_line(task, count));
+        }
+        if let Some(views) = &self.views_with_optimal_action {
+            text.push_str(&optimal_views_line(views));
+        }
+        if let Some(check) = self.perception {
+            let _ = write!(text, "\n{}", super::perception::summary_line(check));
+        }
+        if let Some(mib) = self.peak_memory_mib {
+            let _ = write!(text, "\nmemory     peak resident {mib:.0} MiB");
+        }
+        text
+    }
 }
 
 /// The header of the evaluation columns that end `stages.csv` and `iterations.csv`.

@@ -5,7 +5,7 @@
 use crate::run_dir::RunDir;
 use anyhow::Context;
 use image::{Rgb, RgbImage};
-use vcp_core::env::{NavigationActions, TaskSpec, render, true_views};
+use vcp_core::env::{NavigationActions, NavigationParams, TaskSpec, render, true_views};
 
 /// What a learner makes of one view.
 pub struct Reading {
@@ -166,18 +166,7 @@ pub fn write_maps(
                     }
                 })
                 .collect();
-            let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
-            render::save_png(
-                &render::with_caption(
-                    &render::with_colour_bar(
-                        &value_map,
-                        render::finite_range(&values),
-                        VALUE_UNIT,
-                    )?,
-                    &[format!("{ends_caption} (terminal: not on the scale)")],
-                )?,
-                &dir.path().join("value.png"),
-            )?;
+            write_navigation_values(dir, p, &photo, &values, n, VALUE_UNIT)?;
             if readings.iter().all(|r| r.class.is_some()) {
                 let mut class_map = photo.clone();
                 for (x, y, pixel) in class_map.enumerate_pixels_mut() {
@@ -280,6 +269,35 @@ pub fn optimal_views_line(views: &OptimalViews) -> String {
 
 /// What the numbers of `classes.png` are.
 const CLASSES_CAPTION: &str = "each colour and number: the visual class the view falls in";
+
+/// `value.png` of a navigation task: `values` over an `n`×`n` lattice of `photo` (NaN inside
+/// the goal, where the episode has ended), the goal and starts marked, a colour bar of `unit`.
+pub fn write_navigation_values(
+    dir: &RunDir,
+    p: &NavigationParams,
+    photo: &RgbImage,
+    values: &[f64],
+    n: usize,
+    unit: &str,
+) -> anyhow::Result<()> {
+    let value_map = render::mark_region_ends(
+        &render::heat_overlay(photo, values, n, n, 0.6),
+        &p.goal,
+        p.start,
+    )?;
+    let caption = format!(
+        "{} (terminal: not on the scale)",
+        render::navigation_starts_caption(p.start)
+    );
+    render::save_png(
+        &render::with_caption(
+            &render::with_colour_bar(&value_map, render::finite_range(values), unit)?,
+            &[caption],
+        )?,
+        &dir.path().join("value.png"),
+    )?;
+    Ok(())
+}
 
 /// The centre (x, y), as fractions of the picture's sides, of point `k` of an n × n lattice.
 fn lattice_point(k: usize, n: usize) -> (f64, f64) {

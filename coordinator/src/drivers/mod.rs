@@ -12,8 +12,10 @@ pub mod rlvc;
 pub mod vapi;
 
 use crate::run_dir::RunDir;
+use anyhow::Context;
 use progress::{Plan, Reporting};
 use serde::Serialize;
+use vcp_core::env::TaskSpec;
 use vcp_core::exec::Executor;
 use vcp_core::job::Job;
 use vcp_core::vision::FeatureConfig;
@@ -47,6 +49,20 @@ pub fn plan(job: &Job) -> Plan {
     }
 }
 
+/// The environment a learner explores: `task`, from every state when `exploring_starts` (the
+/// evaluation keeps the task's own starts).
+fn training_env(
+    task: &TaskSpec,
+    exploring_starts: bool,
+) -> anyhow::Result<Box<dyn vcp_core::env::Evaluable>> {
+    let task = if exploring_starts {
+        task.with_exploring_starts()
+    } else {
+        task.clone()
+    };
+    task.build().context("cannot build the task")
+}
+
 /// Peak resident memory of this process (Linux `VmHWM`), in MiB; `None` elsewhere.
 pub fn peak_memory_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -55,13 +71,15 @@ pub fn peak_memory_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-/// What the report of every learner of images opens with (`report.json`'s first keys).
+/// What the report of every learner opens with (`report.json`'s first keys).
 #[derive(Serialize)]
 pub struct ReportHeader<'a> {
     /// The job's name.
     pub job: &'a str,
-    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
-    pub feature_config: &'a FeatureConfig,
+    /// A learner of images: the features learned with, `detector = "auto"` resolved to its
+    /// calibrated threshold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_config: Option<&'a FeatureConfig>,
     /// The job's kind.
     pub kind: &'static str,
     /// The job's root seed.

@@ -36,10 +36,8 @@ struct Model<'a> {
 /// What `report.json` holds.
 #[derive(Serialize)]
 struct Report<'a> {
-    job: &'a str,
-    kind: &'static str,
-    seed: u64,
-    task: &'static str,
+    #[serde(flatten)]
+    header: super::ReportHeader<'a>,
     states: usize,
     training_episodes: u64,
     training_steps: u64,
@@ -142,10 +140,13 @@ pub fn run(
     // PLUMBING: outputs.
     let training_steps: u64 = run.episodes.iter().map(|e| e.steps as u64).sum();
     let report = Report {
-        job: &job.name,
-        kind: "q-learning",
-        seed: job.seed,
-        task: job.task.name(),
+        header: super::ReportHeader {
+            job: &job.name,
+            feature_config: None,
+            kind: "q-learning",
+            seed: job.seed,
+            task: job.task.name(),
+        },
         states: layout.n_states(),
         training_episodes: run.episodes.len() as u64,
         training_steps,
@@ -195,7 +196,7 @@ fn summary_text(job: &QLearningJob, report: &Report, evaluation: &EvaluationRepo
          optimal    the exact optimal policy on the same episodes: mean steps {} (ratio {})",
         job.name,
         job.seed,
-        report.task,
+        report.header.task,
         report.states,
         report.training_episodes,
         report.training_steps,

@@ -7,10 +7,10 @@
 //! heading over the photograph, coloured by its error against the straight line to the goal),
 //! `value.png` and `partition.png` (how a few views' joint classes cut the headings, Fig. 7.5).
 
-use super::evaluation::{self, Evaluator};
-use super::progress::{Plan, Progress, Reporting, Total};
+use super::ReportHeader;
+use super::evaluation::{self, Evaluator, Learning};
+use super::progress::{Plan, Reporting, Total};
 use crate::run_dir::RunDir;
-use anyhow::Context;
 use image::Rgb;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -25,16 +25,11 @@ use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RljcModelFile};
 use vcp_core::rljc::{JointStageReport, RljcModel, learn_observed};
 use vcp_core::rlvc::{PerceptFeatures, StopReason};
 use vcp_core::seed::Seed;
-use vcp_core::vision::FeatureConfig;
 
 #[derive(Serialize)]
 struct Report<'a> {
-    job: &'a str,
-    kind: &'static str,
-    seed: u64,
-    task: &'static str,
-    /// The features learned with, `detector = "auto"` resolved to its calibrated threshold.
-    feature_config: &'a FeatureConfig,
+    #[serde(flatten)]
+    header: ReportHeader<'a>,
     joint_classes: usize,
     percept_features: usize,
     /// Thresholds on the action among the selected features.
@@ -81,12 +76,7 @@ pub fn run(
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    let training_task = if job.rljc.exploring_starts {
-        job.task.with_exploring_starts()
-    } else {
-        job.task.clone()
-    };
-    let mut env = training_task.build().context("cannot build the task")?;
+    let mut env = super::training_env(&job.task, job.rljc.exploring_starts)?;
     if !matches!(env.action_space(), Space::Box { .. }) {
         anyhow::bail!(
             "rljc needs continuous actions, the task has {:?}",
@@ -95,25 +85,14 @@ pub fn run(
     }
 
     // ALGORITHM: RLJC, then an evaluation of its greedy policy as a batch of tasks.
-    let started = Instant::now();
-    let bar = Progress::planned(&plan(job), reporting);
-    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let run = learn_observed(
-        env.as_mut(),
-        &job.rljc,
-        root.child("rljc"),
-        executor,
-        &mut |s: &JointStageReport, model: &RljcModel| {
-            let evaluated = evaluator.on_the_way(|| Policy::Rljc(model.clone()), "success")?;
-            bar.step(format!(
-                "stage {}: {} joint classes, {} aliased, {} action splits{evaluated}, {:.1} s",
-                s.stage, s.classes, s.aliased, s.action_features, s.elapsed_seconds
-            ));
-            Ok(())
-        },
-    )?;
-    bar.finish(format!("stopped: {}", run.stopped));
-    let learning_seconds = started.elapsed().as_secs_f64();
+    let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
+    let mut learning = Learning::start(&plan(job), reporting, evaluator);
+    let (params, seed) = (&job.rljc, root.child("rljc"));
+    let run = {
+        let mut observer = learning.observer("success", rljc_policy, stage_line);
+        learn_observed(env.as_mut(), params, seed, executor, &mut observer)?
+    };
+    let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
 
     let started = Instant::now();
     let stage_evaluations = evaluator.reports_on_the_way();
@@ -128,11 +107,13 @@ pub fn run(
         _ => None,
     };
     let report = Report {
-        job: &job.name,
-        kind: "rljc",
-        seed: job.seed,
-        task: job.task.name(),
-        feature_config: &run.model.features,
+        header: ReportHeader {
+            job: &job.name,
+            feature_config: Some(&run.model.features),
+            kind: "rljc",
+            seed: job.seed,
+            task: job.task.name(),
+        },
         joint_classes: run.model.classifier.n_classes,
         percept_features: run.model.classifier.features.len()
             - run.model.classifier.action_features(),
@@ -173,7 +154,7 @@ fn summary_text(job: &RljcJob, report: &Report) -> String {
          evaluation {} episodes: {}",
         job.name,
         job.seed,
-        report.task,
+        report.header.task,
         report.stages.len(),
         report.joint_classes,
         report.percept_features,
@@ -306,17 +287,13 @@ fn write_navigation_maps(
         )?,
         &dir.path().join("heading.png"),
     )?;
-    let value_map = mark(&render::heat_overlay(&photo, &values, n, n, 0.6))?;
-    render::save_png(
-        &render::with_caption(
-            &render::with_colour_bar(
-                &value_map,
-                render::finite_range(&values),
-                "V(view): best Q of the compatible joint classes",
-            )?,
-            &[format!("{ends_caption} (terminal: not on the scale)")],
-        )?,
-        &dir.path().join("value.png"),
+    super::maps::write_navigation_values(
+        dir,
+        params,
+        &photo,
+        &values,
+        n,
+        "V(view): best Q of the compatible joint classes",
     )?;
     write_partition(dir, &env, model)?;
     Ok(HeadingField {
@@ -394,4 +371,16 @@ fn write_partition(
         &dir.path().join("partition.png"),
     )?;
     Ok(())
+}
+
+fn rljc_policy(model: &RljcModel) -> Policy {
+    Policy::Rljc(model.clone())
+}
+
+/// A stage's progress line.
+fn stage_line(s: &JointStageReport, evaluated: &str) -> String {
+    format!(
+        "stage {}: {} joint classes, {} aliased, {} action splits{evaluated}, {:.1} s",
+        s.stage, s.classes, s.aliased, s.action_features, s.elapsed_seconds
+    )
 }

@@ -9,24 +9,20 @@
 //! photograph), `policy.png` and `value.png`.
 
 use super::ReportHeader;
-use super::evaluation::{self, Evaluator};
-use super::maps::{
-    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
-    optimal_views_line, write_maps,
-};
-use super::progress::{Plan, Progress, Reporting, Total};
+use super::evaluation::{self, Evaluator, Judged, Learning};
+use super::maps::Reading;
+use super::progress::{Plan, Reporting, Total};
 use crate::run_dir::RunDir;
-use anyhow::Context;
 use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::render::{Axis, Chart, Series};
-use vcp_core::env::{CarObservation, EvaluationReport, Observation, TaskSpec};
+use vcp_core::env::{EvaluationReport, Observation};
 use vcp_core::exec::Executor;
 use vcp_core::job::RlvcJob;
 use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_core::rlvc::{Refresh, ViewCheck};
+use vcp_core::rlvc::Refresh;
 
 use vcp_core::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
 use vcp_core::seed::Seed;
@@ -45,21 +41,8 @@ struct Report<'a> {
     stopped: &'a StopReason,
     interactions: usize,
     learning_seconds: f64,
-    /// On the views learning saw (a campus's training views).
-    evaluation: &'a EvaluationReport,
-    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
-    /// learning.
-    test_evaluation: Option<&'a EvaluationReport>,
-    /// Car-on-the-hill (p, s) only: J, the mean discounted return over the 289 standard starts.
-    score: Option<f64>,
-    evaluation_seconds: f64,
-    /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
-    /// (optimal from every start cell when equal), the lattice points of a navigation map.
-    cells_with_optimal_action: Option<[usize; 2]>,
-    /// A campus's views whose greedy action is optimal, training and test views apart.
-    views_with_optimal_action: Option<OptimalViews>,
-    /// Before learning: views without local features, identical-looking views.
-    perception: Option<&'a ViewCheck>,
+    #[serde(flatten)]
+    judged: Judged<'a>,
 }
 
 /// What the driver counts: stages 0 to `max_stages`, fewer once no split is left to make.
@@ -79,12 +62,7 @@ pub fn run(
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    let training_task = if job.rlvc.exploring_starts {
-        job.task.with_exploring_starts()
-    } else {
-        job.task.clone()
-    };
-    let mut env = training_task.build().context("cannot build the task")?;
+    let mut env = super::training_env(&job.task, job.rlvc.exploring_starts)?;
     let n_actions = match env.action_space() {
         vcp_core::env::Space::Discrete(n) => n,
         other => anyhow::bail!("rlvc needs discrete actions, the task has {other:?}"),
@@ -94,54 +72,28 @@ pub fn run(
     let perception = super::perception::check(&job.task, &job.rlvc.features, dir)?;
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
-    let started = Instant::now();
-    let bar = Progress::planned(&plan(job), reporting);
-    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let run = learn_observed(
-        env.as_mut(),
-        &job.rlvc,
-        root.child("rlvc"),
-        executor,
-        &mut |s: &StageReport, model: &RlvcModel| {
-            let evaluated = evaluator.on_the_way(|| Policy::Rlvc(model.clone()), "success")?;
-            bar.step(format!(
-                "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
-                s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
-            ));
-            Ok(())
-        },
-    )?;
-    bar.finish(format!("stopped: {}", run.stopped));
-    let learning_seconds = started.elapsed().as_secs_f64();
+    let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
+    let mut learning = Learning::start(&plan(job), reporting, evaluator);
+    let (params, seed) = (&job.rlvc, root.child("rlvc"));
+    let run = {
+        let mut observer = learning.observer("success", rlvc_policy, stage_line);
+        learn_observed(env.as_mut(), params, seed, executor, &mut observer)?
+    };
+    let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
 
     let started = Instant::now();
     let policy = Policy::Rlvc(run.model.clone());
     let stage_evaluations = evaluator.reports_on_the_way();
     let outcomes = evaluator.final_outcomes_reusing_the_last(policy.clone(), reporting.terminal)?;
-    let evaluation = EvaluationReport::from_outcomes(&outcomes);
-    let test_evaluation = evaluator
-        .test_view_outcomes(policy.clone(), reporting.terminal)?
-        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-    let score = match &job.task {
-        TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
-            p.score(&mut |o: &Observation| {
-                PerceptFeatures::of(o, &run.model.features).map(|f| run.model.act(&f))
-            })
-            .map_err(anyhow::Error::msg)?,
-        ),
-        _ => None,
-    };
-    let evaluation_seconds = started.elapsed().as_secs_f64();
+    let mut judged = Judged::of(&evaluator, &policy, &outcomes, reporting.terminal, started)?;
 
     // PLUMBING: outputs.
-    let read = |img: &RgbImage| reading(&run.model, img);
-    let maps = write_maps(dir, &job.task, &read)?;
-    let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
-    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
+    let maps = judged.draw_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    judged.perception = perception.as_ref();
     let report = Report {
         header: ReportHeader {
             job: &job.name,
-            feature_config: &run.model.features,
+            feature_config: Some(&run.model.features),
             kind: "rlvc",
             seed: job.seed,
             task: job.task.name(),
@@ -153,13 +105,7 @@ pub fn run(
         stopped: &run.stopped,
         interactions: run.interactions_collected,
         learning_seconds,
-        evaluation: &evaluation,
-        test_evaluation: test_evaluation.as_ref(),
-        score,
-        evaluation_seconds,
-        cells_with_optimal_action,
-        views_with_optimal_action,
-        perception: perception.as_ref(),
+        judged,
     };
     let model_file = RlvcModelFile {
         kind: "rlvc".into(),
@@ -186,7 +132,7 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
          task       {}\n\
          learning   {} stages, {} visual classes, {} features, {} interactions, {:.2} s\n\
          stopped    {}{}\n\
-         evaluation {} episodes: {}{}{}{}{}{}",
+         evaluation {} episodes: {}{}",
         job.name,
         job.seed,
         report.header.task,
@@ -197,25 +143,9 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         report.learning_seconds,
         report.stopped,
         stop_hint(report.stopped),
-        report.evaluation.episodes,
-        report.evaluation.summary(),
-        evaluation::test_views_line(report.test_evaluation),
-        report.score.map_or(String::new(), |score| format!(
-            "\nscore      J = {score:.4} over the 289 standard starts"
-        )),
-        report
-            .cells_with_optimal_action
-            .map_or(String::new(), |count| optimal_actions_line(
-                &job.task, count
-            )),
-        report
-            .views_with_optimal_action
-            .as_ref()
-            .map_or(String::new(), optimal_views_line),
-        report.perception.map_or(String::new(), |check| format!(
-            "\n{}",
-            super::perception::summary_line(check)
-        )),
+        report.judged.evaluation.episodes,
+        report.judged.evaluation.summary(),
+        report.judged.lines(&job.task),
     )
 }
 
@@ -349,4 +279,16 @@ fn reading(model: &RlvcModel, img: &RgbImage) -> anyhow::Result<Reading> {
         action: if known { model.q.greedy(class) } else { None },
         value: if known { model.q.max(class) } else { 0.0 },
     })
+}
+
+fn rlvc_policy(model: &RlvcModel) -> Policy {
+    Policy::Rlvc(model.clone())
+}
+
+/// A stage's progress line.
+fn stage_line(s: &StageReport, evaluated: &str) -> String {
+    format!(
+        "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
+        s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
+    )
 }

@@ -7,23 +7,19 @@
 //! for grid and navigation tasks `policy.png` and `value.png`.
 
 use super::ReportHeader;
-use super::evaluation::{self, Evaluator, csv_cell};
-use super::maps::{
-    OptimalViews, Reading, campus_views_with_optimal_action, optimal_actions_line,
-    optimal_views_line, write_maps,
-};
-use super::progress::{Plan, Progress, Reporting, Total};
+use super::evaluation::{self, Evaluator, Judged, Learning, csv_cell};
+use super::maps::Reading;
+use super::progress::{Plan, Reporting, Total};
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::render::{Axis, Chart, Series};
-use vcp_core::env::{CarObservation, EvaluationReport, Observation, Space, TaskSpec};
+use vcp_core::env::{EvaluationReport, Observation, Space};
 use vcp_core::exec::Executor;
 use vcp_core::job::VapiJob;
 use vcp_core::policy::{Policy, VapiModelFile};
-use vcp_core::rlvc::ViewCheck;
 use vcp_core::seed::Seed;
 use vcp_core::vapi::{IterationReport, RawFeatures, VapiModel, learn_observed};
 
@@ -42,23 +38,8 @@ struct Report<'a> {
     best_iteration: usize,
     nodes: usize,
     learning_seconds: f64,
-    /// On the views learning saw (a campus's training views).
-    evaluation: &'a EvaluationReport,
-    /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
-    /// learning.
-    test_evaluation: Option<&'a EvaluationReport>,
-    evaluation_seconds: f64,
-    /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
-    score: Option<f64>,
-    /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid,
-    /// the lattice points of a navigation map.
-    cells_with_optimal_action: Option<[usize; 2]>,
-    /// A campus's views whose greedy action is optimal, training and test views apart.
-    views_with_optimal_action: Option<OptimalViews>,
-    /// Before learning: views without local features, identical-looking views.
-    perception: Option<&'a ViewCheck>,
-    /// Peak resident memory of the process that ran the job (Linux), MiB.
-    peak_memory_mib: Option<f64>,
+    #[serde(flatten)]
+    judged: Judged<'a>,
 }
 
 /// What the driver counts: policy iterations, fewer once an iteration changes the policy
@@ -88,61 +69,35 @@ pub fn run(
     let perception = super::perception::check(&job.task, &job.vapi.features, dir)?;
 
     // ALGORITHM: V-API, then an evaluation of its greedy policy as a batch of tasks.
-    let started = Instant::now();
-    let bar = Progress::planned(&plan(job), reporting);
-    let mut evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let run = learn_observed(
-        &job.task,
-        &job.vapi,
-        root.child("vapi"),
-        executor,
-        &mut |it: &IterationReport, model: &VapiModel| {
-            let selection = it.selection.as_ref().map_or(String::new(), |s| {
-                format!(", selection success {:.0}%", s.success_rate * 100.0)
-            });
-            let evaluated =
-                evaluator.on_the_way(|| Policy::Vapi(model.clone()), "evaluation success")?;
-            bar.step(format!(
-                "iteration {}: policy changed on {:.1}% of percepts{selection}{evaluated}, {:.1} s",
-                it.iteration,
-                it.changed_fraction * 100.0,
-                it.elapsed_seconds
-            ));
-            Ok(())
-        },
-    )?;
-    bar.finish(if run.iterations.len() < job.vapi.iterations {
-        "stopped: the policy no longer changes".to_owned()
-    } else {
-        "stopped: iteration cap (iterations)".to_owned()
-    });
-    let learning_seconds = started.elapsed().as_secs_f64();
+    let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
+    let mut learning = Learning::start(&plan(job), reporting, evaluator);
+    let run = {
+        let mut observer = learning.observer("evaluation success", vapi_policy, iteration_line);
+        learn_observed(
+            &job.task,
+            &job.vapi,
+            root.child("vapi"),
+            executor,
+            &mut observer,
+        )?
+    };
+    let (mut evaluator, learning_seconds) =
+        learning.finish(if run.iterations.len() < job.vapi.iterations {
+            "stopped: the policy no longer changes".to_owned()
+        } else {
+            "stopped: iteration cap (iterations)".to_owned()
+        });
 
     let started = Instant::now();
     let iteration_evaluations = evaluator.reports_on_the_way();
-    let outcomes = evaluator.final_outcomes(
-        Some(run.best_iteration),
-        Policy::Vapi(run.model.clone()),
-        reporting.terminal,
-    )?;
-    let evaluation = EvaluationReport::from_outcomes(&outcomes);
-    let test_evaluation = evaluator
-        .test_view_outcomes(Policy::Vapi(run.model.clone()), reporting.terminal)?
-        .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-    let score = match &job.task {
-        TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
-            p.score(&mut |o: &Observation| run.model.act_on(o))
-                .map_err(anyhow::Error::msg)?,
-        ),
-        _ => None,
-    };
-    let evaluation_seconds = started.elapsed().as_secs_f64();
+    let policy = Policy::Vapi(run.model.clone());
+    let outcomes =
+        evaluator.final_outcomes(Some(run.best_iteration), policy.clone(), reporting.terminal)?;
+    let mut judged = Judged::of(&evaluator, &policy, &outcomes, reporting.terminal, started)?;
 
     // PLUMBING: outputs.
-    let read = |img: &RgbImage| reading(&run.model, img);
-    let maps = write_maps(dir, &job.task, &read)?;
-    let cells_with_optimal_action = maps.as_ref().map(|m| m.optimal);
-    let views_with_optimal_action = campus_views_with_optimal_action(&job.task, &read)?;
+    let maps = judged.draw_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
+    judged.perception = perception.as_ref();
     let (model_file, forest_files) = VapiModelFile::of(&run.model);
     anyhow::ensure!(
         model_file.n_actions == n_actions,
@@ -156,7 +111,7 @@ pub fn run(
     let report = Report {
         header: ReportHeader {
             job: &job.name,
-            feature_config: &run.model.features,
+            feature_config: Some(&run.model.features),
             kind: "vapi",
             seed: job.seed,
             task: job.task.name(),
@@ -176,14 +131,7 @@ pub fn run(
             .map(|f| f.n_nodes())
             .sum(),
         learning_seconds,
-        evaluation: &evaluation,
-        test_evaluation: test_evaluation.as_ref(),
-        evaluation_seconds,
-        score,
-        cells_with_optimal_action,
-        views_with_optimal_action,
-        perception: perception.as_ref(),
-        peak_memory_mib: super::peak_memory_mib(),
+        judged,
     };
     dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
     let summary = summary_text(job, &report);
@@ -211,7 +159,7 @@ fn reading(model: &VapiModel, img: &RgbImage) -> anyhow::Result<Reading> {
 }
 
 fn summary_text(job: &VapiJob, report: &Report) -> String {
-    let mut text = format!(
+    format!(
         "job        {} (vapi, seed {})\n\
          task       {}\n\
          learning   {} iterations (best: {}), {} interactions + {} selection steps, {} percepts, \
@@ -227,29 +175,10 @@ fn summary_text(job: &VapiJob, report: &Report) -> String {
         report.percepts,
         report.nodes,
         report.learning_seconds,
-        report.evaluation.episodes,
-        report.evaluation.summary(),
-        evaluation::test_views_line(report.test_evaluation),
-    );
-    if let Some(score) = report.score {
-        let _ = write!(
-            text,
-            "\nscore      J = {score:.4} over the 289 standard starts"
-        );
-    }
-    if let Some(count) = report.cells_with_optimal_action {
-        text.push_str(&optimal_actions_line(&job.task, count));
-    }
-    if let Some(views) = &report.views_with_optimal_action {
-        text.push_str(&optimal_views_line(views));
-    }
-    if let Some(check) = report.perception {
-        let _ = write!(text, "\n{}", super::perception::summary_line(check));
-    }
-    if let Some(mib) = report.peak_memory_mib {
-        let _ = write!(text, "\nmemory     peak resident {mib:.0} MiB");
-    }
-    text
+        report.judged.evaluation.episodes,
+        report.judged.evaluation.summary(),
+        report.judged.lines(&job.task),
+    )
 }
 
 fn iterations_csv(iterations: &[IterationReport], evaluations: &[EvaluationReport]) -> String {
@@ -345,4 +274,21 @@ fn write_learning_curve(
         right: None,
     });
     super::pictures::save_learning_curve(dir, &panels)
+}
+
+fn vapi_policy(model: &VapiModel) -> Policy {
+    Policy::Vapi(model.clone())
+}
+
+/// An iteration's progress line.
+fn iteration_line(it: &IterationReport, evaluated: &str) -> String {
+    let selection = it.selection.as_ref().map_or(String::new(), |s| {
+        format!(", selection success {:.0}%", s.success_rate * 100.0)
+    });
+    format!(
+        "iteration {}: policy changed on {:.1}% of percepts{selection}{evaluated}, {:.1} s",
+        it.iteration,
+        it.changed_fraction * 100.0,
+        it.elapsed_seconds
+    )
 }

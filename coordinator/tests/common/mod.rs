@@ -45,6 +45,37 @@ pub fn start_view(photo: &image::RgbImage) -> image::RgbImage {
     image::imageops::crop_imm(photo, sx.round() as u32, sy.round() as u32, 64, 64).to_image()
 }
 
+/// A new folder holding [`users_photo`] as `my-room.png` and `job_text` as `job.toml` beside
+/// it; returns the folder and the job file.
+pub fn users_photo_and_job(job_text: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    users_photo().save(dir.path().join("my-room.png")).unwrap();
+    let job = dir.path().join("job.toml");
+    std::fs::write(&job, job_text).unwrap();
+    (dir, job)
+}
+
+/// `vcp run --quiet --out OUT JOB`, which must succeed, print each of `says` and write each of
+/// `outputs` into `out`.
+pub fn run_saying(job: &Path, out: &Path, says: &[&str], outputs: &[&str]) {
+    let run = vcp()
+        .args(["run", "--quiet", "--out"])
+        .arg(out)
+        .arg(job)
+        .assert()
+        .success();
+    let printed = String::from_utf8_lossy(&run.get_output().stdout).into_owned();
+    for said in says {
+        assert!(
+            printed.contains(said),
+            "`vcp run` did not print {said:?}:\n{printed}"
+        );
+    }
+    for file in outputs {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+}
+
 /// A job a user wrote on their own photograph, learned by `vcp run`: [`users_photo`] saved as
 /// `my-room.png` beside `job.toml`, and the run's output folder.
 pub struct UsersJob {
@@ -61,14 +92,8 @@ pub struct UsersJob {
 /// what a user relies on: 100 % success at the optimal length, every file in `outputs`, and an
 /// optimal action in every cell.
 pub fn learn_on_users_photo(kind: &str, learner_tables: &str, outputs: &[&str]) -> UsersJob {
-    let dir = tempfile::tempdir().unwrap();
-    let photo = users_photo();
-    photo.save(dir.path().join("my-room.png")).unwrap();
-    let job = dir.path().join("job.toml");
-    std::fs::write(
-        &job,
-        format!(
-            r#"
+    let (dir, job) = users_photo_and_job(&format!(
+        r#"
 name = "my-room"
 kind = "{kind}"
 seed = 3
@@ -92,23 +117,9 @@ contrast_threshold = 0.02
 episodes = 20
 max_steps = 50
 "#
-        ),
-    )
-    .unwrap();
+    ));
     let out = dir.path().join("run");
-    vcp()
-        .args(["run", "--quiet", "--out"])
-        .arg(&out)
-        .arg(&job)
-        .assert()
-        .success()
-        .stdout(
-            predicates::str::contains("success 100.0%")
-                .and(predicates::str::contains("ratio 1.000")),
-        );
-    for file in outputs {
-        assert!(out.join(file).is_file(), "{file} missing");
-    }
+    run_saying(&job, &out, &["success 100.0%", "ratio 1.000"], outputs);
     let report = report(&out);
     let cells = &report["cells_with_optimal_action"];
     assert_eq!(
@@ -117,7 +128,7 @@ max_steps = 50
     );
     UsersJob {
         dir,
-        photo,
+        photo: users_photo(),
         job,
         out,
     }

@@ -198,16 +198,7 @@ pub fn solve_joint_classes(
     let mut iterations = 0;
     while iterations < MAX_SWEEPS {
         iterations += 1;
-        for (v, classes) in values.iter_mut().zip(compatible) {
-            *v = classes
-                .iter()
-                .filter(|&&c| count[c] > 0)
-                .map(|&c| q[c])
-                .fold(None, |best: Option<f64>, x| {
-                    Some(best.map_or(x, |b| b.max(x)))
-                })
-                .unwrap_or(0.0);
-        }
+        best_compatible_values(&mut values, compatible, &count, &q);
         let mut sums = vec![0.0f64; n_classes];
         for s in samples {
             let next = s.next.map_or(0.0, |i| values[i]);
@@ -228,21 +219,30 @@ pub fn solve_joint_classes(
             break;
         }
     }
-    for (v, classes) in values.iter_mut().zip(compatible) {
-        *v = classes
-            .iter()
-            .filter(|&&c| count[c] > 0)
-            .map(|&c| q[c])
-            .fold(None, |best: Option<f64>, x| {
-                Some(best.map_or(x, |b| b.max(x)))
-            })
-            .unwrap_or(0.0);
-    }
+    best_compatible_values(&mut values, compatible, &count, &q);
     JointSolution {
         q,
         samples: count,
         values,
         iterations,
+    }
+}
+
+/// V of each percept: the best Q of its compatible joint classes that have samples (Algorithm
+/// 7.2), 0 when none has.
+fn best_compatible_values(
+    values: &mut [f64],
+    compatible: &[Vec<usize>],
+    count: &[usize],
+    q: &[f64],
+) {
+    for (v, classes) in values.iter_mut().zip(compatible) {
+        *v = classes
+            .iter()
+            .filter(|&&c| count[c] > 0)
+            .map(|&c| q[c])
+            .reduce(f64::max)
+            .unwrap_or(0.0);
     }
 }
 
@@ -275,7 +275,7 @@ pub struct JointStageReport {
     pub elapsed_seconds: f64,
 }
 
-/// The result of [`learn`].
+/// The result of [`learn_observed`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RljcRun {
     /// The final model.
@@ -320,22 +320,9 @@ fn map_samples(
     (samples, compatible)
 }
 
-/// Learns a joint classifier and Q over its classes on `env` (a box action space).
-pub fn learn(
-    env: &mut dyn Environment,
-    params: &RljcParams,
-    seed: Seed,
-    executor: &impl Executor,
-    on_stage: &mut dyn FnMut(&JointStageReport),
-) -> Result<RljcRun, LearnError> {
-    learn_observed(env, params, seed, executor, &mut |report, _| {
-        on_stage(report);
-        Ok(())
-    })
-}
-
-/// [`learn`], handing the observer each stage's model as well (the classifier J_k the stage
-/// started from and Q_k over its classes). The observer draws no randomness from learning, so
+/// Learns a joint classifier and Q over its classes on `env` (a box action space), handing
+/// `on_stage` each stage's report and model (the classifier J_k the stage started from and Q_k
+/// over its classes). The observer draws no randomness from learning, so
 /// the learned model is the same with any observer.
 pub fn learn_observed(
     env: &mut dyn Environment,
@@ -521,19 +508,12 @@ pub fn learn_observed(
         on_stage(&report, &stage_model)?;
         stages.push(report);
         if splits == 0 {
-            stopped = if aliased.is_empty() {
-                StopReason::NoAliasedClass
-            } else if n_classes >= params.max_classes {
-                StopReason::ClassCap
-            } else if stage >= params.max_stages {
-                StopReason::StageCap
-            } else {
-                StopReason::NoSignificantFeature {
-                    aliased: aliased.len(),
-                    best_p: most_significant.map(|(p, _)| p),
-                    smaller_side: most_significant.map(|(_, n)| n),
-                }
-            };
+            stopped = StopReason::after_a_stage_without_split(
+                aliased.len(),
+                [n_classes, params.max_classes],
+                [stage, params.max_stages],
+                most_significant,
+            );
             break;
         }
         stage += 1;

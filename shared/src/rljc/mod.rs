@@ -10,7 +10,7 @@
 //! 7.3–7.4). Q is learned by sample-based value iteration on the joint classes (Algorithm 7.5);
 //! a class whose Bellman residuals spread is aliased and is split by the perceptual or action
 //! feature that explains the spread best, if the t-test finds it significant (Algorithms
-//! 7.6–7.7). [`learn`] repeats until no class is aliased or no significant feature remains.
+//! 7.6–7.7). [`learn_observed`] repeats until no class is aliased or no significant feature remains.
 //!
 //! Candidate scoring runs as [`ScoreJointCandidates`] tasks and feature extraction as RLVC's
 //! extraction tasks, through an [`crate::exec::Executor`]: one machine or a cluster give the
@@ -22,13 +22,13 @@ mod select;
 
 pub use classifier::{ActionBox, CompatibleLeaf, JointClassifier, JointFeature};
 pub use learn::{
-    Greedy, JointSample, JointSolution, JointStageReport, RljcModel, RljcRun, learn,
-    learn_observed, solve_joint_classes,
+    Greedy, JointSample, JointSolution, JointStageReport, RljcModel, RljcRun, learn_observed,
+    solve_joint_classes,
 };
 pub use select::ScoreJointCandidates;
 
 use crate::param_error::ParamError;
-use crate::rlvc::SignificanceTest;
+use crate::rlvc::{Refinement, SignificanceTest};
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
@@ -97,67 +97,33 @@ impl RljcParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
-        crate::limits::check_interactions(self.interactions, self.max_episode_steps)?;
-        if !(0.0..1.0).contains(&self.discount) {
-            return Err(ParamError::new("discount", "a number in [0, 1)"));
-        }
-        if !(self.alpha > 0.0 && self.alpha < 1.0) {
-            return Err(ParamError::new("alpha", "a level in (0, 1)"));
-        }
         if self.test.per_class() {
             return Err(ParamError::new(
                 "test",
                 "\"welch\" or \"student\": a joint class has no actions to group its residuals by",
             ));
         }
-        if self.min_samples < 2 {
-            return Err(ParamError::new("min_samples", "at least 2"));
+        if self.action_thresholds > 1000 {
+            return Err(ParamError::new("action_thresholds", "at most 1000"));
         }
-        if !(self.alias_variance >= 0.0 && self.alias_variance.is_finite()) {
-            return Err(ParamError::new("alias_variance", "a non-negative number"));
+        Refinement {
+            interactions: self.interactions,
+            max_episode_steps: self.max_episode_steps,
+            discount: self.discount,
+            max_stages: self.max_stages,
+            max_classes: self.max_classes,
+            alpha: self.alpha,
+            min_samples: self.min_samples,
+            alias_variance: self.alias_variance,
+            candidate_budget: self.candidate_budget,
+            candidates_per_task: self.candidates_per_task,
+            thresholds_per_value: self.thresholds_per_value,
+            tested: "a joint class",
+            stage_work: "re-solves Q and scores candidates",
+            class_growth: "each percept's compatible leaves grow with the joint classes",
+            scored_against: "every sample of its joint class",
         }
-        if self.candidate_budget == 0 || self.candidates_per_task == 0 {
-            return Err(ParamError::new(
-                "candidate_budget",
-                "at least 1 (and candidates_per_task too)",
-            ));
-        }
-        for (key, value) in [
-            ("thresholds_per_value", self.thresholds_per_value),
-            ("action_thresholds", self.action_thresholds),
-        ] {
-            if value > 1000 {
-                return Err(ParamError::new(key, "at most 1000"));
-            }
-        }
-        if self.max_classes < 1 {
-            return Err(ParamError::new("max_classes", "at least 1"));
-        }
-        use crate::limits::{self as l, at_most};
-        at_most(
-            self.max_stages,
-            l::MAX_STAGES,
-            "each stage re-solves Q and scores candidates",
-        )
-        .map_err(|e| ParamError::new("max_stages", e))?;
-        at_most(
-            self.max_classes,
-            l::MAX_CLASSES,
-            "each percept's compatible leaves grow with the joint classes",
-        )
-        .map_err(|e| ParamError::new("max_classes", e))?;
-        at_most(
-            self.min_samples,
-            self.interactions,
-            "a joint class cannot have more samples than the database has interactions",
-        )
-        .map_err(|e| ParamError::new("min_samples", e))?;
-        let why = "each candidate is scored against every sample of its joint class";
-        at_most(self.candidate_budget, l::MAX_CANDIDATES, why)
-            .map_err(|e| ParamError::new("candidate_budget", e))?;
-        at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
-            .map_err(|e| ParamError::new("candidates_per_task", e))?;
-        Ok(())
+        .check()
     }
 }
 

@@ -54,12 +54,12 @@ fn corridor_params() -> RljcParams {
 #[test]
 fn a_continuous_corridor_is_split_once_on_the_action_at_the_true_threshold() {
     let threshold = 0.3;
-    let run = learn(
+    let run = learn_observed(
         &mut PushCorridor { threshold },
         &corridor_params(),
         Seed(11),
         &LocalExecutor::new(2).unwrap(),
-        &mut |_| {},
+        &mut |_, _| Ok(()),
     )
     .unwrap();
     let classifier = &run.model.classifier;
@@ -276,12 +276,12 @@ fn learning_refuses_discrete_actions() {
     }
     .build()
     .unwrap();
-    let err = learn(
+    let err = learn_observed(
         &mut grid,
         &RljcParams::default(),
         Seed(0),
         &LocalExecutor::new(1).unwrap(),
-        &mut |_| {},
+        &mut |_, _| Ok(()),
     )
     .unwrap_err();
     assert!(err.to_string().contains("box"), "{err}");
@@ -290,12 +290,12 @@ fn learning_refuses_discrete_actions() {
 #[test]
 fn the_model_is_the_same_with_any_number_of_threads() {
     let run = |threads| {
-        learn(
+        learn_observed(
             &mut PushCorridor { threshold: 0.6 },
             &corridor_params(),
             Seed(4),
             &LocalExecutor::new(threads).unwrap(),
-            &mut |_| {},
+            &mut |_, _| Ok(()),
         )
         .unwrap()
         .model

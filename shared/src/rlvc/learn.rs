@@ -219,6 +219,32 @@ pub enum StopReason {
     ClassCap,
 }
 
+impl StopReason {
+    /// Why a stage that made no split ends refinement: nothing left aliased, a cap, or no
+    /// significant candidate (`most_significant`: the smallest p-value tested and the samples on
+    /// its smaller side).
+    pub(crate) fn after_a_stage_without_split(
+        aliased: usize,
+        [classes, max_classes]: [usize; 2],
+        [stage, max_stages]: [usize; 2],
+        most_significant: Option<(f64, usize)>,
+    ) -> StopReason {
+        if aliased == 0 {
+            StopReason::NoAliasedClass
+        } else if classes >= max_classes {
+            StopReason::ClassCap
+        } else if stage >= max_stages {
+            StopReason::StageCap
+        } else {
+            StopReason::NoSignificantFeature {
+                aliased,
+                best_p: most_significant.map(|(p, _)| p),
+                smaller_side: most_significant.map(|(_, n)| n),
+            }
+        }
+    }
+}
+
 impl std::fmt::Display for StopReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
@@ -872,19 +898,12 @@ pub fn learn_observed(
         on_stage(&report, &stage_model)?;
         stages.push(report);
         if splits == 0 {
-            stopped = if aliased.is_empty() {
-                StopReason::NoAliasedClass
-            } else if n_classes >= params.max_classes {
-                StopReason::ClassCap
-            } else if stage >= params.max_stages {
-                StopReason::StageCap
-            } else {
-                StopReason::NoSignificantFeature {
-                    aliased: aliased.len(),
-                    best_p: most_significant.map(|(p, _)| p),
-                    smaller_side: most_significant.map(|(_, n)| n),
-                }
-            };
+            stopped = StopReason::after_a_stage_without_split(
+                aliased.len(),
+                [n_classes, params.max_classes],
+                [stage, params.max_stages],
+                most_significant,
+            );
             break;
         }
     }

@@ -129,10 +129,62 @@ impl RlvcParams {
     /// Checks ranges; the error names the offending field and what was expected.
     pub fn validate(&self) -> Result<(), ParamError> {
         self.features.validate()?;
-        crate::limits::check_interactions(self.interactions, self.max_episode_steps)?;
         if !(0.0..=1.0).contains(&self.epsilon) {
             return Err(ParamError::new("epsilon", "a probability in [0, 1]"));
         }
+        if !(self.merge_tolerance >= 0.0 && self.merge_tolerance.is_finite()) {
+            return Err(ParamError::new("merge_tolerance", "a non-negative number"));
+        }
+        Refinement {
+            interactions: self.interactions,
+            max_episode_steps: self.max_episode_steps,
+            discount: self.discount,
+            max_stages: self.max_stages,
+            max_classes: self.max_classes,
+            alpha: self.alpha,
+            min_samples: self.min_samples,
+            alias_variance: self.alias_variance,
+            candidate_budget: self.candidate_budget,
+            candidates_per_task: self.candidates_per_task,
+            thresholds_per_value: self.thresholds_per_value,
+            tested: "a (class, action)",
+            stage_work: "re-solves the mapped MDP and scores candidates",
+            class_growth: "Q and the samples of each (class, action) grow with classes × actions",
+            scored_against: "every percept of its (class, action)",
+        }
+        .check()
+    }
+}
+
+/// The refinement settings RLVC and RLJC share, checked the same way; each learner names what
+/// it tests and what its work grows with.
+pub(crate) struct Refinement {
+    pub interactions: usize,
+    pub max_episode_steps: usize,
+    pub discount: f64,
+    pub max_stages: usize,
+    pub max_classes: usize,
+    pub alpha: f64,
+    pub min_samples: usize,
+    pub alias_variance: f64,
+    pub candidate_budget: usize,
+    pub candidates_per_task: usize,
+    pub thresholds_per_value: usize,
+    /// What a significance test is run on: "a (class, action)", "a joint class".
+    pub tested: &'static str,
+    /// What a stage does besides splitting.
+    pub stage_work: &'static str,
+    /// What grows with the classes.
+    pub class_growth: &'static str,
+    /// What each candidate is scored against.
+    pub scored_against: &'static str,
+}
+
+impl Refinement {
+    /// The first setting out of its range, named.
+    pub fn check(&self) -> Result<(), ParamError> {
+        use crate::limits::{self as l, at_most};
+        l::check_interactions(self.interactions, self.max_episode_steps)?;
         if !(0.0..1.0).contains(&self.discount) {
             return Err(ParamError::new("discount", "a number in [0, 1)"));
         }
@@ -151,38 +203,27 @@ impl RlvcParams {
                 "at least 1 (and candidates_per_task too)",
             ));
         }
-        if !(self.merge_tolerance >= 0.0 && self.merge_tolerance.is_finite()) {
-            return Err(ParamError::new("merge_tolerance", "a non-negative number"));
-        }
         if self.thresholds_per_value > 1000 {
             return Err(ParamError::new("thresholds_per_value", "at most 1000"));
         }
         if self.max_classes < 1 {
             return Err(ParamError::new("max_classes", "at least 1"));
         }
-        use crate::limits::{self as l, at_most};
-        at_most(
-            self.max_stages,
-            l::MAX_STAGES,
-            "each stage re-solves the mapped MDP and scores candidates",
-        )
-        .map_err(|e| ParamError::new("max_stages", e))?;
-        at_most(
-            self.max_classes,
-            l::MAX_CLASSES,
-            "Q and the samples of each (class, action) grow with classes × actions",
-        )
-        .map_err(|e| ParamError::new("max_classes", e))?;
-        at_most(
-            self.min_samples,
-            self.interactions,
-            "a (class, action) cannot have more samples than the database has interactions",
-        )
-        .map_err(|e| ParamError::new("min_samples", e))?;
-        let why = "each candidate is scored against every percept of its (class, action)";
-        at_most(self.candidate_budget, l::MAX_CANDIDATES, why)
+        let stage = format!("each stage {}", self.stage_work);
+        at_most(self.max_stages, l::MAX_STAGES, &stage)
+            .map_err(|e| ParamError::new("max_stages", e))?;
+        at_most(self.max_classes, l::MAX_CLASSES, self.class_growth)
+            .map_err(|e| ParamError::new("max_classes", e))?;
+        let samples = format!(
+            "{} cannot have more samples than the database has interactions",
+            self.tested
+        );
+        at_most(self.min_samples, self.interactions, &samples)
+            .map_err(|e| ParamError::new("min_samples", e))?;
+        let scored = format!("each candidate is scored against {}", self.scored_against);
+        at_most(self.candidate_budget, l::MAX_CANDIDATES, &scored)
             .map_err(|e| ParamError::new("candidate_budget", e))?;
-        at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
+        at_most(self.candidates_per_task, l::MAX_CANDIDATES, &scored)
             .map_err(|e| ParamError::new("candidates_per_task", e))?;
         Ok(())
     }

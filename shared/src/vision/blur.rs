@@ -123,20 +123,20 @@ pub(super) fn blur_row_of<'a>(
 ) {
     let w = dst.len();
     let r = kernel.len() - 1;
-    let mut pairs: [(&[f32], &[f32]); MAX_RADIUS] = [(&[], &[]); MAX_RADIUS];
     if r > MAX_RADIUS {
-        return blur_row_long(row, h, kernel, y, padded, dst);
+        vertical_sum_tap_by_tap(row, h, kernel, y, &mut padded[r..r + w]);
+    } else {
+        let mut pairs: [(&[f32], &[f32]); MAX_RADIUS] = [(&[], &[]); MAX_RADIUS];
+        for (i, pair) in pairs.iter_mut().enumerate().take(r) {
+            let offset = i as isize + 1;
+            *pair = (
+                &row(reflect(y as isize - offset, h))[..w],
+                &row(reflect(y as isize + offset, h))[..w],
+            );
+        }
+        let centre = &row(y)[..w];
+        vertical_sum(kernel, centre, &pairs[..r], &mut padded[r..r + w]);
     }
-    for (i, pair) in pairs.iter_mut().enumerate().take(r) {
-        let offset = i as isize + 1;
-        *pair = (
-            &row(reflect(y as isize - offset, h))[..w],
-            &row(reflect(y as isize + offset, h))[..w],
-        );
-    }
-    let pairs = &pairs[..r];
-    let centre = &row(y)[..w];
-    vertical_sum(kernel, centre, pairs, &mut padded[r..r + w]);
     reflect_margins(padded, r, w);
     horizontal_sum(kernel, padded, dst);
 }
@@ -243,19 +243,16 @@ fn horizontal_block<const N: usize>(kernel: &[f32], padded: &[f32], out: &mut [f
     out[x..x + N].copy_from_slice(&acc);
 }
 
-/// [`blur_row_of`] for kernels wider than [`MAX_RADIUS`]: the same sums, a tap at a time.
+/// [`vertical_sum`] for kernels wider than [`MAX_RADIUS`], into `column`: the same sums, a tap
+/// at a time, reading the rows as it goes.
 #[inline(never)]
-fn blur_row_long<'a>(
+fn vertical_sum_tap_by_tap<'a>(
     row: impl Fn(usize) -> &'a [f32],
     h: usize,
     kernel: &[f32],
     y: usize,
-    padded: &mut [f32],
-    dst: &mut [f32],
+    column: &mut [f32],
 ) {
-    let w = dst.len();
-    let r = kernel.len() - 1;
-    let column = &mut padded[r..r + w];
     for (d, &c) in column.iter_mut().zip(row(y)) {
         *d = kernel[0] * c;
     }
@@ -263,17 +260,6 @@ fn blur_row_long<'a>(
         let above = row(reflect(y as isize - i as isize, h));
         let below = row(reflect((y + i) as isize, h));
         for ((d, &a), &b) in column.iter_mut().zip(above).zip(below) {
-            *d += k * (a + b);
-        }
-    }
-    reflect_margins(padded, r, w);
-    for (d, &c) in dst.iter_mut().zip(&padded[r..r + w]) {
-        *d = kernel[0] * c;
-    }
-    for (i, &k) in kernel.iter().enumerate().skip(1) {
-        let left = &padded[r - i..r - i + w];
-        let right = &padded[r + i..r + i + w];
-        for ((d, &a), &b) in dst.iter_mut().zip(left).zip(right) {
             *d += k * (a + b);
         }
     }
@@ -412,16 +398,27 @@ mod tests {
 
     #[test]
     fn blocked_sums_give_the_bits_of_a_tap_at_a_time() {
-        // Widths with and without 64- and 16-pixel blocks and tails; kernels of several radii.
+        // Widths with and without 64- and 16-pixel blocks and tails; kernels of several radii,
+        // one beyond `MAX_RADIUS`.
         for (w, h) in [(1, 4), (15, 9), (16, 5), (83, 12), (150, 7)] {
             let img = GrayF32::from_fn(w, h, |x, y| ((x * 7 + y * 13) % 17) as f32 / 17.0 + 0.1);
-            for sigma in [0.7, 1.0, 1.6, 3.2] {
+            for sigma in [0.7, 1.0, 1.6, 3.2, 10.0] {
                 let kernel = gaussian_half_kernel(sigma);
-                let mut padded = vec![0.0; w + 2 * (kernel.len() - 1)];
-                let (mut blocked, mut reference) = (vec![0.0; w], vec![0.0; w]);
+                let r = kernel.len() - 1;
+                let mut padded = vec![0.0; w + 2 * r];
+                let (mut blocked, mut column) = (vec![0.0; w], vec![0.0; w]);
                 for y in 0..h {
                     blur_row(&img, &kernel, y, &mut padded, &mut blocked);
-                    blur_row_long(|i| img.row(i), h, &kernel, y, &mut padded, &mut reference);
+                    // The vertical pass, a tap at a time, then the horizontal one.
+                    vertical_sum_tap_by_tap(|i| img.row(i), h, &kernel, y, &mut column);
+                    assert_eq!(&padded[r..r + w], column, "{w}×{h}, σ {sigma}, row {y}");
+                    let mut reference: Vec<f32> =
+                        padded[r..r + w].iter().map(|&c| kernel[0] * c).collect();
+                    for (i, &k) in kernel.iter().enumerate().skip(1) {
+                        for (x, d) in reference.iter_mut().enumerate() {
+                            *d += k * (padded[r + x - i] + padded[r + x + i]);
+                        }
+                    }
                     assert_eq!(blocked, reference, "{w}×{h}, σ {sigma}, row {y}");
                 }
             }
