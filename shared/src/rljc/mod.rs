@@ -28,7 +28,7 @@ pub use learn::{
 pub use select::ScoreJointCandidates;
 
 use crate::param_error::ParamError;
-use crate::rlvc::{Refinement, SignificanceTest};
+use crate::rlvc::{SignificanceTest, refinement_of};
 use crate::vision::FeatureConfig;
 use serde::{Deserialize, Serialize};
 
@@ -106,23 +106,13 @@ impl RljcParams {
         if self.action_thresholds > 1000 {
             return Err(ParamError::new("action_thresholds", "at most 1000"));
         }
-        Refinement {
-            interactions: self.interactions,
-            max_episode_steps: self.max_episode_steps,
-            discount: self.discount,
-            max_stages: self.max_stages,
-            max_classes: self.max_classes,
-            alpha: self.alpha,
-            min_samples: self.min_samples,
-            alias_variance: self.alias_variance,
-            candidate_budget: self.candidate_budget,
-            candidates_per_task: self.candidates_per_task,
-            thresholds_per_value: self.thresholds_per_value,
+        refinement_of!(
+            self,
             tested: "a joint class",
             stage_work: "re-solves Q and scores candidates",
             class_growth: "each percept's compatible leaves grow with the joint classes",
-            scored_against: "every sample of its joint class",
-        }
+            scored_against: "every sample of its joint class"
+        )
         .check()
     }
 }

@@ -135,26 +135,38 @@ impl RlvcParams {
         if !(self.merge_tolerance >= 0.0 && self.merge_tolerance.is_finite()) {
             return Err(ParamError::new("merge_tolerance", "a non-negative number"));
         }
-        Refinement {
-            interactions: self.interactions,
-            max_episode_steps: self.max_episode_steps,
-            discount: self.discount,
-            max_stages: self.max_stages,
-            max_classes: self.max_classes,
-            alpha: self.alpha,
-            min_samples: self.min_samples,
-            alias_variance: self.alias_variance,
-            candidate_budget: self.candidate_budget,
-            candidates_per_task: self.candidates_per_task,
-            thresholds_per_value: self.thresholds_per_value,
+        refinement_of!(
+            self,
             tested: "a (class, action)",
             stage_work: "re-solves the mapped MDP and scores candidates",
             class_growth: "Q and the samples of each (class, action) grow with classes × actions",
-            scored_against: "every percept of its (class, action)",
-        }
+            scored_against: "every percept of its (class, action)"
+        )
         .check()
     }
 }
+
+/// The [`Refinement`] of a learner's parameters `$params`, whose shared settings bear the same
+/// names, with the learner's own words for what it tests and what its work grows with.
+macro_rules! refinement_of {
+    ($params:expr, $($words:ident: $text:expr),+) => {
+        $crate::rlvc::Refinement {
+            interactions: $params.interactions,
+            max_episode_steps: $params.max_episode_steps,
+            discount: $params.discount,
+            max_stages: $params.max_stages,
+            max_classes: $params.max_classes,
+            alpha: $params.alpha,
+            min_samples: $params.min_samples,
+            alias_variance: $params.alias_variance,
+            candidate_budget: $params.candidate_budget,
+            candidates_per_task: $params.candidates_per_task,
+            thresholds_per_value: $params.thresholds_per_value,
+            $($words: $text),+
+        }
+    };
+}
+pub(crate) use refinement_of;
 
 /// The refinement settings RLVC and RLJC share, checked the same way; each learner names what
 /// it tests and what its work grows with.
