@@ -204,6 +204,21 @@ const RLVC: &[KeyDoc] = &[
         "float",
         "compaction merges classes whose Q differ by at most this for every action",
     ),
+    key(
+        "composites",
+        "bool",
+        "composite features (image percepts): where no primitive feature is significant in an aliased class, score pairs of features at a given offset from each other",
+    ),
+    key(
+        "composite_pairs",
+        "integer",
+        "composites drawn per scoring unit ((class, action), or class with the F-test) when a class needs them",
+    ),
+    key(
+        "composite_tolerance",
+        "float",
+        "τ of the composites drawn: how far, in pixels, an observed offset may be from the composite's",
+    ),
 ];
 
 const VAPI: &[KeyDoc] = &[

@@ -5,7 +5,9 @@
 //! decision diagram with `compaction` — and Q over the visual classes), `stages.csv`,
 //! `learning_curve.png` (each stage's policy evaluated, and classes before and after merging,
 //! aliased classes and features per stage), `summary.png`, `report.json`, `report.txt`,
-//! and for grid and navigation tasks `classes.png` (visual classes over the grid or
+//! with composite features `composites.txt` (each as the tree of its parts) and
+//! `composites.png` (where they are found in a view), and for grid and navigation tasks
+//! `classes.png` (visual classes over the grid or
 //! photograph), `policy.png` and `value.png`.
 
 use super::ReportHeader;
@@ -22,11 +24,11 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::render::{Axis, Chart, Series};
-use vcp_core::env::{CarObservation, EvaluationReport, Observation, TaskSpec};
+use vcp_core::env::{EvaluationReport, GridScore, Observation, TaskSpec};
 use vcp_core::exec::Executor;
 use vcp_core::job::RlvcJob;
 use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_core::rlvc::{Refresh, ViewCheck};
+use vcp_core::rlvc::{Composite, Feature, Refresh, ViewCheck};
 
 use vcp_core::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
 use vcp_core::seed::Seed;
@@ -50,8 +52,11 @@ struct Report<'a> {
     /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
     /// learning.
     test_evaluation: Option<&'a EvaluationReport>,
-    /// Car-on-the-hill (p, s) only: J, the mean discounted return over the 289 standard starts.
+    /// Car-on-the-hill only: J, the mean discounted return over the 289 standard starts.
     score: Option<f64>,
+    /// Car-on-the-hill only: J with the starts that missed the goal and the mean length of the
+    /// successful trials, over the same 289 starts.
+    grid: Option<GridScore>,
     evaluation_seconds: f64,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
     /// (optimal from every start cell when equal), the lattice points of a navigation map.
@@ -122,15 +127,17 @@ pub fn run(
     let test_evaluation = evaluator
         .test_view_outcomes(policy.clone(), reporting.terminal)?
         .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-    let score = match &job.task {
-        TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => Some(
-            p.score(&mut |o: &Observation| {
+    // On views as on states: the thesis reports the visual task over the same grid (§5.2.4).
+    let grid = match &job.task {
+        TaskSpec::CarOnTheHill(p) => Some(
+            p.grid_score(&mut |o: &Observation| {
                 PerceptFeatures::of(o, &run.model.features).map(|f| run.model.act(&f))
             })
             .map_err(anyhow::Error::msg)?,
         ),
         _ => None,
     };
+    let score = grid.map(|g| g.j);
     let evaluation_seconds = started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
@@ -156,6 +163,7 @@ pub fn run(
         evaluation: &evaluation,
         test_evaluation: test_evaluation.as_ref(),
         score,
+        grid,
         evaluation_seconds,
         cells_with_optimal_action,
         views_with_optimal_action,
@@ -176,6 +184,7 @@ pub fn run(
         stages_csv(&run.stages, &stage_evaluations).as_bytes(),
     )?;
     let curve = write_learning_curve(dir, job, &run.stages, &stage_evaluations)?;
+    write_composites(dir, &training_task, &run.model, root.child("composites-picture"))?;
     super::pictures::write_summary(dir, &job.task, maps.as_ref().map(|m| &m.policy), &curve)?;
     Ok(summary)
 }
@@ -200,8 +209,15 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         report.evaluation.episodes,
         report.evaluation.summary(),
         evaluation::test_views_line(report.test_evaluation),
-        report.score.map_or(String::new(), |score| format!(
-            "\nscore      J = {score:.4} over the 289 standard starts"
+        report.grid.map_or(String::new(), |g| format!(
+            "\nscore      J = {:.4} over the {} standard starts; goal missed from {} ({:.1} %){}",
+            g.j,
+            g.starts,
+            g.goal_missed,
+            100.0 * g.goal_missed as f64 / g.starts.max(1) as f64,
+            g.mean_successful_steps.map_or(String::new(), |m| format!(
+                ", successful trials {m:.2} steps on average"
+            )),
         )),
         report
             .cells_with_optimal_action
@@ -336,6 +352,113 @@ fn write_learning_curve(
         right: None,
     });
     super::pictures::save_learning_curve(dir, &panels)
+}
+
+/// Views drawn from the task to find one that shows the model's composites.
+const COMPOSITE_VIEWS_TRIED: usize = 64;
+
+/// When the model has composite features: `composites.txt`, each composite as the tree of its
+/// parts with its colour in the picture, and `composites.png`, the view (of
+/// [`COMPOSITE_VIEWS_TRIED`] drawn from `task` by `seed`) in which the most of them are found,
+/// enlarged, each found composite's κ1 and κ2 circled and joined in its colour, down its tree.
+fn write_composites(
+    dir: &RunDir,
+    task: &TaskSpec,
+    model: &RlvcModel,
+    seed: Seed,
+) -> anyhow::Result<()> {
+    let composites: Vec<(usize, &Composite)> = model
+        .classifier
+        .features
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| match f {
+            Feature::Composite(c) => Some((i, c.as_ref())),
+            _ => None,
+        })
+        .collect();
+    if composites.is_empty() {
+        return Ok(());
+    }
+    const COLOURS: [&str; 6] = ["green", "red", "blue", "yellow", "magenta", "cyan"];
+    let mut text = String::new();
+    for (k, (i, c)) in composites.iter().enumerate() {
+        let _ = writeln!(
+            text,
+            "feature {i} ({} in composites.png), depth {}:\n{}",
+            COLOURS[k % COLOURS.len()],
+            c.depth(),
+            c.tree()
+        );
+    }
+    dir.write("composites.txt", text.as_bytes())?;
+
+    let eps2 = model.classifier.epsilon * model.classifier.epsilon;
+    let mut env = task.build().context("cannot build the task")?;
+    let mut best: Option<(usize, RgbImage, PerceptFeatures)> = None;
+    for k in 0..COMPOSITE_VIEWS_TRIED {
+        let Observation::Image(view) = env.reset(seed.child(k)) else {
+            return Ok(());
+        };
+        let percept = PerceptFeatures::of(&Observation::Image(view.clone()), &model.features)
+            .map_err(anyhow::Error::msg)?;
+        let found = composites
+            .iter()
+            .filter(|(i, _)| percept.has(&model.classifier.features[*i], eps2))
+            .count();
+        if best.as_ref().is_none_or(|(most, _, _)| found > *most) {
+            best = Some((found, view, percept));
+        }
+    }
+    let Some((found, view, percept)) = best else {
+        return Ok(());
+    };
+    if found == 0 {
+        tracing::info!("no view drawn shows a composite feature: composites.png not written");
+        return Ok(());
+    }
+    let scale = (512 / view.width().max(1)).max(1);
+    let mut picture = image::imageops::resize(
+        &view,
+        view.width() * scale,
+        view.height() * scale,
+        image::imageops::FilterType::Nearest,
+    );
+    for (k, (_, c)) in composites.iter().enumerate() {
+        let colour = vcp_core::vision::palette_colour(k);
+        draw_composite(&mut picture, &percept, c, None, eps2, scale as f32, colour);
+    }
+    vcp_core::vision::save_png(&picture, &dir.path().join("composites.png"))?;
+    Ok(())
+}
+
+/// Draws where `composite` is found in `percept` (only with κ1 at `at` when given), scaled by
+/// `scale`, and within each match, where its composite parts are.
+fn draw_composite(
+    picture: &mut RgbImage,
+    percept: &PerceptFeatures,
+    composite: &Composite,
+    at: Option<[f32; 2]>,
+    eps2: f32,
+    scale: f32,
+    colour: image::Rgb<u8>,
+) {
+    let place = |p: [f32; 2]| [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5];
+    for (p, q) in percept.composite_matches(composite, eps2) {
+        if at.is_some_and(|a| a != p) {
+            continue;
+        }
+        let (from, to) = (place(p), place(q));
+        vcp_core::vision::draw_circle(picture, from[0], from[1], 1.5 * scale, colour);
+        vcp_core::vision::draw_circle(picture, to[0], to[1], scale, colour);
+        vcp_core::vision::draw_segment(picture, from, to, colour);
+        if let Feature::Composite(first) = &composite.first {
+            draw_composite(picture, percept, first, Some(p), eps2, scale, colour);
+        }
+        if let Feature::Composite(second) = &composite.second {
+            draw_composite(picture, percept, second, Some(q), eps2, scale, colour);
+        }
+    }
 }
 
 /// What the model makes of one view: its visual class, greedy action and value.

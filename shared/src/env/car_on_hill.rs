@@ -196,6 +196,20 @@ pub const SCORE_DISCOUNT: f64 = 0.95;
 /// The horizon of [`CarOnHillParams::score`].
 pub const SCORE_HORIZON: usize = 100;
 
+/// A policy over the 289 standard starts, as the thesis reports car-on-the-hill (§5.2.4): J,
+/// how often the goal is missed, and how long the successful trials are.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GridScore {
+    /// J: the mean discounted return (γ = [`SCORE_DISCOUNT`], horizon [`SCORE_HORIZON`]).
+    pub j: f64,
+    /// Starts tried (289).
+    pub starts: usize,
+    /// Starts from which the goal was not reached within the horizon (crashed or timed out).
+    pub goal_missed: usize,
+    /// Mean steps of the trials that reached the goal (`None` when none did).
+    pub mean_successful_steps: Option<f64>,
+}
+
 impl CarOnHillParams {
     /// J of the policy `act` (discount `SCORE_DISCOUNT`, horizon `SCORE_HORIZON`): the fitted-Q
     /// literature's figure of merit.
@@ -203,9 +217,19 @@ impl CarOnHillParams {
         &self,
         act: &mut dyn FnMut(&Observation) -> Result<usize, E>,
     ) -> Result<f64, ScoreError<E>> {
+        Ok(self.grid_score(act)?.j)
+    }
+
+    /// [`Self::score`] with the goal missed and the successful trials' mean length, over the
+    /// same trials. The views are this task's observations (state or image).
+    pub fn grid_score<E: std::error::Error + 'static>(
+        &self,
+        act: &mut dyn FnMut(&Observation) -> Result<usize, E>,
+    ) -> Result<GridScore, ScoreError<E>> {
         let mut env = self.build()?;
         let mut total = 0.0;
         let mut starts = 0;
+        let (mut reached, mut successful_steps) = (0usize, 0usize);
         for i in -8..=8 {
             for j in -8..=8 {
                 let mut observation = env.reset_to(CarState {
@@ -213,20 +237,30 @@ impl CarOnHillParams {
                     speed: 0.375 * f64::from(j),
                 });
                 let mut discount = 1.0;
-                for _ in 0..SCORE_HORIZON {
+                for steps in 1..=SCORE_HORIZON {
                     let action = act(&observation).map_err(ScoreError::Policy)?;
                     let step = env.step(&Action::Discrete(action))?;
                     total += discount * step.reward;
                     discount *= SCORE_DISCOUNT;
                     observation = step.observation;
                     if step.terminated {
+                        if step.reward > 0.0 {
+                            reached += 1;
+                            successful_steps += steps;
+                        }
                         break;
                     }
                 }
                 starts += 1;
             }
         }
-        Ok(total / f64::from(starts))
+        Ok(GridScore {
+            j: total / starts as f64,
+            starts,
+            goal_missed: starts - reached,
+            mean_successful_steps: (reached > 0)
+                .then(|| successful_steps as f64 / reached as f64),
+        })
     }
 }
 

@@ -25,7 +25,8 @@ mod visual_gridworld;
 pub use binary_gridworld::{BinaryGridworld, BinaryGridworldParams};
 pub use campus::{Campus, CampusParams, PlaceSpec, ViewSet};
 pub use car_on_hill::{
-    CarForces, CarObservation, CarOnHill, CarOnHillParams, CarState, ScoreError, hill, hill_slope,
+    CarForces, CarObservation, CarOnHill, CarOnHillParams, CarState, GridScore, ScoreError, hill,
+    hill_slope,
 };
 pub use evaluate::{
     EpisodeOutcome, EvalEpisodes, EvaluationParams, EvaluationReport, TabularPolicy,

@@ -13,7 +13,8 @@ use std::sync::Arc;
 /// configurations carry colour, dense and appearance settings, and percepts their colour layout.
 /// Version 4: evaluation tasks share their policy and task ([`super::Shared`] fields).
 /// Version 5: a campus task carries its views' counts, variations and the set shown.
-pub const TASK_FORMAT_VERSION: u32 = 5;
+/// Version 6: image percepts carry their keypoints' positions, and features can be composites.
+pub const TASK_FORMAT_VERSION: u32 = 6;
 
 /// A task as bytes: what the coordinator sends and a worker decodes by `kind`.
 #[derive(Debug, Clone)]

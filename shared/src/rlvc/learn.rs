@@ -168,19 +168,17 @@ impl RlvcModel {
         self.classifier.validate()?;
         let dim = self.features.feature_dim();
         for (i, feature) in self.classifier.features.iter().enumerate() {
-            if let Feature::Descriptor(d) = feature {
-                if d.len() != dim {
-                    return Err(MalformedModel(format!(
-                        "feature {i} is a descriptor of {} floats, but these feature settings \
-                         extract {dim}",
-                        d.len()
-                    )));
-                }
-                if d.iter().any(|v| !v.is_finite()) {
-                    return Err(MalformedModel(format!(
-                        "feature {i} has a value that is not a finite number"
-                    )));
-                }
+            let mut lengths = Vec::new();
+            match feature {
+                Feature::Descriptor(d) => lengths.push(d.len()),
+                Feature::Composite(c) => c.each_descriptor(&mut |d| lengths.push(d.len())),
+                Feature::Bit(_) | Feature::Below { .. } => {}
+            }
+            if let Some(wrong) = lengths.into_iter().find(|&n| n != dim) {
+                return Err(MalformedModel(format!(
+                    "feature {i} holds a descriptor of {wrong} floats, but these feature \
+                     settings extract {dim}"
+                )));
             }
         }
         Ok(())
@@ -432,7 +430,7 @@ pub(crate) fn candidates(
                     }
                     let duplicate = chosen.iter().any(|c| match c {
                         Feature::Descriptor(d) => crate::vision::presence::within(d, row, eps2),
-                        Feature::Bit(_) | Feature::Below { .. } => false,
+                        Feature::Bit(_) | Feature::Below { .. } | Feature::Composite(_) => false,
                     });
                     if !duplicate {
                         chosen.push(Feature::Descriptor(row.to_vec()));
@@ -589,6 +587,85 @@ fn solve_mapped(
         .q)
 }
 
+/// The samples of one (class, action), or of one class under the F-test, that candidates are
+/// scored over: what its primitive and composite rounds share.
+struct ScoringUnit {
+    class: usize,
+    action: Option<usize>,
+    percepts: Shared<PerceptSet>,
+    samples: Shared<Vec<(u32, u32, f64)>>,
+    /// Index of its candidate list.
+    pool: usize,
+    /// Where its composites are drawn from.
+    composite_seed: Seed,
+}
+
+impl ScoringUnit {
+    /// Scoring tasks for `candidates`, numbered from `first` in the unit's candidate list, and
+    /// each task's (class, candidate list) in `owners`.
+    #[allow(clippy::too_many_arguments)]
+    fn push_tasks(
+        &self,
+        candidates: &[Feature],
+        first: usize,
+        stage: usize,
+        epsilon: f32,
+        params: &RlvcParams,
+        tasks: &mut Vec<ScoreCandidates>,
+        owners: &mut Vec<(usize, usize)>,
+    ) {
+        for (chunk_index, chunk) in candidates.chunks(params.candidates_per_task).enumerate() {
+            tasks.push(ScoreCandidates {
+                stage,
+                class: self.class,
+                action: self.action,
+                percepts: self.percepts.clone(),
+                samples: self.samples.clone(),
+                candidates: chunk.to_vec(),
+                first_candidate: first + chunk_index * params.candidates_per_task,
+                epsilon,
+                min_samples: params.min_samples,
+            });
+            owners.push((self.class, self.pool));
+        }
+    }
+}
+
+/// Keeps in `best[class]` the best (score, candidate list) over the `scores` of tasks whose
+/// (class, candidate list) are `owners`, the same whatever order the tasks ran in.
+fn keep_best(
+    best: &mut [Option<(CandidateScore, usize)>],
+    owners: &[(usize, usize)],
+    scores: Vec<Option<CandidateScore>>,
+    stage: usize,
+    test: super::SignificanceTest,
+) {
+    for ((c, pool), score) in owners.iter().zip(scores) {
+        let Some(score) = score else { continue };
+        tracing::trace!(
+            stage,
+            class = c,
+            gain = score.gain,
+            p = test.p_value(&score),
+            present = score.present.n,
+            present_mean = score.present.mean,
+            absent = score.absent.n,
+            absent_mean = score.absent.mean,
+            "best candidate of a slice"
+        );
+        let keep = match &best[*c] {
+            None => true,
+            Some((b, b_pool)) => {
+                better(&score, b)
+                    || (score.gain == b.gain && score.candidate == b.candidate && pool < b_pool)
+            }
+        };
+        if keep {
+            best[*c] = Some((score, *pool));
+        }
+    }
+}
+
 /// Learns a percept classifier and Q over its classes on `env` (discrete actions).
 pub fn learn(
     env: &mut dyn Environment,
@@ -679,6 +756,19 @@ pub fn learn_observed(
             features_of(&db, &mut cache, &feature_config, executor)?
         };
 
+        if params.composites
+            && let Some(PerceptFeatures::Vector(_)) = features.first().map(|f| f.as_ref())
+        {
+            return Err(LearnError::parameter(
+                "rlvc",
+                crate::param_error::ParamError::new(
+                    "composites",
+                    "image percepts: this task's percepts are vectors, whose values have no \
+                     positions to arrange",
+                ),
+            ));
+        }
+
         // ALGORITHM: map the interactions through C_k, estimate M_k, solve it, take residuals.
         let mut mapped = map_interactions(&db, &features, &classifier);
         let classes_before_merge = classifier.n_classes;
@@ -711,8 +801,9 @@ pub fn learn_observed(
             })
             .collect();
         let mut tasks = Vec::new();
-        let mut owners = Vec::new(); // (class, action if one, candidate list index) of each task
+        let mut owners = Vec::new(); // (class, candidate list index) of each task
         let mut pools: Vec<Vec<Feature>> = Vec::new();
+        let mut scored_units: Vec<ScoringUnit> = Vec::new();
         let refine = stage < params.max_stages && n_classes < params.max_classes;
         // The scoring units: one per (class, action) for the thesis's t-tests, one per class
         // (its actions as groups) for the F-test.
@@ -761,66 +852,102 @@ pub fn learn_observed(
                 let w = &mut weights[local_id as usize];
                 *w = w.max(residual.abs());
             }
-            let candidate_seed = seed.child("candidates").child(stage).child(c);
+            let unit_seed = |name: &str| {
+                let seed = seed.child(name).child(stage).child(c);
+                match action {
+                    Some(a) => seed.child(a),
+                    None => seed,
+                }
+            };
             let pool = candidates(
                 &refs,
                 &weights,
                 epsilon,
                 params.candidate_budget,
                 params.thresholds_per_value,
-                match action {
-                    Some(a) => candidate_seed.child(a),
-                    None => candidate_seed,
-                },
+                unit_seed("candidates"),
             );
-            let percepts = Shared::new(Arc::new(PerceptSet::new(percepts)));
-            let sample_triples = Shared::new(Arc::new(sample_triples));
-            for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
-                tasks.push(ScoreCandidates {
-                    stage,
-                    class: c,
-                    action,
-                    percepts: percepts.clone(),
-                    samples: sample_triples.clone(),
-                    candidates: chunk.to_vec(),
-                    first_candidate: chunk_index * params.candidates_per_task,
-                    epsilon,
-                    min_samples: params.min_samples,
-                });
-                owners.push((c, action, pools.len()));
-            }
-            pools.push(pool);
-        }
-        let candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
-        let scores = executor.run(tasks)?;
-
-        // Per aliased class: the best (action, feature) over all slices, then the t-test.
-        let mut best: Vec<Option<(CandidateScore, usize)>> = vec![None; n_classes];
-        for ((c, a, pool), score) in owners.iter().zip(scores) {
-            let Some(score) = score else { continue };
-            tracing::trace!(
-                stage,
-                class = c,
-                action = ?a,
-                gain = score.gain,
-                p = params.test.p_value(&score),
-                present = score.present.n,
-                present_mean = score.present.mean,
-                absent = score.absent.n,
-                absent_mean = score.absent.mean,
-                "best candidate of a slice"
-            );
-            let keep = match &best[*c] {
-                None => true,
-                Some((b, b_pool)) => {
-                    better(&score, b)
-                        || (score.gain == b.gain && score.candidate == b.candidate && pool < b_pool)
-                }
+            let unit = ScoringUnit {
+                class: c,
+                action,
+                percepts: Shared::new(Arc::new(PerceptSet::new(percepts))),
+                samples: Shared::new(Arc::new(sample_triples)),
+                pool: pools.len(),
+                composite_seed: unit_seed("composites"),
             };
-            if keep {
-                best[*c] = Some((score, *pool));
+            unit.push_tasks(&pool, 0, stage, epsilon, params, &mut tasks, &mut owners);
+            pools.push(pool);
+            scored_units.push(unit);
+        }
+        let mut candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
+        let mut best: Vec<Option<(CandidateScore, usize)>> = vec![None; n_classes];
+        keep_best(&mut best, &owners, executor.run(tasks)?, stage, params.test);
+
+        // ALGORITHM: Algorithm 5.4, composites for the aliased classes where no primitive
+        // feature is significant, scored as the primitives were; each unit's composites
+        // continue its candidate list, so a candidate's index names it in either round.
+        if params.composites {
+            let selected: Vec<&super::Composite> = classifier
+                .features
+                .iter()
+                .filter_map(|f| match f {
+                    Feature::Composite(c) => Some(c.as_ref()),
+                    _ => None,
+                })
+                .collect();
+            let (mut composite_tasks, mut composite_owners) = (Vec::new(), Vec::new());
+            for unit in &scored_units {
+                let significant = best[unit.class]
+                    .as_ref()
+                    .is_some_and(|(score, _)| params.test.p_value(score) < params.alpha);
+                if significant {
+                    continue;
+                }
+                let refs: Vec<&PerceptFeatures> =
+                    unit.percepts.iter().map(|p| p.as_ref()).collect();
+                let drawn = super::draw_composites(
+                    &refs,
+                    &selected,
+                    params.composite_pairs,
+                    params.composite_tolerance,
+                    epsilon * epsilon,
+                    unit.composite_seed,
+                );
+                let first = pools[unit.pool].len();
+                unit.push_tasks(
+                    &drawn,
+                    first,
+                    stage,
+                    epsilon,
+                    params,
+                    &mut composite_tasks,
+                    &mut composite_owners,
+                );
+                pools[unit.pool].extend(drawn);
+            }
+            candidates_scored += composite_tasks
+                .iter()
+                .map(|t| t.candidates.len())
+                .sum::<usize>();
+            let mut composite_best = vec![None; n_classes];
+            let scores = executor.run(composite_tasks)?;
+            keep_best(
+                &mut composite_best,
+                &composite_owners,
+                scores,
+                stage,
+                params.test,
+            );
+            // A significant composite splits its class, whatever gain the (not significant)
+            // best primitive had.
+            for (c, found) in composite_best.into_iter().enumerate() {
+                let Some((score, pool)) = found else { continue };
+                if best[c].is_none() || params.test.p_value(&score) < params.alpha {
+                    best[c] = Some((score, pool));
+                }
             }
         }
+
         let stage_model = RlvcModel {
             classifier: classifier.clone(),
             q: q.clone(),

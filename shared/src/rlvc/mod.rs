@@ -9,17 +9,20 @@
 //! Features are bits or real values of vector percepts (the binary gridworld, car-on-the-hill's
 //! (p, s)), or local visual descriptors and the global colour layout of image percepts
 //! ([`crate::vision`]): presence tests for bits and descriptors, thresholds `[x_i < t]` for
-//! real values. Candidate scoring runs as [`ScoreCandidates`] tasks
+//! real values. Where no primitive feature is significant in an aliased class, composite
+//! features ([`composite`], thesis §5.2) test how such features are arranged. Candidate scoring runs as [`ScoreCandidates`] tasks
 //! through an [`crate::exec::Executor`], and feature extraction as [`ExtractFeatures`] tasks.
 
 pub mod bdd;
 mod classifier;
+pub mod composite;
 mod learn;
 mod percepts;
 mod select;
 mod separability;
 
 pub use classifier::{Node, PerceptClassifier};
+pub use composite::{Composite, OccurrenceMemo, Occurrences, draw_composites};
 pub(crate) use classifier::{split_leaf, validate_nodes};
 pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
@@ -95,6 +98,15 @@ pub struct RlvcParams {
     /// Compaction merges two classes when their Q(class, a) differ by at most this for every
     /// action a.
     pub merge_tolerance: f64,
+    /// Composite features (thesis §5.2, Algorithms 5.3–5.4): in an aliased class where no
+    /// primitive feature is significant, score composites of two features found at a given
+    /// offset from each other. Image percepts only (their keypoints have positions).
+    pub composites: bool,
+    /// Composites drawn per scoring unit ((class, action), or class with the F-test) at a
+    /// stage that needs them.
+    pub composite_pairs: usize,
+    /// τ of the composites drawn: how far, in pixels, an observed offset may be from δ.
+    pub composite_tolerance: f32,
     /// The visual features of image percepts (`[rlvc.features]`).
     pub features: FeatureConfig,
 }
@@ -120,6 +132,9 @@ impl Default for RlvcParams {
             candidates_per_task: 100,
             compaction: false,
             merge_tolerance: 1e-3,
+            composites: false,
+            composite_pairs: 200,
+            composite_tolerance: 2.0,
             features: FeatureConfig::default(),
         }
     }
@@ -154,6 +169,15 @@ impl RlvcParams {
         if !(self.merge_tolerance >= 0.0 && self.merge_tolerance.is_finite()) {
             return Err(ParamError::new("merge_tolerance", "a non-negative number"));
         }
+        if !(self.composite_tolerance.is_finite() && self.composite_tolerance >= 0.0) {
+            return Err(ParamError::new(
+                "composite_tolerance",
+                "a distance ≥ 0, in pixels",
+            ));
+        }
+        if self.composite_pairs == 0 {
+            return Err(ParamError::new("composite_pairs", "at least 1"));
+        }
         if self.thresholds_per_value > 1000 {
             return Err(ParamError::new("thresholds_per_value", "at most 1000"));
         }
@@ -184,6 +208,8 @@ impl RlvcParams {
             .map_err(|e| ParamError::new("candidate_budget", e))?;
         at_most(self.candidates_per_task, l::MAX_CANDIDATES, why)
             .map_err(|e| ParamError::new("candidates_per_task", e))?;
+        at_most(self.composite_pairs, l::MAX_CANDIDATES, why)
+            .map_err(|e| ParamError::new("composite_pairs", e))?;
         Ok(())
     }
 }

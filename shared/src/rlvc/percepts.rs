@@ -5,6 +5,7 @@
 
 use crate::env::Observation;
 use crate::policy::MalformedModel;
+use super::composite::Composite;
 use crate::vision::{FeatureConfig, Picture, colour_layout, extract_picture};
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +21,10 @@ pub enum PerceptFeatures {
         dim: usize,
         /// Row-major descriptors.
         rows: Vec<f32>,
+        /// Where each descriptor's keypoint is, `[x, y]` in the image's pixels (row `i`'s at
+        /// `positions[i]`): what composite features ([`super::composite`]) measure offsets
+        /// between.
+        positions: Vec<[f32; 2]>,
         /// The view's colour layout ([`crate::vision::appearance`]; empty when off): what
         /// threshold features test.
         appearance: Vec<f32>,
@@ -42,6 +47,9 @@ pub enum Feature {
         /// The threshold t of `[x_index < t]`.
         threshold: f32,
     },
+    /// Two components (descriptors or composites) found at a given offset from each other
+    /// (thesis §5.2).
+    Composite(Box<Composite>),
 }
 
 impl Feature {
@@ -54,6 +62,7 @@ impl Feature {
             Feature::Descriptor(d) if d.iter().any(|x| !x.is_finite()) => Err(MalformedModel(
                 "a descriptor holds a value that is not a finite number".into(),
             )),
+            Feature::Composite(c) => c.validate(),
             _ => Ok(()),
         }
     }
@@ -79,6 +88,23 @@ impl Feature {
                     PerceptFeatures::Descriptors { .. } => config.appearance.describe(*index),
                 };
                 format!("{name} < {threshold:.4} (it is {})", value(*index))
+            }
+            Feature::Composite(c) => {
+                let eps2 = config.epsilon() * config.epsilon();
+                let found = percept.occurrences(self, eps2);
+                let at = match found.first() {
+                    Some([x, y]) => format!(", found at ({x:.1}, {y:.1})"),
+                    None => String::new(),
+                };
+                format!(
+                    "the composite {}{at}{}",
+                    c.summary(),
+                    if found.len() > 1 {
+                        format!(" and {} more places", found.len() - 1)
+                    } else {
+                        String::new()
+                    }
+                )
             }
         }
     }
@@ -111,6 +137,7 @@ impl PerceptFeatures {
                 Ok(PerceptFeatures::Descriptors {
                     dim: features.dim,
                     rows: features.descriptors,
+                    positions: features.keypoints.iter().map(|k| [k.x, k.y]).collect(),
                     appearance: colour_layout(img, &config.appearance),
                 })
             }
@@ -128,6 +155,9 @@ impl PerceptFeatures {
                 *dim > 0
                     && *dim == d.len()
                     && crate::vision::presence::any_within(rows, *dim, d, eps2)
+            }
+            (PerceptFeatures::Descriptors { .. }, Feature::Composite(_)) => {
+                !self.occurrences(feature, eps2).is_empty()
             }
             // A value the percept does not have (a file made for another task) is not below.
             (_, Feature::Below { index, threshold }) => {

@@ -15,11 +15,13 @@
 //! class (navigation), it accepts more splits than the t-test and overfits (both measured in
 //! bench/generalisation and recorded in the README).
 
+use super::composite::OccurrenceMemo;
 use super::percepts::{Feature, PerceptFeatures};
 use crate::exec::{Shared, Task, TaskError, TaskId};
 use crate::vision::{DescriptorSet, PresenceIndex};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use statrs::distribution::{ContinuousCDF, FisherSnedecor, StudentsT};
+use std::cell::RefCell;
 use std::fmt;
 use std::ops::Deref;
 use std::sync::{Arc, OnceLock};
@@ -366,11 +368,13 @@ pub(crate) struct PerceptPresence<'a> {
     percepts: &'a [Arc<PerceptFeatures>],
     index: Option<&'a PresenceIndex>,
     epsilon: f32,
+    /// The occurrences of composites and their parts, shared by the candidates of the task.
+    occurrences: RefCell<OccurrenceMemo<'a>>,
 }
 
 impl<'a> PerceptPresence<'a> {
     /// The presence tests of `percepts`, through their shared index when some of `candidates`
-    /// are descriptors (a slice of thresholds needs no index).
+    /// are descriptors or composites (a slice of thresholds needs no index).
     pub(crate) fn new<'c>(
         percepts: &'a PerceptSet,
         candidates: impl IntoIterator<Item = &'c Feature>,
@@ -378,13 +382,14 @@ impl<'a> PerceptPresence<'a> {
     ) -> Self {
         let index = candidates
             .into_iter()
-            .any(|c| matches!(c, Feature::Descriptor(_)))
+            .any(|c| matches!(c, Feature::Descriptor(_) | Feature::Composite(_)))
             .then(|| percepts.descriptor_index())
             .flatten();
         PerceptPresence {
             percepts,
             index,
             epsilon,
+            occurrences: RefCell::new(OccurrenceMemo::new(percepts, index, epsilon)),
         }
     }
 
@@ -397,6 +402,12 @@ impl<'a> PerceptPresence<'a> {
                     .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
                 for (i, slot) in present.iter_mut().enumerate() {
                     *slot = bits.get(i);
+                }
+            }
+            (_, Feature::Composite(_)) => {
+                let found = self.occurrences.borrow_mut().occurrences(feature)?;
+                for (i, slot) in present.iter_mut().enumerate() {
+                    *slot = !found.of(i).is_empty();
                 }
             }
             _ => {

@@ -527,6 +527,7 @@ fn indexed_candidate_scoring_matches_a_brute_force_scan() {
                 rows: (0..n * dim)
                     .map(|_| rng.random_range(0.0..1.0f32))
                     .collect(),
+                positions: vec![[0.0, 0.0]; n],
                 appearance: Vec::new(),
             }
         })

@@ -53,6 +53,7 @@ impl RawFeatures {
                 dim,
                 rows,
                 appearance,
+                ..
             } => {
                 if appearance.is_empty() {
                     return RawFeatures {

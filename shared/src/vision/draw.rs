@@ -51,6 +51,35 @@ pub fn draw_keypoints(image: &mut RgbImage, keypoints: &[Keypoint]) {
     }
 }
 
+/// Draws a circle of `radius` pixels around `(x, y)`.
+pub fn draw_circle(image: &mut RgbImage, x: f32, y: f32, radius: f32, colour: Rgb<u8>) {
+    let steps = ((2.0 * std::f32::consts::PI * radius).ceil() as usize).max(16);
+    for s in 0..steps {
+        let t = s as f32 * 2.0 * std::f32::consts::PI / steps as f32;
+        plot(image, x + radius * t.cos(), y + radius * t.sin(), colour);
+    }
+}
+
+/// Draws the segment from `from` to `to` (`[x, y]` in pixels).
+pub fn draw_segment(image: &mut RgbImage, from: [f32; 2], to: [f32; 2], colour: Rgb<u8>) {
+    let length = (to[0] - from[0]).hypot(to[1] - from[1]);
+    let steps = (length.ceil() as usize).max(1);
+    for s in 0..=steps {
+        let t = s as f32 / steps as f32;
+        plot(
+            image,
+            from[0] + t * (to[0] - from[0]),
+            from[1] + t * (to[1] - from[1]),
+            colour,
+        );
+    }
+}
+
+/// The colour [`draw_keypoints`] gives its `i`-th item, for pictures that tell items apart.
+pub fn palette_colour(i: usize) -> Rgb<u8> {
+    Rgb(PALETTE[i % PALETTE.len()])
+}
+
 fn plot(image: &mut RgbImage, x: f32, y: f32, colour: Rgb<u8>) {
     let (x, y) = (x.round(), y.round());
     if x >= 0.0 && y >= 0.0 && (x as u32) < image.width() && (y as u32) < image.height() {

@@ -47,7 +47,7 @@ pub mod sift;
 
 pub use appearance::{AppearanceConfig, ColourSpace, colour_layout};
 pub use cache::{ContentHash, FeatureGenerator};
-pub use draw::{draw_keypoints, save_png};
+pub use draw::{draw_circle, draw_keypoints, draw_segment, palette_colour, save_png};
 pub use error::VisionError;
 pub use features::{
     DescriptorKind, DetectorKind, FeatureConfig, Features, Workspace, extract, extract_picture,
