@@ -248,13 +248,13 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
 fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
     let mut out = format!(
         "stage,classes,classes_before_merge,aliased,splits,features,interactions,percepts,\
-         candidates,elapsed_seconds,{}\n",
+         candidates,composites,elapsed_seconds,{}\n",
         evaluation::CSV_COLUMNS
     );
     for (k, s) in stages.iter().enumerate() {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             s.stage,
             s.classes,
             s.classes_before_merge,
@@ -264,6 +264,7 @@ fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> Strin
             s.interactions,
             s.percepts,
             s.candidates,
+            s.composites,
             s.elapsed_seconds,
             evaluation::csv_cells(evaluations.get(k)),
         );

@@ -123,8 +123,10 @@ pub struct StageReport {
     pub interactions: usize,
     /// Distinct percepts in the database.
     pub percepts: usize,
-    /// Candidates scored at this stage.
+    /// Candidates scored at this stage, composites included.
     pub candidates: usize,
+    /// Of them, composites (drawn for aliased classes where no primitive was significant).
+    pub composites: usize,
     /// Seconds since the start of learning.
     pub elapsed_seconds: f64,
 }
@@ -880,6 +882,7 @@ pub fn learn_observed(
             scored_units.push(unit);
         }
         let mut candidates_scored: usize = tasks.iter().map(|t| t.candidates.len()).sum();
+        let mut composites_scored = 0;
         let mut best: Vec<Option<(CandidateScore, usize)>> = vec![None; n_classes];
         keep_best(&mut best, &owners, executor.run(tasks)?, stage, params.test);
 
@@ -925,10 +928,11 @@ pub fn learn_observed(
                 );
                 pools[unit.pool].extend(drawn);
             }
-            candidates_scored += composite_tasks
+            composites_scored = composite_tasks
                 .iter()
                 .map(|t| t.candidates.len())
                 .sum::<usize>();
+            candidates_scored += composites_scored;
             let mut composite_best = vec![None; n_classes];
             let scores = executor.run(composite_tasks)?;
             keep_best(
@@ -994,6 +998,7 @@ pub fn learn_observed(
             interactions: db.interactions.len(),
             percepts: db.n_percepts(),
             candidates: candidates_scored,
+            composites: composites_scored,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
         on_stage(&report, &stage_model)?;

@@ -7,6 +7,7 @@ use crate::env::{
 use crate::exec::LocalExecutor;
 use crate::seed::Seed;
 use rand::RngExt;
+use std::sync::Arc;
 
 /// The corridor L – M – G of the specification's worked example: L and M look alike but for
 /// one bit that only M shows; entering G (from M, moving right) pays 1 and ends the episode.
@@ -796,4 +797,232 @@ fn a_parameter_refused_at_learn_time_names_its_dotted_key() {
         "{error:?}"
     );
     assert!(!error.to_string().contains("unavailable"), "{error}");
+}
+
+/// Two views made of the same two patterns, a dark disc and a bright square, in swapped
+/// places: their local descriptors are the same, only their arrangement differs. Action 0 pays
+/// 1 in the view with the disc on the left, action 1 in the other; every episode is one step.
+struct Arrangement {
+    disc_left: bool,
+}
+
+impl Arrangement {
+    fn view(disc_left: bool) -> image::RgbImage {
+        let (disc, square) = if disc_left { (16, 48) } else { (48, 16) };
+        image::RgbImage::from_fn(64, 32, |x, y| {
+            let (dx, dy) = (x as i32 - disc, y as i32 - 16);
+            if dx * dx + dy * dy <= 16 {
+                return image::Rgb([30, 30, 30]);
+            }
+            if (x as i32 - square).abs() <= 4 && (y as i32 - 16).abs() <= 4 {
+                return image::Rgb([230, 230, 230]);
+            }
+            image::Rgb([128, 128, 128])
+        })
+    }
+}
+
+impl Environment for Arrangement {
+    fn observation_space(&self) -> Space {
+        Space::Image {
+            width: 64,
+            height: 32,
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Discrete(2)
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.disc_left = seed.0 % 2 == 0;
+        Observation::Image(Self::view(self.disc_left))
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Action::Discrete(a) = action else {
+            return Err(EnvError::NotRunning);
+        };
+        let right_action = if self.disc_left { 0 } else { 1 };
+        Ok(Step {
+            observation: Observation::Image(Self::view(self.disc_left)),
+            reward: if *a == right_action { 1.0 } else { 0.0 },
+            terminated: true,
+            truncated: false,
+        })
+    }
+}
+
+/// Local descriptors only: no colour layout and no grid fill-in, which would see the places.
+fn arrangement_params(composites: bool) -> RlvcParams {
+    let mut params = RlvcParams {
+        interactions: 200,
+        max_episode_steps: 1,
+        composites,
+        ..RlvcParams::default()
+    };
+    params.features.detector = crate::vision::DetectorKind::Dog;
+    params.features.appearance = crate::vision::AppearanceConfig::off();
+    params.features.dense.fill_below = 0;
+    params
+}
+
+fn arrangement_percept(disc_left: bool, params: &RlvcParams) -> PerceptFeatures {
+    PerceptFeatures::of(
+        &Observation::Image(Arrangement::view(disc_left)),
+        &params.features,
+    )
+    .unwrap()
+}
+
+#[test]
+fn views_that_differ_only_in_their_layout_are_split_by_a_composite_alone() {
+    let params = arrangement_params(false);
+    // What makes the task: each view's descriptors are all present in the other.
+    let (left, right) = (
+        arrangement_percept(true, &params),
+        arrangement_percept(false, &params),
+    );
+    let eps2 = params.features.epsilon().powi(2);
+    assert!(left.descriptor_count() >= 2, "{}", left.descriptor_count());
+    for (a, b) in [(&left, &right), (&right, &left)] {
+        let PerceptFeatures::Descriptors { dim, rows, .. } = a else {
+            panic!("an image percept")
+        };
+        for row in rows.chunks_exact(*dim) {
+            assert!(b.has(&Feature::Descriptor(row.to_vec()), eps2));
+        }
+    }
+
+    let learn_with = |params: &RlvcParams| {
+        let mut env = Arrangement { disc_left: true };
+        learn(
+            &mut env,
+            params,
+            Seed(3),
+            &LocalExecutor::new(1).unwrap(),
+            &mut |_| {},
+        )
+        .unwrap()
+    };
+    let plain = learn_with(&params);
+    assert_eq!(plain.model.classifier.n_classes, 1);
+    assert!(
+        matches!(plain.stopped, StopReason::NoSignificantFeature { .. }),
+        "{}",
+        plain.stopped
+    );
+
+    let with_composites = learn_with(&arrangement_params(true));
+    let model = &with_composites.model;
+    assert_eq!(with_composites.stopped, StopReason::NoAliasedClass);
+    assert!(
+        model
+            .classifier
+            .features
+            .iter()
+            .all(|f| matches!(f, Feature::Composite(_)))
+    );
+    assert_eq!(model.act(&left), 0);
+    assert_eq!(model.act(&right), 1);
+    // The model file keeps the composite as a tree, and reads back the same.
+    model.validate().unwrap();
+    let json = serde_json::to_string(model).unwrap();
+    assert!(json.contains("\"composite\""), "{json}");
+    assert_eq!(&serde_json::from_str::<RlvcModel>(&json).unwrap(), model);
+}
+
+#[test]
+fn memoised_composite_occurrences_equal_the_direct_computation() {
+    let mut rng = Seed(21).rng();
+    let dim = 4;
+    // Three descriptor kinds, each percept holding some of them at random places.
+    let kinds: Vec<Vec<f32>> = (0..3)
+        .map(|k| (0..dim).map(|i| (k * dim + i) as f32).collect())
+        .collect();
+    let percepts: Vec<Arc<PerceptFeatures>> = (0..30)
+        .map(|_| {
+            let n = rng.random_range(0..8);
+            let mut rows = Vec::new();
+            let mut positions = Vec::new();
+            for _ in 0..n {
+                rows.extend(&kinds[rng.random_range(0..3)]);
+                positions.push([
+                    rng.random_range(0..6) as f32 * 2.0,
+                    rng.random_range(0..4) as f32 * 2.0,
+                ]);
+            }
+            Arc::new(PerceptFeatures::Descriptors {
+                dim,
+                rows,
+                positions,
+                appearance: Vec::new(),
+            })
+        })
+        .collect();
+    let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
+    let pairs = draw_composites(&refs, &[], 40, 1.0, 0.01, Seed(4));
+    assert!(pairs.len() >= 10, "{}", pairs.len());
+    // A second level: composites of the drawn ones (and of descriptors) found in the percepts.
+    let firsts: Vec<&Composite> = pairs
+        .iter()
+        .take(5)
+        .map(|f| match f {
+            Feature::Composite(c) => c.as_ref(),
+            _ => unreachable!(),
+        })
+        .collect();
+    let nested = draw_composites(&refs, &firsts, 40, 1.0, 0.01, Seed(5));
+    assert!(nested.iter().any(|f| match f {
+        Feature::Composite(c) => c.depth() >= 2,
+        _ => false,
+    }));
+    let set = PerceptSet::new(percepts.clone());
+    for index in [None, set.descriptor_index()] {
+        let mut memo = OccurrenceMemo::new(&percepts, index, 0.1);
+        for component in pairs.iter().chain(&nested).chain(&[
+            Feature::Descriptor(kinds[1].clone()),
+        ]) {
+            let found = memo.occurrences(component).unwrap();
+            for (i, p) in percepts.iter().enumerate() {
+                assert_eq!(found.of(i), p.occurrences(component, 0.01).as_slice());
+            }
+        }
+    }
+    // Drawn composites are found where they were drawn from, and are a pure function of the seed.
+    assert!(pairs.iter().all(|c| refs.iter().any(|p| p.has(c, 0.01))));
+    assert_eq!(pairs, draw_composites(&refs, &[], 40, 1.0, 0.01, Seed(4)));
+}
+
+#[test]
+fn composite_parameters_and_files_with_broken_composites_are_refused() {
+    let bad_tolerance = RlvcParams {
+        composite_tolerance: f32::NAN,
+        ..RlvcParams::default()
+    };
+    assert!(
+        bad_tolerance
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("composite_tolerance")
+    );
+    let no_pairs = RlvcParams {
+        composite_pairs: 0,
+        ..RlvcParams::default()
+    };
+    assert!(no_pairs.validate().unwrap_err().to_string().contains("composite_pairs"));
+    let of_a_bit = Feature::Composite(Box::new(Composite {
+        first: Feature::Bit(0),
+        second: Feature::Descriptor(vec![0.0]),
+        offset: [1.0, 0.0],
+        tolerance: 1.0,
+    }));
+    assert!(of_a_bit.validate().unwrap_err().0.contains("bit or a threshold"));
+    // A vector task has no positions to arrange: composites are refused there.
+    let mut env = Corridor { cell: 0 };
+    let params = RlvcParams {
+        composites: true,
+        ..small_params()
+    };
+    let refused = learn(&mut env, &params, Seed(1), &LocalExecutor::new(1).unwrap(), &mut |_| {})
+        .unwrap_err();
+    assert!(refused.to_string().contains("composites"), "{refused}");
 }
