@@ -339,23 +339,24 @@ fn component_key(component: &Feature) -> Result<blake3::Hash, TaskError> {
 
 /// Algorithm 5.4's draw: up to `pairs` distinct composites from the percepts of an aliased
 /// class. Each draw picks a percept, then two of its occurrences — of its own descriptors or of
-/// the `selected` composites found in it — and makes the composite of the two at their
-/// observed offset, with tolerance τ = `tolerance`. Every choice comes from `seed`.
+/// the `selected` composites (each with its occurrences in these percepts, from an
+/// [`OccurrenceMemo`]) — and makes the composite of the two at their observed offset, with
+/// tolerance τ = `tolerance`. Every choice comes from `seed`.
 pub fn draw_composites(
     percepts: &[&PerceptFeatures],
-    selected: &[&Composite],
+    selected: &[(Feature, Arc<Occurrences>)],
     pairs: usize,
     tolerance: f32,
-    eps2: f32,
     seed: Seed,
 ) -> Vec<Feature> {
     let mut rng = seed.rng();
     let mut drawn = Vec::new();
     let mut seen = HashSet::new();
-    let usable: Vec<&PerceptFeatures> = percepts
-        .iter()
-        .copied()
-        .filter(|p| p.positions().len() >= 2)
+    let usable: Vec<usize> = (0..percepts.len())
+        .filter(|&i| {
+            let composites: usize = selected.iter().map(|(_, found)| found.of(i).len()).sum();
+            percepts[i].positions().len() + composites >= 2
+        })
         .collect();
     if usable.is_empty() {
         return drawn;
@@ -365,25 +366,22 @@ pub fn draw_composites(
         if drawn.len() >= pairs {
             break;
         }
-        let percept = usable[rng.random_range(0..usable.len())];
-        let PerceptFeatures::Descriptors {
-            dim,
-            rows,
-            positions,
-            ..
-        } = percept
-        else {
-            continue;
+        let i = usable[rng.random_range(0..usable.len())];
+        let (rows, dim, positions): (&[f32], usize, &[[f32; 2]]) = match percepts[i] {
+            PerceptFeatures::Descriptors {
+                dim,
+                rows,
+                positions,
+                ..
+            } => (rows, *dim, positions),
+            PerceptFeatures::Vector(_) => (&[], 0, &[]),
         };
-        let own = positions.len().min(rows.len() / (*dim).max(1));
+        let own = positions.len().min(rows.len() / dim.max(1));
         // Occurrences of the selected composites in this percept, after its own descriptors.
-        let mut more: Vec<(Feature, [f32; 2])> = Vec::new();
-        for &c in selected {
-            let feature = Feature::Composite(Box::new(c.clone()));
-            for at in percept.occurrences(&feature, eps2) {
-                more.push((feature.clone(), at));
-            }
-        }
+        let more: Vec<(&Feature, [f32; 2])> = selected
+            .iter()
+            .flat_map(|(feature, found)| found.of(i).iter().map(move |&at| (feature, at)))
+            .collect();
         let total = own + more.len();
         if total < 2 {
             continue;
@@ -400,7 +398,7 @@ pub fn draw_composites(
                     positions[k],
                 )
             } else {
-                more[k - own].clone()
+                (more[k - own].0.clone(), more[k - own].1)
             }
         };
         let ((first, p), (second, q)) = (occurrence(a), occurrence(b));

@@ -890,13 +890,10 @@ pub fn learn_observed(
         // feature is significant, scored as the primitives were; each unit's composites
         // continue its candidate list, so a candidate's index names it in either round.
         if params.composites {
-            let selected: Vec<&super::Composite> = classifier
+            let selected: Vec<&Feature> = classifier
                 .features
                 .iter()
-                .filter_map(|f| match f {
-                    Feature::Composite(c) => Some(c.as_ref()),
-                    _ => None,
-                })
+                .filter(|f| matches!(f, Feature::Composite(_)))
                 .collect();
             let (mut composite_tasks, mut composite_owners) = (Vec::new(), Vec::new());
             for unit in &scored_units {
@@ -908,12 +905,22 @@ pub fn learn_observed(
                 }
                 let refs: Vec<&PerceptFeatures> =
                     unit.percepts.iter().map(|p| p.as_ref()).collect();
+                // Where the selected composites are in the unit's percepts, to build on them.
+                let index = match selected.is_empty() {
+                    true => None,
+                    false => unit.percepts.descriptor_index(),
+                };
+                let mut memo = super::OccurrenceMemo::new(&unit.percepts, index, epsilon);
+                let found = selected
+                    .iter()
+                    .map(|&f| Ok(((*f).clone(), memo.occurrences(f)?)))
+                    .collect::<Result<Vec<_>, TaskError>>()
+                    .map_err(|e| LearnError::Model(e.to_string()))?;
                 let drawn = super::draw_composites(
                     &refs,
-                    &selected,
+                    &found,
                     params.composite_pairs,
                     params.composite_tolerance,
-                    epsilon * epsilon,
                     unit.composite_seed,
                 );
                 let first = pools[unit.pool].len();

@@ -78,8 +78,9 @@ impl Feature {
         };
         match self {
             Feature::Bit(i) => format!("bit {i} set (x_{i} = {})", value(*i)),
-            Feature::Descriptor(_) => format!(
-                "a descriptor within ε of the feature's, among the percept's {}",
+            Feature::Descriptor(d) => format!(
+                "a descriptor within ε of the feature's ({}), among the percept's {}",
+                super::composite::descriptor_name(d),
                 percept.descriptor_count()
             ),
             Feature::Below { index, threshold } => {

@@ -958,18 +958,16 @@ fn memoised_composite_occurrences_equal_the_direct_computation() {
         })
         .collect();
     let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
-    let pairs = draw_composites(&refs, &[], 40, 1.0, 0.01, Seed(4));
+    let pairs = draw_composites(&refs, &[], 40, 1.0, Seed(4));
     assert!(pairs.len() >= 10, "{}", pairs.len());
     // A second level: composites of the drawn ones (and of descriptors) found in the percepts.
-    let firsts: Vec<&Composite> = pairs
+    let mut direct = OccurrenceMemo::new(&percepts, None, 0.1);
+    let firsts: Vec<(Feature, Arc<Occurrences>)> = pairs
         .iter()
         .take(5)
-        .map(|f| match f {
-            Feature::Composite(c) => c.as_ref(),
-            _ => unreachable!(),
-        })
+        .map(|f| (f.clone(), direct.occurrences(f).unwrap()))
         .collect();
-    let nested = draw_composites(&refs, &firsts, 40, 1.0, 0.01, Seed(5));
+    let nested = draw_composites(&refs, &firsts, 40, 1.0, Seed(5));
     assert!(nested.iter().any(|f| match f {
         Feature::Composite(c) => c.depth() >= 2,
         _ => false,
@@ -988,7 +986,7 @@ fn memoised_composite_occurrences_equal_the_direct_computation() {
     }
     // Drawn composites are found where they were drawn from, and are a pure function of the seed.
     assert!(pairs.iter().all(|c| refs.iter().any(|p| p.has(c, 0.01))));
-    assert_eq!(pairs, draw_composites(&refs, &[], 40, 1.0, 0.01, Seed(4)));
+    assert_eq!(pairs, draw_composites(&refs, &[], 40, 1.0, Seed(4)));
 }
 
 #[test]
