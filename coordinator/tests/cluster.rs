@@ -846,7 +846,10 @@ fn an_rlvc_job_with_composites_gives_the_model_bytes_of_vcp_run_on_three_workers
             .collect()
     };
     let drawn = composites_per_stage("local");
-    assert!(drawn.iter().sum::<usize>() > 0, "no composite scored: {drawn:?}");
+    assert!(
+        drawn.iter().sum::<usize>() > 0,
+        "no composite scored: {drawn:?}"
+    );
     assert_eq!(drawn, composites_per_stage("cluster"));
 }
 

@@ -184,7 +184,12 @@ pub fn run(
         stages_csv(&run.stages, &stage_evaluations).as_bytes(),
     )?;
     let curve = write_learning_curve(dir, job, &run.stages, &stage_evaluations)?;
-    write_composites(dir, &training_task, &run.model, root.child("composites-picture"))?;
+    write_composites(
+        dir,
+        &training_task,
+        &run.model,
+        root.child("composites-picture"),
+    )?;
     super::pictures::write_summary(dir, &job.task, maps.as_ref().map(|m| &m.policy), &curve)?;
     Ok(summary)
 }

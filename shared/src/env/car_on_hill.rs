@@ -258,8 +258,7 @@ impl CarOnHillParams {
             j: total / starts as f64,
             starts,
             goal_missed: starts - reached,
-            mean_successful_steps: (reached > 0)
-                .then(|| successful_steps as f64 / reached as f64),
+            mean_successful_steps: (reached > 0).then(|| successful_steps as f64 / reached as f64),
         })
     }
 }

@@ -142,9 +142,10 @@ impl Composite {
                     out.push_str(&format!("{pad}  {name}:\n"));
                     c.write_tree(level + 2, out);
                 }
-                Feature::Descriptor(d) => {
-                    out.push_str(&format!("{pad}  {name}: descriptor {}\n", descriptor_name(d)))
-                }
+                Feature::Descriptor(d) => out.push_str(&format!(
+                    "{pad}  {name}: descriptor {}\n",
+                    descriptor_name(d)
+                )),
                 other => out.push_str(&format!("{pad}  {name}: {other:?}\n")),
             }
         }
@@ -307,12 +308,12 @@ impl<'a> OccurrenceMemo<'a> {
                     ),
                     None => None,
                 };
-                Occurrences::from_lists(self.percepts.iter().enumerate().map(|(i, p)| {
-                    match &present {
+                Occurrences::from_lists(self.percepts.iter().enumerate().map(
+                    |(i, p)| match &present {
                         Some(bits) if !bits.get(i) => Vec::new(),
                         _ => p.occurrences(component, eps2),
-                    }
-                }))
+                    },
+                ))
             }
             Feature::Composite(c) => {
                 let firsts = self.occurrences(&c.first)?;

@@ -22,8 +22,8 @@ mod select;
 mod separability;
 
 pub use classifier::{Node, PerceptClassifier};
-pub use composite::{Composite, OccurrenceMemo, Occurrences, draw_composites};
 pub(crate) use classifier::{split_leaf, validate_nodes};
+pub use composite::{Composite, OccurrenceMemo, Occurrences, draw_composites};
 pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
     features_of, learn, learn_observed,

@@ -3,9 +3,9 @@
 //! presence of a bit or of a descriptor, and thresholds `[x_i < t]` on real values (thesis
 //! §4.1.2, general perceptual features).
 
+use super::composite::Composite;
 use crate::env::Observation;
 use crate::policy::MalformedModel;
-use super::composite::Composite;
 use crate::vision::{FeatureConfig, Picture, colour_layout, extract_picture};
 use serde::{Deserialize, Serialize};
 

@@ -833,7 +833,7 @@ impl Environment for Arrangement {
         Space::Discrete(2)
     }
     fn reset(&mut self, seed: Seed) -> Observation {
-        self.disc_left = seed.0 % 2 == 0;
+        self.disc_left = seed.0.is_multiple_of(2);
         Observation::Image(Self::view(self.disc_left))
     }
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
@@ -975,9 +975,11 @@ fn memoised_composite_occurrences_equal_the_direct_computation() {
     let set = PerceptSet::new(percepts.clone());
     for index in [None, set.descriptor_index()] {
         let mut memo = OccurrenceMemo::new(&percepts, index, 0.1);
-        for component in pairs.iter().chain(&nested).chain(&[
-            Feature::Descriptor(kinds[1].clone()),
-        ]) {
+        for component in pairs
+            .iter()
+            .chain(&nested)
+            .chain(&[Feature::Descriptor(kinds[1].clone())])
+        {
             let found = memo.occurrences(component).unwrap();
             for (i, p) in percepts.iter().enumerate() {
                 assert_eq!(found.of(i), p.occurrences(component, 0.01).as_slice());
@@ -1006,21 +1008,39 @@ fn composite_parameters_and_files_with_broken_composites_are_refused() {
         composite_pairs: 0,
         ..RlvcParams::default()
     };
-    assert!(no_pairs.validate().unwrap_err().to_string().contains("composite_pairs"));
+    assert!(
+        no_pairs
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("composite_pairs")
+    );
     let of_a_bit = Feature::Composite(Box::new(Composite {
         first: Feature::Bit(0),
         second: Feature::Descriptor(vec![0.0]),
         offset: [1.0, 0.0],
         tolerance: 1.0,
     }));
-    assert!(of_a_bit.validate().unwrap_err().0.contains("bit or a threshold"));
+    assert!(
+        of_a_bit
+            .validate()
+            .unwrap_err()
+            .0
+            .contains("bit or a threshold")
+    );
     // A vector task has no positions to arrange: composites are refused there.
     let mut env = Corridor { cell: 0 };
     let params = RlvcParams {
         composites: true,
         ..small_params()
     };
-    let refused = learn(&mut env, &params, Seed(1), &LocalExecutor::new(1).unwrap(), &mut |_| {})
-        .unwrap_err();
+    let refused = learn(
+        &mut env,
+        &params,
+        Seed(1),
+        &LocalExecutor::new(1).unwrap(),
+        &mut |_| {},
+    )
+    .unwrap_err();
     assert!(refused.to_string().contains("composites"), "{refused}");
 }
