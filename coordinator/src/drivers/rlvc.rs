@@ -479,3 +479,84 @@ fn reading(model: &RlvcModel, img: &RgbImage) -> anyhow::Result<Reading> {
         value: if known { model.q.max(class) } else { 0.0 },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vcp_core::env::{CarObservation, CarOnHillParams};
+    use vcp_core::rl::QTable;
+    use vcp_core::rlvc::PerceptClassifier;
+    use vcp_core::vision::FeatureConfig;
+
+    #[test]
+    fn composites_are_drawn_where_they_are_found_and_written_as_trees() {
+        let params = CarOnHillParams {
+            observation: CarObservation::Image,
+            width: 64,
+            height: 48,
+            ..CarOnHillParams::default()
+        };
+        let task = TaskSpec::CarOnTheHill(params.clone());
+        let seed = Seed(5);
+        let mut features = FeatureConfig::default();
+        features.max_keypoints = 20;
+        // A composite of two keypoints of the first view drawn: found there, by construction.
+        let Observation::Image(view) = task.build().unwrap().reset(seed.child(0usize)) else {
+            panic!("an image task")
+        };
+        let percept = PerceptFeatures::of(&Observation::Image(view), &features).unwrap();
+        let PerceptFeatures::Descriptors {
+            dim,
+            rows,
+            positions,
+            ..
+        } = &percept
+        else {
+            panic!("an image percept")
+        };
+        assert!(positions.len() >= 2);
+        let (p, q) = (positions[0], positions[1]);
+        let composite = Feature::Composite(Box::new(Composite {
+            first: Feature::Descriptor(rows[..*dim].to_vec()),
+            second: Feature::Descriptor(rows[*dim..2 * dim].to_vec()),
+            offset: [q[0] - p[0], q[1] - p[1]],
+            tolerance: 1.0,
+        }));
+        let mut classifier = PerceptClassifier::single_class(features.epsilon());
+        classifier.split(0, composite).unwrap();
+        let model = RlvcModel {
+            classifier,
+            q: QTable::new(2, 2, 0.0),
+            features,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let run_dir = RunDir::create(&dir.path().join("run")).unwrap();
+        write_composites(&run_dir, &task, &model, seed).unwrap();
+
+        let text = std::fs::read_to_string(run_dir.path().join("composites.txt")).unwrap();
+        assert!(
+            text.starts_with("feature 0 (green in composites.png), depth 1:"),
+            "{text}"
+        );
+        assert!(text.contains("  κ1: descriptor d:"), "{text}");
+        let picture = image::open(run_dir.path().join("composites.png"))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(picture.width(), 64 * 8);
+        let green = vcp_core::vision::palette_colour(0);
+        assert!(
+            picture.pixels().any(|px| *px == green),
+            "the composite is drawn"
+        );
+        // A model without composites writes neither file.
+        let plain = RlvcModel {
+            classifier: PerceptClassifier::single_class(features.epsilon()),
+            q: QTable::new(1, 2, 0.0),
+            features,
+        };
+        let empty = RunDir::create(&dir.path().join("plain")).unwrap();
+        write_composites(&empty, &task, &plain, seed).unwrap();
+        assert!(!empty.path().join("composites.png").exists());
+        assert!(!empty.path().join("composites.txt").exists());
+    }
+}

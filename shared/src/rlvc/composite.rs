@@ -258,9 +258,12 @@ impl Occurrences {
         Occurrences { start, at }
     }
 
-    /// The occurrences in percept `i`.
+    /// The occurrences in percept `i` (none past the set).
     pub fn of(&self, i: usize) -> &[[f32; 2]] {
-        &self.at[self.start[i] as usize..self.start[i + 1] as usize]
+        match (self.start.get(i), self.start.get(i + 1)) {
+            (Some(&from), Some(&to)) => &self.at[from as usize..to as usize],
+            _ => &[],
+        }
     }
 }
 
