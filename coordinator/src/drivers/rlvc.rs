@@ -498,8 +498,10 @@ mod tests {
         };
         let task = TaskSpec::CarOnTheHill(params.clone());
         let seed = Seed(5);
-        let mut features = FeatureConfig::default();
-        features.max_keypoints = 20;
+        let features = FeatureConfig {
+            max_keypoints: 20,
+            ..FeatureConfig::default()
+        };
         // A composite of two keypoints of the first view drawn: found there, by construction.
         let Observation::Image(view) = task.build().unwrap().reset(seed.child(0usize)) else {
             panic!("an image task")
