@@ -922,6 +922,23 @@ fn views_that_differ_only_in_their_layout_are_split_by_a_composite_alone() {
     );
     assert_eq!(model.act(&left), 0);
     assert_eq!(model.act(&right), 1);
+    // `vcp act -v` names the composite and where it was found, in the view that has it.
+    let with_composite = if model.classifier.path(&left).0.iter().any(|&(_, hit)| hit) {
+        &left
+    } else {
+        &right
+    };
+    let (tests, _) = model.classifier.path(with_composite);
+    let explained: Vec<String> = tests
+        .iter()
+        .map(|&(f, _)| model.classifier.features[f].explain(with_composite, &model.features))
+        .collect();
+    assert!(
+        explained
+            .iter()
+            .any(|e| e.starts_with("the composite [d:") && e.contains("found at (")),
+        "{explained:?}"
+    );
     // The model file keeps the composite as a tree, and reads back the same.
     model.validate().unwrap();
     let json = serde_json::to_string(model).unwrap();
