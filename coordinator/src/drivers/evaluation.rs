@@ -12,8 +12,8 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::{
-    Action, CarObservation, EpisodeOutcome, EvaluationParams, EvaluationReport, Observation,
-    TaskSpec, evaluate_policy,
+    Action, EpisodeOutcome, EvaluationParams, EvaluationReport, GridScore, Observation, TaskSpec,
+    evaluate_policy,
 };
 use vcp_core::exec::{ExecError, Executor, Shared, TaskError};
 use vcp_core::policy::Policy;
@@ -193,8 +193,11 @@ pub struct Judged<'a> {
     /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
     /// learning.
     pub test_evaluation: Option<EvaluationReport>,
-    /// Car-on-the-hill on (p, s): J, the mean discounted return over the 289 standard starts.
+    /// Car-on-the-hill: J, the mean discounted return over the 289 standard starts.
     pub score: Option<f64>,
+    /// Car-on-the-hill: J with the starts that missed the goal and the mean length of the
+    /// successful trials, over the same 289 starts (on views as on states, as thesis §5.2.4).
+    pub grid: Option<GridScore>,
     /// The final evaluation's wall time.
     pub evaluation_seconds: f64,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
@@ -210,8 +213,8 @@ pub struct Judged<'a> {
 
 impl<'a> Judged<'a> {
     /// The final figures of `policy` on `task`, whose outcomes on the evaluation episodes are
-    /// `outcomes`: the same episodes shown a campus's held-out views, and J on car-on-the-hill's
-    /// state. `started` is when the final evaluation began. The maps' figures
+    /// `outcomes`: the same episodes shown a campus's held-out views, and J, the goals missed and the
+    /// successful trials' length over car-on-the-hill's standard starts. `started` is when the final evaluation began. The maps' figures
     /// ([`Judged::draw_maps`]) and the perception check are the driver's to fill in.
     pub fn of<E: Executor>(
         evaluator: &Evaluator<'_, E>,
@@ -223,9 +226,9 @@ impl<'a> Judged<'a> {
         let test_evaluation = evaluator
             .test_view_outcomes(policy.clone(), terminal)?
             .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-        let score = match &*evaluator.task {
-            TaskSpec::CarOnTheHill(p) if p.observation == CarObservation::State => {
-                Some(p.score(&mut |o: &Observation| match policy.act(o)? {
+        let grid = match &*evaluator.task {
+            TaskSpec::CarOnTheHill(p) => {
+                Some(p.grid_score(&mut |o: &Observation| match policy.act(o)? {
                     Action::Discrete(a) => Ok(a),
                     other => Err(TaskError::InvalidInput(format!(
                         "car-on-the-hill's score needs a discrete force, not {other:?}"
@@ -237,7 +240,8 @@ impl<'a> Judged<'a> {
         Ok(Judged {
             evaluation: EvaluationReport::from_outcomes(outcomes),
             test_evaluation,
-            score,
+            score: grid.map(|g| g.j),
+            grid,
             evaluation_seconds: started.elapsed().as_secs_f64(),
             cells_with_optimal_action: None,
             views_with_optimal_action: None,
@@ -272,11 +276,18 @@ impl<'a> Judged<'a> {
                 t.summary()
             );
         }
-        if let Some(score) = self.score {
+        if let Some(g) = self.grid {
             let _ = write!(
                 text,
-                "\nscore      J = {score:.4} over the 289 standard starts"
+                "\nscore      J = {:.4} over the {} standard starts; goal missed from {} ({:.1} %)",
+                g.j,
+                g.starts,
+                g.goal_missed,
+                100.0 * g.goal_missed as f64 / g.starts.max(1) as f64,
             );
+            if let Some(m) = g.mean_successful_steps {
+                let _ = write!(text, ", successful trials {m:.2} steps on average");
+            }
         }
         if let Some(count) = self.cells_with_optimal_action {
             text.push_str(&optimal_actions_line(task, count));

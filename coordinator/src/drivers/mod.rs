@@ -49,17 +49,18 @@ pub fn plan(job: &Job) -> Plan {
     }
 }
 
-/// The environment a learner explores: `task`, from every state when `exploring_starts` (the
+/// The task a learner explores: `task`, from every state when `exploring_starts` (the
 /// evaluation keeps the task's own starts).
-fn training_env(
-    task: &TaskSpec,
-    exploring_starts: bool,
-) -> anyhow::Result<Box<dyn vcp_core::env::Evaluable>> {
-    let task = if exploring_starts {
+fn training_task(task: &TaskSpec, exploring_starts: bool) -> TaskSpec {
+    if exploring_starts {
         task.with_exploring_starts()
     } else {
         task.clone()
-    };
+    }
+}
+
+/// The environment of `task`, built for learning.
+fn training_env(task: &TaskSpec) -> anyhow::Result<Box<dyn vcp_core::env::Evaluable>> {
     task.build().context("cannot build the task")
 }
 

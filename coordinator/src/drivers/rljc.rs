@@ -76,7 +76,7 @@ pub fn run(
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    let mut env = super::training_env(&job.task, job.rljc.exploring_starts)?;
+    let mut env = super::training_env(&super::training_task(&job.task, job.rljc.exploring_starts))?;
     if !matches!(env.action_space(), Space::Box { .. }) {
         anyhow::bail!(
             "rljc needs continuous actions, the task has {:?}",

@@ -5,7 +5,9 @@
 //! decision diagram with `compaction` — and Q over the visual classes), `stages.csv`,
 //! `learning_curve.png` (each stage's policy evaluated, and classes before and after merging,
 //! aliased classes and features per stage), `summary.png`, `report.json`, `report.txt`,
-//! and for grid and navigation tasks `classes.png` (visual classes over the grid or
+//! with composite features `composites.txt` (each as the tree of its parts) and
+//! `composites.png` (where they are found in a view), and for grid and navigation tasks
+//! `classes.png` (visual classes over the grid or
 //! photograph), `policy.png` and `value.png`.
 
 use super::ReportHeader;
@@ -18,11 +20,11 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::render::{Axis, Chart, Series};
-use vcp_core::env::{EvaluationReport, Observation};
+use vcp_core::env::{EvaluationReport, Observation, TaskSpec};
 use vcp_core::exec::Executor;
 use vcp_core::job::RlvcJob;
 use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RlvcModelFile};
-use vcp_core::rlvc::Refresh;
+use vcp_core::rlvc::{Composite, Feature, Refresh};
 
 use vcp_core::rlvc::{PerceptFeatures, RlvcModel, StageReport, StopReason, learn_observed};
 use vcp_core::seed::Seed;
@@ -62,7 +64,8 @@ pub fn run(
     reporting: &Reporting,
 ) -> anyhow::Result<String> {
     let root = Seed::job(job.seed);
-    let mut env = super::training_env(&job.task, job.rlvc.exploring_starts)?;
+    let training_task = super::training_task(&job.task, job.rlvc.exploring_starts);
+    let mut env = super::training_env(&training_task)?;
     let n_actions = match env.action_space() {
         vcp_core::env::Space::Discrete(n) => n,
         other => anyhow::bail!("rlvc needs discrete actions, the task has {other:?}"),
@@ -122,6 +125,12 @@ pub fn run(
         stages_csv(&run.stages, &stage_evaluations).as_bytes(),
     )?;
     let curve = write_learning_curve(dir, job, &run.stages, &stage_evaluations)?;
+    write_composites(
+        dir,
+        &training_task,
+        &run.model,
+        root.child("composites-picture"),
+    )?;
     super::pictures::write_summary(dir, &job.task, maps.as_ref().map(|m| &m.policy), &curve)?;
     Ok(summary)
 }
@@ -162,13 +171,13 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
 fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
     let mut out = format!(
         "stage,classes,classes_before_merge,aliased,splits,features,interactions,percepts,\
-         candidates,elapsed_seconds,{}\n",
+         candidates,composites,elapsed_seconds,{}\n",
         evaluation::CSV_COLUMNS
     );
     for (k, s) in stages.iter().enumerate() {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             s.stage,
             s.classes,
             s.classes_before_merge,
@@ -178,6 +187,7 @@ fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> Strin
             s.interactions,
             s.percepts,
             s.candidates,
+            s.composites,
             s.elapsed_seconds,
             evaluation::csv_cells(evaluations.get(k)),
         );
@@ -268,6 +278,113 @@ fn write_learning_curve(
     super::pictures::save_learning_curve(dir, &panels)
 }
 
+/// Views drawn from the task to find one that shows the model's composites.
+const COMPOSITE_VIEWS_TRIED: usize = 64;
+
+/// When the model has composite features: `composites.txt`, each composite as the tree of its
+/// parts with its colour in the picture, and `composites.png`, the view (of
+/// [`COMPOSITE_VIEWS_TRIED`] drawn from `task` by `seed`) in which the most of them are found,
+/// enlarged, each found composite's κ1 and κ2 circled and joined in its colour, down its tree.
+fn write_composites(
+    dir: &RunDir,
+    task: &TaskSpec,
+    model: &RlvcModel,
+    seed: Seed,
+) -> anyhow::Result<()> {
+    let composites: Vec<(usize, &Composite)> = model
+        .classifier
+        .features
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| match f {
+            Feature::Composite(c) => Some((i, c.as_ref())),
+            _ => None,
+        })
+        .collect();
+    if composites.is_empty() {
+        return Ok(());
+    }
+    const COLOURS: [&str; 6] = ["green", "red", "blue", "yellow", "magenta", "cyan"];
+    let mut text = String::new();
+    for (k, (i, c)) in composites.iter().enumerate() {
+        let _ = writeln!(
+            text,
+            "feature {i} ({} in composites.png), depth {}:\n{}",
+            COLOURS[k % COLOURS.len()],
+            c.depth(),
+            c.tree()
+        );
+    }
+    dir.write("composites.txt", text.as_bytes())?;
+
+    let eps2 = model.classifier.epsilon * model.classifier.epsilon;
+    let mut env = super::training_env(task)?;
+    let mut best: Option<(usize, RgbImage, PerceptFeatures)> = None;
+    for k in 0..COMPOSITE_VIEWS_TRIED {
+        let Observation::Image(view) = env.reset(seed.child(k)) else {
+            return Ok(());
+        };
+        let percept = PerceptFeatures::of(&Observation::Image(view.clone()), &model.features)
+            .map_err(anyhow::Error::msg)?;
+        let found = composites
+            .iter()
+            .filter(|(i, _)| percept.has(&model.classifier.features[*i], eps2))
+            .count();
+        if best.as_ref().is_none_or(|(most, _, _)| found > *most) {
+            best = Some((found, view, percept));
+        }
+    }
+    let Some((found, view, percept)) = best else {
+        return Ok(());
+    };
+    if found == 0 {
+        tracing::info!("no view drawn shows a composite feature: composites.png not written");
+        return Ok(());
+    }
+    let scale = (512 / view.width().max(1)).max(1);
+    let mut picture = image::imageops::resize(
+        &view,
+        view.width() * scale,
+        view.height() * scale,
+        image::imageops::FilterType::Nearest,
+    );
+    for (k, (_, c)) in composites.iter().enumerate() {
+        let colour = vcp_core::vision::palette_colour(k);
+        draw_composite(&mut picture, &percept, c, None, eps2, scale as f32, colour);
+    }
+    vcp_core::vision::save_png(&picture, &dir.path().join("composites.png"))?;
+    Ok(())
+}
+
+/// Draws where `composite` is found in `percept` (only with κ1 at `at` when given), scaled by
+/// `scale`, and within each match, where its composite parts are.
+fn draw_composite(
+    picture: &mut RgbImage,
+    percept: &PerceptFeatures,
+    composite: &Composite,
+    at: Option<[f32; 2]>,
+    eps2: f32,
+    scale: f32,
+    colour: image::Rgb<u8>,
+) {
+    let place = |p: [f32; 2]| [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5];
+    for (p, q) in percept.composite_matches(composite, eps2) {
+        if at.is_some_and(|a| a != p) {
+            continue;
+        }
+        let (from, to) = (place(p), place(q));
+        vcp_core::vision::draw_circle(picture, from[0], from[1], 1.5 * scale, colour);
+        vcp_core::vision::draw_circle(picture, to[0], to[1], scale, colour);
+        vcp_core::vision::draw_segment(picture, from, to, colour);
+        if let Feature::Composite(first) = &composite.first {
+            draw_composite(picture, percept, first, Some(p), eps2, scale, colour);
+        }
+        if let Feature::Composite(second) = &composite.second {
+            draw_composite(picture, percept, second, Some(q), eps2, scale, colour);
+        }
+    }
+}
+
 /// What the model makes of one view: its visual class, greedy action and value.
 fn reading(model: &RlvcModel, img: &RgbImage) -> anyhow::Result<Reading> {
     let percept = PerceptFeatures::of(&Observation::Image(img.clone()), &model.features)
@@ -291,4 +408,87 @@ fn stage_line(s: &StageReport, evaluated: &str) -> String {
         "stage {}: {} classes, {} aliased, {} features{evaluated}, {:.1} s",
         s.stage, s.classes, s.aliased, s.features, s.elapsed_seconds
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vcp_core::env::{CarObservation, CarOnHillParams};
+    use vcp_core::rl::QTable;
+    use vcp_core::rlvc::PerceptClassifier;
+    use vcp_core::vision::FeatureConfig;
+
+    #[test]
+    fn composites_are_drawn_where_they_are_found_and_written_as_trees() {
+        let params = CarOnHillParams {
+            observation: CarObservation::Image,
+            width: 64,
+            height: 48,
+            ..CarOnHillParams::default()
+        };
+        let task = TaskSpec::CarOnTheHill(params.clone());
+        let seed = Seed(5);
+        let features = FeatureConfig {
+            max_keypoints: 20,
+            ..FeatureConfig::default()
+        };
+        // A composite of two keypoints of the first view drawn: found there, by construction.
+        let Observation::Image(view) = task.build().unwrap().reset(seed.child(0usize)) else {
+            panic!("an image task")
+        };
+        let percept = PerceptFeatures::of(&Observation::Image(view), &features).unwrap();
+        let PerceptFeatures::Descriptors {
+            dim,
+            rows,
+            positions,
+            ..
+        } = &percept
+        else {
+            panic!("an image percept")
+        };
+        assert!(positions.len() >= 2);
+        let (p, q) = (positions[0], positions[1]);
+        let composite = Feature::Composite(Box::new(Composite {
+            first: Feature::Descriptor(rows[..*dim].to_vec()),
+            second: Feature::Descriptor(rows[*dim..2 * dim].to_vec()),
+            offset: [q[0] - p[0], q[1] - p[1]],
+            tolerance: 1.0,
+        }));
+        let mut classifier = PerceptClassifier::single_class(features.epsilon());
+        classifier.split(0, composite).unwrap();
+        let model = RlvcModel {
+            classifier,
+            q: QTable::new(2, 2, 0.0),
+            features,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let run_dir = RunDir::create(&dir.path().join("run")).unwrap();
+        write_composites(&run_dir, &task, &model, seed).unwrap();
+
+        let text = std::fs::read_to_string(run_dir.path().join("composites.txt")).unwrap();
+        assert!(
+            text.starts_with("feature 0 (green in composites.png), depth 1:"),
+            "{text}"
+        );
+        assert!(text.contains("  κ1: descriptor d:"), "{text}");
+        let picture = image::open(run_dir.path().join("composites.png"))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(picture.width(), 64 * 8);
+        let green = vcp_core::vision::palette_colour(0);
+        assert!(
+            picture.pixels().any(|px| *px == green),
+            "the composite is drawn"
+        );
+        // A model without composites writes neither file.
+        let plain = RlvcModel {
+            classifier: PerceptClassifier::single_class(features.epsilon()),
+            q: QTable::new(1, 2, 0.0),
+            features,
+        };
+        let empty = RunDir::create(&dir.path().join("plain")).unwrap();
+        write_composites(&empty, &task, &plain, seed).unwrap();
+        assert!(!empty.path().join("composites.png").exists());
+        assert!(!empty.path().join("composites.txt").exists());
+    }
 }
