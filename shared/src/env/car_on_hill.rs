@@ -200,7 +200,7 @@ pub const SCORE_HORIZON: usize = 100;
 /// how often the goal is missed, and how long the successful trials are.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GridScore {
-    /// J: the mean discounted return (γ = [`SCORE_DISCOUNT`], horizon [`SCORE_HORIZON`]).
+    /// J: the mean discounted return (γ = `SCORE_DISCOUNT`, horizon `SCORE_HORIZON`).
     pub j: f64,
     /// Starts tried (289).
     pub starts: usize,
