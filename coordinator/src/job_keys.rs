@@ -334,6 +334,16 @@ const RLJC: &[KeyDoc] = &[
         "threshold tests [a_i < t] per action component, at midpoints of the class's actions; 0: none",
     ),
     key(
+        "initial_action_parts",
+        "list of integers",
+        "the first joint classes cut action component i into [i] equal parts (as RLVC's finite actions); []: one class",
+    ),
+    key(
+        "shared_percept_splits",
+        "bool",
+        "a perceptual split divides a joint class's whole percept region, with all its action boxes (as RLVC's split holds for every action)",
+    ),
+    key(
         "candidates_per_task",
         "integer",
         "candidates per scoring task",

@@ -56,12 +56,47 @@ max_steps = 40
         "report.txt",
         "stages.csv",
         "heading.png",
+        "heading.csv",
         "value.png",
         "partition.png",
     ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
     let report = report(&out);
+    // heading.csv: one row per lattice point outside the goal, its heading inside its class's
+    // box, its error what heading.png colours.
+    let csv = std::fs::read_to_string(out.join("heading.csv")).unwrap();
+    let mut rows = csv.lines();
+    assert!(
+        rows.next()
+            .unwrap()
+            .starts_with("x,y,heading,optimal_heading,error_degrees,class")
+    );
+    let rows: Vec<Vec<f64>> = rows
+        .map(|r| {
+            r.split(',')
+                .map(|c| c.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    assert_eq!(
+        rows.len() as u64,
+        report["heading"]["points"].as_u64().unwrap()
+    );
+    let within = rows
+        .iter()
+        .filter(|r| {
+            assert!(
+                r[6] <= r[2] && r[2] < r[7],
+                "heading outside its box: {r:?}"
+            );
+            r[4] < 22.5
+        })
+        .count();
+    assert_eq!(
+        within as u64,
+        report["heading"]["within_22_5_degrees"].as_u64().unwrap()
+    );
     assert!(
         report["action_splits"].as_u64().unwrap() > 0,
         "the headings must be split: {report}"

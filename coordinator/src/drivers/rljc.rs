@@ -233,7 +233,8 @@ fn angle_between(a: f64, b: f64) -> f64 {
 }
 
 /// `heading.png` (the greedy heading at each point of a 20×20 lattice: blue within 22.5° of the
-/// straight line to the goal, orange within 45°, red beyond) and `value.png` (V over the same
+/// straight line to the goal, orange within 45°, red beyond), `heading.csv` (the same points
+/// with the greedy class, its box of headings, samples and Q) and `value.png` (V over the same
 /// lattice); returns the headings' figures.
 fn write_navigation_maps(
     dir: &RunDir,
@@ -246,6 +247,10 @@ fn write_navigation_maps(
     let n = 20usize;
     let mut arrows: [Vec<render::Arrow>; 3] = Default::default();
     let mut values = Vec::with_capacity(n * n);
+    let mut csv = String::from(
+        "x,y,heading,optimal_heading,error_degrees,class,box_low,box_high,class_samples,q,\
+         compatible_classes\n",
+    );
     let (mut points, mut within, mut total_error) = (0usize, 0usize, 0.0f64);
     for i in 0..n {
         for j in 0..n {
@@ -268,6 +273,17 @@ fn write_navigation_maps(
             total_error += error;
             let degrees = error.to_degrees();
             within += usize::from(degrees < 22.5);
+            let _ = writeln!(
+                csv,
+                "{x},{y},{heading},{},{degrees},{},{},{},{},{},{}",
+                best[0],
+                greedy.class,
+                greedy.region.low[0],
+                greedy.region.high[0],
+                model.samples.get(greedy.class).copied().unwrap_or(0),
+                greedy.value.map_or(String::new(), |v| v.to_string()),
+                model.classifier.compatible(&percept).len(),
+            );
             let length = w.min(h) / n as f64 * 0.6;
             let bucket = if degrees < 22.5 {
                 0
@@ -318,6 +334,7 @@ fn write_navigation_maps(
         )?,
         &dir.path().join("value.png"),
     )?;
+    dir.write("heading.csv", csv.as_bytes())?;
     write_partition(dir, &env, model)?;
     Ok(HeadingField {
         points,

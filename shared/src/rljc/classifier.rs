@@ -106,6 +106,38 @@ impl JointClassifier {
         }
     }
 
+    /// The classifier whose classes cut the action box into `parts[d]` equal parts along
+    /// each component d (a component without an entry is not cut), over every percept: a
+    /// balanced tree of action tests, the parts of the lowest actions first.
+    pub fn action_grid(epsilon: f32, actions: ActionBox, parts: &[usize]) -> Self {
+        let mut classifier = Self::single_class(epsilon, actions);
+        for (dim, &k) in parts.iter().enumerate().take(classifier.actions.low.len()) {
+            let (lo, hi) = (
+                f64::from(classifier.actions.low[dim]),
+                f64::from(classifier.actions.high[dim]),
+            );
+            let cut = |j: usize| (lo + (hi - lo) * j as f64 / k as f64) as f32;
+            // Every leaf so far spans the whole component: cut each into parts [0, k).
+            let mut pending: Vec<(usize, usize, usize)> =
+                (0..classifier.n_classes).map(|c| (c, 0, k)).collect();
+            while let Some((class, first, end)) = pending.pop() {
+                if end - first < 2 {
+                    continue;
+                }
+                let middle = (first + end) / 2;
+                let feature = JointFeature::ActionBelow {
+                    dim,
+                    threshold: cut(middle),
+                };
+                if let Some(below) = classifier.split(class, feature) {
+                    pending.push((class, middle, end));
+                    pending.push((below, first, middle));
+                }
+            }
+        }
+        classifier
+    }
+
     /// J_k(s, a): the joint class of a (percept, action) pair.
     pub fn classify(&self, percept: &PerceptFeatures, action: &[f32]) -> usize {
         let eps2 = self.epsilon * self.epsilon;
@@ -194,6 +226,142 @@ impl JointClassifier {
             class,
             feature,
         )
+    }
+
+    /// The node where the percept region of `class` begins: the highest ancestor of its leaf
+    /// reached from it through action tests only. Below it, every leaf holds the same percepts
+    /// (in a tree whose perceptual tests all come before its action tests). `None`: no leaf of
+    /// that class.
+    pub fn region_root(&self, class: usize) -> Option<usize> {
+        let mut parent = vec![None; self.nodes.len()];
+        for (i, node) in self.nodes.iter().enumerate() {
+            if let Node::Test {
+                present, absent, ..
+            } = node
+            {
+                for child in [*present, *absent] {
+                    if let Some(p) = parent.get_mut(child) {
+                        *p = Some(i);
+                    }
+                }
+            }
+        }
+        let mut node = self.nodes.iter().position(|n| *n == Node::Leaf { class })?;
+        while let Some(p) = parent[node] {
+            let on_action = match &self.nodes[p] {
+                Node::Test { feature, .. } => {
+                    self.features.get(*feature).is_some_and(|f| f.is_action())
+                }
+                Node::Leaf { .. } => false,
+            };
+            if !on_action {
+                break;
+            }
+            node = p;
+        }
+        Some(node)
+    }
+
+    /// The joint classes of the percept region of `class` ([`Self::region_root`]): how many a
+    /// shared perceptual split of it adds.
+    pub fn region_classes(&self, class: usize) -> Option<usize> {
+        let mut stack = vec![self.region_root(class)?];
+        let mut leaves = 0;
+        while let Some(node) = stack.pop() {
+            match self.nodes.get(node)? {
+                Node::Leaf { .. } => leaves += 1,
+                Node::Test {
+                    present, absent, ..
+                } => stack.extend([*present, *absent]),
+            }
+        }
+        Some(leaves)
+    }
+
+    /// Splits the percepts of the whole region of `class` ([`Self::region_root`]) by a
+    /// perceptual `feature`: the region's action partition is copied to the percepts with the
+    /// feature, whose leaves become new classes (numbered in walk order); the rest keep their
+    /// classes. As RLVC's split of a class holds for every action, the joint classes a view is
+    /// compatible with keep sharing one set of percepts, so their Q compare actions on the same
+    /// views. Returns the number of classes added (`None`: no such class). The nodes are
+    /// renumbered in walk order.
+    pub fn split_percept_region(&mut self, class: usize, feature: Feature) -> Option<usize> {
+        let root = self.region_root(class)?;
+        let feature = JointFeature::Percept(feature);
+        let feature_index = match self.features.iter().position(|f| *f == feature) {
+            Some(i) => i,
+            None => {
+                self.features.push(feature);
+                self.features.len() - 1
+            }
+        };
+        let before = self.n_classes;
+        let mut rebuilt = Vec::with_capacity(self.nodes.len() * 2);
+        let mut next_class = self.n_classes;
+        // Work items: (old node, whether its leaves get new classes, where to write the new
+        // index: the parent's slot), walked in preorder so children come after parents.
+        enum Slot {
+            Root,
+            Present(usize),
+            Absent(usize),
+        }
+        let mut stack = vec![(0usize, false, Slot::Root, true)];
+        while let Some((old, relabel, slot, may_split)) = stack.pop() {
+            let index = rebuilt.len();
+            match slot {
+                Slot::Root => {}
+                Slot::Present(p) | Slot::Absent(p) => {
+                    if let Some(Node::Test {
+                        present, absent, ..
+                    }) = rebuilt.get_mut(p)
+                    {
+                        if matches!(slot, Slot::Present(_)) {
+                            *present = index;
+                        } else {
+                            *absent = index;
+                        }
+                    }
+                }
+            }
+            if old == root && may_split {
+                rebuilt.push(Node::Test {
+                    feature: feature_index,
+                    present: 0,
+                    absent: 0,
+                });
+                // Pushed in reverse: the copy with the feature is walked first.
+                stack.push((old, relabel, Slot::Absent(index), false));
+                stack.push((old, true, Slot::Present(index), false));
+                continue;
+            }
+            match self.nodes.get(old)? {
+                Node::Leaf { class } => {
+                    let class = if relabel {
+                        next_class += 1;
+                        next_class - 1
+                    } else {
+                        *class
+                    };
+                    rebuilt.push(Node::Leaf { class });
+                }
+                Node::Test {
+                    feature,
+                    present,
+                    absent,
+                } => {
+                    rebuilt.push(Node::Test {
+                        feature: *feature,
+                        present: 0,
+                        absent: 0,
+                    });
+                    stack.push((*absent, relabel, Slot::Absent(index), may_split));
+                    stack.push((*present, relabel, Slot::Present(index), may_split));
+                }
+            }
+        }
+        self.nodes = rebuilt;
+        self.n_classes = next_class;
+        Some(next_class - before)
     }
 
     /// Tests on the action among the selected features: the action splits.

@@ -9,6 +9,7 @@ use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
 use crate::env::{Environment, Space};
 use crate::exec::{ExecError, Executor, Shared};
 use crate::learn_error::LearnError;
+use crate::param_error::ParamError;
 use crate::policy::MalformedModel;
 use crate::rlvc::{
     CandidateScore, Moments, PerceptFeatures, PerceptSet, StopReason, better, calibrated_features,
@@ -354,7 +355,23 @@ pub fn learn_observed(
     };
     let started = Instant::now();
     let epsilon = params.features.epsilon();
-    let mut classifier = JointClassifier::single_class(epsilon, ActionBox { low, high });
+    if params.initial_action_parts.len() > low.len() {
+        return Err(LearnError::parameter(
+            "rljc",
+            ParamError::new(
+                "initial_action_parts",
+                format!(
+                    "at most one entry per action component: the task's actions have {}",
+                    low.len()
+                ),
+            ),
+        ));
+    }
+    let mut classifier = JointClassifier::action_grid(
+        epsilon,
+        ActionBox { low, high },
+        &params.initial_action_parts,
+    );
     classifier
         .validate()
         .map_err(|e| LearnError::Environment(format!("the task's action space: {e}")))?;
@@ -483,6 +500,7 @@ pub fn learn_observed(
             features: feature_config,
         };
         let (mut splits, mut action_splits) = (0, 0);
+        let mut region_splits: Vec<(f64, usize, crate::rlvc::Feature)> = Vec::new();
         let mut most_significant: Option<(f64, usize)> = None;
         for (c, pool) in &pools {
             let Some(score) = &best[*c] else { continue };
@@ -497,11 +515,39 @@ pub fn learn_observed(
             if p < params.alpha {
                 let feature = pool[score.candidate].clone();
                 tracing::debug!(stage, class = c, p, gain = score.gain, ?feature, "split");
-                let on_action = feature.is_action();
-                if classifier.split(*c, feature).is_some() {
-                    splits += 1;
-                    action_splits += usize::from(on_action);
+                match feature {
+                    // Split later, one per percept region.
+                    JointFeature::Percept(f) if params.shared_percept_splits => {
+                        region_splits.push((p, *c, f));
+                    }
+                    feature => {
+                        let on_action = feature.is_action();
+                        if classifier.split(*c, feature).is_some() {
+                            splits += 1;
+                            action_splits += usize::from(on_action);
+                        }
+                    }
                 }
+            }
+        }
+        // Shared perceptual splits: the most significant of each percept region (the lowest
+        // class among equals), each copying its region's action partition.
+        region_splits.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut regions_split = std::collections::HashSet::new();
+        let regions: Vec<Option<usize>> = region_splits
+            .iter()
+            .map(|(_, c, _)| classifier.region_root(*c))
+            .collect();
+        for ((_, c, feature), region) in region_splits.into_iter().zip(regions) {
+            let Some(region) = region else { continue };
+            let leaves = classifier.region_classes(c).unwrap_or(usize::MAX);
+            if !regions_split.insert(region)
+                || classifier.n_classes.saturating_add(leaves) > params.max_classes
+            {
+                continue;
+            }
+            if classifier.split_percept_region(c, feature).is_some() {
+                splits += 1;
             }
         }
         let report = JointStageReport {

@@ -65,6 +65,16 @@ pub struct RljcParams {
     /// Threshold candidates `[a_i < t]` per action component, at midpoints of the actions
     /// observed in the class; 0: no action split (RLVC's classes over one action box).
     pub action_thresholds: usize,
+    /// The first joint classifier cuts each action component into this many equal parts
+    /// (component by component; a missing entry: 1), as RLVC starts from a finite set of
+    /// actions: refinement then splits percepts and parts from there. Empty: one joint class
+    /// over the whole box (the thesis's start).
+    pub initial_action_parts: Vec<usize>,
+    /// A perceptual split divides the percepts of the joint class's whole percept region,
+    /// every box of actions it holds (as RLVC's split of a class holds for every action), at
+    /// most one per region and stage; the joint classes a view is compatible with then always
+    /// share one set of percepts. Off: the thesis's split of the one joint class.
+    pub shared_percept_splits: bool,
     /// Candidates per scoring task.
     pub candidates_per_task: usize,
     /// The visual features of image percepts (`[rljc.features]`).
@@ -87,6 +97,8 @@ impl Default for RljcParams {
             candidate_budget: 500,
             thresholds_per_value: 15,
             action_thresholds: 31,
+            initial_action_parts: Vec::new(),
+            shared_percept_splits: false,
             candidates_per_task: 100,
             features: FeatureConfig::default(),
         }
@@ -129,6 +141,30 @@ impl RljcParams {
             if value > 1000 {
                 return Err(ParamError::new(key, "at most 1000"));
             }
+        }
+        if let Some(&parts) = self
+            .initial_action_parts
+            .iter()
+            .find(|&&k| !(1..=64).contains(&k))
+        {
+            return Err(ParamError::new(
+                "initial_action_parts",
+                format!("parts per action component in 1..=64, not {parts}"),
+            ));
+        }
+        let initial_classes = self
+            .initial_action_parts
+            .iter()
+            .try_fold(1usize, |n, &k| n.checked_mul(k))
+            .unwrap_or(usize::MAX);
+        if initial_classes > self.max_classes {
+            return Err(ParamError::new(
+                "initial_action_parts",
+                format!(
+                    "at most max_classes ({}) joint classes in all, not {initial_classes}",
+                    self.max_classes
+                ),
+            ));
         }
         if self.max_classes < 1 {
             return Err(ParamError::new("max_classes", "at least 1"));

@@ -302,3 +302,261 @@ fn the_model_is_the_same_with_any_number_of_threads() {
     };
     assert_eq!(run(1), run(3));
 }
+
+#[test]
+fn an_action_grid_cuts_each_component_into_equal_parts_for_every_percept() {
+    let actions = ActionBox {
+        low: vec![0.0, -1.0],
+        high: vec![4.0, 1.0],
+    };
+    let classifier = JointClassifier::action_grid(0.1, actions.clone(), &[4, 2]);
+    classifier.validate().unwrap();
+    assert_eq!(classifier.n_classes, 8);
+    // Three heading cuts and one cut of the second component, shared by the four parts.
+    assert_eq!(classifier.action_features(), 4);
+    assert_eq!(classifier.nodes.len(), 15, "7 tests, 8 leaves");
+    let leaves = classifier.compatible(&PerceptFeatures::Vector(vec![0.3]));
+    assert_eq!(leaves.len(), 8);
+    // Walk order is the lowest actions first, heading by heading part, then the second
+    // component's halves.
+    let boxes: Vec<(Vec<f32>, Vec<f32>)> = leaves
+        .iter()
+        .map(|l| (l.region.low.clone(), l.region.high.clone()))
+        .collect();
+    let mut expected = Vec::new();
+    for part in 0..4 {
+        for half in 0..2 {
+            let (a, b) = (part as f32, -1.0 + half as f32);
+            expected.push((vec![a, b], vec![a + 1.0, b + 1.0]));
+        }
+    }
+    assert_eq!(boxes, expected);
+    let classes: std::collections::BTreeSet<usize> = leaves.iter().map(|l| l.class).collect();
+    assert_eq!(classes.len(), 8, "one class per part");
+    // No entries: the thesis's single class; a component without an entry is not cut.
+    assert_eq!(
+        JointClassifier::action_grid(0.1, actions.clone(), &[]),
+        JointClassifier::single_class(0.1, actions.clone())
+    );
+    assert_eq!(
+        JointClassifier::action_grid(0.1, actions, &[3]).n_classes,
+        3
+    );
+}
+
+#[test]
+fn learning_starts_from_the_initial_action_parts_and_refuses_bad_ones() {
+    // The push corridor's true cut 0.5 is the middle of two initial parts: they explain every
+    // residual, and nothing is left to split.
+    let params = RljcParams {
+        initial_action_parts: vec![2],
+        ..corridor_params()
+    };
+    let run = learn(
+        &mut PushCorridor { threshold: 0.5 },
+        &params,
+        Seed(2),
+        &LocalExecutor::new(1).unwrap(),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(run.model.classifier.n_classes, 2);
+    assert_eq!(
+        run.model.classifier.features,
+        vec![JointFeature::ActionBelow {
+            dim: 0,
+            threshold: 0.5
+        }]
+    );
+    assert_eq!(run.stopped, StopReason::NoAliasedClass);
+    let greedy = run.model.greedy(&PerceptFeatures::Vector(vec![0.5]));
+    assert_eq!(greedy.action, vec![0.75]);
+
+    for (parts, what) in [
+        (vec![0], "in 1..=64"),
+        (vec![2, 2], "one entry per action component"),
+        (vec![64, 64], "at most max_classes"),
+    ] {
+        let err = learn(
+            &mut PushCorridor { threshold: 0.5 },
+            &RljcParams {
+                initial_action_parts: parts.clone(),
+                ..corridor_params()
+            },
+            Seed(2),
+            &LocalExecutor::new(1).unwrap(),
+            &mut |_| {},
+        )
+        .unwrap_err();
+        assert!(err.is_bad_input(), "{parts:?}: {err}");
+        assert!(err.to_string().contains("initial_action_parts"), "{err}");
+        assert!(err.to_string().contains(what), "{parts:?}: {err}");
+    }
+}
+
+#[test]
+fn a_shared_perceptual_split_copies_the_regions_action_partition() {
+    let actions = ActionBox {
+        low: vec![0.0],
+        high: vec![4.0],
+    };
+    let mut classifier = JointClassifier::action_grid(0.1, actions, &[4]);
+    // A finer cut of one part first (class 0 holds [3, 4)): the region holds five classes.
+    let finer = classifier
+        .split(
+            0,
+            JointFeature::ActionBelow {
+                dim: 0,
+                threshold: 3.5,
+            },
+        )
+        .unwrap();
+    let boxes_of = |c: &JointClassifier, x: f32| {
+        c.compatible(&PerceptFeatures::Vector(vec![x]))
+            .into_iter()
+            .map(|l| (l.region.low[0], l.region.high[0], l.class))
+            .collect::<Vec<_>>()
+    };
+    let before = boxes_of(&classifier, 0.2);
+    assert_eq!(classifier.region_root(finer), Some(0));
+    assert_eq!(classifier.region_classes(finer), Some(5));
+    let below = Feature::Below {
+        index: 0,
+        threshold: 0.5,
+    };
+    assert_eq!(
+        classifier.split_percept_region(finer, below.clone()),
+        Some(5)
+    );
+    classifier.validate().unwrap();
+    assert_eq!(classifier.n_classes, 10);
+    // Views without the feature keep their classes; views with it get the same boxes, as new
+    // classes.
+    assert_eq!(boxes_of(&classifier, 0.7), before);
+    let split: Vec<_> = boxes_of(&classifier, 0.2);
+    assert_eq!(
+        split.iter().map(|b| (b.0, b.1)).collect::<Vec<_>>(),
+        before.iter().map(|b| (b.0, b.1)).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        split.iter().map(|b| b.2).collect::<Vec<_>>(),
+        (5..10).collect::<Vec<_>>()
+    );
+    // The next region split of a class below the perceptual test divides only its side.
+    assert_eq!(classifier.region_classes(7), Some(5));
+    assert_eq!(classifier.region_root(0), classifier.region_root(finer));
+    assert_ne!(classifier.region_root(0), classifier.region_root(7));
+    let other = Feature::Below {
+        index: 0,
+        threshold: 0.1,
+    };
+    assert_eq!(classifier.split_percept_region(7, other), Some(5));
+    classifier.validate().unwrap();
+    assert_eq!(boxes_of(&classifier, 0.7), before);
+    assert_eq!(
+        boxes_of(&classifier, 0.05)
+            .iter()
+            .map(|b| b.2)
+            .collect::<Vec<_>>(),
+        (10..15).collect::<Vec<_>>()
+    );
+    for x in [0.05, 0.2, 0.7] {
+        for leaf in classifier.compatible(&PerceptFeatures::Vector(vec![x])) {
+            let a = leaf.region.centre();
+            assert_eq!(
+                classifier.classify(&PerceptFeatures::Vector(vec![x]), &a),
+                leaf.class
+            );
+        }
+    }
+}
+
+/// Two rooms and a continuous push a ∈ [0, 1]: in room 0 a push of at least 0.5 reaches the
+/// goal, in room 1 one below 0.5 does; any other push leaves the agent where it is. The room
+/// and the push together explain the value.
+struct TwoRooms {
+    room: usize,
+}
+
+impl Environment for TwoRooms {
+    fn observation_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0],
+            high: vec![1.0],
+        }
+    }
+    fn action_space(&self) -> Space {
+        Space::Box {
+            low: vec![0.0],
+            high: vec![1.0],
+        }
+    }
+    fn reset(&mut self, seed: Seed) -> Observation {
+        self.room = seed.rng().random_range(0..2);
+        Observation::Vector(vec![self.room as f32])
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let Action::Continuous(a) = action else {
+            return Err(EnvError::NotRunning);
+        };
+        let reached = (a[0] >= 0.5) == (self.room == 0);
+        Ok(Step::towards_goal(
+            Observation::Vector(vec![self.room as f32]),
+            reached,
+            1.0,
+            0.0,
+        ))
+    }
+}
+
+#[test]
+fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
+    let params = RljcParams {
+        initial_action_parts: vec![2],
+        shared_percept_splits: true,
+        max_episode_steps: 5,
+        ..corridor_params()
+    };
+    let run = learn(
+        &mut TwoRooms { room: 0 },
+        &params,
+        Seed(3),
+        &LocalExecutor::new(1).unwrap(),
+        &mut |_| {},
+    )
+    .unwrap();
+    let model = &run.model;
+    model.validate().unwrap();
+    // One split of the rooms, over both halves of the pushes: four classes, each room's best
+    // push in the half that reaches its goal.
+    assert_eq!(model.classifier.n_classes, 4, "{:?}", model.classifier);
+    let tests_on_percepts = model
+        .classifier
+        .nodes
+        .iter()
+        .filter(|n| {
+            matches!(n, Node::Test { feature, .. }
+                if !model.classifier.features[*feature].is_action())
+        })
+        .count();
+    assert_eq!(
+        tests_on_percepts, 1,
+        "one split of the rooms for both halves"
+    );
+    assert!(
+        matches!(&model.classifier.nodes[0], Node::Test { feature, .. }
+            if !model.classifier.features[*feature].is_action()),
+        "the rooms' test comes before the pushes' cut"
+    );
+    for (room, best_half) in [(0.0f32, 0.75f32), (1.0, 0.25)] {
+        let percept = PerceptFeatures::Vector(vec![room]);
+        let leaves = model.classifier.compatible(&percept);
+        assert_eq!(leaves.len(), 2);
+        assert_eq!(
+            model.greedy(&percept).action,
+            vec![best_half],
+            "room {room}"
+        );
+    }
+    assert_eq!(run.stopped, StopReason::NoAliasedClass);
+}
