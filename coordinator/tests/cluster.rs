@@ -816,25 +816,38 @@ fn an_rlvc_job_gives_the_model_bytes_of_vcp_run() {
 
 #[test]
 fn an_rljc_job_gives_the_model_bytes_of_vcp_run_on_three_workers() {
-    let dir = tempfile::tempdir().unwrap();
-    let job = dir.path().join("rljc.toml");
-    std::fs::write(
-        &job,
-        "name = \"rljc\"\nkind = \"rljc\"\nseed = 3\n\
-         [task.car-on-the-hill]\nobservation = \"state\"\nforces = \"continuous\"\n\
-         [rljc]\ninteractions = 1500\nmax_episode_steps = 50\nmax_stages = 6\n\
-         candidates_per_task = 8\n[evaluation]\nepisodes = 4\nmax_steps = 50\n",
-    )
-    .unwrap();
-    run_here_and_on_workers(dir.path(), &job, 3);
-    for file in ["model.json", "job.toml"] {
-        same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
+    // The thesis's single first class, then a first cut into force parts with perceptual
+    // splits shared by each region's parts.
+    for extra in [
+        "",
+        "initial_action_parts = [4]\nshared_percept_splits = true\n",
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let job = dir.path().join("rljc.toml");
+        std::fs::write(
+            &job,
+            format!(
+                "name = \"rljc\"\nkind = \"rljc\"\nseed = 3\n\
+                 [task.car-on-the-hill]\nobservation = \"state\"\nforces = \"continuous\"\n\
+                 [rljc]\ninteractions = 1500\nmax_episode_steps = 50\nmax_stages = 6\n\
+                 candidates_per_task = 8\n{extra}[evaluation]\nepisodes = 4\nmax_steps = 50\n"
+            ),
+        )
+        .unwrap();
+        run_here_and_on_workers(dir.path(), &job, 3);
+        for file in ["model.json", "job.toml"] {
+            same_file(&dir.path().join("local"), &dir.path().join("cluster"), file);
+        }
+        let model = std::fs::read_to_string(dir.path().join("local/model.json")).unwrap();
+        assert!(
+            model.contains("action-below"),
+            "the model splits on the force: {model}"
+        );
+        assert!(
+            model.contains("\"percept\""),
+            "the model splits on the state: {model}"
+        );
     }
-    let model = std::fs::read_to_string(dir.path().join("local/model.json")).unwrap();
-    assert!(
-        model.contains("action-below"),
-        "the model splits on the force: {model}"
-    );
 }
 
 /// `vcp workers --json`, keyed by worker name.
