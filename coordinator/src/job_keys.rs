@@ -924,6 +924,7 @@ mod tests {
                         "integer" => "integer",
                         "float" => "float",
                         "bool" => "boolean",
+                        t if t.starts_with("list of") => "array",
                         _ => "string",
                     };
                     assert_eq!(default.type_str(), expected, "{kind}: {}", info.key);
