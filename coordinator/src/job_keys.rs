@@ -335,6 +335,16 @@ const RLJC: &[KeyDoc] = &[
         "integer",
         "threshold tests [a_i < t] per action component, at midpoints of the class's actions; 0: none",
     ),
+    key(
+        "initial_action_parts",
+        "list of integers",
+        "the first joint classes cut action component i into [i] equal parts (as RLVC's finite actions); []: one class",
+    ),
+    key(
+        "shared_percept_splits",
+        "bool",
+        "a perceptual split divides a joint class's whole percept region, with all its action boxes (as RLVC's split holds for every action)",
+    ),
     CANDIDATES_PER_TASK,
 ];
 
@@ -912,6 +922,7 @@ mod tests {
                         "integer" => "integer",
                         "float" => "float",
                         "bool" => "boolean",
+                        t if t.starts_with("list of") => "array",
                         _ => "string",
                     };
                     assert_eq!(default.type_str(), expected, "{kind}: {}", info.key);
