@@ -5,6 +5,14 @@ use crate::rlvc::{Feature, Node, PerceptFeatures, StopReason};
 use crate::seed::Seed;
 use rand::RngExt;
 
+/// [0, 1]: the percepts and the pushes of the test tasks below.
+fn unit_box() -> Space {
+    Space::Box {
+        low: vec![0.0],
+        high: vec![1.0],
+    }
+}
+
 /// A one-cell corridor with a continuous push a ∈ [0, 1]: a push of at least `threshold`
 /// reaches the goal (reward 1, terminal), a weaker one leaves the agent where it is. The
 /// percept never changes, so only the action can explain the value.
@@ -14,16 +22,10 @@ struct PushCorridor {
 
 impl Environment for PushCorridor {
     fn observation_space(&self) -> Space {
-        Space::Box {
-            low: vec![0.0],
-            high: vec![1.0],
-        }
+        unit_box()
     }
     fn action_space(&self) -> Space {
-        Space::Box {
-            low: vec![0.0],
-            high: vec![1.0],
-        }
+        unit_box()
     }
     fn reset(&mut self, _seed: Seed) -> Observation {
         Observation::Vector(vec![0.5])
@@ -480,16 +482,10 @@ struct TwoRooms {
 
 impl Environment for TwoRooms {
     fn observation_space(&self) -> Space {
-        Space::Box {
-            low: vec![0.0],
-            high: vec![1.0],
-        }
+        unit_box()
     }
     fn action_space(&self) -> Space {
-        Space::Box {
-            low: vec![0.0],
-            high: vec![1.0],
-        }
+        unit_box()
     }
     fn reset(&mut self, seed: Seed) -> Observation {
         self.room = seed.rng().random_range(0..2);
