@@ -1952,7 +1952,6 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let mut workers =
         runtime.block_on(async { WorkerServiceClient::new(raw_channel(&coordinator.url).await) });
-    let pull = by_hand::pull;
     let (liar, liar_secret, job) = runtime.block_on(async {
         let registered = workers
             .register_worker(by_hand::registration("liar", 2, ""))
@@ -1966,7 +1965,7 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
             let max = 2 - tasks.len() as u32;
             tasks.extend(
                 workers
-                    .pull_tasks(pull(&liar, &secret, max))
+                    .pull_tasks(by_hand::pull(&liar, &secret, max))
                     .await
                     .unwrap()
                     .into_inner()
@@ -2011,7 +2010,7 @@ fn with_verification_a_lying_worker_is_outvoted_and_its_outputs_never_stored() {
     assert_eq!(count(&listed["second"], "disagreements"), 0);
     // The liar gets no more tasks, and is told why.
     let refused = runtime
-        .block_on(workers.pull_tasks(pull(&liar, &liar_secret, 1)))
+        .block_on(workers.pull_tasks(by_hand::pull(&liar, &liar_secret, 1)))
         .unwrap_err();
     assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
     assert!(refused.message().contains("no more tasks"), "{refused:?}");

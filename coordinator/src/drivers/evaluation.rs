@@ -193,7 +193,8 @@ pub struct Judged<'a> {
     /// A campus with `test_views_per_pose`: the same episodes shown the views held out from
     /// learning.
     pub test_evaluation: Option<EvaluationReport>,
-    /// Car-on-the-hill: J, the mean discounted return over the 289 standard starts.
+    /// Car-on-the-hill: J, the mean discounted return over the 289 standard starts (the
+    /// grid's `j`, under the key reports have always had).
     pub score: Option<f64>,
     /// Car-on-the-hill: J with the starts that missed the goal and the mean length of the
     /// successful trials, over the same 289 starts (on views as on states, as thesis §5.2.4).
@@ -212,10 +213,11 @@ pub struct Judged<'a> {
 }
 
 impl<'a> Judged<'a> {
-    /// The final figures of `policy` on `task`, whose outcomes on the evaluation episodes are
-    /// `outcomes`: the same episodes shown a campus's held-out views, and J, the goals missed and the
-    /// successful trials' length over car-on-the-hill's standard starts. `started` is when the final evaluation began. The maps' figures
-    /// ([`Judged::draw_maps`]) and the perception check are the driver's to fill in.
+    /// The final figures of `policy`, whose outcomes on the evaluation episodes are `outcomes`:
+    /// the same episodes shown a campus's held-out views, and on car-on-the-hill J, the goals
+    /// missed and the successful trials' length over the 289 standard starts. `started` is when
+    /// the final evaluation began. The maps' figures ([`Judged::draw_maps`]) and the perception
+    /// check are the driver's to fill in.
     pub fn of<E: Executor>(
         evaluator: &Evaluator<'_, E>,
         policy: &Policy,

@@ -87,10 +87,10 @@ pub fn run(
     // ALGORITHM: RLJC, then an evaluation of its greedy policy as a batch of tasks.
     let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
     let mut learning = Learning::start(&plan(job), reporting, evaluator);
-    let (params, seed) = (&job.rljc, root.child("rljc"));
     let run = {
         let mut observer = learning.observer("success", rljc_policy, stage_line);
-        learn_observed(env.as_mut(), params, seed, executor, &mut observer)?
+        let seed = root.child("rljc");
+        learn_observed(env.as_mut(), &job.rljc, seed, executor, &mut observer)?
     };
     let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
 

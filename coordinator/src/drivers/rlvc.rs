@@ -77,10 +77,10 @@ pub fn run(
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
     let mut learning = Learning::start(&plan(job), reporting, evaluator);
-    let (params, seed) = (&job.rlvc, root.child("rlvc"));
     let run = {
         let mut observer = learning.observer("success", rlvc_policy, stage_line);
-        learn_observed(env.as_mut(), params, seed, executor, &mut observer)?
+        let seed = root.child("rlvc");
+        learn_observed(env.as_mut(), &job.rlvc, seed, executor, &mut observer)?
     };
     let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
 
