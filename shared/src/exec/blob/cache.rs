@@ -8,7 +8,7 @@ use serde::de::DeserializeOwned;
 use std::any::Any;
 use std::fmt;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, TryLockError};
 
 /// A blob: its bytes, its manifest, and (once decoded) the value they encode.
 pub struct Blob {
@@ -140,33 +140,50 @@ impl Blob {
 
     /// The value these bytes encode, decoded at the first call and shared afterwards.
     pub fn decode<T: DeserializeOwned + Send + Sync + 'static>(&self) -> Result<Arc<T>, BlobError> {
-        let parse = || {
-            let bytes = self.bytes().ok_or(BlobError::Decode {
-                blob: self.id,
-                reason: "its bytes were released after an earlier decode".into(),
-            })?;
-            without_context(|| postcard::from_bytes::<T>(&bytes)).map_err(|e| BlobError::Decode {
+        let parse = |bytes: &[u8]| {
+            without_context(|| postcard::from_bytes::<T>(bytes)).map_err(|e| BlobError::Decode {
                 blob: self.id,
                 reason: e.to_string(),
             })
         };
-        // A decode can run rayon work (a forest's trees are parsed in parallel); a pool thread
-        // waiting for it may run another task of the pool meanwhile, and that task may want
-        // this very blob. It must not wait for the lock its own thread holds: it decodes a
-        // copy of its own.
+        // The thread decoding this blob, decoding it again (a value that reads its own blob):
+        // it must not wait for the lock it holds.
         if DECODING.with(|d| d.borrow().contains(&self.id)) {
-            return parse().map(Arc::new);
+            let bytes = self.bytes().ok_or(BlobError::Decode {
+                blob: self.id,
+                reason: "its bytes were released after an earlier decode".into(),
+            })?;
+            return parse(&bytes).map(Arc::new);
         }
-        // Held while decoding: concurrent tasks wait for the one decode instead of repeating it.
-        let mut decoded = self.decoded.lock().unwrap_or_else(|p| p.into_inner());
+        // Concurrent tasks wait for the one decode instead of repeating it, except on a rayon
+        // pool thread. A decode can run rayon work (a forest's trees are parsed in parallel), and
+        // a pool thread that took a part of it may, while it waits for another part, start
+        // another task that wants this very blob: waiting for the lock there would never end,
+        // on this thread or on any other. Such a task decodes a copy of its own instead.
+        let mut decoded = match self.decoded.try_lock() {
+            Ok(decoded) => decoded,
+            Err(TryLockError::Poisoned(p)) => p.into_inner(),
+            Err(TryLockError::WouldBlock) => match self.bytes() {
+                Some(bytes) if rayon::current_thread_index().is_some() => {
+                    return parse(&bytes).map(Arc::new);
+                }
+                // Elsewhere, or once the decode in progress has released the bytes (it has
+                // finished its rayon work then), the lock is free soon.
+                _ => self.decoded.lock().unwrap_or_else(|p| p.into_inner()),
+            },
+        };
         if let Some(value) = decoded.as_ref()
             && let Ok(value) = Arc::clone(value).downcast::<T>()
         {
             return Ok(value);
         }
+        let bytes = self.bytes().ok_or(BlobError::Decode {
+            blob: self.id,
+            reason: "its bytes were released after an earlier decode".into(),
+        })?;
         let value = {
             let _marked = DecodingMark::new(self.id);
-            Arc::new(parse()?)
+            Arc::new(parse(&bytes)?)
         };
         *decoded = Some(Arc::clone(&value) as Arc<dyn Any + Send + Sync>);
         if self.release_when_decoded.load(Ordering::SeqCst) {
