@@ -366,4 +366,71 @@ mod tests {
         let cached = SAME.get().unwrap().decode::<u64>().unwrap();
         assert_eq!(*cached, 21);
     }
+
+    /// Set by [`Gated`]'s decode once it holds its blob's lock.
+    static GATED_HOLDS_THE_LOCK: AtomicBool = AtomicBool::new(false);
+    /// Set once the other pool thread's decode of the same blob has returned.
+    static OTHER_DECODE_RETURNED: AtomicBool = AtomicBool::new(false);
+
+    /// Waits up to 20 s for `flag`, so that a deadlock fails the test instead of hanging it.
+    fn wait_for(flag: &AtomicBool) -> bool {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        while !flag.load(Ordering::SeqCst) {
+            if std::time::Instant::now() > deadline {
+                return false;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        true
+    }
+
+    /// A value whose decoding, under its blob's lock, waits for another pool thread to decode the
+    /// same blob: what a forest's decode does when it waits for a part of its parallel parse that
+    /// another pool thread took, and that thread meanwhile runs a task wanting the blob.
+    struct Gated(u64);
+
+    impl<'de> Deserialize<'de> for Gated {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let value = u64::deserialize(d)?;
+            GATED_HOLDS_THE_LOCK.store(true, Ordering::SeqCst);
+            if !wait_for(&OTHER_DECODE_RETURNED) {
+                return Err(serde::de::Error::custom(
+                    "the other pool thread's decode of this blob never returned",
+                ));
+            }
+            Ok(Gated(value))
+        }
+    }
+
+    #[test]
+    fn a_pool_thread_never_waits_for_a_decode_another_thread_holds() {
+        let blob = Blob::new(postcard::to_stdvec(&21u64).unwrap());
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (mut holder, mut other) = (None, None);
+        pool.scope(|s| {
+            s.spawn(|_| holder = Some(blob.decode::<Gated>().map(|g| g.0)));
+            s.spawn(|_| {
+                assert!(
+                    wait_for(&GATED_HOLDS_THE_LOCK),
+                    "the first decode never started"
+                );
+                other = Some(blob.decode::<u64>().map(|v| *v));
+                OTHER_DECODE_RETURNED.store(true, Ordering::SeqCst);
+            });
+        });
+        assert_eq!(
+            other.unwrap().unwrap(),
+            21,
+            "the pool thread decoded a copy"
+        );
+        assert_eq!(
+            holder
+                .unwrap()
+                .expect("the decode under the lock waited for ever"),
+            21
+        );
+    }
 }
