@@ -18,7 +18,7 @@ use crate::rljc::RljcParams;
 use crate::rlvc::RlvcParams;
 use crate::trees::{DataSpec, ForestSpec};
 use crate::vapi::VapiParams;
-use crate::vision::FeatureConfig;
+use crate::vision::{DetectorKind, FeatureConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -405,7 +405,9 @@ struct Database {
     rows_per_percept: u64,
     /// What one percept is, for messages.
     what: String,
-    image: bool,
+    /// The feature key (below `[SECTION.features]`) that bounds a percept's features, beside the
+    /// interactions: none for a vector percept.
+    per_percept_key: Option<&'static str>,
 }
 
 impl Database {
@@ -424,7 +426,24 @@ impl Database {
                 features: bytes,
                 rows_per_percept: 1,
                 what: human_size(bytes),
-                image,
+                per_percept_key: None,
+            });
+        }
+        if features.detector == DetectorKind::None {
+            // No local feature: a view is its colour layout alone, one row per percept.
+            let layout = features.appearance.dim() as u64 * 4;
+            return Some(Database {
+                interactions,
+                distinct,
+                pixels: bytes,
+                features: layout,
+                rows_per_percept: 1,
+                what: format!(
+                    "{} of pixels and a colour layout of {} floats",
+                    human_size(bytes),
+                    features.appearance.dim()
+                ),
+                per_percept_key: Some("appearance.grid"),
             });
         }
         let keypoints = match features.max_keypoints {
@@ -444,7 +463,7 @@ impl Database {
                 human_size(bytes),
                 human_size(descriptors)
             ),
-            image,
+            per_percept_key: Some("max_keypoints"),
         })
     }
 
@@ -472,10 +491,9 @@ impl Database {
             .saturating_add(percepts)
             .saturating_add(self.interactions.saturating_mul(INTERACTION_BYTES))
             .saturating_add(extra);
-        let keys = if self.image {
-            format!("{section}.interactions or {section}.features.max_keypoints")
-        } else {
-            format!("{section}.interactions")
+        let keys = match self.per_percept_key {
+            Some(key) => format!("{section}.interactions or {section}.features.{key}"),
+            None => format!("{section}.interactions"),
         };
         MemoryEstimate {
             bytes,

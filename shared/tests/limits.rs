@@ -363,6 +363,19 @@ fn memory_estimates_grow_with_the_counts_that_drive_them_and_every_example_fits_
         "interactions = 10000\n[rlvc.features]\nmax_keypoints = 600",
     );
     assert!(estimate(&more_keypoints).bytes > many.bytes);
+    // No detector: a view is its colour layout alone, whatever max_keypoints says.
+    let layout_alone = car.replace(
+        "interactions = 100",
+        "interactions = 10000\n[rlvc.features]\ndetector = \"none\"\nmax_keypoints = 600",
+    );
+    let layout_alone = estimate(&layout_alone);
+    assert!(
+        layout_alone.drivers.contains("colour layout of 48 floats"),
+        "{}",
+        layout_alone.drivers
+    );
+    assert!(layout_alone.keys.contains("rlvc.features.appearance.grid"));
+    assert!(layout_alone.bytes < many.bytes, "{layout_alone:?} {many:?}");
     // The small visual gridworld has 16 views: a larger database holds no more percepts, and
     // costs only its interactions.
     let small = estimate(VISUAL);
