@@ -12,8 +12,8 @@ use crate::learn_error::LearnError;
 use crate::param_error::ParamError;
 use crate::policy::MalformedModel;
 use crate::rlvc::{
-    CandidateScore, Moments, PerceptFeatures, PerceptSet, StopReason, better, calibrated_features,
-    features_taking_views,
+    CandidateScore, Moments, PerceptFeatures, PerceptSet, Refining, Run, UnitSamples, better,
+    calibrated_features, check_descriptor_lengths, check_features, features_taking_views,
 };
 use crate::seed::Seed;
 use crate::vision::FeatureConfig;
@@ -88,25 +88,11 @@ impl RljcModel {
                 "Q of joint class {c} is not a finite number"
             )));
         }
-        self.features
-            .validate()
-            .map_err(|e| MalformedModel(e.to_string()))?;
-        let epsilon = self.classifier.epsilon;
-        if !(epsilon.is_finite() && epsilon > 0.0) {
-            return Err(MalformedModel(format!(
-                "the classifier's epsilon is {epsilon}, not a positive distance"
-            )));
-        }
+        check_features(&self.features, self.classifier.epsilon)?;
         let dim = self.features.feature_dim();
         for (i, feature) in self.classifier.features.iter().enumerate() {
-            if let JointFeature::Percept(crate::rlvc::Feature::Descriptor(d)) = feature
-                && d.len() != dim
-            {
-                return Err(MalformedModel(format!(
-                    "feature {i} is a descriptor of {} floats, but these feature settings \
-                     extract {dim}",
-                    d.len()
-                )));
+            if let JointFeature::Percept(f) = feature {
+                check_descriptor_lengths(i, f, dim)?;
             }
         }
         Ok(())
@@ -277,17 +263,7 @@ pub struct JointStageReport {
 }
 
 /// The result of [`learn_observed`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct RljcRun {
-    /// The final model.
-    pub model: RljcModel,
-    /// Every stage.
-    pub stages: Vec<JointStageReport>,
-    /// Why the last stage was the last.
-    pub stopped: StopReason,
-    /// Interactions collected.
-    pub interactions_collected: usize,
-}
+pub type RljcRun = Run<RljcModel, JointStageReport>;
 
 /// The database mapped through a joint classifier: every interaction's class, and the
 /// compatible classes of each distinct next percept, computed once per percept (they change
@@ -332,9 +308,7 @@ pub fn learn_observed(
     executor: &impl Executor,
     on_stage: &mut dyn FnMut(&JointStageReport, &RljcModel) -> Result<(), ExecError>,
 ) -> Result<RljcRun, LearnError> {
-    params
-        .validate()
-        .map_err(|invalid| LearnError::parameter("rljc", invalid))?;
+    params.checked()?;
     let Space::Box { low, high } = env.action_space() else {
         return Err(LearnError::Environment(
             "RLJC needs a box (continuous) action space".into(),
@@ -378,8 +352,7 @@ pub fn learn_observed(
     let features = features_taking_views(&mut db, &mut cache, &feature_config, executor)?;
     drop(cache);
 
-    let mut stages = Vec::new();
-    let stopped;
+    let mut refining = Refining::new(params.test, params.max_classes, params.max_stages);
     let mut solution;
     let mut stage = 0;
     loop {
@@ -407,6 +380,7 @@ pub fn learn_observed(
                         > params.alias_variance
             })
             .collect();
+        refining.testing(stage, n_classes, aliased.len());
         let refine = stage < params.max_stages && n_classes < params.max_classes;
         let mut tasks = Vec::new();
         let mut pools: Vec<(usize, Vec<JointFeature>)> = Vec::new();
@@ -415,42 +389,21 @@ pub fn learn_observed(
             if members.len() < 2 * params.min_samples {
                 continue;
             }
-            let mut local: HashMap<PerceptId, u32> = HashMap::new();
-            let mut distinct: Vec<PerceptId> = Vec::new();
-            let triples: Vec<(u32, u32, f64)> = members
-                .iter()
-                .map(|&t| {
-                    let p = db.interactions[t].percept;
-                    let id = *local.entry(p).or_insert_with(|| {
-                        distinct.push(p);
-                        (distinct.len() - 1) as u32
-                    });
-                    (id, 0, residuals[t])
-                })
-                .collect();
+            let unit = UnitSamples::of(members.iter().map(|&t| (t, 0)), &db, &features, &residuals);
             let actions: Vec<Vec<f32>> = members
                 .iter()
                 .map(|&t| db.continuous_actions[t].clone())
                 .collect();
-            let percepts: Vec<Arc<PerceptFeatures>> = distinct
-                .iter()
-                .map(|&p| Arc::clone(&features[p as usize]))
-                .collect();
-            let mut weights = vec![0.0f64; percepts.len()];
-            for &(id, _, residual) in &triples {
-                let w = &mut weights[id as usize];
-                *w = w.max(residual.abs());
-            }
-            let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
+            let refs: Vec<&PerceptFeatures> = unit.percepts.iter().map(|p| p.as_ref()).collect();
             let pool = joint_candidates(
                 &refs,
-                &weights,
+                &unit.weights,
                 &actions,
                 params,
                 seed.child("candidates").child(stage).child(c),
             );
-            let percepts = Shared::new(Arc::new(PerceptSet::new(percepts)));
-            let triples = Shared::new(Arc::new(triples));
+            let percepts = Shared::new(Arc::new(PerceptSet::new(unit.percepts)));
+            let triples = Shared::new(Arc::new(unit.triples));
             let actions = Shared::new(Arc::new(actions));
             for (chunk_index, chunk) in pool.chunks(params.candidates_per_task).enumerate() {
                 tasks.push(ScoreJointCandidates {
@@ -488,17 +441,12 @@ pub fn learn_observed(
         };
         let (mut splits, mut action_splits) = (0, 0);
         let mut region_splits: Vec<(f64, usize, crate::rlvc::Feature)> = Vec::new();
-        let mut most_significant: Option<(f64, usize)> = None;
         for (c, pool) in &pools {
             let Some(score) = &best[*c] else { continue };
             if classifier.n_classes >= params.max_classes {
                 break;
             }
-            let p = params.test.p_value(score);
-            let smaller_side = score.present.n.min(score.absent.n);
-            if most_significant.is_none_or(|(best_p, _)| p < best_p) {
-                most_significant = Some((p, smaller_side));
-            }
+            let p = refining.p_value(score);
             if p < params.alpha {
                 let feature = pool[score.candidate].clone();
                 tracing::debug!(stage, class = c, p, gain = score.gain, ?feature, "split");
@@ -551,15 +499,7 @@ pub fn learn_observed(
             value_iterations: solution.iterations,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
-        on_stage(&report, &stage_model)?;
-        stages.push(report);
-        if splits == 0 {
-            stopped = StopReason::after_a_stage_without_split(
-                aliased.len(),
-                [n_classes, params.max_classes],
-                [stage, params.max_stages],
-                most_significant,
-            );
+        if refining.end_stage(splits, report, &stage_model, on_stage)? {
             break;
         }
         stage += 1;
@@ -570,15 +510,11 @@ pub fn learn_observed(
         solution =
             solve_joint_classes(&samples, &compatible, classifier.n_classes, params.discount);
     }
-    Ok(RljcRun {
-        model: RljcModel {
-            classifier,
-            q: solution.q,
-            samples: solution.samples,
-            features: feature_config,
-        },
-        stages,
-        stopped,
-        interactions_collected: db.interactions.len(),
-    })
+    let model = RljcModel {
+        classifier,
+        q: solution.q,
+        samples: solution.samples,
+        features: feature_config,
+    };
+    Ok(refining.finish(model, db.interactions.len()))
 }

@@ -28,80 +28,39 @@ pub use learn::{
 pub use select::ScoreJointCandidates;
 
 use crate::param_error::ParamError;
-use crate::rlvc::{SignificanceTest, refinement_of};
+use crate::rlvc::{refinement_of, refinement_params};
 use crate::vision::FeatureConfig;
-use serde::{Deserialize, Serialize};
 
-/// `[rljc]` in a job file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RljcParams {
-    /// Interactions in the database (collected once, actions drawn uniformly from the box).
-    pub interactions: usize,
-    /// Step cap of an exploration episode (a truncation).
-    pub max_episode_steps: usize,
-    /// Explore from every state rather than the task's starts; the evaluation always uses the
-    /// task's own starts.
-    pub exploring_starts: bool,
-    /// Discount γ.
-    pub discount: f64,
-    /// Stop after this many refinement stages.
-    pub max_stages: usize,
-    /// Stop refining once there are this many joint classes.
-    pub max_classes: usize,
-    /// Significance level α of the t-test that accepts a split.
-    pub alpha: f64,
-    /// `"welch"` (the default) or `"student"`: the two-sample t-test per joint class.
-    pub test: SignificanceTest,
-    /// Fewest samples of a joint class to test it, and of each side of a split.
-    pub min_samples: usize,
-    /// A joint class is aliased when the variance of its residuals exceeds this.
-    pub alias_variance: f64,
-    /// Most perceptual candidates scored per joint class (descriptors and bits; value
-    /// thresholds come on top).
-    pub candidate_budget: usize,
-    /// Threshold candidates `[x_i < t]` per real value of the percept; 0: none.
-    pub thresholds_per_value: usize,
-    /// Threshold candidates `[a_i < t]` per action component, at midpoints of the actions
-    /// observed in the class; 0: no action split (RLVC's classes over one action box).
-    pub action_thresholds: usize,
-    /// The first joint classifier cuts each action component into this many equal parts
-    /// (component by component; a missing entry: 1), as RLVC starts from a finite set of
-    /// actions: refinement then splits percepts and parts from there. Empty: one joint class
-    /// over the whole box (the thesis's start).
-    pub initial_action_parts: Vec<usize>,
-    /// A perceptual split divides the percepts of the joint class's whole percept region,
-    /// every box of actions it holds (as RLVC's split of a class holds for every action), at
-    /// most one per region and stage; the joint classes a view is compatible with then always
-    /// share one set of percepts. Off: the thesis's split of the one joint class.
-    pub shared_percept_splits: bool,
-    /// Candidates per scoring task.
-    pub candidates_per_task: usize,
-    /// The visual features of image percepts (`[rljc.features]`).
-    pub features: FeatureConfig,
-}
-
-impl Default for RljcParams {
-    fn default() -> Self {
-        RljcParams {
-            interactions: 5000,
-            max_episode_steps: 20,
-            exploring_starts: true,
-            discount: 0.9,
-            max_stages: 50,
-            max_classes: 500,
-            alpha: 0.05,
-            test: SignificanceTest::Welch,
-            min_samples: 5,
-            alias_variance: 1e-12,
-            candidate_budget: 500,
-            thresholds_per_value: 15,
-            action_thresholds: 31,
-            initial_action_parts: Vec::new(),
-            shared_percept_splits: false,
-            candidates_per_task: 100,
-            features: FeatureConfig::default(),
+refinement_params! {
+    /// `[rljc]` in a job file.
+    pub struct RljcParams {
+        /// Interactions in the database (collected once, actions drawn uniformly from the box).
+        pub interactions: usize = 5000,
+        /// Step cap of an exploration episode (a truncation).
+        pub max_episode_steps: usize = 20,
+        refinement {
+            table: "rljc",
+            classes: "joint classes",
+            tested: "joint class",
+            tests: "the two-sample t-test per joint class",
         }
+        /// Threshold candidates `[a_i < t]` per action component, at midpoints of the actions
+        /// observed in the class; 0: no action split (RLVC's classes over one action box).
+        pub action_thresholds: usize = 31,
+        /// The first joint classifier cuts each action component into this many equal parts
+        /// (component by component; a missing entry: 1), as RLVC starts from a finite set of
+        /// actions: refinement then splits percepts and parts from there. Empty: one joint class
+        /// over the whole box (the thesis's start).
+        pub initial_action_parts: Vec<usize> = Vec::new(),
+        /// A perceptual split divides the percepts of the joint class's whole percept region,
+        /// every box of actions it holds (as RLVC's split of a class holds for every action), at
+        /// most one per region and stage; the joint classes a view is compatible with then always
+        /// share one set of percepts. Off: the thesis's split of the one joint class.
+        pub shared_percept_splits: bool = false,
+        /// Candidates per scoring task.
+        pub candidates_per_task: usize = 100,
+        /// The visual features of image percepts (`[rljc.features]`).
+        pub features: FeatureConfig = FeatureConfig::default(),
     }
 }
 

@@ -2,9 +2,10 @@
 
 use super::classifier::PerceptClassifier;
 use super::percepts::{Feature, PerceptFeatures};
+use super::refining::{Refining, Run, UnitSamples};
 use super::select::{CandidateScore, Moments, PerceptSet, ScoreCandidates, better};
 use super::{ExplorationKind, Refresh, RlvcParams};
-use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
+use crate::data::{Explorer, InteractionDatabase, collect};
 use crate::env::{Environment, Observation, Space};
 use crate::exec::{ExecError, Executor, Shared, Task, TaskError, TaskId};
 use crate::learn_error::LearnError;
@@ -131,6 +132,42 @@ pub struct StageReport {
     pub elapsed_seconds: f64,
 }
 
+/// Checks what a model read from a file (RLVC's or RLJC's) extracts its percepts with: the
+/// feature settings, and the classifier's ε, a positive distance.
+pub(crate) fn check_features(features: &FeatureConfig, epsilon: f32) -> Result<(), MalformedModel> {
+    features
+        .validate()
+        .map_err(|e| MalformedModel(e.to_string()))?;
+    if !(epsilon.is_finite() && epsilon > 0.0) {
+        return Err(MalformedModel(format!(
+            "the classifier's epsilon is {epsilon}, not a positive distance"
+        )));
+    }
+    Ok(())
+}
+
+/// Checks that every descriptor of a model's `i`-th selected `feature` (a composite's too) has
+/// the `dim` floats its feature settings extract: another length would never match a percept.
+pub(crate) fn check_descriptor_lengths(
+    i: usize,
+    feature: &Feature,
+    dim: usize,
+) -> Result<(), MalformedModel> {
+    let mut lengths = Vec::new();
+    match feature {
+        Feature::Descriptor(d) => lengths.push(d.len()),
+        Feature::Composite(c) => c.each_descriptor(&mut |d| lengths.push(d.len())),
+        Feature::Bit(_) | Feature::Below { .. } => {}
+    }
+    match lengths.into_iter().find(|&n| n != dim) {
+        Some(wrong) => Err(MalformedModel(format!(
+            "feature {i} holds a descriptor of {wrong} floats, but these feature settings \
+             extract {dim}"
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// A learned RLVC model: the classifier and Q over its classes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RlvcModel {
@@ -158,30 +195,11 @@ impl RlvcModel {
                 self.classifier.n_classes
             )));
         }
-        self.features
-            .validate()
-            .map_err(|e| MalformedModel(e.to_string()))?;
-        let epsilon = self.classifier.epsilon;
-        if !(epsilon.is_finite() && epsilon > 0.0) {
-            return Err(MalformedModel(format!(
-                "the classifier's epsilon is {epsilon}, not a positive distance"
-            )));
-        }
+        check_features(&self.features, self.classifier.epsilon)?;
         self.classifier.validate()?;
         let dim = self.features.feature_dim();
         for (i, feature) in self.classifier.features.iter().enumerate() {
-            let mut lengths = Vec::new();
-            match feature {
-                Feature::Descriptor(d) => lengths.push(d.len()),
-                Feature::Composite(c) => c.each_descriptor(&mut |d| lengths.push(d.len())),
-                Feature::Bit(_) | Feature::Below { .. } => {}
-            }
-            if let Some(wrong) = lengths.into_iter().find(|&n| n != dim) {
-                return Err(MalformedModel(format!(
-                    "feature {i} holds a descriptor of {wrong} floats, but these feature \
-                     settings extract {dim}"
-                )));
-            }
+            check_descriptor_lengths(i, feature, dim)?;
         }
         Ok(())
     }
@@ -271,17 +289,7 @@ impl std::fmt::Display for StopReason {
 }
 
 /// The result of [`learn`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct RlvcRun {
-    /// The final model.
-    pub model: RlvcModel,
-    /// Every stage.
-    pub stages: Vec<StageReport>,
-    /// Why the last stage was the last.
-    pub stopped: StopReason,
-    /// Interactions collected in total.
-    pub interactions_collected: usize,
-}
+pub type RlvcRun = Run<RlvcModel, StageReport>;
 
 /// Percepts whose pixels are put into extraction tasks at a time: the copies of one wave only,
 /// rather than of the whole database (20,000 navigation views are 1 GB of pixels).
@@ -719,9 +727,7 @@ pub fn learn_observed(
     executor: &impl Executor,
     on_stage: &mut dyn FnMut(&StageReport, &RlvcModel) -> Result<(), ExecError>,
 ) -> Result<RlvcRun, LearnError> {
-    params
-        .validate()
-        .map_err(|invalid| LearnError::parameter("rlvc", invalid))?;
+    params.checked()?;
     let Space::Discrete(n_actions) = env.action_space() else {
         return Err(LearnError::Environment(
             "RLVC needs a discrete action space".into(),
@@ -733,12 +739,10 @@ pub fn learn_observed(
     let mut feature_config = params.features;
     let mut classifier = PerceptClassifier::single_class(epsilon);
     let mut cache: HashMap<[u8; 32], Arc<PerceptFeatures>> = HashMap::new();
-    let mut stages = Vec::new();
+    let mut refining = Refining::new(params.test, params.max_classes, params.max_stages);
     let mut collected = 0;
     let mut db = InteractionDatabase::default();
     let mut q = QTable::new(1, n_actions, 0.0);
-    // Every path through the last stage (`refine` false) sets it: this value is never kept.
-    let mut stopped = StopReason::StageCap;
 
     for stage in 0..=params.max_stages {
         // PLUMBING: the database of this stage, and the features of its percepts.
@@ -828,6 +832,7 @@ pub fn learn_observed(
                 })
             })
             .collect();
+        refining.testing(stage, n_classes, aliased.len());
         let mut tasks = Vec::new();
         let mut owners = Vec::new(); // (class, candidate list index) of each task
         let mut pools: Vec<Vec<Feature>> = Vec::new();
@@ -857,29 +862,9 @@ pub fn learn_observed(
             if samples.len() < 2 * params.min_samples {
                 continue;
             }
-            let mut local: HashMap<PerceptId, u32> = HashMap::new();
-            let mut distinct: Vec<PerceptId> = Vec::new();
-            let sample_triples: Vec<(u32, u32, f64)> = samples
-                .iter()
-                .map(|&(t, group)| {
-                    let p = db.interactions[t].percept;
-                    let id = *local.entry(p).or_insert_with(|| {
-                        distinct.push(p);
-                        (distinct.len() - 1) as u32
-                    });
-                    (id, group, residuals[t])
-                })
-                .collect();
-            let percepts: Vec<Arc<PerceptFeatures>> = distinct
-                .iter()
-                .map(|&p| Arc::clone(&features[p as usize]))
-                .collect();
-            let refs: Vec<&PerceptFeatures> = percepts.iter().map(|p| p.as_ref()).collect();
-            let mut weights = vec![0.0f64; percepts.len()];
-            for &(local_id, _, residual) in &sample_triples {
-                let w = &mut weights[local_id as usize];
-                *w = w.max(residual.abs());
-            }
+            let unit_samples = UnitSamples::of(samples, &db, &features, &residuals);
+            let refs: Vec<&PerceptFeatures> =
+                unit_samples.percepts.iter().map(|p| p.as_ref()).collect();
             let unit_seed = |name: &str| {
                 let seed = seed.child(name).child(stage).child(c);
                 match action {
@@ -889,7 +874,7 @@ pub fn learn_observed(
             };
             let pool = candidates(
                 &refs,
-                &weights,
+                &unit_samples.weights,
                 epsilon,
                 params.candidate_budget,
                 params.thresholds_per_value,
@@ -898,8 +883,8 @@ pub fn learn_observed(
             let unit = ScoringUnit {
                 class: c,
                 action,
-                percepts: Shared::new(Arc::new(PerceptSet::new(percepts))),
-                samples: Shared::new(Arc::new(sample_triples)),
+                percepts: Shared::new(Arc::new(PerceptSet::new(unit_samples.percepts))),
+                samples: Shared::new(Arc::new(unit_samples.triples)),
                 pool: pools.len(),
                 composite_seed: unit_seed("composites"),
             };
@@ -991,13 +976,12 @@ pub fn learn_observed(
             features: feature_config,
         };
         let mut splits = 0;
-        let mut most_significant: Option<(f64, usize)> = None;
         for (c, found) in best.iter().enumerate() {
             let Some((score, pool)) = found else { continue };
             if classifier.n_classes >= params.max_classes {
                 break;
             }
-            let p = params.test.p_value(score);
+            let p = refining.p_value(score);
             tracing::debug!(
                 stage,
                 class = c,
@@ -1007,10 +991,6 @@ pub fn learn_observed(
                 absent = score.absent.n,
                 "best candidate"
             );
-            let smaller_side = score.present.n.min(score.absent.n);
-            if most_significant.is_none_or(|(best_p, _)| p < best_p) {
-                most_significant = Some((p, smaller_side));
-            }
             if p < params.alpha {
                 let feature = pools[*pool][score.candidate].clone();
                 if params.compaction {
@@ -1034,15 +1014,7 @@ pub fn learn_observed(
             composites: composites_scored,
             elapsed_seconds: started.elapsed().as_secs_f64(),
         };
-        on_stage(&report, &stage_model)?;
-        stages.push(report);
-        if splits == 0 {
-            stopped = StopReason::after_a_stage_without_split(
-                aliased.len(),
-                [n_classes, params.max_classes],
-                [stage, params.max_stages],
-                most_significant,
-            );
+        if refining.end_stage(splits, report, &stage_model, on_stage)? {
             break;
         }
     }
@@ -1052,14 +1024,10 @@ pub fn learn_observed(
         let mapped = map_interactions(&db, &features, &classifier);
         q = solve_mapped(&mapped, classifier.n_classes, n_actions, params.discount)?;
     }
-    Ok(RlvcRun {
-        model: RlvcModel {
-            classifier,
-            q,
-            features: feature_config,
-        },
-        stages,
-        stopped,
-        interactions_collected: collected,
-    })
+    let model = RlvcModel {
+        classifier,
+        q,
+        features: feature_config,
+    };
+    Ok(refining.finish(model, collected))
 }

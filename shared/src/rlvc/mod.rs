@@ -18,6 +18,7 @@ mod classifier;
 pub mod composite;
 mod learn;
 mod percepts;
+mod refining;
 mod select;
 mod separability;
 
@@ -28,8 +29,12 @@ pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
     features_of, learn, learn_observed,
 };
-pub(crate) use learn::{candidates, features_taking_views, midpoint_cuts};
+pub(crate) use learn::{
+    candidates, check_descriptor_lengths, check_features, features_taking_views, midpoint_cuts,
+};
 pub use percepts::{Feature, PerceptError, PerceptFeatures};
+pub use refining::Run;
+pub(crate) use refining::{Refining, UnitSamples};
 pub use select::{
     CandidateScore, Moments, PerceptSet, ScoreCandidates, SignificanceTest, better, f_test_p_value,
     t_test_p_value,
@@ -52,91 +57,46 @@ pub enum Refresh {
     EachStage,
 }
 
-/// `[rlvc]` in a job file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RlvcParams {
-    /// Interactions per database.
-    pub interactions: usize,
-    /// Step cap of an exploration episode (a truncation).
-    pub max_episode_steps: usize,
-    /// `"once"` or `"each-stage"`.
-    pub refresh: Refresh,
-    /// `"uniform"` (the default), `"balanced"` or `"epsilon-greedy"`.
-    pub exploration: ExplorationKind,
-    /// ε of ε-greedy exploration.
-    pub epsilon: f64,
-    /// Explore from every state (any cell, place or point) rather than the task's starts; the
-    /// evaluation always uses the task's own starts.
-    pub exploring_starts: bool,
-    /// Discount γ of the mapped MDP.
-    pub discount: f64,
-    /// Stop after this many refinement stages.
-    pub max_stages: usize,
-    /// Stop refining once there are this many visual classes.
-    pub max_classes: usize,
-    /// Significance level α of the significance test.
-    pub alpha: f64,
-    /// `"welch"` (the default) or `"student"`: a t-test per (class, action), as the thesis;
-    /// `"f-test"`: one test per class, its actions pooled.
-    pub test: SignificanceTest,
-    /// Fewest samples of a (class, action) to test it, and of each side of a split.
-    pub min_samples: usize,
-    /// A (class, action) is aliased when the variance of its residuals exceeds this.
-    pub alias_variance: f64,
-    /// Most candidate features scored per (class, action), drawn at random, near-duplicates merged.
-    pub candidate_budget: usize,
-    /// Threshold candidates `[x_i < t]` per real value (an image's colour layout, a vector
-    /// percept's components), at evenly spaced quantiles of the values observed; 0: none.
-    pub thresholds_per_value: usize,
-    /// Candidates per scoring task.
-    pub candidates_per_task: usize,
-    /// Compaction (thesis §5.1, Algorithm 5.2): after every stage's solve, merge the classes
-    /// whose Q agree, re-map the database and solve again. The classifier becomes a reduced
-    /// ordered decision diagram, in which a class can be a union of tree leaves.
-    pub compaction: bool,
-    /// Compaction merges two classes when their Q(class, a) differ by at most this for every
-    /// action a.
-    pub merge_tolerance: f64,
-    /// Composite features (thesis §5.2, Algorithms 5.3–5.4): in an aliased class where no
-    /// primitive feature is significant, score composites of two features found at a given
-    /// offset from each other. Image percepts only (their keypoints have positions).
-    pub composites: bool,
-    /// Composites drawn per scoring unit ((class, action), or class with the F-test) at a
-    /// stage that needs them.
-    pub composite_pairs: usize,
-    /// τ of the composites drawn: how far, in pixels, an observed offset may be from δ.
-    pub composite_tolerance: f32,
-    /// The visual features of image percepts (`[rlvc.features]`).
-    pub features: FeatureConfig,
-}
-
-impl Default for RlvcParams {
-    fn default() -> Self {
-        RlvcParams {
-            interactions: 5000,
-            max_episode_steps: 20,
-            refresh: Refresh::Once,
-            exploration: ExplorationKind::Uniform,
-            epsilon: 0.1,
-            exploring_starts: true,
-            discount: 0.9,
-            max_stages: 50,
-            max_classes: 500,
-            alpha: 0.05,
-            test: SignificanceTest::Welch,
-            min_samples: 5,
-            alias_variance: 1e-12,
-            candidate_budget: 500,
-            thresholds_per_value: 15,
-            candidates_per_task: 100,
-            compaction: false,
-            merge_tolerance: 1e-3,
-            composites: false,
-            composite_pairs: 200,
-            composite_tolerance: 2.0,
-            features: FeatureConfig::default(),
+refinement_params! {
+    /// `[rlvc]` in a job file.
+    pub struct RlvcParams {
+        /// Interactions per database.
+        pub interactions: usize = 5000,
+        /// Step cap of an exploration episode (a truncation).
+        pub max_episode_steps: usize = 20,
+        /// `"once"` or `"each-stage"`.
+        pub refresh: Refresh = Refresh::Once,
+        /// `"uniform"` (the default), `"balanced"` or `"epsilon-greedy"`.
+        pub exploration: ExplorationKind = ExplorationKind::Uniform,
+        /// ε of ε-greedy exploration.
+        pub epsilon: f64 = 0.1,
+        refinement {
+            table: "rlvc",
+            classes: "visual classes",
+            tested: "(class, action)",
+            tests: "a t-test per (class, action), as the thesis; `\"f-test\"`: one test per \
+                    class, its actions pooled",
         }
+        /// Candidates per scoring task.
+        pub candidates_per_task: usize = 100,
+        /// Compaction (thesis §5.1, Algorithm 5.2): after every stage's solve, merge the classes
+        /// whose Q agree, re-map the database and solve again. The classifier becomes a reduced
+        /// ordered decision diagram, in which a class can be a union of tree leaves.
+        pub compaction: bool = false,
+        /// Compaction merges two classes when their Q(class, a) differ by at most this for every
+        /// action a.
+        pub merge_tolerance: f64 = 1e-3,
+        /// Composite features (thesis §5.2, Algorithms 5.3–5.4): in an aliased class where no
+        /// primitive feature is significant, score composites of two features found at a given
+        /// offset from each other. Image percepts only (their keypoints have positions).
+        pub composites: bool = false,
+        /// Composites drawn per scoring unit ((class, action), or class with the F-test) at a
+        /// stage that needs them.
+        pub composite_pairs: usize = 200,
+        /// τ of the composites drawn: how far, in pixels, an observed offset may be from δ.
+        pub composite_tolerance: f32 = 2.0,
+        /// The visual features of image percepts (`[rlvc.features]`).
+        pub features: FeatureConfig = FeatureConfig::default(),
     }
 }
 
@@ -175,6 +135,91 @@ impl RlvcParams {
         .check()
     }
 }
+
+/// Declares a refinement learner's parameter `table` (`[rlvc]`, `[rljc]`), its `Default` and
+/// its `checked`: the learner's own keys, each with its default, around the settings of the
+/// refinement loop both learners share, which are declared here once, in the learner's words
+/// (the `classes` it refines, the unit `tested`, and what its `tests` are). A macro rather than a nested struct: serde's
+/// `flatten` would lose `deny_unknown_fields`, which names a misspelt key. Keys keep their
+/// order, so a resolved job reads the same.
+macro_rules! refinement_params {
+    (
+        $(#[$doc:meta])*
+        pub struct $name:ident {
+            $($(#[$before_doc:meta])* pub $before:ident: $before_type:ty = $before_default:expr,)*
+            refinement {
+                table: $table:literal,
+                classes: $classes:literal,
+                tested: $tested:literal,
+                tests: $tests:literal $(,)?
+            }
+            $($(#[$after_doc:meta])* pub $after:ident: $after_type:ty = $after_default:expr,)*
+        }
+    ) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $($(#[$before_doc])* pub $before: $before_type,)*
+            /// Explore from every state (any cell, place or point) rather than the task's starts;
+            /// the evaluation always uses the task's own starts.
+            pub exploring_starts: bool,
+            /// Discount γ.
+            pub discount: f64,
+            /// Stop after this many refinement stages.
+            pub max_stages: usize,
+            #[doc = concat!("Stop refining once there are this many ", $classes, ".")]
+            pub max_classes: usize,
+            /// Significance level α of the test that accepts a split.
+            pub alpha: f64,
+            #[doc = concat!("`\"welch\"` (the default) or `\"student\"`: ", $tests, ".")]
+            pub test: $crate::rlvc::SignificanceTest,
+            #[doc = concat!("Fewest samples of a ", $tested, " to test it, and of each side of a split.")]
+            pub min_samples: usize,
+            #[doc = concat!("A ", $tested, " is aliased when the variance of its residuals exceeds this.")]
+            pub alias_variance: f64,
+            #[doc = concat!(
+                "Most perceptual candidates (bits and descriptors, near-duplicates within ε ",
+                "merged) scored per ", $tested, "; value thresholds come on top."
+            )]
+            pub candidate_budget: usize,
+            /// Threshold candidates `[x_i < t]` per real value (an image's colour layout, a
+            /// vector percept's components), at evenly spaced quantiles of the values observed;
+            /// 0: none.
+            pub thresholds_per_value: usize,
+            $($(#[$after_doc])* pub $after: $after_type,)*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                $name {
+                    $($before: $before_default,)*
+                    exploring_starts: true,
+                    discount: 0.9,
+                    max_stages: 50,
+                    max_classes: 500,
+                    alpha: 0.05,
+                    test: $crate::rlvc::SignificanceTest::Welch,
+                    min_samples: 5,
+                    alias_variance: 1e-12,
+                    candidate_budget: 500,
+                    thresholds_per_value: 15,
+                    $($after: $after_default,)*
+                }
+            }
+        }
+
+        impl $name {
+            /// The parameters as the learner takes them: [`Self::validate`]d, an error naming
+            /// the key within its table.
+            pub(crate) fn checked(&self) -> Result<(), $crate::learn_error::LearnError> {
+                self.validate()
+                    .map_err(|invalid| $crate::learn_error::LearnError::parameter($table, invalid))
+            }
+        }
+    };
+}
+pub(crate) use refinement_params;
 
 /// The [`Refinement`] of a learner's parameters `$params`, whose shared settings bear the same
 /// names, with the learner's own words for what it tests and what its work grows with.
