@@ -114,8 +114,8 @@ pub fn run(
             seed: job.seed,
             task: job.task.name(),
         },
-        joint_classes: run.model.classifier.n_classes,
-        percept_features: run.model.classifier.features.len()
+        joint_classes: run.model.classifier.tree.n_classes,
+        percept_features: run.model.classifier.tree.features.len()
             - run.model.classifier.action_features(),
         action_splits: run.model.classifier.action_features(),
         stages: &run.stages,

@@ -4,7 +4,7 @@
 //! percepts times an axis-aligned box of actions.
 
 use crate::policy::MalformedModel;
-use crate::rlvc::{Feature, Node, PerceptFeatures};
+use crate::rlvc::{Feature, FeatureTree, Node, PerceptFeatures};
 use serde::{Deserialize, Serialize};
 
 /// A joint feature (§7.3.4): a test on the percept or on the action.
@@ -79,17 +79,14 @@ pub struct CompatibleLeaf {
     pub region: ActionBox,
 }
 
-/// The joint classifier: a flat tree (root at node 0) over joint features, and the action box.
+/// The joint classifier: a tree over joint features, whose leaves are the joint classes, and
+/// the action box.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JointClassifier {
-    /// The selected features, in order of selection.
-    pub features: Vec<JointFeature>,
-    /// Presence threshold ε of descriptor features.
-    pub epsilon: f32,
-    /// The tree, flat; a test's `present` child holds the pairs with the feature.
-    pub nodes: Vec<Node>,
-    /// Number of joint classes (leaves).
-    pub n_classes: usize,
+    /// The tree; a test's `present` child holds the (percept, action) pairs with its feature.
+    /// Flattened: a model file keeps the tree's keys beside `actions`.
+    #[serde(flatten)]
+    pub tree: FeatureTree<JointFeature>,
     /// The action space, a box: `[low_i, high_i]`.
     pub actions: ActionBox,
 }
@@ -98,10 +95,7 @@ impl JointClassifier {
     /// The classifier of one joint class over the action box `actions`.
     pub fn single_class(epsilon: f32, actions: ActionBox) -> Self {
         JointClassifier {
-            features: Vec::new(),
-            epsilon,
-            nodes: vec![Node::Leaf { class: 0 }],
-            n_classes: 1,
+            tree: FeatureTree::single_class(epsilon),
             actions,
         }
     }
@@ -119,7 +113,7 @@ impl JointClassifier {
             let cut = |j: usize| (lo + (hi - lo) * j as f64 / k as f64) as f32;
             // Every leaf so far spans the whole component: cut each into parts [0, k).
             let mut pending: Vec<(usize, usize, usize)> =
-                (0..classifier.n_classes).map(|c| (c, 0, k)).collect();
+                (0..classifier.tree.n_classes).map(|c| (c, 0, k)).collect();
             while let Some((class, first, end)) = pending.pop() {
                 if end - first < 2 {
                     continue;
@@ -140,27 +134,13 @@ impl JointClassifier {
 
     /// J_k(s, a): the joint class of a (percept, action) pair.
     pub fn classify(&self, percept: &PerceptFeatures, action: &[f32]) -> usize {
-        let eps2 = self.epsilon * self.epsilon;
-        let mut node = 0;
-        // Valid nodes have no cycle (children come after parents); the bound guards a file.
-        for _ in 0..=self.nodes.len() {
-            match self.nodes.get(node) {
-                Some(Node::Leaf { class }) => return *class,
-                Some(Node::Test {
-                    feature,
-                    present,
-                    absent,
-                }) => {
-                    let hit = self
-                        .features
-                        .get(*feature)
-                        .is_some_and(|f| f.holds(percept, action, eps2));
-                    node = if hit { *present } else { *absent };
-                }
-                None => return 0,
-            }
-        }
-        0
+        let eps2 = self.tree.epsilon * self.tree.epsilon;
+        self.tree.walk(|i| {
+            self.tree
+                .features
+                .get(i)
+                .is_some_and(|f| f.holds(percept, action, eps2))
+        })
     }
 
     /// The joint classes compatible with a percept, with the actions each holds for it
@@ -168,17 +148,22 @@ impl JointClassifier {
     /// test both, narrowing the box; a branch whose box is empty is skipped. In walk order,
     /// the actions below a threshold first: the order ties are broken in.
     pub fn compatible(&self, percept: &PerceptFeatures) -> Vec<CompatibleLeaf> {
-        let eps2 = self.epsilon * self.epsilon;
+        let eps2 = self.tree.epsilon * self.tree.epsilon;
         let mut out = Vec::new();
         let mut stack = vec![(0usize, self.actions.clone())];
         // Each node is pushed at most once per path; the bound guards a damaged file.
-        let mut budget = self.nodes.len().saturating_mul(self.nodes.len()).max(16);
+        let mut budget = self
+            .tree
+            .nodes
+            .len()
+            .saturating_mul(self.tree.nodes.len())
+            .max(16);
         while let Some((node, region)) = stack.pop() {
             budget = budget.saturating_sub(1);
             if budget == 0 {
                 break;
             }
-            match self.nodes.get(node) {
+            match self.tree.nodes.get(node) {
                 Some(Node::Leaf { class }) => out.push(CompatibleLeaf {
                     class: *class,
                     region,
@@ -187,7 +172,7 @@ impl JointClassifier {
                     feature,
                     present,
                     absent,
-                }) => match self.features.get(*feature) {
+                }) => match self.tree.features.get(*feature) {
                     Some(JointFeature::ActionBelow { dim, threshold })
                         if *dim < region.low.len() =>
                     {
@@ -219,13 +204,7 @@ impl JointClassifier {
     /// Replaces the leaf of `class` by a test of `feature`: the pairs with it form the new
     /// class, which is returned; the rest keep `class`.
     pub fn split(&mut self, class: usize, feature: JointFeature) -> Option<usize> {
-        crate::rlvc::split_leaf(
-            &mut self.nodes,
-            &mut self.features,
-            &mut self.n_classes,
-            class,
-            feature,
-        )
+        self.tree.split(class, feature)
     }
 
     /// The node where the percept region of `class` begins: the highest ancestor of its leaf
@@ -233,8 +212,8 @@ impl JointClassifier {
     /// (in a tree whose perceptual tests all come before its action tests). `None`: no leaf of
     /// that class.
     pub fn region_root(&self, class: usize) -> Option<usize> {
-        let mut parent = vec![None; self.nodes.len()];
-        for (i, node) in self.nodes.iter().enumerate() {
+        let mut parent = vec![None; self.tree.nodes.len()];
+        for (i, node) in self.tree.nodes.iter().enumerate() {
             if let Node::Test {
                 present, absent, ..
             } = node
@@ -246,12 +225,18 @@ impl JointClassifier {
                 }
             }
         }
-        let mut node = self.nodes.iter().position(|n| *n == Node::Leaf { class })?;
+        let mut node = self
+            .tree
+            .nodes
+            .iter()
+            .position(|n| *n == Node::Leaf { class })?;
         while let Some(p) = parent[node] {
-            let on_action = match &self.nodes[p] {
-                Node::Test { feature, .. } => {
-                    self.features.get(*feature).is_some_and(|f| f.is_action())
-                }
+            let on_action = match &self.tree.nodes[p] {
+                Node::Test { feature, .. } => self
+                    .tree
+                    .features
+                    .get(*feature)
+                    .is_some_and(|f| f.is_action()),
                 Node::Leaf { .. } => false,
             };
             if !on_action {
@@ -268,7 +253,7 @@ impl JointClassifier {
         let mut stack = vec![self.region_root(class)?];
         let mut leaves = 0;
         while let Some(node) = stack.pop() {
-            match self.nodes.get(node)? {
+            match self.tree.nodes.get(node)? {
                 Node::Leaf { .. } => leaves += 1,
                 Node::Test {
                     present, absent, ..
@@ -288,16 +273,16 @@ impl JointClassifier {
     pub fn split_percept_region(&mut self, class: usize, feature: Feature) -> Option<usize> {
         let root = self.region_root(class)?;
         let feature = JointFeature::Percept(feature);
-        let feature_index = match self.features.iter().position(|f| *f == feature) {
+        let feature_index = match self.tree.features.iter().position(|f| *f == feature) {
             Some(i) => i,
             None => {
-                self.features.push(feature);
-                self.features.len() - 1
+                self.tree.features.push(feature);
+                self.tree.features.len() - 1
             }
         };
-        let before = self.n_classes;
-        let mut rebuilt = Vec::with_capacity(self.nodes.len() * 2);
-        let mut next_class = self.n_classes;
+        let before = self.tree.n_classes;
+        let mut rebuilt = Vec::with_capacity(self.tree.nodes.len() * 2);
+        let mut next_class = self.tree.n_classes;
         // Work items: (old node, whether its leaves get new classes, where to write the new
         // index: the parent's slot), walked in preorder so children come after parents.
         enum Slot {
@@ -334,7 +319,7 @@ impl JointClassifier {
                 stack.push((old, true, Slot::Present(index), false));
                 continue;
             }
-            match self.nodes.get(old)? {
+            match self.tree.nodes.get(old)? {
                 Node::Leaf { class } => {
                     let class = if relabel {
                         next_class += 1;
@@ -359,14 +344,14 @@ impl JointClassifier {
                 }
             }
         }
-        self.nodes = rebuilt;
-        self.n_classes = next_class;
+        self.tree.nodes = rebuilt;
+        self.tree.n_classes = next_class;
         Some(next_class - before)
     }
 
     /// Tests on the action among the selected features: the action splits.
     pub fn action_features(&self) -> usize {
-        self.features.iter().filter(|f| f.is_action()).count()
+        self.tree.features.iter().filter(|f| f.is_action()).count()
     }
 
     /// Checks a classifier read from a file: the action box, every feature, the tree.
@@ -383,7 +368,7 @@ impl JointClassifier {
                 "the action box {low:?} to {high:?} is not a non-empty box of finite bounds"
             )));
         }
-        for (i, feature) in self.features.iter().enumerate() {
+        for (i, feature) in self.tree.features.iter().enumerate() {
             match feature {
                 JointFeature::Percept(f) => f
                     .validate()
@@ -399,6 +384,6 @@ impl JointClassifier {
                 }
             }
         }
-        crate::rlvc::validate_nodes(&self.nodes, self.features.len(), self.n_classes)
+        self.tree.validate_nodes()
     }
 }

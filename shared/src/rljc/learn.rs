@@ -75,7 +75,7 @@ impl RljcModel {
     /// the classifier's structure.
     pub fn validate(&self) -> Result<(), MalformedModel> {
         self.classifier.validate()?;
-        let n = self.classifier.n_classes;
+        let n = self.classifier.tree.n_classes;
         if self.q.len() != n || self.samples.len() != n {
             return Err(MalformedModel(format!(
                 "{} values of Q and {} sample counts for {n} joint classes",
@@ -88,9 +88,9 @@ impl RljcModel {
                 "Q of joint class {c} is not a finite number"
             )));
         }
-        check_features(&self.features, self.classifier.epsilon)?;
+        check_features(&self.features, self.classifier.tree.epsilon)?;
         let dim = self.features.feature_dim();
-        for (i, feature) in self.classifier.features.iter().enumerate() {
+        for (i, feature) in self.classifier.tree.features.iter().enumerate() {
             if let JointFeature::Percept(f) = feature {
                 check_descriptor_lengths(i, f, dim)?;
             }
@@ -358,7 +358,7 @@ pub fn learn_observed(
     loop {
         // ALGORITHM: map the database through J_k, value iteration (7.5), residuals.
         let (samples, compatible) = map_samples(&db, &features, &classifier);
-        let n_classes = classifier.n_classes;
+        let n_classes = classifier.tree.n_classes;
         solution = solve_joint_classes(&samples, &compatible, n_classes, params.discount);
         let residuals: Vec<f64> = samples
             .iter()
@@ -443,7 +443,7 @@ pub fn learn_observed(
         let mut region_splits: Vec<(f64, usize, crate::rlvc::Feature)> = Vec::new();
         for (c, pool) in &pools {
             let Some(score) = &best[*c] else { continue };
-            if classifier.n_classes >= params.max_classes {
+            if classifier.tree.n_classes >= params.max_classes {
                 break;
             }
             let p = refining.p_value(score);
@@ -477,7 +477,7 @@ pub fn learn_observed(
             let Some(region) = region else { continue };
             let leaves = classifier.region_classes(c).unwrap_or(usize::MAX);
             if !regions_split.insert(region)
-                || classifier.n_classes.saturating_add(leaves) > params.max_classes
+                || classifier.tree.n_classes.saturating_add(leaves) > params.max_classes
             {
                 continue;
             }
@@ -491,7 +491,7 @@ pub fn learn_observed(
             aliased: aliased.len(),
             splits,
             action_splits,
-            percept_features: classifier.features.len() - classifier.action_features(),
+            percept_features: classifier.tree.features.len() - classifier.action_features(),
             action_features: classifier.action_features(),
             interactions: db.interactions.len(),
             percepts: db.n_percepts(),
@@ -505,10 +505,14 @@ pub fn learn_observed(
         stage += 1;
     }
     // The final Q must belong to the final classifier: re-solve if the last stage split.
-    if classifier.n_classes != solution.q.len() {
+    if classifier.tree.n_classes != solution.q.len() {
         let (samples, compatible) = map_samples(&db, &features, &classifier);
-        solution =
-            solve_joint_classes(&samples, &compatible, classifier.n_classes, params.discount);
+        solution = solve_joint_classes(
+            &samples,
+            &compatible,
+            classifier.tree.n_classes,
+            params.discount,
+        );
     }
     let model = RljcModel {
         classifier,

@@ -65,15 +65,18 @@ fn a_continuous_corridor_is_split_once_on_the_action_at_the_true_threshold() {
     )
     .unwrap();
     let classifier = &run.model.classifier;
-    assert_eq!(classifier.n_classes, 2, "{classifier:?}");
+    assert_eq!(classifier.tree.n_classes, 2, "{classifier:?}");
     let [
         JointFeature::ActionBelow {
             dim: 0,
             threshold: t,
         },
-    ] = classifier.features[..]
+    ] = classifier.tree.features[..]
     else {
-        panic!("expected one action split, got {:?}", classifier.features);
+        panic!(
+            "expected one action split, got {:?}",
+            classifier.tree.features
+        );
     };
     assert!((t - threshold).abs() < 0.02, "split at {t}");
     assert_eq!(run.stopped, StopReason::NoAliasedClass);
@@ -140,7 +143,7 @@ fn sample_model(seed: u64) -> RljcModel {
     );
     let mut rng = Seed(seed).rng();
     for _ in 0..12 {
-        let class = rng.random_range(0..classifier.n_classes);
+        let class = rng.random_range(0..classifier.tree.n_classes);
         let feature = match rng.random_range(0..3) {
             0 => JointFeature::Percept(Feature::Below {
                 index: 0,
@@ -157,7 +160,7 @@ fn sample_model(seed: u64) -> RljcModel {
         };
         classifier.split(class, feature);
     }
-    let n = classifier.n_classes;
+    let n = classifier.tree.n_classes;
     RljcModel {
         q: (0..n).map(|_| rng.random_range(-1.0..1.0)).collect(),
         // Some classes without samples: they must never be chosen.
@@ -254,10 +257,14 @@ fn a_malformed_model_is_refused_with_the_reason() {
     model.q.pop();
     assert!(model.validate().unwrap_err().0.contains("values of Q"));
     let mut model = sample_model(1);
-    model.classifier.features.push(JointFeature::ActionBelow {
-        dim: 7,
-        threshold: 0.5,
-    });
+    model
+        .classifier
+        .tree
+        .features
+        .push(JointFeature::ActionBelow {
+            dim: 7,
+            threshold: 0.5,
+        });
     assert!(
         model
             .validate()
@@ -266,7 +273,7 @@ fn a_malformed_model_is_refused_with_the_reason() {
             .contains("action component 7")
     );
     let mut model = sample_model(1);
-    model.classifier.nodes[0] = Node::Leaf { class: 99 };
+    model.classifier.tree.nodes[0] = Node::Leaf { class: 99 };
     assert!(model.validate().is_err());
 }
 
@@ -313,10 +320,10 @@ fn an_action_grid_cuts_each_component_into_equal_parts_for_every_percept() {
     };
     let classifier = JointClassifier::action_grid(0.1, actions.clone(), &[4, 2]);
     classifier.validate().unwrap();
-    assert_eq!(classifier.n_classes, 8);
+    assert_eq!(classifier.tree.n_classes, 8);
     // Three heading cuts and one cut of the second component, shared by the four parts.
     assert_eq!(classifier.action_features(), 4);
-    assert_eq!(classifier.nodes.len(), 15, "7 tests, 8 leaves");
+    assert_eq!(classifier.tree.nodes.len(), 15, "7 tests, 8 leaves");
     let leaves = classifier.compatible(&PerceptFeatures::Vector(vec![0.3]));
     assert_eq!(leaves.len(), 8);
     // Walk order is the lowest actions first, heading by heading part, then the second
@@ -341,7 +348,9 @@ fn an_action_grid_cuts_each_component_into_equal_parts_for_every_percept() {
         JointClassifier::single_class(0.1, actions.clone())
     );
     assert_eq!(
-        JointClassifier::action_grid(0.1, actions, &[3]).n_classes,
+        JointClassifier::action_grid(0.1, actions, &[3])
+            .tree
+            .n_classes,
         3
     );
 }
@@ -362,9 +371,9 @@ fn learning_starts_from_the_initial_action_parts_and_refuses_bad_ones() {
         &mut |_, _| Ok(()),
     )
     .unwrap();
-    assert_eq!(run.model.classifier.n_classes, 2);
+    assert_eq!(run.model.classifier.tree.n_classes, 2);
     assert_eq!(
-        run.model.classifier.features,
+        run.model.classifier.tree.features,
         vec![JointFeature::ActionBelow {
             dim: 0,
             threshold: 0.5
@@ -431,7 +440,7 @@ fn a_shared_perceptual_split_copies_the_regions_action_partition() {
         Some(5)
     );
     classifier.validate().unwrap();
-    assert_eq!(classifier.n_classes, 10);
+    assert_eq!(classifier.tree.n_classes, 10);
     // Views without the feature keep their classes; views with it get the same boxes, as new
     // classes.
     assert_eq!(boxes_of(&classifier, 0.7), before);
@@ -525,14 +534,15 @@ fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
     model.validate().unwrap();
     // One split of the rooms, over both halves of the pushes: four classes, each room's best
     // push in the half that reaches its goal.
-    assert_eq!(model.classifier.n_classes, 4, "{:?}", model.classifier);
+    assert_eq!(model.classifier.tree.n_classes, 4, "{:?}", model.classifier);
     let tests_on_percepts = model
         .classifier
+        .tree
         .nodes
         .iter()
         .filter(|n| {
             matches!(n, Node::Test { feature, .. }
-                if !model.classifier.features[*feature].is_action())
+                if !model.classifier.tree.features[*feature].is_action())
         })
         .count();
     assert_eq!(
@@ -540,8 +550,8 @@ fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
         "one split of the rooms for both halves"
     );
     assert!(
-        matches!(&model.classifier.nodes[0], Node::Test { feature, .. }
-            if !model.classifier.features[*feature].is_action()),
+        matches!(&model.classifier.tree.nodes[0], Node::Test { feature, .. }
+            if !model.classifier.tree.features[*feature].is_action()),
         "the rooms' test comes before the pushes' cut"
     );
     for (room, best_half) in [(0.0f32, 0.75f32), (1.0, 0.25)] {
@@ -555,4 +565,23 @@ fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
         );
     }
     assert_eq!(run.stopped, StopReason::NoAliasedClass);
+}
+
+#[test]
+fn a_joint_classifier_file_keeps_the_tree_keys_beside_the_action_box() {
+    let actions = ActionBox {
+        low: vec![0.0],
+        high: vec![1.0],
+    };
+    let mut classifier = JointClassifier::single_class(0.25, actions);
+    let bit = JointFeature::Percept(Feature::Bit(3));
+    classifier.split(0, bit).unwrap();
+    let text = serde_json::to_string(&classifier).unwrap();
+    // The keys model files have always had, in their order: the tree's, then the box.
+    let at = |key: &str| text.find(&format!("\"{key}\":")).unwrap();
+    let order = ["features", "epsilon", "nodes", "n_classes", "actions"].map(at);
+    assert!(order.is_sorted(), "{text}");
+    assert!(text.contains("\"epsilon\":0.25,") && text.contains("\"n_classes\":2,"));
+    let read: JointClassifier = serde_json::from_str(&text).unwrap();
+    assert_eq!(read, classifier);
 }

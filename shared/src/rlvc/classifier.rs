@@ -21,7 +21,7 @@ pub enum Node {
     },
     /// A feature test.
     Test {
-        /// Index into [`PerceptClassifier::features`].
+        /// Index into [`FeatureTree::features`].
         feature: usize,
         /// Child index when the feature is present (a threshold test holds).
         present: usize,
@@ -30,23 +30,29 @@ pub enum Node {
     },
 }
 
-/// A binary tree of feature tests (root at node 0), the selected features, and ε.
+/// A binary tree of tests on features `F` (root at node 0), the selected features, and ε: what
+/// RLVC's percept classifier (tests on the percept) and RLJC's joint classifier
+/// ([`crate::rljc::JointClassifier`], tests on the percept or the action) are made of.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PerceptClassifier {
+pub struct FeatureTree<F> {
     /// The selected features, in order of selection.
-    pub features: Vec<Feature>,
+    pub features: Vec<F>,
     /// Presence threshold ε of descriptor features.
     pub epsilon: f32,
-    /// The tree, flat; node 0 is the root.
+    /// The tree, flat; node 0 is the root; a test's `present` child holds what has its feature.
     pub nodes: Vec<Node>,
-    /// Number of visual classes (leaves).
+    /// Number of classes (leaves).
     pub n_classes: usize,
 }
 
-impl PerceptClassifier {
-    /// The classifier that puts every percept in class 0.
+/// RLVC's percept classifier: a tree of tests on the percept, whose leaves are the visual
+/// classes.
+pub type PerceptClassifier = FeatureTree<Feature>;
+
+impl<F: PartialEq> FeatureTree<F> {
+    /// The tree that puts everything in class 0.
     pub fn single_class(epsilon: f32) -> Self {
-        PerceptClassifier {
+        FeatureTree {
             features: Vec::new(),
             epsilon,
             nodes: vec![Node::Leaf { class: 0 }],
@@ -54,6 +60,58 @@ impl PerceptClassifier {
         }
     }
 
+    /// The class a walk from the root ends in, `has(i)` saying whether what is classified has
+    /// feature `i`; class 0 where a damaged file points at no node.
+    pub fn walk(&self, mut has: impl FnMut(usize) -> bool) -> usize {
+        let mut node = 0;
+        // Valid nodes have no cycle (children come after parents); the bound guards a file.
+        for _ in 0..=self.nodes.len() {
+            match self.nodes.get(node) {
+                Some(Node::Leaf { class }) => return *class,
+                Some(Node::Test {
+                    feature,
+                    present,
+                    absent,
+                }) => node = if has(*feature) { *present } else { *absent },
+                None => return 0,
+            }
+        }
+        0
+    }
+
+    /// Replaces the leaf of `class` by a test of `feature` (added to the features unless
+    /// already there): what has the feature forms the new class, which is returned; the rest
+    /// keeps `class`. `None`: no leaf of that class.
+    pub fn split(&mut self, class: usize, feature: F) -> Option<usize> {
+        let leaf = self.nodes.iter().position(|n| *n == Node::Leaf { class })?;
+        let feature_index = match self.features.iter().position(|f| *f == feature) {
+            Some(i) => i,
+            None => {
+                self.features.push(feature);
+                self.features.len() - 1
+            }
+        };
+        let new_class = self.n_classes;
+        self.n_classes += 1;
+        let present = self.nodes.len();
+        self.nodes.push(Node::Leaf { class: new_class });
+        let absent = self.nodes.len();
+        self.nodes.push(Node::Leaf { class });
+        self.nodes[leaf] = Node::Test {
+            feature: feature_index,
+            present,
+            absent,
+        };
+        Some(new_class)
+    }
+
+    /// Checks the structure of a tree read from a file ([`validate_nodes`]).
+    pub(crate) fn validate_nodes(&self) -> Result<(), MalformedModel> {
+        validate_nodes(&self.nodes, self.features.len(), self.n_classes)
+    }
+}
+
+impl PerceptClassifier {
     /// The visual class of a percept.
     pub fn classify(&self, percept: &PerceptFeatures) -> usize {
         self.path(percept).1
@@ -64,39 +122,12 @@ impl PerceptClassifier {
     pub fn path(&self, percept: &PerceptFeatures) -> (Vec<(usize, bool)>, usize) {
         let eps2 = self.epsilon * self.epsilon;
         let mut tests = Vec::new();
-        let mut node = 0;
-        // Valid nodes have no cycle; the bound guards a hand-edited file.
-        for _ in 0..=self.nodes.len() {
-            match self.nodes.get(node) {
-                Some(Node::Leaf { class }) => return (tests, *class),
-                Some(Node::Test {
-                    feature,
-                    present,
-                    absent,
-                }) => {
-                    let hit = self
-                        .features
-                        .get(*feature)
-                        .is_some_and(|f| percept.has(f, eps2));
-                    tests.push((*feature, hit));
-                    node = if hit { *present } else { *absent };
-                }
-                None => return (tests, 0),
-            }
-        }
-        (tests, 0)
-    }
-
-    /// Replaces the leaf of `class` by a test of `feature`: percepts without it keep `class`,
-    /// percepts with it form the new class, which is returned.
-    pub fn split(&mut self, class: usize, feature: Feature) -> Option<usize> {
-        split_leaf(
-            &mut self.nodes,
-            &mut self.features,
-            &mut self.n_classes,
-            class,
-            feature,
-        )
+        let class = self.walk(|i| {
+            let hit = self.features.get(i).is_some_and(|f| percept.has(f, eps2));
+            tests.push((i, hit));
+            hit
+        });
+        (tests, class)
     }
 
     /// Algorithm 5.1 on the classifier as a decision diagram: `class` becomes `class ∧ ¬x`
@@ -203,47 +234,14 @@ impl PerceptClassifier {
                 .validate()
                 .map_err(|e| MalformedModel(format!("feature {i}: {e}")))?;
         }
-        validate_nodes(&self.nodes, self.features.len(), self.n_classes)
+        self.validate_nodes()
     }
-}
-
-/// Replaces the leaf of `class` in a tree of `nodes` by a test of `feature` (added to
-/// `features` unless already there): what holds the test forms the new class, returned, and
-/// the rest keeps `class`. The one home of a split for percept classifiers and joint
-/// classifiers alike.
-pub(crate) fn split_leaf<F: PartialEq>(
-    nodes: &mut Vec<Node>,
-    features: &mut Vec<F>,
-    n_classes: &mut usize,
-    class: usize,
-    feature: F,
-) -> Option<usize> {
-    let leaf = nodes.iter().position(|n| *n == Node::Leaf { class })?;
-    let feature_index = match features.iter().position(|f| *f == feature) {
-        Some(i) => i,
-        None => {
-            features.push(feature);
-            features.len() - 1
-        }
-    };
-    let new_class = *n_classes;
-    *n_classes += 1;
-    let present = nodes.len();
-    nodes.push(Node::Leaf { class: new_class });
-    let absent = nodes.len();
-    nodes.push(Node::Leaf { class });
-    nodes[leaf] = Node::Test {
-        feature: feature_index,
-        present,
-        absent,
-    };
-    Some(new_class)
 }
 
 /// Checks the structure of a classifier's `nodes` read from a file: indices in range (of
 /// `n_features` features), every child after its parents (a tree, or a diagram sharing
 /// subgraphs; never a cycle), every node reachable, every one of `n_classes` classes reached.
-pub(crate) fn validate_nodes(
+fn validate_nodes(
     nodes: &[Node],
     n_features: usize,
     n_classes: usize,

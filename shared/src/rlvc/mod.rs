@@ -22,8 +22,7 @@ mod refining;
 mod select;
 mod separability;
 
-pub use classifier::{Node, PerceptClassifier};
-pub(crate) use classifier::{split_leaf, validate_nodes};
+pub use classifier::{FeatureTree, Node, PerceptClassifier};
 pub use composite::{Composite, OccurrenceMemo, Occurrences, draw_composites};
 pub use learn::{
     ExtractFeatures, PerceptData, RlvcModel, RlvcRun, StageReport, StopReason, calibrated_features,
