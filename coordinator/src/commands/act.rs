@@ -76,7 +76,7 @@ pub fn act(args: ActArgs) -> anyhow::Result<()> {
             println!(
                 "joint class {} of {}, actions {}",
                 greedy.class,
-                model.classifier.n_classes,
+                model.classifier.tree.n_classes,
                 describe_box(&greedy.region)
             );
             if args.verbose {

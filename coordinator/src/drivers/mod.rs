@@ -7,6 +7,7 @@ pub mod perception;
 pub mod pictures;
 pub mod progress;
 pub mod q_learning;
+pub mod refinement;
 pub mod rljc;
 pub mod rlvc;
 pub mod vapi;
@@ -87,4 +88,23 @@ pub struct ReportHeader<'a> {
     pub seed: u64,
     /// The task's name.
     pub task: &'static str,
+}
+
+impl<'a> ReportHeader<'a> {
+    /// The header of a learner of percepts' report: `features` are those it learned with.
+    pub fn of_learner(
+        job: &'a str,
+        kind: &'static str,
+        seed: u64,
+        task: &TaskSpec,
+        features: &'a FeatureConfig,
+    ) -> Self {
+        ReportHeader {
+            job,
+            feature_config: Some(features),
+            kind,
+            seed,
+            task: task.name(),
+        }
+    }
 }

@@ -8,13 +8,13 @@
 //! `value.png` and `partition.png` (how a few views' joint classes cut the headings, Fig. 7.5).
 
 use super::ReportHeader;
-use super::evaluation::{self, Evaluator, Learning};
-use super::progress::{Plan, Reporting, Total};
+use super::evaluation::Evaluator;
+use super::progress::{Plan, Reporting};
+use super::refinement::{self, Learner, Staged, StagesReport};
 use crate::run_dir::RunDir;
 use image::Rgb;
 use serde::Serialize;
 use std::fmt::Write as _;
-use std::time::Instant;
 use vcp_core::env::{
     Action, EvaluationReport, NavigationActions, NavigationParams, Observation, Space, TaskSpec,
     render,
@@ -23,7 +23,7 @@ use vcp_core::exec::Executor;
 use vcp_core::job::RljcJob;
 use vcp_core::policy::{MODEL_FORMAT_VERSION, Policy, RljcModelFile};
 use vcp_core::rljc::{JointStageReport, RljcModel, learn_observed};
-use vcp_core::rlvc::{PerceptFeatures, StopReason};
+use vcp_core::rlvc::PerceptFeatures;
 use vcp_core::seed::Seed;
 
 #[derive(Serialize)]
@@ -34,12 +34,8 @@ struct Report<'a> {
     percept_features: usize,
     /// Thresholds on the action among the selected features.
     action_splits: usize,
-    stages: &'a [JointStageReport],
-    /// Every stage's policy on the evaluation episodes, when `[evaluation] during_learning`.
-    stage_evaluations: &'a [EvaluationReport],
-    stopped: &'a StopReason,
-    interactions: usize,
-    learning_seconds: f64,
+    #[serde(flatten)]
+    refinement: StagesReport<'a, JointStageReport>,
     evaluation: &'a EvaluationReport,
     evaluation_seconds: f64,
     /// Continuous navigation: the greedy heading against the straight line to the goal over
@@ -61,11 +57,7 @@ struct HeadingField {
 
 /// What the driver counts: stages 0 to `max_stages`, fewer once no split is left to make.
 pub fn plan(job: &RljcJob) -> Plan {
-    Plan {
-        what: "rljc",
-        unit: "stages",
-        total: Total::AtMost(job.rljc.max_stages as u64 + 1),
-    }
+    refinement::plan("rljc", job.rljc.max_stages)
 }
 
 /// Runs the job; returns the summary printed at the end.
@@ -86,43 +78,36 @@ pub fn run(
 
     // ALGORITHM: RLJC, then an evaluation of its greedy policy as a batch of tasks.
     let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let mut learning = Learning::start(&plan(job), reporting, evaluator);
-    let run = {
-        let mut observer = learning.observer("success", rljc_policy, stage_line);
-        let seed = root.child("rljc");
-        learn_observed(env.as_mut(), &job.rljc, seed, executor, &mut observer)?
-    };
-    let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
-
-    let started = Instant::now();
-    let stage_evaluations = evaluator.reports_on_the_way();
-    let outcomes = evaluator
-        .final_outcomes_reusing_the_last(Policy::Rljc(run.model.clone()), reporting.terminal)?;
-    let evaluation = EvaluationReport::from_outcomes(&outcomes);
-    let evaluation_seconds = started.elapsed().as_secs_f64();
+    let learner = Learner::new(
+        plan(job),
+        |m: &RljcModel| Policy::Rljc(m.clone()),
+        stage_line,
+    );
+    let staged = Staged::learn(evaluator, learner, reporting, |observer| {
+        learn_observed(
+            env.as_mut(),
+            &job.rljc,
+            root.child("rljc"),
+            executor,
+            observer,
+        )
+    })?;
+    let evaluation = EvaluationReport::from_outcomes(&staged.outcomes);
+    let evaluation_seconds = staged.evaluation_started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
+    let model = &staged.run.model;
     let heading = match &job.task {
-        TaskSpec::ContinuousNavigation(p) => Some(write_navigation_maps(dir, p, &run.model)?),
+        TaskSpec::ContinuousNavigation(p) => Some(write_navigation_maps(dir, p, model)?),
         _ => None,
     };
+    let action_splits = model.classifier.action_features();
     let report = Report {
-        header: ReportHeader {
-            job: &job.name,
-            feature_config: Some(&run.model.features),
-            kind: "rljc",
-            seed: job.seed,
-            task: job.task.name(),
-        },
-        joint_classes: run.model.classifier.tree.n_classes,
-        percept_features: run.model.classifier.tree.features.len()
-            - run.model.classifier.action_features(),
-        action_splits: run.model.classifier.action_features(),
-        stages: &run.stages,
-        stage_evaluations: &stage_evaluations,
-        stopped: &run.stopped,
-        interactions: run.interactions_collected,
-        learning_seconds,
+        header: ReportHeader::of_learner(&job.name, "rljc", job.seed, &job.task, &model.features),
+        joint_classes: model.classifier.tree.n_classes,
+        percept_features: model.classifier.tree.features.len() - action_splits,
+        action_splits,
+        refinement: staged.report(),
         evaluation: &evaluation,
         evaluation_seconds,
         heading,
@@ -131,16 +116,11 @@ pub fn run(
     let model_file = RljcModelFile {
         kind: "rljc".into(),
         format_version: MODEL_FORMAT_VERSION,
-        model: run.model.clone(),
+        model: model.clone(),
     };
-    dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
-    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    let stages_csv = staged.stages_csv(STAGE_COLUMNS, stage_row);
     let summary = summary_text(job, &report);
-    dir.write("report.txt", format!("{summary}\n").as_bytes())?;
-    dir.write(
-        "stages.csv",
-        stages_csv(&run.stages, &stage_evaluations).as_bytes(),
-    )?;
+    refinement::write_files(dir, &model_file, &report, &summary, &stages_csv)?;
     Ok(summary)
 }
 
@@ -155,13 +135,13 @@ fn summary_text(job: &RljcJob, report: &Report) -> String {
         job.name,
         job.seed,
         report.header.task,
-        report.stages.len(),
+        report.refinement.stages.len(),
         report.joint_classes,
         report.percept_features,
         report.action_splits,
-        report.interactions,
-        report.learning_seconds,
-        report.stopped,
+        report.refinement.interactions,
+        report.refinement.learning_seconds,
+        report.refinement.stopped,
         report.evaluation.episodes,
         report.evaluation.summary(),
     );
@@ -179,32 +159,28 @@ fn summary_text(job: &RljcJob, report: &Report) -> String {
     text
 }
 
-fn stages_csv(stages: &[JointStageReport], evaluations: &[EvaluationReport]) -> String {
-    let mut out = format!(
-        "stage,joint_classes,aliased,splits,action_splits,percept_features,action_features,\
-         interactions,percepts,candidates,value_iterations,elapsed_seconds,{}\n",
-        evaluation::CSV_COLUMNS
-    );
-    for (k, s) in stages.iter().enumerate() {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            s.stage,
-            s.classes,
-            s.aliased,
-            s.splits,
-            s.action_splits,
-            s.percept_features,
-            s.action_features,
-            s.interactions,
-            s.percepts,
-            s.candidates,
-            s.value_iterations,
-            s.elapsed_seconds,
-            evaluation::csv_cells(evaluations.get(k)),
-        );
-    }
-    out
+/// The columns of `stages.csv` that [`stage_row`] fills.
+const STAGE_COLUMNS: &str = "stage,joint_classes,aliased,splits,action_splits,percept_features,\
+                             action_features,interactions,percepts,candidates,value_iterations,\
+                             elapsed_seconds";
+
+/// A stage's row of `stages.csv`, [`STAGE_COLUMNS`].
+fn stage_row(s: &JointStageReport) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{}",
+        s.stage,
+        s.classes,
+        s.aliased,
+        s.splits,
+        s.action_splits,
+        s.percept_features,
+        s.action_features,
+        s.interactions,
+        s.percepts,
+        s.candidates,
+        s.value_iterations,
+        s.elapsed_seconds,
+    )
 }
 
 /// The smallest angle between two headings, in radians.
@@ -388,10 +364,6 @@ fn write_partition(
         &dir.path().join("partition.png"),
     )?;
     Ok(())
-}
-
-fn rljc_policy(model: &RljcModel) -> Policy {
-    Policy::Rljc(model.clone())
 }
 
 /// A stage's progress line.

@@ -11,14 +11,14 @@
 //! photograph), `policy.png` and `value.png`.
 
 use super::ReportHeader;
-use super::evaluation::{self, Evaluator, Judged, Learning};
+use super::evaluation::{Evaluator, Judged};
 use super::maps::Reading;
-use super::progress::{Plan, Reporting, Total};
+use super::progress::{Plan, Reporting};
+use super::refinement::{self, Learner, Staged, StagesReport};
 use crate::run_dir::RunDir;
 use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
-use std::time::Instant;
 use vcp_core::env::render::{Axis, Chart, Series};
 use vcp_core::env::{EvaluationReport, Observation, TaskSpec};
 use vcp_core::exec::Executor;
@@ -35,25 +35,16 @@ struct Report<'a> {
     header: ReportHeader<'a>,
     classes: usize,
     features: usize,
-    stages: &'a [StageReport],
-    /// The policy of every stage (C_k, Q_k) on the job's evaluation episodes, when
-    /// `[evaluation] during_learning`; the last one is `evaluation`.
-    stage_evaluations: &'a [EvaluationReport],
-    /// Why refinement ended.
-    stopped: &'a StopReason,
-    interactions: usize,
-    learning_seconds: f64,
+    /// The stages; their policies (C_k, Q_k) evaluated on the way.
+    #[serde(flatten)]
+    refinement: StagesReport<'a, StageReport>,
     #[serde(flatten)]
     judged: Judged<'a>,
 }
 
 /// What the driver counts: stages 0 to `max_stages`, fewer once no split is left to make.
 pub fn plan(job: &RlvcJob) -> Plan {
-    Plan {
-        what: "rlvc",
-        unit: "stages",
-        total: Total::AtMost(job.rlvc.max_stages as u64 + 1),
-    }
+    refinement::plan("rlvc", job.rlvc.max_stages)
 }
 
 /// Runs the job; returns the summary printed at the end.
@@ -76,38 +67,44 @@ pub fn run(
 
     // ALGORITHM: RLVC, then an evaluation of its greedy policy as a batch of tasks.
     let evaluator = Evaluator::new(executor, &job.task, &job.evaluation, root.child("eval"));
-    let mut learning = Learning::start(&plan(job), reporting, evaluator);
-    let run = {
-        let mut observer = learning.observer("success", rlvc_policy, stage_line);
-        let seed = root.child("rlvc");
-        learn_observed(env.as_mut(), &job.rlvc, seed, executor, &mut observer)?
-    };
-    let (mut evaluator, learning_seconds) = learning.finish(format!("stopped: {}", run.stopped));
-
-    let started = Instant::now();
+    let learner = Learner::new(
+        plan(job),
+        |m: &RlvcModel| Policy::Rlvc(m.clone()),
+        stage_line,
+    );
+    let staged = Staged::learn(evaluator, learner, reporting, |observer| {
+        learn_observed(
+            env.as_mut(),
+            &job.rlvc,
+            root.child("rlvc"),
+            executor,
+            observer,
+        )
+    })?;
+    let run = &staged.run;
     let policy = Policy::Rlvc(run.model.clone());
-    let stage_evaluations = evaluator.reports_on_the_way();
-    let outcomes = evaluator.final_outcomes_reusing_the_last(policy.clone(), reporting.terminal)?;
-    let mut judged = Judged::of(&evaluator, &policy, &outcomes, reporting.terminal, started)?;
+    let mut judged = Judged::of(
+        &staged.evaluator,
+        &policy,
+        &staged.outcomes,
+        reporting.terminal,
+        staged.evaluation_started,
+    )?;
 
     // PLUMBING: outputs.
     let maps = judged.draw_maps(dir, &job.task, &|img: &RgbImage| reading(&run.model, img))?;
     judged.perception = perception.as_ref();
     let report = Report {
-        header: ReportHeader {
-            job: &job.name,
-            feature_config: Some(&run.model.features),
-            kind: "rlvc",
-            seed: job.seed,
-            task: job.task.name(),
-        },
+        header: ReportHeader::of_learner(
+            &job.name,
+            "rlvc",
+            job.seed,
+            &job.task,
+            &run.model.features,
+        ),
         classes: run.model.classifier.n_classes,
         features: run.model.classifier.features.len(),
-        stages: &run.stages,
-        stage_evaluations: &stage_evaluations,
-        stopped: &run.stopped,
-        interactions: run.interactions_collected,
-        learning_seconds,
+        refinement: staged.report(),
         judged,
     };
     let model_file = RlvcModelFile {
@@ -116,15 +113,10 @@ pub fn run(
         n_actions,
         model: run.model.clone(),
     };
-    dir.write("model.json", &serde_json::to_vec_pretty(&model_file)?)?;
-    dir.write("report.json", &serde_json::to_vec_pretty(&report)?)?;
+    let stages_csv = staged.stages_csv(STAGE_COLUMNS, stage_row);
     let summary = summary_text(job, &report);
-    dir.write("report.txt", format!("{summary}\n").as_bytes())?;
-    dir.write(
-        "stages.csv",
-        stages_csv(&run.stages, &stage_evaluations).as_bytes(),
-    )?;
-    let curve = write_learning_curve(dir, job, &run.stages, &stage_evaluations)?;
+    refinement::write_files(dir, &model_file, &report, &summary, &stages_csv)?;
+    let curve = write_learning_curve(dir, job, &run.stages, &staged.stage_evaluations)?;
     write_composites(
         dir,
         &training_task,
@@ -145,13 +137,13 @@ fn summary_text(job: &RlvcJob, report: &Report) -> String {
         job.name,
         job.seed,
         report.header.task,
-        report.stages.len(),
+        report.refinement.stages.len(),
         report.classes,
         report.features,
-        report.interactions,
-        report.learning_seconds,
-        report.stopped,
-        stop_hint(report.stopped),
+        report.refinement.interactions,
+        report.refinement.learning_seconds,
+        report.refinement.stopped,
+        stop_hint(report.refinement.stopped),
         report.judged.evaluation.episodes,
         report.judged.evaluation.summary(),
         report.judged.lines(&job.task),
@@ -168,31 +160,26 @@ fn stop_hint(stopped: &StopReason) -> &'static str {
     }
 }
 
-fn stages_csv(stages: &[StageReport], evaluations: &[EvaluationReport]) -> String {
-    let mut out = format!(
-        "stage,classes,classes_before_merge,aliased,splits,features,interactions,percepts,\
-         candidates,composites,elapsed_seconds,{}\n",
-        evaluation::CSV_COLUMNS
-    );
-    for (k, s) in stages.iter().enumerate() {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
-            s.stage,
-            s.classes,
-            s.classes_before_merge,
-            s.aliased,
-            s.splits,
-            s.features,
-            s.interactions,
-            s.percepts,
-            s.candidates,
-            s.composites,
-            s.elapsed_seconds,
-            evaluation::csv_cells(evaluations.get(k)),
-        );
-    }
-    out
+/// The columns of `stages.csv` that [`stage_row`] fills.
+const STAGE_COLUMNS: &str = "stage,classes,classes_before_merge,aliased,splits,features,\
+                             interactions,percepts,candidates,composites,elapsed_seconds";
+
+/// A stage's row of `stages.csv`, [`STAGE_COLUMNS`].
+fn stage_row(s: &StageReport) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{}",
+        s.stage,
+        s.classes,
+        s.classes_before_merge,
+        s.aliased,
+        s.splits,
+        s.features,
+        s.interactions,
+        s.percepts,
+        s.candidates,
+        s.composites,
+        s.elapsed_seconds,
+    )
 }
 
 /// `learning_curve.png`: the evaluation of every stage's policy (when evaluated) against the
@@ -396,10 +383,6 @@ fn reading(model: &RlvcModel, img: &RgbImage) -> anyhow::Result<Reading> {
         action: if known { model.q.greedy(class) } else { None },
         value: if known { model.q.max(class) } else { 0.0 },
     })
-}
-
-fn rlvc_policy(model: &RlvcModel) -> Policy {
-    Policy::Rlvc(model.clone())
 }
 
 /// A stage's progress line.
