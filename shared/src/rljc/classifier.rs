@@ -80,15 +80,55 @@ pub struct CompatibleLeaf {
 }
 
 /// The joint classifier: a tree over joint features, whose leaves are the joint classes, and
-/// the action box.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// the action box. Serialised as the tree's fields then `actions`, one flat struct, as model
+/// files and tasks have always held it.
+#[derive(Debug, Clone, PartialEq)]
 pub struct JointClassifier {
     /// The tree; a test's `present` child holds the (percept, action) pairs with its feature.
-    /// Flattened: a model file keeps the tree's keys beside `actions`.
-    #[serde(flatten)]
     pub tree: FeatureTree<JointFeature>,
     /// The action space, a box: `[low_i, high_i]`.
     pub actions: ActionBox,
+}
+
+// By hand rather than `#[serde(flatten)]`: flatten writes a map of unknown length, which
+// postcard (the tasks' wire format) cannot encode.
+impl Serialize for JointClassifier {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let tree = &self.tree;
+        let mut fields = serializer.serialize_struct("JointClassifier", 5)?;
+        fields.serialize_field("features", &tree.features)?;
+        fields.serialize_field("epsilon", &tree.epsilon)?;
+        fields.serialize_field("nodes", &tree.nodes)?;
+        fields.serialize_field("n_classes", &tree.n_classes)?;
+        fields.serialize_field("actions", &self.actions)?;
+        fields.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for JointClassifier {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        /// What [`JointClassifier::serialize`] writes.
+        #[derive(Deserialize)]
+        #[serde(rename = "JointClassifier")]
+        struct Stored {
+            features: Vec<JointFeature>,
+            epsilon: f32,
+            nodes: Vec<Node>,
+            n_classes: usize,
+            actions: ActionBox,
+        }
+        let stored = Stored::deserialize(deserializer)?;
+        Ok(JointClassifier {
+            tree: FeatureTree {
+                features: stored.features,
+                epsilon: stored.epsilon,
+                nodes: stored.nodes,
+                n_classes: stored.n_classes,
+            },
+            actions: stored.actions,
+        })
+    }
 }
 
 impl JointClassifier {

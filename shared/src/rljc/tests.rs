@@ -584,4 +584,17 @@ fn a_joint_classifier_file_keeps_the_tree_keys_beside_the_action_box() {
     assert!(text.contains("\"epsilon\":0.25,") && text.contains("\"n_classes\":2,"));
     let read: JointClassifier = serde_json::from_str(&text).unwrap();
     assert_eq!(read, classifier);
+    // On the wire (postcard), the same five fields in a row, and back.
+    let tree = &classifier.tree;
+    let flat = (
+        &tree.features,
+        tree.epsilon,
+        &tree.nodes,
+        tree.n_classes,
+        &classifier.actions,
+    );
+    let bytes = postcard::to_allocvec(&classifier).unwrap();
+    assert_eq!(bytes, postcard::to_allocvec(&flat).unwrap());
+    let read: JointClassifier = postcard::from_bytes(&bytes).unwrap();
+    assert_eq!(read, classifier);
 }
