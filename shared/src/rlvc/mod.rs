@@ -145,14 +145,20 @@ macro_rules! refinement_params {
     (
         $(#[$doc:meta])*
         pub struct $name:ident {
-            $($(#[$before_doc:meta])* pub $before:ident: $before_type:ty = $before_default:expr,)*
+            $(
+                $(#[$before_doc:meta])*
+                pub $before:ident: $before_type:ty = $before_default:expr,
+            )*
             refinement {
                 table: $table:literal,
                 classes: $classes:literal,
                 tested: $tested:literal,
                 tests: $tests:literal $(,)?
             }
-            $($(#[$after_doc:meta])* pub $after:ident: $after_type:ty = $after_default:expr,)*
+            $(
+                $(#[$after_doc:meta])*
+                pub $after:ident: $after_type:ty = $after_default:expr,
+            )*
         }
     ) => {
         $(#[$doc])*
@@ -173,9 +179,13 @@ macro_rules! refinement_params {
             pub alpha: f64,
             #[doc = concat!("`\"welch\"` (the default) or `\"student\"`: ", $tests, ".")]
             pub test: $crate::rlvc::SignificanceTest,
-            #[doc = concat!("Fewest samples of a ", $tested, " to test it, and of each side of a split.")]
+            #[doc = concat!(
+                "Fewest samples of a ", $tested, " to test it, and of each side of a split."
+            )]
             pub min_samples: usize,
-            #[doc = concat!("A ", $tested, " is aliased when the variance of its residuals exceeds this.")]
+            #[doc = concat!(
+                "A ", $tested, " is aliased when the variance of its residuals exceeds this."
+            )]
             pub alias_variance: f64,
             #[doc = concat!(
                 "Most perceptual candidates (bits and descriptors, near-duplicates within ε ",
@@ -212,8 +222,9 @@ macro_rules! refinement_params {
             /// The parameters as the learner takes them: [`Self::validate`]d, an error naming
             /// the key within its table.
             pub(crate) fn checked(&self) -> Result<(), $crate::learn_error::LearnError> {
+                use $crate::learn_error::LearnError;
                 self.validate()
-                    .map_err(|invalid| $crate::learn_error::LearnError::parameter($table, invalid))
+                    .map_err(|invalid| LearnError::parameter($table, invalid))
             }
         }
     };
