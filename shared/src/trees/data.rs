@@ -21,20 +21,11 @@ pub struct FeatureMatrix {
     values: Vec<f32>,
 }
 
-/// The unchecked serde form of [`FeatureMatrix`]; validated on the way in.
-#[derive(Deserialize)]
-struct RawMatrix {
+deserialize_through!(FeatureMatrix, RawMatrix {
     n_rows: usize,
     n_features: usize,
     values: Vec<f32>,
-}
-
-impl TryFrom<RawMatrix> for FeatureMatrix {
-    type Error = TreesError;
-    fn try_from(raw: RawMatrix) -> Result<Self, TreesError> {
-        FeatureMatrix::from_columns(raw.n_rows, raw.n_features, raw.values)
-    }
-}
+} => FeatureMatrix::from_columns);
 
 impl FeatureMatrix {
     /// Wraps column-major values (`values[f * n_rows + r]`). Every value must be finite.
@@ -225,19 +216,10 @@ pub struct LearningSet {
     targets: Targets,
 }
 
-/// The unchecked serde form of [`LearningSet`]; validated on the way in.
-#[derive(Deserialize)]
-struct RawLearningSet {
+deserialize_through!(LearningSet, RawLearningSet {
     features: FeatureMatrix,
     targets: Targets,
-}
-
-impl TryFrom<RawLearningSet> for LearningSet {
-    type Error = TreesError;
-    fn try_from(raw: RawLearningSet) -> Result<Self, TreesError> {
-        LearningSet::new(raw.features, raw.targets)
-    }
-}
+} => LearningSet::new);
 
 impl LearningSet {
     /// Pairs features with targets, checking lengths, finiteness and label ranges.

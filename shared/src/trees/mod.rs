@@ -44,6 +44,26 @@
 //! assert_eq!(again, forest);
 //! ```
 
+/// Gives `$checked` (which names `#[serde(try_from = "$raw")]`) its unchecked serde twin `$raw`,
+/// whose fields go through `$check`: whatever a file or the wire holds meets the same checks as
+/// a value built in code, with the same error.
+macro_rules! deserialize_through {
+    ($checked:ident, $raw:ident { $($field:ident: $type:ty),+ $(,)? } => $check:path) => {
+        /// The unchecked serde form of the type of the same fields; validated on the way in.
+        #[derive(serde::Deserialize)]
+        struct $raw {
+            $($field: $type),+
+        }
+
+        impl TryFrom<$raw> for $checked {
+            type Error = $crate::trees::TreesError;
+            fn try_from(raw: $raw) -> Result<Self, Self::Error> {
+                $check($(raw.$field),+)
+            }
+        }
+    };
+}
+
 mod builder;
 mod criterion;
 pub mod csv;

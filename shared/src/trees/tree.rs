@@ -101,20 +101,11 @@ pub struct Tree {
     n_classes: u32,
 }
 
-/// The unchecked serde form of [`Tree`]: a tree received from elsewhere is validated before use.
-#[derive(Deserialize)]
-struct RawTree {
+deserialize_through!(Tree, RawTree {
     nodes: Vec<Node>,
     distributions: Vec<f64>,
     n_classes: u32,
-}
-
-impl TryFrom<RawTree> for Tree {
-    type Error = TreesError;
-    fn try_from(raw: RawTree) -> Result<Self, TreesError> {
-        Tree::from_parts(raw.nodes, raw.distributions, raw.n_classes)
-    }
-}
+} => Tree::from_parts);
 
 impl Tree {
     /// Checks and wraps a node array; `n_classes` is 0 for a regression tree.
