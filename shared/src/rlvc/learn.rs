@@ -628,8 +628,11 @@ fn solve_mapped(
 struct ScoringUnit {
     class: usize,
     action: Option<usize>,
-    percepts: Shared<PerceptSet>,
-    samples: Shared<Vec<(u32, u32, f64)>>,
+    /// Plain `Arc`s, not [`Shared`] values: a `Shared` keeps its encoded blob, and with it the
+    /// executor's decoded copy, for as long as it lives, and the units live through the
+    /// composite round. Each round's tasks share one `Shared`, dropped with them.
+    percepts: Arc<PerceptSet>,
+    samples: Arc<Vec<(u32, u32, f64)>>,
     /// Index of its candidate list.
     pool: usize,
     /// Where its composites are drawn from.
@@ -650,13 +653,15 @@ impl ScoringUnit {
         tasks: &mut Vec<ScoreCandidates>,
         owners: &mut Vec<(usize, usize)>,
     ) {
+        let percepts = Shared::new(Arc::clone(&self.percepts));
+        let samples = Shared::new(Arc::clone(&self.samples));
         for (chunk_index, chunk) in candidates.chunks(params.candidates_per_task).enumerate() {
             tasks.push(ScoreCandidates {
                 stage,
                 class: self.class,
                 action: self.action,
-                percepts: self.percepts.clone(),
-                samples: self.samples.clone(),
+                percepts: percepts.clone(),
+                samples: samples.clone(),
                 candidates: chunk.to_vec(),
                 first_candidate: first + chunk_index * params.candidates_per_task,
                 epsilon,
@@ -883,8 +888,8 @@ pub fn learn_observed(
             let unit = ScoringUnit {
                 class: c,
                 action,
-                percepts: Shared::new(Arc::new(PerceptSet::new(unit_samples.percepts))),
-                samples: Shared::new(Arc::new(unit_samples.triples)),
+                percepts: Arc::new(PerceptSet::new(unit_samples.percepts)),
+                samples: Arc::new(unit_samples.triples),
                 pool: pools.len(),
                 composite_seed: unit_seed("composites"),
             };
