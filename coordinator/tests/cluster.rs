@@ -886,6 +886,20 @@ fn an_rljc_job_gives_the_model_bytes_of_vcp_run_on_three_workers() {
             model.contains("\"percept\""),
             "the model splits on the state: {model}"
         );
+        // Car-on-the-hill's grid score, beside the reference optimum's.
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("local/report.json")).unwrap(),
+        )
+        .unwrap();
+        for key in ["grid", "reference_grid"] {
+            assert_eq!(report[key]["starts"], 289, "{key}: {report}");
+        }
+        let text = std::fs::read_to_string(dir.path().join("local/report.txt")).unwrap();
+        assert!(
+            text.contains("\nscore      J = ")
+                && text.contains("\nreference  the task's reference policy"),
+            "{text}"
+        );
     }
 }
 

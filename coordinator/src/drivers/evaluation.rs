@@ -12,10 +12,10 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::{
-    Action, EpisodeOutcome, EvaluationParams, EvaluationReport, GridScore, Observation, TaskSpec,
+    EpisodeOutcome, EvaluationParams, EvaluationReport, GridScore, Observation, TaskSpec,
     evaluate_policy,
 };
-use vcp_core::exec::{ExecError, Executor, Shared, TaskError};
+use vcp_core::exec::{ExecError, Executor, Shared};
 use vcp_core::policy::Policy;
 use vcp_core::rlvc::ViewCheck;
 use vcp_core::seed::Seed;
@@ -184,6 +184,58 @@ impl<'a, E: Executor> Evaluator<'a, E> {
     }
 }
 
+/// Car-on-the-hill: a policy over the 289 standard starts, beside the task's reference policy
+/// over the same starts.
+#[derive(Debug, Clone, Copy)]
+pub struct CarGrid {
+    /// The learned policy.
+    pub policy: GridScore,
+    /// The task's reference policy on the true state.
+    pub reference: GridScore,
+    /// Cells per axis of the reference's discretisation.
+    pub reference_resolution: usize,
+}
+
+impl CarGrid {
+    /// `policy` on `task`'s grid, when the task is car-on-the-hill.
+    pub fn of(task: &TaskSpec, policy: &Policy) -> anyhow::Result<Option<Self>> {
+        let TaskSpec::CarOnTheHill(p) = task else {
+            return Ok(None);
+        };
+        Ok(Some(CarGrid {
+            policy: p.grid_score(&mut |o: &Observation| policy.act(o))?,
+            reference: p.reference_grid_score()?,
+            reference_resolution: p.reference_resolution,
+        }))
+    }
+
+    /// `report.txt`'s lines: the policy's score, then the reference's.
+    pub fn lines(&self) -> String {
+        let n = self.reference_resolution;
+        format!(
+            "\nscore      {}\nreference  the task's reference policy (value iteration on {n}×{n} \
+             cells), on the true state: {}",
+            grid_score_text(&self.policy),
+            grid_score_text(&self.reference)
+        )
+    }
+}
+
+/// J, the goals missed and the successful trials' length, as `report.txt` words them.
+fn grid_score_text(g: &GridScore) -> String {
+    let mut text = format!(
+        "J = {:.4} over the {} standard starts; goal missed from {} ({:.1} %)",
+        g.j,
+        g.starts,
+        g.goal_missed,
+        100.0 * g.goal_missed as f64 / g.starts.max(1) as f64,
+    );
+    if let Some(m) = g.mean_successful_steps {
+        let _ = write!(text, ", successful trials {m:.2} steps on average");
+    }
+    text
+}
+
 /// How the learned policy did: the part of `report.json` (and the lines of `report.txt`) that
 /// the learners of discrete actions share.
 #[derive(Serialize)]
@@ -199,6 +251,11 @@ pub struct Judged<'a> {
     /// Car-on-the-hill: J with the starts that missed the goal and the mean length of the
     /// successful trials, over the same 289 starts (on views as on states, as thesis §5.2.4).
     pub grid: Option<GridScore>,
+    /// Car-on-the-hill: the same figures for the task's reference policy on the true state.
+    pub reference_grid: Option<GridScore>,
+    /// Both, for `report.txt`.
+    #[serde(skip)]
+    pub car: Option<CarGrid>,
     /// The final evaluation's wall time.
     pub evaluation_seconds: f64,
     /// Places whose greedy action starts a shortest path, of all: the non-goal cells of a grid
@@ -228,22 +285,14 @@ impl<'a> Judged<'a> {
         let test_evaluation = evaluator
             .test_view_outcomes(policy.clone(), terminal)?
             .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-        let grid = match &*evaluator.task {
-            TaskSpec::CarOnTheHill(p) => {
-                Some(p.grid_score(&mut |o: &Observation| match policy.act(o)? {
-                    Action::Discrete(a) => Ok(a),
-                    other => Err(TaskError::InvalidInput(format!(
-                        "car-on-the-hill's score needs a discrete force, not {other:?}"
-                    ))),
-                })?)
-            }
-            _ => None,
-        };
+        let car = CarGrid::of(&evaluator.task, policy)?;
         Ok(Judged {
             evaluation: EvaluationReport::from_outcomes(outcomes),
             test_evaluation,
-            score: grid.map(|g| g.j),
-            grid,
+            score: car.map(|g| g.policy.j),
+            grid: car.map(|g| g.policy),
+            reference_grid: car.map(|g| g.reference),
+            car,
             evaluation_seconds: started.elapsed().as_secs_f64(),
             cells_with_optimal_action: None,
             views_with_optimal_action: None,
@@ -278,18 +327,8 @@ impl<'a> Judged<'a> {
                 t.summary()
             );
         }
-        if let Some(g) = self.grid {
-            let _ = write!(
-                text,
-                "\nscore      J = {:.4} over the {} standard starts; goal missed from {} ({:.1} %)",
-                g.j,
-                g.starts,
-                g.goal_missed,
-                100.0 * g.goal_missed as f64 / g.starts.max(1) as f64,
-            );
-            if let Some(m) = g.mean_successful_steps {
-                let _ = write!(text, ", successful trials {m:.2} steps on average");
-            }
+        if let Some(car) = &self.car {
+            text.push_str(&car.lines());
         }
         if let Some(count) = self.cells_with_optimal_action {
             text.push_str(&optimal_actions_line(task, count));

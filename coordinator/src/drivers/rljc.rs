@@ -8,7 +8,7 @@
 //! `value.png` and `partition.png` (how a few views' joint classes cut the headings, Fig. 7.5).
 
 use super::ReportHeader;
-use super::evaluation::Evaluator;
+use super::evaluation::{CarGrid, Evaluator};
 use super::progress::{Plan, Reporting};
 use super::refinement::{self, Learner, Staged, StagesReport};
 use crate::run_dir::RunDir;
@@ -16,8 +16,8 @@ use image::Rgb;
 use serde::Serialize;
 use std::fmt::Write as _;
 use vcp_core::env::{
-    Action, EvaluationReport, NavigationActions, NavigationParams, Observation, Space, TaskSpec,
-    render,
+    Action, EvaluationReport, GridScore, NavigationActions, NavigationParams, Observation, Space,
+    TaskSpec, render,
 };
 use vcp_core::exec::Executor;
 use vcp_core::job::RljcJob;
@@ -38,6 +38,13 @@ struct Report<'a> {
     refinement: StagesReport<'a, JointStageReport>,
     evaluation: &'a EvaluationReport,
     evaluation_seconds: f64,
+    /// Car-on-the-hill: J, the starts that missed the goal and the successful trials' length
+    /// over the 289 standard starts.
+    grid: Option<GridScore>,
+    /// The same for the task's reference policy on the true state.
+    reference_grid: Option<GridScore>,
+    #[serde(skip)]
+    car: Option<CarGrid>,
     /// Continuous navigation: the greedy heading against the straight line to the goal over
     /// a 20×20 lattice of the photograph.
     heading: Option<HeadingField>,
@@ -92,11 +99,12 @@ pub fn run(
             observer,
         )
     })?;
+    let model = &staged.run.model;
     let evaluation = EvaluationReport::from_outcomes(&staged.outcomes);
+    let car = CarGrid::of(&job.task, &Policy::Rljc(model.clone()))?;
     let evaluation_seconds = staged.evaluation_started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
-    let model = &staged.run.model;
     let heading = match &job.task {
         TaskSpec::ContinuousNavigation(p) => Some(write_navigation_maps(dir, p, model)?),
         _ => None,
@@ -110,6 +118,9 @@ pub fn run(
         refinement: staged.report(),
         evaluation: &evaluation,
         evaluation_seconds,
+        grid: car.map(|g| g.policy),
+        reference_grid: car.map(|g| g.reference),
+        car,
         heading,
         peak_memory_mib: super::peak_memory_mib(),
     };
@@ -145,6 +156,9 @@ fn summary_text(job: &RljcJob, report: &Report) -> String {
         report.evaluation.episodes,
         report.evaluation.summary(),
     );
+    if let Some(car) = &report.car {
+        text.push_str(&car.lines());
+    }
     if let Some(h) = report.heading {
         let _ = write!(
             text,

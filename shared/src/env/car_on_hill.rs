@@ -215,52 +215,79 @@ impl CarOnHillParams {
     /// literature's figure of merit.
     pub fn score<E: std::error::Error + 'static>(
         &self,
-        act: &mut dyn FnMut(&Observation) -> Result<usize, E>,
+        act: &mut dyn FnMut(&Observation) -> Result<Action, E>,
     ) -> Result<f64, ScoreError<E>> {
         Ok(self.grid_score(act)?.j)
     }
 
     /// [`Self::score`] with the goal missed and the successful trials' mean length, over the
-    /// same trials. The views are this task's observations (state or image).
+    /// same trials. The views are this task's observations (state or image), and the actions
+    /// its forces (an index of the two, or a continuous force).
     pub fn grid_score<E: std::error::Error + 'static>(
         &self,
-        act: &mut dyn FnMut(&Observation) -> Result<usize, E>,
+        act: &mut dyn FnMut(&Observation) -> Result<Action, E>,
     ) -> Result<GridScore, ScoreError<E>> {
+        grid_trials(&mut self.build()?, &mut |_, o| act(o))
+    }
+
+    /// The reference policy (value iteration on the task discretised on `reference_resolution`
+    /// cells per axis, acting on the true state) over the same starts: a yardstick for what the
+    /// grid allows, since some of its starts are lost whatever the policy (high speeds near the
+    /// borders). It is optimal only up to its discretisation: at 81 cells a learner can beat it.
+    pub fn reference_grid_score(&self) -> Result<GridScore, EnvError> {
         let mut env = self.build()?;
-        let mut total = 0.0;
-        let mut starts = 0;
-        let (mut reached, mut successful_steps) = (0usize, 0usize);
-        for i in -8..=8 {
-            for j in -8..=8 {
-                let mut observation = env.reset_to(CarState {
-                    position: 0.125 * f64::from(i),
-                    speed: 0.375 * f64::from(j),
-                });
-                let mut discount = 1.0;
-                for steps in 1..=SCORE_HORIZON {
-                    let action = act(&observation).map_err(ScoreError::Policy)?;
-                    let step = env.step(&Action::Discrete(action))?;
-                    total += discount * step.reward;
-                    discount *= SCORE_DISCOUNT;
-                    observation = step.observation;
-                    if step.terminated {
-                        if step.reward > 0.0 {
-                            reached += 1;
-                            successful_steps += steps;
-                        }
-                        break;
-                    }
-                }
-                starts += 1;
-            }
-        }
-        Ok(GridScore {
-            j: total / starts as f64,
-            starts,
-            goal_missed: starts - reached,
-            mean_successful_steps: (reached > 0).then(|| successful_steps as f64 / reached as f64),
+        let trials = grid_trials(&mut env, &mut |env, _| {
+            let push = env.reference_action(env.state);
+            Ok::<_, EnvError>(match env.params.forces {
+                CarForces::Two => Action::Discrete(push),
+                CarForces::Continuous => Action::Continuous(vec![FORCES[push] as f32]),
+            })
+        });
+        trials.map_err(|e| match e {
+            ScoreError::Task(e) | ScoreError::Policy(e) => e,
         })
     }
+}
+
+/// The trials of [`CarOnHillParams::grid_score`] on `env`, `act` choosing each action from the
+/// environment (its true state) and the observation.
+fn grid_trials<E: std::error::Error + 'static>(
+    env: &mut CarOnHill,
+    act: &mut dyn FnMut(&CarOnHill, &Observation) -> Result<Action, E>,
+) -> Result<GridScore, ScoreError<E>> {
+    let mut total = 0.0;
+    let mut starts = 0;
+    let (mut reached, mut successful_steps) = (0usize, 0usize);
+    for i in -8..=8 {
+        for j in -8..=8 {
+            let mut observation = env.reset_to(CarState {
+                position: 0.125 * f64::from(i),
+                speed: 0.375 * f64::from(j),
+            });
+            let mut discount = 1.0;
+            for steps in 1..=SCORE_HORIZON {
+                let action = act(env, &observation).map_err(ScoreError::Policy)?;
+                let step = env.step(&action)?;
+                total += discount * step.reward;
+                discount *= SCORE_DISCOUNT;
+                observation = step.observation;
+                if step.terminated {
+                    if step.reward > 0.0 {
+                        reached += 1;
+                        successful_steps += steps;
+                    }
+                    break;
+                }
+            }
+            starts += 1;
+        }
+    }
+    Ok(GridScore {
+        j: total / starts as f64,
+        starts,
+        goal_missed: starts - reached,
+        mean_successful_steps: (reached > 0).then(|| successful_steps as f64 / reached as f64),
+    })
 }
 
 /// The optimal policy of the task discretised on an n×n grid over p ∈ [−1, 1], s ∈ [−3, 3]

@@ -666,3 +666,47 @@ fn slip_replaces_moves_at_the_configured_rate() {
     let rate = f64::from(astray) / n as f64;
     assert!((rate - 0.3).abs() < 0.025, "astray rate {rate}");
 }
+
+#[test]
+fn the_car_grid_score_takes_a_continuous_force_as_the_two_forces_it_equals() {
+    // A bang-bang rule on the state: push with the speed, or right when stopped.
+    let push_right = |o: &Observation| match o {
+        Observation::Vector(x) => x[1] >= 0.0,
+        _ => panic!("a state observation"),
+    };
+    let state = CarOnHillParams {
+        observation: CarObservation::State,
+        ..CarOnHillParams::default()
+    };
+    let two = state
+        .grid_score(&mut |o: &Observation| {
+            Ok::<_, EnvError>(Action::Discrete(usize::from(push_right(o))))
+        })
+        .unwrap();
+    let continuous = CarOnHillParams {
+        forces: CarForces::Continuous,
+        ..state.clone()
+    }
+    .grid_score(&mut |o: &Observation| {
+        let u = if push_right(o) { 4.0 } else { -4.0 };
+        Ok::<_, EnvError>(Action::Continuous(vec![u]))
+    })
+    .unwrap();
+    assert_eq!(two, continuous);
+    assert_eq!(two.starts, 289);
+    assert!(two.goal_missed < two.starts, "{two:?}");
+
+    // The reference optimum pushes with the same forces either way, and does better than the
+    // rule.
+    let reference = state.reference_grid_score().unwrap();
+    assert_eq!(
+        reference,
+        CarOnHillParams {
+            forces: CarForces::Continuous,
+            ..state.clone()
+        }
+        .reference_grid_score()
+        .unwrap()
+    );
+    assert!(reference.j > two.j, "{reference:?} against {two:?}");
+}

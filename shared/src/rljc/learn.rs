@@ -476,9 +476,11 @@ pub fn learn_observed(
         for ((_, c, feature), region) in region_splits.into_iter().zip(regions) {
             let Some(region) = region else { continue };
             let leaves = classifier.region_classes(c).unwrap_or(usize::MAX);
-            if !regions_split.insert(region)
-                || classifier.tree.n_classes.saturating_add(leaves) > params.max_classes
-            {
+            if !regions_split.insert(region) {
+                continue;
+            }
+            if classifier.tree.n_classes.saturating_add(leaves) > params.max_classes {
+                refining.held_by_class_cap();
                 continue;
             }
             if classifier.split_percept_region(c, feature).is_some() {

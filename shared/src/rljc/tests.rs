@@ -565,6 +565,22 @@ fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
         );
     }
     assert_eq!(run.stopped, StopReason::NoAliasedClass);
+
+    // With room for one class more, the rooms' split (two classes more, one per half) is held
+    // back: refinement stopped at the cap, not for want of a significant feature.
+    let capped = learn_observed(
+        &mut TwoRooms { room: 0 },
+        &RljcParams {
+            max_classes: 3,
+            ..params
+        },
+        Seed(3),
+        &LocalExecutor::new(1).unwrap(),
+        &mut |_, _| Ok(()),
+    )
+    .unwrap();
+    assert_eq!(capped.model.classifier.tree.n_classes, 2);
+    assert_eq!(capped.stopped, StopReason::ClassCap);
 }
 
 #[test]

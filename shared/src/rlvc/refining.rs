@@ -85,6 +85,8 @@ pub(crate) struct Refining<R> {
     stage: [usize; 3],
     /// The smallest p-value tested at this stage and the samples on its smaller side.
     most_significant: Option<(f64, usize)>,
+    /// A significant split of this stage was left out because it would pass `max_classes`.
+    held_by_class_cap: bool,
 }
 
 impl<R> Refining<R> {
@@ -98,6 +100,7 @@ impl<R> Refining<R> {
             stopped: None,
             stage: [0; 3],
             most_significant: None,
+            held_by_class_cap: false,
         }
     }
 
@@ -105,6 +108,14 @@ impl<R> Refining<R> {
     pub fn testing(&mut self, stage: usize, classes: usize, aliased: usize) {
         self.stage = [stage, classes, aliased];
         self.most_significant = None;
+        self.held_by_class_cap = false;
+    }
+
+    /// A significant split was left out because the classes it adds would pass the class cap
+    /// (RLJC's shared perceptual splits add a region's every box at once): a stage that ends
+    /// without a split then stopped at the cap, not for want of a significant feature.
+    pub fn held_by_class_cap(&mut self) {
+        self.held_by_class_cap = true;
     }
 
     /// The p-value of a class's best candidate; the stage keeps the smallest, which its stop
@@ -134,6 +145,11 @@ impl<R> Refining<R> {
             return Ok(false);
         }
         let [stage, classes, aliased] = self.stage;
+        let classes = if self.held_by_class_cap {
+            self.max_classes
+        } else {
+            classes
+        };
         self.stopped = Some(StopReason::after_a_stage_without_split(
             aliased,
             [classes, self.max_classes],
