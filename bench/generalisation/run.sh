@@ -6,6 +6,7 @@
 #   bench/generalisation/run.sh grid                       # 27 photos × 2 sizes × 6 layouts × seeds 1-3
 #   bench/generalisation/run.sh grid --photos kite,path --sizes 512 --layouts small --seeds 1
 #   bench/generalisation/run.sh navigation                 # 6 photos, seeds 1-3, RLVC and V-API
+#   bench/generalisation/run.sh navigation --learners rljc # the same with a continuous heading
 #   bench/generalisation/run.sh grid --help                # every option
 #   bench/generalisation/run.sh table --results DIR        # the table of an interrupted run
 #

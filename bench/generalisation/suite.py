@@ -6,8 +6,9 @@ examples/vapi-visual-gridworld.toml up to 20 cells, the -large ones beyond), and
 baseline (pixel_fqi.py) on the views `vcp render --views` writes for the same task. One row per
 (photo, size, layout), totals last.
 
-navigation: examples/navigation.toml and examples/vapi-navigation.toml with only the photo and
-the seed changed. One row per (photo, seed), totals last.
+navigation: examples/navigation.toml and examples/vapi-navigation.toml (and with --learners rljc
+examples/continuous-navigation.toml, the same world with a continuous heading) with only the
+photo and the seed changed. One row per (photo, seed), totals last.
 
 Every run's figures go to RESULTS/results.tsv as they come, the table to RESULTS/table.txt.
 """
@@ -39,7 +40,11 @@ GRID_EXAMPLES = {
     "small": {"rlvc": "visual-gridworld-small.toml", "vapi": "vapi-visual-gridworld.toml"},
     "large": {"rlvc": "visual-gridworld-large.toml", "vapi": "vapi-visual-gridworld-large.toml"},
 }
-NAVIGATION_EXAMPLES = {"rlvc": "navigation.toml", "vapi": "vapi-navigation.toml"}
+NAVIGATION_EXAMPLES = {"rlvc": "navigation.toml", "vapi": "vapi-navigation.toml",
+                       "rljc": "continuous-navigation.toml"}
+# A navigation run passes at >= 95 % success and at most this ratio of steps to the optimum
+# (RLJC's optimum is the straight line, the others' the four moves).
+NAVIGATION_RATIO_GOALS = {"rlvc": 1.2, "vapi": 1.2, "rljc": 1.15}
 NAVIGATION_PHOTOS = ["kite", "path", "bythewater", "fallenleaf", "raccoon", "colorfulcups"]
 SIZES = {"own": "{name}.png", "512": "{name}-512.png"}
 FIELDS = ["mode", "photo", "size", "layout", "cells", "seed", "learner", "status",
@@ -315,15 +320,15 @@ class Suite:
                     line += f" | {r['status'][:13]:>13}{'-':>7}{'-':>10}{float(r['wall_s']):>8.0f}{float(r['peak_mib']):>6.0f}"
                     continue
                 success, ratio = float(r["success_rate"]), float(r["steps_ratio"] or "inf")
-                totals[learner][0] += success >= 0.95 and ratio <= 1.2
+                totals[learner][0] += success >= 0.95 and ratio <= NAVIGATION_RATIO_GOALS[learner]
                 line += (f" | {100 * success:>12.0f}%{r['steps_ratio'] or '-':>7}{r['env_steps']:>10}"
                          f"{float(r['wall_s']):>8.0f}{float(r['peak_mib']):>6.0f}")
             lines.append(line)
         lines.append("-" * len(head))
-        lines.append("total: runs with success >= 95% and <= 1.2x the optimal steps, " + ", ".join(
-            f"{l} {o}/{n}" for l, (o, n) in totals.items()))
-        self.finish(lines, "ratio = mean steps of the successful episodes over the optimum; env steps include V-API's "
-                           "selection roll-outs")
+        lines.append("total: runs with success >= 95% and within the ratio goal, " + ", ".join(
+            f"{l} {o}/{n} (<= {NAVIGATION_RATIO_GOALS[l]}x)" for l, (o, n) in totals.items()))
+        self.finish(lines, "ratio = mean steps of the successful episodes over the optimum (RLJC: the straight "
+                           "line's); env steps include V-API's selection roll-outs")
 
     def finish(self, lines, legend):
         header = (f"# {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} {socket.gethostname()}, {os.cpu_count()} cpus, "
@@ -352,7 +357,8 @@ def main():
     parser.add_argument("--sizes", type=listed, default=list(SIZES), help="own,512 [both]")
     parser.add_argument("--layouts", type=listed, help=f"comma-separated [all: {','.join(layouts())}]")
     parser.add_argument("--seeds", type=lambda t: [int(s) for s in listed(t)], default=[1, 2, 3])
-    parser.add_argument("--learners", type=listed, default=["rlvc", "vapi", "pixel"], help="rlvc,vapi,pixel")
+    parser.add_argument("--learners", type=listed, default=["rlvc", "vapi", "pixel"],
+                        help="rlvc,vapi,pixel [all three]; navigation also takes rljc")
     parser.add_argument("--interactions", type=int,
                         help="every learner's interaction budget, the baseline's too [the examples' own; baseline 1000]")
     parser.add_argument("--pixel-interactions", type=int, help="the baseline's alone [--interactions, or 1000]")
@@ -366,9 +372,10 @@ def main():
     for size in args.sizes:
         if size not in SIZES:
             parser.error(f"--sizes: {size!r} is not one of {', '.join(SIZES)}")
+    known = ("rlvc", "vapi", "pixel", "rljc") if args.mode != "grid" else ("rlvc", "vapi", "pixel")
     for learner in args.learners:
-        if learner not in ("rlvc", "vapi", "pixel"):
-            parser.error(f"--learners: {learner!r} is not one of rlvc, vapi, pixel")
+        if learner not in known:
+            parser.error(f"--learners: {learner!r} is not one of {', '.join(known)} ({args.mode})")
     if args.mode == "table":
         if not args.results:
             parser.error("table needs --results DIR")
