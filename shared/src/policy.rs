@@ -60,11 +60,7 @@ impl Policy {
                 .act_on(observation)
                 .map(Action::Discrete)
                 .map_err(|e| TaskError::InvalidInput(e.to_string())),
-            Policy::Rljc(model) => {
-                let percept = PerceptFeatures::of(observation, &model.features)
-                    .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
-                Ok(Action::Continuous(model.greedy(&percept).action))
-            }
+            Policy::Rljc(model) => model.act_on(observation),
         }
     }
 }

@@ -12,10 +12,10 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vcp_core::env::{
-    EpisodeOutcome, EvaluationParams, EvaluationReport, GridScore, Observation, TaskSpec,
+    Action, EpisodeOutcome, EvaluationParams, EvaluationReport, GridScore, Observation, TaskSpec,
     evaluate_policy,
 };
-use vcp_core::exec::{ExecError, Executor, Shared};
+use vcp_core::exec::{ExecError, Executor, Shared, TaskError};
 use vcp_core::policy::Policy;
 use vcp_core::rlvc::ViewCheck;
 use vcp_core::seed::Seed;
@@ -185,26 +185,34 @@ impl<'a, E: Executor> Evaluator<'a, E> {
 }
 
 /// Car-on-the-hill: a policy over the 289 standard starts, beside the task's reference policy
-/// over the same starts.
-#[derive(Debug, Clone, Copy)]
+/// over the same starts. In `report.json` these are the keys `grid` and `reference_grid`.
+#[derive(Debug, Clone, Copy, Serialize)]
 pub struct CarGrid {
-    /// The learned policy.
+    /// The learned policy: J with the starts that missed the goal and the mean length of the
+    /// successful trials (on views as on states, as thesis §5.2.4).
+    #[serde(rename = "grid")]
     pub policy: GridScore,
-    /// The task's reference policy on the true state.
+    /// The same figures for the task's reference policy on the true state.
+    #[serde(rename = "reference_grid")]
     pub reference: GridScore,
     /// Cells per axis of the reference's discretisation.
+    #[serde(skip)]
     pub reference_resolution: usize,
 }
 
 impl CarGrid {
-    /// `policy` on `task`'s grid, when the task is car-on-the-hill.
-    pub fn of(task: &TaskSpec, policy: &Policy) -> anyhow::Result<Option<Self>> {
+    /// The policy `act` on `task`'s grid, when the task is car-on-the-hill.
+    pub fn of(
+        task: &TaskSpec,
+        act: &mut dyn FnMut(&Observation) -> Result<Action, TaskError>,
+    ) -> anyhow::Result<Option<Self>> {
         let TaskSpec::CarOnTheHill(p) = task else {
             return Ok(None);
         };
+        let (policy, reference) = p.grid_score_beside_reference(act)?;
         Ok(Some(CarGrid {
-            policy: p.grid_score(&mut |o: &Observation| policy.act(o))?,
-            reference: p.reference_grid_score()?,
+            policy,
+            reference,
             reference_resolution: p.reference_resolution,
         }))
     }
@@ -248,13 +256,8 @@ pub struct Judged<'a> {
     /// Car-on-the-hill: J, the mean discounted return over the 289 standard starts (the
     /// grid's `j`, under the key reports have always had).
     pub score: Option<f64>,
-    /// Car-on-the-hill: J with the starts that missed the goal and the mean length of the
-    /// successful trials, over the same 289 starts (on views as on states, as thesis §5.2.4).
-    pub grid: Option<GridScore>,
-    /// Car-on-the-hill: the same figures for the task's reference policy on the true state.
-    pub reference_grid: Option<GridScore>,
-    /// Both, for `report.txt`.
-    #[serde(skip)]
+    /// Car-on-the-hill: the policy and the reference over the 289 starts.
+    #[serde(flatten)]
     pub car: Option<CarGrid>,
     /// The final evaluation's wall time.
     pub evaluation_seconds: f64,
@@ -285,13 +288,11 @@ impl<'a> Judged<'a> {
         let test_evaluation = evaluator
             .test_view_outcomes(policy.clone(), terminal)?
             .map(|outcomes| EvaluationReport::from_outcomes(&outcomes));
-        let car = CarGrid::of(&evaluator.task, policy)?;
+        let car = CarGrid::of(&evaluator.task, &mut |o| policy.act(o))?;
         Ok(Judged {
             evaluation: EvaluationReport::from_outcomes(outcomes),
             test_evaluation,
             score: car.map(|g| g.policy.j),
-            grid: car.map(|g| g.policy),
-            reference_grid: car.map(|g| g.reference),
             car,
             evaluation_seconds: started.elapsed().as_secs_f64(),
             cells_with_optimal_action: None,

@@ -16,8 +16,8 @@ use image::Rgb;
 use serde::Serialize;
 use std::fmt::Write as _;
 use vcp_core::env::{
-    Action, EvaluationReport, GridScore, NavigationActions, NavigationParams, Observation, Space,
-    TaskSpec, render,
+    Action, EvaluationReport, NavigationActions, NavigationParams, Observation, Space, TaskSpec,
+    render,
 };
 use vcp_core::exec::Executor;
 use vcp_core::job::RljcJob;
@@ -38,12 +38,8 @@ struct Report<'a> {
     refinement: StagesReport<'a, JointStageReport>,
     evaluation: &'a EvaluationReport,
     evaluation_seconds: f64,
-    /// Car-on-the-hill: J, the starts that missed the goal and the successful trials' length
-    /// over the 289 standard starts.
-    grid: Option<GridScore>,
-    /// The same for the task's reference policy on the true state.
-    reference_grid: Option<GridScore>,
-    #[serde(skip)]
+    /// Car-on-the-hill: the policy and the reference over the 289 standard starts.
+    #[serde(flatten)]
     car: Option<CarGrid>,
     /// Continuous navigation: the greedy heading against the straight line to the goal over
     /// a 20×20 lattice of the photograph.
@@ -101,7 +97,7 @@ pub fn run(
     })?;
     let model = &staged.run.model;
     let evaluation = EvaluationReport::from_outcomes(&staged.outcomes);
-    let car = CarGrid::of(&job.task, &Policy::Rljc(model.clone()))?;
+    let car = CarGrid::of(&job.task, &mut |o| model.act_on(o))?;
     let evaluation_seconds = staged.evaluation_started.elapsed().as_secs_f64();
 
     // PLUMBING: outputs.
@@ -118,8 +114,6 @@ pub fn run(
         refinement: staged.report(),
         evaluation: &evaluation,
         evaluation_seconds,
-        grid: car.map(|g| g.policy),
-        reference_grid: car.map(|g| g.reference),
         car,
         heading,
         peak_memory_mib: super::peak_memory_mib(),

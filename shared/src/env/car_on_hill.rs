@@ -235,18 +235,33 @@ impl CarOnHillParams {
     /// grid allows, since some of its starts are lost whatever the policy (high speeds near the
     /// borders). It is optimal only up to its discretisation: at 81 cells a learner can beat it.
     pub fn reference_grid_score(&self) -> Result<GridScore, EnvError> {
-        let mut env = self.build()?;
-        let trials = grid_trials(&mut env, &mut |env, _| {
-            let push = env.reference_action(env.state);
-            Ok::<_, EnvError>(match env.params.forces {
-                CarForces::Two => Action::Discrete(push),
-                CarForces::Continuous => Action::Continuous(vec![FORCES[push] as f32]),
-            })
-        });
-        trials.map_err(|e| match e {
-            ScoreError::Task(e) | ScoreError::Policy(e) => e,
-        })
+        reference_trials(&mut self.build()?)
     }
+
+    /// [`Self::grid_score`] of `act` and [`Self::reference_grid_score`], on one build of the
+    /// task: the reference's value iteration is solved once.
+    pub fn grid_score_beside_reference<E: std::error::Error + 'static>(
+        &self,
+        act: &mut dyn FnMut(&Observation) -> Result<Action, E>,
+    ) -> Result<(GridScore, GridScore), ScoreError<E>> {
+        let mut env = self.build()?;
+        let policy = grid_trials(&mut env, &mut |_, o| act(o))?;
+        Ok((policy, reference_trials(&mut env)?))
+    }
+}
+
+/// The reference policy's trials of [`CarOnHillParams::reference_grid_score`] on `env`.
+fn reference_trials(env: &mut CarOnHill) -> Result<GridScore, EnvError> {
+    let trials = grid_trials(env, &mut |env, _| {
+        let push = env.reference_action(env.state);
+        Ok::<_, EnvError>(match env.params.forces {
+            CarForces::Two => Action::Discrete(push),
+            CarForces::Continuous => Action::Continuous(vec![FORCES[push] as f32]),
+        })
+    });
+    trials.map_err(|e| match e {
+        ScoreError::Task(e) | ScoreError::Policy(e) => e,
+    })
 }
 
 /// The trials of [`CarOnHillParams::grid_score`] on `env`, `act` choosing each action from the

@@ -709,4 +709,12 @@ fn the_car_grid_score_takes_a_continuous_force_as_the_two_forces_it_equals() {
         .unwrap()
     );
     assert!(reference.j > two.j, "{reference:?} against {two:?}");
+
+    // Scored on one build of the task, the policy and the reference give the same figures.
+    let both = state
+        .grid_score_beside_reference(&mut |o: &Observation| {
+            Ok::<_, EnvError>(Action::Discrete(usize::from(push_right(o))))
+        })
+        .unwrap();
+    assert_eq!(both, (two, reference));
 }

@@ -6,8 +6,8 @@ use super::RljcParams;
 use super::classifier::{ActionBox, CompatibleLeaf, JointClassifier, JointFeature};
 use super::select::{ScoreJointCandidates, joint_candidates};
 use crate::data::{Explorer, InteractionDatabase, PerceptId, collect};
-use crate::env::{Environment, Space};
-use crate::exec::{ExecError, Executor, Shared};
+use crate::env::{Action, Environment, Observation, Space};
+use crate::exec::{ExecError, Executor, Shared, TaskError};
 use crate::learn_error::LearnError;
 use crate::param_error::ParamError;
 use crate::policy::MalformedModel;
@@ -128,6 +128,13 @@ impl RljcModel {
             region: leaf.region,
             value,
         }
+    }
+
+    /// The greedy action for an observation: its percept's features, then [`Self::greedy`].
+    pub fn act_on(&self, observation: &Observation) -> Result<Action, TaskError> {
+        let percept = PerceptFeatures::of(observation, &self.features)
+            .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
+        Ok(Action::Continuous(self.greedy(&percept).action))
     }
 }
 
