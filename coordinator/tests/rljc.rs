@@ -76,8 +76,10 @@ max_steps = 40
     let within = rows
         .iter()
         .filter(|r| {
+            // A box's top is excluded, but for the headings' own top, 2π.
+            let top = r[7] >= f64::from(std::f32::consts::TAU);
             assert!(
-                r[6] <= r[2] && r[2] < r[7],
+                r[6] <= r[2] && (r[2] < r[7] || (top && r[2] == r[7])),
                 "heading outside its box: {r:?}"
             );
             r[4] < 22.5

@@ -240,7 +240,9 @@ fn write_navigation_maps(
             within += usize::from(degrees < 22.5);
             let _ = writeln!(
                 csv,
-                "{x},{y},{heading},{},{degrees},{},{},{},{},{},{}",
+                "{x},{y},{},{},{degrees},{},{},{},{},{},{}",
+                // As the box's bounds, in the action's own precision.
+                greedy.action[0],
                 best[0],
                 greedy.class,
                 greedy.region.low[0],

@@ -188,6 +188,11 @@ pub trait Environment: Send {
     fn observation_space(&self) -> Space;
     /// The set of actions.
     fn action_space(&self) -> Space;
+    /// Which components of a box of actions wrap around, as a heading does (its upper bound
+    /// is its lower bound again); empty, the default: none.
+    fn periodic_actions(&self) -> Vec<bool> {
+        Vec::new()
+    }
     /// Starts an episode; all randomness of the episode derives from `seed`.
     fn reset(&mut self, seed: Seed) -> Observation;
     /// Applies `action`.
@@ -200,6 +205,9 @@ impl<E: Environment + ?Sized> Environment for Box<E> {
     }
     fn action_space(&self) -> Space {
         (**self).action_space()
+    }
+    fn periodic_actions(&self) -> Vec<bool> {
+        (**self).periodic_actions()
     }
     fn reset(&mut self, seed: Seed) -> Observation {
         (**self).reset(seed)
@@ -288,6 +296,9 @@ impl<E: Environment> Environment for TimeLimit<E> {
     }
     fn action_space(&self) -> Space {
         self.inner.action_space()
+    }
+    fn periodic_actions(&self) -> Vec<bool> {
+        self.inner.periodic_actions()
     }
     fn reset(&mut self, seed: Seed) -> Observation {
         self.elapsed = 0;

@@ -411,6 +411,14 @@ impl Environment for Navigation {
         }
     }
 
+    fn periodic_actions(&self) -> Vec<bool> {
+        match self.actions {
+            NavigationActions::Moves => Vec::new(),
+            NavigationActions::Heading => vec![true],
+            NavigationActions::HeadingAndLength => vec![true, false],
+        }
+    }
+
     fn reset(&mut self, seed: Seed) -> Observation {
         self.rng = seed.rng();
         (self.x, self.y) = match self.params.start {

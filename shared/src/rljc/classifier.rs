@@ -51,7 +51,8 @@ pub struct ActionBox {
 }
 
 impl ActionBox {
-    /// The action seeker of continuous components (Algorithm 7.4): the box's centre.
+    /// The box's centre: the thesis's action seeker (Algorithm 7.4), and where
+    /// [`crate::rljc::RljcModel::seek`] starts from.
     pub fn centre(&self) -> Vec<f32> {
         self.low
             .iter()
@@ -67,6 +68,17 @@ impl ActionBox {
                 .iter()
                 .zip(self.low.iter().zip(&self.high))
                 .all(|(&a, (&l, &h))| l <= a && a < h)
+    }
+
+    /// Whether `action` lies in the box, a part of the action box `space`: `high` excluded
+    /// but where it is the space's own upper bound.
+    pub fn holds(&self, action: &[f32], space: &ActionBox) -> bool {
+        action.len() == self.low.len()
+            && action.iter().enumerate().all(|(d, &a)| {
+                self.low[d] <= a
+                    && (a < self.high[d]
+                        || (a == self.high[d] && space.high.get(d) == Some(&self.high[d])))
+            })
     }
 }
 
@@ -88,6 +100,9 @@ pub struct JointClassifier {
     pub tree: FeatureTree<JointFeature>,
     /// The action space, a box: `[low_i, high_i]`.
     pub actions: ActionBox,
+    /// Which components of the action wrap around (a heading: `high` is `low` again); empty:
+    /// none. The action seeker looks across a periodic component's ends.
+    pub periodic: Vec<bool>,
 }
 
 // By hand rather than `#[serde(flatten)]`: flatten writes a map of unknown length, which
@@ -96,12 +111,13 @@ impl Serialize for JointClassifier {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeStruct;
         let tree = &self.tree;
-        let mut fields = serializer.serialize_struct("JointClassifier", 5)?;
+        let mut fields = serializer.serialize_struct("JointClassifier", 6)?;
         fields.serialize_field("features", &tree.features)?;
         fields.serialize_field("epsilon", &tree.epsilon)?;
         fields.serialize_field("nodes", &tree.nodes)?;
         fields.serialize_field("n_classes", &tree.n_classes)?;
         fields.serialize_field("actions", &self.actions)?;
+        fields.serialize_field("periodic", &self.periodic)?;
         fields.end()
     }
 }
@@ -117,6 +133,9 @@ impl<'de> Deserialize<'de> for JointClassifier {
             nodes: Vec<Node>,
             n_classes: usize,
             actions: ActionBox,
+            /// Absent from models written before it (no component wraps).
+            #[serde(default)]
+            periodic: Vec<bool>,
         }
         let stored = Stored::deserialize(deserializer)?;
         Ok(JointClassifier {
@@ -127,6 +146,7 @@ impl<'de> Deserialize<'de> for JointClassifier {
                 n_classes: stored.n_classes,
             },
             actions: stored.actions,
+            periodic: stored.periodic,
         })
     }
 }
@@ -137,6 +157,7 @@ impl JointClassifier {
         JointClassifier {
             tree: FeatureTree::single_class(epsilon),
             actions,
+            periodic: Vec::new(),
         }
     }
 
@@ -406,6 +427,13 @@ impl JointClassifier {
         {
             return Err(MalformedModel(format!(
                 "the action box {low:?} to {high:?} is not a non-empty box of finite bounds"
+            )));
+        }
+        if !self.periodic.is_empty() && self.periodic.len() != low.len() {
+            return Err(MalformedModel(format!(
+                "{} periodic flags for {} action components",
+                self.periodic.len(),
+                low.len()
             )));
         }
         for (i, feature) in self.tree.features.iter().enumerate() {

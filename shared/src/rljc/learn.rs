@@ -44,7 +44,7 @@ pub struct Greedy {
     pub class: usize,
     /// Its actions for this percept.
     pub region: ActionBox,
-    /// The centre of `region`.
+    /// The action the seeker finds in `region` ([`RljcModel::seek`]).
     pub action: Vec<f32>,
     /// Its Q; `None` when no compatible class has an estimate.
     pub value: Option<f64>,
@@ -105,29 +105,103 @@ impl RljcModel {
         best_leaf(&self.q, &self.samples, leaves.iter().enumerate()).map(|(_, v)| v)
     }
 
-    /// π(s) (Algorithms 7.3–7.4): the centre of the action box of the best compatible joint
-    /// class (ties: the first in walk order, i.e. the lowest actions); the first compatible
-    /// class when none has an estimate.
+    /// π(s) (Algorithms 7.3–7.4): the best compatible joint class (ties: the first in walk
+    /// order, i.e. the lowest actions) and the action [`Self::seek`] finds in its box; the
+    /// first compatible class and its box's centre when none has an estimate.
     pub fn greedy(&self, percept: &PerceptFeatures) -> Greedy {
         let leaves = self.classifier.compatible(percept);
         let best = best_leaf(&self.q, &self.samples, leaves.iter().enumerate());
-        let (leaf, value) = match best {
-            Some((i, v)) => (leaves[i].clone(), Some(v)),
+        let Some((i, value)) = best else {
             // A valid tree always has a leaf for a percept; a damaged one gets the whole box.
-            None => (
-                leaves.first().cloned().unwrap_or(CompatibleLeaf {
-                    class: 0,
-                    region: self.classifier.actions.clone(),
-                }),
-                None,
-            ),
+            let leaf = leaves.first().cloned().unwrap_or(CompatibleLeaf {
+                class: 0,
+                region: self.classifier.actions.clone(),
+            });
+            return Greedy {
+                class: leaf.class,
+                action: leaf.region.centre(),
+                region: leaf.region,
+                value: None,
+            };
         };
         Greedy {
-            class: leaf.class,
-            action: leaf.region.centre(),
-            region: leaf.region,
-            value,
+            class: leaves[i].class,
+            action: self.seek(&leaves, i),
+            region: leaves[i].region.clone(),
+            value: Some(value),
         }
+    }
+
+    /// The action seeker (Algorithm 7.4) in the box of `leaves[best]`. Q is constant over a
+    /// box, so the box alone says nothing of where in it the best action lies: its centre is
+    /// the thesis's choice. The neighbouring boxes do say it. Along each component, Q at the
+    /// centres of the box and of its two neighbours (the boxes just beyond its faces, at its
+    /// centre in the other components) is fitted by a parabola, and its peak, kept inside the
+    /// box, is the component's action. A periodic component (a heading) looks across its
+    /// ends. At the end of a component that does not wrap, an inner neighbour of lower Q puts
+    /// the action at the end itself: Q falls away from it. Without an estimate on either side,
+    /// the action stays at the centre.
+    pub fn seek(&self, leaves: &[CompatibleLeaf], best: usize) -> Vec<f32> {
+        let region = &leaves[best].region;
+        let q0 = self.q[leaves[best].class];
+        let centre = region.centre();
+        let space = &self.classifier.actions;
+        // Q and the centre (along `d`) of the compatible box holding `point`, with an estimate.
+        let neighbour = |point: &[f32], d: usize| {
+            leaves
+                .iter()
+                .find(|l| l.region.holds(point, space))
+                .filter(|l| self.samples.get(l.class).copied().unwrap_or(0) > 0)
+                .map(|l| (f64::from(l.region.centre()[d]), self.q[l.class]))
+        };
+        let mut action = centre.clone();
+        for d in 0..centre.len() {
+            let (lo, hi) = (f64::from(region.low[d]), f64::from(region.high[d]));
+            let (space_lo, space_hi) = (f64::from(space.low[d]), f64::from(space.high[d]));
+            let period = space_hi - space_lo;
+            let periodic = self.classifier.periodic.get(d).copied().unwrap_or(false);
+            // A point just beyond one face of the box; `shift` brings a wrapped neighbour's
+            // centre to this side of the box.
+            let beyond = |x: f64| -> Option<(Vec<f32>, f64)> {
+                let (x, shift) = if x < space_lo {
+                    (x + period, -period)
+                } else if x > space_hi {
+                    (x - period, period)
+                } else {
+                    (x, 0.0)
+                };
+                if shift != 0.0 && !periodic {
+                    return None;
+                }
+                let mut point = centre.clone();
+                point[d] = x as f32;
+                Some((point, shift))
+            };
+            let step = 1e-4 * period;
+            let side = |x: f64| {
+                beyond(x)
+                    .and_then(|(point, shift)| neighbour(&point, d).map(|(c, q)| (c + shift, q)))
+            };
+            let below = if lo > space_lo || periodic {
+                side(lo - step)
+            } else {
+                None
+            };
+            let above = if hi < space_hi || periodic {
+                side(hi + step)
+            } else {
+                None
+            };
+            let x0 = f64::from(centre[d]);
+            let peak = match (below, above) {
+                (Some(a), Some(b)) => parabola_peak(a, (x0, q0), b),
+                (None, Some((_, q))) if lo <= space_lo && !periodic && q < q0 => lo,
+                (Some((_, q)), None) if hi >= space_hi && !periodic && q < q0 => hi,
+                _ => x0,
+            };
+            action[d] = inside(peak, region.low[d], region.high[d], space.high[d]);
+        }
+        action
     }
 
     /// The greedy action for an observation: its percept's features, then [`Self::greedy`].
@@ -135,6 +209,35 @@ impl RljcModel {
         let percept = PerceptFeatures::of(observation, &self.features)
             .map_err(|e| TaskError::InvalidInput(e.to_string()))?;
         Ok(Action::Continuous(self.greedy(&percept).action))
+    }
+}
+
+/// The peak of the parabola through three points, the middle one highest or level with the
+/// others; the middle x when they are level or in line.
+fn parabola_peak(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> f64 {
+    let (ab, cb) = (b.0 - a.0, b.0 - c.0);
+    let numerator = ab * ab * (b.1 - c.1) - cb * cb * (b.1 - a.1);
+    let denominator = ab * (b.1 - c.1) - cb * (b.1 - a.1);
+    if denominator.abs() < f64::EPSILON * (numerator.abs() + 1.0) || !denominator.is_finite() {
+        return b.0;
+    }
+    let peak = b.0 - 0.5 * numerator / denominator;
+    if peak.is_finite() { peak } else { b.0 }
+}
+
+/// `x` kept in the box `[low, high)`, or `[low, high]` when `high` is the space's own bound.
+fn inside(x: f64, low: f32, high: f32, space_high: f32) -> f32 {
+    let x = x as f32;
+    if x < low {
+        low
+    } else if x >= high {
+        if high == space_high {
+            high
+        } else {
+            high.next_down().max(low)
+        }
+    } else {
+        x
     }
 }
 
@@ -340,6 +443,7 @@ pub fn learn_observed(
         ActionBox { low, high },
         &params.initial_action_parts,
     );
+    classifier.periodic = env.periodic_actions();
     classifier
         .validate()
         .map_err(|e| LearnError::Environment(format!("the task's action space: {e}")))?;

@@ -160,6 +160,8 @@ fn sample_model(seed: u64) -> RljcModel {
         };
         classifier.split(class, feature);
     }
+    // The heading wraps around: the seeker looks across its ends.
+    classifier.periodic = vec![true, false];
     let n = classifier.tree.n_classes;
     RljcModel {
         q: (0..n).map(|_| rng.random_range(-1.0..1.0)).collect(),
@@ -187,7 +189,9 @@ fn the_greedy_action_lies_in_the_optimal_compatible_leaf_box() {
                 .fold(f64::NEG_INFINITY, f64::max);
             assert_eq!(greedy.value, Some(best), "seed {seed}");
             assert!(
-                greedy.region.contains(&greedy.action),
+                greedy
+                    .region
+                    .holds(&greedy.action, &model.classifier.actions),
                 "seed {seed}: {:?} outside {:?}",
                 greedy.action,
                 greedy.region
@@ -222,6 +226,52 @@ fn compatible_leaves_partition_the_action_box() {
             .collect();
         assert_eq!(holding, vec![model.classifier.classify(&percept, &a)]);
     }
+}
+
+#[test]
+fn the_action_seeker_finds_the_peak_of_q_across_the_boxes_and_a_periodic_components_ends() {
+    // Four parts of [0, 4): Q of [0, 1), [1, 2), [2, 3), [3, 4).
+    let model = |q: Vec<f64>, periodic: bool| {
+        let mut classifier = JointClassifier::action_grid(
+            0.1,
+            ActionBox {
+                low: vec![0.0],
+                high: vec![4.0],
+            },
+            &[4],
+        );
+        classifier.periodic = if periodic { vec![true] } else { Vec::new() };
+        let mut by_class = vec![0.0; 4];
+        for (part, q) in q.into_iter().enumerate() {
+            let centre = part as f32 + 0.5;
+            by_class[classifier.classify(&PerceptFeatures::Vector(vec![0.0]), &[centre])] = q;
+        }
+        RljcModel {
+            q: by_class,
+            samples: vec![3; 4],
+            classifier,
+            features: crate::vision::FeatureConfig::default(),
+        }
+    };
+    let act = |m: &RljcModel| m.greedy(&PerceptFeatures::Vector(vec![0.0])).action[0];
+    // Level neighbours: the centre.
+    assert_eq!(act(&model(vec![0.5, 1.0, 0.5, 0.0], false)), 1.5);
+    // A better neighbour above pulls the action towards it: the parabola through the
+    // centres (0.5, 0.6), (1.5, 1.0), (2.5, 0.9) peaks at 1.5 + 0.5 · 0.3 / 0.5 = 1.8.
+    let pulled = act(&model(vec![0.6, 1.0, 0.9, 0.0], false));
+    assert!((pulled - 1.8).abs() < 1e-5, "{pulled}");
+    // A peak beyond the box stops at its border.
+    let at_border = act(&model(vec![0.0, 1.0, 1.0, 0.0], false));
+    assert_eq!(at_border, 2.0f32.next_down());
+    // At the end of the space, Q falling away from it puts the action at the end...
+    assert_eq!(act(&model(vec![1.0, 0.9, 0.0, 0.2], false)), 0.0);
+    assert_eq!(act(&model(vec![0.0, 0.1, 0.5, 1.0], false)), 4.0);
+    // ...unless the component wraps: then [3, 4) is [0, 1)'s neighbour below, and the
+    // parabola through (−0.5, 0.2), (0.5, 1.0), (1.5, 0.9) peaks at 0.5 + 0.35 / 0.9.
+    let wrapped = act(&model(vec![1.0, 0.9, 0.0, 0.2], true));
+    assert!((wrapped - (0.5 + 0.35 / 0.9)).abs() < 1e-5, "{wrapped}");
+    // Level across the wrap: the peak is the shared end, 0 (the same heading as 4).
+    assert_eq!(act(&model(vec![1.0, 0.2, 0.0, 1.0], true)), 0.0);
 }
 
 #[test]
@@ -380,8 +430,10 @@ fn learning_starts_from_the_initial_action_parts_and_refuses_bad_ones() {
         }]
     );
     assert_eq!(run.stopped, StopReason::NoAliasedClass);
+    // The upper class reaches the goal: where Q falls away from the end of the box, the
+    // action seeker goes to the end.
     let greedy = run.model.greedy(&PerceptFeatures::Vector(vec![0.5]));
-    assert_eq!(greedy.action, vec![0.75]);
+    assert_eq!(greedy.action, vec![1.0]);
 
     for (parts, what) in [
         (vec![0], "in 1..=64"),
@@ -554,7 +606,8 @@ fn shared_perceptual_splits_keep_every_views_classes_on_one_set_of_percepts() {
             if !model.classifier.tree.features[*feature].is_action()),
         "the rooms' test comes before the pushes' cut"
     );
-    for (room, best_half) in [(0.0f32, 0.75f32), (1.0, 0.25)] {
+    // Each room's best push is an end of the box, where Q falls away from it.
+    for (room, best_half) in [(0.0f32, 1.0f32), (1.0, 0.0)] {
         let percept = PerceptFeatures::Vector(vec![room]);
         let leaves = model.classifier.compatible(&percept);
         assert_eq!(leaves.len(), 2);
@@ -600,7 +653,7 @@ fn a_joint_classifier_file_keeps_the_tree_keys_beside_the_action_box() {
     assert!(text.contains("\"epsilon\":0.25,") && text.contains("\"n_classes\":2,"));
     let read: JointClassifier = serde_json::from_str(&text).unwrap();
     assert_eq!(read, classifier);
-    // On the wire (postcard), the same five fields in a row, and back.
+    // On the wire (postcard), the same six fields in a row, and back.
     let tree = &classifier.tree;
     let flat = (
         &tree.features,
@@ -608,6 +661,7 @@ fn a_joint_classifier_file_keeps_the_tree_keys_beside_the_action_box() {
         &tree.nodes,
         tree.n_classes,
         &classifier.actions,
+        &classifier.periodic,
     );
     let bytes = postcard::to_allocvec(&classifier).unwrap();
     assert_eq!(bytes, postcard::to_allocvec(&flat).unwrap());
