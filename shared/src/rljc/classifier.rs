@@ -101,8 +101,10 @@ pub struct JointClassifier {
     /// The action space, a box: `[low_i, high_i]`.
     pub actions: ActionBox,
     /// Which components of the action wrap around (a heading: `high` is `low` again); empty:
-    /// none. The action seeker looks across a periodic component's ends.
-    pub periodic: Vec<bool>,
+    /// none. The action seeker looks across a periodic component's ends. `None`: a model
+    /// written before the seeker looked beyond its box, which keeps acting at its boxes'
+    /// centres.
+    pub periodic: Option<Vec<bool>>,
 }
 
 // By hand rather than `#[serde(flatten)]`: flatten writes a map of unknown length, which
@@ -133,9 +135,9 @@ impl<'de> Deserialize<'de> for JointClassifier {
             nodes: Vec<Node>,
             n_classes: usize,
             actions: ActionBox,
-            /// Absent from models written before it (no component wraps).
+            /// Absent from models written before the seeker looked beyond its box.
             #[serde(default)]
-            periodic: Vec<bool>,
+            periodic: Option<Vec<bool>>,
         }
         let stored = Stored::deserialize(deserializer)?;
         Ok(JointClassifier {
@@ -157,7 +159,7 @@ impl JointClassifier {
         JointClassifier {
             tree: FeatureTree::single_class(epsilon),
             actions,
-            periodic: Vec::new(),
+            periodic: Some(Vec::new()),
         }
     }
 
@@ -429,10 +431,13 @@ impl JointClassifier {
                 "the action box {low:?} to {high:?} is not a non-empty box of finite bounds"
             )));
         }
-        if !self.periodic.is_empty() && self.periodic.len() != low.len() {
+        if let Some(periodic) = &self.periodic
+            && !periodic.is_empty()
+            && periodic.len() != low.len()
+        {
             return Err(MalformedModel(format!(
                 "{} periodic flags for {} action components",
-                self.periodic.len(),
+                periodic.len(),
                 low.len()
             )));
         }

@@ -140,11 +140,14 @@ impl RljcModel {
     /// box, is the component's action. A periodic component (a heading) looks across its
     /// ends. At the end of a component that does not wrap, an inner neighbour of lower Q puts
     /// the action at the end itself: Q falls away from it. Without an estimate on either side,
-    /// the action stays at the centre.
+    /// the action stays at the centre, as it does in a model written before this seeker.
     pub fn seek(&self, leaves: &[CompatibleLeaf], best: usize) -> Vec<f32> {
         let region = &leaves[best].region;
         let q0 = self.q[leaves[best].class];
         let centre = region.centre();
+        let Some(periodic) = &self.classifier.periodic else {
+            return centre;
+        };
         let space = &self.classifier.actions;
         // Q and the centre (along `d`) of the compatible box holding `point`, with an estimate.
         let neighbour = |point: &[f32], d: usize| {
@@ -159,7 +162,7 @@ impl RljcModel {
             let (lo, hi) = (f64::from(region.low[d]), f64::from(region.high[d]));
             let (space_lo, space_hi) = (f64::from(space.low[d]), f64::from(space.high[d]));
             let period = space_hi - space_lo;
-            let periodic = self.classifier.periodic.get(d).copied().unwrap_or(false);
+            let periodic = periodic.get(d).copied().unwrap_or(false);
             // A point just beyond one face of the box; `shift` brings a wrapped neighbour's
             // centre to this side of the box.
             let beyond = |x: f64| -> Option<(Vec<f32>, f64)> {
@@ -443,7 +446,7 @@ pub fn learn_observed(
         ActionBox { low, high },
         &params.initial_action_parts,
     );
-    classifier.periodic = env.periodic_actions();
+    classifier.periodic = Some(env.periodic_actions());
     classifier
         .validate()
         .map_err(|e| LearnError::Environment(format!("the task's action space: {e}")))?;

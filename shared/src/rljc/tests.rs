@@ -161,7 +161,7 @@ fn sample_model(seed: u64) -> RljcModel {
         classifier.split(class, feature);
     }
     // The heading wraps around: the seeker looks across its ends.
-    classifier.periodic = vec![true, false];
+    classifier.periodic = Some(vec![true, false]);
     let n = classifier.tree.n_classes;
     RljcModel {
         q: (0..n).map(|_| rng.random_range(-1.0..1.0)).collect(),
@@ -240,7 +240,7 @@ fn the_action_seeker_finds_the_peak_of_q_across_the_boxes_and_a_periodic_compone
             },
             &[4],
         );
-        classifier.periodic = if periodic { vec![true] } else { Vec::new() };
+        classifier.periodic = Some(if periodic { vec![true] } else { Vec::new() });
         let mut by_class = vec![0.0; 4];
         for (part, q) in q.into_iter().enumerate() {
             let centre = part as f32 + 0.5;
@@ -260,6 +260,10 @@ fn the_action_seeker_finds_the_peak_of_q_across_the_boxes_and_a_periodic_compone
     // centres (0.5, 0.6), (1.5, 1.0), (2.5, 0.9) peaks at 1.5 + 0.5 · 0.3 / 0.5 = 1.8.
     let pulled = act(&model(vec![0.6, 1.0, 0.9, 0.0], false));
     assert!((pulled - 1.8).abs() < 1e-5, "{pulled}");
+    // A model written before this seeker (no `periodic` key) keeps acting at the centre.
+    let mut old = model(vec![0.6, 1.0, 0.9, 0.0], false);
+    old.classifier.periodic = None;
+    assert_eq!(act(&old), 1.5);
     // A peak beyond the box stops at its border.
     let at_border = act(&model(vec![0.0, 1.0, 1.0, 0.0], false));
     assert_eq!(at_border, 2.0f32.next_down());
@@ -653,6 +657,11 @@ fn a_joint_classifier_file_keeps_the_tree_keys_beside_the_action_box() {
     assert!(text.contains("\"epsilon\":0.25,") && text.contains("\"n_classes\":2,"));
     let read: JointClassifier = serde_json::from_str(&text).unwrap();
     assert_eq!(read, classifier);
+    // A file written before the key: no periodic flags at all.
+    let before = text.replace(",\"periodic\":[]", "");
+    assert_ne!(before, text);
+    let read: JointClassifier = serde_json::from_str(&before).unwrap();
+    assert_eq!(read.periodic, None);
     // On the wire (postcard), the same six fields in a row, and back.
     let tree = &classifier.tree;
     let flat = (
