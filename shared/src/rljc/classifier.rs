@@ -61,15 +61,6 @@ impl ActionBox {
             .collect()
     }
 
-    /// Whether `action` lies in the box (`high` excluded).
-    pub fn contains(&self, action: &[f32]) -> bool {
-        action.len() == self.low.len()
-            && action
-                .iter()
-                .zip(self.low.iter().zip(&self.high))
-                .all(|(&a, (&l, &h))| l <= a && a < h)
-    }
-
     /// Whether `action` lies in the box, a part of the action box `space`: `high` excluded
     /// but where it is the space's own upper bound.
     pub fn holds(&self, action: &[f32], space: &ActionBox) -> bool {

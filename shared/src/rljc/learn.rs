@@ -185,16 +185,8 @@ impl RljcModel {
                 beyond(x)
                     .and_then(|(point, shift)| neighbour(&point, d).map(|(c, q)| (c + shift, q)))
             };
-            let below = if lo > space_lo || periodic {
-                side(lo - step)
-            } else {
-                None
-            };
-            let above = if hi < space_hi || periodic {
-                side(hi + step)
-            } else {
-                None
-            };
+            // At a non-periodic end, `beyond` finds no neighbour.
+            let (below, above) = (side(lo - step), side(hi + step));
             let x0 = f64::from(centre[d]);
             let peak = match (below, above) {
                 (Some(a), Some(b)) => parabola_peak(a, (x0, q0), b),

@@ -7,10 +7,11 @@
 //! `[a_i < t]` on a component of a box action space); each leaf, a joint class, carries one
 //! value Q. The value of a percept is the best Q among the leaves compatible with it
 //! (Algorithm 7.2), and the greedy action lies in the best leaf's action box (Algorithms
-//! 7.3–7.4), where a parabola through the Q of the box and of its neighbours peaks. Q is learned by sample-based value iteration on the joint classes (Algorithm 7.5);
-//! a class whose Bellman residuals spread is aliased and is split by the perceptual or action
-//! feature that explains the spread best, if the t-test finds it significant (Algorithms
-//! 7.6–7.7). [`learn_observed`] repeats until no class is aliased or no significant feature remains.
+//! 7.3–7.4), where a parabola through the Q of the box and of its neighbours peaks. Q is
+//! learned by sample-based value iteration on the joint classes (Algorithm 7.5); a class
+//! whose Bellman residuals spread is aliased and is split by the perceptual or action feature
+//! that explains the spread best, if the t-test finds it significant (Algorithms 7.6–7.7).
+//! [`learn_observed`] repeats until no class is aliased or no significant feature remains.
 //!
 //! Candidate scoring runs as [`ScoreJointCandidates`] tasks and feature extraction as RLVC's
 //! extraction tasks, through an [`crate::exec::Executor`]: one machine or a cluster give the

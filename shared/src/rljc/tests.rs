@@ -221,7 +221,7 @@ fn compatible_leaves_partition_the_action_box() {
         ];
         let holding: Vec<usize> = leaves
             .iter()
-            .filter(|l| l.region.contains(&a))
+            .filter(|l| l.region.holds(&a, &model.classifier.actions))
             .map(|l| l.class)
             .collect();
         assert_eq!(holding, vec![model.classifier.classify(&percept, &a)]);
